@@ -1,0 +1,39 @@
+"""choreography: from a show source to a compiled, checked show.
+
+Owns the show source model (`source`), formation shapes (`formations`),
+drone-to-slot assignment (`assignment`), jerk-limited trajectory primitives
+(`trajectories`), the exact separation check (`separation`), limit
+measurements (`validation`), the compiler (`compile`), the compiled show file
+and its reader (`showfile`), and the `compile`, `inspect` and `export-csv`
+commands. Nothing here runs in real time.
+
+Public names are loaded lazily so that `choreography.showfile`, which the
+emulator and the ground station import, does not pull in the compiler's
+dependencies (ruckig, toppra).
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "ShowError": "errors", "ShowSourceError": "errors", "InfeasibleShowError": "errors",
+    "SeparationError": "errors", "ShowFileError": "errors",
+    "ShowSource": "source", "parse_show": "source",
+    "shape_points": "formations", "closest_pair": "formations",
+    "assign_slots": "assignment", "assign_with_parking": "assignment", "capt_condition": "assignment",
+    "plan_progress": "trajectories", "plan_point_to_point": "trajectories", "TransitionTooShort": "trajectories",
+    "check_lines": "separation", "check_static": "separation", "check_sampled": "separation",
+    "measure_dynamics": "validation",
+    "compile_show": "compile",
+    "Show": "showfile", "read_show": "showfile", "write_show": "showfile",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

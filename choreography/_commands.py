@@ -1,0 +1,176 @@
+"""The choreography subcommands: `compile`, `inspect`, `export-csv`.
+
+Only argparse is imported at module level; the work is imported when a
+command runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add this package's subcommands to the `nightshow` parser."""
+    p = sub.add_parser("compile", help="compile a show source (.toml) into a checked .nshow file")
+    p.add_argument("source", help="show source, e.g. shows/singapore16.toml")
+    p.add_argument("-o", "--output", required=True, help="compiled show to write, e.g. build/show.nshow")
+    p.set_defaults(handler=cmd_compile)
+
+    p = sub.add_parser("inspect", help="summarise a compiled show")
+    p.add_argument("show", help="compiled .nshow file")
+    p.add_argument("--all", action="store_true", help="list every drone, not only the ten busiest")
+    p.set_defaults(handler=cmd_inspect)
+
+    p = sub.add_parser("export-csv", help="write one drone_NN.csv per drone at show.rate")
+    p.add_argument("show", help="compiled .nshow file")
+    p.add_argument("directory", help="output directory (created if missing)")
+    p.set_defaults(handler=cmd_export_csv)
+
+
+def cmd_compile(args: argparse.Namespace) -> int:
+    """`nightshow compile SOURCE -o OUT`."""
+    from .cli import ProgressBar
+    from .compile import compile_show
+    from .showfile import write_show
+    from .source import parse_show
+
+    t0 = time.perf_counter()
+    src = parse_show(args.source)
+    bar = ProgressBar()
+    try:
+        show = compile_show(src, bar)
+    finally:
+        bar.close()
+    write_show(show, args.output)
+    elapsed = time.perf_counter() - t0
+    print(f"compiled {args.source} -> {args.output} in {elapsed:.2f} s")
+    for line in summary_lines(show):
+        print(f"  {line}")
+    for note in show.validation.notes:
+        print(f"  note: {note}")
+    print("validation: PASSED" if show.validation.passed else "validation: FAILED")
+    return 0
+
+
+def summary_lines(show) -> list[str]:
+    """The validation summary of a compiled show as printable lines."""
+    v = show.validation
+    lim = show.limits
+    seg = show.segments
+    lines = [f"{show.n_drones} drones, {seg.end_s:.1f} s, {len(show.formations)} formations "
+             f"(take-off until {seg.takeoff_end_s:.1f} s, formations {seg.show_start_s:.1f}-{seg.show_end_s:.1f} s, "
+             f"landing from {seg.landing_start_s:.1f} s)"]
+    if v.closest:
+        e = v.closest[0]
+        lines.append(f"min separation {e.distance_m:.2f} m (required {v.min_separation_m:.2f}) between drones "
+                     f"{e.drone_a} and {e.drone_b} at t={e.t_s:.2f} s ({e.phase})")
+    lines.append(f"peak speed xy {v.peak_speed_xy_mps:.2f}/{lim.max_speed_xy_mps:g} m/s, up "
+                 f"{v.peak_speed_up_mps:.2f}/{lim.max_speed_up_mps:g}, down {v.peak_speed_down_mps:.2f}/"
+                 f"{lim.max_speed_down_mps:g}; accel {v.peak_accel_mps2:.2f}/{lim.max_accel_mps2:g} m/s^2; "
+                 f"jerk {v.peak_jerk_mps3:.2f}/{lim.max_jerk_mps3:g} m/s^3")
+    lines.append(f"altitude >= {v.min_altitude_m:.2f} m between take-off and landing "
+                 f"(required {show.min_altitude_m:g}); paths span x {v.bounds_min_m[0]:.1f}..{v.bounds_max_m[0]:.1f}, "
+                 f"y {v.bounds_min_m[1]:.1f}..{v.bounds_max_m[1]:.1f}, z {v.bounds_min_m[2]:.1f}.."
+                 f"{v.bounds_max_m[2]:.1f} m (zone {list(show.geofence.performance_m)})")
+    lines.append(f"flight time {v.flight_time_s:.1f} s of {lim.endurance_s:g} s endurance "
+                 f"({100 * v.flight_time_s / lim.endurance_s:.0f}%)")
+    return lines
+
+
+def cmd_inspect(args: argparse.Namespace) -> int:
+    """`nightshow inspect FILE`."""
+    import numpy as np
+
+    from .showfile import read_show
+    from .validation import measure_dynamics
+
+    show = read_show(args.show)
+    print(f"show        {show.name}")
+    print(f"file        {args.show} (format {show.format_version}, source sha256 {show.source_sha256[:16]})")
+    print(f"origin      {show.origin.lat_deg:.7f} N, {show.origin.lon_deg:.7f} E, {show.origin.amsl_m:g} m AMSL, "
+          f"heading {show.heading_deg:g} deg")
+    for line in summary_lines(show):
+        print(f"            {line}")
+    print()
+    print(f"{'formation':<20} {'at s':>8} {'hold s':>8} {'parked':>7}")
+    for f in show.formations:
+        print(f"{f.name[:20]:<20} {f.at_s:8.1f} {f.hold_s:8.1f} {f.n_parked:7d}")
+    print()
+    print("closest encounters")
+    print(f"{'drones':>9} {'t s':>9} {'dist m':>8}  phase")
+    for e in show.validation.closest:
+        print(f"{e.drone_a:>4}-{e.drone_b:<4} {e.t_s:9.2f} {e.distance_m:8.2f}  {e.phase}")
+    print()
+    tr0 = show.trajectories[0]
+    dyn = measure_dynamics(tr0.breaks, np.stack([t.coeffs for t in show.trajectories], axis=2),
+                           airborne=(show.segments.takeoff_end_s, show.segments.landing_start_s)) \
+        if all(t.breaks.shape == tr0.breaks.shape and np.array_equal(t.breaks, tr0.breaks)
+               for t in show.trajectories) else None
+    flight = [_airborne_time(t, show.home[i]) for i, t in enumerate(show.trajectories)]
+    order = list(range(show.n_drones))
+    if dyn is not None:
+        order.sort(key=lambda i: -dyn.per_drone_speed_xy[i])
+    shown = order if args.all else order[:10]
+    print(f"{'drone':>5} {'flight s':>9} {'endurance':>9} {'peak xy m/s':>11} {'peak acc m/s2':>13}")
+    for i in shown:
+        sp = f"{dyn.per_drone_speed_xy[i]:11.2f}" if dyn is not None else f"{'-':>11}"
+        ac = f"{dyn.per_drone_accel[i]:13.2f}" if dyn is not None else f"{'-':>13}"
+        print(f"{i + 1:>5} {flight[i]:9.1f} {100 * flight[i] / show.limits.endurance_s:8.0f}% {sp} {ac}")
+    if len(shown) < show.n_drones:
+        print(f"  ... {show.n_drones - len(shown)} more drones (--all lists them)")
+    print()
+    print("validation: PASSED" if show.validation.passed else "validation: FAILED")
+    for f in show.validation.failures:
+        print(f"  {f}")
+    return 0
+
+
+def _airborne_time(tr, pad) -> float:
+    """Time between leaving and regaining the pad (z above 1 cm), s."""
+    import numpy as np
+
+    t = np.linspace(tr.breaks[0], tr.breaks[-1], 2001)
+    z = tr.evaluate(t)[:, 2] - pad[2]
+    up = np.nonzero(z > 0.01)[0]
+    if not len(up):
+        return 0.0
+    return float(t[min(up[-1] + 1, len(t) - 1)] - t[max(up[0] - 1, 0)])
+
+
+CSV_HEADER = "t,x,y,z,vx,vy,vz,ax,ay,az,r,g,b"
+
+
+def cmd_export_csv(args: argparse.Namespace) -> int:
+    """`nightshow export-csv FILE DIR`: all files appear together or none do."""
+    import numpy as np
+
+    from .showfile import read_show
+
+    show = read_show(args.show)
+    out = Path(args.directory)
+    out.mkdir(parents=True, exist_ok=True)
+    n_samples = int(np.ceil(show.segments.end_s * show.rate_hz - 1e-9)) + 1
+    t = np.arange(n_samples) / show.rate_hz
+    width = max(2, len(str(show.n_drones)))
+    tmp = Path(tempfile.mkdtemp(prefix=".export-", dir=out))
+    try:
+        for i, (tr, lt) in enumerate(zip(show.trajectories, show.lights)):
+            cols = np.column_stack([t, tr.evaluate(t), tr.evaluate(t, 1), tr.evaluate(t, 2)])
+            rgb = np.clip(np.rint(lt.evaluate(t)), 0, 255).astype(int)
+            body = np.column_stack([cols, rgb])
+            fmt = ["%.4f"] + ["%.6f"] * 9 + ["%d"] * 3
+            np.savetxt(tmp / f"drone_{i + 1:0{width}d}.csv", body, fmt=fmt, delimiter=",",
+                       header=CSV_HEADER, comments="")
+        for f in sorted(tmp.iterdir()):
+            os.replace(f, out / f.name)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    print(f"wrote {show.n_drones} files drone_{1:0{width}d}.csv .. drone_{show.n_drones:0{width}d}.csv to {out} "
+          f"({n_samples} samples each at {show.rate_hz:g} Hz)")
+    return 0
+

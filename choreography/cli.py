@@ -1,0 +1,90 @@
+"""The `nightshow` command: one parser, subcommands owned by their packages.
+
+Each package that has commands exposes `register(subparsers)` in its `_cli`
+module; this entry point imports those modules by name (they import only
+argparse at module level, so `nightshow --help` stays fast) and dispatches.
+Errors a user can fix print one line and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import time
+from typing import Callable, Sequence
+
+from .errors import ShowError
+
+_PACKAGES = ("choreography._commands",)
+"""Modules that register subcommands, in help order."""
+
+EXIT_USAGE = 2
+
+
+class UserError(Exception):
+    """A problem the user can fix; printed as one line, exit status 2."""
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the `nightshow` command line.
+
+    Args:
+        argv: arguments without the program name; None for `sys.argv[1:]`.
+
+    Returns:
+        The exit status.
+    """
+    parser = argparse.ArgumentParser(prog="nightshow", description="Offline drone light show toolkit.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in _PACKAGES:
+        importlib.import_module(name).register(sub)
+    args = parser.parse_args(argv)
+    handler: Callable[[argparse.Namespace], int] = args.handler
+    try:
+        return handler(args)
+    except (ShowError, UserError) as exc:
+        print(f"nightshow: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("nightshow: interrupted", file=sys.stderr)
+        return 130
+
+
+class ProgressBar:
+    """A one-line progress bar on stderr, shown only once a job has run for `delay_s`.
+
+    Args:
+        clock: monotonic clock, seconds.
+        stream: where to draw; nothing is drawn unless it is a terminal.
+        delay_s: how long to stay silent first.
+    """
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic, stream=None, delay_s: float = 1.0):
+        self.clock = clock
+        self.stream = stream if stream is not None else sys.stderr
+        self.start = clock()
+        self.delay_s = delay_s
+        self.drawn = False
+        self.enabled = bool(getattr(self.stream, "isatty", lambda: False)())
+
+    def __call__(self, stage: str, fraction: float) -> None:
+        """Report progress; draws the bar when enabled and the delay has passed."""
+        if not self.enabled or self.clock() - self.start < self.delay_s:
+            return
+        width = 30
+        filled = int(round(width * max(0.0, min(1.0, fraction))))
+        line = f"\r[{'#' * filled}{'.' * (width - filled)}] {fraction * 100:5.1f}% {stage[:40]:<40}"
+        self.stream.write(line)
+        self.stream.flush()
+        self.drawn = True
+
+    def close(self) -> None:
+        """Erase the bar if one was drawn."""
+        if self.drawn:
+            self.stream.write("\r" + " " * 80 + "\r")
+            self.stream.flush()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

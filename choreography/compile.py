@@ -1,0 +1,519 @@
+"""The show compiler: a validated show source in, a checked :class:`Show` out.
+
+Timeline (show time t = 0 when the fleet leaves its pads):
+
+1. Take-off: every drone climbs straight up from its pad to
+   `takeoff.altitude`, all on one shared jerk-limited progress (time-optimal).
+2. For each formation: a transition that arrives exactly at `at`, then a hold
+   of `hold` seconds. The first transition starts from the take-off hover.
+3. Landing: from the last formation back over each drone's own pad at the
+   take-off altitude (time-optimal), then straight down.
+
+Every transition is a synchronised straight-line move (CAPT, see
+`assignment`). Its drone-to-slot assignment is optimal on squared distances;
+the exact separation check then runs on it. Where it finds a conflict the
+conflicting pairs' choices are penalised and the assignment re-run (the
+paper's re-assignment loop, section 4.5); where that fails, the transition is
+flown as an altitude-layer detour (climb or descend to a layer, cross, settle,
+three synchronised sub-phases, each checked exactly); only then does the
+compile fail, naming the transition, the two drones, the time and the distance.
+"""
+
+from __future__ import annotations
+
+import colorsys
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .assignment import CAPT_FACTOR, assign_slots, assign_with_parking, capt_condition
+from .errors import InfeasibleShowError, SeparationError, ShowSourceError
+from .formations import closest_pair, shape_points
+from .separation import Approach, PhaseCheck, check_lines, check_static
+from .showfile.model import (POLY_ORDER, Encounter, FormationTiming, Geofence, LightTrack, Limits, Origin,
+                             Segments, Show, Trajectory, Validation)
+from .source import Formation, Lights, ShowSource
+from .trajectories import Progress, TransitionTooShort, line_pieces, plan_progress
+from .validation import measure_dynamics
+
+ProgressCallback = Callable[[str, float], None]
+"""Called as (stage description, fraction done in [0, 1])."""
+
+_MAX_REASSIGN = 8
+_LAYER_FACTOR = 1.05
+"""Altitude layers are this many min_separations apart."""
+
+
+@dataclass(frozen=True)
+class _Phase:
+    """One stretch of show time in which every drone moves on a straight leg together."""
+
+    name: str
+    t0: float
+    t1: float
+    start: np.ndarray
+    """(N, 3) positions at t0, m."""
+    delta: np.ndarray
+    """(N, 3) displacement over the phase, m (zero for a hold)."""
+    progress: Progress | None
+    """Shared progress; None for a hold."""
+
+
+@dataclass
+class _Context:
+    src: ShowSource
+    n: int
+    phases: list[_Phase]
+    checks: list[tuple[str, PhaseCheck]]
+    notes: list[str]
+
+
+def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None) -> Show:
+    """Compile a show source into a checked show.
+
+    Args:
+        src: a validated show source.
+        on_progress: optional progress callback.
+
+    Returns:
+        The compiled show; its `validation.passed` is True (a failed hard
+        check raises instead).
+
+    Raises:
+        ShowSourceError: a formation or the pads are inconsistent with the
+            safety settings (too dense, outside the zone, too many points).
+        TransitionTooShort: a transition cannot fit its window.
+        SeparationError: two drones would come too close, even after
+            re-assignment and detours.
+        InfeasibleShowError: a dynamic or spatial limit is violated.
+    """
+    report = on_progress or (lambda stage, frac: None)
+    n = src.show.n_drones
+    ctx = _Context(src, n, [], [], [])
+    pads = _pads(src)
+    slots = [_formation_slots(src, f) for f in src.formations]
+    h = src.takeoff.altitude_m
+    lim = src.vehicle
+
+    # 1. Take-off.
+    up = np.tile([0.0, 0.0, h], (n, 1))
+    prog = plan_progress(up, lim, what="take-off")
+    _add_line(ctx, "take-off", 0.0, pads, up, prog)
+    pos = pads + up
+    t = prog.duration_s
+    takeoff_end = t
+
+    colors = np.zeros((len(src.formations), n, 3), dtype=np.uint8)
+    timings = []
+    n_steps = len(src.formations) + 2
+    for k, f in enumerate(src.formations):
+        report(f"formation {k + 1}/{len(src.formations)}: {f.name}", (k + 1) / n_steps)
+        label = _formation_label(f)
+        window = f.at_s - t
+        park = _park_slots(src, f, pads, slots[k]) if len(slots[k]) < n else np.zeros((0, 3))
+        what = (f"{label}: transition from {'take-off' if k == 0 else _formation_label(src.formations[k - 1])}")
+        try:
+            goals, parked = _transition(ctx, what, pos, slots[k], park, t, window, free=True)
+        except TransitionTooShort as exc:
+            earliest = f.at_s + (exc.min_duration_s - window)
+            raise TransitionTooShort(
+                f"{src.path}: formation[{k}].at: {what} needs at least {exc.min_duration_s:.2f} s "
+                f"but has {window:.2f} s; set at >= {math.ceil(earliest * 100) / 100:.2f}",
+                exc.min_duration_s) from exc
+        pos = goals
+        t = f.at_s
+        if f.hold_s > 0:
+            _add_hold(ctx, f"{label}: hold", t, t + f.hold_s, pos)
+            t += f.hold_s
+        colors[k] = _formation_colors(f.lights, pos, parked)
+        timings.append(FormationTiming(f.name, f.at_s, f.hold_s, int(parked.sum())))
+        if parked.any():
+            ctx.notes.append(f"{label}: {int(parked.sum())} spare drone(s) parked with lights off")
+    show_start = src.formations[0].at_s
+    show_end = t
+
+    # 3. Landing: back over the own pad, then down.
+    report("landing", (n_steps - 1) / n_steps)
+    hover = pads + up
+    _transition(ctx, "landing: return over the pads", pos, hover, np.zeros((0, 3)), t, None, free=False)
+    t = ctx.phases[-1].t1
+    landing_start = t
+    prog = plan_progress(-up, lim, what="landing")
+    _add_line(ctx, "landing: descent", t, hover, -up, prog)
+    end = t + prog.duration_s
+
+    report("checking", 1.0)
+    breaks, coeffs = _assemble(ctx.phases)
+    trajectories = tuple(Trajectory(breaks, np.ascontiguousarray(coeffs[:, :, i, :])) for i in range(n))
+    lights = _light_tracks(src, colors, show_end)
+    segments = Segments(takeoff_end, show_start, show_end, landing_start, end)
+    validation = _validate(ctx, breaks, coeffs, segments)
+    if not validation.passed:
+        first = validation.failures[0]
+        more = len(validation.failures) - 1
+        raise InfeasibleShowError(f"{src.path}: {first}" + (f" (and {more} more)" if more else ""))
+    return Show(
+        name=src.show.name,
+        source_sha256=src.sha256,
+        origin=Origin(src.show.origin.lat_deg, src.show.origin.lon_deg, src.show.origin.amsl_m),
+        heading_deg=src.show.heading_deg,
+        rate_hz=src.show.rate_hz,
+        limits=Limits(lim.max_speed_xy, lim.max_speed_up, lim.max_speed_down, lim.max_accel, lim.max_jerk,
+                      lim.endurance_s),
+        geofence=Geofence(src.geofence.performance, src.geofence.soft, src.geofence.hard),
+        min_separation_m=src.safety.min_separation,
+        min_altitude_m=src.safety.min_altitude,
+        takeoff_altitude_m=h,
+        home=pads,
+        segments=segments,
+        formations=tuple(timings),
+        trajectories=trajectories,
+        lights=lights,
+        validation=validation,
+    )
+
+
+def _formation_label(f: Formation) -> str:
+    return f"formation[{f.index}] {f.name!r}"
+
+
+def _pads(src: ShowSource) -> np.ndarray:
+    pads = shape_points(src.takeoff.home)
+    n = src.show.n_drones
+    if len(pads) != n:
+        raise ShowSourceError(src.path, "takeoff.home", f"defines {len(pads)} pads but show.drones is {n}; "
+                              "every drone needs its own pad")
+    i, j, d = closest_pair(pads)
+    if d < src.safety.min_separation:
+        raise ShowSourceError(src.path, "takeoff.home",
+                              f"pads {i + 1} and {j + 1} are {d:.2f} m apart, closer than "
+                              f"safety.min_separation = {src.safety.min_separation:g} m")
+    half = np.asarray(src.geofence.performance[:2]) / 2.0
+    out = np.nonzero(np.any(np.abs(pads[:, :2]) > half + 1e-9, axis=1))[0]
+    if len(out):
+        p = pads[out[0]]
+        raise ShowSourceError(src.path, "takeoff.home", f"pad {out[0] + 1} at ({p[0]:.2f}, {p[1]:.2f}) lies "
+                              f"outside the performance zone (+-{half[0]:g} m, +-{half[1]:g} m)")
+    return pads
+
+
+def _formation_slots(src: ShowSource, f: Formation) -> np.ndarray:
+    pts = shape_points(f.shape)
+    key = f"formation[{f.index}].shape"
+    n = src.show.n_drones
+    if len(pts) > n:
+        raise ShowSourceError(src.path, key, f"{_formation_label(f)} has {len(pts)} points but the show has "
+                              f"only {n} drones; remove points or raise show.drones")
+    i, j, d = closest_pair(pts)
+    if d < src.safety.min_separation:
+        raise ShowSourceError(
+            src.path, key,
+            f"{_formation_label(f)}: points {i} {_fmt(pts[i])} and {j} {_fmt(pts[j])} are {d:.2f} m apart, "
+            f"closer than safety.min_separation = {src.safety.min_separation:g} m; enlarge the shape or use "
+            "fewer points")
+    half = np.asarray(src.geofence.performance) / 2.0
+    outside = (np.abs(pts[:, 0]) > half[0] + 1e-9) | (np.abs(pts[:, 1]) > half[1] + 1e-9) | \
+        (pts[:, 2] > src.geofence.performance[2] + 1e-9)
+    if outside.any():
+        k = int(np.argmax(outside))
+        raise ShowSourceError(src.path, key, f"{_formation_label(f)}: point {k} {_fmt(pts[k])} lies outside the "
+                              f"performance zone {list(src.geofence.performance)} m")
+    low = pts[:, 2] < src.safety.min_altitude - 1e-9
+    if low.any():
+        k = int(np.argmax(low))
+        raise ShowSourceError(src.path, key, f"{_formation_label(f)}: point {k} {_fmt(pts[k])} is below "
+                              f"safety.min_altitude = {src.safety.min_altitude:g} m")
+    return pts
+
+
+def _fmt(p: np.ndarray) -> str:
+    return f"({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f})"
+
+
+def _park_slots(src: ShowSource, f: Formation, pads: np.ndarray, slots: np.ndarray) -> np.ndarray:
+    """Candidate park slots for spare drones: the pad grid lifted to a clear altitude."""
+    need = src.show.n_drones - len(slots)
+    clear = CAPT_FACTOR * src.safety.min_separation
+    tree = cKDTree(slots)
+    heights = [src.takeoff.altitude_m, src.safety.min_altitude + clear,
+               float(slots[:, 2].min()) - 2 * clear, float(slots[:, 2].max()) + 2 * clear]
+    for z in heights:
+        if z < src.safety.min_altitude or z > src.geofence.performance[2]:
+            continue
+        cand = np.column_stack([pads[:, :2], np.full(len(pads), z)])
+        d, _ = tree.query(cand)
+        ok = cand[d >= clear]
+        if len(ok) >= need:
+            return ok
+    raise ShowSourceError(src.path, f"formation[{f.index}].shape",
+                          f"{_formation_label(f)} leaves {need} drone(s) spare but no clear park slots were found "
+                          "above the pads; add points so every drone has a slot")
+
+
+def _transition(ctx: _Context, what: str, start: np.ndarray, slots: np.ndarray, park: np.ndarray, t0: float,
+                window: float | None, *, free: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Plan one transition; append its phases. Returns (goals (N, 3), parked (N,) bool)."""
+    src = ctx.src
+    n = ctx.n
+    min_sep = src.safety.min_separation
+    cand = np.vstack([slots, park]) if len(park) else slots
+    k = len(slots)
+    penalty = np.zeros((n, len(cand)))
+
+    def solve() -> np.ndarray:
+        if not free:
+            return np.arange(n)
+        if len(cand) == n:
+            return assign_slots(start, cand, penalty if penalty.any() else None)
+        return assign_with_parking(start, cand, k, penalty)
+
+    cols = solve()
+    optimal = cols.copy()
+    first_violation: Approach | None = None
+    for attempt in range(_MAX_REASSIGN + 1):
+        goals = cand[cols]
+        delta = goals - start
+        if not np.any(delta):
+            if window:
+                _add_hold(ctx, f"{what} (no motion)", t0, t0 + window, start)
+            return goals, cols >= k
+        prog = plan_progress(delta, src.vehicle, window, what=what)
+        check = check_lines(start, delta, min_sep, lambda s, p=prog: t0 + p.time_at(s))
+        if attempt == 0 and free:
+            holds, spacing = capt_condition(start, goals, min_sep)
+            if not holds:
+                ctx.notes.append(f"{what}: CAPT spacing condition not met ({spacing:.2f} m < "
+                                 f"{CAPT_FACTOR * min_sep:.2f} m); relying on the exact check")
+        if not check.violations:
+            if attempt:
+                ctx.notes.append(f"{what}: re-assigned {attempt} time(s) to clear conflicts")
+            _add_line(ctx, what, t0, start, delta, prog, check)
+            return goals, cols >= k
+        if first_violation is None:
+            first_violation = check.violations[0]
+        if not free:
+            break
+        scale = float(np.max(np.sum(delta ** 2, axis=1))) + 1.0
+        for v in check.violations:
+            penalty[v.a, cols[v.a]] += scale
+            penalty[v.b, cols[v.b]] += scale
+        cols = solve()
+    # Detour: altitude layers, from the optimal (unpenalised) assignment.
+    goals = cand[optimal]
+    if _layered_detour(ctx, what, start, goals, t0, window):
+        return goals, optimal >= k
+    v = first_violation
+    assert v is not None
+    raise SeparationError(
+        f"{src.path}: {what}: drones {v.a + 1} and {v.b + 1} come within {v.distance_m:.2f} m at "
+        f"t={v.t_s:.2f} s (safety.min_separation = {min_sep:g} m), and neither re-assignment nor an "
+        "altitude-layer detour clears it; move the formations apart or give the transition more time")
+
+
+def _layered_detour(ctx: _Context, what: str, start: np.ndarray, goals: np.ndarray, t0: float,
+                    window: float | None) -> bool:
+    """Fly the transition as climb/descend to a layer, cross, settle. False if no layering works."""
+    src = ctx.src
+    min_sep = src.safety.min_separation
+    flat0 = np.column_stack([start[:, :2], np.zeros(ctx.n)])
+    flatd = np.column_stack([goals[:, :2] - start[:, :2], np.zeros(ctx.n)])
+    edges = check_lines(flat0, flatd, min_sep * _LAYER_FACTOR, lambda s: s, keep=1).violations
+    level = _layer_levels(start, [(e.a, e.b) for e in edges], min_sep)
+    n_layers = int(level.max()) + 1
+    step = _LAYER_FACTOR * min_sep
+    z_lo = max(src.safety.min_altitude, 0.0)
+    z_hi = src.geofence.performance[2]
+    height = (n_layers - 1) * step
+    if height > z_hi - z_lo:
+        return False
+    centre = float(np.median(np.r_[start[:, 2], goals[:, 2]]))
+    bases = [min(max(centre - height / 2, z_lo), z_hi - height), z_lo, z_hi - height]
+    for base in bases:
+        z = base + level * step
+        a = np.column_stack([start[:, :2], z])
+        b = np.column_stack([goals[:, :2], z])
+        legs = [(start, a - start), (a, b - a), (b, goals - b)]
+        t_min = []
+        for s0, d in legs:
+            t_min.append(plan_progress(d, src.vehicle).duration_s if np.any(d) else 0.0)
+        total = sum(t_min)
+        if window is not None and total > window + 1e-9:
+            raise TransitionTooShort(f"{what} (altitude-layer detour)", total)
+        scale = window / total if window is not None else 1.0
+        planned = []
+        t = t0
+        ok = True
+        for part, ((s0, d), tm) in enumerate(zip(legs, t_min)):
+            if tm == 0.0:
+                continue
+            dur = tm * scale
+            prog = plan_progress(d, src.vehicle, dur, what=what)
+            check = check_lines(s0, d, min_sep, lambda s, p=prog, tt=t: tt + p.time_at(s))
+            if check.violations:
+                ok = False
+                break
+            planned.append((f"{what} (layer detour {part + 1}/3)", t, s0, d, prog, check))
+            t += dur
+        if ok:
+            for args in planned:
+                _add_line(ctx, *args)
+            ctx.notes.append(f"{what}: flown as an altitude-layer detour on {n_layers} layer(s) "
+                             f"{step:.2f} m apart from {base:.1f} m")
+            return True
+    return False
+
+
+def _layer_levels(start: np.ndarray, edges: list[tuple[int, int]], min_sep: float) -> np.ndarray:
+    """Layer index per drone: conflicting drones differ; stacked drones keep their height order.
+
+    Drones whose horizontal legs conflict must fly on different layers (graph
+    colouring, first fit). Drones within `min_sep` of each other horizontally at
+    the start (a column of a vertical formation) must also keep their vertical
+    order on the way to their layers, or their vertical legs would cross: a
+    drone's layer is above those of every such drone below it. Drones are taken
+    in order of start height, so the order constraints never conflict.
+    """
+    n = len(start)
+    adj: list[set[int]] = [set() for _ in range(n)]
+    for a, b in edges:
+        adj[a].add(b)
+        adj[b].add(a)
+    below: list[list[int]] = [[] for _ in range(n)]
+    tree = cKDTree(start[:, :2])
+    for a, b in tree.query_pairs(min_sep, output_type="ndarray"):
+        lo, hi = (a, b) if start[a, 2] <= start[b, 2] else (b, a)
+        below[hi].append(lo)
+    level = np.full(n, -1, dtype=int)
+    for v in np.lexsort((np.arange(n), start[:, 2])):
+        floor = max((level[u] + 1 for u in below[v]), default=0)
+        used = {level[u] for u in adj[v] if level[u] >= 0}
+        c = floor
+        while c in used:
+            c += 1
+        level[v] = c
+    return level
+
+
+def _add_line(ctx: _Context, name: str, t0: float, start: np.ndarray, delta: np.ndarray, prog: Progress,
+              check: PhaseCheck | None = None) -> None:
+    if check is None:
+        check = check_lines(start, delta, ctx.src.safety.min_separation, lambda s: t0 + prog.time_at(s))
+        if check.violations:
+            v = check.violations[0]
+            raise SeparationError(f"{ctx.src.path}: {name}: drones {v.a + 1} and {v.b + 1} come within "
+                                  f"{v.distance_m:.2f} m at t={v.t_s:.2f} s")
+    ctx.phases.append(_Phase(name, t0, t0 + prog.duration_s, start.copy(), delta.copy(), prog))
+    ctx.checks.append((name, check))
+
+
+def _add_hold(ctx: _Context, name: str, t0: float, t1: float, pos: np.ndarray) -> None:
+    ctx.phases.append(_Phase(name, t0, t1, pos.copy(), np.zeros_like(pos), None))
+    ctx.checks.append((name, check_static(pos, ctx.src.safety.min_separation, t0)))
+
+
+def _assemble(phases: list[_Phase]) -> tuple[np.ndarray, np.ndarray]:
+    """Every drone's pieces on one shared set of breaks: (breaks (K+1,), coeffs (6, K, N, 3))."""
+    breaks = []
+    blocks = []
+    for ph in phases:
+        if ph.progress is None:
+            c = np.zeros((POLY_ORDER, 1, len(ph.start), 3))
+            c[-1, 0] = ph.start
+            breaks.append(np.array([ph.t0]))
+        else:
+            c = line_pieces(ph.start, ph.delta, ph.progress)
+            breaks.append(ph.t0 + ph.progress.breaks[:-1])
+        blocks.append(c)
+    breaks.append(np.array([phases[-1].t1]))
+    return np.concatenate(breaks), np.concatenate(blocks, axis=1)
+
+
+def _formation_colors(lights: Lights, pos: np.ndarray, parked: np.ndarray) -> np.ndarray:
+    n = len(pos)
+    out = np.zeros((n, 3))
+    lit = ~parked
+    if lights.kind == "color":
+        out[lit] = lights.colors[0]
+    else:
+        proj = pos[lit] @ np.asarray(lights.axis)
+        span = proj.max() - proj.min() if len(proj) else 0.0
+        u = (proj - proj.min()) / span if span > 0 else np.zeros_like(proj)
+        if lights.kind == "gradient":
+            cols = np.asarray(lights.colors, dtype=float)
+            x = np.linspace(0.0, 1.0, len(cols))
+            out[lit] = np.column_stack([np.interp(u, x, cols[:, c]) for c in range(3)])
+        else:  # rainbow: hue from red through violet along the axis
+            out[lit] = np.array([colorsys.hsv_to_rgb(0.83 * v, 1.0, 1.0) for v in u]) * 255.0
+    return np.rint(out).astype(np.uint8)
+
+
+def _light_tracks(src: ShowSource, colors: np.ndarray, show_end: float) -> tuple[LightTrack, ...]:
+    """Per drone: each formation's colour, fading in to be full when the formation is reached; off after."""
+    fade_out = 1.0
+    times = []
+    fades = []
+    for k, f in enumerate(src.formations):
+        prev_end = src.formations[k - 1].at_s + src.formations[k - 1].hold_s if k else 0.0
+        fade = min(f.lights.fade_s, f.at_s - prev_end)
+        times.append(f.at_s - fade)
+        fades.append(fade)
+    times.append(show_end)
+    fades.append(fade_out)
+    t = np.array(times)
+    fade = np.array(fades)
+    return tuple(LightTrack(t.copy(), np.vstack([colors[:, i, :], np.zeros((1, 3), np.uint8)]), fade.copy())
+                 for i in range(src.show.n_drones))
+
+
+def _validate(ctx: _Context, breaks: np.ndarray, coeffs: np.ndarray, seg: Segments) -> Validation:
+    src = ctx.src
+    lim = src.vehicle
+    dyn = measure_dynamics(breaks, coeffs, airborne=(seg.takeoff_end_s, seg.landing_start_s))
+    failures = []
+    for label, value, limit, (drone, t) in (
+            ("horizontal speed", dyn.speed_xy, lim.max_speed_xy, dyn.where_speed_xy),
+            ("climb rate", dyn.speed_up, lim.max_speed_up, dyn.where_speed_up),
+            ("descent rate", dyn.speed_down, lim.max_speed_down, dyn.where_speed_down),
+            ("acceleration", dyn.accel, lim.max_accel, dyn.where_accel),
+            ("jerk", dyn.jerk, lim.max_jerk, dyn.where_jerk)):
+        if value > limit * (1 + 1e-6) + 1e-9:
+            failures.append(f"drone {drone + 1}: {label} {value:.3f} at t={t:.2f} s exceeds the limit {limit:g}")
+    if dyn.min_altitude < src.safety.min_altitude - 1e-6:
+        drone, t = dyn.where_min_altitude
+        failures.append(f"drone {drone + 1}: altitude {dyn.min_altitude:.2f} m at t={t:.2f} s is below "
+                        f"safety.min_altitude = {src.safety.min_altitude:g} m")
+    half = np.asarray(src.geofence.performance) / 2.0
+    lo, hi = np.asarray(dyn.bounds_min), np.asarray(dyn.bounds_max)
+    if np.any(np.abs(lo[:2]) > half[:2] + 1e-6) or np.any(np.abs(hi[:2]) > half[:2] + 1e-6) or \
+            hi[2] > src.geofence.performance[2] + 1e-6:
+        failures.append(f"paths reach {_fmt(lo)} .. {_fmt(hi)} m, outside the performance zone "
+                        f"{list(src.geofence.performance)} m")
+    if seg.end_s > lim.endurance_s:
+        failures.append(f"flight time {seg.end_s:.1f} s exceeds vehicle.endurance = {lim.endurance_s:g} s")
+    encounters = []
+    for name, check in ctx.checks:
+        for a in check.closest:
+            encounters.append(Encounter(a.a + 1, a.b + 1, a.t_s, a.distance_m, name))
+        for v in check.violations:
+            failures.append(f"{name}: drones {v.a + 1} and {v.b + 1} are {v.distance_m:.2f} m apart at "
+                            f"t={v.t_s:.2f} s")
+    encounters.sort(key=lambda e: (e.distance_m, e.t_s))
+    return Validation(
+        passed=not failures,
+        min_separation_m=src.safety.min_separation,
+        closest=tuple(encounters[:10]),
+        peak_speed_xy_mps=dyn.speed_xy,
+        peak_speed_up_mps=dyn.speed_up,
+        peak_speed_down_mps=dyn.speed_down,
+        peak_accel_mps2=dyn.accel,
+        peak_jerk_mps3=dyn.jerk,
+        min_altitude_m=dyn.min_altitude,
+        bounds_min_m=tuple(float(x) for x in lo),
+        bounds_max_m=tuple(float(x) for x in hi),
+        flight_time_s=seg.end_s,
+        failures=tuple(failures),
+        notes=tuple(ctx.notes),
+    )

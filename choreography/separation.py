@@ -1,0 +1,217 @@
+"""Proof-grade separation checks over continuous time.
+
+Three cases, none of them O(frames x N^2):
+
+- :func:`check_lines`: every drone on a straight leg p_i(s) = a_i + d_i s with
+  one shared progress s in [0, 1]. The relative position of any pair is linear
+  in s, so its closest approach is exact in closed form:
+  s* = clip(-(da . dd) / |dd|^2, 0, 1). Vectorised over all pairs in blocks.
+- :func:`check_static`: a held formation; nearest neighbours with a k-d tree.
+- :func:`check_sampled`: any other motion, given as a function of time. Frames
+  are sampled every `dt`; between samples two drones' distance changes by at
+  most `v_rel * dt / 2` (v_rel = twice the largest 3-D speed), so pairs found
+  by `cKDTree.query_pairs` within min_separation + that margin are the only
+  candidates. Candidate intervals are then bisected until each is proved
+  clear (distance minus the bound on the interval stays above the minimum) or a
+  violation is found.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+@dataclass(frozen=True)
+class Approach:
+    """A closest approach of one pair in one phase (drone indices from 0)."""
+
+    a: int
+    b: int
+    t_s: float
+    """Show time, s."""
+    distance_m: float
+
+
+@dataclass(frozen=True)
+class PhaseCheck:
+    """Result of checking one phase."""
+
+    violations: tuple[Approach, ...]
+    """Pairs closer than the minimum, closest first."""
+    closest: tuple[Approach, ...]
+    """The phase's closest pairs (up to `keep`), closest first."""
+
+
+def closest_approach_lines(start: np.ndarray, delta: np.ndarray, i: np.ndarray, j: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """Exact closest approach of given pairs on synchronised straight legs.
+
+    Args:
+        start: (N, 3) float64, m.
+        delta: (N, 3) float64, m.
+        i, j: (M,) int pair indices.
+
+    Returns:
+        (distance (M,) m, s_star (M,) progress in [0, 1] where it occurs).
+    """
+    da = start[i] - start[j]
+    dd = delta[i] - delta[j]
+    dd2 = np.einsum("...k,...k->...", dd, dd)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = np.where(dd2 > 0, -np.einsum("...k,...k->...", da, dd) / dd2, 0.0)
+    s = np.clip(s, 0.0, 1.0)
+    r = da + s[..., None] * dd
+    return np.sqrt(np.einsum("...k,...k->...", r, r)), s
+
+
+def check_lines(start: np.ndarray, delta: np.ndarray, min_separation: float,
+                time_at: Callable[[np.ndarray], np.ndarray], *, keep: int = 10,
+                block: int = 256) -> PhaseCheck:
+    """Check a synchronised straight-line transition exactly.
+
+    Args:
+        start: (N, 3) float64, positions at s = 0, m.
+        delta: (N, 3) float64, displacements, m.
+        min_separation: required distance, m.
+        time_at: maps progress values (M,) to show times (M,), s.
+        keep: how many closest pairs to report.
+        block: rows per vectorised block (memory ~ block x N x 3 x 8 bytes).
+
+    Returns:
+        Violations and the closest pairs.
+    """
+    n = len(start)
+    best_d: list[np.ndarray] = []
+    best_i: list[np.ndarray] = []
+    best_j: list[np.ndarray] = []
+    best_s: list[np.ndarray] = []
+    bad: list[tuple[np.ndarray, ...]] = []
+    for r0 in range(0, n - 1, block):
+        r1 = min(r0 + block, n - 1)
+        ii, jj = np.nonzero(np.triu(np.ones((r1 - r0, n), dtype=bool), k=r0 + 1))
+        ii = ii + r0
+        d, s = closest_approach_lines(start, delta, ii, jj)
+        m = d < min_separation
+        if m.any():
+            bad.append((ii[m], jj[m], d[m], s[m]))
+        if len(d) > keep:
+            sel = np.argpartition(d, keep)[:keep]
+        else:
+            sel = np.arange(len(d))
+        best_d.append(d[sel])
+        best_i.append(ii[sel])
+        best_j.append(jj[sel])
+        best_s.append(s[sel])
+    closest = _top(best_i, best_j, best_d, best_s, keep, time_at)
+    violations: tuple[Approach, ...] = ()
+    if bad:
+        vi, vj, vd, vs = (np.concatenate(x) for x in zip(*bad))
+        violations = _top([vi], [vj], [vd], [vs], len(vd), time_at)
+    return PhaseCheck(violations, closest)
+
+
+def check_static(positions: np.ndarray, min_separation: float, t_s: float, *, keep: int = 10) -> PhaseCheck:
+    """Check a formation held still.
+
+    Args:
+        positions: (N, 3) float64, m.
+        min_separation: required distance, m.
+        t_s: show time to report encounters at (the hold's start), s.
+        keep: how many closest pairs to report.
+
+    Returns:
+        Violations and the closest pairs.
+    """
+    n = len(positions)
+    if n < 2:
+        return PhaseCheck((), ())
+    k = min(n, keep + 1)
+    dist, idx = cKDTree(positions).query(positions, k=k)
+    pairs = {}
+    for a in range(n):
+        for c in range(1, k):
+            b = int(idx[a, c])
+            key = (min(a, b), max(a, b))
+            pairs[key] = float(dist[a, c])
+    items = sorted(pairs.items(), key=lambda kv: kv[1])
+    closest = tuple(Approach(a, b, t_s, d) for (a, b), d in items[:keep])
+    violations = tuple(Approach(a, b, t_s, d) for (a, b), d in items if d < min_separation)
+    return PhaseCheck(violations, closest)
+
+
+def check_sampled(positions_at: Callable[[float], np.ndarray], t0: float, t1: float, max_speed: float,
+                  min_separation: float, *, dt: float = 0.1, keep: int = 10,
+                  resolution_s: float = 1e-4) -> PhaseCheck:
+    """Conservative check of arbitrary motion over [t0, t1].
+
+    Args:
+        positions_at: show time (s) -> (N, 3) float64 positions, m.
+        t0, t1: the interval, s.
+        max_speed: bound on every drone's 3-D speed over the interval, m/s.
+        min_separation: required distance, m.
+        dt: coarse sampling step, s.
+        keep: how many closest pairs to report.
+        resolution_s: finest bisection step; an interval still unproven at this
+            width is reported as a violation (conservative).
+
+    Returns:
+        Violations and the closest pairs (found on the samples and refinements).
+    """
+    v_rel = 2.0 * max_speed
+    n_steps = max(1, math.ceil((t1 - t0) / dt))
+    times = np.linspace(t0, t1, n_steps + 1)
+    h = (t1 - t0) / n_steps / 2.0
+    radius = min_separation + v_rel * h
+    candidates: dict[tuple[int, int], list[float]] = {}
+    frames = {}
+    for t in times:
+        pos = positions_at(float(t))
+        frames[float(t)] = pos
+        for a, b in cKDTree(pos).query_pairs(radius, output_type="ndarray"):
+            candidates.setdefault((int(a), int(b)), []).append(float(t))
+    found: dict[tuple[int, int], Approach] = {}
+    violations: dict[tuple[int, int], Approach] = {}
+    for (a, b), ts in candidates.items():
+        for tc in ts:
+            _refine_pair(positions_at, a, b, max(t0, tc - h), min(t1, tc + h), v_rel, min_separation,
+                         resolution_s, found, violations)
+    closest = tuple(sorted(found.values(), key=lambda e: e.distance_m)[:keep])
+    return PhaseCheck(tuple(sorted(violations.values(), key=lambda e: e.distance_m)), closest)
+
+
+def _refine_pair(positions_at, a, b, lo, hi, v_rel, min_sep, resolution, found, violations) -> None:
+    stack = [(lo, hi)]
+    while stack:
+        lo, hi = stack.pop()
+        mid = 0.5 * (lo + hi)
+        p = positions_at(mid)
+        d = float(np.linalg.norm(p[a] - p[b]))
+        key = (a, b)
+        if key not in found or d < found[key].distance_m:
+            found[key] = Approach(a, b, mid, d)
+        if d < min_sep:
+            if key not in violations or d < violations[key].distance_m:
+                violations[key] = Approach(a, b, mid, d)
+            continue
+        if d - v_rel * (hi - lo) / 2.0 >= min_sep:
+            continue  # proved clear on [lo, hi]
+        if hi - lo <= resolution:
+            violations.setdefault(key, Approach(a, b, mid, d))
+            continue
+        stack.append((lo, mid))
+        stack.append((mid, hi))
+
+
+def _top(iis, jjs, dds, sss, keep, time_at) -> tuple[Approach, ...]:
+    i = np.concatenate(iis)
+    j = np.concatenate(jjs)
+    d = np.concatenate(dds)
+    s = np.concatenate(sss)
+    order = np.argsort(d, kind="stable")[:keep]
+    t = time_at(s[order]) if len(order) else np.zeros(0)
+    return tuple(Approach(int(i[k]), int(j[k]), float(tk), float(d[k])) for k, tk in zip(order, t))

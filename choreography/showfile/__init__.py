@@ -1,0 +1,23 @@
+"""The compiled show file (`.nshow`): its typed model, reader and writer.
+
+This subpackage imports only numpy, scipy and the standard library, so the
+emulator and the ground station can read shows without the compiler.
+"""
+
+from .archive import decode_show as decode_show
+from .archive import encode_show as encode_show
+from .archive import read_show as read_show
+from .archive import write_atomic as write_atomic
+from .archive import write_show as write_show
+from .model import FORMAT_VERSION as FORMAT_VERSION
+from .model import POLY_ORDER as POLY_ORDER
+from .model import Encounter as Encounter
+from .model import FormationTiming as FormationTiming
+from .model import Geofence as Geofence
+from .model import LightTrack as LightTrack
+from .model import Limits as Limits
+from .model import Origin as Origin
+from .model import Segments as Segments
+from .model import Show as Show
+from .model import Trajectory as Trajectory
+from .model import Validation as Validation

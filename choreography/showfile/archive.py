@@ -1,0 +1,267 @@
+"""Read and write the `.nshow` archive: a deterministic zip with a SHA-256 manifest.
+
+Members, in this order:
+
+- `show.json`: everything but the arrays, keys sorted (format version, name,
+  source hash, origin, limits, geofence, segments, formations, per-drone index
+  into the arrays, validation summary).
+- `trajectories.npz`: `breaks` (sum K_i + 1,) and `coeffs` (6, sum K_i, 3), the
+  drones' pieces concatenated; drone i owns pieces
+  ``traj_index[i][0] : traj_index[i][0] + traj_index[i][1]``.
+- `lights.npz`: `t`, `rgb`, `fade` concatenated the same way (`light_index`).
+- `MANIFEST`: one line ``<sha256>  <member>`` per member above.
+
+Every zip entry carries a fixed timestamp and permissions, so the same show
+gives the same bytes. A member whose digest differs from the manifest, a
+missing or extra member, or an unknown format version is refused.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import io
+import json
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ShowFileError
+from .model import (FORMAT_VERSION, POLY_ORDER, Encounter, FormationTiming, Geofence, LightTrack, Limits,
+                    Origin, Segments, Show, Trajectory, Validation)
+
+_MEMBERS = ("show.json", "trajectories.npz", "lights.npz")
+_EPOCH = (1980, 1, 1, 0, 0, 0)
+
+
+def encode_show(show: Show) -> bytes:
+    """Serialise a show to the bytes of a `.nshow` archive (deterministic).
+
+    Args:
+        show: the compiled show.
+
+    Returns:
+        The archive bytes.
+    """
+    traj_index, breaks, coeffs = [], [], []
+    offset = 0
+    for tr in show.trajectories:
+        k = tr.coeffs.shape[1]
+        traj_index.append([offset, k])
+        breaks.append(tr.breaks)
+        coeffs.append(tr.coeffs)
+        offset += k
+    light_index, lt, lrgb, lfade = [], [], [], []
+    offset = 0
+    for lt_track in show.lights:
+        m = len(lt_track.t_s)
+        light_index.append([offset, m])
+        lt.append(lt_track.t_s)
+        lrgb.append(lt_track.rgb)
+        lfade.append(lt_track.fade_s)
+        offset += m
+    # Breaks are stored per drone (K_i + 1 each), so their offsets differ from the pieces'.
+    meta = {
+        "format_version": show.format_version,
+        "name": show.name,
+        "source_sha256": show.source_sha256,
+        "origin": dataclasses.asdict(show.origin),
+        "heading_deg": show.heading_deg,
+        "rate_hz": show.rate_hz,
+        "limits": dataclasses.asdict(show.limits),
+        "geofence": {k: list(v) for k, v in dataclasses.asdict(show.geofence).items()},
+        "min_separation_m": show.min_separation_m,
+        "min_altitude_m": show.min_altitude_m,
+        "takeoff_altitude_m": show.takeoff_altitude_m,
+        "n_drones": show.n_drones,
+        "home": np.asarray(show.home, dtype=float).tolist(),
+        "segments": dataclasses.asdict(show.segments),
+        "formations": [dataclasses.asdict(f) for f in show.formations],
+        "traj_index": traj_index,
+        "light_index": light_index,
+        "validation": _validation_to_json(show.validation),
+    }
+    members = {
+        "show.json": (json.dumps(meta, sort_keys=True, indent=1) + "\n").encode(),
+        "trajectories.npz": _npz({
+            "breaks": np.concatenate(breaks) if breaks else np.zeros(0),
+            "coeffs": np.concatenate(coeffs, axis=1) if coeffs else np.zeros((POLY_ORDER, 0, 3)),
+        }),
+        "lights.npz": _npz({
+            "t": np.concatenate(lt).astype(float) if lt else np.zeros(0),
+            "rgb": np.concatenate(lrgb).astype(np.uint8) if lrgb else np.zeros((0, 3), np.uint8),
+            "fade": np.concatenate(lfade).astype(float) if lfade else np.zeros(0),
+        }),
+    }
+    manifest = "".join(f"{hashlib.sha256(members[n]).hexdigest()}  {n}\n" for n in _MEMBERS)
+    members["MANIFEST"] = manifest.encode()
+    return _zip(members)
+
+
+def decode_show(data: bytes, name: str = "<show>") -> Show:
+    """Parse and verify the bytes of a `.nshow` archive.
+
+    Args:
+        data: archive bytes.
+        name: file name for messages.
+
+    Returns:
+        The show.
+
+    Raises:
+        ShowFileError: unreadable, tampered, or of an unknown version.
+    """
+    try:
+        zf = zipfile.ZipFile(io.BytesIO(data))
+        contents = {info.filename: zf.read(info) for info in zf.infolist()}
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError, NotImplementedError) as exc:
+        raise ShowFileError(f"{name}: not a compiled show archive ({exc})") from exc
+    expected = set(_MEMBERS) | {"MANIFEST"}
+    if set(contents) != expected:
+        missing = sorted(expected - set(contents))
+        extra = sorted(set(contents) - expected)
+        raise ShowFileError(f"{name}: refused: members differ from a compiled show"
+                            + (f"; missing {', '.join(missing)}" if missing else "")
+                            + (f"; unexpected {', '.join(extra)}" if extra else ""))
+    manifest = {}
+    for line in contents["MANIFEST"].decode(errors="replace").splitlines():
+        digest, _, member = line.partition("  ")
+        manifest[member] = digest
+    for member in _MEMBERS:
+        if manifest.get(member) != hashlib.sha256(contents[member]).hexdigest():
+            raise ShowFileError(f"{name}: refused: {member} does not match its SHA-256 in MANIFEST "
+                                "(the file was modified or damaged); compile the show again")
+    try:
+        meta = json.loads(contents["show.json"])
+        version = meta.get("format_version")
+        if version != FORMAT_VERSION:
+            raise ShowFileError(f"{name}: format version {version!r} is not supported "
+                                f"(this nightshow reads version {FORMAT_VERSION})")
+        with np.load(io.BytesIO(contents["trajectories.npz"]), allow_pickle=False) as tz:
+            breaks_all, coeffs_all = tz["breaks"], tz["coeffs"]
+        with np.load(io.BytesIO(contents["lights.npz"]), allow_pickle=False) as lz:
+            l_t, l_rgb, l_fade = lz["t"], lz["rgb"], lz["fade"]
+        trajectories = []
+        b_off = 0
+        for off, k in meta["traj_index"]:
+            trajectories.append(Trajectory(breaks_all[b_off:b_off + k + 1].copy(),
+                                           coeffs_all[:, off:off + k, :].copy()))
+            b_off += k + 1
+        lights = tuple(LightTrack(l_t[o:o + m].copy(), l_rgb[o:o + m].copy(), l_fade[o:o + m].copy())
+                       for o, m in meta["light_index"])
+        return Show(
+            name=meta["name"],
+            source_sha256=meta["source_sha256"],
+            origin=Origin(**meta["origin"]),
+            heading_deg=meta["heading_deg"],
+            rate_hz=meta["rate_hz"],
+            limits=Limits(**meta["limits"]),
+            geofence=Geofence(**{k: tuple(v) for k, v in meta["geofence"].items()}),
+            min_separation_m=meta["min_separation_m"],
+            min_altitude_m=meta["min_altitude_m"],
+            takeoff_altitude_m=meta["takeoff_altitude_m"],
+            home=np.asarray(meta["home"], dtype=float).reshape(-1, 3),
+            segments=Segments(**meta["segments"]),
+            formations=tuple(FormationTiming(**f) for f in meta["formations"]),
+            trajectories=tuple(trajectories),
+            lights=lights,
+            validation=_validation_from_json(meta["validation"]),
+            format_version=version,
+        )
+    except ShowFileError:
+        raise
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise ShowFileError(f"{name}: refused: inconsistent contents ({type(exc).__name__}: {exc})") from exc
+
+
+def write_show(show: Show, path: str | Path) -> None:
+    """Write a show atomically: to a temporary file beside `path`, then rename.
+
+    Args:
+        show: the compiled show.
+        path: destination `.nshow` file; its directory is created if missing.
+    """
+    data = encode_show(show)
+    write_atomic(Path(path), data)
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write bytes to `path` through a temporary file and a rename (no half-written file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def read_show(path: str | Path) -> Show:
+    """Read and verify a `.nshow` file.
+
+    Args:
+        path: the archive.
+
+    Returns:
+        The show.
+
+    Raises:
+        ShowFileError: missing, unreadable, tampered or of an unknown version.
+    """
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise ShowFileError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+    return decode_show(data, str(path))
+
+
+def _npz(arrays: dict[str, np.ndarray]) -> bytes:
+    """An `.npz` (readable by `numpy.load`) with fixed zip timestamps."""
+    members = {}
+    for key in sorted(arrays):
+        buf = io.BytesIO()
+        np.lib.format.write_array(buf, np.ascontiguousarray(arrays[key]), allow_pickle=False)
+        members[f"{key}.npy"] = buf.getvalue()
+    return _zip(members)
+
+
+def _zip(members: dict[str, bytes]) -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zf:
+        for name, payload in members.items():
+            info = zipfile.ZipInfo(name, date_time=_EPOCH)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            info.create_system = 3
+            zf.writestr(info, payload, compresslevel=6)
+    return buf.getvalue()
+
+
+def _validation_to_json(v: Validation) -> dict:
+    out = dataclasses.asdict(v)
+    out["closest"] = [dataclasses.asdict(e) for e in v.closest]
+    out["bounds_min_m"] = list(v.bounds_min_m)
+    out["bounds_max_m"] = list(v.bounds_max_m)
+    out["failures"] = list(v.failures)
+    out["notes"] = list(v.notes)
+    return out
+
+
+def _validation_from_json(d: dict) -> Validation:
+    d = dict(d)
+    d["closest"] = tuple(Encounter(**e) for e in d["closest"])
+    d["bounds_min_m"] = tuple(d["bounds_min_m"])
+    d["bounds_max_m"] = tuple(d["bounds_max_m"])
+    d["failures"] = tuple(d["failures"])
+    d["notes"] = tuple(d["notes"])
+    return Validation(**d)

@@ -1,0 +1,628 @@
+"""Show source model: parse and validate `shows/*.toml` into frozen dataclasses.
+
+The format is documented key by key in `docs/show-format.md`. Everything is
+checked here, at the boundary: the compiler downstream only sees typed values in
+SI units (degrees become radians only where geometry needs them). Every error
+names the file, the key path (``formation[3].shape.radius``) and, where it can
+be found, the line.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import math
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .errors import ShowSourceError
+
+SHAPE_KINDS = ("grid", "line", "circle", "star", "sphere", "heart", "points")
+PLANES = ("xy", "xz", "yz")
+
+_NAMED_COLORS = {
+    "off": (0, 0, 0),
+    "black": (0, 0, 0),
+    "white": (255, 255, 255),
+    "red": (255, 0, 0),
+    "green": (0, 255, 0),
+    "blue": (0, 0, 255),
+    "yellow": (255, 255, 0),
+    "cyan": (0, 255, 255),
+    "magenta": (255, 0, 255),
+    "orange": (255, 128, 0),
+    "purple": (128, 0, 255),
+    "pink": (255, 105, 180),
+    "gold": (255, 200, 40),
+}
+
+
+@dataclass(frozen=True)
+class Origin:
+    """Geodetic show origin."""
+
+    lat_deg: float
+    """Latitude, degrees north."""
+    lon_deg: float
+    """Longitude, degrees east."""
+    amsl_m: float
+    """Altitude of the ground at the origin above mean sea level, metres."""
+
+
+@dataclass(frozen=True)
+class ShowMeta:
+    """The `[show]` table."""
+
+    name: str
+    """Human-readable show name."""
+    n_drones: int
+    """Number of drones in the fleet."""
+    origin: Origin
+    """Geodetic origin of the show frame."""
+    heading_deg: float
+    """Show x axis, degrees clockwise from north."""
+    rate_hz: float
+    """Sample rate of exported per-drone files, Hz."""
+
+
+@dataclass(frozen=True)
+class VehicleLimits:
+    """The `[vehicle]` table: limits every compiled path must respect."""
+
+    max_speed_xy: float
+    """Norm of the horizontal velocity, m/s."""
+    max_speed_up: float
+    """Climb rate, m/s."""
+    max_speed_down: float
+    """Descent rate, m/s."""
+    max_accel: float
+    """Norm of the 3-D acceleration, m/s^2."""
+    max_jerk: float
+    """Norm of the 3-D jerk, m/s^3."""
+    endurance_s: float
+    """Flight time one battery gives, s."""
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """The `[safety]` table."""
+
+    min_separation: float
+    """Centre-to-centre distance any two airborne drones keep, m."""
+    min_altitude: float
+    """Lowest altitude allowed outside take-off and landing, m."""
+
+
+@dataclass(frozen=True)
+class GeofenceConfig:
+    """The `[geofence]` table: boxes centred on the origin in x, y; z from the ground."""
+
+    performance: tuple[float, float, float]
+    """Box every planned point stays in, (length x, width y, height z), m."""
+    soft: tuple[float, float, float]
+    """Breach triggers return home, m."""
+    hard: tuple[float, float, float]
+    """Breach triggers flight termination, m."""
+
+
+@dataclass(frozen=True)
+class Shape:
+    """A formation's shape, before it is turned into points.
+
+    Only the fields of the given `kind` are meaningful; the others keep their
+    defaults. Lengths are metres, angles degrees (as written by the user).
+    """
+
+    kind: str
+    """One of `SHAPE_KINDS`."""
+    center: tuple[float, float, float]
+    """Centre of the shape in the show frame, m."""
+    plane: str = "xz"
+    """Plane the 2-D shape is drawn in: `xy`, `xz` or `yz`."""
+    orientation_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Extra rotation about the show x, y, z axes (extrinsic), degrees."""
+    count: int = 0
+    """Number of drones on the shape (circle, line, star, sphere, heart)."""
+    rows: int = 0
+    """Grid rows."""
+    cols: int = 0
+    """Grid columns."""
+    spacing: tuple[float, float] = (0.0, 0.0)
+    """Grid spacing along the plane's first and second axis, m."""
+    length: float = 0.0
+    """Line length, m."""
+    radius: float = 0.0
+    """Circle or sphere radius, m."""
+    start_angle_deg: float = 90.0
+    """Angle of a circle's first point in its plane, degrees (90 = top)."""
+    tips: int = 0
+    """Number of star tips (the `points` key of a star)."""
+    outer: float = 0.0
+    """Star tip radius, m."""
+    inner: float = 0.0
+    """Star notch radius, m."""
+    size: float = 0.0
+    """Heart width, m."""
+    points: tuple[tuple[float, float, float], ...] = ()
+    """Explicit offsets from `center` (kind `points`), m."""
+
+
+@dataclass(frozen=True)
+class Lights:
+    """A formation's lights."""
+
+    kind: str
+    """`color`, `gradient` or `rainbow`."""
+    colors: tuple[tuple[int, int, int], ...]
+    """RGB 0-255: one for `color`, two or more for `gradient`, empty for `rainbow`."""
+    axis: tuple[float, float, float]
+    """Unit axis in the show frame along which a gradient or rainbow runs."""
+    fade_s: float
+    """Seconds over which the colour fades in, ending when the formation is reached."""
+
+
+@dataclass(frozen=True)
+class Formation:
+    """One `[[formation]]` keyframe."""
+
+    index: int
+    """Position in the file, from 0."""
+    name: str
+    """Formation name, used in messages and reports."""
+    at_s: float
+    """Show time at which the formation is reached, s."""
+    hold_s: float
+    """How long it is held, s."""
+    shape: Shape
+    """Its shape."""
+    lights: Lights
+    """Its lights."""
+
+
+@dataclass(frozen=True)
+class TakeoffConfig:
+    """The `[takeoff]` table."""
+
+    altitude_m: float
+    """Altitude the fleet climbs to from its pads, m (the `h` of takeoff(h, t1, n, t2))."""
+    home: Shape
+    """Launch pads on the ground (kind `grid` or `points`, plane `xy`, z = 0)."""
+
+
+@dataclass(frozen=True)
+class ShowSource:
+    """A parsed, validated show source."""
+
+    path: str
+    """Path of the source file as given."""
+    sha256: str
+    """SHA-256 of the source bytes, hex."""
+    show: ShowMeta
+    vehicle: VehicleLimits
+    safety: SafetyConfig
+    geofence: GeofenceConfig
+    takeoff: TakeoffConfig
+    formations: tuple[Formation, ...]
+    base_dir: str
+    """Directory relative to which files named in the source are read."""
+
+
+_REQUIRED = object()
+
+
+class _Locator:
+    """Finds the line of a key path in TOML text (best effort, for messages)."""
+
+    _header = re.compile(r"^\s*(\[\[?)\s*([A-Za-z0-9_.\-]+)\s*\]\]?")
+
+    def __init__(self, text: str):
+        self.lines = text.splitlines()
+
+    def line_of(self, path: str) -> int | None:
+        parts = re.findall(r"([A-Za-z0-9_\-]+)(?:\[(\d+)\])?", path)
+        if not parts:
+            return None
+        table, idx = parts[0][0], parts[0][1]
+        want = int(idx) if idx else 0
+        seen = -1
+        start = None
+        for n, text in enumerate(self.lines):
+            m = self._header.match(text)
+            if m and m.group(2) == table:
+                seen += 1
+                if seen == want:
+                    start = n
+                    break
+        if start is None:
+            # A top-level key or an inline table on a line of its own.
+            for n, text in enumerate(self.lines):
+                if re.match(rf"^\s*{re.escape(table)}\s*=", text):
+                    return n + 1
+            return None
+        best = start + 1
+        n = start + 1
+        for name, _ in parts[1:]:
+            found = None
+            for k in range(n, len(self.lines)):
+                if k > start and self._header.match(self.lines[k]):
+                    break
+                if re.search(rf"(^|[\s{{,]){re.escape(name)}\s*=", self.lines[k]):
+                    found = k
+                    break
+            if found is None:
+                break
+            best = found + 1
+            n = found
+        return best
+
+
+class _Reader:
+    """Reads one TOML table, tracking its key path and the keys it used."""
+
+    def __init__(self, data: Any, path: str, file: str, locator: _Locator):
+        self.file = file
+        self.path = path
+        self.locator = locator
+        if not isinstance(data, dict):
+            self.fail("", f"expected a table, got {_describe(data)}")
+        self.data = data
+        self.used: set[str] = set()
+
+    def key(self, name: str) -> str:
+        return f"{self.path}.{name}" if self.path else name
+
+    def fail(self, name: str, message: str) -> None:
+        key = self.key(name) if name else self.path
+        raise ShowSourceError(self.file, key, message, self.locator.line_of(key))
+
+    def has(self, name: str) -> bool:
+        return name in self.data
+
+    def raw(self, name: str, default: Any = _REQUIRED) -> Any:
+        self.used.add(name)
+        if name not in self.data:
+            if default is _REQUIRED:
+                self.fail(name, "is required but missing")
+            return default
+        return self.data[name]
+
+    def number(self, name: str, default: Any = _REQUIRED, *, gt: float | None = None,
+               ge: float | None = None, le: float | None = None, unit: str = "") -> float:
+        value = self.raw(name, default)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            self.fail(name, f"expected a number{_unit(unit)}, got {_describe(value)}")
+        value = float(value)
+        if gt is not None and not value > gt:
+            self.fail(name, f"expected a number > {gt:g}{_unit(unit)}, got {value:g}")
+        if ge is not None and not value >= ge:
+            self.fail(name, f"expected a number >= {ge:g}{_unit(unit)}, got {value:g}")
+        if le is not None and not value <= le:
+            self.fail(name, f"expected a number <= {le:g}{_unit(unit)}, got {value:g}")
+        return value
+
+    def integer(self, name: str, default: Any = _REQUIRED, *, ge: int | None = None,
+                le: int | None = None) -> int:
+        value = self.raw(name, default)
+        if isinstance(value, bool) or not isinstance(value, int):
+            self.fail(name, f"expected an integer, got {_describe(value)}")
+        if ge is not None and value < ge:
+            self.fail(name, f"expected an integer >= {ge}, got {value}")
+        if le is not None and value > le:
+            self.fail(name, f"expected an integer <= {le}, got {value}")
+        return int(value)
+
+    def string(self, name: str, default: Any = _REQUIRED, *, choices: tuple[str, ...] = ()) -> str:
+        value = self.raw(name, default)
+        if not isinstance(value, str):
+            self.fail(name, f"expected a string, got {_describe(value)}")
+        if choices and value not in choices:
+            self.fail(name, f"expected one of {', '.join(repr(c) for c in choices)}, got {value!r}")
+        return value
+
+    def vector(self, name: str, size: int, default: Any = _REQUIRED, *, positive: bool = False,
+               unit: str = "") -> tuple[float, ...]:
+        value = self.raw(name, default)
+        if (not isinstance(value, (list, tuple)) or len(value) != size or any(
+                isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
+                for v in value)):
+            self.fail(name, f"expected a list of {size} numbers{_unit(unit)}, got {_describe(value)}")
+        if positive and any(v <= 0 for v in value):
+            self.fail(name, f"expected {size} numbers > 0{_unit(unit)}, got {list(value)}")
+        return tuple(float(v) for v in value)
+
+    def table(self, name: str, default: Any = _REQUIRED) -> "_Reader | None":
+        value = self.raw(name, default)
+        if value is None:
+            return None
+        return _Reader(value, self.key(name), self.file, self.locator)
+
+    def finish(self) -> None:
+        extra = sorted(set(self.data) - self.used)
+        if extra:
+            name = extra[0]
+            known = sorted(self.used)
+            self.fail(name, f"unknown key; known keys here: {', '.join(known)}")
+
+
+def _unit(unit: str) -> str:
+    return f" ({unit})" if unit else ""
+
+
+def _describe(value: Any) -> str:
+    if isinstance(value, dict):
+        return "a table"
+    if isinstance(value, list):
+        return f"a list of {len(value)}" if len(value) > 4 else repr(value)
+    if isinstance(value, str):
+        return repr(value)
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return repr(value)
+
+
+def parse_color(text: Any, fail) -> tuple[int, int, int]:
+    """Parse `#rrggbb`, `#rgb` or a colour name into 0-255 RGB.
+
+    Args:
+        text: the value from the file.
+        fail: callable taking a message, raising the located error.
+
+    Returns:
+        (r, g, b) integers 0-255.
+    """
+    if isinstance(text, str):
+        name = text.strip().lower()
+        if name in _NAMED_COLORS:
+            return _NAMED_COLORS[name]
+        m = re.fullmatch(r"#([0-9a-f]{6}|[0-9a-f]{3})", name)
+        if m:
+            h = m.group(1)
+            if len(h) == 3:
+                h = "".join(c * 2 for c in h)
+            return (int(h[0:2], 16), int(h[2:4], 16), int(h[4:6], 16))
+    fail(f"expected a colour '#rrggbb', '#rgb' or one of {', '.join(sorted(_NAMED_COLORS))}; "
+         f"got {_describe(text)}")
+    raise AssertionError("unreachable")
+
+
+_AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
+
+
+def _read_axis(r: _Reader, name: str, default: str) -> tuple[float, float, float]:
+    value = r.raw(name, default)
+    if isinstance(value, str):
+        if value not in _AXES:
+            r.fail(name, f"expected 'x', 'y', 'z' or a list of 3 numbers, got {value!r}")
+        return _AXES[value]
+    vec = r.vector(name, 3)
+    norm = math.sqrt(sum(v * v for v in vec))
+    if norm == 0:
+        r.fail(name, "expected a non-zero axis, got [0, 0, 0]")
+    return tuple(v / norm for v in vec)  # type: ignore[return-value]
+
+
+def _read_lights(r: _Reader | None) -> Lights:
+    if r is None:
+        return Lights("color", ((255, 255, 255),), (1.0, 0.0, 0.0), 0.0)
+    given = [k for k in ("color", "gradient", "rainbow") if r.has(k)]
+    if len(given) != 1:
+        r.fail("", "expected exactly one of 'color', 'gradient' or 'rainbow'"
+               + (f"; got {', '.join(given)}" if given else ""))
+    kind = given[0]
+    fade = r.number("fade", 0.0, ge=0.0, unit="s")
+    if kind == "color":
+        colors = (parse_color(r.raw("color"), lambda m: r.fail("color", m)),)
+        axis = _AXES["x"]
+    elif kind == "gradient":
+        value = r.raw("gradient")
+        if not isinstance(value, list) or len(value) < 2:
+            r.fail("gradient", f"expected a list of two or more colours, got {_describe(value)}")
+        colors = tuple(parse_color(c, lambda m, i=i: r.fail(f"gradient[{i}]", m))
+                       for i, c in enumerate(value))
+        axis = _read_axis(r, "axis", "x")
+    else:
+        if r.raw("rainbow") is not True:
+            r.fail("rainbow", "expected true")
+        colors = ()
+        axis = _read_axis(r, "axis", "x")
+    r.finish()
+    return Lights(kind, colors, axis, fade)
+
+
+def _read_shape(r: _Reader, n_drones: int, base_dir: Path, *, home: bool = False) -> Shape:
+    kinds = ("grid", "points") if home else SHAPE_KINDS
+    kind = r.string("kind", choices=kinds)
+    if home:
+        center = r.vector("center", 3, (0.0, 0.0, 0.0), unit="m")
+        if center[2] != 0.0:
+            r.fail("center", f"launch pads are on the ground: expected z = 0, got {center[2]:g}")
+    else:
+        center = r.vector("center", 3, unit="m")
+    fields: dict[str, Any] = {"kind": kind, "center": center}
+    if kind != "points" and kind != "sphere":
+        fields["plane"] = r.string("plane", "xy" if home else "xz", choices=("xy",) if home else PLANES)
+    if not home:
+        fields["orientation_deg"] = r.vector("orientation", 3, (0.0, 0.0, 0.0), unit="deg")
+    if kind in ("line", "circle", "star", "sphere", "heart"):
+        fields["count"] = r.integer("count", n_drones, ge=1)
+    if kind == "grid":
+        fields["rows"] = r.integer("rows", ge=1)
+        fields["cols"] = r.integer("cols", ge=1)
+        spacing = r.raw("spacing")
+        if isinstance(spacing, list):
+            fields["spacing"] = r.vector("spacing", 2, positive=True, unit="m")
+        else:
+            s = r.number("spacing", gt=0.0, unit="m")
+            fields["spacing"] = (s, s)
+    elif kind == "line":
+        fields["length"] = r.number("length", ge=0.0, unit="m")
+        if fields["count"] > 1 and fields["length"] == 0:
+            r.fail("length", f"a line of {fields['count']} drones needs a length > 0")
+    elif kind == "circle":
+        fields["radius"] = r.number("radius", gt=0.0, unit="m")
+        fields["start_angle_deg"] = r.number("start_angle", 90.0, unit="deg")
+    elif kind == "star":
+        fields["tips"] = r.integer("points", ge=2)
+        fields["outer"] = r.number("outer", gt=0.0, unit="m")
+        fields["inner"] = r.number("inner", gt=0.0, unit="m")
+        if fields["inner"] >= fields["outer"]:
+            r.fail("inner", f"expected inner < outer ({fields['outer']:g} m), got {fields['inner']:g}")
+    elif kind == "sphere":
+        fields["radius"] = r.number("radius", gt=0.0, unit="m")
+    elif kind == "heart":
+        fields["size"] = r.number("size", gt=0.0, unit="m")
+    elif kind == "points":
+        fields["points"] = _read_points(r, base_dir)
+        if home and any(p[2] != 0.0 for p in fields["points"]):
+            r.fail("points", "launch pads are on the ground: every point needs z = 0")
+    r.finish()
+    return Shape(**fields)
+
+
+def _read_points(r: _Reader, base_dir: Path) -> tuple[tuple[float, float, float], ...]:
+    if r.has("points") == r.has("file"):
+        r.fail("", "expected exactly one of 'points' (inline list) or 'file' (CSV path)")
+    if r.has("points"):
+        value = r.raw("points")
+        if not isinstance(value, list) or not value:
+            r.fail("points", f"expected a non-empty list of [x, y, z], got {_describe(value)}")
+        out = []
+        for i, p in enumerate(value):
+            if (not isinstance(p, list) or len(p) != 3 or any(
+                    isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) for v in p)):
+                r.fail(f"points[{i}]", f"expected [x, y, z] in m, got {_describe(p)}")
+            out.append((float(p[0]), float(p[1]), float(p[2])))
+        return tuple(out)
+    name = r.string("file")
+    path = (base_dir / name)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        r.fail("file", f"cannot read {str(path)!r}: {exc.strerror or exc}")
+    out = []
+    for lineno, row in enumerate(csv.reader(text.splitlines()), start=1):
+        cells = [c.strip() for c in row if c.strip()]
+        if not cells or cells[0].startswith("#"):
+            continue
+        try:
+            vals = [float(c) for c in cells]
+        except ValueError:
+            if not out and lineno == 1:
+                continue  # a header line such as "x,y,z"
+            r.fail("file", f"{name}:{lineno}: expected three numbers x,y,z; got {','.join(cells)!r}")
+        if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+            r.fail("file", f"{name}:{lineno}: expected three numbers x,y,z; got {','.join(cells)!r}")
+        out.append((vals[0], vals[1], vals[2]))
+    if not out:
+        r.fail("file", f"{name}: no points found")
+    return tuple(out)
+
+
+def parse_show(path: str | Path) -> ShowSource:
+    """Read and validate a show source file.
+
+    Args:
+        path: the `.toml` file.
+
+    Returns:
+        The validated source.
+
+    Raises:
+        ShowSourceError: on any problem, naming the file, key path and line.
+    """
+    file = str(path)
+    try:
+        data_bytes = Path(path).read_bytes()
+    except OSError as exc:
+        raise ShowSourceError(file, "", f"cannot read the show file: {exc.strerror or exc}") from exc
+    try:
+        text = data_bytes.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ShowSourceError(file, "", f"not UTF-8 text (byte {exc.start})") from exc
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ShowSourceError(file, "", f"not valid TOML: {exc}") from exc
+    return parse_show_data(data, file=file, text=text, sha256=hashlib.sha256(data_bytes).hexdigest(),
+                           base_dir=Path(path).resolve().parent)
+
+
+def parse_show_data(data: dict, *, file: str = "<show>", text: str = "", sha256: str = "",
+                    base_dir: Path | None = None) -> ShowSource:
+    """Validate an already-decoded TOML document; see :func:`parse_show`."""
+    loc = _Locator(text)
+    base_dir = base_dir or Path.cwd()
+    top = _Reader(data, "", file, loc)
+
+    s = top.table("show")
+    name = s.string("name")
+    n_drones = s.integer("drones", ge=1, le=10000)
+    o = s.table("origin")
+    origin = Origin(o.number("lat", ge=-90, le=90, unit="deg"), o.number("lon", ge=-180, le=180, unit="deg"),
+                    o.number("amsl", 0.0, unit="m"))
+    o.finish()
+    meta = ShowMeta(name, n_drones, origin, s.number("heading", 0.0, unit="deg"),
+                    s.number("rate", 50.0, gt=0.0, le=1000.0, unit="Hz"))
+    s.finish()
+
+    v = top.table("vehicle", {})
+    vehicle = VehicleLimits(
+        v.number("max_speed_xy", 6.0, gt=0, unit="m/s"), v.number("max_speed_up", 2.5, gt=0, unit="m/s"),
+        v.number("max_speed_down", 2.0, gt=0, unit="m/s"), v.number("max_accel", 3.0, gt=0, unit="m/s^2"),
+        v.number("max_jerk", 10.0, gt=0, unit="m/s^3"), v.number("endurance", 1500.0, gt=0, unit="s"))
+    v.finish()
+
+    sf = top.table("safety", {})
+    safety = SafetyConfig(sf.number("min_separation", 1.5, gt=0, unit="m"),
+                          sf.number("min_altitude", 2.5, ge=0, unit="m"))
+    sf.finish()
+
+    g = top.table("geofence", {})
+    geofence = GeofenceConfig(g.vector("performance", 3, (80.0, 80.0, 60.0), positive=True, unit="m"),
+                              g.vector("soft", 3, (100.0, 100.0, 70.0), positive=True, unit="m"),
+                              g.vector("hard", 3, (120.0, 120.0, 80.0), positive=True, unit="m"))
+    for inner, outer in (("performance", "soft"), ("soft", "hard")):
+        a, b = getattr(geofence, inner), getattr(geofence, outer)
+        if any(x >= y for x, y in zip(a, b)):
+            g.fail(outer, f"expected every side larger than {inner} {list(a)}, got {list(b)}")
+    g.finish()
+
+    t = top.table("takeoff")
+    altitude = t.number("altitude", gt=0, unit="m")
+    if altitude < safety.min_altitude:
+        t.fail("altitude", f"expected at least safety.min_altitude = {safety.min_altitude:g} m, got {altitude:g}")
+    if altitude > geofence.performance[2]:
+        t.fail("altitude", f"expected at most the performance zone height {geofence.performance[2]:g} m, "
+               f"got {altitude:g}")
+    home = _read_shape(t.table("home"), n_drones, base_dir, home=True)
+    t.finish()
+    takeoff = TakeoffConfig(altitude, home)
+
+    raw_forms = top.raw("formation")
+    if not isinstance(raw_forms, list) or not raw_forms:
+        top.fail("formation", "expected one or more [[formation]] tables")
+    formations = []
+    last_end = 0.0
+    for i, fd in enumerate(raw_forms):
+        f = _Reader(fd, f"formation[{i}]", file, loc)
+        fname = f.string("name", f"formation {i}")
+        at = f.number("at", gt=0.0, unit="s")
+        hold = f.number("hold", 0.0, ge=0.0, unit="s")
+        if at < last_end:
+            f.fail("at", f"formations must be in time order: {at:g} s is before the previous one "
+                   f"ends at {last_end:g} s")
+        if f.has("motion"):
+            f.raw("motion")
+            f.fail("motion", "formation motion is not supported yet; remove the key "
+                   "(the formation is then held still)")
+        shape = _read_shape(f.table("shape"), n_drones, base_dir)
+        lights = _read_lights(f.table("lights", None))
+        f.finish()
+        formations.append(Formation(i, fname, at, hold, shape, lights))
+        last_end = at + hold
+    top.finish()
+    return ShowSource(file, sha256, meta, vehicle, safety, geofence, takeoff, tuple(formations),
+                      str(base_dir))
