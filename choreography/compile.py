@@ -30,7 +30,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .assignment import CAPT_FACTOR, assign_slots, assign_with_parking, capt_condition
-from .errors import InfeasibleShowError, SeparationError, ShowSourceError
+from .errors import InfeasibleShowError, SeparationError
 from .formations import closest_pair, shape_points
 from .separation import Approach, PhaseCheck, check_lines, check_static
 from .showfile.model import (POLY_ORDER, Encounter, FormationTiming, Geofence, LightTrack, Limits, Origin,
@@ -184,18 +184,18 @@ def _pads(src: ShowSource) -> np.ndarray:
     pads = shape_points(src.takeoff.home)
     n = src.show.n_drones
     if len(pads) != n:
-        raise ShowSourceError(src.path, "takeoff.home", f"defines {len(pads)} pads but show.drones is {n}; "
+        raise src.error("takeoff.home", f"defines {len(pads)} pads but show.drones is {n}; "
                               "every drone needs its own pad")
     i, j, d = closest_pair(pads)
     if d < src.safety.min_separation:
-        raise ShowSourceError(src.path, "takeoff.home",
+        raise src.error("takeoff.home",
                               f"pads {i + 1} and {j + 1} are {d:.2f} m apart, closer than "
                               f"safety.min_separation = {src.safety.min_separation:g} m")
     half = np.asarray(src.geofence.performance[:2]) / 2.0
     out = np.nonzero(np.any(np.abs(pads[:, :2]) > half + 1e-9, axis=1))[0]
     if len(out):
         p = pads[out[0]]
-        raise ShowSourceError(src.path, "takeoff.home", f"pad {out[0] + 1} at ({p[0]:.2f}, {p[1]:.2f}) lies "
+        raise src.error("takeoff.home", f"pad {out[0] + 1} at ({p[0]:.2f}, {p[1]:.2f}) lies "
                               f"outside the performance zone (+-{half[0]:g} m, +-{half[1]:g} m)")
     return pads
 
@@ -205,12 +205,12 @@ def _formation_slots(src: ShowSource, f: Formation) -> np.ndarray:
     key = f"formation[{f.index}].shape"
     n = src.show.n_drones
     if len(pts) > n:
-        raise ShowSourceError(src.path, key, f"{_formation_label(f)} has {len(pts)} points but the show has "
+        raise src.error(key, f"{_formation_label(f)} has {len(pts)} points but the show has "
                               f"only {n} drones; remove points or raise show.drones")
     i, j, d = closest_pair(pts)
     if d < src.safety.min_separation:
-        raise ShowSourceError(
-            src.path, key,
+        raise src.error(
+            key,
             f"{_formation_label(f)}: points {i} {_fmt(pts[i])} and {j} {_fmt(pts[j])} are {d:.2f} m apart, "
             f"closer than safety.min_separation = {src.safety.min_separation:g} m; enlarge the shape or use "
             "fewer points")
@@ -219,12 +219,12 @@ def _formation_slots(src: ShowSource, f: Formation) -> np.ndarray:
         (pts[:, 2] > src.geofence.performance[2] + 1e-9)
     if outside.any():
         k = int(np.argmax(outside))
-        raise ShowSourceError(src.path, key, f"{_formation_label(f)}: point {k} {_fmt(pts[k])} lies outside the "
+        raise src.error(key, f"{_formation_label(f)}: point {k} {_fmt(pts[k])} lies outside the "
                               f"performance zone {list(src.geofence.performance)} m")
     low = pts[:, 2] < src.safety.min_altitude - 1e-9
     if low.any():
         k = int(np.argmax(low))
-        raise ShowSourceError(src.path, key, f"{_formation_label(f)}: point {k} {_fmt(pts[k])} is below "
+        raise src.error(key, f"{_formation_label(f)}: point {k} {_fmt(pts[k])} is below "
                               f"safety.min_altitude = {src.safety.min_altitude:g} m")
     return pts
 
@@ -248,7 +248,7 @@ def _park_slots(src: ShowSource, f: Formation, pads: np.ndarray, slots: np.ndarr
         ok = cand[d >= clear]
         if len(ok) >= need:
             return ok
-    raise ShowSourceError(src.path, f"formation[{f.index}].shape",
+    raise src.error(f"formation[{f.index}].shape",
                           f"{_formation_label(f)} leaves {need} drone(s) spare but no clear park slots were found "
                           "above the pads; add points so every drone has a slot")
 
@@ -501,6 +501,13 @@ def _validate(ctx: _Context, breaks: np.ndarray, coeffs: np.ndarray, seg: Segmen
             failures.append(f"{name}: drones {v.a + 1} and {v.b + 1} are {v.distance_m:.2f} m apart at "
                             f"t={v.t_s:.2f} s")
     encounters.sort(key=lambda e: (e.distance_m, e.t_s))
+    seen: set[tuple[int, int]] = set()
+    distinct = []
+    for e in encounters:  # each pair once, at its closest
+        if (e.drone_a, e.drone_b) not in seen:
+            seen.add((e.drone_a, e.drone_b))
+            distinct.append(e)
+    encounters = distinct
     return Validation(
         passed=not failures,
         min_separation_m=src.safety.min_separation,

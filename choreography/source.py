@@ -208,6 +208,12 @@ class ShowSource:
     formations: tuple[Formation, ...]
     base_dir: str
     """Directory relative to which files named in the source are read."""
+    text: str = ""
+    """The source text, kept to locate keys in later messages."""
+
+    def error(self, key: str, message: str) -> ShowSourceError:
+        """An error about `key` of this source, with its line when it can be found."""
+        return ShowSourceError(self.path, key, message, _Locator(self.text).line_of(key))
 
 
 _REQUIRED = object()
@@ -625,4 +631,4 @@ def parse_show_data(data: dict, *, file: str = "<show>", text: str = "", sha256:
         last_end = at + hold
     top.finish()
     return ShowSource(file, sha256, meta, vehicle, safety, geofence, takeoff, tuple(formations),
-                      str(base_dir))
+                      str(base_dir), text)
