@@ -23,8 +23,10 @@ from __future__ import annotations
 
 import colorsys
 import math
-from dataclasses import dataclass
-from typing import Callable
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Callable, Iterator
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -45,6 +47,23 @@ ProgressCallback = Callable[[str, float], None]
 _MAX_REASSIGN = 8
 _LAYER_FACTOR = 1.05
 """Altitude layers are this many min_separations apart."""
+
+
+@dataclass
+class StageTimes:
+    """Wall time spent per compile stage, s (filled in when passed to `compile_show`)."""
+
+    seconds: dict[str, float] = field(default_factory=dict)
+    clock: Callable[[], float] = time.perf_counter
+
+    @contextmanager
+    def stage(self, name: str) -> Iterator[None]:
+        """Add the time spent inside the block to stage `name`."""
+        t0 = self.clock()
+        try:
+            yield
+        finally:
+            self.seconds[name] = self.seconds.get(name, 0.0) + self.clock() - t0
 
 
 @dataclass(frozen=True)
@@ -69,14 +88,18 @@ class _Context:
     phases: list[_Phase]
     checks: list[tuple[str, PhaseCheck]]
     notes: list[str]
+    times: StageTimes
 
 
-def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None) -> Show:
+def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None,
+                 times: StageTimes | None = None) -> Show:
     """Compile a show source into a checked show.
 
     Args:
         src: a validated show source.
         on_progress: optional progress callback.
+        times: optional; receives the wall time of each stage (shapes,
+            assignment, trajectories, separation, assembly, validation).
 
     Returns:
         The compiled show; its `validation.passed` is True (a failed hard
@@ -92,9 +115,11 @@ def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None) -
     """
     report = on_progress or (lambda stage, frac: None)
     n = src.show.n_drones
-    ctx = _Context(src, n, [], [], [])
-    pads = _pads(src)
-    slots = [_formation_slots(src, f) for f in src.formations]
+    times = times or StageTimes()
+    ctx = _Context(src, n, [], [], [], times)
+    with times.stage("shapes"):
+        pads = _pads(src)
+        slots = [_formation_slots(src, f) for f in src.formations]
     h = src.takeoff.altitude_m
     lim = src.vehicle
 
@@ -113,7 +138,8 @@ def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None) -
         report(f"formation {k + 1}/{len(src.formations)}: {f.name}", (k + 1) / n_steps)
         label = _formation_label(f)
         window = f.at_s - t
-        park = _park_slots(src, f, pads, slots[k]) if len(slots[k]) < n else np.zeros((0, 3))
+        with times.stage("shapes"):
+            park = _park_slots(src, f, pads, slots[k]) if len(slots[k]) < n else np.zeros((0, 3))
         what = (f"{label}: transition from {'take-off' if k == 0 else _formation_label(src.formations[k - 1])}")
         try:
             goals, parked = _transition(ctx, what, pos, slots[k], park, t, window, free=True)
@@ -146,11 +172,13 @@ def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None) -
     end = t + prog.duration_s
 
     report("checking", 1.0)
-    breaks, coeffs = _assemble(ctx.phases)
-    trajectories = tuple(Trajectory(breaks, np.ascontiguousarray(coeffs[:, :, i, :])) for i in range(n))
-    lights = _light_tracks(src, colors, show_end)
+    with times.stage("assembly"):
+        breaks, coeffs = _assemble(ctx.phases)
+        trajectories = tuple(Trajectory(breaks, np.ascontiguousarray(coeffs[:, :, i, :])) for i in range(n))
+        lights = _light_tracks(src, colors, show_end)
     segments = Segments(takeoff_end, show_start, show_end, landing_start, end)
-    validation = _validate(ctx, breaks, coeffs, segments)
+    with times.stage("validation"):
+        validation = _validate(ctx, breaks, coeffs, segments)
     if not validation.passed:
         first = validation.failures[0]
         more = len(validation.failures) - 1
@@ -266,9 +294,10 @@ def _transition(ctx: _Context, what: str, start: np.ndarray, slots: np.ndarray, 
     def solve() -> np.ndarray:
         if not free:
             return np.arange(n)
-        if len(cand) == n:
-            return assign_slots(start, cand, penalty if penalty.any() else None)
-        return assign_with_parking(start, cand, k, penalty)
+        with ctx.times.stage("assignment"):
+            if len(cand) == n:
+                return assign_slots(start, cand, penalty if penalty.any() else None)
+            return assign_with_parking(start, cand, k, penalty)
 
     cols = solve()
     optimal = cols.copy()
@@ -280,8 +309,10 @@ def _transition(ctx: _Context, what: str, start: np.ndarray, slots: np.ndarray, 
             if window:
                 _add_hold(ctx, f"{what} (no motion)", t0, t0 + window, start)
             return goals, cols >= k
-        prog = plan_progress(delta, src.vehicle, window, what=what)
-        check = check_lines(start, delta, min_sep, lambda s, p=prog: t0 + p.time_at(s))
+        with ctx.times.stage("trajectories"):
+            prog = plan_progress(delta, src.vehicle, window, what=what)
+        with ctx.times.stage("separation"):
+            check = check_lines(start, delta, min_sep, lambda s, p=prog: t0 + p.time_at(s))
         if attempt == 0 and free:
             holds, spacing = capt_condition(start, goals, min_sep)
             if not holds:
@@ -303,7 +334,9 @@ def _transition(ctx: _Context, what: str, start: np.ndarray, slots: np.ndarray, 
         cols = solve()
     # Detour: altitude layers, from the optimal (unpenalised) assignment.
     goals = cand[optimal]
-    if _layered_detour(ctx, what, start, goals, t0, window):
+    with ctx.times.stage("detours"):
+        detoured = _layered_detour(ctx, what, start, goals, t0, window)
+    if detoured:
         return goals, optimal >= k
     v = first_violation
     assert v is not None
@@ -315,37 +348,54 @@ def _transition(ctx: _Context, what: str, start: np.ndarray, slots: np.ndarray, 
 
 def _layered_detour(ctx: _Context, what: str, start: np.ndarray, goals: np.ndarray, t0: float,
                     window: float | None) -> bool:
-    """Fly the transition as climb/descend to a layer, cross, settle. False if no layering works."""
+    """Fly the transition through layers: move to a layer, cross, settle. False if no layering works.
+
+    Layers are planes across one axis: altitude first (the paper's unique
+    return routes), then depth (y) and width (x), which suit formations drawn
+    in a vertical plane, where every drone shares one altitude range.
+    """
+    for axis in (2, 1, 0):
+        if _layered_on_axis(ctx, what, start, goals, t0, window, axis):
+            return True
+    return False
+
+
+def _layered_on_axis(ctx: _Context, what: str, start: np.ndarray, goals: np.ndarray, t0: float,
+                     window: float | None, axis: int) -> bool:
     src = ctx.src
     min_sep = src.safety.min_separation
-    flat0 = np.column_stack([start[:, :2], np.zeros(ctx.n)])
-    flatd = np.column_stack([goals[:, :2] - start[:, :2], np.zeros(ctx.n)])
+    flat0 = start.copy()
+    flat0[:, axis] = 0.0
+    flatd = goals - start
+    flatd[:, axis] = 0.0
     edges = check_lines(flat0, flatd, min_sep * _LAYER_FACTOR, lambda s: s, keep=1).violations
-    level = _layer_levels(start, [(e.a, e.b) for e in edges], min_sep)
+    level = _layer_levels(start, [(e.a, e.b) for e in edges], min_sep, axis)
     n_layers = int(level.max()) + 1
     step = _LAYER_FACTOR * min_sep
-    z_lo = max(src.safety.min_altitude, 0.0)
-    z_hi = src.geofence.performance[2]
+    if axis == 2:
+        lo, hi = max(src.safety.min_altitude, 0.0), src.geofence.performance[2]
+    else:
+        hi = src.geofence.performance[axis] / 2.0
+        lo = -hi
     height = (n_layers - 1) * step
-    if height > z_hi - z_lo:
+    if height > hi - lo:
         return False
-    centre = float(np.median(np.r_[start[:, 2], goals[:, 2]]))
-    bases = [min(max(centre - height / 2, z_lo), z_hi - height), z_lo, z_hi - height]
+    centre = float(np.median(np.r_[start[:, axis], goals[:, axis]]))
+    bases = [min(max(centre - height / 2, lo), hi - height), lo, hi - height]
     for base in bases:
-        z = base + level * step
-        a = np.column_stack([start[:, :2], z])
-        b = np.column_stack([goals[:, :2], z])
+        layer = base + level * step
+        a = start.copy()
+        a[:, axis] = layer
+        b = goals.copy()
+        b[:, axis] = layer
         legs = [(start, a - start), (a, b - a), (b, goals - b)]
-        t_min = []
-        for s0, d in legs:
-            t_min.append(plan_progress(d, src.vehicle).duration_s if np.any(d) else 0.0)
+        t_min = [plan_progress(d, src.vehicle).duration_s if np.any(d) else 0.0 for _, d in legs]
         total = sum(t_min)
         if window is not None and total > window + 1e-9:
-            raise TransitionTooShort(f"{what} (altitude-layer detour)", total)
+            continue
         scale = window / total if window is not None else 1.0
         planned = []
         t = t0
-        ok = True
         for part, ((s0, d), tm) in enumerate(zip(legs, t_min)):
             if tm == 0.0:
                 continue
@@ -353,42 +403,44 @@ def _layered_detour(ctx: _Context, what: str, start: np.ndarray, goals: np.ndarr
             prog = plan_progress(d, src.vehicle, dur, what=what)
             check = check_lines(s0, d, min_sep, lambda s, p=prog, tt=t: tt + p.time_at(s))
             if check.violations:
-                ok = False
                 break
             planned.append((f"{what} (layer detour {part + 1}/3)", t, s0, d, prog, check))
             t += dur
-        if ok:
+        else:
             for args in planned:
                 _add_line(ctx, *args)
-            ctx.notes.append(f"{what}: flown as an altitude-layer detour on {n_layers} layer(s) "
+            name = {2: "altitude", 1: "depth (y)", 0: "width (x)"}[axis]
+            ctx.notes.append(f"{what}: detoured through {n_layers} {name} layer(s) "
                              f"{step:.2f} m apart from {base:.1f} m")
             return True
     return False
 
 
-def _layer_levels(start: np.ndarray, edges: list[tuple[int, int]], min_sep: float) -> np.ndarray:
-    """Layer index per drone: conflicting drones differ; stacked drones keep their height order.
+def _layer_levels(start: np.ndarray, edges: list[tuple[int, int]], min_sep: float, axis: int = 2) -> np.ndarray:
+    """Layer index per drone: conflicting drones differ; stacked drones keep their order.
 
-    Drones whose horizontal legs conflict must fly on different layers (graph
-    colouring, first fit). Drones within `min_sep` of each other horizontally at
-    the start (a column of a vertical formation) must also keep their vertical
-    order on the way to their layers, or their vertical legs would cross: a
-    drone's layer is above those of every such drone below it. Drones are taken
-    in order of start height, so the order constraints never conflict.
+    Drones whose legs across the layers conflict must use different layers
+    (graph colouring, first fit). Drones within `min_sep` of each other across
+    the layer axis at the start (a column of a vertical formation, for
+    altitude layers) must also keep their order along the axis on the way to
+    their layers, or those legs would cross: a drone's layer is beyond those of
+    every such drone before it. Drones are taken in order along the axis, so
+    the order constraints never conflict.
     """
     n = len(start)
+    across = [k for k in range(3) if k != axis]
     adj: list[set[int]] = [set() for _ in range(n)]
     for a, b in edges:
         adj[a].add(b)
         adj[b].add(a)
-    below: list[list[int]] = [[] for _ in range(n)]
-    tree = cKDTree(start[:, :2])
+    before: list[list[int]] = [[] for _ in range(n)]
+    tree = cKDTree(start[:, across])
     for a, b in tree.query_pairs(min_sep, output_type="ndarray"):
-        lo, hi = (a, b) if start[a, 2] <= start[b, 2] else (b, a)
-        below[hi].append(lo)
+        lo, hi = (a, b) if start[a, axis] <= start[b, axis] else (b, a)
+        before[hi].append(lo)
     level = np.full(n, -1, dtype=int)
-    for v in np.lexsort((np.arange(n), start[:, 2])):
-        floor = max((level[u] + 1 for u in below[v]), default=0)
+    for v in np.lexsort((np.arange(n), start[:, axis])):
+        floor = max((level[u] + 1 for u in before[v]), default=0)
         used = {level[u] for u in adj[v] if level[u] >= 0}
         c = floor
         while c in used:
@@ -400,7 +452,8 @@ def _layer_levels(start: np.ndarray, edges: list[tuple[int, int]], min_sep: floa
 def _add_line(ctx: _Context, name: str, t0: float, start: np.ndarray, delta: np.ndarray, prog: Progress,
               check: PhaseCheck | None = None) -> None:
     if check is None:
-        check = check_lines(start, delta, ctx.src.safety.min_separation, lambda s: t0 + prog.time_at(s))
+        with ctx.times.stage("separation"):
+            check = check_lines(start, delta, ctx.src.safety.min_separation, lambda s: t0 + prog.time_at(s))
         if check.violations:
             v = check.violations[0]
             raise SeparationError(f"{ctx.src.path}: {name}: drones {v.a + 1} and {v.b + 1} come within "
@@ -411,7 +464,8 @@ def _add_line(ctx: _Context, name: str, t0: float, start: np.ndarray, delta: np.
 
 def _add_hold(ctx: _Context, name: str, t0: float, t1: float, pos: np.ndarray) -> None:
     ctx.phases.append(_Phase(name, t0, t1, pos.copy(), np.zeros_like(pos), None))
-    ctx.checks.append((name, check_static(pos, ctx.src.safety.min_separation, t0)))
+    with ctx.times.stage("separation"):
+        ctx.checks.append((name, check_static(pos, ctx.src.safety.min_separation, t0)))
 
 
 def _assemble(phases: list[_Phase]) -> tuple[np.ndarray, np.ndarray]:

@@ -111,14 +111,22 @@ def _star(count: int, tips: int, outer: float, inner: float) -> np.ndarray:
 
 
 def _heart(count: int, size: float) -> np.ndarray:
-    # The classic parametric heart (x = 16 sin^3 t, y = 13 cos t - 5 cos 2t - 2 cos 3t - cos 4t),
-    # densely sampled as a polygon, then resampled evenly by arc length, starting at the notch.
-    t = np.linspace(0.0, 2.0 * math.pi, 2048, endpoint=False)
-    x = 16.0 * np.sin(t) ** 3
-    y = 13.0 * np.cos(t) - 5.0 * np.cos(2 * t) - 2.0 * np.cos(3 * t) - np.cos(4 * t)
-    pts = _polyline_samples(np.column_stack([x, y]), count)
-    pts *= size / 32.0  # the curve is 32 units wide
-    pts[:, 1] -= (y.max() + y.min()) / 2.0 * size / 32.0
+    # A square turned 45 degrees with a semicircle on each upper side. Unlike the
+    # classic parametric heart, whose lobes meet in a tangent cusp (points on
+    # either side of the notch crowd together), its notch is a right angle, so
+    # slots spaced along the outline stay spaced in space too.
+    h = size / (2.0 * (0.5 + math.sqrt(0.5)))  # half-diagonal of the square; width is 2.414 h
+    r = h / math.sqrt(2.0)
+    arc = np.linspace(0.0, math.pi, 256, endpoint=False)
+    # Right lobe: centre (h/2, h/2), from the notch (0, h) clockwise to (h, 0).
+    a0 = math.atan2(h / 2, -h / 2)
+    right = np.column_stack([h / 2 + r * np.cos(a0 - arc), h / 2 + r * np.sin(a0 - arc)])
+    # Left lobe: centre (-h/2, h/2), from (-h, 0) clockwise to the notch.
+    a1 = math.atan2(-h / 2, -h / 2)
+    left = np.column_stack([-h / 2 + r * np.cos(a1 - arc), h / 2 + r * np.sin(a1 - arc)])
+    outline = np.vstack([right, [[h, 0.0], [0.0, -h]], left])
+    pts = _polyline_samples(outline, count)
+    pts[:, 1] -= (h / 2 + r - h) / 2.0  # centre the height (top h/2 + r, bottom -h)
     return pts
 
 

@@ -168,10 +168,8 @@ def check_sampled(positions_at: Callable[[float], np.ndarray], t0: float, t1: fl
     h = (t1 - t0) / n_steps / 2.0
     radius = min_separation + v_rel * h
     candidates: dict[tuple[int, int], list[float]] = {}
-    frames = {}
     for t in times:
         pos = positions_at(float(t))
-        frames[float(t)] = pos
         for a, b in cKDTree(pos).query_pairs(radius, output_type="ndarray"):
             candidates.setdefault((int(a), int(b)), []).append(float(t))
     found: dict[tuple[int, int], Approach] = {}
@@ -184,24 +182,35 @@ def check_sampled(positions_at: Callable[[float], np.ndarray], t0: float, t1: fl
     return PhaseCheck(tuple(sorted(violations.values(), key=lambda e: e.distance_m)), closest)
 
 
-def _refine_pair(positions_at, a, b, lo, hi, v_rel, min_sep, resolution, found, violations) -> None:
+def _refine_pair(positions_at, a, b, lo, hi, v_rel, min_sep, resolution, found, violations,
+                 tol_m: float = 1e-3) -> None:
+    """Branch and bound on one pair over [lo, hi].
+
+    On an interval of half-width w around a sample at distance d, the distance
+    is at least d - v_rel * w. An interval is dropped once that bound proves it
+    clear (>= min_sep) or, after a violation was found, once it cannot beat the
+    closest distance by more than `tol_m`; so a violation is reported at its
+    minimum. An interval still open at `resolution` is a violation
+    (conservative).
+    """
+    key = (a, b)
     stack = [(lo, hi)]
     while stack:
         lo, hi = stack.pop()
         mid = 0.5 * (lo + hi)
         p = positions_at(mid)
         d = float(np.linalg.norm(p[a] - p[b]))
-        key = (a, b)
         if key not in found or d < found[key].distance_m:
             found[key] = Approach(a, b, mid, d)
-        if d < min_sep:
-            if key not in violations or d < violations[key].distance_m:
-                violations[key] = Approach(a, b, mid, d)
+        best = found[key].distance_m
+        if d < min_sep and (key not in violations or d < violations[key].distance_m):
+            violations[key] = Approach(a, b, mid, d)
+        bound = d - v_rel * (hi - lo) / 2.0
+        if bound >= min(min_sep, best - tol_m):
             continue
-        if d - v_rel * (hi - lo) / 2.0 >= min_sep:
-            continue  # proved clear on [lo, hi]
         if hi - lo <= resolution:
-            violations.setdefault(key, Approach(a, b, mid, d))
+            if key not in violations:
+                violations[key] = Approach(a, b, mid, d)
             continue
         stack.append((lo, mid))
         stack.append((mid, hi))

@@ -182,10 +182,10 @@ def plan_point_to_point(p0: np.ndarray, v0: np.ndarray, a0: np.ndarray, p1: np.n
                         what: str = "segment") -> tuple[np.ndarray, np.ndarray]:
     """Jerk-limited time-optimal motion between two 3-D states (paper eq. 37).
 
-    The final acceleration is zero. Per-axis limits are the vehicle's norm
-    limits times a unit weight vector (largest along the displacement and the
-    boundary velocities), so that if each axis keeps its limit the norm keeps
-    the vehicle's: sum of squared weights is one.
+    The final acceleration is zero. Per-axis limits come from the vehicle's
+    norm limits by :func:`_scaled_limits` (horizontal speed over x, y; climb
+    and descent on z; acceleration and jerk over all three), so that if each
+    axis keeps its limit the norm keeps the vehicle's.
 
     Args:
         p0, v0, a0: (3,) start position m, velocity m/s, acceleration m/s^2.
@@ -202,12 +202,13 @@ def plan_point_to_point(p0: np.ndarray, v0: np.ndarray, a0: np.ndarray, p1: np.n
     """
     p0, v0, a0, p1, v1 = (np.asarray(x, dtype=float) for x in (p0, v0, a0, p1, v1))
     d = p1 - p0
-    vmax = max(limits.max_speed_xy, limits.max_speed_up, limits.max_speed_down)
-    w3 = _weights(d, v0, v1, vmax)
-    wxy = _weights(np.r_[d[:2], 0.0], np.r_[v0[:2], 0.0], np.r_[v1[:2], 0.0], limits.max_speed_xy)[:2]
-    vel = [limits.max_speed_xy * wxy[0], limits.max_speed_xy * wxy[1], limits.max_speed_up]
-    inp = _input(3, p0, v0, a0, p1, v1, vel, limits.max_accel * w3, limits.max_jerk * w3)
-    inp.min_velocity = [-vel[0], -vel[1], -limits.max_speed_down]
+    bv = np.maximum(np.abs(v0), np.abs(v1))
+    vxy = _scaled_limits(d[:2], bv[:2], limits.max_speed_xy)
+    acc = _scaled_limits(d, np.abs(a0), limits.max_accel)
+    jerk = _scaled_limits(d, np.zeros(3), limits.max_jerk)
+    vel = [vxy[0], vxy[1], max(limits.max_speed_up, v0[2], v1[2])]
+    inp = _input(3, p0, v0, a0, p1, v1, vel, acc, jerk)
+    inp.min_velocity = [-vxy[0], -vxy[1], -max(limits.max_speed_down, -v0[2], -v1[2])]
     inp.synchronization = Synchronization.Time
     t_min = _calculate(inp).duration
     if duration_s is not None:
@@ -220,11 +221,24 @@ def plan_point_to_point(p0: np.ndarray, v0: np.ndarray, a0: np.ndarray, p1: np.n
     return _merge_axes(per_axis, traj.duration)
 
 
-def _weights(d: np.ndarray, v0: np.ndarray, v1: np.ndarray, vmax: float) -> np.ndarray:
-    norm = np.linalg.norm(d)
-    u = np.abs(d) / norm if norm > 0 else np.zeros(3)
-    w = np.maximum.reduce([u, np.abs(v0) / vmax, np.abs(v1) / vmax, np.full(3, 0.05)])
-    return w / np.linalg.norm(w)
+def _scaled_limits(direction: np.ndarray, boundary: np.ndarray, norm_limit: float) -> np.ndarray:
+    """Per-axis limits whose squares sum to norm_limit^2, each at least the boundary value.
+
+    lim_k = sqrt(b_k^2 + (L^2 - sum b^2) u_k^2) with u the unit direction: if
+    every axis stays within its limit, the vector norm stays within L. Where
+    the boundary values alone exceed the norm (sum b^2 > L^2) no such box
+    exists; the limits are then the boundary values, and the caller's limit
+    check reports the excess.
+    """
+    norm = np.linalg.norm(direction)
+    u = np.abs(direction) / norm if norm > 0 else np.full(len(direction), 1.0 / np.sqrt(len(direction)))
+    spare = norm_limit ** 2 - float(np.sum(boundary ** 2))
+    if spare <= 0:
+        return np.maximum(boundary, 1e-6)
+    # A floor keeps every axis able to move a little (ruckig needs room to brake).
+    u = np.maximum(u, 0.02)
+    u /= np.linalg.norm(u)
+    return np.sqrt(boundary ** 2 + spare * u ** 2)
 
 
 def _input(dofs, p0, v0, a0, p1, v1, vmax, amax, jmax) -> InputParameter:

@@ -1,0 +1,79 @@
+"""Separation checks: closed form against brute force, conservative sampling."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from choreography.separation import check_lines, check_sampled, check_static, closest_approach_lines
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.integers(0, 10**6))
+def test_closed_form_matches_dense_sampling(seed):
+    rng = np.random.default_rng(seed)
+    start = rng.uniform(-10, 10, (6, 3))
+    delta = rng.uniform(-10, 10, (6, 3))
+    i, j = np.triu_indices(6, 1)
+    d, s = closest_approach_lines(start, delta, i, j)
+    u = np.linspace(0, 1, 20001)
+    p = start[None] + u[:, None, None] * delta[None]
+    brute = np.linalg.norm(p[:, i] - p[:, j], axis=-1).min(axis=0)
+    assert np.all(d <= brute + 1e-12)          # never more optimistic than sampling
+    assert np.allclose(d, brute, atol=2e-3)    # and equal up to the sampling resolution
+
+
+def test_check_lines_finds_a_crossing_and_its_time():
+    start = np.array([[0.0, 0, 10], [10.0, 0.5, 10], [0, 20, 10]])
+    delta = np.array([[10.0, 0, 0], [-10.0, 0, 0], [0, 0, 5]])
+    res = check_lines(start, delta, 1.5, lambda s: 100 + 10 * s)
+    assert len(res.violations) == 1
+    v = res.violations[0]
+    assert (v.a, v.b) == (0, 1)
+    assert v.distance_m == pytest.approx(0.5)
+    assert v.t_s == pytest.approx(105.0)
+    assert res.closest[0].distance_m == pytest.approx(0.5)
+
+
+def test_check_lines_blocks_cover_every_pair():
+    rng = np.random.default_rng(1)
+    start = rng.uniform(-50, 50, (300, 3))
+    delta = rng.uniform(-5, 5, (300, 3))
+    small = check_lines(start, delta, 2.0, lambda s: s, block=7)
+    big = check_lines(start, delta, 2.0, lambda s: s, block=1000)
+    assert [(v.a, v.b) for v in small.violations] == [(v.a, v.b) for v in big.violations]
+    assert small.closest[0].distance_m == pytest.approx(big.closest[0].distance_m)
+
+
+def test_check_static():
+    pos = np.array([[0.0, 0, 0], [3, 0, 0], [3, 1, 0]])
+    res = check_static(pos, 1.5, 7.0)
+    assert [(v.a, v.b) for v in res.violations] == [(1, 2)]
+    assert res.closest[0].distance_m == pytest.approx(1.0) and res.closest[0].t_s == 7.0
+
+
+def test_sampled_check_agrees_with_exact_on_lines():
+    start = np.array([[0.0, 0, 10], [10.0, 1.2, 10], [30, 0, 10]])
+    delta = np.array([[10.0, 0, 0], [-10.0, 0, 0], [0, 0, 5]])
+
+    def at(t):
+        return start + (t / 10.0) * delta
+
+    exact = check_lines(start, delta, 1.5, lambda s: 10 * s)
+    sampled = check_sampled(at, 0.0, 10.0, max_speed=1.0, min_separation=1.5, dt=0.7)
+    assert [(v.a, v.b) for v in sampled.violations] == [(v.a, v.b) for v in exact.violations]
+    assert sampled.violations[0].distance_m == pytest.approx(1.2, abs=1e-3)
+    clear = check_sampled(at, 0.0, 10.0, max_speed=1.0, min_separation=1.0, dt=0.7)
+    assert not clear.violations
+    assert clear.closest[0].distance_m >= 1.2 - 1e-9
+
+
+def test_sampled_check_catches_a_brief_dip_between_samples():
+    # Two drones pass within 0.2 m for an instant between coarse samples.
+    def at(t):
+        return np.array([[t - 5.0, 0.0, 10.0], [5.0 - t, 0.2, 10.0]])
+
+    res = check_sampled(at, 0.0, 10.0, max_speed=1.0, min_separation=1.0, dt=3.3)
+    assert res.violations and res.violations[0].distance_m < 1.0

@@ -1,0 +1,160 @@
+"""Show source parsing: typed model, every error names file, key path and line."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from choreography.errors import ShowError, ShowSourceError
+from choreography.source import parse_color, parse_show, parse_show_data
+from tests.conftest import ROOT, SIMPLE_FORMATIONS, show_text
+
+
+def test_bundled_shows_parse():
+    src = parse_show(ROOT / "shows" / "singapore16.toml")
+    assert src.show.n_drones == 16
+    assert src.show.origin.lat_deg == pytest.approx(1.2793553)
+    assert src.geofence.performance == (80.0, 80.0, 60.0)
+    assert [f.name for f in src.formations][:3] == ["ferris wheel", "star", "fountain"]
+    assert len(src.sha256) == 64
+    grid = parse_show(ROOT / "shows" / "grid100.toml")
+    assert grid.show.n_drones == 100
+
+
+def test_defaults_fill_optional_tables(write_show):
+    path = write_show(SIMPLE_FORMATIONS)
+    text = path.read_text().split("[vehicle]")[0] + "[takeoff]" + path.read_text().split("[takeoff]")[1]
+    path.write_text(text)
+    src = parse_show(path)
+    assert src.vehicle.max_speed_xy == 6.0 and src.safety.min_separation == 1.5
+    assert src.formations[0].lights.fade_s == 1.0
+    assert src.formations[1].hold_s == 5.0
+
+
+def test_malformed_toml_names_file(write_show):
+    path = write_show(SIMPLE_FORMATIONS)
+    path.write_text(path.read_text() + "\n[[formation]\n")
+    with pytest.raises(ShowSourceError, match=r"show\.toml: not valid TOML"):
+        parse_show(path)
+
+
+def test_unknown_key_names_path_and_line(write_show):
+    path = write_show(SIMPLE_FORMATIONS.replace('hold = 5.0\nshape = { kind = "line"',
+                                                'hold = 5.0\ncolour = "red"\nshape = { kind = "line"'))
+    with pytest.raises(ShowSourceError) as exc:
+        parse_show(path)
+    msg = str(exc.value)
+    line = next(i for i, t in enumerate(path.read_text().splitlines(), 1) if t.startswith("colour"))
+    assert f"show.toml:{line}: formation[1].colour: unknown key" in msg
+
+
+def test_unknown_key_in_inline_table(write_show):
+    path = write_show(SIMPLE_FORMATIONS.replace("spacing = 4.0,", "spacing = 4.0, spin = 2,"))
+    with pytest.raises(ShowSourceError, match=r"formation\[0\]\.shape\.spin: unknown key"):
+        parse_show(path)
+
+
+def test_bad_value_names_key_path(write_show):
+    bad = SIMPLE_FORMATIONS + """
+[[formation]]
+name = "ring"
+at = 50
+shape = { kind = "circle", radius = -2.0, center = [0, 0, 20] }
+"""
+    path = write_show(bad)
+    with pytest.raises(ShowSourceError) as exc:
+        parse_show(path)
+    assert "formation[2].shape.radius: expected a number > 0" in str(exc.value)
+    assert "got -2" in str(exc.value)
+    assert exc.value.line == len(path.read_text().splitlines())
+
+
+@pytest.mark.parametrize("snippet, match", [
+    ('shape = { kind = "blob", center = [0, 0, 20] }', r"shape\.kind: expected one of"),
+    ('shape = { kind = "circle", radius = 5, center = [0, 0] }', r"shape\.center: expected a list of 3"),
+    ('shape = { kind = "star", points = 5, outer = 5, inner = 6, center = [0, 0, 20] }', r"shape\.inner"),
+    ('shape = { kind = "points", center = [0, 0, 20] }', r"exactly one of 'points'"),
+    ('shape = { kind = "points", center = [0, 0, 20], file = "missing.csv" }', r"shape\.file: cannot read"),
+    ('shape = { kind = "circle", radius = 5, center = [0, 0, 20], plane = "zz" }', r"shape\.plane"),
+    ('shape = { kind = "circle", radius = 5, center = [0, 0, 20] }\nlights = { color = "#12" }',
+     r"lights\.color: expected a colour"),
+    ('shape = { kind = "circle", radius = 5, center = [0, 0, 20] }\nlights = { color = "red", rainbow = true }',
+     r"exactly one of 'color', 'gradient' or 'rainbow'"),
+    ('shape = { kind = "circle", radius = 5, center = [0, 0, 20] }\nmotion = { kind = "rotate" }',
+     r"motion: formation motion is not supported yet"),
+])
+def test_shape_and_light_errors(write_show, snippet, match):
+    path = write_show(f'[[formation]]\nname = "x"\nat = 20\n{snippet}\n')
+    with pytest.raises(ShowSourceError, match=match):
+        parse_show(path)
+
+
+def test_formations_must_be_in_time_order(write_show):
+    path = write_show(SIMPLE_FORMATIONS.replace("at = 35.0", "at = 22.0"))
+    with pytest.raises(ShowSourceError, match=r"formation\[1\]\.at: formations must be in time order"):
+        parse_show(path)
+
+
+def test_geofence_must_nest(write_show):
+    path = write_show(SIMPLE_FORMATIONS)
+    path.write_text(path.read_text().replace("soft = [100, 100, 70]", "soft = [100, 70, 70]"))
+    with pytest.raises(ShowSourceError, match=r"geofence\.soft: expected every side larger than performance"):
+        parse_show(path)
+
+
+def test_missing_file_and_missing_table(tmp_path):
+    with pytest.raises(ShowSourceError, match="cannot read the show file"):
+        parse_show(tmp_path / "nope.toml")
+    path = tmp_path / "x.toml"
+    path.write_text('[show]\nname = "x"\ndrones = 2\norigin = { lat = 1, lon = 2 }\n')
+    with pytest.raises(ShowSourceError, match=r"takeoff: is required but missing"):
+        parse_show(path)
+
+
+def test_points_from_csv_with_header(tmp_path, write_show):
+    (tmp_path / "pts.csv").write_text("x,y,z\n0,0,0\n3,0,0\n# a comment\n0,0,3\n6,0,3\n")
+    path = write_show('[[formation]]\nname = "csv"\nat = 20\n'
+                      'shape = { kind = "points", center = [0, 0, 15], file = "pts.csv" }\n')
+    src = parse_show(path)
+    assert src.formations[0].shape.points == ((0, 0, 0), (3, 0, 0), (0, 0, 3), (6, 0, 3))
+    (tmp_path / "pts.csv").write_text("0,0,0\n1,2\n")
+    with pytest.raises(ShowSourceError, match=r"pts\.csv:2: expected three numbers"):
+        parse_show(path)
+
+
+@given(st.tuples(st.integers(0, 255), st.integers(0, 255), st.integers(0, 255)))
+def test_hex_colour_round_trip(rgb):
+    text = "#%02x%02X%02x" % rgb
+    assert parse_color(text, lambda m: pytest.fail(m)) == rgb
+
+
+_VALUES = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6), st.floats(allow_nan=True),
+                    st.text(max_size=8), st.lists(st.integers(-5, 5), max_size=4),
+                    st.dictionaries(st.text(max_size=5), st.integers(), max_size=3))
+
+
+@settings(max_examples=200, deadline=None)
+@given(section=st.sampled_from(["show", "vehicle", "safety", "geofence", "takeoff"]),
+       key=st.sampled_from(["name", "drones", "rate", "max_speed_xy", "min_separation", "performance",
+                            "altitude", "home", "origin", "heading", "bogus"]),
+       value=_VALUES)
+def test_mutated_sources_fail_cleanly(section, key, value):
+    """Any single-key mutation either parses or raises ShowSourceError naming the key, never anything else."""
+    import tomllib
+
+    data = tomllib.loads(show_text(SIMPLE_FORMATIONS))
+    if value is None:
+        data[section].pop(key, None)
+    else:
+        data[section][key] = value
+    try:
+        src = parse_show_data(data, file="m.toml")
+    except ShowSourceError as exc:
+        assert str(exc).startswith("m.toml")
+        assert isinstance(exc, (ShowError, ValueError))
+    else:
+        assert src.show.n_drones >= 1
+        assert math.isfinite(src.vehicle.max_speed_xy)

@@ -1,0 +1,73 @@
+"""Shared fixtures: small show sources written on the fly."""
+
+from __future__ import annotations
+
+import textwrap
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+BASE_SHOW = """\
+[show]
+name = "test"
+drones = {drones}
+origin = {{ lat = 1.2793553, lon = 103.8622635, amsl = 5.0 }}
+rate = 10
+
+[vehicle]
+max_speed_xy = 6.0
+max_speed_up = 2.5
+max_speed_down = 2.0
+max_accel = 3.0
+max_jerk = 10.0
+endurance = 1500
+
+[safety]
+min_separation = 1.5
+min_altitude = 2.5
+
+[geofence]
+performance = [80, 80, 60]
+soft = [100, 100, 70]
+hard = [120, 120, 80]
+
+[takeoff]
+altitude = 10
+home = {{ kind = "grid", rows = {rows}, cols = {cols}, spacing = 3.0, center = [0, -20, 0] }}
+"""
+
+
+def show_text(formations: str, drones: int = 4, rows: int = 2, cols: int = 2) -> str:
+    """A complete show source: the base tables plus the given [[formation]] text."""
+    return BASE_SHOW.format(drones=drones, rows=rows, cols=cols) + "\n" + textwrap.dedent(formations)
+
+
+@pytest.fixture
+def write_show(tmp_path):
+    """Write a show source into tmp_path and return its path."""
+
+    def _write(formations: str, name: str = "show.toml", **kw) -> Path:
+        path = tmp_path / name
+        path.write_text(show_text(formations, **kw))
+        return path
+
+    return _write
+
+
+SIMPLE_FORMATIONS = """\
+[[formation]]
+name = "square"
+at = 20.0
+hold = 5.0
+shape = { kind = "grid", rows = 2, cols = 2, spacing = 4.0, center = [0, 0, 15], plane = "xz" }
+lights = { color = "#ff0000", fade = 1.0 }
+
+[[formation]]
+name = "line"
+at = 35.0
+hold = 5.0
+shape = { kind = "line", length = 12.0, center = [0, 0, 20] }
+lights = { gradient = ["#0000ff", "#ffffff"], axis = "x" }
+"""
