@@ -25,6 +25,7 @@ import json
 import os
 import tempfile
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -117,7 +118,7 @@ def decode_show(data: bytes, name: str = "<show>") -> Show:
     try:
         zf = zipfile.ZipFile(io.BytesIO(data))
         contents = {info.filename: zf.read(info) for info in zf.infolist()}
-    except (zipfile.BadZipFile, OSError, EOFError, ValueError, NotImplementedError) as exc:
+    except (zipfile.BadZipFile, zlib.error, OSError, EOFError, ValueError, NotImplementedError) as exc:
         raise ShowFileError(f"{name}: not a compiled show archive ({exc})") from exc
     expected = set(_MEMBERS) | {"MANIFEST"}
     if set(contents) != expected:
