@@ -73,10 +73,12 @@ def summary_lines(show) -> list[str]:
                  f"{v.peak_speed_up_mps:.2f}/{lim.max_speed_up_mps:g}, down {v.peak_speed_down_mps:.2f}/"
                  f"{lim.max_speed_down_mps:g}; accel {v.peak_accel_mps2:.2f}/{lim.max_accel_mps2:g} m/s^2; "
                  f"jerk {v.peak_jerk_mps3:.2f}/{lim.max_jerk_mps3:g} m/s^3")
+    lo = [round(x, 6) + 0.0 for x in v.bounds_min_m]  # no "-0.0" for a landed drone
+    hi = [round(x, 6) + 0.0 for x in v.bounds_max_m]
     lines.append(f"altitude >= {v.min_altitude_m:.2f} m between take-off and landing "
-                 f"(required {show.min_altitude_m:g}); paths span x {v.bounds_min_m[0]:.1f}..{v.bounds_max_m[0]:.1f}, "
-                 f"y {v.bounds_min_m[1]:.1f}..{v.bounds_max_m[1]:.1f}, z {v.bounds_min_m[2]:.1f}.."
-                 f"{v.bounds_max_m[2]:.1f} m (zone {list(show.geofence.performance_m)})")
+                 f"(required {show.min_altitude_m:g}); paths span x {lo[0]:.1f}..{hi[0]:.1f}, "
+                 f"y {lo[1]:.1f}..{hi[1]:.1f}, z {lo[2]:.1f}..{hi[2]:.1f} m "
+                 f"(zone {list(show.geofence.performance_m)})")
     lines.append(f"flight time {v.flight_time_s:.1f} s of {lim.endurance_s:g} s endurance "
                  f"({100 * v.flight_time_s / lim.endurance_s:.0f}%)")
     return lines

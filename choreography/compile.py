@@ -146,7 +146,7 @@ def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None,
         except TransitionTooShort as exc:
             earliest = f.at_s + (exc.min_duration_s - window)
             raise TransitionTooShort(
-                f"{src.path}: formation[{k}].at: {what} needs at least {exc.min_duration_s:.2f} s "
+                f"{src.location(f'formation[{k}].at')}: formation[{k}].at: {what} needs at least {exc.min_duration_s:.2f} s "
                 f"but has {window:.2f} s; set at >= {math.ceil(earliest * 100) / 100:.2f}",
                 exc.min_duration_s) from exc
         pos = goals

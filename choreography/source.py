@@ -215,6 +215,11 @@ class ShowSource:
         """An error about `key` of this source, with its line when it can be found."""
         return ShowSourceError(self.path, key, message, _Locator(self.text).line_of(key))
 
+    def location(self, key: str) -> str:
+        """`file:line` of `key` (or just `file` when the line cannot be found), for messages."""
+        line = _Locator(self.text).line_of(key)
+        return self.path if line is None else f"{self.path}:{line}"
+
 
 _REQUIRED = object()
 
@@ -558,7 +563,21 @@ def parse_show(path: str | Path) -> ShowSource:
 
 def parse_show_data(data: dict, *, file: str = "<show>", text: str = "", sha256: str = "",
                     base_dir: Path | None = None) -> ShowSource:
-    """Validate an already-decoded TOML document; see :func:`parse_show`."""
+    """Validate an already-decoded TOML document; see :func:`parse_show`.
+
+    Args:
+        data: the document as `tomllib` returns it.
+        file: file name for messages.
+        text: the source text, to find line numbers for messages.
+        sha256: hash of the source bytes, recorded in the result.
+        base_dir: directory that `file = ...` keys are relative to (default: cwd).
+
+    Returns:
+        The validated source.
+
+    Raises:
+        ShowSourceError: on any problem.
+    """
     loc = _Locator(text)
     base_dir = base_dir or Path.cwd()
     top = _Reader(data, "", file, loc)

@@ -190,7 +190,12 @@ def write_show(show: Show, path: str | Path) -> None:
 
 
 def write_atomic(path: Path, data: bytes) -> None:
-    """Write bytes to `path` through a temporary file and a rename (no half-written file)."""
+    """Write bytes to `path` through a temporary file and a rename (no half-written file).
+
+    Args:
+        path: destination; its directory is created if missing.
+        data: the bytes.
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
