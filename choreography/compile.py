@@ -34,10 +34,12 @@ from scipy.spatial import cKDTree
 from .assignment import CAPT_FACTOR, assign_slots, assign_with_parking, capt_condition
 from .errors import InfeasibleShowError, SeparationError
 from .formations import closest_pair, shape_points
-from .separation import Approach, PhaseCheck, check_lines, check_static
+from .motions import MotionError, plan_motion
+from .separation import Approach, PhaseCheck, check_lines, check_sampled, check_static
 from .showfile.model import (POLY_ORDER, Encounter, FormationTiming, Geofence, LightTrack, Limits, Origin,
                              Segments, Show, Trajectory, Validation)
 from .source import Formation, Lights, ShowSource
+from .splines import SplineError
 from .trajectories import Progress, TransitionTooShort, line_pieces, plan_progress
 from .validation import measure_dynamics
 
@@ -78,7 +80,9 @@ class _Phase:
     delta: np.ndarray
     """(N, 3) displacement over the phase, m (zero for a hold)."""
     progress: Progress | None
-    """Shared progress; None for a hold."""
+    """Shared progress; None for a hold or a motion."""
+    pieces: tuple[np.ndarray, np.ndarray] | None = None
+    """A moving hold: (breaks (P+1,) show time s, coeffs (POLY_ORDER, P, N, 3)); else None."""
 
 
 @dataclass
@@ -151,10 +155,13 @@ def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None,
                 exc.min_duration_s) from exc
         pos = goals
         t = f.at_s
-        if f.hold_s > 0:
+        colors[k] = _formation_colors(f.lights, pos, parked)
+        if f.motion is not None:
+            pos = _add_motion(ctx, f, pos, t)
+            t += f.hold_s
+        elif f.hold_s > 0:
             _add_hold(ctx, f"{label}: hold", t, t + f.hold_s, pos)
             t += f.hold_s
-        colors[k] = _formation_colors(f.lights, pos, parked)
         timings.append(FormationTiming(f.name, f.at_s, f.hold_s, int(parked.sum())))
         if parked.any():
             ctx.notes.append(f"{label}: {int(parked.sum())} spare drone(s) parked with lights off")
@@ -468,11 +475,74 @@ def _add_hold(ctx: _Context, name: str, t0: float, t1: float, pos: np.ndarray) -
         ctx.checks.append((name, check_static(pos, ctx.src.safety.min_separation, t0)))
 
 
+def _add_motion(ctx: _Context, f: Formation, pos: np.ndarray, t0: float) -> np.ndarray:
+    """Plan a formation's motion, check it, append it; returns the positions at the hold's end."""
+    src = ctx.src
+    label = _formation_label(f)
+    key = f"formation[{f.index}].motion"
+    with ctx.times.stage("trajectories"):
+        try:
+            plan = plan_motion(f.motion, pos, np.asarray(f.shape.center, dtype=float), t0, f.hold_s,
+                               src.vehicle, f"{label}: {f.motion.kind}")
+        except TransitionTooShort as exc:
+            raise TransitionTooShort(f"{src.location(f'formation[{f.index}].hold')}: formation[{f.index}].hold: "
+                                     f"{exc}", exc.min_duration_s) from exc
+        except (MotionError, SplineError) as exc:
+            raise src.error(key, str(exc)) from exc
+    breaks, coeffs = plan.breaks, plan.coeffs
+
+    def positions_at(t: float) -> np.ndarray:
+        return _eval_pieces(breaks, coeffs, np.array([t]))[0]
+
+    # Zone and altitude, on the pieces at every knot and between them.
+    u = np.linspace(0.0, 1.0, 9)
+    samples = (breaks[:-1, None] + np.diff(breaks)[:, None] * u[None]).ravel()
+    pts = _eval_pieces(breaks, coeffs, samples).reshape(-1, 3)
+    half = np.asarray(src.geofence.performance) / 2.0
+    if np.any(np.abs(pts[:, :2]) > half[:2] + 1e-6) or pts[:, 2].max() > src.geofence.performance[2] + 1e-6:
+        raise src.error(key, f"{label}: the {f.motion.kind} leaves the performance zone "
+                        f"{list(src.geofence.performance)} m (reaches {_fmt(pts.min(axis=0))} .. "
+                        f"{_fmt(pts.max(axis=0))}); make it smaller or move the formation")
+    if pts[:, 2].min() < src.safety.min_altitude - 1e-6:
+        raise src.error(key, f"{label}: the {f.motion.kind} goes down to {pts[:, 2].min():.2f} m, below "
+                        f"safety.min_altitude = {src.safety.min_altitude:g} m")
+    lim = src.vehicle
+    v_max = math.hypot(lim.max_speed_xy, max(lim.max_speed_up, lim.max_speed_down))
+    name = f"{label}: {f.motion.kind}"
+    with ctx.times.stage("separation"):
+        check = check_sampled(positions_at, float(breaks[0]), float(breaks[-1]), v_max,
+                              src.safety.min_separation, dt=0.1)
+    if check.violations:
+        v = check.violations[0]
+        raise SeparationError(f"{src.location(key)}: {key}: {name}: drones {v.a + 1} and {v.b + 1} come within "
+                              f"{v.distance_m:.2f} m at t={v.t_s:.2f} s (safety.min_separation = "
+                              f"{src.safety.min_separation:g} m); slow or shrink the motion")
+    ctx.phases.append(_Phase(name, float(breaks[0]), float(breaks[-1]), pos.copy(), np.zeros_like(pos), None,
+                             (breaks, coeffs)))
+    ctx.checks.append((name, check))
+    return plan.end
+
+
+def _eval_pieces(breaks: np.ndarray, coeffs: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Positions of every drone at times t from shared pieces: (T, N, 3)."""
+    k = np.clip(np.searchsorted(breaks, t, side="right") - 1, 0, len(breaks) - 2)
+    tau = (t - breaks[k])[:, None, None]
+    c = coeffs[:, k]                                   # (6, T, N, 3)
+    out = c[0]
+    for m in range(1, coeffs.shape[0]):
+        out = out * tau + c[m]
+    return out
+
+
 def _assemble(phases: list[_Phase]) -> tuple[np.ndarray, np.ndarray]:
     """Every drone's pieces on one shared set of breaks: (breaks (K+1,), coeffs (6, K, N, 3))."""
     breaks = []
     blocks = []
     for ph in phases:
+        if ph.pieces is not None:
+            breaks.append(ph.pieces[0][:-1])
+            blocks.append(ph.pieces[1])
+            continue
         if ph.progress is None:
             c = np.zeros((POLY_ORDER, 1, len(ph.start), 3))
             c[-1, 0] = ph.start

@@ -164,6 +164,37 @@ class Lights:
     """Seconds over which the colour fades in, ending when the formation is reached."""
 
 
+MOTION_KINDS = ("rotate", "spiral", "path", "fountain")
+
+
+@dataclass(frozen=True)
+class Motion:
+    """How a formation moves during its hold (see `choreography.motions`)."""
+
+    kind: str
+    """One of `MOTION_KINDS`."""
+    axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    """Unit axis of a rotation or spiral, show frame."""
+    turns: float = 0.0
+    """Turns about the axis (negative: the other way)."""
+    rise: float = 0.0
+    """Spiral: travel along the axis, m."""
+    expand: float = 0.0
+    """Spiral: change of every drone's distance from the axis, m."""
+    waypoints: tuple[tuple[float, float, float], ...] = ()
+    """Path: offsets of the formation's centre, the first (0, 0, 0), m."""
+    height: float = 0.0
+    """Fountain: rise of each arc, m."""
+    spread: float = 0.0
+    """Fountain: outward travel of each arc, m."""
+    period: float = 0.0
+    """Fountain: seconds per cycle; 0 fills the hold."""
+    cycles: int = 1
+    """Fountain: arcs per drone."""
+    stagger: float = 0.0
+    """Fountain: delay of the outermost drones after the centre ones, s."""
+
+
 @dataclass(frozen=True)
 class Formation:
     """One `[[formation]]` keyframe."""
@@ -180,6 +211,8 @@ class Formation:
     """Its shape."""
     lights: Lights
     """Its lights."""
+    motion: Motion | None = None
+    """How it moves during the hold; None: held still."""
 
 
 @dataclass(frozen=True)
@@ -443,6 +476,47 @@ def _read_lights(r: _Reader | None) -> Lights:
     return Lights(kind, colors, axis, fade)
 
 
+def _read_motion(r: _Reader | None) -> Motion | None:
+    if r is None:
+        return None
+    kind = r.string("kind", choices=MOTION_KINDS)
+    if kind in ("rotate", "spiral"):
+        axis = _read_axis(r, "axis", "z")
+        turns = r.number("turns", unit="turns")
+        if turns == 0:
+            r.fail("turns", "expected a non-zero number of turns")
+        rise = r.number("rise", 0.0, unit="m") if kind == "spiral" else 0.0
+        expand = r.number("expand", 0.0, unit="m") if kind == "spiral" else 0.0
+        r.finish()
+        return Motion(kind, axis=axis, turns=turns, rise=rise, expand=expand)
+    if kind == "path":
+        value = r.raw("waypoints")
+        if not isinstance(value, list) or len(value) < 2:
+            r.fail("waypoints", f"expected a list of two or more [x, y, z] offsets, got {_describe(value)}")
+        pts = []
+        for i, p in enumerate(value):
+            if (not isinstance(p, list) or len(p) != 3 or any(
+                    isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) for v in p)):
+                r.fail(f"waypoints[{i}]", f"expected [x, y, z] in m, got {_describe(p)}")
+            pts.append((float(p[0]), float(p[1]), float(p[2])))
+        if pts[0] != (0.0, 0.0, 0.0):
+            r.fail("waypoints[0]", f"the path starts at the formation's own position: expected [0, 0, 0], "
+                   f"got {list(pts[0])}")
+        if all(p == pts[0] for p in pts):
+            r.fail("waypoints", "expected at least one waypoint away from [0, 0, 0]")
+        r.finish()
+        return Motion(kind, waypoints=tuple(pts))
+    height = r.number("height", 0.0, ge=0.0, unit="m")
+    spread = r.number("spread", 0.0, ge=0.0, unit="m")
+    if height == 0 and spread == 0:
+        r.fail("height", "a fountain needs height > 0 or spread > 0")
+    period = r.number("period", 0.0, ge=0.0, unit="s")
+    cycles = r.integer("cycles", 1, ge=1, le=1000)
+    stagger = r.number("stagger", 0.0, ge=0.0, unit="s")
+    r.finish()
+    return Motion(kind, height=height, spread=spread, period=period, cycles=cycles, stagger=stagger)
+
+
 def _read_shape(r: _Reader, n_drones: int, base_dir: Path, *, home: bool = False) -> Shape:
     kinds = ("grid", "points") if home else SHAPE_KINDS
     kind = r.string("kind", choices=kinds)
@@ -639,14 +713,13 @@ def parse_show_data(data: dict, *, file: str = "<show>", text: str = "", sha256:
         if at < last_end:
             f.fail("at", f"formations must be in time order: {at:g} s is before the previous one "
                    f"ends at {last_end:g} s")
-        if f.has("motion"):
-            f.raw("motion")
-            f.fail("motion", "formation motion is not supported yet; remove the key "
-                   "(the formation is then held still)")
         shape = _read_shape(f.table("shape"), n_drones, base_dir)
         lights = _read_lights(f.table("lights", None))
+        motion = _read_motion(f.table("motion", None))
+        if motion is not None and hold <= 0:
+            f.fail("hold", "a formation with a motion needs hold > 0 (the motion happens during the hold)")
         f.finish()
-        formations.append(Formation(i, fname, at, hold, shape, lights))
+        formations.append(Formation(i, fname, at, hold, shape, lights, motion))
         last_end = at + hold
     top.finish()
     return ShowSource(file, sha256, meta, vehicle, safety, geofence, takeoff, tuple(formations),

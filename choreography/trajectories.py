@@ -140,7 +140,26 @@ def plan_progress(delta: np.ndarray, limits: VehicleLimits, duration_s: float | 
     v, a, j = progress_limits(delta, limits)
     if not math.isfinite(v):
         raise ValueError("plan_progress needs at least one drone that moves")
-    inp = _input(1, [0.0], [0.0], [0.0], [1.0], [0.0], [v], [a], [j])
+    return plan_1dof(1.0, v, a, j, duration_s, what=what)
+
+
+def plan_1dof(distance: float, v_max: float, a_max: float, j_max: float, duration_s: float | None = None,
+              *, what: str = "motion") -> Progress:
+    """A jerk-limited rest-to-rest motion of one coordinate from 0 to `distance` (> 0).
+
+    Args:
+        distance: length of the motion, in its own unit (m, rad, or 1 for a progress).
+        v_max, a_max, j_max: limits in that unit per s, s^2, s^3.
+        duration_s: exact duration, s; None for the time-optimal one.
+        what: name for messages.
+
+    Returns:
+        The profile (its `evaluate` gives the coordinate; `s_dot_max` holds `v_max`).
+
+    Raises:
+        TransitionTooShort: `duration_s` is below the time-optimal duration.
+    """
+    inp = _input(1, [0.0], [0.0], [0.0], [distance], [0.0], [v_max], [a_max], [j_max])
     t_min = _calculate(inp).duration
     if duration_s is not None:
         if duration_s < t_min - 1e-9:
@@ -156,7 +175,7 @@ def plan_progress(delta: np.ndarray, limits: VehicleLimits, duration_s: float | 
     segs = _profile_segments(traj.profiles[0][0])
     breaks = np.array([s[0] for s in segs] + [traj.duration])
     coeffs = np.array([[s[4] / 6.0, s[3] / 2.0, s[2], s[1]] for s in segs]).T
-    return Progress(breaks, coeffs, v)
+    return Progress(breaks, coeffs, v_max)
 
 
 def line_pieces(start: np.ndarray, delta: np.ndarray, progress: Progress) -> np.ndarray:

@@ -47,7 +47,9 @@ def test_formations_are_reached_exactly_on_time(singapore):
     src = parse_show(ROOT / "shows" / "singapore16.toml")
     for f in src.formations:
         slots = shape_points(f.shape)
-        for t in (f.at_s, f.at_s + f.hold_s):
+        # Held still, a half-turn of a circle, a fountain and a closed path all end on the slots too.
+        returns = f.motion is None or f.motion.kind in ("rotate", "fountain", "path")
+        for t in (f.at_s, f.at_s + f.hold_s) if returns else (f.at_s,):
             pos = singapore.positions_at(t)
             # Each slot is occupied by exactly one drone, to numerical precision.
             d = np.linalg.norm(pos[:, None] - slots[None], axis=-1)

@@ -84,7 +84,15 @@ shape = { kind = "circle", radius = -2.0, center = [0, 0, 20] }
     ('shape = { kind = "circle", radius = 5, center = [0, 0, 20] }\nlights = { color = "red", rainbow = true }',
      r"exactly one of 'color', 'gradient' or 'rainbow'"),
     ('shape = { kind = "circle", radius = 5, center = [0, 0, 20] }\nmotion = { kind = "rotate" }',
-     r"motion: formation motion is not supported yet"),
+     r"motion\.turns: is required but missing"),
+    ('hold = 5\nshape = { kind = "circle", radius = 5, center = [0, 0, 20] }\n'
+     'motion = { kind = "path", waypoints = [[1, 0, 0], [2, 0, 0]] }', r"motion\.waypoints\[0\]: the path starts"),
+    ('hold = 5\nshape = { kind = "circle", radius = 5, center = [0, 0, 20] }\n'
+     'motion = { kind = "fountain" }', r"motion\.height: a fountain needs height > 0 or spread > 0"),
+    ('shape = { kind = "circle", radius = 5, center = [0, 0, 20] }\nmotion = { kind = "rotate", turns = 1 }',
+     r"hold: a formation with a motion needs hold > 0"),
+    ('hold = 5\nshape = { kind = "circle", radius = 5, center = [0, 0, 20] }\n'
+     'motion = { kind = "wobble" }', r"motion\.kind: expected one of 'rotate'"),
 ])
 def test_shape_and_light_errors(write_show, snippet, match):
     path = write_show(f'[[formation]]\nname = "x"\nat = 20\n{snippet}\n')

@@ -1,0 +1,246 @@
+"""Time-vector search for a geometric path (paper section 4.2), compared with TOPP-RA.
+
+Waypoints often come without times. The smoothing spline of `splines` with a
+jerk weight scaled by duration^5 is exactly time-scalable: stretching every
+time by a factor L stretches the curve in time by L, so velocity peaks divide
+by L, acceleration by L^2 and jerk by L^3. For segment durations h the
+shortest feasible total time is therefore sum(h) * r(h), with
+
+    r(h) = max(v_xy / V_xy, v_up / V_up, v_down / V_down, sqrt(|a| / A), cbrt(|j| / J))
+
+measured on the curve fitted with times cumsum(h). :func:`search_times`
+minimises sum(h) * r(h) over the shape of h by gradient descent with a
+backtracking (Armijo) line search on log h, then scales to r = 1 with a small
+margin and checks the result densely, so it never returns an infeasible
+time vector.
+
+:func:`toppra_path` asks TOPP-RA (`toppra`) for the time-optimal
+parameterisation of the same geometric path under velocity and acceleration
+limits. TOPP-RA bounds neither jerk nor, exactly, acceleration, and starts
+and ends with a jump in acceleration; its result is re-checked against every
+limit and against rest at both ends, and :func:`time_path` keeps whichever
+route is faster while feasible.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.interpolate import PPoly
+
+from .showfile.model import POLY_ORDER
+from .source import VehicleLimits
+from .splines import SplineError, chord_times, fit, make_basis, to_ppoly
+
+_MARGIN = 1.01
+"""Final stretch beyond the measured limit: covers peaks between samples."""
+
+
+@dataclass(frozen=True)
+class TimedPath:
+    """A path through waypoints with times, ready to fly."""
+
+    times: np.ndarray
+    """(W,) waypoint times from 0, s."""
+    curve: PPoly
+    """Position over [0, duration], (POLY_ORDER, K, 3) coefficients, m."""
+    method: str
+    """`gradient` (the time-vector search) or `toppra`."""
+    ratio: float
+    """Peak usage of the limits, <= 1 (1 = some limit reached)."""
+
+    @property
+    def duration_s(self) -> float:
+        """Length of the path in time, s."""
+        return float(self.times[-1])
+
+
+def limit_ratio(curve: PPoly, limits: VehicleLimits, samples_per_piece: int = 24) -> float:
+    """How far a curve uses the vehicle limits (1 = at a limit), on dense samples.
+
+    Args:
+        curve: position PPoly, m.
+        limits: vehicle limits.
+        samples_per_piece: evaluation points per polynomial piece.
+
+    Returns:
+        max(v_xy / V_xy, v_up / V_up, v_down / V_down, sqrt(a / A), cbrt(j / J)).
+    """
+    u = np.linspace(0.0, 1.0, samples_per_piece)
+    t = (curve.x[:-1, None] + np.diff(curve.x)[:, None] * u[None]).ravel()
+    v = curve.derivative(1)(t)
+    a = curve.derivative(2)(t)
+    j = curve.derivative(3)(t)
+    return float(max(
+        np.hypot(v[:, 0], v[:, 1]).max() / limits.max_speed_xy,
+        max(v[:, 2].max(), 0.0) / limits.max_speed_up,
+        max((-v[:, 2]).max(), 0.0) / limits.max_speed_down,
+        math.sqrt(np.linalg.norm(a, axis=1).max() / limits.max_accel),
+        np.cbrt(np.linalg.norm(j, axis=1).max() / limits.max_jerk),
+    ))
+
+
+def fit_through(points: np.ndarray, times: np.ndarray, *, degree: int = 5, w_g: float = 1e-9) -> PPoly:
+    """Minimum-jerk curve through waypoints at given times, at rest at both ends.
+
+    Args:
+        points: (W, 3) float64, m.
+        times: (W,) float64 strictly increasing from 0, s.
+        degree: spline degree (5 or 3).
+        w_g: relative jerk weight (small: nearly interpolating).
+
+    Returns:
+        Position PPoly over [times[0], times[-1]].
+    """
+    basis = make_basis(times, degree=degree, w_g=w_g, rest_ends=True)
+    return to_ppoly(basis, fit(basis, points))
+
+
+def search_times(points: np.ndarray, limits: VehicleLimits, *, degree: int = 5, iterations: int = 40,
+                 w_g: float = 1e-9) -> TimedPath:
+    """The fastest feasible waypoint times by gradient descent with backtracking.
+
+    Args:
+        points: (W, 3) float64 waypoints, W >= 2, m.
+        limits: vehicle limits.
+        degree: spline degree.
+        iterations: gradient steps at most.
+        w_g: relative jerk weight of the fit.
+
+    Returns:
+        A feasible timed path (method `gradient`).
+
+    Raises:
+        SplineError: fewer than two distinct waypoints.
+    """
+    points = np.asarray(points, dtype=float)
+    if len(points) < 2 or not np.any(np.linalg.norm(np.diff(points, axis=0), axis=1) > 0):
+        raise SplineError("a path needs at least two distinct waypoints")
+    speed = min(limits.max_speed_xy, limits.max_speed_up, limits.max_speed_down)
+
+    def total_time(log_h: np.ndarray) -> float:
+        times = np.concatenate([[0.0], np.cumsum(np.exp(log_h))])
+        return float(times[-1] * limit_ratio(fit_through(points, times, degree=degree, w_g=w_g), limits))
+
+    u = np.log(np.diff(chord_times(points, speed)))
+    f = total_time(u)
+    eps = 1e-4
+    for _ in range(iterations):
+        grad = np.array([(total_time(u + eps * e) - f) / eps for e in np.eye(len(u))])
+        grad -= grad.mean()  # the total scale is free (f is scale-invariant): move only the shape
+        norm2 = float(grad @ grad)
+        if norm2 < 1e-12:
+            break
+        step = 1.0 / math.sqrt(norm2)
+        improved = False
+        for _ in range(20):
+            cand = u - step * grad
+            fc = total_time(cand)
+            if fc <= f - 1e-4 * step * norm2:
+                u, f, improved = cand, fc, True
+                break
+            step /= 2
+        if not improved or f <= 0:
+            break
+    return _finalise(points, np.concatenate([[0.0], np.cumsum(np.exp(u))]), limits, degree, w_g, "gradient")
+
+
+def _finalise(points, times, limits, degree, w_g, method) -> TimedPath:
+    """Scale times so the peak limit use is just below 1, checking densely."""
+    curve = fit_through(points, times, degree=degree, w_g=w_g)
+    ratio = limit_ratio(curve, limits)
+    times = times * ratio * _MARGIN
+    for _ in range(20):
+        curve = fit_through(points, times, degree=degree, w_g=w_g)
+        r = limit_ratio(curve, limits, samples_per_piece=96)
+        if r <= 1.0:
+            return TimedPath(times, curve, method, r)
+        times = times * r * 1.001
+    raise SplineError("could not find feasible times for this path")  # pragma: no cover
+
+
+def toppra_path(points: np.ndarray, limits: VehicleLimits) -> tuple[TimedPath | None, float | None]:
+    """TOPP-RA's time-optimal parameterisation of the path, kept only when it is feasible.
+
+    The geometric path is a cubic spline through the waypoints in chord-length
+    parameter; per-axis limits lie inside the norm limits (V_xy / sqrt 2 for x
+    and y, climb and descent for z, A / sqrt 3 per axis). The result is kept
+    only if it respects every limit (jerk and acceleration norms included) and
+    starts and ends at rest with zero acceleration.
+
+    Args:
+        points: (W, 3) float64 waypoints, m.
+        limits: vehicle limits.
+
+    Returns:
+        (the timed path with method `toppra`, or None when infeasible;
+        TOPP-RA's duration, or None when it found no parameterisation).
+    """
+    points = np.asarray(points, dtype=float)
+    traj = _run_toppra(points, limits)
+    if traj is None:
+        return None, None
+    spline = traj.cspl  # a CubicSpline in time, i.e. a PPoly: converted exactly
+    c = np.concatenate([np.zeros((POLY_ORDER - spline.c.shape[0],) + spline.c.shape[1:]), spline.c], axis=0)
+    curve = PPoly(c, spline.x - spline.x[0])
+    end = float(curve.x[-1])
+    at_rest = (np.allclose(curve.derivative(1)([0.0, end]), 0.0, atol=1e-6)
+               and np.allclose(curve.derivative(2)([0.0, end]), 0.0, atol=1e-6))
+    ratio = limit_ratio(curve, limits, samples_per_piece=96)
+    if ratio > 1.0 or not at_rest:
+        return None, end
+    grid = np.linspace(0.0, end, 4001)
+    pos = curve(grid)
+    times = np.array([grid[int(np.argmin(np.linalg.norm(pos - p, axis=1)))] for p in points])
+    return TimedPath(times, curve, "toppra", ratio), end
+
+
+def _run_toppra(points: np.ndarray, limits: VehicleLimits):
+    import toppra
+    import toppra.algorithm as algo
+
+    logging.getLogger("toppra").setLevel(logging.ERROR)
+    s = chord_times(points, 1.0)
+    s = s / s[-1]
+    path = toppra.SplineInterpolator(s, points)
+    vxy = limits.max_speed_xy / math.sqrt(2.0)
+    vlim = np.array([[-vxy, vxy], [-vxy, vxy], [-limits.max_speed_down, limits.max_speed_up]])
+    alim = np.tile([-limits.max_accel / math.sqrt(3.0), limits.max_accel / math.sqrt(3.0)], (3, 1))
+    inst = algo.TOPPRA([toppra.constraint.JointVelocityConstraint(vlim),
+                        toppra.constraint.JointAccelerationConstraint(alim)], path,
+                       parametrizer="ParametrizeSpline")
+    return inst.compute_trajectory(0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """Both routes on one path."""
+
+    chosen: TimedPath
+    """The faster feasible one."""
+    gradient: TimedPath
+    """The time-vector search's result (always feasible)."""
+    toppra_duration_s: float | None
+    """TOPP-RA's duration, feasible or not; None when it found no parameterisation."""
+    toppra_feasible: bool
+    """Whether TOPP-RA's result passed every check."""
+
+
+def time_path(points: np.ndarray, limits: VehicleLimits, *, degree: int = 5) -> Comparison:
+    """Time a path both ways and keep the faster feasible result.
+
+    Args:
+        points: (W, 3) float64 waypoints, m.
+        limits: vehicle limits.
+        degree: spline degree for the time-vector search.
+
+    Returns:
+        The comparison; `chosen` is feasible.
+    """
+    grad = search_times(points, limits, degree=degree)
+    top, raw = toppra_path(points, limits)
+    chosen = top if top is not None and top.duration_s < grad.duration_s else grad
+    return Comparison(chosen, grad, raw, top is not None)
