@@ -68,12 +68,15 @@ def follow_polyline(waypoints: np.ndarray, limits: VehicleLimits, pass_speed: fl
         waypoints: (W, 3) float64, m, W >= 2.
         limits: vehicle limits.
         pass_speed: speed through intermediate waypoints along the outgoing
-            segment, m/s (0 stops at each).
+            segment, m/s (0 stops at each); at most 90% of the frame-safe speed
+            limit (the smallest speed limit / sqrt 2), so there is room to steer.
 
     Returns:
         Position PPoly from rest at the first waypoint to rest at the last.
     """
     wp = np.asarray(waypoints, dtype=float)
+    local = _isotropic(limits)
+    pass_speed = min(pass_speed, 0.9 * local.max_speed_xy)
     p, v, a = wp[0].copy(), np.zeros(3), np.zeros(3)
     breaks = [0.0]
     coeffs = []
@@ -92,7 +95,7 @@ def follow_polyline(waypoints: np.ndarray, limits: VehicleLimits, pass_speed: fl
         # In W_i: start at (p - WP_i) R^T, target x = length, y = z = 0 (steer onto the segment).
         lp, lv, la = frame @ (p - wp[i]), frame @ v, frame @ a
         lt = frame @ v_target
-        b, c = plan_point_to_point(lp, lv, la, np.array([length, 0.0, 0.0]), lt, _isotropic(limits))
+        b, c = plan_point_to_point(lp, lv, la, np.array([length, 0.0, 0.0]), lt, local)
         # Back to the show frame: the polynomial is linear in its coefficients.
         world = np.einsum("okj,jm->okm", c, frame)
         world[-1] += wp[i]

@@ -61,7 +61,7 @@ class SplineBasis:
     weights: np.ndarray
     """(n_pts,) waypoint weights."""
     w_g: float
-    """Jerk weight of eq. 34 as given (scaled internally by duration^5)."""
+    """Jerk weight of eq. 34 as given (scaled internally by knot spacing^5)."""
     rest_ends: bool
     band: np.ndarray
     """(degree + 1, n_ctrl) upper banded normal matrix w_g G + H^T W H."""
@@ -87,9 +87,10 @@ def make_basis(times: np.ndarray, *, degree: int = 5, segments: int | None = Non
         degree: 3 (the paper's cubic) or 5 (quintic, the true minimiser; default).
         segments: number of uniform knot intervals; default 2 per waypoint gap
             (enough control points to interpolate).
-        w_g: jerk weight of eq. 34, relative: it is multiplied by
-            duration^5 so that the same value smooths a short and a long path
-            alike (the jerk integral scales as duration^-5).
+        w_g: jerk weight of eq. 34, relative: it is multiplied by the knot
+            spacing^5 so that the same value smooths a short and a long path
+            alike (the jerk integral scales as time^-5) and the jerk and data
+            terms of the normal matrix stay of one order (its conditioning).
         weights: (n_pts,) weight of each waypoint's error (default 1).
         rest_ends: pin the curve to rest at the first and last waypoint.
 
@@ -121,7 +122,7 @@ def make_basis(times: np.ndarray, *, degree: int = 5, segments: int | None = Non
     x = (edges[:-1, None] + half[:, None] * (xg[None] + 1)).ravel()
     w = (half[:, None] * wg[None]).ravel()
     jerk_basis = BSpline(knots, np.eye(n), k).derivative(3)(x)          # (m * 4, n)
-    scale = w_g * duration ** 5
+    scale = w_g * (duration / m) ** 5
     for seg in range(m):
         rows = slice(4 * seg, 4 * seg + 4)
         idx = np.arange(seg, seg + k + 1)

@@ -1,7 +1,7 @@
 """Time-vector search for a geometric path (paper section 4.2), compared with TOPP-RA.
 
 Waypoints often come without times. The smoothing spline of `splines` with a
-jerk weight scaled by duration^5 is exactly time-scalable: stretching every
+jerk weight scaled by knot spacing^5 is exactly time-scalable: stretching every
 time by a factor L stretches the curve in time by L, so velocity peaks divide
 by L, acceleration by L^2 and jerk by L^3. For segment durations h the
 shortest feasible total time is therefore sum(h) * r(h), with

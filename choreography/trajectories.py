@@ -277,7 +277,10 @@ def _input(dofs, p0, v0, a0, p1, v1, vmax, amax, jmax) -> InputParameter:
 def _calculate(inp: InputParameter) -> _RTrajectory:
     otg = Ruckig(inp.degrees_of_freedom)
     traj = _RTrajectory(inp.degrees_of_freedom)
-    result = otg.calculate(inp, traj)
+    try:
+        result = otg.calculate(inp, traj)
+    except (RuntimeError, ValueError) as exc:  # ruckig reports some failures as unknown result codes
+        raise InfeasibleShowError(f"no jerk-limited trajectory exists for these states and limits ({exc})") from exc
     if result not in (Result.Working, Result.Finished):
         raise InfeasibleShowError(f"no jerk-limited trajectory exists for these states and limits ({result})")
     return traj
