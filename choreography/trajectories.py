@@ -198,7 +198,7 @@ def line_pieces(start: np.ndarray, delta: np.ndarray, progress: Progress) -> np.
 
 def plan_point_to_point(p0: np.ndarray, v0: np.ndarray, a0: np.ndarray, p1: np.ndarray, v1: np.ndarray,
                         limits: VehicleLimits, duration_s: float | None = None, *,
-                        what: str = "segment") -> tuple[np.ndarray, np.ndarray]:
+                        what: str = "segment", straight: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Jerk-limited time-optimal motion between two 3-D states (paper eq. 37).
 
     The final acceleration is zero. Per-axis limits come from the vehicle's
@@ -212,6 +212,10 @@ def plan_point_to_point(p0: np.ndarray, v0: np.ndarray, a0: np.ndarray, p1: np.n
         limits: vehicle limits.
         duration_s: exact duration, s; None for time-optimal.
         what: name for messages.
+        straight: phase-synchronise the axes (ruckig `Synchronization.Phase`):
+            with start and target velocities along the displacement, the path
+            is the straight line between the points (paper 4.3's multi-axis
+            case); otherwise axes are only time-synchronised.
 
     Returns:
         (breaks (K+1,) local s from 0, coeffs (POLY_ORDER, K, 3)).
@@ -228,7 +232,7 @@ def plan_point_to_point(p0: np.ndarray, v0: np.ndarray, a0: np.ndarray, p1: np.n
     vel = [vxy[0], vxy[1], max(limits.max_speed_up, v0[2], v1[2])]
     inp = _input(3, p0, v0, a0, p1, v1, vel, acc, jerk)
     inp.min_velocity = [-vxy[0], -vxy[1], -max(limits.max_speed_down, -v0[2], -v1[2])]
-    inp.synchronization = Synchronization.Time
+    inp.synchronization = Synchronization.Phase if straight else Synchronization.Time
     t_min = _calculate(inp).duration
     if duration_s is not None:
         if duration_s < t_min - 1e-9:

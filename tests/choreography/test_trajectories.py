@@ -102,3 +102,17 @@ def test_point_to_point_with_fixed_duration():
     assert breaks[-1] == pytest.approx(9.0)
     with pytest.raises(TransitionTooShort):
         plan_point_to_point(np.zeros(3), np.zeros(3), np.zeros(3), np.array([10.0, 0, 0]), np.zeros(3), LIM, 1.0)
+
+
+def test_straight_mode_stays_on_the_line():
+    p0, p1 = np.array([0.0, 0.0, 10.0]), np.array([12.0, -5.0, 16.0])
+    u = (p1 - p0) / np.linalg.norm(p1 - p0)
+    breaks, coeffs = plan_point_to_point(p0, 0.5 * u, np.zeros(3), p1, np.zeros(3), LIM, straight=True)
+    pp = PPoly(coeffs, breaks)
+    t = np.linspace(0, breaks[-1], 2001)
+    rel = pp(t) - p0
+    off_line = rel - np.outer(rel @ u, u)
+    assert np.abs(off_line).max() < 1e-9
+    assert np.allclose(pp(breaks[-1]), p1, atol=1e-9)
+    curved = PPoly(*reversed(plan_point_to_point(p0, 0.5 * u + [0, 1.0, 0], np.zeros(3), p1, np.zeros(3), LIM)))
+    assert np.abs(curved(t * curved.x[-1] / t[-1]) - p0 - np.outer((curved(t * curved.x[-1] / t[-1]) - p0) @ u, u)).max() > 1e-3
