@@ -1,4 +1,4 @@
-# nightshow: `make demo` compiles and inspects the bundled show, `make test` runs the suite.
+# nightshow: `make demo` compiles, inspects and reports on the bundled show; `make test` runs the suite.
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
@@ -15,11 +15,17 @@ $(VENV)/.installed-test: $(VENV)/.installed
 	$(PY) -m pip install -q --disable-pip-version-check -e '.[test]'
 	touch $@
 
+# Browser tests drive the system Chromium (never a downloaded one).
+CHROMIUM := /usr/bin/chromium
+$(CHROMIUM):
+	apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium
+
 demo: $(VENV)/.installed
 	$(NS) compile shows/singapore16.toml -o build/singapore16.nshow
 	$(NS) inspect build/singapore16.nshow
+	$(NS) report build/singapore16.nshow -o build/singapore16-report.html
 
-test: $(VENV)/.installed-test
+test: $(VENV)/.installed-test $(CHROMIUM)
 	$(PY) -m pytest -q
 
 bench: $(VENV)/.installed

@@ -155,7 +155,7 @@ def make_show(n: int, minutes: float, n_formations: int | None = None) -> str:
            "[safety]", f"min_separation = {MIN_SEP}", "min_altitude = 2.5", "",
            "[geofence]", f"performance = [{zone_xy:g}, {zone_xy:g}, {zone_z:g}]",
            f"soft = [{zone_xy + 20:g}, {zone_xy + 20:g}, {zone_z + 10:g}]",
-           f"hard = [{zone_xy + 40:g}, {zone_xy + 40:g}, {zone_z + 20:g}]", "",
+           f"hard = [{zone_xy + 70:g}, {zone_xy + 70:g}, {zone_z + 20:g}]", "",
            "[takeoff]", f"altitude = {takeoff_alt}",
            f'home = {{ kind = "points", center = [0, {pad_y:.2f}, 0], points = {_points_toml(pads)} }}', ""]
     colors = ["#ff2000", "#ffd000", "#00a0ff", "#ffffff", "#ff00c0", "#40ff40"]

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -19,7 +20,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("compile", help="compile a show source (.toml) into a checked .nshow file")
     p.add_argument("source", help="show source, e.g. shows/singapore16.toml")
     p.add_argument("-o", "--output", required=True, help="compiled show to write, e.g. build/show.nshow")
+    p.add_argument("--force", action="store_true",
+                   help="write the show even when a hard check fails (it is marked invalid)")
     p.set_defaults(handler=cmd_compile)
+
+    p = sub.add_parser("validate", help="re-check a compiled show; exit 0 when every check passes, 1 otherwise")
+    p.add_argument("show", help="compiled .nshow file")
+    p.set_defaults(handler=cmd_validate)
+
+    p = sub.add_parser("report", help="write a self-contained HTML validation report")
+    p.add_argument("show", help="compiled .nshow file")
+    p.add_argument("-o", "--output", required=True, help="HTML file to write, e.g. build/show-report.html")
+    p.set_defaults(handler=cmd_report)
 
     p = sub.add_parser("inspect", help="summarise a compiled show")
     p.add_argument("show", help="compiled .nshow file")
@@ -43,7 +55,7 @@ def cmd_compile(args: argparse.Namespace) -> int:
     src = parse_show(args.source)
     bar = ProgressBar()
     try:
-        show = compile_show(src, bar)
+        show = compile_show(src, bar, force=args.force)
     finally:
         bar.close()
     write_show(show, args.output)
@@ -53,7 +65,46 @@ def cmd_compile(args: argparse.Namespace) -> int:
         print(f"  {line}")
     for note in show.validation.notes:
         print(f"  note: {note}")
-    print("validation: PASSED" if show.validation.passed else "validation: FAILED")
+    if show.validation.passed:
+        print("validation: PASSED")
+        return 0
+    print("validation: FAILED (written because of --force; the file is marked invalid)")
+    for f in show.validation.failures:
+        print(f"  {f}")
+    return 1
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    """`nightshow validate FILE`: exit 0 when every hard check passes, else 1 with one line per failure."""
+    from .report import analyse_show
+    from .showfile import read_show
+
+    show = read_show(args.show)
+    report = analyse_show(show)
+    for c in report.checks:
+        mark = "ok  " if c.passed else ("FAIL" if c.hard else "warn")
+        print(f"{mark} {c.name}: {c.summary}")
+    if not show.validation.passed:
+        print("FAIL compiled with --force: the file is marked invalid")
+    if report.passed and show.validation.passed:
+        print("validation: PASSED")
+        return 0
+    for line in report.failures() + ([] if show.validation.passed else ["the file is marked invalid (--force)"]):
+        print(f"nightshow: {args.show}: {line}", file=sys.stderr)
+    return 1
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    """`nightshow report FILE -o OUT.html`."""
+    from .report import analyse_show
+    from .report_html import render_html
+    from .showfile import read_show, write_atomic
+
+    show = read_show(args.show)
+    report = analyse_show(show)
+    write_atomic(Path(args.output), render_html(show, report).encode())
+    print(f"wrote {args.output}: {'PASSED' if report.passed else 'FAILED'}, "
+          f"{sum(c.passed for c in report.checks)} of {len(report.checks)} checks pass")
     return 0
 
 

@@ -36,7 +36,7 @@ from .errors import InfeasibleShowError, SeparationError
 from .formations import closest_pair, shape_points
 from .motions import MotionError, plan_motion
 from .separation import Approach, PhaseCheck, check_lines, check_sampled, check_static
-from .showfile.model import (POLY_ORDER, Encounter, FormationTiming, Geofence, LightTrack, Limits, Origin,
+from .showfile.model import (POLY_ORDER, Encounter, Environment, FormationTiming, Geofence, LightTrack, Limits, Origin,
                              Segments, Show, Trajectory, Validation)
 from .source import Formation, Lights, ShowSource
 from .splines import SplineError
@@ -96,7 +96,7 @@ class _Context:
 
 
 def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None,
-                 times: StageTimes | None = None) -> Show:
+                 times: StageTimes | None = None, *, force: bool = False) -> Show:
     """Compile a show source into a checked show.
 
     Args:
@@ -104,6 +104,10 @@ def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None,
         on_progress: optional progress callback.
         times: optional; receives the wall time of each stage (shapes,
             assignment, trajectories, separation, assembly, validation).
+        force: return the show even when a hard check fails, with
+            `validation.passed` False and the failures listed (for
+            `nightshow compile --force`); separation errors raised while
+            planning are never forced.
 
     Returns:
         The compiled show; its `validation.passed` is True (a failed hard
@@ -186,7 +190,7 @@ def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None,
     segments = Segments(takeoff_end, show_start, show_end, landing_start, end)
     with times.stage("validation"):
         validation = _validate(ctx, breaks, coeffs, segments)
-    if not validation.passed:
+    if not validation.passed and not force:
         first = validation.failures[0]
         more = len(validation.failures) - 1
         raise InfeasibleShowError(f"{src.path}: {first}" + (f" (and {more} more)" if more else ""))
@@ -198,7 +202,8 @@ def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None,
         rate_hz=src.show.rate_hz,
         limits=Limits(lim.max_speed_xy, lim.max_speed_up, lim.max_speed_down, lim.max_accel, lim.max_jerk,
                       lim.endurance_s),
-        geofence=Geofence(src.geofence.performance, src.geofence.soft, src.geofence.hard),
+        geofence=Geofence(src.geofence.performance, src.geofence.soft, src.geofence.hard, src.geofence.safety),
+        environment=Environment(src.environment.max_wind, src.environment.breach_speed),
         min_separation_m=src.safety.min_separation,
         min_altitude_m=src.safety.min_altitude,
         takeoff_altitude_m=h,
@@ -523,13 +528,16 @@ def _add_motion(ctx: _Context, f: Formation, pos: np.ndarray, t0: float) -> np.n
     return plan.end
 
 
-def _eval_pieces(breaks: np.ndarray, coeffs: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Positions of every drone at times t from shared pieces: (T, N, 3)."""
+def _eval_pieces(breaks: np.ndarray, coeffs: np.ndarray, t: np.ndarray, derivative: int = 0) -> np.ndarray:
+    """Every drone's position (or a derivative) at times t from shared pieces: (T, N, 3)."""
     k = np.clip(np.searchsorted(breaks, t, side="right") - 1, 0, len(breaks) - 2)
     tau = (t - breaks[k])[:, None, None]
-    c = coeffs[:, k]                                   # (6, T, N, 3)
+    c = coeffs[:, k]                                   # (C, T, N, 3), highest power first
+    for _ in range(derivative):                        # differentiate the coefficients
+        powers = np.arange(c.shape[0] - 1, 0, -1).reshape((-1,) + (1,) * (c.ndim - 1))
+        c = c[:-1] * powers
     out = c[0]
-    for m in range(1, coeffs.shape[0]):
+    for m in range(1, c.shape[0]):
         out = out * tau + c[m]
     return out
 
@@ -592,6 +600,34 @@ def _light_tracks(src: ShowSource, colors: np.ndarray, show_end: float) -> tuple
                  for i in range(src.show.n_drones))
 
 
+def _margin_and_energy_failures(src: ShowSource, breaks: np.ndarray, coeffs: np.ndarray, seg: Segments) -> list[str]:
+    """The geofence-margin and energy checks of `report`, on the compiler's own pieces."""
+    from .report import energy_ratio, geofence_margins
+
+    out = []
+    lim, gf, env = src.vehicle, src.geofence, src.environment
+    m = geofence_margins(gf.soft, gf.hard, env.breach_speed, env.max_wind, lim.max_accel, lim.max_speed_up,
+                         lim.max_speed_xy)
+    if m.soft_drift_m > m.soft_to_hard_m[0] + 1e-9 or m.soft_drift_vertical_m > m.soft_to_hard_m[1] + 1e-9:
+        out.append(f"geofence: a drone breaching the soft fence at {env.breach_speed:g} m/s in {env.max_wind:g} m/s "
+                   f"wind drifts {m.soft_drift_m:.1f} m horizontally ({m.soft_drift_vertical_m:.1f} m vertically), "
+                   f"more than the soft -> hard margin of {m.soft_to_hard_m[0]:g} m ({m.soft_to_hard_m[1]:g} m); "
+                   "enlarge geofence.hard or lower environment.breach_speed")
+    if gf.safety is not None and any(g < c - 1e-9 for g, c in zip(gf.safety, m.safety_box_m)):
+        out.append(f"geofence.safety {list(gf.safety)} m is smaller than the {list(m.safety_box_m)} m a terminated "
+                   f"drone may reach ({m.termination_drift_m:.1f} m fall drift past the hard fence)")
+    step = 0.5
+    t = np.arange(0.0, seg.end_s, step)
+    vel = _eval_pieces(breaks, coeffs, t, 1)
+    acc = _eval_pieces(breaks, coeffs, t, 2)
+    energy = energy_ratio(vel, acc, lim.max_speed_xy, lim.max_speed_up, lim.max_accel).sum(axis=0) * step
+    worst = int(np.argmax(energy))
+    if energy[worst] > lim.endurance_s:
+        out.append(f"drone {worst + 1}: energy estimate {energy[worst]:.0f} hover-s exceeds vehicle.endurance = "
+                   f"{lim.endurance_s:g} s")
+    return out
+
+
 def _validate(ctx: _Context, breaks: np.ndarray, coeffs: np.ndarray, seg: Segments) -> Validation:
     src = ctx.src
     lim = src.vehicle
@@ -617,6 +653,7 @@ def _validate(ctx: _Context, breaks: np.ndarray, coeffs: np.ndarray, seg: Segmen
                         f"{list(src.geofence.performance)} m")
     if seg.end_s > lim.endurance_s:
         failures.append(f"flight time {seg.end_s:.1f} s exceeds vehicle.endurance = {lim.endurance_s:g} s")
+    failures += _margin_and_energy_failures(src, breaks, coeffs, seg)
     encounters = []
     for name, check in ctx.checks:
         for a in check.closest:

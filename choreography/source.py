@@ -106,6 +106,18 @@ class GeofenceConfig:
     """Breach triggers return home, m."""
     hard: tuple[float, float, float]
     """Breach triggers flight termination, m."""
+    safety: tuple[float, float, float] | None = None
+    """Safety boundary the public is kept out of, m; None: only computed and reported."""
+
+
+@dataclass(frozen=True)
+class EnvironmentConfig:
+    """The `[environment]` table: conditions the geofence margins must cover (paper 7.3.1)."""
+
+    max_wind: float
+    """Strongest wind the show flies in, m/s."""
+    breach_speed: float
+    """Ground speed of a drone as it crosses the soft fence, m/s (the paper's 2 m/s)."""
 
 
 @dataclass(frozen=True)
@@ -237,6 +249,7 @@ class ShowSource:
     vehicle: VehicleLimits
     safety: SafetyConfig
     geofence: GeofenceConfig
+    environment: EnvironmentConfig
     takeoff: TakeoffConfig
     formations: tuple[Formation, ...]
     base_dir: str
@@ -682,12 +695,22 @@ def parse_show_data(data: dict, *, file: str = "<show>", text: str = "", sha256:
     g = top.table("geofence", {})
     geofence = GeofenceConfig(g.vector("performance", 3, (80.0, 80.0, 60.0), positive=True, unit="m"),
                               g.vector("soft", 3, (100.0, 100.0, 70.0), positive=True, unit="m"),
-                              g.vector("hard", 3, (120.0, 120.0, 80.0), positive=True, unit="m"))
+                              g.vector("hard", 3, (120.0, 120.0, 80.0), positive=True, unit="m"),
+                              g.vector("safety", 3, None, positive=True, unit="m") if g.has("safety") else None)
+    if geofence.safety is not None:
+        g.used.add("safety")
     for inner, outer in (("performance", "soft"), ("soft", "hard")):
         a, b = getattr(geofence, inner), getattr(geofence, outer)
         if any(x >= y for x, y in zip(a, b)):
             g.fail(outer, f"expected every side larger than {inner} {list(a)}, got {list(b)}")
+    if geofence.safety is not None and any(x > y for x, y in zip(geofence.hard, geofence.safety)):
+        g.fail("safety", f"expected no side smaller than hard {list(geofence.hard)}, got {list(geofence.safety)}")
     g.finish()
+
+    e = top.table("environment", {})
+    environment = EnvironmentConfig(e.number("max_wind", 4.0, ge=0.0, unit="m/s"),
+                                    e.number("breach_speed", vehicle.max_speed_xy, ge=0.0, unit="m/s"))
+    e.finish()
 
     t = top.table("takeoff")
     altitude = t.number("altitude", gt=0, unit="m")
@@ -722,5 +745,5 @@ def parse_show_data(data: dict, *, file: str = "<show>", text: str = "", sha256:
         formations.append(Formation(i, fname, at, hold, shape, lights, motion))
         last_end = at + hold
     top.finish()
-    return ShowSource(file, sha256, meta, vehicle, safety, geofence, takeoff, tuple(formations),
+    return ShowSource(file, sha256, meta, vehicle, safety, geofence, environment, takeoff, tuple(formations),
                       str(base_dir), text)

@@ -31,7 +31,7 @@ min_altitude = 2.5
 [geofence]
 performance = [80, 80, 60]
 soft = [100, 100, 70]
-hard = [120, 120, 80]
+hard = [150, 150, 80]
 
 [takeoff]
 altitude = 10

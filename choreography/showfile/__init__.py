@@ -12,6 +12,7 @@ from .archive import write_show as write_show
 from .model import FORMAT_VERSION as FORMAT_VERSION
 from .model import POLY_ORDER as POLY_ORDER
 from .model import Encounter as Encounter
+from .model import Environment as Environment
 from .model import FormationTiming as FormationTiming
 from .model import Geofence as Geofence
 from .model import LightTrack as LightTrack

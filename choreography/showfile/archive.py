@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ShowFileError
-from .model import (FORMAT_VERSION, POLY_ORDER, Encounter, FormationTiming, Geofence, LightTrack, Limits,
+from .model import (FORMAT_VERSION, POLY_ORDER, Encounter, Environment, FormationTiming, Geofence, LightTrack, Limits,
                     Origin, Segments, Show, Trajectory, Validation)
 
 _MEMBERS = ("show.json", "trajectories.npz", "lights.npz")
@@ -73,7 +73,8 @@ def encode_show(show: Show) -> bytes:
         "heading_deg": show.heading_deg,
         "rate_hz": show.rate_hz,
         "limits": dataclasses.asdict(show.limits),
-        "geofence": {k: list(v) for k, v in dataclasses.asdict(show.geofence).items()},
+        "geofence": {k: (list(v) if v is not None else None) for k, v in dataclasses.asdict(show.geofence).items()},
+        "environment": dataclasses.asdict(show.environment),
         "min_separation_m": show.min_separation_m,
         "min_altitude_m": show.min_altitude_m,
         "takeoff_altitude_m": show.takeoff_altitude_m,
@@ -160,7 +161,8 @@ def decode_show(data: bytes, name: str = "<show>") -> Show:
             heading_deg=meta["heading_deg"],
             rate_hz=meta["rate_hz"],
             limits=Limits(**meta["limits"]),
-            geofence=Geofence(**{k: tuple(v) for k, v in meta["geofence"].items()}),
+            geofence=Geofence(**{k: (tuple(v) if v is not None else None) for k, v in meta["geofence"].items()}),
+            environment=Environment(**meta["environment"]),
             min_separation_m=meta["min_separation_m"],
             min_altitude_m=meta["min_altitude_m"],
             takeoff_altitude_m=meta["takeoff_altitude_m"],

@@ -130,6 +130,18 @@ class Geofence:
     performance_m: tuple[float, float, float]
     soft_m: tuple[float, float, float]
     hard_m: tuple[float, float, float]
+    safety_m: tuple[float, float, float] | None = None
+    """Declared safety boundary, or None when the show declares none."""
+
+
+@dataclass(frozen=True)
+class Environment:
+    """Conditions the show was validated for."""
+
+    max_wind_mps: float
+    """Strongest wind, m/s."""
+    breach_speed_mps: float
+    """Ground speed of a drone crossing the soft fence, m/s."""
 
 
 @dataclass(frozen=True)
@@ -216,6 +228,7 @@ class Show:
     """Export sample rate, Hz."""
     limits: Limits
     geofence: Geofence
+    environment: Environment
     min_separation_m: float
     min_altitude_m: float
     takeoff_altitude_m: float

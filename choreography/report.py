@@ -1,0 +1,447 @@
+"""Validation of a compiled show: every check a show director signs off on.
+
+Each check reads only the compiled show (`choreography.showfile`), so
+`nightshow validate FILE` re-proves a file it did not compile. Hard checks
+fail the show (the compiler refuses to write it, `validate` exits 1); advisory
+checks are reported but do not fail it.
+
+Hard: separation (re-proved on the stored polynomials, below), dynamics
+against the vehicle limits, the performance zone, the minimum altitude, the
+geofence margins and the energy estimate. Advisory: contingency return-home
+routes.
+
+**Separation from the file.** Frames every `dt`; on each, every pair within
+reach (a k-d tree query) gets a margin from its drones' speed bounds over the
+frame, |v(t)| <= |v(t_k)| + A dt / 2 (A the acceleration limit, itself
+checked), so a pair whose sampled distance minus that margin stays above the
+minimum is proved clear between frames. The rest are bisected on the pair's
+own two polynomials until proved clear or found closer (branch and bound).
+
+**Geofence margins** (paper 7.3.1). A drone breaching the soft fence is
+confirmed out after `CONFIRM_SAMPLES` samples at `GEOFENCE_RATE_HZ` (0.5 s);
+meanwhile it runs on at its breach speed plus the wind, then brakes at the
+acceleration limit: drift = (v + w) t_c + (v + w)^2 / (2 A). That must fit
+between the soft and the hard fence. Past the hard fence the flight is
+terminated; the drone falls from at most the hard fence's height H at up to
+the horizontal speed limit: drift = V sqrt(2 H / g), rounded up to 5 m. The
+safety boundary is the hard fence grown by that on every side (the paper's
+model, which leaves wind out of the fall: with 6 m/s and 80 m it gives the
+paper's 170 x 170 x 80 m).
+
+**Energy** (an estimate, not a battery model). Power relative to hover is
+1 + 0.15 (|v_xy| / V_xy)^2 + 0.25 max(v_z, 0) / V_up + 0.1 |a| / A: faster
+flight, climbing and manoeuvring cost more. Its integral over the flight, in
+hover-seconds, must stay within `vehicle.endurance` (the hover endurance).
+
+**Contingency** (paper 7.2.2). At sampled times, a drone that starts its
+return home there flies its own route: climb or descend to its own altitude
+layer, fly over its pad, descend; the route is checked against every other
+drone's nominal path.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .showfile.model import Show, Trajectory
+
+GEOFENCE_RATE_HZ = 10.0
+"""Geofence evaluation rate (paper 7.3.1)."""
+CONFIRM_SAMPLES = 5
+"""Consecutive outside samples that confirm a breach."""
+G = 9.80665
+_ROUND_M = 5.0
+
+
+@dataclass(frozen=True)
+class Check:
+    """One check's outcome."""
+
+    name: str
+    passed: bool
+    hard: bool
+    """A failed hard check fails the show."""
+    summary: str
+    """One line: what was measured against what."""
+
+
+@dataclass(frozen=True)
+class GeofenceMargins:
+    """Paper 7.3.1's drift computation."""
+
+    confirm_s: float
+    breach_speed_mps: float
+    wind_mps: float
+    decel_mps2: float
+    confirm_drift_m: float
+    """Distance covered while the breach is being confirmed, m."""
+    braking_drift_m: float
+    """Distance to stop afterwards, m."""
+    soft_drift_m: float
+    """Their sum: how far past the soft fence a drone can get, horizontally, m."""
+    soft_drift_vertical_m: float
+    soft_to_hard_m: tuple[float, float]
+    """Margin between soft and hard fence, (horizontal, vertical), m."""
+    termination_drift_m: float
+    """Horizontal fall distance after termination, m (before rounding)."""
+    safety_box_m: tuple[float, float, float]
+    """Computed safety boundary, m."""
+
+
+def geofence_margins(soft: tuple[float, float, float], hard: tuple[float, float, float], breach_speed: float,
+                     wind: float, decel: float, climb: float, max_speed_xy: float) -> GeofenceMargins:
+    """The geofence drift and safety-boundary computation of paper 7.3.1.
+
+    Args:
+        soft: soft fence box (x, y, z), m.
+        hard: hard fence box, m.
+        breach_speed: ground speed when crossing the soft fence, m/s.
+        wind: strongest wind, m/s (assumed to blow the drone outward).
+        decel: braking deceleration (the acceleration limit), m/s^2.
+        climb: fastest climb, m/s (the vertical breach speed).
+        max_speed_xy: horizontal speed limit (the speed at a hard breach), m/s.
+
+    Returns:
+        The margins.
+    """
+    t_c = CONFIRM_SAMPLES / GEOFENCE_RATE_HZ
+    v = breach_speed + wind
+    confirm = v * t_c
+    braking = v * v / (2 * decel)
+    vertical = climb * t_c + climb * climb / (2 * decel)
+    fall = max_speed_xy * math.sqrt(2 * hard[2] / G)
+    grow = math.ceil(fall / _ROUND_M - 1e-9) * _ROUND_M
+    box = (hard[0] + 2 * grow, hard[1] + 2 * grow, hard[2])
+    margin_h = min(hard[0] - soft[0], hard[1] - soft[1]) / 2
+    return GeofenceMargins(t_c, breach_speed, wind, decel, confirm, braking, confirm + braking, vertical,
+                           (margin_h, hard[2] - soft[2]), fall, box)
+
+
+@dataclass(frozen=True)
+class DroneDynamics:
+    """Per-drone peaks, (N,) arrays."""
+
+    speed_xy: np.ndarray
+    climb: np.ndarray
+    descent: np.ndarray
+    accel: np.ndarray
+    jerk: np.ndarray
+
+
+@dataclass(frozen=True)
+class Contingency:
+    """Return-home routes tried at sampled times."""
+
+    times_s: np.ndarray
+    """(S,) start times tried, s."""
+    worst_distance_m: np.ndarray
+    """(S,) closest approach of any returning drone to any other drone's path, m."""
+    worst_pair: np.ndarray
+    """(S, 2) drone numbers (returning, other) of that approach."""
+    drones_tried: int
+    """Returning drones tried at each time."""
+    layers_unique: bool
+    """Whether every drone had an altitude layer of its own."""
+
+
+@dataclass(frozen=True)
+class ShowReport:
+    """Everything `nightshow report` shows."""
+
+    checks: tuple[Check, ...]
+    times_s: np.ndarray
+    """(T,) frame times, s."""
+    min_distance_m: np.ndarray
+    """(T,) fleet-wide nearest-neighbour distance at each frame (airborne drones), m."""
+    closest_m: float
+    """Proved minimum separation over the whole show, m."""
+    closest_at: tuple[int, int, float]
+    """(drone, drone, t) of it."""
+    dynamics: DroneDynamics
+    margins: GeofenceMargins
+    flight_s: np.ndarray
+    """(N,) airborne time per drone, s."""
+    energy_s: np.ndarray
+    """(N,) energy estimate per drone, hover-seconds."""
+    contingency: Contingency
+    positions: np.ndarray
+    """(T, N, 3) positions at the frames, m (for the plots)."""
+    colors: np.ndarray
+    """(T, N, 3) colours 0-255 at the frames."""
+
+    @property
+    def passed(self) -> bool:
+        """Every hard check passed."""
+        return all(c.passed for c in self.checks if c.hard)
+
+    def failures(self) -> list[str]:
+        """One line per failed hard check."""
+        return [f"{c.name}: {c.summary}" for c in self.checks if c.hard and not c.passed]
+
+
+def sample_fleet(show: Show, times: np.ndarray, derivative: int = 0) -> np.ndarray:
+    """Every drone at every time: (T, N, 3).
+
+    Args:
+        show: the show.
+        times: (T,) show times, s.
+        derivative: 0 position, 1 velocity, 2 acceleration, 3 jerk.
+
+    Returns:
+        (T, N, 3) float64.
+    """
+    return np.stack([tr.evaluate(times, derivative) for tr in show.trajectories], axis=1)
+
+
+def analyse_show(show: Show, *, dt: float = 0.1, contingency_every_s: float = 10.0,
+                 contingency_drones: int = 32) -> ShowReport:
+    """Run every check on a compiled show.
+
+    Args:
+        show: the show.
+        dt: frame step for the separation proof and the plots, s.
+        contingency_every_s: spacing of the return-home start times, s.
+        contingency_drones: at most this many returning drones per start time
+            (all of them for small fleets; evenly spread over the fleet otherwise).
+
+    Returns:
+        The report.
+    """
+    lim = show.limits
+    seg = show.segments
+    times = np.arange(0.0, seg.end_s + dt / 2, dt)
+    pos = sample_fleet(show, times)
+    vel = sample_fleet(show, times, 1)
+    checks = []
+
+    sep_min, sep_at, series = _separation(show, times, pos, vel, dt)
+    checks.append(Check("separation", sep_min >= show.min_separation_m - 1e-9, True,
+                        f"closest {sep_min:.2f} m (drones {sep_at[0]} and {sep_at[1]} at t={sep_at[2]:.2f} s), "
+                        f"required {show.min_separation_m:g} m"))
+
+    dyn = _dynamics(show)
+    for label, arr, limit, unit in (("horizontal speed", dyn.speed_xy, lim.max_speed_xy_mps, "m/s"),
+                                    ("climb rate", dyn.climb, lim.max_speed_up_mps, "m/s"),
+                                    ("descent rate", dyn.descent, lim.max_speed_down_mps, "m/s"),
+                                    ("acceleration", dyn.accel, lim.max_accel_mps2, "m/s^2"),
+                                    ("jerk", dyn.jerk, lim.max_jerk_mps3, "m/s^3")):
+        worst = int(np.argmax(arr))
+        ok = arr[worst] <= limit * (1 + 1e-6) + 1e-9
+        checks.append(Check(label, ok, True, f"peak {arr[worst]:.3f} {unit} (drone {worst + 1}) against the "
+                                             f"limit {limit:g} {unit}"))
+
+    half = np.asarray(show.geofence.performance_m) / 2
+    xy_out = np.abs(pos[..., :2]) > half[:2] + 1e-6
+    z_out = pos[..., 2] > show.geofence.performance_m[2] + 1e-6
+    outside = xy_out.any(axis=-1) | z_out
+    if outside.any():
+        k, i = np.argwhere(outside)[0]
+        p = pos[k, i]
+        checks.append(Check("performance zone", False, True, f"drone {i + 1} at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) "
+                                                            f"at t={times[k]:.2f} s is outside "
+                                                            f"{list(show.geofence.performance_m)} m"))
+    else:
+        checks.append(Check("performance zone", True, True,
+                            f"every path inside {list(show.geofence.performance_m)} m"))
+    air = (times >= seg.takeoff_end_s - 1e-9) & (times <= seg.landing_start_s + 1e-9)
+    zmin = pos[air, :, 2]
+    k, i = np.unravel_index(int(np.argmin(zmin)), zmin.shape)
+    checks.append(Check("minimum altitude", zmin[k, i] >= show.min_altitude_m - 1e-6, True,
+                        f"lowest {zmin[k, i]:.2f} m (drone {i + 1} at t={times[air][k]:.2f} s) between take-off "
+                        f"and landing, required {show.min_altitude_m:g} m"))
+
+    env = show.environment
+    m = geofence_margins(show.geofence.soft_m, show.geofence.hard_m, env.breach_speed_mps, env.max_wind_mps,
+                         lim.max_accel_mps2, lim.max_speed_up_mps, lim.max_speed_xy_mps)
+    ok_soft = m.soft_drift_m <= m.soft_to_hard_m[0] + 1e-9 and m.soft_drift_vertical_m <= m.soft_to_hard_m[1] + 1e-9
+    checks.append(Check("soft -> hard geofence margin", ok_soft, True,
+                        f"drift after a soft breach {m.soft_drift_m:.1f} m horizontal ({m.confirm_drift_m:.1f} m "
+                        f"while confirming + {m.braking_drift_m:.1f} m braking), {m.soft_drift_vertical_m:.1f} m "
+                        f"vertical; margins {m.soft_to_hard_m[0]:g} m and {m.soft_to_hard_m[1]:g} m"))
+    box = m.safety_box_m
+    if show.geofence.safety_m is not None:
+        given = show.geofence.safety_m
+        ok = all(g >= c - 1e-9 for g, c in zip(given, box))
+        checks.append(Check("hard -> safety boundary margin", ok, True,
+                            f"termination drift {m.termination_drift_m:.1f} m needs a safety boundary of "
+                            f"{box[0]:g} x {box[1]:g} x {box[2]:g} m; declared {given[0]:g} x {given[1]:g} x "
+                            f"{given[2]:g} m"))
+    else:
+        checks.append(Check("hard -> safety boundary margin", True, False,
+                            f"termination drift {m.termination_drift_m:.1f} m: keep the public outside "
+                            f"{box[0]:g} x {box[1]:g} x {box[2]:g} m (no safety box declared)"))
+
+    flight, energy = _endurance(show, times, pos, vel, dt)
+    worst = int(np.argmax(energy))
+    checks.append(Check("endurance", energy[worst] <= lim.endurance_s, True,
+                        f"drone {worst + 1} uses {energy[worst]:.0f} hover-s of energy in {flight[worst]:.0f} s of "
+                        f"flight ({100 * energy[worst] / lim.endurance_s:.0f}% of {lim.endurance_s:g} s)"))
+
+    stride = max(1, int(round(0.5 / dt)))  # routes sampled every 0.5 s: an advisory check, not a proof
+    cont = _contingency(show, times[::stride], pos[::stride], contingency_every_s, contingency_drones)
+    if len(cont.times_s):
+        w = int(np.argmin(cont.worst_distance_m))
+        checks.append(Check("contingency return home", bool(cont.worst_distance_m[w] >= show.min_separation_m),
+                            False, f"worst: drone {cont.worst_pair[w][0]} returning at t={cont.times_s[w]:.0f} s "
+                            f"passes {cont.worst_distance_m[w]:.2f} m from drone {cont.worst_pair[w][1]} "
+                            f"({cont.drones_tried} drones x {len(cont.times_s)} times"
+                            f"{'' if cont.layers_unique else ', layers shared'})"))
+    colors = np.stack([lt.evaluate(times) for lt in show.lights], axis=1)
+    return ShowReport(tuple(checks), times, series, sep_min, sep_at, dyn, m, flight, energy, cont, pos, colors)
+
+
+def _separation(show: Show, times, pos, vel, dt) -> tuple[float, tuple[int, int, float], np.ndarray]:
+    """Proved fleet minimum and the per-frame nearest-neighbour series."""
+    n = show.n_drones
+    a_lim = show.limits.max_accel_mps2
+    min_sep = show.min_separation_m
+    series = np.full(len(times), np.inf)
+    best = (math.inf, (0, 0, 0.0))
+    if n < 2:
+        return math.inf, (0, 0, 0.0), series
+    speed = np.linalg.norm(vel, axis=-1) + a_lim * dt / 2           # (T, N) bound over each frame
+    pending: dict[tuple[int, int], list[float]] = {}
+    for k, t in enumerate(times):
+        p = pos[k]
+        tree = cKDTree(p)
+        d, idx = tree.query(p, k=2)
+        a = int(np.argmin(d[:, 1]))
+        series[k] = d[a, 1]
+        if d[a, 1] < best[0]:  # the frame's closest pair, whether or not it needs refining
+            best = (float(d[a, 1]), (min(a, int(idx[a, 1])), max(a, int(idx[a, 1])), float(t)))
+        reach = min_sep + speed[k].max() * dt
+        pairs = tree.query_pairs(reach, output_type="ndarray")
+        if not len(pairs):
+            continue
+        dist = np.linalg.norm(p[pairs[:, 0]] - p[pairs[:, 1]], axis=1)
+        margin = (speed[k, pairs[:, 0]] + speed[k, pairs[:, 1]]) * dt / 2
+        for (a, b), dd, mg in zip(pairs, dist, margin):
+            if dd - mg < min_sep:
+                pending.setdefault((int(a), int(b)), []).append(float(t))
+    for (a, b), ts in pending.items():
+        ta, tb = show.trajectories[a], show.trajectories[b]
+        for t in ts:
+            d, tt = _refine(ta, tb, max(0.0, t - dt / 2), min(times[-1], t + dt / 2),
+                            float(speed[int(round(t / dt)), [a, b]].sum()), min_sep)
+            if d < best[0]:
+                best = (d, (a, b, tt))
+    a, b, t = best[1]
+    return best[0], (a + 1, b + 1, t), series
+
+
+def _refine(ta: Trajectory, tb: Trajectory, lo: float, hi: float, v_rel: float, min_sep: float,
+            tol: float = 1e-3, resolution: float = 1e-5) -> tuple[float, float]:
+    """Smallest distance of a pair on [lo, hi] (branch and bound on the pair's own polynomials)."""
+    stack = [(lo, hi)]
+    best = (math.inf, lo)
+    while stack:
+        a, b = stack.pop()
+        mid = 0.5 * (a + b)
+        d = float(np.linalg.norm(ta.evaluate(mid) - tb.evaluate(mid)))
+        if d < best[0]:
+            best = (d, mid)
+        bound = d - v_rel * (b - a) / 2
+        if bound >= min(min_sep, best[0] - tol) or b - a <= resolution:
+            continue
+        stack += [(a, mid), (mid, b)]
+    return best
+
+
+def _dynamics(show: Show, samples_per_piece: int = 9) -> DroneDynamics:
+    out = {k: np.zeros(show.n_drones) for k in ("xy", "up", "down", "acc", "jerk")}
+    u = np.linspace(0.0, 1.0, samples_per_piece)
+    for i, tr in enumerate(show.trajectories):
+        t = (tr.breaks[:-1, None] + np.diff(tr.breaks)[:, None] * u[None]).ravel()
+        pp = tr.ppoly()
+        v, a, j = pp.derivative(1)(t), pp.derivative(2)(t), pp.derivative(3)(t)
+        out["xy"][i] = np.hypot(v[:, 0], v[:, 1]).max()
+        out["up"][i] = max(v[:, 2].max(), 0.0)
+        out["down"][i] = max((-v[:, 2]).max(), 0.0)
+        out["acc"][i] = np.linalg.norm(a, axis=1).max()
+        out["jerk"][i] = np.linalg.norm(j, axis=1).max()
+    return DroneDynamics(out["xy"], out["up"], out["down"], out["acc"], out["jerk"])
+
+
+def energy_ratio(vel: np.ndarray, acc: np.ndarray, max_speed_xy: float, max_speed_up: float,
+                 max_accel: float) -> np.ndarray:
+    """Power relative to hover for velocities and accelerations (the documented estimate).
+
+    Args:
+        vel: (..., 3) m/s.
+        acc: (..., 3) m/s^2.
+        max_speed_xy: horizontal speed limit, m/s.
+        max_speed_up: climb limit, m/s.
+        max_accel: acceleration limit, m/s^2.
+
+    Returns:
+        (...) dimensionless.
+    """
+    return (1.0 + 0.15 * (np.hypot(vel[..., 0], vel[..., 1]) / max_speed_xy) ** 2
+            + 0.25 * np.maximum(vel[..., 2], 0.0) / max_speed_up
+            + 0.1 * np.linalg.norm(acc, axis=-1) / max_accel)
+
+
+def _endurance(show: Show, times, pos, vel, dt) -> tuple[np.ndarray, np.ndarray]:
+    acc = sample_fleet(show, times, 2)
+    airborne = pos[..., 2] - show.home[None, :, 2] > 0.01          # (T, N)
+    flight = airborne.sum(axis=0) * dt
+    lim = show.limits
+    ratio = energy_ratio(vel, acc, lim.max_speed_xy_mps, lim.max_speed_up_mps, lim.max_accel_mps2)
+    energy = (ratio * airborne).sum(axis=0) * dt
+    return flight, energy
+
+
+def _contingency(show: Show, times, pos, every_s: float, max_drones: int) -> Contingency:
+    """Return-home routes from sampled times, each checked against the other drones' nominal paths."""
+    n = show.n_drones
+    seg = show.segments
+    lim = show.limits
+    step = 1.05 * show.min_separation_m
+    lo, hi = show.min_altitude_m + step, show.geofence.performance_m[2]
+    n_layers = max(1, int((hi - lo) // step) + 1)
+    layers_unique = n_layers >= n
+    layer_z = lo + (np.arange(n) % n_layers) * step
+    starts = np.arange(seg.show_start_s, seg.show_end_s, every_s)
+    tried = np.arange(n) if n <= max_drones else np.linspace(0, n - 1, max_drones).round().astype(int)
+    dt = times[1] - times[0] if len(times) > 1 else 0.1
+    worst_d = np.full(len(starts), np.inf)
+    worst_pair = np.zeros((len(starts), 2), dtype=int)
+    v_h, v_up, v_dn = lim.max_speed_xy_mps, lim.max_speed_up_mps, lim.max_speed_down_mps
+    for s_idx, t0 in enumerate(starts):
+        k0 = int(round(t0 / dt))
+        for i in tried:
+            route = _route(pos[k0, i], layer_z[i], show.home[i], v_h, v_up, v_dn, dt)
+            k1 = min(k0 + len(route), len(times))
+            route = route[:k1 - k0]
+            others = pos[k0:k1]                                     # (R, N, 3) nominal paths
+            d = np.linalg.norm(others - route[:, None, :], axis=-1)
+            d[:, i] = np.inf
+            # Only airborne drones count: those standing on their pads are not in the way.
+            d[others[..., 2] - show.home[None, :, 2] < 0.01] = np.inf
+            r, j = np.unravel_index(int(np.argmin(d)), d.shape)
+            if d[r, j] < worst_d[s_idx]:
+                worst_d[s_idx] = d[r, j]
+                worst_pair[s_idx] = (i + 1, j + 1)
+    return Contingency(starts, worst_d, worst_pair, len(tried), layers_unique)
+
+
+def _route(p0: np.ndarray, z_layer: float, pad: np.ndarray, v_h: float, v_up: float, v_dn: float,
+           dt: float) -> np.ndarray:
+    """Own unique route home, sampled every dt: to the layer, over the pad, down (constant speeds)."""
+    legs = [np.array([p0[0], p0[1], z_layer]), np.array([pad[0], pad[1], z_layer]), pad.astype(float)]
+    pts = [p0.astype(float)]
+    cur = p0.astype(float)
+    for target in legs:
+        d = target - cur
+        if abs(d[2]) > 0 and not np.any(d[:2]):
+            speed = v_up if d[2] > 0 else v_dn
+        else:
+            speed = v_h
+        n = max(1, int(math.ceil(np.linalg.norm(d) / speed / dt)))
+        pts.extend(cur + d * (k / n) for k in range(1, n + 1))
+        cur = target
+    return np.array(pts)
