@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 NS     := $(VENV)/bin/nightshow
 
-.PHONY: demo test bench clean
+.PHONY: demo test bench clean dialect
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -30,6 +30,10 @@ test: $(VENV)/.installed-test $(CHROMIUM)
 
 bench: $(VENV)/.installed
 	$(PY) bench/compile.py
+
+# Regenerate link/_dialect.py from link/nightshow.xml (a test checks the committed module is current).
+dialect: $(VENV)/.installed
+	$(PY) link/_generate.py
 
 clean:
 	rm -rf build $(VENV)

@@ -15,6 +15,10 @@ import time
 from pathlib import Path
 
 
+USER_ERRORS: tuple[type[Exception], ...] = ()
+"""Errors (besides `ShowError`) the CLI prints as one line with exit status 2."""
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     """Add this package's subcommands to the `nightshow` parser."""
     p = sub.add_parser("compile", help="compile a show source (.toml) into a checked .nshow file")

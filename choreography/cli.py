@@ -1,9 +1,10 @@
 """The `nightshow` command: one parser, subcommands owned by their packages.
 
-Each package that has commands exposes `register(subparsers)` in its `_cli`
-module; this entry point imports those modules by name (they import only
-argparse at module level, so `nightshow --help` stays fast) and dispatches.
-Errors a user can fix print one line and exit with status 2.
+Each package that has commands exposes `register(subparsers)` and
+`USER_ERRORS` in its `_commands` module; this entry point imports those
+modules by name (they import little at module level, so `nightshow --help`
+stays fast) and dispatches. Errors a user can fix print one line and exit
+with status 2.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from typing import Callable, Sequence
 
 from .errors import ShowError
 
-_PACKAGES = ("choreography._commands",)
+_PACKAGES = ("choreography._commands", "link._commands")
 """Modules that register subcommands, in help order."""
 
 EXIT_USAGE = 2
@@ -37,13 +38,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     parser = argparse.ArgumentParser(prog="nightshow", description="Offline drone light show toolkit.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    user_errors: tuple[type[Exception], ...] = (ShowError, UserError)
     for name in _PACKAGES:
-        importlib.import_module(name).register(sub)
+        module = importlib.import_module(name)
+        module.register(sub)
+        user_errors += tuple(getattr(module, "USER_ERRORS", ()))
     args = parser.parse_args(argv)
     handler: Callable[[argparse.Namespace], int] = args.handler
     try:
         return handler(args)
-    except (ShowError, UserError) as exc:
+    except user_errors as exc:
         print(f"nightshow: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
