@@ -400,11 +400,8 @@ def _contingency(show: Show, times, pos, every_s: float, max_drones: int) -> Con
     n = show.n_drones
     seg = show.segments
     lim = show.limits
-    step = 1.05 * show.min_separation_m
-    lo, hi = show.min_altitude_m + step, show.geofence.performance_m[2]
-    n_layers = max(1, int((hi - lo) // step) + 1)
-    layers_unique = n_layers >= n
-    layer_z = lo + (np.arange(n) % n_layers) * step
+    layers_unique = show.return_layers_unique
+    layer_z = np.array([show.return_layer_m(i) for i in range(n)])
     starts = np.arange(seg.show_start_s, seg.show_end_s, every_s)
     tried = np.arange(n) if n <= max_drones else np.linspace(0, n - 1, max_drones).round().astype(int)
     dt = times[1] - times[0] if len(times) > 1 else 0.1

@@ -253,6 +253,29 @@ class Show:
         """Show time from leaving the pads to the last landing, s."""
         return self.segments.end_s
 
+    def return_layer_m(self, drone_index: int) -> float:
+        """Altitude of a drone's own return-home layer (paper 7.2.2), m.
+
+        Layers are 1.05 x min_separation apart from one step above the
+        minimum altitude to the top of the performance zone; drone i (from 0)
+        takes layer i modulo their number, so every drone has its own layer
+        while they fit.
+
+        Args:
+            drone_index: drone number minus one.
+        """
+        step = 1.05 * self.min_separation_m
+        lo = self.min_altitude_m + step
+        n_layers = max(1, int((self.geofence.performance_m[2] - lo) // step) + 1)
+        return lo + (drone_index % n_layers) * step
+
+    @property
+    def return_layers_unique(self) -> bool:
+        """Whether every drone has a return-home layer of its own."""
+        step = 1.05 * self.min_separation_m
+        lo = self.min_altitude_m + step
+        return int((self.geofence.performance_m[2] - lo) // step) + 1 >= self.n_drones
+
     def positions_at(self, t: float) -> np.ndarray:
         """Every drone's position at one show time.
 

@@ -1,0 +1,120 @@
+"""The `nightshow emulate` subcommand. Only argparse at module level."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from .errors import OnboardError
+
+USER_ERRORS = (OnboardError,)
+"""Errors the CLI prints as one line with exit status 2."""
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add `emulate`."""
+    p = sub.add_parser("emulate", help="emulate the fleet's autopilots flying a compiled show")
+    p.add_argument("show", help="compiled .nshow file")
+    mode = p.add_mutually_exclusive_group(required=True)
+    mode.add_argument("--batch", action="store_true", help="simulated clock, as fast as it computes")
+    mode.add_argument("--live", action="store_true", help="one drone on the real (or --speed) clock, over the link")
+    p.add_argument("--drones", help="drone numbers, e.g. 1-16 or 1,3,5 (default: all)")
+    p.add_argument("--wind", type=float, default=0.0, help="constant wind speed, m/s (plus gusts)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--fault", action="append", default=[], metavar="DRONE:NAME@T",
+                   help="inject a fault at show time T s, e.g. 3:gps_loss@120 (repeatable)")
+    p.add_argument("--report", help="JSON report to write (batch)")
+    p.add_argument("--gcs", help="live: ground station HOST:PORT[,HOST:PORT] (one per link)")
+    p.add_argument("--drone", type=int, help="live: this drone's number")
+    p.add_argument("--keys", help="live: this drone's key file")
+    p.add_argument("--speed", type=float, default=1.0, help="live: simulated seconds per wall second")
+    p.add_argument("--state-dir", help="live: where the link counter epoch and the flight log go")
+    p.set_defaults(handler=cmd_emulate)
+
+
+def parse_drones(text: str | None, n: int) -> list[int]:
+    """Drone numbers from `1-16`, `1,3,5` or None (all of 1..n).
+
+    Args:
+        text: the argument.
+        n: drones in the show.
+
+    Returns:
+        Sorted drone numbers.
+    """
+    if not text:
+        return list(range(1, n + 1))
+    out: set[int] = set()
+    try:
+        for part in text.split(","):
+            if "-" in part:
+                a, b = (int(x) for x in part.split("-", 1))
+                out.update(range(a, b + 1))
+            else:
+                out.add(int(part))
+    except ValueError:
+        raise OnboardError(f"--drones {text!r}: expected numbers or ranges like 1-16,20") from None
+    bad = sorted(d for d in out if not 1 <= d <= n)
+    if bad:
+        raise OnboardError(f"--drones: drone {bad[0]} is not in the show (it has drones 1..{n})")
+    return sorted(out)
+
+
+def cmd_emulate(args: argparse.Namespace) -> int:
+    """`nightshow emulate SHOW --batch ... --report out.json` or `--live --gcs HOST:PORT`."""
+    from choreography.showfile import read_show
+
+    from .faults import parse_fault
+    from .vehicle import FleetConfig
+
+    show = read_show(args.show)
+    faults = tuple(parse_fault(f) for f in args.fault)
+    for f in faults:
+        if not 1 <= f.drone <= show.n_drones:
+            raise OnboardError(f"--fault {f.drone}:{f.name}@{f.t_s:g}: drone {f.drone} is not in the show")
+    cfg = FleetConfig(wind_mps=args.wind, seed=args.seed, faults=faults)
+    if args.live:
+        return _live(args, show, cfg)
+    from .batch import run_batch
+
+    drones = parse_drones(args.drones, show.n_drones)
+    report = run_batch(show, drones, cfg)
+    if args.report:
+        from choreography.showfile import write_atomic
+
+        write_atomic(Path(args.report), (json.dumps(report, indent=1) + "\n").encode())
+    d = report["drones"]
+    print(f"emulated {len(drones)} drones of {show.name!r} in {args.wind:g} m/s wind "
+          f"({report['timing']['simulated_s']:.0f} s simulated in {report['timing']['wall_s']:.1f} s, "
+          f"{report['timing']['realtime_factor']}x real time)")
+    print(f"{'drone':>5} {'rms m':>7} {'max m':>7} {'max v err':>9}  final state")
+    for k, v in d.items():
+        fmt = (lambda x, w: f"{x:{w}.3f}" if x is not None else f"{'-':>{w}}")
+        causes = [e["cause"] for e in v["events"] if e["mode"] in ("return_home", "safety_landing",
+                                                                    "safety_descending", "terminated")
+                  and not e["cause"].startswith("show")]
+        print(f"{k:>5} {fmt(v['rms_error_m'], 7)} {fmt(v['max_error_m'], 7)} {fmt(v['max_velocity_error_mps'], 9)}"
+              f"  {v['final_state']}{' (' + causes[0] + ')' if causes else ''}"
+              f"{'' if v['landed_on_pad'] or v['final_state'] != 'landed' else ' OFF PAD'}")
+    if args.report:
+        print(f"report: {args.report}")
+    return 0
+
+
+def _live(args: argparse.Namespace, show, cfg) -> int:
+    import asyncio
+
+    from .live import run_live
+
+    if not (args.gcs and args.drone and args.keys):
+        raise OnboardError("--live needs --gcs HOST:PORT, --drone N and --keys FILE")
+    addrs = []
+    for part in args.gcs.split(","):
+        host, _, port = part.rpartition(":")
+        if not host or not port.isdigit():
+            raise OnboardError(f"--gcs {part!r}: expected HOST:PORT")
+        addrs.append((host, int(port)))
+    asyncio.run(run_live(show, args.drone, args.keys, addrs, cfg, speed=args.speed, state_dir=args.state_dir))
+    return 0
+

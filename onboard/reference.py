@@ -1,0 +1,66 @@
+"""The compiled show as a fleet reference: every drone's p, v, a at its own show time, at once."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from choreography.showfile import Show
+
+
+class FleetReference:
+    """Evaluate several drones' trajectories at per-drone times, vectorised when breaks are shared.
+
+    Args:
+        show: the compiled show.
+        drones: (N,) drone indices (from 0) to evaluate.
+    """
+
+    def __init__(self, show: Show, drones: np.ndarray):
+        self.show = show
+        self.drones = np.asarray(drones, dtype=int)
+        trs = [show.trajectories[i] for i in self.drones]
+        b0 = trs[0].breaks
+        self.shared = all(t.breaks.shape == b0.shape and np.array_equal(t.breaks, b0) for t in trs)
+        if self.shared:
+            self.breaks = b0
+            # (C, K, N, 3) and the derivative coefficient stacks.
+            c = np.stack([t.coeffs for t in trs], axis=2)
+            self.coeffs = [c]
+            for _ in range(2):
+                prev = self.coeffs[-1]
+                powers = np.arange(prev.shape[0] - 1, 0, -1).reshape(-1, 1, 1, 1)
+                self.coeffs.append(prev[:-1] * powers)
+        else:
+            self.pps = [t.ppoly() for t in trs]
+            self.dpps = [[pp.derivative(1), pp.derivative(2)] for pp in self.pps]
+
+    def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position, velocity, acceleration of each drone at its own show time.
+
+        Args:
+            t: (N,) show times, s (clamped to the show).
+
+        Returns:
+            (p, v, a), each (N, 3), show frame.
+        """
+        if not self.shared:
+            out = []
+            for k, (pp, (d1, d2)) in enumerate(zip(self.pps, self.dpps)):
+                tk = np.clip(t[k], pp.x[0], pp.x[-1])
+                out.append((pp(tk), d1(tk), d2(tk)))
+            return tuple(np.array(x) for x in zip(*out))
+        tt = np.clip(t, self.breaks[0], self.breaks[-1])
+        k = np.clip(np.searchsorted(self.breaks, tt, side="right") - 1, 0, len(self.breaks) - 2)
+        tau = (tt - self.breaks[k])[:, None]
+        n = np.arange(len(tt))
+        res = []
+        for c in self.coeffs:
+            cc = c[:, k, n, :]                          # (C', N, 3)
+            val = cc[0]
+            for m in range(1, cc.shape[0]):
+                val = val * tau + cc[m]
+            res.append(val)
+        inside = (t >= self.breaks[0]) & (t <= self.breaks[-1])
+        res[1] = np.where(inside[:, None], res[1], 0.0)
+        res[2] = np.where(inside[:, None], res[2], 0.0)
+        return res[0], res[1], res[2]

@@ -1,0 +1,73 @@
+"""Cascaded control: RPT outer loop per axis (paper eqs. 20-22) and dynamic inversion (eqs. 13-15).
+
+After inversion each axis is a double integrator p'' = u_v (eq. 16). The RPT
+law with an error integral tracks p_ref with feed-forward of a_ref:
+
+    u_v = a_ref + k_p (p_ref - p) + k_d (v_ref - v) + k_i int (p_ref - p) dt
+
+whose closed-loop error dynamics have the characteristic polynomial
+(s + w_i)(s^2 + 2 zeta w s + w^2), w = omega_n / epsilon (eq. 22 with the
+bandwidth scaled by epsilon as in eq. 21), w_i = integral_ratio * w. The
+inversion (eq. 15) turns u_v into thrust and roll/pitch references with the
+heading preset: f = u_v + g e_z, T = |f|, phi = asin(-f_y / T),
+theta = atan2(f_x, f_z) (show frame, z up), with thrust and tilt saturated.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .params import G, ControlParams, VehicleParams
+
+
+def rpt_gains(params: ControlParams) -> tuple[float, float, float]:
+    """(k_p, k_d, k_i) from omega_n, zeta, epsilon and the integral ratio."""
+    w = params.omega_n / params.epsilon
+    wi = params.integral_ratio * w
+    return w * w + 2 * params.zeta * w * wi, 2 * params.zeta * w + wi, w * w * wi
+
+
+def rpt_control(p_ref, v_ref, a_ref, p, v, integral, dt, params: ControlParams):
+    """Virtual acceleration per axis and the updated error integral.
+
+    Args:
+        p_ref, v_ref, a_ref: (N, 3) reference.
+        p, v: (N, 3) estimate.
+        integral: (N, 3) error integral, m s.
+        dt: control period, s.
+        params: control parameters.
+
+    Returns:
+        (u_v (N, 3) m/s^2, new integral (N, 3)).
+    """
+    kp, kd, ki = rpt_gains(params)
+    e = p_ref - p
+    integral = np.clip(integral + e * dt, -params.integral_limit, params.integral_limit)
+    return a_ref + kp * e + kd * (v_ref - v) + ki * integral, integral
+
+
+def invert(u_v: np.ndarray, vehicle: VehicleParams) -> np.ndarray:
+    """Thrust and attitude references for a virtual acceleration (eq. 15), saturated.
+
+    Args:
+        u_v: (N, 3) desired acceleration, show frame, m/s^2.
+        vehicle: for the thrust and tilt limits and the inner-loop gains.
+
+    Returns:
+        (N, 3) [T, phi_ref, theta_ref].
+    """
+    f = u_v + np.array([0.0, 0.0, G])
+    f[:, 2] = np.maximum(f[:, 2], 0.2 * G)
+    tilt_max = math.radians(vehicle.max_tilt_deg)
+    horiz = np.hypot(f[:, 0], f[:, 1])
+    limit = f[:, 2] * math.tan(tilt_max)
+    scale = np.where(horiz > limit, limit / np.maximum(horiz, 1e-12), 1.0)
+    f[:, 0] *= scale
+    f[:, 1] *= scale
+    thrust = np.clip(np.linalg.norm(f, axis=1), 0.0, vehicle.max_thrust_g * G)
+    phi = np.arcsin(np.clip(-f[:, 1] / np.maximum(np.linalg.norm(f, axis=1), 1e-9), -1.0, 1.0))
+    theta = np.arctan2(f[:, 0], f[:, 2])
+    k_phi, k_theta = vehicle.attitude_gain
+    return np.column_stack([thrust, phi / k_phi, theta / k_theta])

@@ -1,0 +1,563 @@
+"""The emulated autopilots of a fleet, vectorised: the one place that wires and advances them.
+
+Per drone: the quadrotor model (`dynamics`, RK4 at 200 Hz), two IMUs, RTK and
+backup GPS, barometer and compass (`SensorParams`), the paper's Kalman filter
+(`ekf`, 50 Hz process, 10 Hz RTK), the RPT + dynamic-inversion cascade
+(`rpt`, 50 Hz), the battery (`battery`), the mission state machine (paper
+6.4, Fig. 20, Table 1) and the safety matrix (Table 2, 7.2.1-7.2.3, 7.3.1).
+Every drone is one row of the state arrays, so one step advances the whole
+fleet at numpy speed.
+
+Timeline: `takeoff(h, t1, n, t2)` with UTC t1 and t2 per drone clock. At t1
+the drone follows the compiled take-off (blending its actual start position
+into its pad's: the automatic offset adjustment of 6.1.1); when the take-off
+ends it holds at the rendezvous point until t2; then it flies the compiled
+path at show time take-off end + (utc - t2), back over its pad (return home)
+and down (land, landed).
+
+Safety matrix: precautions are not recoverable and the higher one wins
+(terminated > safety landing / safety descending > return home):
+
+| cause | precaution |
+|---|---|
+| RC lost; battery low or critical; attitude beyond 45 deg; tracking error over the limit; high-level crash; IMU reading stuck | safety landing |
+| all GPS lost (RTK and backup) | safety descending (IMU + barometer) |
+| GCS link silent over 10 s; soft geofence; RTK lost (backup GPS takes over) | return home on the own route |
+| both IMUs failed; hard geofence | terminated |
+| primary IMU failed | the secondary takes over, the show goes on |
+
+(battery low is taken as a safety landing, as in paper Table 2.)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from choreography.showfile import Show
+
+from .battery import step_battery
+from .dynamics import rk4_step, rotation, specific_force_body
+from .ekf import R_DIAG, kf_init, kf_predict, kf_update
+from .faults import Fault
+from .geofence import CONFIRM_SAMPLES, outside, update_counts
+from .params import G, BatteryParams, ControlParams, SensorParams, VehicleParams
+from .preflight import HORIZON_SAMPLES, preflight_check
+from .reference import FleetReference
+from .rpt import invert, rpt_control
+
+MODES = ("standby", "takeoff", "rendezvous", "hold", "path", "return_home", "land", "landed",
+         "safety_landing", "safety_descending", "terminated")
+M = {name: i for i, name in enumerate(MODES)}
+RANK = {"return_home": 1, "safety_landing": 2, "safety_descending": 2, "terminated": 3}
+_AIRBORNE = {M["takeoff"], M["rendezvous"], M["hold"], M["path"], M["return_home"], M["land"],
+             M["safety_landing"], M["safety_descending"], M["terminated"]}
+
+
+def _table(*names: str) -> np.ndarray:
+    """Boolean lookup by mode index (`_table(...)[mode]`): much cheaper than np.isin per step."""
+    t = np.zeros(len(MODES), dtype=bool)
+    t[[M[n] for n in names]] = True
+    return t
+
+
+_T_AIRBORNE = _table(*(MODES[i] for i in _AIRBORNE))
+_T_FLYING = _table(*(MODES[i] for i in _AIRBORNE - {M["terminated"]}))
+_T_COMPILED = _table("takeoff", "hold", "path")
+_T_HOMEWARD = _table("return_home", "land")
+_T_LEGS = _table("return_home", "land", "safety_landing", "safety_descending")
+_T_LANDING = _table("land", "safety_landing", "safety_descending")
+_T_TO_HOLD = _table("takeoff", "hold")
+
+
+@dataclass(frozen=True)
+class FleetConfig:
+    """Everything a fleet run depends on besides the show."""
+
+    wind_mps: float = 0.0
+    """Constant wind speed; its direction is drawn from the seed."""
+    gust_fraction: float = 0.25
+    """Standard deviation of the gusts as a fraction of the wind (first-order, 2 s correlation)."""
+    seed: int = 0
+    faults: tuple[Fault, ...] = ()
+    vehicle: VehicleParams = VehicleParams()
+    battery: BatteryParams = BatteryParams()
+    sensors: SensorParams = SensorParams()
+    control: ControlParams = ControlParams()
+    placement_error_m: float = 0.3
+    """Standard deviation of where a drone is put down around its pad (corrected during take-off)."""
+    clock_error_ms: float = 1.0
+    """Standard deviation of each drone's disciplined UTC error."""
+
+
+@dataclass
+class Events:
+    """Per drone: mode changes with their causes."""
+
+    items: list[list[dict]] = field(default_factory=list)
+
+
+class Fleet:
+    """Emulated autopilots for some drones of a show.
+
+    Args:
+        show: the compiled show.
+        drones: drone numbers (from 1) to fly.
+        config: run configuration.
+        t1_utc: UTC (s, true time) of take-off.
+        t2_utc: UTC of the path start (>= t1 + the show's take-off time).
+    """
+
+    def __init__(self, show: Show, drones: list[int], config: FleetConfig, t1_utc: float, t2_utc: float):
+        if t2_utc < t1_utc + show.segments.takeoff_end_s - 1e-9:
+            raise ValueError(f"t2 must leave the take-off its {show.segments.takeoff_end_s:.1f} s after t1")
+        self.show = show
+        self.cfg = config
+        self.ids = np.asarray(drones, dtype=int)
+        self.idx = self.ids - 1
+        n = len(self.ids)
+        self.n = n
+        rng = np.random.default_rng(config.seed)
+        self.rng = rng
+        self.ref = FleetReference(show, self.idx)
+        self.pads = show.home[self.idx].astype(float)
+        self.t1, self.t2 = t1_utc, t2_utc
+        seg = show.segments
+        self.seg = seg
+        self.dt_phys = 1.0 / config.vehicle.physics_hz
+        self.dt_ctrl = 1.0 / config.control.control_hz
+        self.t = t1_utc - 3.0                     # three seconds of standby for the pre-flight samples
+        # Truth.
+        self.x = np.zeros((n, 8))
+        self.start = self.pads + np.column_stack([rng.normal(0, config.placement_error_m, (n, 2)), np.zeros(n)])
+        self.x[:, 0:3] = self.start
+        self.on_ground = np.ones(n, dtype=bool)
+        self.alpha = np.full(n, config.vehicle.thrust_efficiency)
+        self.soc = np.full(n, 1.0)
+        self.voltage = np.full(n, 25.2)
+        wind_dir = rng.uniform(0, 2 * math.pi)
+        self.wind_const = config.wind_mps * np.array([math.cos(wind_dir), math.sin(wind_dir), 0.0])
+        self.gust = np.zeros((n, 3))
+        self.gust_fault_until = np.full(n, -np.inf)
+        self.gust_fault = np.zeros((n, 3))
+        self.clock_off = rng.normal(0, config.clock_error_ms / 1000.0, n)
+        # Sensors.
+        s = config.sensors
+        self.bias = [rng.normal(0, s.accel_bias, (n, 3)), rng.normal(0, s.accel_bias, (n, 3))]
+        self.imu_ok = [np.ones(n, dtype=bool), np.ones(n, dtype=bool)]
+        self.imu_stuck = np.zeros(n, dtype=bool)
+        self.active_imu = np.zeros(n, dtype=int)
+        self.last_imu = np.zeros((n, 3))
+        self.same_count = np.zeros(n, dtype=int)
+        self.accel_hist: list[np.ndarray] = []
+        self.mag_hist: list[np.ndarray] = []
+        self.rtk_ok = np.ones(n, dtype=bool)
+        self.backup_ok = np.ones(n, dtype=bool)
+        self.backup_bias = rng.normal(0, s.backup_pos_noise, (n, 3))
+        # Estimation and control.
+        self.kf_x, self.kf_p = kf_init(self.start, np.zeros((n, 3)), self.dt_ctrl)
+        self.integral = np.zeros((n, 3))
+        self.u = np.zeros((n, 3))
+        # Mission and safety.
+        self.mode = np.full(n, M["standby"])
+        self.rank = np.zeros(n, dtype=int)
+        self.preflight_ok = np.zeros(n, dtype=bool)
+        self.link_ok = np.ones(n, dtype=bool)
+        self.gcs_heard = np.full(n, self.t)
+        self.rc_ok = np.ones(n, dtype=bool)
+        self.highlevel_ok = np.ones(n, dtype=bool)
+        self.soft_count = np.zeros(n, dtype=int)
+        self.hard_count = np.zeros(n, dtype=int)
+        self.track_count = np.zeros(n, dtype=int)
+        self.leg_p0 = np.zeros((n, 3))
+        self.leg_p1 = np.zeros((n, 3))
+        self.leg_t0 = np.zeros(n)
+        self.leg_T = np.ones(n)
+        self.route = np.zeros((n, 3, 3))
+        self.route_leg = np.full(n, -1)
+        self.landed_final = np.zeros(n, dtype=bool)
+        self.events = [[] for _ in range(n)]
+        self.flags = np.zeros(n, dtype=np.uint16)
+        # Tracking statistics over the path phase.
+        self.err_sq = np.zeros(n)
+        self.err_n = np.zeros(n)
+        self.err_max = np.zeros(n)
+        self.verr_max = np.zeros(n)
+        self.track_err = np.zeros(n)
+        self._faults = sorted(config.faults, key=lambda f: f.t_s)
+        self._next_fault = 0
+        self._step = 0
+
+    # ------------------------------------------------------------------ time
+
+    def utc(self) -> np.ndarray:
+        """Each drone's own UTC (true time plus its clock error), s."""
+        return self.t + self.clock_off
+
+    def show_time(self, utc: np.ndarray) -> np.ndarray:
+        """Show time for per-drone UTC: the compiled take-off from t1, the path from t2."""
+        te = self.seg.takeoff_end_s
+        before = np.minimum(utc - self.t1, te)
+        return np.where(utc >= self.t2, te + (utc - self.t2), before)
+
+    def show_time_of(self, t_true: float) -> float:
+        """Show time of a true time (the nominal clock), for events and faults."""
+        return float(self.show_time(np.array([t_true]))[0])
+
+    def _utc_of_show_time(self, t_show: float) -> float:
+        te = self.seg.takeoff_end_s
+        return self.t1 + t_show if t_show <= te else self.t2 + (t_show - te)
+
+    # ------------------------------------------------------------------ events
+
+    def _set_mode(self, mask: np.ndarray, mode: str, cause: str) -> None:
+        if not mask.any():
+            return
+        t_show = round(self.show_time_of(self.t), 3) + 0.0
+        for k in np.nonzero(mask)[0]:
+            if self.mode[k] != M[mode]:
+                self.events[k].append({"t": t_show, "mode": mode, "cause": cause})
+        self.mode[mask] = M[mode]
+
+    def _precaution(self, mask: np.ndarray, kind: str, cause: str) -> None:
+        """Take precaution `kind` on drones in mask where it outranks the current one."""
+        mask = mask & (self.rank < RANK[kind]) & ~self.landed_final & _T_AIRBORNE[self.mode]
+        if not mask.any():
+            return
+        self.rank[mask] = RANK[kind]
+        p = self.kf_x[:, 0:3]
+        if kind == "return_home":
+            k = np.nonzero(mask)[0]
+            layer = np.array([self.show.return_layer_m(int(i)) for i in self.idx[k]])
+            self.route[k, 0] = np.column_stack([p[k, :2], layer])
+            self.route[k, 1] = np.column_stack([self.pads[k, :2], layer])
+            self.route[k, 2] = self.pads[k]
+            self.route_leg[k] = -1
+            self._start_leg(mask, self.route_leg_next(mask))
+        elif kind in ("safety_landing", "safety_descending"):
+            ground = p.copy()
+            ground[:, 2] = 0.0
+            # The leg's average speed is the landing speed (its quintic peak is 1.875 times that).
+            self._leg(mask, p, ground, 1.875 * self.cfg.control.landing_speed_mps)
+        self._set_mode(mask, kind, cause)
+
+    def route_leg_next(self, mask: np.ndarray) -> np.ndarray:
+        """Advance the return-home route of drones in mask; returns their next targets."""
+        self.route_leg[mask] += 1
+        k = np.nonzero(mask)[0]
+        return self.route[k, np.clip(self.route_leg[k], 0, 2)]
+
+    def _start_leg(self, mask: np.ndarray, target: np.ndarray) -> None:
+        lim = self.show.limits
+        k = np.nonzero(mask)[0]
+        p0 = self.kf_x[k, 0:3] if self.route_leg[k].min() == 0 else self.leg_p1[k]
+        d = target - p0
+        speed = np.where(np.abs(d[:, 2]) > np.hypot(d[:, 0], d[:, 1]),
+                         np.where(d[:, 2] > 0, lim.max_speed_up_mps, lim.max_speed_down_mps), lim.max_speed_xy_mps)
+        full = np.zeros((self.n, 3))
+        full[k] = target
+        start = np.zeros((self.n, 3))
+        start[k] = p0
+        sp = np.ones(self.n)
+        sp[k] = 0.7 * speed
+        self._leg(mask, start, full, sp)
+
+    def _leg(self, mask, p0, p1, speed) -> None:
+        """Quintic rest-to-rest legs: duration 1.875 |d| / speed (its peak speed is `speed`)."""
+        dist = np.linalg.norm(p1 - p0, axis=1)
+        self.leg_p0[mask] = p0[mask]
+        self.leg_p1[mask] = p1[mask]
+        self.leg_t0[mask] = self.t
+        self.leg_T[mask] = np.maximum(1.875 * dist / np.broadcast_to(speed, dist.shape), 0.5)[mask]
+
+    def _leg_ref(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        s = np.clip((self.t - self.leg_t0) / self.leg_T, 0.0, 1.0)
+        d = self.leg_p1 - self.leg_p0
+        sig = s ** 3 * (10 - 15 * s + 6 * s * s)
+        sig1 = 30 * s * s * (1 - s) ** 2 / self.leg_T
+        sig2 = 60 * s * (1 - s) * (1 - 2 * s) / self.leg_T ** 2
+        return self.leg_p0 + sig[:, None] * d, sig1[:, None] * d, sig2[:, None] * d
+
+    # ------------------------------------------------------------------ faults
+
+    def _apply_faults(self) -> None:
+        while self._next_fault < len(self._faults):
+            f = self._faults[self._next_fault]
+            if self._utc_of_show_time(f.t_s) > self.t:
+                break
+            self._next_fault += 1
+            hit = self.ids == f.drone
+            if not hit.any():
+                continue
+            k = int(np.argmax(hit))
+            if f.name == "gps_loss":
+                self.rtk_ok[k] = self.backup_ok[k] = False
+            elif f.name == "rtk_loss":
+                self.rtk_ok[k] = False
+            elif f.name == "imu1_fail":
+                self.imu_ok[0][k] = False
+            elif f.name == "imu_both_fail":
+                self.imu_ok[0][k] = self.imu_ok[1][k] = False
+            elif f.name == "imu_stuck":
+                self.imu_stuck[k] = True
+            elif f.name == "battery_low":
+                self.soc[k] = min(self.soc[k], 0.12)   # loaded ~21.3 V: below low (21.6), above critical (21.0)
+            elif f.name == "battery_critical":
+                self.soc[k] = min(self.soc[k], 0.01)
+            elif f.name == "link_loss":
+                self.link_ok[k] = False
+            elif f.name == "rc_loss":
+                self.rc_ok[k] = False
+            elif f.name == "highlevel_crash":
+                self.highlevel_ok[k] = False
+            elif f.name == "gust":
+                self.gust_fault[k] = f.value
+                self.gust_fault_until[k] = self.t + 5.0
+            elif f.name == "thrust_loss":
+                self.alpha[k] = f.value[0]
+            elif f.name == "clock_offset":
+                self.clock_off[k] += f.value[0] / 1000.0
+            self.events[k].append({"t": round(f.t_s, 3), "mode": MODES[self.mode[k]], "cause": f"fault {f.name}"})
+
+    # ------------------------------------------------------------------ one control period
+
+    def step(self) -> None:
+        """Advance the fleet by one control period (50 Hz): sensors, filter, mission, control, physics."""
+        cfg, s = self.cfg, self.cfg.sensors
+        rng = self.rng
+        n = self.n
+        self._apply_faults()
+        utc = self.utc()
+        airborne = _T_AIRBORNE[self.mode] & ~self.landed_final
+
+        # IMUs: eq. 2, a_IMU = a - b - w (a the true specific force in the body frame).
+        wind = self._wind()
+        f_true = specific_force_body(self.x, self.u * airborne[:, None], cfg.vehicle, self.alpha, wind)
+        f_true[self.on_ground] = [0.0, 0.0, G]
+        use2 = ~self.imu_ok[0] & self.imu_ok[1]
+        swapped = use2 & (self.active_imu == 0)
+        if swapped.any():
+            for k in np.nonzero(swapped)[0]:
+                self.events[k].append({"t": round(self.show_time_of(self.t), 3), "mode": MODES[self.mode[k]],
+                                       "cause": "primary IMU failed: secondary IMU took over"})
+            self.active_imu[swapped] = 1
+        bias = np.where(self.active_imu[:, None] == 1, self.bias[1], self.bias[0])
+        reading = f_true - bias - rng.normal(0, s.accel_noise, (n, 3))
+        reading = np.where(self.imu_stuck[:, None], self.last_imu, reading)
+        self.same_count = np.where(np.all(reading == self.last_imu, axis=1), self.same_count + 1, 0)
+        self.last_imu = reading
+        no_imu = ~self.imu_ok[0] & ~self.imu_ok[1]
+        att = self.x[:, 6:8] + rng.normal(0, math.radians(s.attitude_noise_deg), (n, 2))
+        if (self.mode == M["standby"]).any():
+            self.accel_hist.append(reading.copy())
+            self.mag_hist.append(np.array([1.0, 0.0, 0.0]) + rng.normal(0, math.radians(s.mag_noise_deg), (n, 3)))
+            self.accel_hist = self.accel_hist[-HORIZON_SAMPLES:]
+            self.mag_hist = self.mag_hist[-HORIZON_SAMPLES:]
+
+        # Kalman filter (eqs. 7-10): process at 50 Hz, RTK (or backup GPS) at 10 Hz, barometer.
+        rot = rotation(att[:, 0], att[:, 1])
+        kx, kp = kf_predict(self.kf_x, self.kf_p, reading, rot, self.dt_ctrl)
+        grounded = self.on_ground
+        kx[grounded, 0:3] = self.x[grounded, 0:3]
+        kx[grounded, 3:6] = 0.0
+        if self._step % int(cfg.control.control_hz / s.rtk_hz) == 0:
+            rtk = self.rtk_ok & (rng.random(n) > s.rtk_dropout)
+            y = np.column_stack([self.x[:, 0:3] + rng.normal(0, s.rtk_pos_noise, (n, 3)),
+                                 self.x[:, 3:6] + rng.normal(0, s.rtk_vel_noise, (n, 3))])
+            kx, kp = kf_update(kx, kp, y, np.arange(6), R_DIAG, rtk)
+            backup = ~self.rtk_ok & self.backup_ok
+            self.backup_bias += rng.normal(0, 0.02, (n, 3))
+            yb = self.x[:, 0:3] + self.backup_bias + rng.normal(0, 0.3, (n, 3))
+            kx, kp = kf_update(kx, kp, yb, np.arange(3), np.full(3, s.backup_pos_noise ** 2), backup)
+            yz = self.x[:, 2:3] + rng.normal(0, s.baro_noise, (n, 1))
+            kx, kp = kf_update(kx, kp, yz, np.array([2]), np.array([s.baro_noise ** 2]), ~self.rtk_ok & ~self.backup_ok)
+        self.kf_x, self.kf_p = kx, kp
+
+        self._mission(utc)
+        self._safety(utc, no_imu)
+        self._control()
+        self._physics(wind)
+        self._step += 1
+        self.t += self.dt_ctrl
+
+    def _wind(self) -> np.ndarray:
+        # First-order gusts (2 s correlation) around the constant wind, plus any injected gust.
+        a = math.exp(-self.dt_ctrl / 2.0)
+        sigma = self.cfg.gust_fraction * self.cfg.wind_mps
+        self.gust = a * self.gust + math.sqrt(1 - a * a) * sigma * self.rng.standard_normal((self.n, 3)) * [1, 1, 0.3]
+        w = self.wind_const + self.gust
+        return w + np.where((self.t < self.gust_fault_until)[:, None], self.gust_fault, 0.0)
+
+    def _mission(self, utc: np.ndarray) -> None:
+        seg = self.seg
+        st = self.show_time(utc)
+        # S0 -> S1 at t1, once the pre-flight checks passed.
+        standby = self.mode == M["standby"]
+        if standby.any() and not self.preflight_ok.all() and len(self.accel_hist) >= HORIZON_SAMPLES:
+            acc = np.stack(self.accel_hist, axis=0)
+            mag = np.stack(self.mag_hist, axis=0)
+            for k in np.nonzero(standby & ~self.preflight_ok)[0]:
+                ok, reason = preflight_check(acc[:, k], mag[:, k], self.rtk_ok[k], 0.02, 0.03)
+                self.preflight_ok[k] = ok
+                if not ok and not any(e["cause"].startswith("pre-flight") for e in self.events[k]):
+                    self.events[k].append({"t": round(self.show_time_of(self.t), 3), "mode": "standby",
+                                           "cause": f"pre-flight check failed: {reason}"})
+        go = standby & (utc >= self.t1) & self.preflight_ok
+        if go.any():
+            self._set_mode(go, "takeoff", f"takeoff({self.show.takeoff_altitude_m:g}, t1, 1, t2)")
+            self.on_ground[go] = False
+        done_to = (self.mode == M["takeoff"]) & (utc - self.t1 >= seg.takeoff_end_s)
+        self._set_mode(done_to & (utc < self.t2), "hold", "take-off complete: holding at the rendezvous point")
+        self._set_mode(_T_TO_HOLD[self.mode] & (utc >= self.t2), "path", "t2 reached")
+        path = self.mode == M["path"]
+        self._set_mode(path & (st >= seg.show_end_s), "return_home", "show complete")
+        home = (self.mode == M["return_home"]) & (self.rank == 0)
+        self._set_mode(home & (st >= seg.landing_start_s), "land", "over the pad")
+        # Fault return home: walk the own route, then land.
+        rth = (self.mode == M["return_home"]) & (self.rank > 0)
+        leg_done = rth & (self.t >= self.leg_t0 + self.leg_T)
+        if leg_done.any():
+            last = leg_done & (self.route_leg >= 1)
+            more = leg_done & ~last
+            if more.any():
+                self._start_leg(more, self.route_leg_next(more))
+            if last.any():
+                self.route_leg_next(last)
+                self._start_leg(last, self.route[last, 2])
+                self.mode[last] = M["land"]
+                for k in np.nonzero(last)[0]:
+                    self.events[k].append({"t": round(self.show_time_of(self.t), 3), "mode": "land",
+                                           "cause": "over the pad (own route)"})
+
+    def _safety(self, utc: np.ndarray, no_imu: np.ndarray) -> None:
+        cfg = self.cfg.control
+        flying = _T_FLYING[self.mode] & ~self.landed_final
+        self._precaution(flying & no_imu, "terminated", "both IMUs failed")
+        self._precaution(flying & ~self.rc_ok, "safety_landing", "RC link lost")
+        self._precaution(flying & ~self.highlevel_ok, "safety_landing", "high-level autopilot crashed")
+        self._precaution(flying & (self.same_count >= 5), "safety_landing", "IMU reading stuck over 5 samples")
+        self._precaution(flying & ~self.rtk_ok & ~self.backup_ok, "safety_descending", "all GPS lost")
+        self._precaution(flying & ~self.rtk_ok & self.backup_ok, "return_home",
+                         "RTK lost: backup GPS took over")
+        if self.link_ok.any():
+            self.gcs_heard[self.link_ok] = self.t
+        self._precaution(flying & (self.t - self.gcs_heard > cfg.gcs_timeout_s), "return_home",
+                         "GCS link silent over 10 s")
+        tilt = np.degrees(np.maximum(np.abs(self.x[:, 6]), np.abs(self.x[:, 7])))
+        self._precaution(flying & (tilt > cfg.attitude_limit_deg), "safety_landing", "attitude beyond 45 deg")
+        self._precaution(flying & (self.voltage < self.cfg.battery.critical_v), "safety_landing", "battery critical")
+        self._precaution(flying & (self.voltage < self.cfg.battery.low_v), "safety_landing", "battery low")
+        if self._step % int(self.cfg.control.control_hz / 10) == 0:       # 10 Hz geofence and tracking checks
+            p = self.kf_x[:, 0:3]
+            gf = self.show.geofence
+            # The geofence needs a position fix: without any GPS the IMU-only estimate drifts.
+            fixed = flying & (self.rtk_ok | self.backup_ok)
+            self.hard_count, hard = update_counts(self.hard_count, outside(p, gf.hard_m) & fixed)
+            self.soft_count, soft = update_counts(self.soft_count, outside(p, gf.soft_m) & fixed)
+            self._precaution(hard, "terminated", "hard geofence breached")
+            self._precaution(soft, "return_home", "soft geofence breached")
+            over = (self.mode == M["path"]) & (self.track_err > cfg.tracking_error_limit_m)
+            self.track_count = np.where(over, self.track_count + 1, 0)
+            self._precaution(self.track_count >= CONFIRM_SAMPLES, "safety_landing", "tracking error over the limit")
+
+    def _control(self) -> None:
+        cfg = self.cfg
+        utc = self.utc()
+        st = self.show_time(utc)
+        mode = self.mode
+        compiled = _T_COMPILED[mode] | (_T_HOMEWARD[mode] & (self.rank == 0))
+        p_ref, v_ref, a_ref = self.ref.evaluate(np.where(mode == M["hold"], self.seg.takeoff_end_s, st))
+        # Take-off: blend the drone's actual start into its pad position (offset adjustment, 6.1.1).
+        to = mode == M["takeoff"]
+        if to.any():
+            s = np.clip((utc - self.t1) / max(self.seg.takeoff_end_s, 1e-6), 0.0, 1.0)
+            off = self.start - self.pads
+            sig = s ** 3 * (10 - 15 * s + 6 * s * s)
+            p_ref = np.where(to[:, None], p_ref + (1 - sig)[:, None] * off, p_ref)
+        legs = ~compiled & _T_LEGS[mode]
+        if legs.any():
+            lp, lv, la = self._leg_ref()
+            p_ref = np.where(legs[:, None], lp, p_ref)
+            v_ref = np.where(legs[:, None], lv, v_ref)
+            a_ref = np.where(legs[:, None], la, a_ref)
+        p_est, v_est = self.kf_x[:, 0:3], self.kf_x[:, 3:6]
+        if (mode == M["path"]).any():
+            path = mode == M["path"]
+            err = np.linalg.norm(self.x[:, 0:3] - p_ref, axis=1)
+            verr = np.linalg.norm(self.x[:, 3:6] - v_ref, axis=1)
+            self.track_err = np.where(path, np.linalg.norm(p_est - p_ref, axis=1), 0.0)
+            self.err_sq += np.where(path, err * err, 0.0)
+            self.err_n += path
+            self.err_max = np.where(path, np.maximum(self.err_max, err), self.err_max)
+            self.verr_max = np.where(path, np.maximum(self.verr_max, verr), self.verr_max)
+        u_v, self.integral = rpt_control(p_ref, v_ref, a_ref, p_est, v_est, self.integral, self.dt_ctrl,
+                                         cfg.control)
+        desc = mode == M["safety_descending"]
+        u_v[desc, 0:2] = 0.0                 # no GPS: hold the attitude level, drift with the wind
+        u = invert(u_v, cfg.vehicle)
+        off = ~_T_AIRBORNE[mode] | (mode == M["terminated"]) | self.landed_final | self.on_ground & ~to
+        u[off] = 0.0
+        self.u = u
+
+    def _physics(self, wind: np.ndarray) -> None:
+        free = ~self.on_ground
+        steps = int(round(self.dt_ctrl / self.dt_phys))
+        for _ in range(steps):
+            if free.any():
+                xn = rk4_step(self.t, self.x, self.u, self.dt_phys, self.cfg.vehicle, self.alpha, wind)
+                self.x[free] = xn[free]
+        thrust = np.where(self.on_ground & (self.mode != M["takeoff"]), 0.0, self.u[:, 0])
+        self.soc, self.voltage = step_battery(self.soc, thrust, self.dt_ctrl, self.cfg.battery)
+        # Ground contact: a descending drone touching down stops; landing modes end there.
+        landing = _T_LANDING[self.mode]
+        touch = ~self.on_ground & (self.mode != M["takeoff"]) & (
+            (self.x[:, 2] <= 0.0) | (landing & (self.x[:, 2] <= 0.03) & (self.x[:, 5] <= 0.1)))
+        if touch.any():
+            self.x[touch, 2] = 0.0
+            self.x[touch, 3:8] = 0.0
+            self.on_ground[touch] = True
+            self.landed_final[touch] = True
+            normal = touch & (self.mode == M["land"])
+            self._set_mode(normal, "landed", "touched down")
+            self.u[touch] = 0.0
+        low = self.x[:, 2] < 0.0
+        self.x[low, 2] = 0.0
+        self.x[low, 5] = np.maximum(self.x[low, 5], 0.0)
+
+    # ------------------------------------------------------------------ results
+
+    def final_state(self) -> list[str]:
+        """How each drone's flight ended."""
+        out = []
+        for k in range(self.n):
+            name = MODES[self.mode[k]]
+            if self.rank[k] >= 2:
+                out.append(name)
+            elif name == "landed":
+                out.append("landed")
+            else:
+                out.append(name)
+        return out
+
+    def status_flags(self) -> np.ndarray:
+        """The 16-bit low-level status word per drone (paper 7.2.5(4); bits of the NS_LL_FLAG enum)."""
+        bits = np.zeros(self.n, dtype=np.uint32)
+        airborne = _T_AIRBORNE[self.mode] & ~self.landed_final
+        bits |= np.where(airborne & (self.mode != M["terminated"]), 1, 0).astype(np.uint32)
+        bits |= np.where(self.soft_count > 0, 2, 0).astype(np.uint32)
+        bits |= np.where(self.hard_count > 0, 4, 0).astype(np.uint32)
+        bits |= np.where(self.rank > 0, 8, 0).astype(np.uint32)
+        bits |= np.where(~self.highlevel_ok, 16, 0).astype(np.uint32)
+        bits |= np.where(self.voltage < self.cfg.battery.low_v, 32, 0).astype(np.uint32)
+        bits |= np.where(self.voltage < self.cfg.battery.critical_v, 64, 0).astype(np.uint32)
+        bits |= np.where(~self.rtk_ok & ~self.backup_ok, 128, 0).astype(np.uint32)
+        bits |= np.where(~self.rtk_ok, 256, 0).astype(np.uint32)
+        bits |= np.where(~self.imu_ok[0] | self.imu_stuck, 512, 0).astype(np.uint32)
+        bits |= np.where(~self.imu_ok[1], 1024, 0).astype(np.uint32)
+        bits |= np.where(~self.rc_ok, 2048, 0).astype(np.uint32)
+        bits |= np.where(~self.link_ok, 4096, 0).astype(np.uint32)
+        bits |= np.where(self.preflight_ok, 8192, 0).astype(np.uint32)
+        bits |= np.where(self.track_err > self.cfg.control.tracking_error_limit_m, 16384, 0).astype(np.uint32)
+        return bits.astype(np.uint16)

@@ -1,0 +1,110 @@
+"""The emulated fleet on the bundled show: accuracy, the fault matrix, the emulate command."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from choreography.compile import compile_show
+from choreography.source import parse_show
+from onboard.batch import run_batch
+from onboard.faults import parse_fault
+from onboard.vehicle import FleetConfig
+from tests.conftest import ROOT
+
+# (fault spec, expected final state, expected cause of the precaution, or None for "the show goes on").
+MATRIX = {
+    1: ("gps_loss", "safety_descending", "all GPS lost"),
+    2: ("rtk_loss", "landed", "RTK lost: backup GPS took over"),
+    3: ("imu1_fail", "landed", None),
+    4: ("imu_both_fail", "terminated", "both IMUs failed"),
+    5: ("imu_stuck", "safety_landing", "IMU reading stuck over 5 samples"),
+    6: ("battery_low", "safety_landing", "battery low"),
+    7: ("battery_critical", "safety_landing", "battery critical"),
+    8: ("link_loss", "landed", "GCS link silent over 10 s"),
+    9: ("rc_loss", "safety_landing", "RC link lost"),
+    10: ("highlevel_crash", "safety_landing", "high-level autopilot crashed"),
+    11: ("gust=[6,0,0]", "landed", None),
+    12: ("thrust_loss=0.8", "landed", None),
+    13: ("clock_offset=20", "landed", None),
+}
+PRECAUTION = {"safety_descending": "safety_descending", "terminated": "terminated", "safety_landing": "safety_landing"}
+
+
+@pytest.fixture(scope="module")
+def show():
+    return compile_show(parse_show(ROOT / "shows" / "singapore16.toml"))
+
+
+@pytest.fixture(scope="module")
+def faulty(show):
+    faults = tuple(parse_fault(f"{d}:{spec.split('=')[0] if '=' not in spec else spec}@{100 + 4 * d}")
+                   for d, (spec, _, _) in MATRIX.items())
+    return run_batch(show, list(range(1, 17)), FleetConfig(wind_mps=2.0, seed=5, faults=faults))
+
+
+def test_accuracy_in_4_mps_wind_meets_the_papers_numbers(show):
+    report = run_batch(show, list(range(1, 17)), FleetConfig(wind_mps=4.0, seed=11))
+    d = report["drones"]
+    assert all(v["final_state"] == "landed" and v["landed_on_pad"] for v in d.values())
+    assert max(v["max_error_m"] for v in d.values()) < 1.0
+    assert max(v["rms_error_m"] for v in d.values()) < 0.15
+    assert max(v["max_velocity_error_mps"] for v in d.values()) < 0.5
+    modes = [e["mode"] for e in d["1"]["events"]]
+    assert modes == ["takeoff", "path", "return_home", "land", "landed"]
+
+
+@pytest.mark.parametrize("drone", sorted(MATRIX))
+def test_fault_matrix(faulty, drone):
+    spec, final, cause = MATRIX[drone]
+    d = faulty["drones"][str(drone)]
+    t_fault = 100 + 4 * drone
+    assert d["final_state"] == final, d["events"]
+    injected = [e for e in d["events"] if e["cause"].startswith("fault ")]
+    assert injected and injected[0]["t"] == pytest.approx(t_fault)
+    precautions = [e for e in d["events"] if e["mode"] in ("return_home", "safety_landing", "safety_descending",
+                                                           "terminated") and e["t"] < 270.0]
+    if cause is None:
+        assert not precautions, precautions                 # the show goes on
+        assert d["landed_on_pad"]
+    else:
+        first = precautions[0]
+        assert first["cause"] == cause
+        delay = 10.0 if drone == 8 else 0.2                   # the GCS timeout is 10 s; the rest act at once
+        assert t_fault <= first["t"] <= t_fault + delay + 0.2
+        # Precautions are not recoverable: nothing after the first goes back to the show.
+        later = [e["mode"] for e in d["events"] if e["t"] > first["t"]]
+        assert "path" not in later
+
+
+def test_the_others_finish_the_show(faulty):
+    for drone in (14, 15, 16):
+        d = faulty["drones"][str(drone)]
+        assert d["final_state"] == "landed" and d["landed_on_pad"]
+        assert [e["mode"] for e in d["events"]][-1] == "landed"
+
+
+def test_emulate_command_writes_the_report(tmp_path, show):
+    from choreography.showfile import write_show
+
+    nshow = tmp_path / "s.nshow"
+    write_show(show, nshow)
+    out = tmp_path / "emu.json"
+    res = subprocess.run([sys.executable, "-m", "choreography.cli", "emulate", str(nshow), "--batch", "--drones",
+                          "1-3", "--wind", "3", "--seed", "2", "--fault", "2:rc_loss@60", "--report", str(out)],
+                         capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert res.returncode == 0, res.stderr
+    report = json.loads(out.read_text())
+    assert set(report["drones"]) == {"1", "2", "3"}
+    two = report["drones"]["2"]
+    assert two["final_state"] == "safety_landing"
+    assert {"rms_error_m", "max_error_m", "max_velocity_error_mps", "events", "final_state"} <= set(two)
+    assert all({"t", "mode", "cause"} <= set(e) for e in two["events"])
+    assert "safety_landing (RC link lost)" in res.stdout
+    for bad, match in ((["--fault", "2:nope@1"], "unknown fault"), (["--drones", "1-40"], "not in the show")):
+        res = subprocess.run([sys.executable, "-m", "choreography.cli", "emulate", str(nshow), "--batch", *bad],
+                             capture_output=True, text=True, timeout=60, cwd=ROOT)
+        assert res.returncode == 2 and match in res.stderr and "Traceback" not in res.stderr

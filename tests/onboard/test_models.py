@@ -1,0 +1,217 @@
+"""Vehicle model, battery, Kalman filter, controller gains, pre-flight checks, geofence, faults, log."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from onboard.battery import step_battery
+from onboard.dynamics import rk4_step, rotation, specific_force_body
+from onboard.ekf import kf_init, kf_predict, kf_update, R_DIAG
+from onboard.errors import FaultSpecError
+from onboard.faults import parse_fault
+from onboard.geofence import outside, update_counts
+from onboard.params import G, BatteryParams, ControlParams, VehicleParams
+from onboard.preflight import preflight_check
+from onboard.rpt import invert, rpt_control, rpt_gains
+from tests.conftest import ROOT
+
+VP = VehicleParams()
+
+
+def test_hover_is_an_equilibrium_and_tilt_accelerates_the_right_way():
+    x = np.zeros((2, 8))
+    x[:, 2] = 10.0
+    u = np.array([[G, 0.0, 0.0], [G, 0.0, 0.0]])
+    wind = np.zeros((2, 3))
+    x1 = x
+    for _ in range(200):
+        x1 = rk4_step(0.0, x1, u, 0.005, VP, np.ones(2), wind)
+    assert np.allclose(x1, x, atol=1e-12)
+    tilt = invert(np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]), VP)   # ask for +x and +y acceleration
+    x2 = x
+    for _ in range(400):
+        x2 = rk4_step(0.0, x2, tilt, 0.005, VP, np.ones(2), wind)
+    assert x2[0, 0] > 0.5 and abs(x2[0, 1]) < 1e-9
+    assert x2[1, 1] > 0.5 and abs(x2[1, 0]) < 1e-9
+
+
+def test_rk4_converges_at_fourth_order():
+    x0 = np.zeros((1, 8))
+    x0[0, 6:8] = [0.3, -0.2]
+    u = np.array([[G * 1.1, 0.1, 0.05]])
+    wind = np.array([[3.0, -1.0, 0.0]])
+
+    def run(dt):
+        x = x0.copy()
+        for _ in range(int(round(2.0 / dt))):
+            x = rk4_step(0.0, x, u, dt, VP, np.ones(1), wind)
+        return x
+
+    e1 = np.abs(run(0.02) - run(0.0025)).max()
+    e2 = np.abs(run(0.01) - run(0.0025)).max()
+    assert e1 / e2 > 12                                      # halving dt cuts the error ~16x
+
+
+def test_rotation_matches_the_thrust_direction_and_is_orthonormal():
+    phi, theta = np.array([0.3]), np.array([-0.4])
+    r = rotation(phi, theta)[0]
+    assert np.allclose(r @ r.T, np.eye(3))
+    assert np.allclose(r[:, 2], [math.cos(0.3) * math.sin(-0.4), -math.sin(0.3), math.cos(0.3) * math.cos(-0.4)])
+    x = np.zeros((1, 8))
+    x[0, 6:8] = [0.3, -0.4]
+    f = specific_force_body(x, np.array([[G, 0, 0]]), VP, np.ones(1), np.zeros((1, 3)))
+    assert np.allclose(f[0], [0, 0, G], atol=1e-9)           # thrust along body z, no drag at rest
+
+
+def test_battery_gives_about_25_minutes_of_hover():
+    p = BatteryParams()
+    soc, v = np.ones(1), None
+    t = 0.0
+    while True:
+        soc, v = step_battery(soc, np.array([G]), 1.0, p)
+        t += 1.0
+        if v[0] < p.critical_v:
+            break
+    assert 22 * 60 < t < 28 * 60
+    _, v_hi = step_battery(np.ones(1), np.array([1.5 * G]), 1.0, p)
+    _, v_lo = step_battery(np.ones(1), np.array([0.5 * G]), 1.0, p)
+    assert v_hi[0] < v_lo[0]                                 # sag under load
+
+
+def _filter_run(seed, bias, seconds=60.0):
+    rng = np.random.default_rng(seed)
+    ts = 0.02
+    n = 1
+    p_true = np.zeros((n, 3))
+    v_true = np.zeros((n, 3))
+    x, p = kf_init(p_true, v_true, ts)
+    errs, sig = [], []
+    for k in range(int(seconds / ts)):
+        t = k * ts
+        a_true = np.array([[math.sin(0.3 * t), math.cos(0.2 * t), 0.1 * math.sin(t)]])
+        v_true = v_true + a_true * ts
+        p_true = p_true + v_true * ts
+        # Level vehicle: body = show frame; the accelerometer reads a + g e_z - b - noise (eq. 2).
+        reading = a_true + [0, 0, G] - bias - rng.normal(0, 0.05, (n, 3))
+        x, p = kf_predict(x, p, reading, np.eye(3)[None], ts)
+        if k % 5 == 0:
+            y = np.column_stack([p_true + rng.normal(0, 0.02, (n, 3)), v_true + rng.normal(0, 0.05, (n, 3))])
+            x, p = kf_update(x, p, y, np.arange(6), R_DIAG, np.ones(n, dtype=bool))
+        errs.append(np.r_[x[0, :6] - np.r_[p_true[0], v_true[0]]])
+        sig.append(np.sqrt(np.diag(p[0])[:6]))
+        assert np.allclose(p[0], p[0].T) and np.linalg.eigvalsh(p[0]).min() > 0
+    return x, np.array(errs), np.array(sig)
+
+
+def test_kalman_bias_converges_to_the_injected_bias():
+    bias = np.array([[0.08, -0.05, 0.12]])
+    x, _, _ = _filter_run(1, bias, seconds=120.0)
+    assert np.allclose(x[0, 6:9], bias[0], atol=0.03)
+
+
+@settings(max_examples=5, deadline=None)
+@given(st.integers(0, 1000))
+def test_kalman_error_stays_within_three_sigma(seed):
+    _, errs, sig = _filter_run(seed, np.array([[0.05, 0.02, -0.04]]), seconds=30.0)
+    inside = np.abs(errs[250:]) <= 3 * sig[250:]
+    assert inside.mean() > 0.99
+
+
+def test_rpt_gains_place_the_designed_poles():
+    c = ControlParams()
+    kp, kd, ki = rpt_gains(c)
+    roots = np.roots([1.0, kd, kp, ki])                     # s^3 + kd s^2 + kp s + ki
+    w = c.omega_n / c.epsilon
+    expected = np.roots(np.polymul([1.0, c.integral_ratio * w], [1.0, 2 * c.zeta * w, w * w]))
+    assert np.allclose(np.sort_complex(roots), np.sort_complex(expected))
+    assert max(abs(r) for r in roots) < 1.0 / VP.attitude_tau_s[0] / 2   # well below the inner loop
+
+
+def test_rpt_tracks_a_ramp_without_steady_error():
+    c = ControlParams()
+    p, v, integ = np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 3))
+    dt = 0.02
+    for k in range(2000):
+        t = k * dt
+        ref = np.array([[t, 0.0, 0.0]])
+        u, integ = rpt_control(ref, np.array([[1.0, 0, 0]]), np.zeros((1, 3)), p, v, integ, dt, c)
+        u = u + np.array([[-0.3, 0, 0]])                      # a constant disturbance (wind drag)
+        v = v + u * dt
+        p = p + v * dt
+    assert abs(p[0, 0] - 2000 * dt) < 0.01                   # on the ramp despite the disturbance
+
+
+def test_inversion_saturates_tilt_and_thrust():
+    u = invert(np.array([[50.0, 0.0, 0.0], [0.0, 0.0, -50.0]]), VP)
+    assert abs(u[0, 2]) <= math.radians(VP.max_tilt_deg) + 1e-9
+    assert u[1, 0] >= 0.0 and u[0, 0] <= VP.max_thrust_g * G + 1e-9
+
+
+def test_preflight_reasons():
+    rng = np.random.default_rng(0)
+    good = np.array([0, 0, G]) + rng.normal(0, 0.02, (60, 3))
+    mag = np.array([1.0, 0, 0]) + rng.normal(0, 0.01, (60, 3))
+    assert preflight_check(good, mag, True, 0.02, 0.03) == (True, "ok")
+    tilted = good + [2.0, 0, 0]
+    assert preflight_check(tilted, mag, True, 0.02, 0.03)[1].startswith("horizon")
+    stuck = good.copy()
+    stuck[-5:] = stuck[-1]
+    assert preflight_check(stuck, mag, True, 0.02, 0.03)[1].startswith("imu stuck")
+    assert preflight_check(good + rng.normal(0, 1.0, (60, 3)), mag, True, 0.02, 0.03)[1].startswith("accelerometer")
+    assert preflight_check(good, mag + rng.normal(0, 0.5, (60, 3)), True, 0.02, 0.03)[1].startswith("magnetometer")
+    assert preflight_check(good, mag, False, 0.02, 0.03)[1] == "gps: no lock yet"
+    assert preflight_check(good, mag, True, 1.5, 2.0)[1].startswith("gps: EPH")
+
+
+def test_geofence_confirms_after_five_samples():
+    counts = np.zeros(2, dtype=int)
+    p_out = np.array([[60.0, 0, 10], [0, 0, 10]])
+    fired = []
+    for _ in range(6):
+        counts, conf = update_counts(counts, outside(p_out, (100, 100, 70)))
+        fired.append(conf.copy())
+    assert [f[0] for f in fired] == [False, False, False, False, True, False]
+    assert not any(f[1] for f in fired)
+
+
+def test_fault_specs():
+    f = parse_fault("3:gps_loss@120")
+    assert (f.drone, f.name, f.t_s) == (3, "gps_loss", 120.0)
+    assert parse_fault("2:gust=[4,0,1]@10").value == (4.0, 0.0, 1.0)
+    assert parse_fault("2:thrust_loss=0.6@10").value == (0.6,)
+    for bad, match in (("3gps@1", "expected DRONE:NAME"), ("3:wobble@1", "unknown fault"),
+                       ("3:gps_loss=2@1", "takes no value"), ("3:thrust_loss=1.5@1", r"efficiency in \(0, 1\]")):
+        with pytest.raises(FaultSpecError, match=match):
+            parse_fault(bad)
+
+
+def test_flight_log_loses_at_most_the_last_second_when_killed(tmp_path):
+    log = tmp_path / "drone_01.log"
+    code = ("import sys, time, itertools; sys.path.insert(0, %r)\n"
+            "from onboard.flightlog import FlightLog\n"
+            "log = FlightLog(%r, time.monotonic)\n"
+            "for k in itertools.count():\n"
+            "    log.write({'k': k, 't': time.monotonic()})\n"
+            "    if k == 50: print('ready', flush=True)\n"
+            "    time.sleep(0.002)\n") % (str(ROOT), str(log))
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "ready"
+    time.sleep(1.5)
+    killed_at = time.monotonic()
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    import json
+    lines = log.read_text().splitlines()
+    records = [json.loads(line) for line in lines if line.endswith("}")]
+    assert records and [r["k"] for r in records] == list(range(len(records)))   # append-only, in order
+    assert killed_at - records[-1]["t"] < 1.0
