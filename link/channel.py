@@ -91,6 +91,7 @@ class SendCounter:
         if self._epoch >= 1 << 32:
             raise OverflowError("counter epochs exhausted: provision a new key")
         if self._file is not None:
+            self._file.parent.mkdir(parents=True, exist_ok=True)
             tmp = self._file.with_suffix(".tmp")
             with open(tmp, "w") as fh:
                 fh.write(f"{self._epoch}\n")

@@ -1,6 +1,19 @@
-"""onboard: the emulated autopilot of one drone.
+"""onboard: the emulated autopilot of every drone (paper sections 2, 3, 6, 7; NMPC paper section 5).
 
-Will own the vehicle model, sensors, estimator, controller, flight state
-machine, failsafes, geofence, pre-flight checks, battery, LEDs and flight log.
-Empty for now: the emulator is not built yet.
+Owns the quadrotor model and RK4 integration (`dynamics`), the battery
+(`battery`), sensor and vehicle parameters (`params`), the 9-state Kalman
+filter (`ekf`), the NDI + RPT cascade (`rpt`), the geofence (`geofence`),
+pre-flight checks (`preflight`), faults (`faults`), the flight log
+(`flightlog`), the compiled show as a fleet reference (`reference`), the
+fleet of autopilots with its mission state machine and safety matrix
+(`vehicle`), batch runs (`batch`), the live drone process (`live`) and the
+`emulate` command. It reads shows through `choreography.showfile` and talks
+through `link`; it never imports the compiler.
 """
+
+from .batch import run_batch as run_batch
+from .faults import Fault as Fault
+from .faults import parse_fault as parse_fault
+from .vehicle import MODES as MODES
+from .vehicle import Fleet as Fleet
+from .vehicle import FleetConfig as FleetConfig

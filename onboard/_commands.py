@@ -6,9 +6,11 @@ import argparse
 import json
 from pathlib import Path
 
+from link.errors import LinkError
+
 from .errors import OnboardError
 
-USER_ERRORS = (OnboardError,)
+USER_ERRORS = (OnboardError, LinkError)
 """Errors the CLI prints as one line with exit status 2."""
 
 

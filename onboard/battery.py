@@ -17,7 +17,15 @@ _OCV = np.array([3.30, 3.50, 3.60, 3.70, 3.75, 3.82, 3.95, 4.10, 4.20])
 
 
 def open_circuit_voltage(soc: np.ndarray, params: BatteryParams) -> np.ndarray:
-    """Pack open-circuit voltage, V, for state of charge (N,) in [0, 1]."""
+    """Pack open-circuit voltage.
+
+    Args:
+        soc: (N,) state of charge in [0, 1].
+        params: pack parameters (number of cells).
+
+    Returns:
+        (N,) volts.
+    """
     return params.cells * np.interp(soc, _SOC, _OCV)
 
 

@@ -106,12 +106,14 @@ class Fleet:
         show: the compiled show.
         drones: drone numbers (from 1) to fly.
         config: run configuration.
-        t1_utc: UTC (s, true time) of take-off.
+        t1_utc: UTC (s, true time) of take-off; inf: none scheduled yet (see `schedule`).
         t2_utc: UTC of the path start (>= t1 + the show's take-off time).
+        start_utc: UTC the emulation starts at (default three seconds before t1).
     """
 
-    def __init__(self, show: Show, drones: list[int], config: FleetConfig, t1_utc: float, t2_utc: float):
-        if t2_utc < t1_utc + show.segments.takeoff_end_s - 1e-9:
+    def __init__(self, show: Show, drones: list[int], config: FleetConfig, t1_utc: float, t2_utc: float,
+                 start_utc: float | None = None):
+        if math.isfinite(t1_utc) and t2_utc < t1_utc + show.segments.takeoff_end_s - 1e-9:
             raise ValueError(f"t2 must leave the take-off its {show.segments.takeoff_end_s:.1f} s after t1")
         self.show = show
         self.cfg = config
@@ -128,7 +130,8 @@ class Fleet:
         self.seg = seg
         self.dt_phys = 1.0 / config.vehicle.physics_hz
         self.dt_ctrl = 1.0 / config.control.control_hz
-        self.t = t1_utc - 3.0                     # three seconds of standby for the pre-flight samples
+        # By default three seconds of standby before t1, for the pre-flight samples.
+        self.t = start_utc if start_utc is not None else t1_utc - 3.0
         # Truth.
         self.x = np.zeros((n, 8))
         self.start = self.pads + np.column_stack([rng.normal(0, config.placement_error_m, (n, 2)), np.zeros(n)])
@@ -209,6 +212,29 @@ class Fleet:
     def _utc_of_show_time(self, t_show: float) -> float:
         te = self.seg.takeoff_end_s
         return self.t1 + t_show if t_show <= te else self.t2 + (t_show - te)
+
+    def schedule(self, t1_utc: float, t2_utc: float) -> str | None:
+        """Accept takeoff(h, t1, n, t2) times; returns why not, or None when accepted."""
+        if not (self.mode == M["standby"]).all():
+            return "not in standby"
+        if not self.preflight_ok.all():
+            return "pre-flight checks have not passed"
+        if t2_utc < t1_utc + self.seg.takeoff_end_s - 1e-6:
+            return f"t2 must be at least {self.seg.takeoff_end_s:.1f} s after t1"
+        self.t1, self.t2 = t1_utc, t2_utc
+        return None
+
+    def command_land(self, mask: np.ndarray) -> str | None:
+        """The operator's land command: descend where it is (not a failsafe); returns why not, or None."""
+        flying = mask & _T_FLYING[self.mode] & ~self.landed_final
+        if not flying.any():
+            return "not flying"
+        self.rank[flying] = np.maximum(self.rank[flying], 1)     # leave the compiled path for good
+        ground = self.kf_x[:, 0:3].copy()
+        ground[:, 2] = 0.0
+        self._leg(flying, self.kf_x[:, 0:3], ground, 1.875 * self.cfg.control.landing_speed_mps)
+        self._set_mode(flying, "land", "operator command")
+        return None
 
     # ------------------------------------------------------------------ events
 

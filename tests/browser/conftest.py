@@ -12,8 +12,10 @@ ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--d
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def browser():
+    """A headless Chromium for one test module (Playwright's sync API runs an event loop while it is
+    open, so it must be closed before other modules use asyncio.run)."""
     from playwright.sync_api import sync_playwright
 
     if not Path(CHROMIUM).exists():

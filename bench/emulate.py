@@ -1,0 +1,104 @@
+#!/usr/bin/env python3
+"""Emulator benchmark: batch speed for 16 and 100 drones, and the CPU of one live drone process.
+
+    python bench/emulate.py [--seconds 60] [--live-seconds 8]
+
+Batch: `shows/singapore16.toml` (16 drones) and `shows/grid100.toml` (100
+drones), compiled here, flown for `--seconds` of simulated time in 4 m/s wind
+on one core; prints simulated seconds per wall second (targets 20x and 5x)
+against a naive per-drone loop (the same code with one drone at a time) run
+in this process. Live: one `nightshow emulate --live` process at real time
+against a ground endpoint here, its CPU share from the kernel's accounting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from choreography.compile import compile_show  # noqa: E402
+from choreography.showfile import write_show  # noqa: E402
+from choreography.source import parse_show  # noqa: E402
+from link.clock import SystemClock  # noqa: E402
+from link.keys import init_master, load_master, provision_drone  # noqa: E402
+from link.udp import GroundEndpoint  # noqa: E402
+from onboard.vehicle import Fleet, FleetConfig  # noqa: E402
+
+
+def batch(show, seconds: float, drones: list[int]) -> float:
+    t1 = 1.8e9
+    fleet = Fleet(show, drones, FleetConfig(wind_mps=4.0, seed=1), t1, t1 + show.segments.takeoff_end_s)
+    steps = int(seconds / fleet.dt_ctrl)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        fleet.step()
+    return steps * fleet.dt_ctrl / (time.perf_counter() - t0)
+
+
+def live_cpu(nshow: Path, seconds: float) -> tuple[float, int]:
+    with tempfile.TemporaryDirectory() as tmp:
+        init_master(Path(tmp) / "keys")
+        key = provision_drone(Path(tmp) / "keys", 1)
+        master = load_master(Path(tmp) / "keys")
+
+        async def main():
+            got = []
+            ground = GroundEndpoint(master, SystemClock(), [("127.0.0.1", 0)], drones=[1],
+                                    on_message=lambda s, m, link: got.append(m))
+            (host, port), = await ground.start()
+            proc = subprocess.Popen([sys.executable, "-m", "choreography.cli", "emulate", str(nshow), "--live",
+                                     "--gcs", f"{host}:{port}", "--drone", "1", "--keys", str(key)], cwd=ROOT)
+            while not got:                                 # start-up (imports) is not part of the steady state
+                await asyncio.sleep(0.05)
+            t0 = time.perf_counter()
+            usage0 = _cpu(proc.pid)
+            await asyncio.sleep(seconds)
+            cpu = _cpu(proc.pid) - usage0
+            wall = time.perf_counter() - t0
+            n = len(got)
+            proc.terminate()
+            proc.wait()
+            ground.close()
+            return cpu / wall, n
+
+        return asyncio.run(main())
+
+
+def _cpu(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--live-seconds", type=float, default=8.0)
+    args = parser.parse_args()
+    for name in ("singapore16", "grid100"):
+        show = compile_show(parse_show(ROOT / "shows" / f"{name}.toml"))
+        drones = list(range(1, show.n_drones + 1))
+        fast = batch(show, args.seconds, drones)
+        naive_each = batch(show, args.seconds / 4, [1])     # one drone at a time: N runs of this
+        naive = naive_each / show.n_drones
+        print(f"{name}: {show.n_drones} drones batch {fast:.1f}x real time (vectorised); one drone at a time "
+              f"{naive:.2f}x for the fleet; ratio {fast / naive:.1f}x")
+    with tempfile.TemporaryDirectory() as tmp:
+        nshow = Path(tmp) / "s.nshow"
+        write_show(compile_show(parse_show(ROOT / "shows" / "singapore16.toml")), nshow)
+        share, n = live_cpu(nshow, args.live_seconds)
+    print(f"live drone process at real time: {100 * share:.1f}% of one core ({n} messages received by the ground "
+          f"in {args.live_seconds:g} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

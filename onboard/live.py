@@ -1,0 +1,185 @@
+"""Live mode: one emulated drone on the real (or an accelerated) clock, speaking the encrypted link.
+
+It steps the same `Fleet` code as batch mode with one drone, sends
+NS_FLEET_STATUS and HEARTBEAT at 10 Hz on every link, and answers
+NS_TAKEOFF (UTC times in ms, paper 6.4), NS_ORIGIN_SYNC (6.1.1) and
+NS_FLEET_COMMAND (pre-flight check, arm, land, return home, terminate, abort)
+addressed to it or to everyone with an NS_COMMAND_ACK. The GCS counts as
+heard on every authenticated datagram; 10 s of silence while flying makes
+the drone return home.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+
+from choreography.showfile import Show
+from link import _dialect as d
+from link.clock import Clock, ScaledClock, SystemClock
+from link.keys import load_drone
+from link.udp import DroneEndpoint
+
+from .flightlog import FlightLog
+from .vehicle import MODES, Fleet, FleetConfig
+
+_MODE_CODE = {name: getattr(d, f"NS_MODE_{name.upper()}") for name in MODES}
+_REPO = Path(__file__).resolve().parents[1]
+
+
+def firmware_version() -> tuple[int, bool]:
+    """(first 8 hex digits of the source commit as an int, dirty flag); (0, True) outside a checkout."""
+    try:
+        head = subprocess.run(["git", "-C", str(_REPO), "rev-parse", "HEAD"], capture_output=True, text=True,
+                              timeout=5, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(_REPO), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=5, check=True).stdout.strip() != ""
+        return int(head[:8], 16), dirty
+    except (OSError, subprocess.SubprocessError, ValueError):
+        return 0, True
+
+
+class LiveDrone:
+    """One drone's live loop state: the emulation, the link and the command handling.
+
+    Args:
+        show: compiled show.
+        drone: drone number.
+        keys_file: the drone's key file.
+        ground: the GCS's (host, port) per link.
+        config: emulation configuration (its faults apply as in batch mode).
+        clock: the drone's clock.
+        state_dir: for the counter epoch and the flight log (None: in memory, no log).
+    """
+
+    def __init__(self, show: Show, drone: int, keys_file: str | Path, ground: list[tuple[str, int]],
+                 config: FleetConfig, clock: Clock, state_dir: str | Path | None = None):
+        self.show = show
+        self.drone = drone
+        self.clock = clock
+        self.fleet = Fleet(show, [drone], config, math.inf, math.inf, start_utc=clock.utc())
+        self.fleet.clock_off[:] = 0.0          # this process's clock is the drone's clock
+        self.fleet.link_ok[:] = False           # the GCS is heard only through the link
+        self.fleet.gcs_heard[:] = self.fleet.t
+        self.endpoint = DroneEndpoint(load_drone(keys_file), clock, ground, state_dir=state_dir,
+                                      on_message=self._on_message)
+        self.firmware, self.dirty = firmware_version()
+        self.show_hash = list(bytes.fromhex(show.source_sha256)[:8])
+        self.acks: list[tuple[int, int, int, str]] = []
+        self.log = (FlightLog(Path(state_dir) / f"drone_{drone:03d}.log", clock.now) if state_dir else None)
+        self._last_events = 0
+
+    def _on_message(self, sender: int, msg, link: int) -> None:
+        f = self.fleet
+        f.gcs_heard[:] = f.t
+        kind = msg.get_type()
+        target = getattr(msg, "target_system", None)
+        if target not in (0, self.drone):
+            return
+        if kind == "NS_TAKEOFF":
+            if abs(msg.height_cm / 100.0 - self.show.takeoff_altitude_m) > 0.5:
+                why = f"h must be {self.show.takeoff_altitude_m:g} m"
+            else:
+                why = f.schedule(msg.t1_utc_ms / 1000.0, msg.t2_utc_ms / 1000.0)
+            self._ack(msg.seq, d.NS_CMD_TAKEOFF, why)
+        elif kind == "NS_ORIGIN_SYNC":
+            self._ack(msg.seq, d.NS_CMD_ORIGIN_SYNC, None)
+        elif kind == "NS_FLEET_COMMAND":
+            cmd = msg.command
+            mask = np.ones(1, dtype=bool)
+            why = None
+            if cmd == d.NS_CMD_PREFLIGHT_CHECK:
+                why = None if f.preflight_ok.all() else "pre-flight checks have not passed yet"
+            elif cmd == d.NS_CMD_ARM:
+                why = None if f.preflight_ok.all() else "pre-flight checks have not passed"
+            elif cmd == d.NS_CMD_LAND:
+                why = f.command_land(mask)
+            elif cmd == d.NS_CMD_RETURN_HOME:
+                f._precaution(mask, "return_home", "operator command")
+            elif cmd == d.NS_CMD_TERMINATE:
+                f._precaution(mask, "terminated", "operator command")
+            elif cmd == d.NS_CMD_ABORT:
+                why = None if (f.mode == 0).all() else "already flying"
+                if why is None:
+                    f.t1 = f.t2 = math.inf
+            else:
+                why = "unknown command"
+            self._ack(msg.seq, cmd, why)
+
+    def _ack(self, seq: int, command: int, why: str | None) -> None:
+        result = d.NS_RESULT_ACCEPTED if why is None else d.NS_RESULT_REJECTED
+        self.acks.append((seq, command, result, why or ""))
+        self.endpoint.send([d.MAVLink_ns_command_ack_message(seq, command, result, (why or "").encode()[:24])])
+
+    def status(self):
+        """The NS_FLEET_STATUS message for now."""
+        f = self.fleet
+        p = f.kf_x[0, 0:3]
+        sats, fix = (18, d.GPS_FIX_TYPE_RTK_FIXED) if f.rtk_ok[0] else ((9, d.GPS_FIX_TYPE_3D_FIX) if f.backup_ok[0]
+                                                                         else (0, d.GPS_FIX_TYPE_NO_FIX))
+        return d.MAVLink_ns_fleet_status_message(
+            int(f.t * 1000), int(p[0] * 1000), int(p[1] * 1000), int(p[2] * 1000),
+            int(f.clock_off[0] * 1e6), self.firmware, int(f.status_flags()[0]), 0,
+            int(min(f.voltage[0], 65.0) * 1000), int(min(f.track_err[0], 65.0) * 1000),
+            _MODE_CODE[MODES[f.mode[0]]], sats, fix, int(self.dirty), self.show_hash)
+
+    async def run(self, stop: asyncio.Event, status_hz: float = 10.0) -> None:
+        """Step the emulation to the clock, send status, until `stop` is set."""
+        await self.endpoint.start()
+        f = self.fleet
+        next_status = f.t
+        speed = getattr(self.clock, "speed", 1.0)
+        try:
+            while not stop.is_set():
+                now = self.clock.utc()
+                steps = 0
+                while f.t + f.dt_ctrl <= now and steps < 500:
+                    f.step()
+                    steps += 1
+                    if f.t >= next_status:
+                        next_status = f.t + 1.0 / status_hz
+                        self.endpoint.send([self.status(), d.MAVLink_heartbeat_message(
+                            d.MAV_TYPE_QUADROTOR, d.MAV_AUTOPILOT_GENERIC, 0, 0, d.MAV_STATE_ACTIVE, 3)])
+                if self.log is not None:
+                    self._write_log()
+                await asyncio.sleep(f.dt_ctrl / speed / 2)
+        finally:
+            self.endpoint.close()
+            if self.log is not None:
+                self._write_log()
+                self.log.close()
+
+    def _write_log(self) -> None:
+        f = self.fleet
+        events = f.events[0]
+        for e in events[self._last_events:]:
+            self.log.write({"utc": round(f.t, 3), "event": e})
+        self._last_events = len(events)
+        p = f.x[0, 0:3]
+        self.log.write({"utc": round(f.t, 3), "mode": MODES[f.mode[0]], "p": [round(float(v), 3) for v in p],
+                        "battery_v": round(float(f.voltage[0]), 2)})
+
+
+async def run_live(show: Show, drone: int, keys_file: str, ground: list[tuple[str, int]], config: FleetConfig,
+                   *, speed: float = 1.0, state_dir: str | None = None, stop: asyncio.Event | None = None) -> None:
+    """Run one live drone until interrupted (or `stop` is set).
+
+    Args:
+        show: compiled show.
+        drone: drone number.
+        keys_file: its key file.
+        ground: GCS (host, port) per link.
+        config: emulation configuration.
+        speed: simulated seconds per wall second (1: real time).
+        state_dir: counter epoch and flight log directory.
+        stop: set to end the loop.
+    """
+    now = time.time()
+    clock: Clock = SystemClock() if speed == 1.0 else ScaledClock(speed, now, now)
+    live = LiveDrone(show, drone, keys_file, ground, config, clock, state_dir)
+    await live.run(stop or asyncio.Event())

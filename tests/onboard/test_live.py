@@ -1,0 +1,85 @@
+"""Live mode: a drone on an accelerated clock talks to a ground endpoint over the encrypted link."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import pytest
+
+from choreography.compile import compile_show
+from choreography.source import parse_show
+from link import _dialect as d
+from link.clock import ScaledClock
+from link.keys import init_master, load_master, provision_drone
+from link.udp import GroundEndpoint
+from onboard.live import LiveDrone
+from onboard.vehicle import FleetConfig
+from tests.conftest import ROOT
+
+
+@pytest.fixture(scope="module")
+def show():
+    return compile_show(parse_show(ROOT / "shows" / "singapore16.toml"))
+
+
+def test_live_drone_takes_off_on_command_and_lands_when_told(show, tmp_path):
+    init_master(tmp_path / "keys")
+    key_file = provision_drone(tmp_path / "keys", 3)
+    master = load_master(tmp_path / "keys")
+
+    async def main():
+        now = time.time()
+        clock = ScaledClock(20.0, now, now)
+        status: list = []
+        acks: list = []
+
+        def on_msg(sender, msg, link):
+            if msg.get_type() == "NS_FLEET_STATUS":
+                status.append(msg)
+            elif msg.get_type() == "NS_COMMAND_ACK":
+                acks.append(msg)
+
+        ground = GroundEndpoint(master, clock, [("127.0.0.1", 0), ("127.0.0.1", 0)], drones=[3], on_message=on_msg)
+        addrs = await ground.start()
+        live = LiveDrone(show, 3, key_file, addrs, FleetConfig(seed=1), clock, state_dir=tmp_path / "state")
+        stop = asyncio.Event()
+        task = asyncio.create_task(live.run(stop))
+
+        async def until(cond, what, timeout=20.0):
+            end = asyncio.get_running_loop().time() + timeout
+            while not cond():
+                if asyncio.get_running_loop().time() > end:
+                    raise AssertionError(f"timed out waiting for {what}")
+                await asyncio.sleep(0.01)
+
+        try:
+            await until(lambda: status and status[-1].ll_flags & d.NS_LL_PREFLIGHT_OK, "pre-flight checks")
+            s = status[-1]
+            assert s.mode == d.NS_MODE_STANDBY and bytes(s.show_hash) == bytes.fromhex(show.source_sha256)[:8]
+            t1 = clock.utc() + 2.0
+            t2 = t1 + show.segments.takeoff_end_s + 5.0
+            ground.send(3, [d.MAVLink_ns_takeoff_message(int(t1 * 1000), int(t2 * 1000), 7,
+                                                          int(show.takeoff_altitude_m * 100), 0, 1)])
+            await until(lambda: any(a.seq == 7 for a in acks), "the takeoff ack")
+            assert [a for a in acks if a.seq == 7][0].result == d.NS_RESULT_ACCEPTED
+            await until(lambda: status[-1].mode == d.NS_MODE_TAKEOFF, "take-off")
+            await until(lambda: status[-1].z_mm > 5000, "climbing above 5 m")
+            ground.send(3, [d.MAVLink_ns_fleet_command_message(8, 3, d.NS_CMD_LAND)])
+            await until(lambda: any(a.seq == 8 for a in acks), "the land ack")
+            assert [a for a in acks if a.seq == 8][0].result == d.NS_RESULT_ACCEPTED
+            await until(lambda: status[-1].mode == d.NS_MODE_LANDED, "touch-down", timeout=30.0)
+            # A takeoff for someone else is ignored; one that is too early for the take-off is refused.
+            ground.send(3, [d.MAVLink_ns_takeoff_message(0, 0, 9, 2500, 5, 1)])
+            ground.send(3, [d.MAVLink_ns_fleet_command_message(10, 0, d.NS_CMD_ABORT)])
+            await until(lambda: any(a.seq == 10 for a in acks), "the abort ack")
+            assert not any(a.seq == 9 for a in acks)
+            assert ground.receiver.stats[0].packets > 10 and ground.receiver.stats[1].duplicates > 10
+        finally:
+            stop.set()
+            await task
+            ground.close()
+
+    asyncio.run(main())
+    log = (tmp_path / "state" / "drone_003.log").read_text()
+    assert '"mode":"takeoff"' in log and '"operator command"' in log
