@@ -503,15 +503,7 @@ def _read_motion(r: _Reader | None) -> Motion | None:
         r.finish()
         return Motion(kind, axis=axis, turns=turns, rise=rise, expand=expand)
     if kind == "path":
-        value = r.raw("waypoints")
-        if not isinstance(value, list) or len(value) < 2:
-            r.fail("waypoints", f"expected a list of two or more [x, y, z] offsets, got {_describe(value)}")
-        pts = []
-        for i, p in enumerate(value):
-            if (not isinstance(p, list) or len(p) != 3 or any(
-                    isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) for v in p)):
-                r.fail(f"waypoints[{i}]", f"expected [x, y, z] in m, got {_describe(p)}")
-            pts.append((float(p[0]), float(p[1]), float(p[2])))
+        pts = _read_xyz_list(r, "waypoints", min_len=2)
         if pts[0] != (0.0, 0.0, 0.0):
             r.fail("waypoints[0]", f"the path starts at the formation's own position: expected [0, 0, 0], "
                    f"got {list(pts[0])}")
@@ -580,20 +572,26 @@ def _read_shape(r: _Reader, n_drones: int, base_dir: Path, *, home: bool = False
     return Shape(**fields)
 
 
+def _read_xyz_list(r: _Reader, name: str, min_len: int) -> tuple[tuple[float, float, float], ...]:
+    """A list of [x, y, z] (m), each checked, with at least `min_len` entries."""
+    value = r.raw(name)
+    if not isinstance(value, list) or len(value) < min_len:
+        r.fail(name, f"expected a list of {'two or more' if min_len > 1 else 'one or more'} [x, y, z] in m, "
+               f"got {_describe(value)}")
+    out = []
+    for i, p in enumerate(value):
+        if (not isinstance(p, list) or len(p) != 3 or any(
+                isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) for v in p)):
+            r.fail(f"{name}[{i}]", f"expected [x, y, z] in m, got {_describe(p)}")
+        out.append((float(p[0]), float(p[1]), float(p[2])))
+    return tuple(out)
+
+
 def _read_points(r: _Reader, base_dir: Path) -> tuple[tuple[float, float, float], ...]:
     if r.has("points") == r.has("file"):
         r.fail("", "expected exactly one of 'points' (inline list) or 'file' (CSV path)")
     if r.has("points"):
-        value = r.raw("points")
-        if not isinstance(value, list) or not value:
-            r.fail("points", f"expected a non-empty list of [x, y, z], got {_describe(value)}")
-        out = []
-        for i, p in enumerate(value):
-            if (not isinstance(p, list) or len(p) != 3 or any(
-                    isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) for v in p)):
-                r.fail(f"points[{i}]", f"expected [x, y, z] in m, got {_describe(p)}")
-            out.append((float(p[0]), float(p[1]), float(p[2])))
-        return tuple(out)
+        return _read_xyz_list(r, "points", min_len=1)
     name = r.string("file")
     path = (base_dir / name)
     try:
