@@ -12,6 +12,7 @@ the drone return home.
 from __future__ import annotations
 
 import asyncio
+import functools
 import math
 import subprocess
 import time
@@ -32,6 +33,7 @@ _MODE_CODE = {name: getattr(d, f"NS_MODE_{name.upper()}") for name in MODES}
 _REPO = Path(__file__).resolve().parents[1]
 
 
+@functools.lru_cache(maxsize=1)
 def firmware_version() -> tuple[int, bool]:
     """(first 8 hex digits of the source commit as an int, dirty flag); (0, True) outside a checkout."""
     try:
@@ -138,7 +140,8 @@ class LiveDrone:
             while not stop.is_set():
                 now = self.clock.utc()
                 steps = 0
-                while f.t + f.dt_ctrl <= now and steps < 500:
+                # Catch up in slices so one late drone cannot starve the others on a shared loop.
+                while f.t + f.dt_ctrl <= now and steps < 25:
                     f.step()
                     steps += 1
                     if f.t >= next_status:

@@ -583,7 +583,7 @@ class Fleet:
         bits |= np.where(~self.imu_ok[0] | self.imu_stuck, 512, 0).astype(np.uint32)
         bits |= np.where(~self.imu_ok[1], 1024, 0).astype(np.uint32)
         bits |= np.where(~self.rc_ok, 2048, 0).astype(np.uint32)
-        bits |= np.where(~self.link_ok, 4096, 0).astype(np.uint32)
+        bits |= np.where(self.t - self.gcs_heard > self.cfg.control.gcs_timeout_s, 4096, 0).astype(np.uint32)
         bits |= np.where(self.preflight_ok, 8192, 0).astype(np.uint32)
         bits |= np.where(self.track_err > self.cfg.control.tracking_error_limit_m, 16384, 0).astype(np.uint32)
         return bits.astype(np.uint16)

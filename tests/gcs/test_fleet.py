@@ -1,0 +1,97 @@
+"""Fleet registry and health: every flag's colour, lost-link timing, show-hash and firmware checks."""
+
+from __future__ import annotations
+
+import pytest
+
+from gcs.fleet import LOST_AFTER_S, FleetRegistry, decode_flags, health
+from link import _dialect as d
+from link.clock import ManualClock
+
+HASH = bytes(range(8))
+
+
+def status(mode=d.NS_MODE_PATH, flags=d.NS_LL_ARMED | d.NS_LL_PREFLIGHT_OK, fw=0xABCDEF01, dirty=0, show=HASH):
+    return d.MAVLink_ns_fleet_status_message(0, 1000, 2000, 30000, 0, fw, flags, 0, 24000, 20, mode, 18, 6, dirty,
+                                             list(show))
+
+
+RED = [d.NS_LL_GEOFENCE_HARD, d.NS_LL_GPS_BAD, d.NS_LL_BATTERY_CRITICAL, d.NS_LL_HIGHLEVEL_FAULT, d.NS_LL_IMU1_BAD,
+       d.NS_LL_IMU2_BAD, d.NS_LL_RC_LOST, d.NS_LL_ATTITUDE_LIMIT, d.NS_LL_TRACKING_ERROR]
+YELLOW = [d.NS_LL_GEOFENCE_SOFT, d.NS_LL_RTK_LOST, d.NS_LL_BATTERY_LOW, d.NS_LL_GCS_LOST]
+NEUTRAL = [d.NS_LL_ARMED, d.NS_LL_FAILSAFE, d.NS_LL_PREFLIGHT_OK]
+
+
+@pytest.mark.parametrize("bit", RED + YELLOW + NEUTRAL)
+def test_every_flag_has_its_colour(bit):
+    reg = FleetRegistry(ManualClock(), HASH, 16)
+    reg.on_status(3, status(flags=d.NS_LL_PREFLIGHT_OK | bit))
+    colour, reasons = health(reg.drones[3], 0.0, HASH, 0xABCDEF01)
+    expected = "red" if bit in RED else "yellow" if bit in YELLOW else "green"
+    assert colour == expected, (bit, reasons)
+    if expected != "green":
+        assert decode_flags(bit)[0] in reasons
+
+
+@pytest.mark.parametrize("mode, colour", [(d.NS_MODE_TERMINATED, "red"), (d.NS_MODE_SAFETY_LANDING, "red"),
+                                          (d.NS_MODE_SAFETY_DESCENDING, "red"), (d.NS_MODE_RETURN_HOME, "yellow"),
+                                          (d.NS_MODE_PATH, "green"), (d.NS_MODE_LANDED, "green")])
+def test_modes(mode, colour):
+    reg = FleetRegistry(ManualClock(), HASH, 4)
+    reg.on_status(1, status(mode=mode))
+    assert health(reg.drones[1], 0.0, HASH, 0xABCDEF01)[0] == colour
+
+
+def test_lost_after_two_seconds_and_back():
+    clock = ManualClock()
+    reg = FleetRegistry(clock, HASH, 4)
+    reg.on_status(2, status())
+    clock.advance(LOST_AFTER_S - 0.1)
+    reg.tick(0)
+    assert reg.tiles()[0][1] == "green"
+    clock.advance(0.2)
+    reg.tick(0)
+    assert reg.tiles()[0][1] == "grey"
+    assert any("lost" in e.text for e in reg.events)
+    reg.on_status(2, status())
+    assert reg.tiles()[0][1] == "green" and "heard again" in reg.events[-1].text
+
+
+def test_show_hash_and_firmware_warnings():
+    reg = FleetRegistry(ManualClock(), HASH, 4)
+    reg.on_status(1, status())
+    reg.on_status(2, status())
+    reg.on_status(3, status(fw=0x12345678))
+    reg.on_status(4, status(show=bytes(8)))
+    tiles = {n: (c, why) for n, c, why in reg.tiles()}
+    assert tiles[1][0] == "green"
+    assert tiles[3] == ("yellow", ["firmware differs from the fleet"])
+    assert tiles[4] == ("yellow", ["loaded show differs"])
+    reg.on_status(1, status(dirty=1))
+    assert "firmware dirty" in dict((n, w) for n, _, w in reg.tiles())[1]
+
+
+def test_events_commands_and_timeouts():
+    clock = ManualClock()
+    reg = FleetRegistry(clock, HASH, 4)
+    reg.on_status(1, status(mode=d.NS_MODE_PATH))
+    reg.on_status(1, status(mode=d.NS_MODE_SAFETY_LANDING, flags=d.NS_LL_GEOFENCE_SOFT))
+    kinds = [e.kind for e in reg.events]
+    assert "failsafe" in kinds and "geofence" in kinds
+    cmd = reg.new_command("land", (1, 2))
+    reg.on_ack(1, d.MAVLink_ns_command_ack_message(cmd.seq, d.NS_CMD_LAND, d.NS_RESULT_ACCEPTED, b""))
+    assert cmd.state(clock.now()) == "waiting"
+    clock.advance(3.5)
+    assert cmd.state(clock.now()) == "timed out"
+    reg.on_ack(2, d.MAVLink_ns_command_ack_message(cmd.seq, d.NS_CMD_LAND, d.NS_RESULT_REJECTED, b"not flying"))
+    assert cmd.state(clock.now()) == "done" and cmd.acks[2] == ("rejected", "not flying")
+    reg.tick(25)
+    assert reg.events[-1].kind == "rejected"
+
+
+def test_severity_sorting():
+    reg = FleetRegistry(ManualClock(), HASH, 4)
+    reg.on_status(1, status())
+    reg.on_status(2, status(flags=d.NS_LL_RC_LOST))
+    reg.on_status(3, status(flags=d.NS_LL_BATTERY_LOW))
+    assert [n for n, _, _ in reg.tiles()] == [2, 3, 1]
