@@ -342,7 +342,8 @@ def _admm_qp(basis: SplineBasis, c0: np.ndarray, ops: np.ndarray, bound: np.ndar
     x-update (P + sigma I + rho G^T G) x = sigma x - q + G^T (rho z - y), z a
     projection onto the bounds, y the scaled dual. P (the normal matrix) and
     G^T G (G holds first and second differences) are both banded, so the
-    x-update matrix is factorised once, banded. The bounds are shrunk by 0.1%
+    x-update matrix is factorised banded, again only when the step rho is
+    adapted to balance the residuals (OSQP's rule). The bounds are shrunk by 0.1%
     while iterating and the result is checked against the true bounds, so a
     returned curve never exceeds them.
     """
@@ -360,13 +361,16 @@ def _admm_qp(basis: SplineBasis, c0: np.ndarray, ops: np.ndarray, bound: np.ndar
     lo_s, hi_s = lo + shrink, hi - shrink
     if np.any(lo_s > hi_s):
         raise SplineError("derivative limits are too tight for the pinned ends")
-    m_band = _band_from_dense(p_mat + sigma * np.eye(len(free)) + rho * g.T @ g, basis.degree)
-    chol = cholesky_banded(m_band)
+
+    def factor(r: float) -> np.ndarray:
+        return cholesky_banded(_band_from_dense(p_mat + sigma * np.eye(len(free)) + r * g.T @ g, basis.degree))
+
+    chol = factor(rho)
     x = c0[free].copy()
     zc = np.clip(g @ x, lo_s, hi_s)
     y = np.zeros(len(g))
     scale = max(1.0, float(np.max(np.abs(bound))))
-    for _ in range(max_iter):
+    for it in range(max_iter):
         x_new = cho_solve_banded((chol, False), sigma * x - q + g.T @ (rho * zc - y))
         gx = alpha * (g @ x_new) + (1 - alpha) * zc
         z_new = np.clip(gx + y / rho, lo_s, hi_s)
@@ -376,6 +380,13 @@ def _admm_qp(basis: SplineBasis, c0: np.ndarray, ops: np.ndarray, bound: np.ndar
         primal = np.max(np.abs(g @ x - zc), initial=0.0)
         if primal < 1e-9 * scale and dual < 1e-7 * scale:
             break
+        # Adaptive step (as OSQP does): balance the residuals, refactor the banded matrix.
+        if it % 50 == 49 and primal > 0 and dual > 0:
+            ratio = (primal / scale) / (dual / scale)
+            if ratio > 10 or ratio < 0.1:
+                # y is the unscaled dual, so it needs no rescaling when rho changes.
+                rho = float(np.clip(rho * np.sqrt(ratio), 1e-4, 1e6))
+                chol = factor(rho)
     gx = g @ x
     if np.any(gx > hi + 1e-9 * scale) or np.any(gx < lo - 1e-9 * scale):
         raise SplineError("derivative limits cannot be met for these waypoints and times; "

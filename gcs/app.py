@@ -3,7 +3,7 @@
 viser serves the page from its own thread; the link runs on this process's
 asyncio loop. GUI callbacks stay thin: they hand the operator's intent to the
 loop (`call_soon_threadsafe`), which sends the commands; a redraw task
-updates the panels at 5 Hz from `FleetRegistry`.
+updates the panels at 10 Hz (the telemetry rate) from `FleetRegistry`.
 
 Panels: health tiles (one box per drone up to 32, a compact table sorted by
 severity beyond), the clock (UTC to the millisecond, time to t1 / t2, each
@@ -120,7 +120,7 @@ class GroundStation:
         self._build_gui()
 
     async def run(self, stop: asyncio.Event) -> None:
-        """Heartbeat the fleet at 1 Hz, redraw at 5 Hz and run the registry's checks until `stop` is set.
+        """Heartbeat the fleet at 1 Hz, redraw at 10 Hz and run the registry's checks until `stop` is set.
 
         The heartbeat matters: a drone that hears nothing from the GCS for 10 s returns home.
         """
@@ -133,7 +133,7 @@ class GroundStation:
                     next_beat = self.clock.now() + 1.0
                 self.registry.tick(sum(s.rejected_total for s in self.endpoint.receiver.stats))
                 self.redraw()
-                await asyncio.sleep(0.2)
+                await asyncio.sleep(0.1)
         finally:
             self.close()
 
@@ -185,7 +185,22 @@ class GroundStation:
                                                lambda n=None: self.send_command(d.NS_CMD_TERMINATE,
                                                                                 (int(self.h_drone.value),))))
         self.h_commands = gui.add_markdown("")
+        self.h_links = gui.add_markdown("")
         self.h_events = gui.add_markdown("")
+        from viser import uplot
+
+        empty = (np.zeros(2), np.zeros(2), np.zeros(2))
+        self.h_plots = []
+        for axis in "xyz":
+            self.h_plots.append(gui.add_uplot(
+                data=empty, series=(uplot.Series(label="t (s)"), uplot.Series(label=f"{axis} reference", stroke="gray"),
+                                    uplot.Series(label=f"{axis} estimate", stroke="blue")),
+                title=f"selected drone: {axis} (m)", aspect=2.5))
+        self.h_sep = gui.add_uplot(data=(np.zeros(2), np.zeros(2), np.full(2, self.show.min_separation_m)),
+                                   series=(uplot.Series(label="t (s)"), uplot.Series(label="closest pair", stroke="blue"),
+                                           uplot.Series(label="required", stroke="red")),
+                                   title="fleet minimum separation (m)", aspect=2.5)
+        self._sep_hist: list[tuple[float, float]] = []
         self.h_paths = gui.add_checkbox("planned paths", True)
         self.h_paths.on_update(lambda _: setattr(self.h_path_lines, "visible", self.h_paths.value))
         # 3-D: the fleet is one batched node (one node per drone does not scale).
@@ -259,11 +274,36 @@ class GroundStation:
                                    for n, (r, why) in sorted(cmd.acks.items()) if r != "accepted"))
         self.h_commands.content = "**Commands**\n\n" + ("\n".join(lines) or "none yet")
         ev = reg.events[-12:]
+        self.h_links.content = "**Links**\n\n" + "\n".join(
+            f"- radio {i + 1}: {st.packets} packets, {st.duplicates} duplicates, {st.lost} lost, "
+            f"{st.rejected_total} rejected, last heard "
+            + (f"{self.clock.now() - st.last_heard:.1f} s ago" if st.last_heard is not None else "never")
+            for i, st in enumerate(self.endpoint.receiver.stats))
+        self._draw_plots()
         self.h_events.content = "**Events**\n\n" + "\n".join(
             f"- {time.strftime('%H:%M:%S', time.gmtime(e.utc_s))}.{int(e.utc_s * 1000) % 1000:03d} {html.escape(e.text)}"
             for e in reversed(ev))
         self._notify_and_log()
         self._draw_fleet()
+
+    def _draw_plots(self) -> None:
+        reg = self.registry
+        sel = reg.drones.get(int(self.h_drone.value))
+        if sel is not None and len(sel.history) >= 2 and self.schedule.t1 is not None:
+            h = np.array(sel.history)
+            utc = h[:, 0]
+            te = self.show.segments.takeoff_end_s
+            st = np.where(utc >= self.schedule.t2, te + (utc - self.schedule.t2), np.minimum(utc - self.schedule.t1, te))
+            ref = self.show.trajectories[sel.drone - 1].evaluate(np.maximum(st, 0.0))
+            t = utc - utc[-1]
+            for k, plot in enumerate(self.h_plots):
+                plot.data = (t, ref[:, k], h[:, 1 + k])
+        sep = reg.min_separation()
+        if sep is not None:
+            self._sep_hist.append((self.clock.utc(), sep[0]))
+            del self._sep_hist[:-300]
+            a = np.array(self._sep_hist)
+            self.h_sep.data = (a[:, 0] - a[-1, 0], a[:, 1], np.full(len(a), self.show.min_separation_m))
 
     def _tiles_html(self) -> str:
         reg = self.registry

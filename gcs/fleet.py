@@ -37,6 +37,10 @@ _RED_MODES = {d.NS_MODE_TERMINATED, d.NS_MODE_SAFETY_LANDING, d.NS_MODE_SAFETY_D
 _SEVERITY = {"grey": 3, "red": 2, "yellow": 1, "green": 0}
 
 
+HISTORY = 300
+"""Status samples kept per drone for the plots (30 s at 10 Hz)."""
+
+
 @dataclass
 class DroneView:
     """What the GCS knows of one drone."""
@@ -47,6 +51,8 @@ class DroneView:
     """The last NS_FLEET_STATUS."""
     mode: str = "standby"
     flags: int = 0
+    history: list[tuple[float, float, float, float]] = field(default_factory=list)
+    """(drone UTC s, x, y, z m) of recent statuses, oldest first."""
 
 
 @dataclass(frozen=True)
@@ -160,6 +166,8 @@ class FleetRegistry:
             if new_bits & bit:
                 self._event(drone, "geofence", f"drone {drone}: {FLAG_NAMES[bit].replace('_', ' ')} breached")
         view.last_heard, view.status, view.mode, view.flags = now, msg, mode, msg.ll_flags
+        view.history.append((msg.utc_ms / 1000.0, msg.x_mm / 1000.0, msg.y_mm / 1000.0, msg.z_mm / 1000.0))
+        del view.history[:-HISTORY]
 
     def on_ack(self, drone: int, msg) -> None:
         """Take an NS_COMMAND_ACK."""
@@ -190,6 +198,20 @@ class FleetRegistry:
         if rejected_total - self._rejected_seen >= 10:
             self._event(None, "rejected", f"{rejected_total - self._rejected_seen} packets rejected")
         self._rejected_seen = rejected_total
+
+    def min_separation(self) -> tuple[float, int, int] | None:
+        """Closest pair among the drones heard and airborne (z above 0.5 m): (distance m, drone, drone)."""
+        pts = [(n, v.history[-1][1:]) for n, v in self.drones.items() if v.history and v.history[-1][3] > 0.5
+               and self.clock.now() - v.last_heard <= LOST_AFTER_S]
+        if len(pts) < 2:
+            return None
+        import numpy as np
+        from scipy.spatial import cKDTree
+
+        p = np.array([q for _, q in pts])
+        dist, idx = cKDTree(p).query(p, k=2)
+        k = int(np.argmin(dist[:, 1]))
+        return float(dist[k, 1]), pts[k][0], pts[int(idx[k, 1])][0]
 
     def fleet_firmware(self) -> int | None:
         """The most common firmware commit among the drones heard."""

@@ -1,0 +1,64 @@
+"""`nightshow preview` in headless Chromium: timeline, play control, validation summary; the GCS host warning."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import threading
+import time
+
+from choreography.compile import compile_show
+from choreography.source import parse_show
+from gcs._commands import _check_host
+from gcs.preview import Preview
+from tests.conftest import ROOT
+
+
+def test_preview_plays_the_show(browser, artifacts):
+    show = compile_show(parse_show(ROOT / "shows" / "singapore16.toml"))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    pv = Preview(show, port=port)
+    stop = threading.Event()
+
+    def loop():
+        async def main():
+            ev = asyncio.Event()
+            task = asyncio.create_task(pv.run(ev))
+            while not stop.is_set():
+                await asyncio.sleep(0.05)
+            ev.set()
+            await task
+
+        asyncio.run(main())
+
+    th = threading.Thread(target=loop, daemon=True)
+    th.start()
+    try:
+        page = browser.new_page(viewport={"width": 1300, "height": 900})
+        page.goto(f"http://127.0.0.1:{port}")
+        page.wait_for_selector("text=validation PASSED", timeout=20000)
+        assert page.get_by_text("show time (s)").count() >= 1
+        t0 = float(pv.h_time.value)
+        deadline = time.monotonic() + 5
+        while float(pv.h_time.value) == t0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert float(pv.h_time.value) != t0                 # playing
+        pv.h_time.value = 45.0                               # the Ferris wheel, lit red
+        pv.h_play.value = False
+        time.sleep(0.3)
+        assert (pv.h_fleet.colors[:, 0] > 200).all()
+        page.wait_for_timeout(1500)
+        page.screenshot(path=str(artifacts / "preview.png"))
+        page.close()
+    finally:
+        stop.set()
+        th.join(timeout=10)
+
+
+def test_binding_beyond_loopback_warns(capsys):
+    _check_host("127.0.0.1", 8080)
+    assert capsys.readouterr().err == ""
+    _check_host("0.0.0.0", 8080)
+    assert "anyone who can reach 0.0.0.0:8080 can command the fleet" in capsys.readouterr().err
