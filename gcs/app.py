@@ -158,12 +158,14 @@ class GroundStation:
         self.h_clock = gui.add_markdown("")
         self.h_tiles = gui.add_html("")
         with gui.add_folder("Fleet commands"):
+            # Every fleet-wide command asks for confirmation first.
             b = gui.add_button("origin sync")
-            b.on_click(lambda _: self._in_loop(self.send_origin_sync))
+            b.on_click(lambda e: self._confirm(e.client, "send the show origin to every drone?", self.send_origin_sync))
             b = gui.add_button("pre-flight check")
-            b.on_click(lambda _: self._in_loop(self.send_command, d.NS_CMD_PREFLIGHT_CHECK))
+            b.on_click(lambda e: self._confirm(e.client, "run the pre-flight checks on every drone?",
+                                               lambda: self.send_command(d.NS_CMD_PREFLIGHT_CHECK)))
             b = gui.add_button("arm")
-            b.on_click(lambda _: self._in_loop(self.send_command, d.NS_CMD_ARM))
+            b.on_click(lambda e: self._confirm(e.client, "arm every drone?", lambda: self.send_command(d.NS_CMD_ARM)))
             self.h_t1 = gui.add_number("take-off in (s)", 30.0, min=1.0, step=1.0)
             self.h_t2 = gui.add_number("path after take-off (s)", 10.0, min=0.0, step=1.0)
             b = gui.add_button("takeoff")
@@ -182,8 +184,7 @@ class GroundStation:
             b.on_click(lambda _: self._in_loop(self.send_command, d.NS_CMD_RETURN_HOME, (int(self.h_drone.value),)))
             b = gui.add_button("terminate", color="red")
             b.on_click(lambda e: self._confirm(e.client, f"cut the motors of drone {int(self.h_drone.value)}?",
-                                               lambda n=None: self.send_command(d.NS_CMD_TERMINATE,
-                                                                                (int(self.h_drone.value),))))
+                                               lambda: self.send_command(d.NS_CMD_TERMINATE, (int(self.h_drone.value),))))
         self.h_commands = gui.add_markdown("")
         self.h_links = gui.add_markdown("")
         self.h_events = gui.add_markdown("")
@@ -322,7 +323,8 @@ class GroundStation:
             cells.append(
                 f"<div class='ns-tile' data-drone='{n}' data-health='{colour}' style='border:2px solid "
                 f"{_COLOURS[colour]};border-radius:6px;padding:4px;font:11px monospace'>"
-                f"<b>{n}</b> {heard[n].mode}<br>x {s.x_mm / 1000:.1f} y {s.y_mm / 1000:.1f} z {s.z_mm / 1000:.1f}<br>"
+                f"<b>{n}</b> {heard[n].mode}<br>x {s.x_mm / 1000:.1f} y {s.y_mm / 1000:.1f} z {s.z_mm / 1000:.1f}"
+                f" hdg {s.heading_cdeg / 100:.0f}<br>"
                 f"{s.battery_mv / 1000:.1f} V sat {s.satellites} fix {s.fix_type}<br>"
                 f"err {s.tracking_error_mm / 1000:.2f} m off {s.utc_offset_us / 1000:.1f} ms<br>"
                 f"fw {s.firmware_commit:08x}{'+' if s.firmware_dirty else ''}"

@@ -92,3 +92,48 @@ def test_dashboard_shows_16_tiles_and_lands_one_drone(browser, artifacts, tmp_pa
         stop.set()
         th.join(timeout=30)
     assert "takeoff sent to 16 drone(s)" in (tmp_path / "events.log").read_text()
+
+
+def test_fleet_wide_commands_ask_first(browser, tmp_path):
+    """A fleet-wide command opens a confirmation; cancel sends nothing, confirm sends it."""
+    show = compile_show(parse_show(ROOT / "shows" / "singapore16.toml"))
+    init_master(tmp_path / "keys")
+    master = load_master(tmp_path / "keys")
+    port = _free_port()
+    now = time.time()
+    clock = ScaledClock(1.0, now, now)
+    state: dict = {}
+    stop = threading.Event()
+
+    def run():
+        async def main():
+            gs = GroundStation(show, master, clock, [("127.0.0.1", 0)], http_port=port)
+            await gs.start()
+            state["gs"] = gs
+            ev = asyncio.Event()
+            task = asyncio.create_task(gs.run(ev))
+            while not stop.is_set():
+                await asyncio.sleep(0.05)
+            ev.set()
+            await task
+
+        asyncio.run(main())
+
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    try:
+        _wait(lambda: "gs" in state, "the ground station")
+        page = browser.new_page()
+        page.goto(f"http://127.0.0.1:{port}")
+        page.get_by_role("button", name="land all", exact=True).click()
+        page.get_by_text("land every drone?").wait_for(timeout=10000)
+        page.get_by_role("button", name="cancel", exact=True).click()
+        page.wait_for_timeout(500)
+        assert not state["gs"].registry.commands
+        page.get_by_role("button", name="land all", exact=True).click()
+        page.get_by_role("button", name="confirm", exact=True).click()
+        _wait(lambda: any(c.command == "land" for c in state["gs"].registry.commands.values()), "the command")
+        page.close()
+    finally:
+        stop.set()
+        th.join(timeout=10)
