@@ -34,6 +34,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--state-dir", help="live: where the link counter epoch and the flight log go")
     p.set_defaults(handler=cmd_emulate)
 
+    p = sub.add_parser("montecarlo", help="batch runs under random wind and thrust efficiency, worst case named")
+    p.add_argument("show", help="compiled .nshow file")
+    p.add_argument("--cases", type=int, default=50)
+    p.add_argument("--workers", type=int, default=2, help="local processes (default 2)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-wind", type=float, default=4.0, help="largest horizontal wind, m/s")
+    p.add_argument("--drones", help="drone numbers (default all)")
+    p.add_argument("--scheduler", help="Dask scheduler, e.g. tcp://HOST:8786 (needs nightshow[cluster])")
+    p.add_argument("--report", help="JSON file for the results")
+    p.set_defaults(handler=cmd_montecarlo)
+
 
 def parse_drones(text: str | None, n: int) -> list[int]:
     """Drone numbers from `1-16`, `1,3,5` or None (all of 1..n).
@@ -101,6 +112,35 @@ def cmd_emulate(args: argparse.Namespace) -> int:
               f"{'' if v['landed_on_pad'] or v['final_state'] != 'landed' else ' OFF PAD'}")
     if args.report:
         print(f"report: {args.report}")
+    return 0
+
+
+def cmd_montecarlo(args: argparse.Namespace) -> int:
+    """`nightshow montecarlo SHOW --cases N [--workers W] [--seed S] [--scheduler tcp://HOST:PORT]`."""
+    from choreography.showfile import read_show, write_atomic
+
+    from .montecarlo import make_cases, run_montecarlo, worst
+
+    show = read_show(args.show)                     # fail early on a bad file
+    if args.cases < 1:
+        raise OnboardError(f"--cases must be at least 1, got {args.cases}")
+    drones = parse_drones(args.drones, show.n_drones)
+    cases = make_cases(args.cases, args.seed, args.max_wind)
+    results = run_montecarlo(str(Path(args.show).resolve()), cases, workers=args.workers,
+                             scheduler=args.scheduler, drones=drones)
+    print(f"{'case':>4} {'wind x, y, z m/s':>22} {'alpha':>6} {'min dist m':>10} {'rmse m':>7} {'max m':>6} "
+          f"{'cpu/step us':>11}  failsafes")
+    for r in results:
+        w = ", ".join(f"{v:5.2f}" for v in r["wind"])
+        md = f"{r['min_distance_m']:10.2f}" if r["min_distance_m"] is not None else f"{'-':>10}"
+        print(f"{r['case']:>4} {w:>22} {r['alpha']:6.3f} {md} {r['rmse_m'] or 0:7.3f} {r['max_error_m'] or 0:6.2f} "
+              f"{r['cpu_per_step_us']:11.0f}  {', '.join(r['failsafes']) or '-'}")
+    bad = worst(results)
+    print(f"worst case: {bad['case']} (wind {bad['wind']} m/s, alpha {bad['alpha']}): min distance "
+          f"{bad['min_distance_m']:.2f} m, rmse {bad['rmse_m']:.3f} m"
+          + (f", failsafes {', '.join(bad['failsafes'])}" if bad["failsafes"] else ""))
+    if args.report:
+        write_atomic(Path(args.report), (json.dumps({"cases": results, "worst": bad["case"]}, indent=1) + "\n").encode())
     return 0
 
 

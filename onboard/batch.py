@@ -61,8 +61,11 @@ def run_batch(show: Show, drones: list[int], config: FleetConfig, *, end_margin_
             "final_position_m": [round(float(v), 3) for v in fleet.x[k, 0:3]],
             "battery_v": round(float(fleet.voltage[k]), 2),
         }
+    md = fleet.min_distance
     return {
         "show": show.name,
+        "min_separation_flown_m": md[0] if math.isfinite(md[0]) else None,
+        "min_separation_flown_at": {"drones": [md[1], md[2]], "t": round(md[3], 2)} if math.isfinite(md[0]) else None,
         "source_sha256": show.source_sha256,
         "drones": out,
         "config": {"wind_mps": config.wind_mps, "seed": config.seed,

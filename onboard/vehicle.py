@@ -78,6 +78,8 @@ class FleetConfig:
 
     wind_mps: float = 0.0
     """Constant wind speed; its direction is drawn from the seed."""
+    wind_vector: tuple[float, float, float] | None = None
+    """Constant wind as a vector, m/s (overrides wind_mps and its drawn direction)."""
     gust_fraction: float = 0.25
     """Standard deviation of the gusts as a fraction of the wind (first-order, 2 s correlation)."""
     seed: int = 0
@@ -141,7 +143,10 @@ class Fleet:
         self.soc = np.full(n, 1.0)
         self.voltage = np.full(n, 25.2)
         wind_dir = rng.uniform(0, 2 * math.pi)
-        self.wind_const = config.wind_mps * np.array([math.cos(wind_dir), math.sin(wind_dir), 0.0])
+        self.wind_const = (np.asarray(config.wind_vector, dtype=float) if config.wind_vector is not None
+                           else config.wind_mps * np.array([math.cos(wind_dir), math.sin(wind_dir), 0.0]))
+        self.min_distance = (math.inf, 0, 0, 0.0)
+        """Closest approach of two airborne drones as flown: (m, drone, drone, show time s)."""
         self.gust = np.zeros((n, 3))
         self.gust_fault_until = np.full(n, -np.inf)
         self.gust_fault = np.zeros((n, 3))
@@ -405,8 +410,23 @@ class Fleet:
         self._safety(utc, no_imu)
         self._control()
         self._physics(wind)
+        if self._step % 5 == 0 and self.n > 1:            # flown separation at 10 Hz
+            self._track_separation()
         self._step += 1
         self.t += self.dt_ctrl
+
+    def _track_separation(self) -> None:
+        from scipy.spatial import cKDTree
+
+        up = ~self.on_ground & (self.x[:, 2] > 0.5)
+        if up.sum() < 2:
+            return
+        k = np.nonzero(up)[0]
+        dist, idx = cKDTree(self.x[k, 0:3]).query(self.x[k, 0:3], k=2)
+        j = int(np.argmin(dist[:, 1]))
+        if dist[j, 1] < self.min_distance[0]:
+            a, b = int(self.ids[k[j]]), int(self.ids[k[idx[j, 1]]])
+            self.min_distance = (float(dist[j, 1]), min(a, b), max(a, b), self.show_time_of(self.t))
 
     def _wind(self) -> np.ndarray:
         # First-order gusts (2 s correlation) around the constant wind, plus any injected gust.
