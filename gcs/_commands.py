@@ -24,6 +24,19 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="a radio link to listen on (repeat for the second link; default 127.0.0.1:14550)")
     p.add_argument("--log", default="gcs-events.log", help="event log file")
     p.set_defaults(handler=cmd_gcs)
+    p = sub.add_parser("rehearse", help="fly the whole fleet on this machine: one process per drone, the real link")
+    p.add_argument("source", help="show source (.toml, compiled first) or compiled .nshow")
+    when = p.add_mutually_exclusive_group()
+    when.add_argument("--start-in", default="30s", help="time to take-off, e.g. 30s (default)")
+    when.add_argument("--start-at", help="UTC time of take-off, HH:MM or HH:MM:SS")
+    p.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
+    p.add_argument("--headless", action="store_true", help="no dashboard")
+    p.add_argument("--port", type=int, default=8080, help="dashboard port")
+    p.add_argument("--fault", action="append", default=[], metavar="DRONE:NAME@T", help="as for emulate")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--report", help="JSON report to write")
+    p.set_defaults(handler=cmd_rehearse)
+
     p = sub.add_parser("preview", help="play a compiled show in the browser, no fleet")
     p.add_argument("show")
     p.add_argument("--port", type=int, default=8080)
@@ -65,6 +78,56 @@ def cmd_gcs(args: argparse.Namespace) -> int:
 
     asyncio.run(main())
     return 0
+
+
+def _start_in(args) -> float:
+    import time
+
+    if args.start_at:
+        try:
+            parts = [int(x) for x in args.start_at.split(":")]
+            target = parts[0] * 3600 + parts[1] * 60 + (parts[2] if len(parts) > 2 else 0)
+        except (ValueError, IndexError):
+            raise LinkError(f"--start-at {args.start_at!r}: expected HH:MM or HH:MM:SS (UTC)") from None
+        now = time.time() % 86400
+        return (target - now) % 86400
+    text = args.start_in.strip().lower().removesuffix("s")
+    try:
+        value = float(text)
+    except ValueError:
+        raise LinkError(f"--start-in {args.start_in!r}: expected seconds such as 30s") from None
+    if value < 1:
+        raise LinkError("--start-in must be at least 1 s")
+    return value
+
+
+def cmd_rehearse(args: argparse.Namespace) -> int:
+    """`nightshow rehearse SOURCE [--start-in 30s | --start-at 19:20] [--speed K] [--headless] --report FILE`."""
+    from .rehearse import RehearsalConfig, rehearse
+
+    if args.speed <= 0:
+        raise LinkError(f"--speed must be > 0, got {args.speed}")
+    if not args.headless:
+        _check_host("127.0.0.1", args.port)
+        print(f"dashboard on http://127.0.0.1:{args.port}", flush=True)
+    cfg = RehearsalConfig(speed=args.speed, start_in_s=_start_in(args), headless=args.headless, http_port=args.port,
+                          faults=tuple(args.fault), seed=args.seed)
+    status, report = rehearse(args.source, cfg, args.report)
+    print(f"{'drone':>5} {'rms m':>7} {'max m':>7}  {'final state':<18} pad")
+    for k, v in report["drones"].items():
+        rms = f"{v['rms_error_m']:7.3f}" if v.get("rms_error_m") is not None else f"{'-':>7}"
+        mx = f"{v['max_error_m']:7.3f}" if v.get("max_error_m") is not None else f"{'-':>7}"
+        print(f"{k:>5} {rms} {mx}  {v['final_state']:<18} {'yes' if v['landed_on_pad'] else 'NO'}")
+    spread = report["start_spread_ms"]
+    print(f"path-start spread {spread:.2f} ms; min separation flown {report['min_separation_flown_m']:.2f} m "
+          f"(planned {report['min_separation_planned_m']:.2f} m)" if spread is not None else "no path start recorded")
+    for i, link in enumerate(report["link"]):
+        print(f"radio {i + 1}: sent {link['sent']}, received {link['received']}, lost {link['lost']}, "
+              f"duplicates {link['duplicates']}, rejected {sum(link['rejected'].values())}")
+    if args.report:
+        print(f"report: {args.report}")
+    print("rehearsal: " + ("every drone landed on its pad" if status == 0 else "FAILED"))
+    return status
 
 
 def cmd_preview(args: argparse.Namespace) -> int:

@@ -55,10 +55,12 @@ class GroundStation:
         http_host: address the dashboard binds (loopback by default).
         http_port: its port.
         log_path: event log file.
+        gui: serve the dashboard (False: headless, the link and registry only).
     """
 
     def __init__(self, show: Show, master: MasterKey, clock: Clock, links: list[tuple[str, int]],
-                 http_host: str = "127.0.0.1", http_port: int = 8080, log_path: str | Path | None = None):
+                 http_host: str = "127.0.0.1", http_port: int = 8080, log_path: str | Path | None = None,
+                 gui: bool = True):
         self.show = show
         self.clock = clock
         self.registry = FleetRegistry(clock, bytes.fromhex(show.source_sha256)[:8], show.n_drones)
@@ -70,6 +72,7 @@ class GroundStation:
         self._logged = 0
         self._loop: asyncio.AbstractEventLoop | None = None
         self.server = None
+        self.gui = gui
         self.link_addrs: list[tuple[str, int]] = []
 
     # ------------------------------------------------------------------ link side (asyncio thread)
@@ -117,7 +120,8 @@ class GroundStation:
         """Open the link sockets and the dashboard."""
         self._loop = asyncio.get_running_loop()
         self.link_addrs = await self.endpoint.start()
-        self._build_gui()
+        if self.gui:
+            self._build_gui()
 
     async def run(self, stop: asyncio.Event) -> None:
         """Heartbeat the fleet at 1 Hz, redraw at 10 Hz and run the registry's checks until `stop` is set.
@@ -256,8 +260,9 @@ class GroundStation:
         return te + (now - s.t2) if now >= s.t2 else min(now - s.t1, te)
 
     def redraw(self) -> None:
-        """Update every panel from the registry."""
+        """Update every panel from the registry (and write the event log, headless too)."""
         if self.server is None:
+            self._notify_and_log()
             return
         reg = self.registry
         now_utc = self.clock.utc()
@@ -344,7 +349,7 @@ class GroundStation:
                 for e in new:
                     fh.write(f"{e.utc_s:.3f} {e.kind} {e.text}\n")
         for e in new:
-            if e.kind in ("failsafe", "geofence", "link", "rejected"):
+            if self.server is not None and e.kind in ("failsafe", "geofence", "link", "rejected"):
                 for client in self.server.get_clients().values():
                     client.add_notification(e.kind, e.text, auto_close_seconds=8.0)
 

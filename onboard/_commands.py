@@ -32,6 +32,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--keys", help="live: this drone's key file")
     p.add_argument("--speed", type=float, default=1.0, help="live: simulated seconds per wall second")
     p.add_argument("--state-dir", help="live: where the link counter epoch and the flight log go")
+    p.add_argument("--anchor", help="live: WALL:UTC seconds shared by a rehearsal's processes (with --speed)")
+    p.add_argument("--clock-offset-ms", type=float, default=0.0, help="live: this drone's clock error")
+    p.add_argument("--report-file", help="live: JSON report written on exit")
     p.set_defaults(handler=cmd_emulate)
 
     p = sub.add_parser("montecarlo", help="batch runs under random wind and thrust efficiency, worst case named")
@@ -157,6 +160,14 @@ def _live(args: argparse.Namespace, show, cfg) -> int:
         if not host or not port.isdigit():
             raise OnboardError(f"--gcs {part!r}: expected HOST:PORT")
         addrs.append((host, int(port)))
-    asyncio.run(run_live(show, args.drone, args.keys, addrs, cfg, speed=args.speed, state_dir=args.state_dir))
+    anchor = None
+    if args.anchor:
+        try:
+            wall, utc = (float(x) for x in args.anchor.split(":"))
+        except ValueError:
+            raise OnboardError(f"--anchor {args.anchor!r}: expected WALL:UTC seconds") from None
+        anchor = (wall, utc)
+    asyncio.run(run_live(show, args.drone, args.keys, addrs, cfg, speed=args.speed, state_dir=args.state_dir,
+                         anchor=anchor, clock_offset_ms=args.clock_offset_ms, report_file=args.report_file))
     return 0
 

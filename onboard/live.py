@@ -64,7 +64,11 @@ class LiveDrone:
         self.show = show
         self.drone = drone
         self.clock = clock
-        self.fleet = Fleet(show, [drone], config, math.inf, math.inf, start_utc=clock.utc())
+        self.true_offset_s = getattr(clock, "utc_offset_s", 0.0)
+        """This process's clock error (known to the emulation only, for the rehearsal report)."""
+        # Control steps fall on a UTC grid, so every drone steps at the same instants (to its clock error).
+        dt = 1.0 / config.control.control_hz
+        self.fleet = Fleet(show, [drone], config, math.inf, math.inf, start_utc=math.ceil(clock.utc() / dt) * dt)
         self.fleet.clock_off[:] = 0.0          # this process's clock is the drone's clock
         self.fleet.link_ok[:] = False           # the GCS is heard only through the link
         self.fleet.gcs_heard[:] = self.fleet.t
@@ -75,6 +79,10 @@ class LiveDrone:
         self.acks: list[tuple[int, int, int, str]] = []
         self.log = (FlightLog(Path(state_dir) / f"drone_{drone:03d}.log", clock.now) if state_dir else None)
         self._last_events = 0
+        self.path_start_true: float | None = None
+        """True UTC of the first control step flown on the path, s."""
+        self.track: dict[float, list[float]] = {}
+        """True UTC rounded to 0.1 s -> true position, for the flown separation."""
 
     def _on_message(self, sender: int, msg, link: int) -> None:
         f = self.fleet
@@ -144,6 +152,12 @@ class LiveDrone:
                 while f.t + f.dt_ctrl <= now and steps < 25:
                     f.step()
                     steps += 1
+                    true_t = f.t - self.true_offset_s
+                    if self.path_start_true is None and f.mode[0] == 4:      # path
+                        self.path_start_true = true_t
+                    key = round(true_t, 1)
+                    if abs(true_t - key) < f.dt_ctrl / 2 and f.x[0, 2] > 0.5:
+                        self.track[key] = [round(float(v), 4) for v in f.x[0, 0:3]]
                     if f.t >= next_status:
                         next_status = f.t + 1.0 / status_hz
                         self.endpoint.send([self.status(), d.MAVLink_heartbeat_message(
@@ -157,6 +171,22 @@ class LiveDrone:
                 self._write_log()
                 self.log.close()
 
+    def report(self) -> dict:
+        """This drone's part of a rehearsal report (the batch report's fields plus timing and link counts)."""
+        f = self.fleet
+        n = f.err_n[0]
+        pad = float(np.hypot(*(f.x[0, 0:2] - f.pads[0, 0:2])))
+        final = f.final_state()[0]
+        return {
+            "rms_error_m": float(math.sqrt(f.err_sq[0] / n)) if n else None,
+            "max_error_m": float(f.err_max[0]) if n else None,
+            "max_velocity_error_mps": float(f.verr_max[0]) if n else None,
+            "events": f.events[0], "final_state": final,
+            "landed_on_pad": bool(final == "landed" and pad < 0.5 and f.x[0, 2] < 0.05),
+            "path_start_true_utc": self.path_start_true, "clock_offset_ms": self.true_offset_s * 1000,
+            "sent": list(self.endpoint.sent), "track": self.track,
+        }
+
     def _write_log(self) -> None:
         f = self.fleet
         events = f.events[0]
@@ -169,7 +199,9 @@ class LiveDrone:
 
 
 async def run_live(show: Show, drone: int, keys_file: str, ground: list[tuple[str, int]], config: FleetConfig,
-                   *, speed: float = 1.0, state_dir: str | None = None, stop: asyncio.Event | None = None) -> None:
+                   *, speed: float = 1.0, state_dir: str | None = None, stop: asyncio.Event | None = None,
+                   anchor: tuple[float, float] | None = None, clock_offset_ms: float = 0.0,
+                   report_file: str | None = None) -> None:
     """Run one live drone until interrupted (or `stop` is set).
 
     Args:
@@ -180,9 +212,28 @@ async def run_live(show: Show, drone: int, keys_file: str, ground: list[tuple[st
         config: emulation configuration.
         speed: simulated seconds per wall second (1: real time).
         state_dir: counter epoch and flight log directory.
-        stop: set to end the loop.
+        stop: set to end the loop (SIGTERM and SIGINT set it too).
+        anchor: (wall s, simulated UTC s) shared by every process of a rehearsal.
+        clock_offset_ms: this drone's clock error.
+        report_file: where to write `LiveDrone.report()` on exit.
     """
+    import json
+    import signal
+
     now = time.time()
-    clock: Clock = SystemClock() if speed == 1.0 else ScaledClock(speed, now, now)
+    wall, utc = anchor or (now, now)
+    clock: Clock = (SystemClock(clock_offset_ms / 1000.0) if speed == 1.0 and anchor is None
+                    else ScaledClock(speed, wall, utc, clock_offset_ms / 1000.0))
     live = LiveDrone(show, drone, keys_file, ground, config, clock, state_dir)
-    await live.run(stop or asyncio.Event())
+    stop = stop or asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        try:
+            loop.add_signal_handler(sig, stop.set)
+        except (NotImplementedError, RuntimeError):
+            pass
+    await live.run(stop)
+    if report_file:
+        from choreography.showfile import write_atomic
+
+        write_atomic(Path(report_file), json.dumps(live.report()).encode())

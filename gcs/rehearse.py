@@ -1,0 +1,198 @@
+"""`nightshow rehearse`: the whole fleet on one machine, real processes, the real encrypted link (paper 6.3).
+
+Steps: compile the source if given one (`nightshow compile`, a subprocess:
+the ground station never imports the compiler), provision keys into a temp
+directory, start one `nightshow emulate --live` process per drone (each with
+its own clock error and both links), start the ground station (the dashboard
+unless headless), send origin sync and takeoff(h, t1, 1, t2), wait until every
+drone has stopped its motors, stop every process and report.
+
+Every process shares one clock anchor (`ScaledClock`), so `--speed K` runs
+one simulated UTC K times faster for all. Ctrl-C lands every drone it can
+and stops cleanly.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from choreography.showfile import read_show, write_atomic
+from link import _dialect as d
+from link.clock import ScaledClock
+from link.errors import LinkError
+from link.keys import init_master, load_master, provision_drone
+
+from .app import GroundStation
+
+
+class RehearsalError(LinkError, ValueError):
+    """The rehearsal could not be set up or run (message says why)."""
+
+
+@dataclass(frozen=True)
+class RehearsalConfig:
+    """How to rehearse."""
+
+    speed: float = 1.0
+    start_in_s: float = 30.0
+    """Simulated seconds from launch to t1."""
+    hold_s: float = 2.0
+    """Hover between the end of the take-off and t2."""
+    headless: bool = False
+    http_port: int = 8080
+    faults: tuple[str, ...] = ()
+    """`DRONE:NAME@T` specs, passed to that drone's process."""
+    clock_error_ms: float = 1.0
+    """Standard deviation of each drone's UTC error."""
+    seed: int = 0
+    timeout_s: float = 3600.0
+    """Simulated seconds after t1 before giving up."""
+
+
+def rehearse(source: str, config: RehearsalConfig, report_path: str | None = None) -> tuple[int, dict]:
+    """Run a rehearsal; returns (exit status, report).
+
+    Args:
+        source: a show source (.toml) or a compiled show (.nshow).
+        config: how.
+        report_path: where to write the JSON report.
+    """
+    with tempfile.TemporaryDirectory(prefix="nightshow-rehearsal-") as tmp:
+        tmpd = Path(tmp)
+        nshow = Path(source)
+        if nshow.suffix == ".toml":
+            out = tmpd / "show.nshow"
+            res = subprocess.run([sys.executable, "-m", "choreography.cli", "compile", source, "-o", str(out)],
+                                 capture_output=True, text=True)
+            if res.returncode != 0:
+                raise RehearsalError(res.stderr.strip().removeprefix("nightshow: error: "))
+            nshow = out
+        show = read_show(nshow)
+        return asyncio.run(_run(show, nshow, tmpd, config, report_path))
+
+
+async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: str | None) -> tuple[int, dict]:
+    keys_dir = tmp / "keys"
+    init_master(keys_dir)
+    master = load_master(keys_dir)
+    n = show.n_drones
+    keys = [provision_drone(keys_dir, k) for k in range(1, n + 1)]
+    now = time.time()
+    clock = ScaledClock(cfg.speed, now, now)
+    gs = GroundStation(show, master, clock, [("127.0.0.1", 0), ("127.0.0.1", 0)], http_port=cfg.http_port,
+                       log_path=tmp / "events.log", gui=not cfg.headless)
+    await gs.start()
+    rng = np.random.default_rng(cfg.seed)
+    offsets = rng.normal(0.0, cfg.clock_error_ms, n)
+    gcs = ",".join(f"{h}:{p}" for h, p in gs.link_addrs)
+    procs = []
+    for k in range(1, n + 1):
+        argv = [sys.executable, "-m", "choreography.cli", "emulate", str(nshow), "--live", "--drone", str(k),
+                "--keys", str(keys[k - 1]), "--gcs", gcs, "--speed", str(cfg.speed), "--anchor", f"{now}:{now}",
+                "--clock-offset-ms", f"{offsets[k - 1]:.4f}", "--state-dir", str(tmp / f"d{k}"),
+                "--report-file", str(tmp / f"d{k}.json"), "--seed", str(cfg.seed + k)]
+        for f in cfg.faults:
+            if f.split(":", 1)[0] == str(k):
+                argv += ["--fault", f]
+        procs.append(subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
+    stop = asyncio.Event()
+    gs_task = asyncio.create_task(gs.run(stop))
+    status = 0
+    try:
+        await _until(lambda: len(gs.registry.drones) == n, 120.0 * max(1.0, n / 16), "every drone heard", procs)
+        await _until(lambda: all(v.flags & d.NS_LL_PREFLIGHT_OK for v in gs.registry.drones.values()), 60.0,
+                     "the pre-flight checks", procs)
+        gs.send_origin_sync()
+        t1 = math.ceil((clock.utc() + cfg.start_in_s) / 0.02) * 0.02
+        t2 = t1 + show.segments.takeoff_end_s + cfg.hold_s
+        gs.send_takeoff(t1, t2)
+        print(f"rehearsal: {n} drones, take-off at simulated UTC {t1:.3f}, path at {t2:.3f} "
+              f"(speed {cfg.speed:g}x)", flush=True)
+        take = max(gs.registry.commands)
+        await _until(lambda: len(gs.registry.commands[take].acks) == n, 30.0, "takeoff acknowledgements", procs)
+        refused = {k: why for k, (r, why) in gs.registry.commands[take].acks.items() if r != "accepted"}
+        if refused:
+            raise RehearsalError(f"takeoff refused by drone(s) {', '.join(f'{k} ({w})' for k, w in refused.items())}")
+        await _until(lambda: clock.utc() > t1 + 1.0, (cfg.start_in_s + 5) / cfg.speed + 10, "take-off", procs)
+        await _until(lambda: all(not v.flags & d.NS_LL_ARMED for v in gs.registry.drones.values()),
+                     cfg.timeout_s / cfg.speed, "every drone to stop its motors", procs)
+    except KeyboardInterrupt:  # pragma: no cover - interactive
+        gs.send_command(d.NS_CMD_LAND)
+        await asyncio.sleep(30.0 / cfg.speed)
+        status = 130
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        stop.set()
+        await gs_task
+    report = _report(show, tmp, gs)
+    if report_path:
+        write_atomic(Path(report_path), (json.dumps(report, indent=1) + "\n").encode())
+    ok = all(v["final_state"] == "landed" and v["landed_on_pad"] and
+             any(e["cause"] == "show complete" for e in v["events"]) for v in report["drones"].values())
+    return (status or (0 if ok else 1)), report
+
+
+async def _until(cond, wall_timeout: float, what: str, procs) -> None:
+    end = time.monotonic() + wall_timeout
+    while not cond():
+        dead = [k + 1 for k, p in enumerate(procs) if p.poll() is not None]
+        if dead:
+            err = procs[dead[0] - 1].stderr.read().decode(errors="replace").strip().splitlines()
+            raise RehearsalError(f"drone {dead[0]}'s process exited ({err[-1] if err else 'no message'}) "
+                                 f"while waiting for {what}")
+        if time.monotonic() > end:
+            raise RehearsalError(f"timed out waiting for {what}")
+        await asyncio.sleep(0.05)
+
+
+def _report(show, tmp: Path, gs: GroundStation) -> dict:
+    drones = {}
+    for k in range(1, show.n_drones + 1):
+        f = tmp / f"d{k}.json"
+        drones[str(k)] = json.loads(f.read_text()) if f.exists() else {
+            "rms_error_m": None, "max_error_m": None, "events": [], "final_state": "unknown", "landed_on_pad": False,
+            "path_start_true_utc": None, "sent": [0, 0], "track": {}}
+    starts = [v["path_start_true_utc"] for v in drones.values() if v["path_start_true_utc"] is not None]
+    # Flown separation: every drone's true position on a common 0.1 s grid of true time.
+    grid: dict[str, list] = {}
+    for k, v in drones.items():
+        for t, p in v.get("track", {}).items():
+            grid.setdefault(t, []).append(p)
+    flown = math.inf
+    for pts in grid.values():
+        if len(pts) >= 2:
+            a = np.array(pts)
+            dist = np.linalg.norm(a[:, None] - a[None], axis=-1) + np.eye(len(a)) * 1e9
+            flown = min(flown, float(dist.min()))
+    links = []
+    for i, st in enumerate(gs.endpoint.receiver.stats):
+        links.append({"sent": int(sum(v["sent"][i] for v in drones.values() if len(v.get("sent", [])) > i)),
+                      "received": st.packets + st.duplicates, "lost": st.lost, "duplicates": st.duplicates,
+                      "rejected": dict(st.rejected)})
+    for v in drones.values():
+        v.pop("track", None)
+    return {
+        "show": show.name,
+        "start_spread_ms": (max(starts) - min(starts)) * 1000 if len(starts) >= 2 else None,
+        "min_separation_flown_m": flown if math.isfinite(flown) else None,
+        "min_separation_planned_m": show.validation.closest[0].distance_m if show.validation.closest else None,
+        "link": links,
+        "drones": drones,
+    }
