@@ -120,12 +120,17 @@ def cmd_rehearse(args: argparse.Namespace) -> int:
         print(f"{k:>5} {rms} {mx}  {v['final_state']:<18} {'yes' if v['landed_on_pad'] else 'NO'}")
     spread = report["start_spread_ms"]
     print(f"path-start spread {spread:.2f} ms; min separation flown {report['min_separation_flown_m']:.2f} m "
-          f"(planned {report['min_separation_planned_m']:.2f} m)" if spread is not None else "no path start recorded")
+          f"(planned {report['min_separation_planned_m']:.2f} m); emulation lag behind the clock at most "
+          f"{report['max_lag_ms']:.0f} ms (simulated)" if spread is not None else "no path start recorded")
     for i, link in enumerate(report["link"]):
         print(f"radio {i + 1}: sent {link['sent']}, received {link['received']}, lost {link['lost']}, "
               f"duplicates {link['duplicates']}, rejected {sum(link['rejected'].values())}")
     if args.report:
         print(f"report: {args.report}")
+    if not report["kept_up"]:
+        print(f"rehearsal: the emulation fell {report['max_lag_ms'] / 1000:.1f} s (simulated) behind the shared "
+              f"clock: this machine cannot run {len(report['drones'])} drones at {args.speed:g}x; the fleet was not "
+              "synchronous. Use a lower --speed.")
     print("rehearsal: " + ("every drone landed on its pad" if status == 0 else "FAILED"))
     return status
 

@@ -35,6 +35,10 @@ from link.keys import init_master, load_master, provision_drone
 from .app import GroundStation
 
 
+MAX_LAG_MS = 250.0
+"""Largest delay (simulated ms) of any drone behind the shared clock for a run to count as synchronous."""
+
+
 class RehearsalError(LinkError, ValueError):
     """The rehearsal could not be set up or run (message says why)."""
 
@@ -142,11 +146,14 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
         stop.set()
         await gs_task
     report = _report(show, tmp, gs)
+    # A drone process that cannot keep up with the shared clock still tracks its own reference, but the
+    # fleet is no longer synchronous in real time: the run did not rehearse the show.
+    report["kept_up"] = (report["max_lag_ms"] or 0.0) <= MAX_LAG_MS
     if report_path:
         write_atomic(Path(report_path), (json.dumps(report, indent=1) + "\n").encode())
     ok = all(v["final_state"] == "landed" and v["landed_on_pad"] and
              any(e["cause"] == "show complete" for e in v["events"]) for v in report["drones"].values())
-    return (status or (0 if ok else 1)), report
+    return (status or (0 if ok and report["kept_up"] else 1)), report
 
 
 async def _until(cond, wall_timeout: float, what: str, procs) -> None:
@@ -191,6 +198,7 @@ def _report(show, tmp: Path, gs: GroundStation) -> dict:
     return {
         "show": show.name,
         "start_spread_ms": (max(starts) - min(starts)) * 1000 if len(starts) >= 2 else None,
+        "max_lag_ms": max((v.get("max_lag_ms", 0.0) for v in drones.values()), default=None),
         "min_separation_flown_m": flown if math.isfinite(flown) else None,
         "min_separation_planned_m": show.validation.closest[0].distance_m if show.validation.closest else None,
         "link": links,

@@ -83,6 +83,8 @@ class LiveDrone:
         """True UTC of the first control step flown on the path, s."""
         self.track: dict[float, list[float]] = {}
         """True UTC rounded to 0.1 s -> true position, for the flown separation."""
+        self.max_lag_s = 0.0
+        """Largest delay of the emulation behind the clock after catching up (0 when it keeps up)."""
 
     def _on_message(self, sender: int, msg, link: int) -> None:
         f = self.fleet
@@ -162,6 +164,8 @@ class LiveDrone:
                         next_status = f.t + 1.0 / status_hz
                         self.endpoint.send([self.status(), d.MAVLink_heartbeat_message(
                             d.MAV_TYPE_QUADROTOR, d.MAV_AUTOPILOT_GENERIC, 0, 0, d.MAV_STATE_ACTIVE, 3)])
+                if f.mode[0] != 0:                                           # airborne or done
+                    self.max_lag_s = max(self.max_lag_s, self.clock.utc() - f.t - f.dt_ctrl)
                 if self.log is not None:
                     self._write_log()
                 await asyncio.sleep(f.dt_ctrl / speed / 2)
@@ -185,6 +189,7 @@ class LiveDrone:
             "landed_on_pad": bool(final == "landed" and pad < 0.5 and f.x[0, 2] < 0.05),
             "path_start_true_utc": self.path_start_true, "clock_offset_ms": self.true_offset_s * 1000,
             "sent": list(self.endpoint.sent), "track": self.track,
+            "max_lag_ms": round(max(self.max_lag_s, 0.0) * 1000, 1),
         }
 
     def _write_log(self) -> None:
