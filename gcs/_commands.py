@@ -127,10 +127,15 @@ def cmd_rehearse(args: argparse.Namespace) -> int:
               f"duplicates {link['duplicates']}, rejected {sum(link['rejected'].values())}")
     if args.report:
         print(f"report: {args.report}")
+    from .rehearse import WARN_LAG_MS
+
     if not report["kept_up"]:
         print(f"rehearsal: the emulation fell {report['max_lag_ms'] / 1000:.1f} s (simulated) behind the shared "
               f"clock: this machine cannot run {len(report['drones'])} drones at {args.speed:g}x; the fleet was not "
               "synchronous. Use a lower --speed.")
+    elif (report["max_lag_ms"] or 0) > WARN_LAG_MS:
+        print(f"rehearsal: warning: the emulation stalled up to {report['max_lag_ms']:.0f} ms (simulated) behind the "
+              "shared clock at some moment (a busy machine)")
     print("rehearsal: " + ("every drone landed on its pad" if status == 0 else "FAILED"))
     return status
 

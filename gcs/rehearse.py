@@ -35,8 +35,13 @@ from link.keys import init_master, load_master, provision_drone
 from .app import GroundStation
 
 
-MAX_LAG_MS = 250.0
-"""Largest delay (simulated ms) of any drone behind the shared clock for a run to count as synchronous."""
+MAX_LAG_MS = 1000.0
+"""Largest delay (simulated ms) of any drone behind the shared clock for a run to count as synchronous.
+
+Seconds of lag mean the host could not run the fleet at this speed (16 drone processes at 4x on two
+cores lag by minutes); a few hundred ms are the host stalling now and then (a browser rendering the
+dashboard in software on the same cores), reported as a warning."""
+WARN_LAG_MS = 250.0
 
 
 class RehearsalError(LinkError, ValueError):

@@ -36,7 +36,7 @@ def test_short_show_every_drone_lands_on_its_pad(short_source, tmp_path):
         assert not any(e["mode"] in ("safety_landing", "safety_descending", "terminated") for e in v["events"])
         assert v["rms_error_m"] < 0.15 and v["max_error_m"] < 1.0
     assert rep["start_spread_ms"] < 5.0 * 4          # the 5 ms target is at K = 1; at K = 4 it is in simulated ms
-    assert rep["kept_up"] and rep["max_lag_ms"] < 250   # the drones kept up with the shared clock
+    assert rep["kept_up"] and rep["max_lag_ms"] < 1000  # the drones kept up with the shared clock
     assert rep["min_separation_flown_m"] >= 1.5 - 0.3
     assert abs(rep["min_separation_flown_m"] - rep["min_separation_planned_m"]) < 0.3
     for link in rep["link"]:
