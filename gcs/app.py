@@ -255,9 +255,7 @@ class GroundStation:
         s = self.schedule
         if s.t1 is None:
             return None
-        now = self.clock.utc()
-        te = self.show.segments.takeoff_end_s
-        return te + (now - s.t2) if now >= s.t2 else min(now - s.t1, te)
+        return float(self.show.segments.show_time(self.clock.utc(), s.t1, s.t2))
 
     def redraw(self) -> None:
         """Update every panel from the registry (and write the event log, headless too)."""
@@ -298,8 +296,7 @@ class GroundStation:
         if sel is not None and len(sel.history) >= 2 and self.schedule.t1 is not None:
             h = np.array(sel.history)
             utc = h[:, 0]
-            te = self.show.segments.takeoff_end_s
-            st = np.where(utc >= self.schedule.t2, te + (utc - self.schedule.t2), np.minimum(utc - self.schedule.t1, te))
+            st = self.show.segments.show_time(utc, self.schedule.t1, self.schedule.t2)
             ref = self.show.trajectories[sel.drone - 1].evaluate(np.maximum(st, 0.0))
             t = utc - utc[-1]
             for k, plot in enumerate(self.h_plots):

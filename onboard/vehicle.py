@@ -32,7 +32,7 @@ Safety matrix: precautions are not recoverable and the higher one wins
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -92,13 +92,6 @@ class FleetConfig:
     """Standard deviation of where a drone is put down around its pad (corrected during take-off)."""
     clock_error_ms: float = 1.0
     """Standard deviation of each drone's disciplined UTC error."""
-
-
-@dataclass
-class Events:
-    """Per drone: mode changes with their causes."""
-
-    items: list[list[dict]] = field(default_factory=list)
 
 
 class Fleet:
@@ -187,7 +180,6 @@ class Fleet:
         self.route_leg = np.full(n, -1)
         self.landed_final = np.zeros(n, dtype=bool)
         self.events = [[] for _ in range(n)]
-        self.flags = np.zeros(n, dtype=np.uint16)
         # Tracking statistics over the path phase.
         self.err_sq = np.zeros(n)
         self.err_n = np.zeros(n)
@@ -206,9 +198,7 @@ class Fleet:
 
     def show_time(self, utc: np.ndarray) -> np.ndarray:
         """Show time for per-drone UTC: the compiled take-off from t1, the path from t2."""
-        te = self.seg.takeoff_end_s
-        before = np.minimum(utc - self.t1, te)
-        return np.where(utc >= self.t2, te + (utc - self.t2), before)
+        return self.seg.show_time(utc, self.t1, self.t2)
 
     def show_time_of(self, t_true: float) -> float:
         """Show time of a true time (the nominal clock), for events and faults."""
@@ -576,16 +566,9 @@ class Fleet:
 
     def final_state(self) -> list[str]:
         """How each drone's flight ended."""
-        out = []
-        for k in range(self.n):
-            name = MODES[self.mode[k]]
-            if self.rank[k] >= 2:
-                out.append(name)
-            elif name == "landed":
-                out.append("landed")
-            else:
-                out.append(name)
-        return out
+        # The mode is the answer: landed after a normal or return-home landing, else the precaution
+        # that ended the flight (precautions are never undone, so they stay the mode).
+        return [MODES[m] for m in self.mode]
 
     def status_flags(self) -> np.ndarray:
         """The 16-bit low-level status word per drone (paper 7.2.5(4); bits of the NS_LL_FLAG enum)."""

@@ -159,6 +159,23 @@ class Segments:
     end_s: float
     """Every drone is on its pad."""
 
+    def show_time(self, utc: np.ndarray | float, t1_utc: float, t2_utc: float) -> np.ndarray:
+        """Show time under takeoff(h, t1, n, t2): the compiled take-off from t1, the path from t2.
+
+        Between the end of the take-off and t2 the show time stays at the take-off's end (the hold).
+
+        Args:
+            utc: (T,) or scalar UTC, s.
+            t1_utc: take-off UTC, s.
+            t2_utc: path-start UTC, s.
+
+        Returns:
+            Show time, s, same shape as `utc`.
+        """
+        utc = np.asarray(utc, dtype=float)
+        te = self.takeoff_end_s
+        return np.where(utc >= t2_utc, te + (utc - t2_utc), np.minimum(utc - t1_utc, te))
+
 
 @dataclass(frozen=True)
 class FormationTiming:
