@@ -42,8 +42,8 @@ def step_battery(soc: np.ndarray, thrust: np.ndarray, dt: float, params: Battery
         (new soc (N,), loaded terminal voltage (N,) V).
     """
     v_oc = open_circuit_voltage(soc, params)
-    power = params.hover_power_w * np.clip(thrust / G, 0.0, None) ** 1.5
+    power = params.hover_power_w * np.maximum(thrust / G, 0.0) ** 1.5
     disc = np.maximum(v_oc ** 2 - 4 * params.internal_ohm * power, 0.0)
     current = (v_oc - np.sqrt(disc)) / (2 * params.internal_ohm)
-    soc = np.clip(soc - current * dt / 3600.0 / params.capacity_ah, 0.0, 1.0)
+    soc = np.minimum(np.maximum(soc - current * dt / 3600.0 / params.capacity_ah, 0.0), 1.0)
     return soc, v_oc - current * params.internal_ohm

@@ -15,6 +15,8 @@ yaw 0 and w the wind (the disturbance W = A w plus gust forces).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .params import G, VehicleParams
@@ -73,6 +75,75 @@ def rk4_step(t: float, x: np.ndarray, u: np.ndarray, dt: float, params: VehicleP
     return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
+def integrate(x: np.ndarray, u: np.ndarray, dt: float, steps: int, params: VehicleParams, alpha: np.ndarray,
+              wind: np.ndarray) -> np.ndarray:
+    """`steps` RK4 steps of `dt` with the input and wind held (one control period of physics).
+
+    One drone (a live process) takes a scalar path: the same arithmetic on
+    Python floats, about eight times faster than numpy on one-element arrays
+    (tests hold the two paths to 1e-12).
+
+    Args:
+        x: (N, 8) state.
+        u: (N, 3) input.
+        dt: physics step, s.
+        steps: how many.
+        params: vehicle parameters.
+        alpha: (N,) thrust efficiency.
+        wind: (N, 3) air velocity, m/s.
+
+    Returns:
+        (N, 8) state after steps * dt.
+    """
+    if len(x) != 1:
+        for _ in range(steps):
+            x = rk4_step(0.0, x, u, dt, params, alpha, wind)
+        return x
+    return np.array([_integrate_one([float(v) for v in x[0]], [float(v) for v in u[0]], dt, steps, params,
+                                    float(alpha[0]), [float(v) for v in wind[0]])])
+
+
+def _integrate_one(x: list[float], u: list[float], dt: float, steps: int, params: VehicleParams, alpha: float,
+                   wind: list[float]) -> list[float]:
+    # `dynamics` for one drone on floats, RK4 unrolled (k1..k4 per state component).
+    thrust = alpha * u[0]
+    ax, ay, az = params.drag_per_s
+    wx, wy, wz = wind
+    tp, tt = params.attitude_tau_s
+    phi_ref, theta_ref = params.attitude_gain[0] * u[1], params.attitude_gain[1] * u[2]
+    cos, sin = math.cos, math.sin
+    px, py, pz, vx, vy, vz, phi, th = x
+    h2, h6 = dt / 2, dt / 6
+    for _ in range(steps):
+        tc = thrust * cos(phi)
+        a1x, a1y, a1z = tc * sin(th) - ax * (vx - wx), -thrust * sin(phi) - ay * (vy - wy), tc * cos(th) - G - az * (vz - wz)
+        r1, q1 = (phi_ref - phi) / tp, (theta_ref - th) / tt
+        vx2, vy2, vz2, phi2, th2 = vx + h2 * a1x, vy + h2 * a1y, vz + h2 * a1z, phi + h2 * r1, th + h2 * q1
+        tc = thrust * cos(phi2)
+        a2x, a2y, a2z = (tc * sin(th2) - ax * (vx2 - wx), -thrust * sin(phi2) - ay * (vy2 - wy),
+                         tc * cos(th2) - G - az * (vz2 - wz))
+        r2, q2 = (phi_ref - phi2) / tp, (theta_ref - th2) / tt
+        vx3, vy3, vz3, phi3, th3 = vx + h2 * a2x, vy + h2 * a2y, vz + h2 * a2z, phi + h2 * r2, th + h2 * q2
+        tc = thrust * cos(phi3)
+        a3x, a3y, a3z = (tc * sin(th3) - ax * (vx3 - wx), -thrust * sin(phi3) - ay * (vy3 - wy),
+                         tc * cos(th3) - G - az * (vz3 - wz))
+        r3, q3 = (phi_ref - phi3) / tp, (theta_ref - th3) / tt
+        vx4, vy4, vz4, phi4, th4 = vx + dt * a3x, vy + dt * a3y, vz + dt * a3z, phi + dt * r3, th + dt * q3
+        tc = thrust * cos(phi4)
+        a4x, a4y, a4z = (tc * sin(th4) - ax * (vx4 - wx), -thrust * sin(phi4) - ay * (vy4 - wy),
+                         tc * cos(th4) - G - az * (vz4 - wz))
+        r4, q4 = (phi_ref - phi4) / tp, (theta_ref - th4) / tt
+        px += h6 * (vx + 2 * vx2 + 2 * vx3 + vx4)
+        py += h6 * (vy + 2 * vy2 + 2 * vy3 + vy4)
+        pz += h6 * (vz + 2 * vz2 + 2 * vz3 + vz4)
+        vx += h6 * (a1x + 2 * a2x + 2 * a3x + a4x)
+        vy += h6 * (a1y + 2 * a2y + 2 * a3y + a4y)
+        vz += h6 * (a1z + 2 * a2z + 2 * a3z + a4z)
+        phi += h6 * (r1 + 2 * r2 + 2 * r3 + r4)
+        th += h6 * (q1 + 2 * q2 + 2 * q3 + q4)
+    return [px, py, pz, vx, vy, vz, phi, th]
+
+
 def specific_force_body(x: np.ndarray, u: np.ndarray, params: VehicleParams, alpha: np.ndarray,
                         wind: np.ndarray) -> np.ndarray:
     """What an ideal accelerometer reads: specific force in the body frame (thrust and drag), m/s^2.
@@ -87,9 +158,11 @@ def specific_force_body(x: np.ndarray, u: np.ndarray, params: VehicleParams, alp
     Returns:
         (N, 3) body-frame specific force.
     """
-    acc_world = dynamics(0.0, x, u, params, alpha, wind)[:, 3:6]
-    f_world = acc_world + np.array([0.0, 0.0, G])
-    return np.einsum("nji,nj->ni", rotation(x[:, 6], x[:, 7]), f_world)
+    # R^T (R [0, 0, alpha T] - A (v - w)) = [0, 0, alpha T] - R^T A (v - w).
+    drag = np.asarray(params.drag_per_s) * (x[:, 3:6] - wind)
+    f = -np.einsum("nji,nj->ni", rotation(x[:, 6], x[:, 7]), drag)
+    f[:, 2] += alpha * u[:, 0]
+    return f
 
 
 def rotation(phi: np.ndarray, theta: np.ndarray) -> np.ndarray:

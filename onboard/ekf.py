@@ -19,21 +19,26 @@ of C with their own noise.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from .params import G
 
 Q_DIAG = np.array([0.1] * 3 + [1.0] * 3 + [0.01] * 3)
 R_DIAG = np.array([0.01] * 6)
+_Q = np.diag(Q_DIAG)
 
 
+@functools.lru_cache(maxsize=8)
 def kf_matrices(ts: float) -> tuple[np.ndarray, np.ndarray]:
-    """A (9, 9) and B (9, 3) of eq. 8 for sampling period ts."""
+    """A (9, 9) and B (9, 3) of eq. 8 for sampling period ts (cached: read-only arrays)."""
     a = np.eye(9)
     a[0:3, 3:6] = ts * np.eye(3)
     a[3:6, 6:9] = ts * np.eye(3)
     b = np.zeros((9, 3))
     b[3:6] = ts * np.eye(3)
+    a.flags.writeable = b.flags.writeable = False
     return a, b
 
 
@@ -74,7 +79,7 @@ def kf_predict(x: np.ndarray, p: np.ndarray, accel_body: np.ndarray, rot: np.nda
     u = np.einsum("nij,nj->ni", rot, accel_body)
     u[:, 2] -= G
     x = x @ a.T + u @ b.T
-    p = a @ p @ a.T + np.diag(Q_DIAG)
+    p = a @ p @ a.T + _Q
     return x, p
 
 

@@ -29,6 +29,9 @@ from link.udp import DroneEndpoint
 from .flightlog import FlightLog
 from .vehicle import MODES, Fleet, FleetConfig
 
+WAKE_S = 0.01
+"""Shortest wall-clock sleep of the live loop (one wake per step at real time, two at 4x)."""
+
 _MODE_CODE = {name: getattr(d, f"NS_MODE_{name.upper()}") for name in MODES}
 _REPO = Path(__file__).resolve().parents[1]
 
@@ -164,11 +167,14 @@ class LiveDrone:
                         next_status = f.t + 1.0 / status_hz
                         self.endpoint.send([self.status(), d.MAVLink_heartbeat_message(
                             d.MAV_TYPE_QUADROTOR, d.MAV_AUTOPILOT_GENERIC, 0, 0, d.MAV_STATE_ACTIVE, 3)])
+                        if self.log is not None:                             # the log at the status rate
+                            self._write_log()
+                now = self.clock.utc()
                 if f.mode[0] != 0:                                           # airborne or done
-                    self.max_lag_s = max(self.max_lag_s, self.clock.utc() - f.t - f.dt_ctrl)
-                if self.log is not None:
-                    self._write_log()
-                await asyncio.sleep(f.dt_ctrl / speed / 2)
+                    self.max_lag_s = max(self.max_lag_s, now - f.t - f.dt_ctrl)
+                # Sleep until the next step is due, but at least WAKE_S of wall time: on a fast clock
+                # the loop then runs a few steps per wake (messages are handled meanwhile).
+                await asyncio.sleep(max((f.t + f.dt_ctrl - now) / speed + 1e-4, WAKE_S))
         finally:
             self.endpoint.close()
             if self.log is not None:

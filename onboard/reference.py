@@ -23,13 +23,17 @@ class FleetReference:
         self.shared = all(t.breaks.shape == b0.shape and np.array_equal(t.breaks, b0) for t in trs)
         if self.shared:
             self.breaks = b0
-            # (C, K, N, 3) and the derivative coefficient stacks.
+            # (C, K, N, 3) and its two derivatives, padded with leading zeros to C rows and
+            # stacked as (C, K, N, 9): p, v and a come from one gather and one Horner loop.
             c = np.stack([t.coeffs for t in trs], axis=2)
-            self.coeffs = [c]
+            stack = [c]
             for _ in range(2):
-                prev = self.coeffs[-1]
+                prev = stack[-1]
                 powers = np.arange(prev.shape[0] - 1, 0, -1).reshape(-1, 1, 1, 1)
-                self.coeffs.append(prev[:-1] * powers)
+                stack.append(prev[:-1] * powers)
+            rows = c.shape[0]
+            self.coeffs = np.concatenate(
+                [np.concatenate([np.zeros((rows - len(s),) + s.shape[1:]), s]) for s in stack], axis=3)
         else:
             self.pps = [t.ppoly() for t in trs]
             self.dpps = [[pp.derivative(1), pp.derivative(2)] for pp in self.pps]
@@ -49,18 +53,12 @@ class FleetReference:
                 tk = np.clip(t[k], pp.x[0], pp.x[-1])
                 out.append((pp(tk), d1(tk), d2(tk)))
             return tuple(np.array(x) for x in zip(*out))
-        tt = np.clip(t, self.breaks[0], self.breaks[-1])
-        k = np.clip(np.searchsorted(self.breaks, tt, side="right") - 1, 0, len(self.breaks) - 2)
+        tt = np.minimum(np.maximum(t, self.breaks[0]), self.breaks[-1])
+        k = np.minimum(np.maximum(np.searchsorted(self.breaks, tt, side="right") - 1, 0), len(self.breaks) - 2)
         tau = (tt - self.breaks[k])[:, None]
-        n = np.arange(len(tt))
-        res = []
-        for c in self.coeffs:
-            cc = c[:, k, n, :]                          # (C', N, 3)
-            val = cc[0]
-            for m in range(1, cc.shape[0]):
-                val = val * tau + cc[m]
-            res.append(val)
-        inside = (t >= self.breaks[0]) & (t <= self.breaks[-1])
-        res[1] = np.where(inside[:, None], res[1], 0.0)
-        res[2] = np.where(inside[:, None], res[2], 0.0)
-        return res[0], res[1], res[2]
+        cc = self.coeffs[:, k, np.arange(len(tt)), :]   # (C, N, 9)
+        val = cc[0]
+        for m in range(1, cc.shape[0]):
+            val = val * tau + cc[m]
+        inside = ((t >= self.breaks[0]) & (t <= self.breaks[-1]))[:, None]
+        return val[:, 0:3], np.where(inside, val[:, 3:6], 0.0), np.where(inside, val[:, 6:9], 0.0)

@@ -44,7 +44,7 @@ def rpt_control(p_ref, v_ref, a_ref, p, v, integral, dt, params: ControlParams):
     """
     kp, kd, ki = rpt_gains(params)
     e = p_ref - p
-    integral = np.clip(integral + e * dt, -params.integral_limit, params.integral_limit)
+    integral = np.minimum(np.maximum(integral + e * dt, -params.integral_limit), params.integral_limit)
     return a_ref + kp * e + kd * (v_ref - v) + ki * integral, integral
 
 
@@ -66,8 +66,9 @@ def invert(u_v: np.ndarray, vehicle: VehicleParams) -> np.ndarray:
     scale = np.where(horiz > limit, limit / np.maximum(horiz, 1e-12), 1.0)
     f[:, 0] *= scale
     f[:, 1] *= scale
-    thrust = np.clip(np.linalg.norm(f, axis=1), 0.0, vehicle.max_thrust_g * G)
-    phi = np.arcsin(np.clip(-f[:, 1] / np.maximum(np.linalg.norm(f, axis=1), 1e-9), -1.0, 1.0))
+    norm = np.sqrt(f[:, 0] ** 2 + f[:, 1] ** 2 + f[:, 2] ** 2)
+    thrust = np.minimum(norm, vehicle.max_thrust_g * G)
+    phi = np.arcsin(np.minimum(np.maximum(-f[:, 1] / np.maximum(norm, 1e-9), -1.0), 1.0))
     theta = np.arctan2(f[:, 0], f[:, 2])
     k_phi, k_theta = vehicle.attitude_gain
     return np.column_stack([thrust, phi / k_phi, theta / k_theta])

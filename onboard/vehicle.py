@@ -39,7 +39,7 @@ import numpy as np
 from choreography.showfile import Show
 
 from .battery import step_battery
-from .dynamics import rk4_step, rotation, specific_force_body
+from .dynamics import integrate, rotation, specific_force_body
 from .ekf import R_DIAG, kf_init, kf_predict, kf_update
 from .faults import Fault
 from .geofence import CONFIRM_SAMPLES, outside, update_counts
@@ -54,6 +54,9 @@ M = {name: i for i, name in enumerate(MODES)}
 RANK = {"return_home": 1, "safety_landing": 2, "safety_descending": 2, "terminated": 3}
 _AIRBORNE = {M["takeoff"], M["rendezvous"], M["hold"], M["path"], M["return_home"], M["land"],
              M["safety_landing"], M["safety_descending"], M["terminated"]}
+
+
+_GUST_AXES = np.array([1.0, 1.0, 0.3])
 
 
 def _table(*names: str) -> np.ndarray:
@@ -244,6 +247,8 @@ class Fleet:
 
     def _precaution(self, mask: np.ndarray, kind: str, cause: str) -> None:
         """Take precaution `kind` on drones in mask where it outranks the current one."""
+        if not mask.any():
+            return
         mask = mask & (self.rank < RANK[kind]) & ~self.landed_final & _T_AIRBORNE[self.mode]
         if not mask.any():
             return
@@ -396,9 +401,10 @@ class Fleet:
             kx, kp = kf_update(kx, kp, yz, np.array([2]), np.array([s.baro_noise ** 2]), ~self.rtk_ok & ~self.backup_ok)
         self.kf_x, self.kf_p = kx, kp
 
-        self._mission(utc)
+        st = self.show_time(utc)
+        self._mission(utc, st)
         self._safety(utc, no_imu)
-        self._control()
+        self._control(utc, st)
         self._physics(wind)
         if self._step % 5 == 0 and self.n > 1:            # flown separation at 10 Hz
             self._track_separation()
@@ -422,13 +428,12 @@ class Fleet:
         # First-order gusts (2 s correlation) around the constant wind, plus any injected gust.
         a = math.exp(-self.dt_ctrl / 2.0)
         sigma = self.cfg.gust_fraction * self.cfg.wind_mps
-        self.gust = a * self.gust + math.sqrt(1 - a * a) * sigma * self.rng.standard_normal((self.n, 3)) * [1, 1, 0.3]
+        self.gust = a * self.gust + math.sqrt(1 - a * a) * sigma * self.rng.standard_normal((self.n, 3)) * _GUST_AXES
         w = self.wind_const + self.gust
         return w + np.where((self.t < self.gust_fault_until)[:, None], self.gust_fault, 0.0)
 
-    def _mission(self, utc: np.ndarray) -> None:
+    def _mission(self, utc: np.ndarray, st: np.ndarray) -> None:
         seg = self.seg
-        st = self.show_time(utc)
         # S0 -> S1 at t1, once the pre-flight checks passed.
         standby = self.mode == M["standby"]
         if standby.any() and not self.preflight_ok.all() and len(self.accel_hist) >= HORIZON_SAMPLES:
@@ -470,21 +475,26 @@ class Fleet:
     def _safety(self, utc: np.ndarray, no_imu: np.ndarray) -> None:
         cfg = self.cfg.control
         flying = _T_FLYING[self.mode] & ~self.landed_final
-        self._precaution(flying & no_imu, "terminated", "both IMUs failed")
-        self._precaution(flying & ~self.rc_ok, "safety_landing", "RC link lost")
-        self._precaution(flying & ~self.highlevel_ok, "safety_landing", "high-level autopilot crashed")
-        self._precaution(flying & (self.same_count >= 5), "safety_landing", "IMU reading stuck over 5 samples")
-        self._precaution(flying & ~self.rtk_ok & ~self.backup_ok, "safety_descending", "all GPS lost")
-        self._precaution(flying & ~self.rtk_ok & self.backup_ok, "return_home",
-                         "RTK lost: backup GPS took over")
         if self.link_ok.any():
             self.gcs_heard[self.link_ok] = self.t
-        self._precaution(flying & (self.t - self.gcs_heard > cfg.gcs_timeout_s), "return_home",
-                         "GCS link silent over 10 s")
+        silent = self.t - self.gcs_heard > cfg.gcs_timeout_s
         tilt = np.degrees(np.maximum(np.abs(self.x[:, 6]), np.abs(self.x[:, 7])))
-        self._precaution(flying & (tilt > cfg.attitude_limit_deg), "safety_landing", "attitude beyond 45 deg")
-        self._precaution(flying & (self.voltage < self.cfg.battery.critical_v), "safety_landing", "battery critical")
-        self._precaution(flying & (self.voltage < self.cfg.battery.low_v), "safety_landing", "battery low")
+        low_v = self.voltage < self.cfg.battery.low_v          # critical_v is below low_v
+        alarm = (no_imu | ~self.rc_ok | ~self.highlevel_ok | (self.same_count >= 5) | ~self.rtk_ok | silent
+                 | (tilt > cfg.attitude_limit_deg) | low_v)
+        if (flying & alarm).any():                              # the common case: nothing to do
+            self._precaution(flying & no_imu, "terminated", "both IMUs failed")
+            self._precaution(flying & ~self.rc_ok, "safety_landing", "RC link lost")
+            self._precaution(flying & ~self.highlevel_ok, "safety_landing", "high-level autopilot crashed")
+            self._precaution(flying & (self.same_count >= 5), "safety_landing", "IMU reading stuck over 5 samples")
+            self._precaution(flying & ~self.rtk_ok & ~self.backup_ok, "safety_descending", "all GPS lost")
+            self._precaution(flying & ~self.rtk_ok & self.backup_ok, "return_home",
+                             "RTK lost: backup GPS took over")
+            self._precaution(flying & silent, "return_home", "GCS link silent over 10 s")
+            self._precaution(flying & (tilt > cfg.attitude_limit_deg), "safety_landing", "attitude beyond 45 deg")
+            self._precaution(flying & (self.voltage < self.cfg.battery.critical_v), "safety_landing",
+                             "battery critical")
+            self._precaution(flying & low_v, "safety_landing", "battery low")
         if self._step % int(self.cfg.control.control_hz / 10) == 0:       # 10 Hz geofence and tracking checks
             p = self.kf_x[:, 0:3]
             gf = self.show.geofence
@@ -498,10 +508,8 @@ class Fleet:
             self.track_count = np.where(over, self.track_count + 1, 0)
             self._precaution(self.track_count >= CONFIRM_SAMPLES, "safety_landing", "tracking error over the limit")
 
-    def _control(self) -> None:
+    def _control(self, utc: np.ndarray, st: np.ndarray) -> None:
         cfg = self.cfg
-        utc = self.utc()
-        st = self.show_time(utc)
         mode = self.mode
         compiled = _T_COMPILED[mode] | (_T_HOMEWARD[mode] & (self.rank == 0))
         p_ref, v_ref, a_ref = self.ref.evaluate(np.where(mode == M["hold"], self.seg.takeoff_end_s, st))
@@ -521,9 +529,10 @@ class Fleet:
         p_est, v_est = self.kf_x[:, 0:3], self.kf_x[:, 3:6]
         if (mode == M["path"]).any():
             path = mode == M["path"]
-            err = np.linalg.norm(self.x[:, 0:3] - p_ref, axis=1)
-            verr = np.linalg.norm(self.x[:, 3:6] - v_ref, axis=1)
-            self.track_err = np.where(path, np.linalg.norm(p_est - p_ref, axis=1), 0.0)
+            # True position and velocity error, and the estimate's position error, as one (N, 3) norm.
+            d = np.stack([self.x[:, 0:3] - p_ref, self.x[:, 3:6] - v_ref, p_est - p_ref], axis=1)
+            err, verr, est_err = np.sqrt(np.einsum("nki,nki->kn", d, d))
+            self.track_err = np.where(path, est_err, 0.0)
             self.err_sq += np.where(path, err * err, 0.0)
             self.err_n += path
             self.err_max = np.where(path, np.maximum(self.err_max, err), self.err_max)
@@ -540,10 +549,9 @@ class Fleet:
     def _physics(self, wind: np.ndarray) -> None:
         free = ~self.on_ground
         steps = int(round(self.dt_ctrl / self.dt_phys))
-        for _ in range(steps):
-            if free.any():
-                xn = rk4_step(self.t, self.x, self.u, self.dt_phys, self.cfg.vehicle, self.alpha, wind)
-                self.x[free] = xn[free]
+        if free.any():
+            xn = integrate(self.x, self.u, self.dt_phys, steps, self.cfg.vehicle, self.alpha, wind)
+            self.x[free] = xn[free]
         thrust = np.where(self.on_ground & (self.mode != M["takeoff"]), 0.0, self.u[:, 0])
         self.soc, self.voltage = step_battery(self.soc, thrust, self.dt_ctrl, self.cfg.battery)
         # Ground contact: a descending drone touching down stops; landing modes end there.

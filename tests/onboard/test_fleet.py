@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from choreography.compile import compile_show
@@ -108,3 +109,21 @@ def test_emulate_command_writes_the_report(tmp_path, show):
         res = subprocess.run([sys.executable, "-m", "choreography.cli", "emulate", str(nshow), "--batch", *bad],
                              capture_output=True, text=True, timeout=60, cwd=ROOT)
         assert res.returncode == 2 and match in res.stderr and "Traceback" not in res.stderr
+
+
+def test_fleet_reference_matches_each_drones_piecewise_polynomial(show):
+    from onboard.reference import FleetReference
+
+    drones = np.array([0, 5, 15])
+    ref = FleetReference(show, drones)
+    assert ref.shared
+    end = show.segments.end_s
+    t = np.array([0.37 * end, 0.81 * end, end + 5.0])             # the last one past the end
+    p, v, a = ref.evaluate(t)
+    for row, i in enumerate(drones):
+        pp = show.trajectories[i].ppoly()
+        tk = min(t[row], pp.x[-1])
+        assert np.allclose(p[row], pp(tk), atol=1e-9)
+        inside = t[row] <= pp.x[-1]
+        assert np.allclose(v[row], pp.derivative(1)(tk) if inside else 0.0, atol=1e-9)
+        assert np.allclose(a[row], pp.derivative(2)(tk) if inside else 0.0, atol=1e-9)

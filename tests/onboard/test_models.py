@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from onboard.battery import step_battery
-from onboard.dynamics import rk4_step, rotation, specific_force_body
+from onboard.dynamics import dynamics, integrate, rk4_step, rotation, specific_force_body
 from onboard.ekf import kf_init, kf_predict, kf_update, R_DIAG
 from onboard.errors import FaultSpecError
 from onboard.faults import parse_fault
@@ -62,6 +62,24 @@ def test_rk4_converges_at_fourth_order():
     assert e1 / e2 > 12                                      # halving dt cuts the error ~16x
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(-5, 5), min_size=8, max_size=8), st.floats(0, 2 * G), st.floats(-0.5, 0.5),
+       st.floats(-0.5, 0.5), st.floats(0.8, 1.0), st.lists(st.floats(-8, 8), min_size=3, max_size=3))
+def test_one_drone_scalar_path_matches_the_vectorised_model(x, thrust, phi_ref, theta_ref, alpha, wind):
+    x0 = np.array([x])
+    x0[0, 6:8] *= 0.1                                        # attitudes within +-0.5 rad
+    u = np.array([[thrust, phi_ref, theta_ref]])
+    w = np.array([wind])
+    one = integrate(x0, u, 0.005, 4, VP, np.array([alpha]), w)
+    ref = x0
+    for _ in range(4):
+        ref = rk4_step(0.0, ref, u, 0.005, VP, np.array([alpha]), w)
+    assert np.allclose(one, ref, rtol=0, atol=1e-12)
+    two = integrate(np.vstack([x0, x0]), np.vstack([u, u]), 0.005, 4, VP, np.array([alpha, alpha]),
+                    np.vstack([w, w]))                       # the vectorised path, two rows
+    assert np.allclose(two[1], ref[0], rtol=0, atol=1e-12)
+
+
 def test_rotation_matches_the_thrust_direction_and_is_orthonormal():
     phi, theta = np.array([0.3]), np.array([-0.4])
     r = rotation(phi, theta)[0]
@@ -71,6 +89,17 @@ def test_rotation_matches_the_thrust_direction_and_is_orthonormal():
     x[0, 6:8] = [0.3, -0.4]
     f = specific_force_body(x, np.array([[G, 0, 0]]), VP, np.ones(1), np.zeros((1, 3)))
     assert np.allclose(f[0], [0, 0, G], atol=1e-9)           # thrust along body z, no drag at rest
+
+
+def test_specific_force_is_the_models_acceleration_plus_gravity_in_the_body_frame():
+    rng = np.random.default_rng(4)
+    x = rng.normal(0, 1, (5, 8))
+    x[:, 6:8] *= 0.3
+    u = np.column_stack([rng.uniform(5, 15, 5), rng.normal(0, 0.2, (5, 2))])
+    alpha, wind = rng.uniform(0.85, 1, 5), rng.normal(0, 4, (5, 3))
+    acc = dynamics(0.0, x, u, VP, alpha, wind)[:, 3:6] + [0.0, 0.0, G]
+    expect = np.einsum("nji,nj->ni", rotation(x[:, 6], x[:, 7]), acc)
+    assert np.allclose(specific_force_body(x, u, VP, alpha, wind), expect, atol=1e-12)
 
 
 def test_battery_gives_about_25_minutes_of_hover():
