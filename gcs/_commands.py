@@ -27,12 +27,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("rehearse", help="fly the whole fleet on this machine: one process per drone, the real link")
     p.add_argument("source", help="show source (.toml, compiled first) or compiled .nshow")
     when = p.add_mutually_exclusive_group()
-    when.add_argument("--start-in", default="30s", help="time to take-off, e.g. 30s (default)")
-    when.add_argument("--start-at", help="UTC time of take-off, HH:MM or HH:MM:SS")
+    when.add_argument("--start-in", default="30s",
+                      help="take-off this long (simulated) after every drone is up and checked (default 30s)")
+    when.add_argument("--start-at", help="UTC time of take-off, HH:MM or HH:MM:SS (the next within 12 h)")
     p.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
     p.add_argument("--headless", action="store_true", help="no dashboard")
     p.add_argument("--port", type=int, default=8080, help="dashboard port")
     p.add_argument("--fault", action="append", default=[], metavar="DRONE:NAME@T", help="as for emulate")
+    p.add_argument("--link-fault", action="append", default=[], metavar="KIND[:K=V,...][@T0[-T1]]",
+                   help="radio_down:radio=N, loss:percent=P, burst:percent=P,mean_ms=M or forge:rate_hz=R, "
+                        "over show time T0 to T1 (default all)")
+    p.add_argument("--faults", metavar="FILE", help="faults file: [[drone]] and [[link]] tables")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--report", help="JSON report to write")
     p.set_defaults(handler=cmd_rehearse)
@@ -81,16 +86,6 @@ def cmd_gcs(args: argparse.Namespace) -> int:
 
 
 def _start_in(args) -> float:
-    import time
-
-    if args.start_at:
-        try:
-            parts = [int(x) for x in args.start_at.split(":")]
-            target = parts[0] * 3600 + parts[1] * 60 + (parts[2] if len(parts) > 2 else 0)
-        except (ValueError, IndexError):
-            raise LinkError(f"--start-at {args.start_at!r}: expected HH:MM or HH:MM:SS (UTC)") from None
-        now = time.time() % 86400
-        return (target - now) % 86400
     text = args.start_in.strip().lower().removesuffix("s")
     try:
         value = float(text)
@@ -101,17 +96,55 @@ def _start_in(args) -> float:
     return value
 
 
+def start_delay(start_at: str, now_utc_s: float, earliest_s: float = 5.0) -> float:
+    """Seconds from `now_utc_s` to the next `HH:MM[:SS]` UTC within 12 hours.
+
+    Raises:
+        LinkError: malformed, out of range, in the past (by up to 12 h) or sooner than `earliest_s`.
+    """
+    parts = start_at.strip().split(":")
+    try:
+        if len(parts) not in (2, 3) or not all(p.isdigit() for p in parts):
+            raise ValueError
+        h, m, sec = int(parts[0]), int(parts[1]), int(parts[2]) if len(parts) == 3 else 0
+        if not (h < 24 and m < 60 and sec < 60):
+            raise ValueError
+    except ValueError:
+        raise LinkError(f"--start-at {start_at!r}: expected HH:MM or HH:MM:SS (UTC, 24-hour)") from None
+    now = now_utc_s % 86400
+    ahead = (h * 3600 + m * 60 + sec - now) % 86400
+    clock = f"{int(now // 3600):02d}:{int(now % 3600 // 60):02d}:{int(now % 60):02d}"
+    if ahead > 43200:
+        raise LinkError(f"--start-at {start_at}: that is {(86400 - ahead) / 60:.0f} min in the past (UTC now {clock})")
+    if ahead < earliest_s:
+        raise LinkError(f"--start-at {start_at}: less than {earliest_s:g} s from now (UTC now {clock}); "
+                        "the fleet needs time to start and pass its pre-flight checks")
+    return ahead
+
+
 def cmd_rehearse(args: argparse.Namespace) -> int:
     """`nightshow rehearse SOURCE [--start-in 30s | --start-at 19:20] [--speed K] [--headless] --report FILE`."""
-    from .rehearse import RehearsalConfig, rehearse
+    import time
+
+    from link.air import parse_link_fault
+
+    from .rehearse import RehearsalConfig, check_fault, load_faults, rehearse
 
     if args.speed <= 0:
         raise LinkError(f"--speed must be > 0, got {args.speed}")
     if not args.headless:
         _check_host("127.0.0.1", args.port)
         print(f"dashboard on http://127.0.0.1:{args.port}", flush=True)
-    cfg = RehearsalConfig(speed=args.speed, start_in_s=_start_in(args), headless=args.headless, http_port=args.port,
-                          faults=tuple(args.fault), seed=args.seed)
+    drone_faults = tuple(check_fault(f, f"--fault {f!r}") for f in args.fault)
+    link_faults = tuple(parse_link_fault(f) for f in args.link_fault)
+    if args.faults:
+        more, more_links = load_faults(args.faults)
+        drone_faults, link_faults = drone_faults + more, link_faults + more_links
+    now = time.time()
+    start_utc = now + start_delay(args.start_at, now) if args.start_at else None
+    cfg = RehearsalConfig(speed=args.speed, start_in_s=_start_in(args), start_utc=start_utc,
+                          headless=args.headless, http_port=args.port,
+                          faults=drone_faults, link_faults=link_faults, seed=args.seed)
     status, report = rehearse(args.source, cfg, args.report)
     print(f"{'drone':>5} {'rms m':>7} {'max m':>7}  {'final state':<18} pad")
     for k, v in report["drones"].items():
@@ -123,8 +156,15 @@ def cmd_rehearse(args: argparse.Namespace) -> int:
           f"(planned {report['min_separation_planned_m']:.2f} m); emulation lag behind the clock at most "
           f"{report['max_lag_ms']:.0f} ms (simulated)" if spread is not None else "no path start recorded")
     for i, link in enumerate(report["link"]):
-        print(f"radio {i + 1}: sent {link['sent']}, received {link['received']}, lost {link['lost']}, "
-              f"duplicates {link['duplicates']}, rejected {sum(link['rejected'].values())}")
+        down = link["downlink"]
+        print(f"radio {i + 1}: to ground sent {link['sent']}, received {link['received']}, lost {link['lost']}, "
+              f"duplicates {link['duplicates']}, rejected {sum(link['rejected'].values())}; to drones sent "
+              f"{down['sent']}, received {down['received']}, lost {down['lost']}, "
+              f"rejected {sum(down['rejected'].values())}")
+    for i, air in enumerate(report.get("air", [])):
+        forged = sum(air["forged"].values())
+        print(f"air, radio {i + 1}: dropped {air['dropped_up']} up and {air['dropped_down']} down"
+              + (f", forged {forged}" if forged else ""))
     if args.report:
         print(f"report: {args.report}")
     from .rehearse import WARN_LAG_MS

@@ -28,6 +28,7 @@ import numpy as np
 
 from choreography.showfile import read_show, write_atomic
 from link import _dialect as d
+from link.air import LINK_FAULT_KINDS, Air, LinkFault, LinkFaultError, link_fault
 from link.clock import ScaledClock
 from link.errors import LinkError
 from link.keys import init_master, load_master, provision_drone
@@ -42,6 +43,8 @@ Seconds of lag mean the host could not run the fleet at this speed (16 drone pro
 cores lag by minutes); a few hundred ms are the host stalling now and then (a browser rendering the
 dashboard in software on the same cores), reported as a warning."""
 WARN_LAG_MS = 250.0
+RADIOS = 2
+"""Radio links per drone (the paper's pair)."""
 
 
 class RehearsalError(LinkError, ValueError):
@@ -54,18 +57,105 @@ class RehearsalConfig:
 
     speed: float = 1.0
     start_in_s: float = 30.0
-    """Simulated seconds from launch to t1."""
+    """Simulated seconds from the moment every drone is up and has passed its pre-flight checks to t1."""
+    start_utc: float | None = None
+    """Absolute UTC of t1 (`--start-at`; the shared clock equals UTC at launch), instead of `start_in_s`."""
     hold_s: float = 2.0
     """Hover between the end of the take-off and t2."""
     headless: bool = False
     http_port: int = 8080
     faults: tuple[str, ...] = ()
     """`DRONE:NAME@T` specs, passed to that drone's process."""
+    link_faults: tuple[LinkFault, ...] = ()
+    """Faults of the air between the ground station and the drones (a relay is inserted when any)."""
     clock_error_ms: float = 1.0
     """Standard deviation of each drone's UTC error."""
     seed: int = 0
     timeout_s: float = 3600.0
     """Simulated seconds after t1 before giving up."""
+
+
+def load_faults(path: str | Path) -> tuple[tuple[str, ...], tuple[LinkFault, ...]]:
+    """Read a faults file: `[[drone]]` tables (drone, fault, at, optional value) and `[[link]]` tables.
+
+    A `[[link]]` table has `kind` (radio_down, loss, burst, forge), optional `radio`, `from` and `until`
+    (show time, s) and the kind's parameters (`percent`, `mean_ms`, `rate_hz`)::
+
+        [[drone]]
+        drone = 7
+        fault = "gps_loss"
+        at = 95
+
+        [[link]]
+        kind = "radio_down"
+        radio = 2
+        from = 60
+        until = 120
+
+    Returns:
+        (drone fault specs as for `--fault`, link faults).
+
+    Raises:
+        RehearsalError: naming the file, the entry and what to change.
+    """
+    import tomllib
+
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise RehearsalError(f"{path}: cannot read the faults file ({exc.strerror})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise RehearsalError(f"{path}: not valid TOML: {exc}") from None
+    unknown = set(data) - {"drone", "link"}
+    if unknown:
+        raise RehearsalError(f"{path}: unknown section(s) {', '.join(sorted(unknown))}; expected [[drone]] and [[link]]")
+    specs = []
+    for i, e in enumerate(_tables(path, data, "drone"), 1):
+        where = f"{path}: [[drone]] #{i}"
+        extra = set(e) - {"drone", "fault", "at", "value"}
+        if extra or not {"drone", "fault", "at"} <= set(e):
+            raise RehearsalError(f"{where}: needs drone, fault and at (and optionally value), "
+                                 f"got {', '.join(sorted(e)) or 'nothing'}")
+        value = e.get("value")
+        text = f"{e['drone']}:{e['fault']}" + ("" if value is None else f"={json.dumps(value)}") + f"@{e['at']}"
+        specs.append(check_fault(text, where))
+    links = []
+    for i, e in enumerate(_tables(path, data, "link"), 1):
+        where = f"{path}: [[link]] #{i}"
+        e = dict(e)
+        kind = e.pop("kind", None)
+        if kind not in LINK_FAULT_KINDS:
+            raise RehearsalError(f"{where}: kind must be one of {', '.join(LINK_FAULT_KINDS)}, got {kind!r}")
+        try:
+            window = {"start_s": float(e.pop("from", -math.inf)), "end_s": float(e.pop("until", math.inf))}
+            radio = e.pop("radio", None)
+            params = {k: float(v) for k, v in e.items()}
+        except (TypeError, ValueError):
+            raise RehearsalError(f"{where}: from, until and the parameters must be numbers") from None
+        try:
+            links.append(link_fault(kind, where, radio=radio, **window, **params))
+        except LinkFaultError as exc:
+            raise RehearsalError(str(exc)) from None
+    return tuple(specs), tuple(links)
+
+
+def _tables(path: Path, data: dict, name: str) -> list[dict]:
+    tables = data.get(name, [])
+    if not isinstance(tables, list) or not all(isinstance(t, dict) for t in tables):
+        raise RehearsalError(f"{path}: {name} must be an array of tables, [[{name}]]")
+    return tables
+
+
+def check_fault(text: str, where: str) -> str:
+    from onboard.errors import FaultSpecError
+    from onboard.faults import parse_fault
+
+    try:
+        parse_fault(text)
+    except FaultSpecError as exc:
+        raise RehearsalError(f"{where}: {str(exc).split(': ', 1)[-1]}") from None
+    return text
 
 
 def rehearse(source: str, config: RehearsalConfig, report_path: str | None = None) -> tuple[int, dict]:
@@ -76,6 +166,9 @@ def rehearse(source: str, config: RehearsalConfig, report_path: str | None = Non
         config: how.
         report_path: where to write the JSON report.
     """
+    for f in config.link_faults:
+        if f.radio is not None and f.radio > RADIOS:
+            raise RehearsalError(f"link fault {f.kind}: radio {f.radio} does not exist (a rehearsal has {RADIOS})")
     with tempfile.TemporaryDirectory(prefix="nightshow-rehearsal-") as tmp:
         tmpd = Path(tmp)
         nshow = Path(source)
@@ -98,12 +191,20 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
     keys = [provision_drone(keys_dir, k) for k in range(1, n + 1)]
     now = time.time()
     clock = ScaledClock(cfg.speed, now, now)
-    gs = GroundStation(show, master, clock, [("127.0.0.1", 0), ("127.0.0.1", 0)], http_port=cfg.http_port,
+    gs = GroundStation(show, master, clock, [("127.0.0.1", 0)] * RADIOS, http_port=cfg.http_port,
                        log_path=tmp / "events.log", gui=not cfg.headless)
     await gs.start()
+    schedule: dict[str, float] = {}
+    air = None
+    radio_addrs = gs.link_addrs
+    if cfg.link_faults:
+        air = Air(gs.link_addrs, cfg.link_faults, speed=cfg.speed, seed=cfg.seed, sim_now=clock.now,
+                  show_time=lambda: (float(show.segments.show_time(clock.utc(), schedule["t1"], schedule["t2"]))
+                                     if schedule else None))
+        radio_addrs = await air.start()
     rng = np.random.default_rng(cfg.seed)
     offsets = rng.normal(0.0, cfg.clock_error_ms, n)
-    gcs = ",".join(f"{h}:{p}" for h, p in gs.link_addrs)
+    gcs = ",".join(f"{h}:{p}" for h, p in radio_addrs)
     procs = []
     for k in range(1, n + 1):
         argv = [sys.executable, "-m", "choreography.cli", "emulate", str(nshow), "--live", "--drone", str(k),
@@ -122,8 +223,15 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
         await _until(lambda: all(v.flags & d.NS_LL_PREFLIGHT_OK for v in gs.registry.drones.values()), 60.0,
                      "the pre-flight checks", procs)
         gs.send_origin_sync()
-        t1 = math.ceil((clock.utc() + cfg.start_in_s) / 0.02) * 0.02
+        if cfg.start_utc is None:
+            t1 = math.ceil((clock.utc() + cfg.start_in_s) / 0.02) * 0.02
+        else:
+            t1 = math.ceil(cfg.start_utc / 0.02) * 0.02
+            if t1 - clock.utc() < 2.0 * cfg.speed:
+                raise RehearsalError(f"the fleet was ready only {t1 - clock.utc():.1f} s (simulated) before the "
+                                     "--start-at time: choose a later one")
         t2 = t1 + show.segments.takeoff_end_s + cfg.hold_s
+        schedule.update(t1=t1, t2=t2)
         gs.send_takeoff(t1, t2)
         print(f"rehearsal: {n} drones, take-off at simulated UTC {t1:.3f}, path at {t2:.3f} "
               f"(speed {cfg.speed:g}x)", flush=True)
@@ -132,7 +240,7 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
         refused = {k: why for k, (r, why) in gs.registry.commands[take].acks.items() if r != "accepted"}
         if refused:
             raise RehearsalError(f"takeoff refused by drone(s) {', '.join(f'{k} ({w})' for k, w in refused.items())}")
-        await _until(lambda: clock.utc() > t1 + 1.0, (cfg.start_in_s + 5) / cfg.speed + 10, "take-off", procs)
+        await _until(lambda: clock.utc() > t1 + 1.0, (t1 - clock.utc() + 5) / cfg.speed + 10, "take-off", procs)
         await _until(lambda: all(not v.flags & d.NS_LL_ARMED for v in gs.registry.drones.values()),
                      cfg.timeout_s / cfg.speed, "every drone to stop its motors", procs)
     except KeyboardInterrupt:  # pragma: no cover - interactive
@@ -150,7 +258,12 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
                 p.kill()
         stop.set()
         await gs_task
+        if air is not None:
+            air.close()
     report = _report(show, tmp, gs)
+    report["t1_utc"], report["t2_utc"] = schedule.get("t1"), schedule.get("t2")
+    if air is not None:
+        report["air"] = [st.as_dict() for st in air.stats]
     # A drone process that cannot keep up with the shared clock still tracks its own reference, but the
     # fleet is no longer synchronous in real time: the run did not rehearse the show.
     report["kept_up"] = (report["max_lag_ms"] or 0.0) <= MAX_LAG_MS
@@ -180,7 +293,7 @@ def _report(show, tmp: Path, gs: GroundStation) -> dict:
         f = tmp / f"d{k}.json"
         drones[str(k)] = json.loads(f.read_text()) if f.exists() else {
             "rms_error_m": None, "max_error_m": None, "events": [], "final_state": "unknown", "landed_on_pad": False,
-            "path_start_true_utc": None, "sent": [0, 0], "track": {}}
+            "path_start_true_utc": None, "sent": [0, 0], "received": [], "track": {}}
     starts = [v["path_start_true_utc"] for v in drones.values() if v["path_start_true_utc"] is not None]
     # Flown separation: every drone's true position on a common 0.1 s grid of true time.
     grid: dict[str, list] = {}
@@ -195,9 +308,19 @@ def _report(show, tmp: Path, gs: GroundStation) -> dict:
             flown = min(flown, float(dist.min()))
     links = []
     for i, st in enumerate(gs.endpoint.receiver.stats):
+        # Drone -> ground as the ground station counted it, and ground -> drone as the drones counted it.
+        down = [v["received"][i] for v in drones.values() if len(v.get("received", [])) > i]
+        rejected_down: dict[str, int] = {}
+        for r in down:
+            for reason, k in r["rejected"].items():
+                rejected_down[reason] = rejected_down.get(reason, 0) + k
         links.append({"sent": int(sum(v["sent"][i] for v in drones.values() if len(v.get("sent", [])) > i)),
                       "received": st.packets + st.duplicates, "lost": st.lost, "duplicates": st.duplicates,
-                      "rejected": dict(st.rejected)})
+                      "rejected": dict(st.rejected),
+                      "downlink": {"sent": gs.endpoint.sent[i],
+                                   "received": sum(r["packets"] + r["duplicates"] for r in down),
+                                   "lost": sum(r["lost"] for r in down),
+                                   "duplicates": sum(r["duplicates"] for r in down), "rejected": rejected_down}})
     for v in drones.values():
         v.pop("track", None)
     return {

@@ -195,6 +195,8 @@ class LiveDrone:
             "landed_on_pad": bool(final == "landed" and pad < 0.5 and f.x[0, 2] < 0.05),
             "path_start_true_utc": self.path_start_true, "clock_offset_ms": self.true_offset_s * 1000,
             "sent": list(self.endpoint.sent), "track": self.track,
+            "received": [{"packets": st.packets, "duplicates": st.duplicates, "lost": st.lost,
+                          "rejected": dict(st.rejected)} for st in self.endpoint.receiver.stats],
             "max_lag_ms": round(max(self.max_lag_s, 0.0) * 1000, 1),
         }
 

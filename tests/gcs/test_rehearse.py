@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
+import time
 
 import pytest
 
+from gcs._commands import start_delay
+from gcs.rehearse import RehearsalError, load_faults
+from link.errors import LinkError
 from tests.conftest import ROOT, SIMPLE_FORMATIONS, show_text
 
 
@@ -18,9 +23,9 @@ def short_source(tmp_path_factory):
     return path
 
 
-def _rehearse(source, tmp_path, *extra):
+def _rehearse(source, tmp_path, *extra, start=("--start-in", "4s")):
     report = tmp_path / "rehearsal.json"
-    res = subprocess.run([sys.executable, "-m", "choreography.cli", "rehearse", str(source), "--start-in", "4s",
+    res = subprocess.run([sys.executable, "-m", "choreography.cli", "rehearse", str(source), *start,
                           "--speed", "4", "--headless", "--report", str(report), *extra],
                          capture_output=True, text=True, timeout=400, cwd=ROOT)
     return res, json.loads(report.read_text())
@@ -40,8 +45,11 @@ def test_short_show_every_drone_lands_on_its_pad(short_source, tmp_path):
     assert rep["min_separation_flown_m"] >= 1.5 - 0.3
     assert abs(rep["min_separation_flown_m"] - rep["min_separation_planned_m"]) < 0.3
     for link in rep["link"]:
-        assert set(link) == {"sent", "received", "lost", "duplicates", "rejected"}
+        assert set(link) == {"sent", "received", "lost", "duplicates", "rejected", "downlink"}
         assert link["sent"] > 100 and link["received"] >= 0.99 * link["sent"]
+        assert link["rejected"] == {} and link["downlink"]["rejected"] == {}
+        assert link["downlink"]["received"] >= 0.99 * link["downlink"]["sent"] > 0
+    assert "air" not in rep                          # no link faults: no relay
 
 
 def test_faulty_drones_take_their_precautions_and_the_rest_finish(short_source, tmp_path):
@@ -67,3 +75,101 @@ def test_bad_source_exits_2(tmp_path):
     res = subprocess.run([sys.executable, "-m", "choreography.cli", "rehearse", str(bad), "--headless"],
                          capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert res.returncode == 2 and "not valid TOML" in res.stderr and "Traceback" not in res.stderr
+
+
+FAULTS = """
+[[drone]]
+drone = 4
+fault = "imu1_fail"
+at = 8
+
+[[link]]
+kind = "radio_down"   # radio 2 dies 10 s into the show and comes back at 30 s
+radio = 2
+from = 10
+until = 30
+
+[[link]]
+kind = "burst"        # radio 1 fades: 10 % of the time, 300 ms on average
+radio = 1
+percent = 10
+mean_ms = 300
+
+[[link]]
+kind = "forge"        # an attacker on both radios from 5 s on
+rate_hz = 20
+from = 5
+"""
+
+
+def test_link_faults_from_a_file_and_a_utc_start_time(short_source, tmp_path):
+    faults = tmp_path / "faults.toml"
+    faults.write_text(FAULTS)
+    target = math.floor(time.time()) + 40                  # simulated UTC equals UTC at launch
+    hhmmss = time.strftime("%H:%M:%S", time.gmtime(target))
+    res, rep = _rehearse(short_source, tmp_path, "--faults", str(faults), "--link-fault", "loss:percent=5",
+                         start=("--start-at", hhmmss))
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert abs(rep["t1_utc"] - target) < 0.02              # t1 on the 20 ms grid at the asked instant
+    d = rep["drones"]
+    assert all(v["final_state"] == "landed" and v["landed_on_pad"] for v in d.values())
+    assert any("secondary IMU took over" in e["cause"] for e in d["4"]["events"])
+    air1, air2 = rep["air"]
+    assert air2["dropped_up"] > 100 and air2["dropped_down"] > 0            # the dead radio
+    assert air1["dropped_up"] > 0.05 * air1["up"]                           # fades plus 5 % loss
+    radio1, radio2 = rep["link"]
+    assert radio2["lost"] > 100            # the gap shows when radio 2 comes back
+    assert radio1["lost"] > 0.05 * radio1["sent"]
+    for link, air in zip(rep["link"], rep["air"]):
+        forged = sum(air["forged"].values())
+        assert forged > 300 and set(air["forged"]) == {"random", "bit_flip", "replay", "moved_counter",
+                                                       "unknown_sender", "wrong_key", "oversized"}
+        caught = sum(link["rejected"].values()) + sum(link["downlink"]["rejected"].values())
+        assert caught >= 0.8 * forged      # replays of copies first taken on the other radio count as duplicates
+        assert {"bad_tag", "unknown_sender", "wrong_key", "oversized"} <= set(link["rejected"])
+    assert rep["min_separation_flown_m"] > 1.5 - 0.3
+    assert "air, radio 2: dropped" in res.stdout
+
+
+def test_faults_file_errors_name_the_file_and_the_entry(tmp_path):
+    f = tmp_path / "f.toml"
+    cases = [
+        ('[[drone]]\ndrone = 2\nfault = "gps_los"\nat = 3\n', "[[drone]] #1: unknown fault 'gps_los'"),
+        ("[[drone]]\ndrone = 2\nat = 3\n", "[[drone]] #1: needs drone, fault and at"),
+        ('[[link]]\nkind = "loss"\n', "[[link]] #1: loss needs percent"),
+        ('[[link]]\nkind = "radio_down"\n[[link]]\nkind = "jam"\n', "[[link]] #2: kind must be one of"),
+        ('[[link]]\nkind = "loss"\npercent = "lots"\n', "parameters must be numbers"),
+        ("[[radio]]\n", "unknown section(s) radio"),
+        ("[[link]\n", "not valid TOML"),
+    ]
+    for text, says in cases:
+        f.write_text(text)
+        with pytest.raises(RehearsalError) as exc:
+            load_faults(f)
+        assert str(exc.value).startswith(f"{f}: ") and says in str(exc.value), (text, str(exc.value))
+    f.write_text('[[drone]]\ndrone = 3\nfault = "gust"\nvalue = [6, 0, 0]\nat = 20\n')
+    assert load_faults(f) == (("3:gust=[6, 0, 0]@20",), ())
+    with pytest.raises(RehearsalError, match="cannot read"):
+        load_faults(tmp_path / "missing.toml")
+
+
+def test_start_at_is_the_next_such_utc_time_and_refuses_the_past():
+    noon = 1_797_163_200.0                               # 12:00:00 UTC
+    assert start_delay("12:10", noon) == 600
+    assert start_delay("11:59:00", noon + 43200 - 30) == 43170         # from 23:59:30 to 11:59 next morning
+    with pytest.raises(LinkError, match="10 min in the past"):
+        start_delay("11:50", noon)
+    with pytest.raises(LinkError, match="less than 5 s from now"):
+        start_delay("12:00:03", noon)
+    for bad in ("25:00", "12:60", "noon", "12", "12:00:00:00", "-1:30"):
+        with pytest.raises(LinkError, match="expected HH:MM or HH:MM:SS"):
+            start_delay(bad, noon)
+
+
+def test_bad_fault_flags_exit_2_before_anything_starts(short_source):
+    for flag in (["--fault", "3:gps_lost@10"], ["--link-fault", "loss:percent=150"],
+                 ["--link-fault", "radio_down:radio=3"]):
+        res = subprocess.run([sys.executable, "-m", "choreography.cli", "rehearse", str(short_source), "--headless",
+                              *flag], capture_output=True, text=True, timeout=120, cwd=ROOT)
+        assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
+        assert len(res.stderr.strip().splitlines()) == 1
