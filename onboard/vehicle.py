@@ -73,6 +73,7 @@ _T_HOMEWARD = _table("return_home", "land")
 _T_LEGS = _table("return_home", "land", "safety_landing", "safety_descending")
 _T_LANDING = _table("land", "safety_landing", "safety_descending")
 _T_TO_HOLD = _table("takeoff", "hold")
+_LEG_MODES = {M[n] for n in ("return_home", "land", "safety_landing", "safety_descending")}
 
 
 @dataclass(frozen=True)
@@ -191,6 +192,8 @@ class Fleet:
         self.track_err = np.zeros(n)
         self._faults = sorted(config.faults, key=lambda f: f.t_s)
         self._next_fault = 0
+        self._imu_faults = False
+        self._gusts = False
         self._step = 0
 
     # ------------------------------------------------------------------ time
@@ -236,14 +239,16 @@ class Fleet:
 
     # ------------------------------------------------------------------ events
 
-    def _set_mode(self, mask: np.ndarray, mode: str, cause: str) -> None:
+    def _set_mode(self, mask: np.ndarray, mode: str, cause: str) -> bool:
+        """Put drones in mask into `mode` (an event for each that changes); whether any was in mask."""
         if not mask.any():
-            return
+            return False
         t_show = round(self.show_time_of(self.t), 3) + 0.0
         for k in np.nonzero(mask)[0]:
             if self.mode[k] != M[mode]:
                 self.events[k].append({"t": t_show, "mode": mode, "cause": cause})
         self.mode[mask] = M[mode]
+        return True
 
     def _precaution(self, mask: np.ndarray, kind: str, cause: str) -> None:
         """Take precaution `kind` on drones in mask where it outranks the current one."""
@@ -324,10 +329,13 @@ class Fleet:
                 self.rtk_ok[k] = False
             elif f.name == "imu1_fail":
                 self.imu_ok[0][k] = False
+                self._imu_faults = True
             elif f.name == "imu_both_fail":
                 self.imu_ok[0][k] = self.imu_ok[1][k] = False
+                self._imu_faults = True
             elif f.name == "imu_stuck":
                 self.imu_stuck[k] = True
+                self._imu_faults = True
             elif f.name == "battery_low":
                 self.soc[k] = min(self.soc[k], 0.12)   # loaded ~21.3 V: below low (21.6), above critical (21.0)
             elif f.name == "battery_critical":
@@ -341,6 +349,7 @@ class Fleet:
             elif f.name == "gust":
                 self.gust_fault[k] = f.value
                 self.gust_fault_until[k] = self.t + 5.0
+                self._gusts = True
             elif f.name == "thrust_loss":
                 self.alpha[k] = f.value[0]
             elif f.name == "clock_offset":
@@ -362,16 +371,19 @@ class Fleet:
         wind = self._wind()
         f_true = specific_force_body(self.x, self.u * airborne[:, None], cfg.vehicle, self.alpha, wind)
         f_true[self.on_ground] = [0.0, 0.0, G]
-        use2 = ~self.imu_ok[0] & self.imu_ok[1]
-        swapped = use2 & (self.active_imu == 0)
-        if swapped.any():
-            for k in np.nonzero(swapped)[0]:
-                self.events[k].append({"t": round(self.show_time_of(self.t), 3), "mode": MODES[self.mode[k]],
-                                       "cause": "primary IMU failed: secondary IMU took over"})
-            self.active_imu[swapped] = 1
-        bias = np.where(self.active_imu[:, None] == 1, self.bias[1], self.bias[0])
+        bias = self.bias[0]
+        if self._imu_faults:                      # any IMU fault injected so far (else all primaries fine)
+            use2 = ~self.imu_ok[0] & self.imu_ok[1]
+            swapped = use2 & (self.active_imu == 0)
+            if swapped.any():
+                for k in np.nonzero(swapped)[0]:
+                    self.events[k].append({"t": round(self.show_time_of(self.t), 3), "mode": MODES[self.mode[k]],
+                                           "cause": "primary IMU failed: secondary IMU took over"})
+                self.active_imu[swapped] = 1
+            bias = np.where(self.active_imu[:, None] == 1, self.bias[1], self.bias[0])
         reading = f_true - bias - rng.normal(0, s.accel_noise, (n, 3))
-        reading = np.where(self.imu_stuck[:, None], self.last_imu, reading)
+        if self._imu_faults:
+            reading = np.where(self.imu_stuck[:, None], self.last_imu, reading)
         self.same_count = np.where(np.all(reading == self.last_imu, axis=1), self.same_count + 1, 0)
         self.last_imu = reading
         no_imu = ~self.imu_ok[0] & ~self.imu_ok[1]
@@ -430,13 +442,34 @@ class Fleet:
         sigma = self.cfg.gust_fraction * self.cfg.wind_mps
         self.gust = a * self.gust + math.sqrt(1 - a * a) * sigma * self.rng.standard_normal((self.n, 3)) * _GUST_AXES
         w = self.wind_const + self.gust
-        return w + np.where((self.t < self.gust_fault_until)[:, None], self.gust_fault, 0.0)
+        if self._gusts:
+            w = w + np.where((self.t < self.gust_fault_until)[:, None], self.gust_fault, 0.0)
+        return w
 
     def _mission(self, utc: np.ndarray, st: np.ndarray) -> None:
         seg = self.seg
+        # Transitions are checked only from modes some drone is in (most steps change nothing).
+        present = set(self.mode.tolist())
+        if M["standby"] in present:
+            self._mission_standby(utc)
+            present = set(self.mode.tolist())
+        if M["takeoff"] in present:
+            done_to = (self.mode == M["takeoff"]) & (utc - self.t1 >= seg.takeoff_end_s)
+            if self._set_mode(done_to & (utc < self.t2), "hold", "take-off complete: holding at the rendezvous point"):
+                present = set(self.mode.tolist())
+        if M["takeoff"] in present or M["hold"] in present:
+            if self._set_mode(_T_TO_HOLD[self.mode] & (utc >= self.t2), "path", "t2 reached"):
+                present = set(self.mode.tolist())
+        if M["path"] in present:
+            if self._set_mode((self.mode == M["path"]) & (st >= seg.show_end_s), "return_home", "show complete"):
+                present = set(self.mode.tolist())
+        if M["return_home"] in present:
+            self._mission_home(st)
+
+    def _mission_standby(self, utc: np.ndarray) -> None:
         # S0 -> S1 at t1, once the pre-flight checks passed.
         standby = self.mode == M["standby"]
-        if standby.any() and not self.preflight_ok.all() and len(self.accel_hist) >= HORIZON_SAMPLES:
+        if not self.preflight_ok.all() and len(self.accel_hist) >= HORIZON_SAMPLES:
             acc = np.stack(self.accel_hist, axis=0)
             mag = np.stack(self.mag_hist, axis=0)
             for k in np.nonzero(standby & ~self.preflight_ok)[0]:
@@ -449,13 +482,10 @@ class Fleet:
         if go.any():
             self._set_mode(go, "takeoff", f"takeoff({self.show.takeoff_altitude_m:g}, t1, 1, t2)")
             self.on_ground[go] = False
-        done_to = (self.mode == M["takeoff"]) & (utc - self.t1 >= seg.takeoff_end_s)
-        self._set_mode(done_to & (utc < self.t2), "hold", "take-off complete: holding at the rendezvous point")
-        self._set_mode(_T_TO_HOLD[self.mode] & (utc >= self.t2), "path", "t2 reached")
-        path = self.mode == M["path"]
-        self._set_mode(path & (st >= seg.show_end_s), "return_home", "show complete")
+
+    def _mission_home(self, st: np.ndarray) -> None:
         home = (self.mode == M["return_home"]) & (self.rank == 0)
-        self._set_mode(home & (st >= seg.landing_start_s), "land", "over the pad")
+        self._set_mode(home & (st >= self.seg.landing_start_s), "land", "over the pad")
         # Fault return home: walk the own route, then land.
         rth = (self.mode == M["return_home"]) & (self.rank > 0)
         leg_done = rth & (self.t >= self.leg_t0 + self.leg_T)
@@ -511,23 +541,24 @@ class Fleet:
     def _control(self, utc: np.ndarray, st: np.ndarray) -> None:
         cfg = self.cfg
         mode = self.mode
-        compiled = _T_COMPILED[mode] | (_T_HOMEWARD[mode] & (self.rank == 0))
-        p_ref, v_ref, a_ref = self.ref.evaluate(np.where(mode == M["hold"], self.seg.takeoff_end_s, st))
+        present = set(mode.tolist())
+        hold = M["hold"] in present
+        p_ref, v_ref, a_ref = self.ref.evaluate(np.where(mode == M["hold"], self.seg.takeoff_end_s, st) if hold else st)
         # Take-off: blend the drone's actual start into its pad position (offset adjustment, 6.1.1).
         to = mode == M["takeoff"]
-        if to.any():
+        if M["takeoff"] in present:
             s = np.clip((utc - self.t1) / max(self.seg.takeoff_end_s, 1e-6), 0.0, 1.0)
             off = self.start - self.pads
             sig = s ** 3 * (10 - 15 * s + 6 * s * s)
             p_ref = np.where(to[:, None], p_ref + (1 - sig)[:, None] * off, p_ref)
-        legs = ~compiled & _T_LEGS[mode]
-        if legs.any():
+        legs = ~(_T_COMPILED[mode] | (_T_HOMEWARD[mode] & (self.rank == 0))) & _T_LEGS[mode]
+        if not present.isdisjoint(_LEG_MODES) and legs.any():
             lp, lv, la = self._leg_ref()
             p_ref = np.where(legs[:, None], lp, p_ref)
             v_ref = np.where(legs[:, None], lv, v_ref)
             a_ref = np.where(legs[:, None], la, a_ref)
         p_est, v_est = self.kf_x[:, 0:3], self.kf_x[:, 3:6]
-        if (mode == M["path"]).any():
+        if M["path"] in present:
             path = mode == M["path"]
             # True position and velocity error, and the estimate's position error, as one (N, 3) norm.
             d = np.stack([self.x[:, 0:3] - p_ref, self.x[:, 3:6] - v_ref, p_est - p_ref], axis=1)
@@ -539,8 +570,8 @@ class Fleet:
             self.verr_max = np.where(path, np.maximum(self.verr_max, verr), self.verr_max)
         u_v, self.integral = rpt_control(p_ref, v_ref, a_ref, p_est, v_est, self.integral, self.dt_ctrl,
                                          cfg.control)
-        desc = mode == M["safety_descending"]
-        u_v[desc, 0:2] = 0.0                 # no GPS: hold the attitude level, drift with the wind
+        if M["safety_descending"] in present:
+            u_v[mode == M["safety_descending"], 0:2] = 0.0     # no GPS: hold the attitude level, drift with the wind
         u = invert(u_v, cfg.vehicle)
         off = ~_T_AIRBORNE[mode] | (mode == M["terminated"]) | self.landed_final | self.on_ground & ~to
         u[off] = 0.0
@@ -552,8 +583,11 @@ class Fleet:
         if free.any():
             xn = integrate(self.x, self.u, self.dt_phys, steps, self.cfg.vehicle, self.alpha, wind)
             self.x[free] = xn[free]
-        thrust = np.where(self.on_ground & (self.mode != M["takeoff"]), 0.0, self.u[:, 0])
+        grounded = self.on_ground.any()
+        thrust = np.where(self.on_ground & (self.mode != M["takeoff"]), 0.0, self.u[:, 0]) if grounded else self.u[:, 0]
         self.soc, self.voltage = step_battery(self.soc, thrust, self.dt_ctrl, self.cfg.battery)
+        if not grounded and self.x[:, 2].min() > 0.03:
+            return                                  # nobody near the ground
         # Ground contact: a descending drone touching down stops; landing modes end there.
         landing = _T_LANDING[self.mode]
         touch = ~self.on_ground & (self.mode != M["takeoff"]) & (
