@@ -3,6 +3,8 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 NS     := $(VENV)/bin/nightshow
+SPEED  ?= 4
+# rehearsal clock speed for `make demo`; `make demo SPEED=1` on a machine whose browser renders in software
 
 .PHONY: demo test bench clean dialect
 
@@ -26,7 +28,7 @@ $(CHROMIUM):
 demo: $(VENV)/.installed
 	$(NS) compile shows/singapore16.toml -o build/singapore16.nshow
 	$(NS) report build/singapore16.nshow -o build/singapore16-report.html
-	$(NS) rehearse build/singapore16.nshow --start-in 30s --report build/rehearsal.json
+	$(NS) rehearse build/singapore16.nshow --start-in 30s --speed $(SPEED) --report build/rehearsal.json
 
 test: $(VENV)/.installed-test $(CHROMIUM)
 	$(PY) -m pytest -q

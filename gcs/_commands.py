@@ -176,7 +176,8 @@ def cmd_rehearse(args: argparse.Namespace) -> int:
     elif (report["max_lag_ms"] or 0) > WARN_LAG_MS:
         print(f"rehearsal: warning: the emulation stalled up to {report['max_lag_ms']:.0f} ms (simulated) behind the "
               "shared clock at some moment (a busy machine)")
-    print("rehearsal: " + ("every drone landed on its pad" if status == 0 else "FAILED"))
+    print("rehearsal: " + ("every drone landed on its pad" if status == 0 else
+                           "FAILED: " + ("; ".join(report["failures"]) or "interrupted")))
     return status
 
 

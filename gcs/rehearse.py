@@ -241,7 +241,10 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
         if refused:
             raise RehearsalError(f"takeoff refused by drone(s) {', '.join(f'{k} ({w})' for k, w in refused.items())}")
         await _until(lambda: clock.utc() > t1 + 1.0, (t1 - clock.utc() + 5) / cfg.speed + 10, "take-off", procs)
-        await _until(lambda: all(not v.flags & d.NS_LL_ARMED for v in gs.registry.drones.values()),
+        # Done when every drone, on its own clock past the take-off, reports its motors stopped (a drone
+        # whose process lags behind the shared clock, or whose last status is stale, is waited for).
+        await _until(lambda: all(v.status.utc_ms / 1000.0 > t1 + 1.0 and not v.flags & d.NS_LL_ARMED
+                                 for v in gs.registry.drones.values()),
                      cfg.timeout_s / cfg.speed, "every drone to stop its motors", procs)
     except KeyboardInterrupt:  # pragma: no cover - interactive
         gs.send_command(d.NS_CMD_LAND)
@@ -267,11 +270,21 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
     # A drone process that cannot keep up with the shared clock still tracks its own reference, but the
     # fleet is no longer synchronous in real time: the run did not rehearse the show.
     report["kept_up"] = (report["max_lag_ms"] or 0.0) <= MAX_LAG_MS
+    failures = []
+    for k, v in report["drones"].items():
+        why = [f"ended in {v['final_state']}"] if v["final_state"] != "landed" else []
+        if not any(e["cause"] == "show complete" for e in v["events"]):
+            why.append("did not complete the show")
+        if v["final_state"] == "landed" and not v["landed_on_pad"]:
+            why.append("landed off its pad")
+        if why:
+            failures.append(f"drone {k} {' and '.join(why)}")
+    if not report["kept_up"]:
+        failures.append(f"the emulation fell {report['max_lag_ms'] / 1000:.1f} s (simulated) behind the shared clock")
+    report["failures"] = failures
     if report_path:
         write_atomic(Path(report_path), (json.dumps(report, indent=1) + "\n").encode())
-    ok = all(v["final_state"] == "landed" and v["landed_on_pad"] and
-             any(e["cause"] == "show complete" for e in v["events"]) for v in report["drones"].values())
-    return (status or (0 if ok and report["kept_up"] else 1)), report
+    return (status or (1 if failures else 0)), report
 
 
 async def _until(cond, wall_timeout: float, what: str, procs) -> None:

@@ -30,11 +30,12 @@ from __future__ import annotations
 
 import asyncio
 import math
+import random
 import re
+import time
 from dataclasses import dataclass, field
 from typing import Callable
 
-import numpy as np
 
 from .channel import HEADER, HEADER_BYTES, MAX_DATAGRAM
 from .errors import LinkError
@@ -148,7 +149,7 @@ class RadioChannel:
         rng: random source.
     """
 
-    def __init__(self, faults: tuple[LinkFault, ...] | list[LinkFault], n_radios: int, rng: np.random.Generator):
+    def __init__(self, faults: tuple[LinkFault, ...] | list[LinkFault], n_radios: int, rng: random.Random):
         self.faults = [f for f in faults if f.kind != "forge"]
         self.n_radios = n_radios
         self.rng = rng
@@ -174,31 +175,31 @@ class RadioChannel:
         state = self._fade.get((i, radio))
         if state is None:                       # start in the stationary distribution
             bad = self.rng.random() * 100.0 < f.percent
-            state = (bad, t + self.rng.exponential(mean_bad if bad else mean_good))
+            state = (bad, t + self.rng.expovariate(1.0 / (mean_bad if bad else mean_good)))
         bad, until = state
         while t >= until:
             bad = not bad
-            until += self.rng.exponential(mean_bad if bad else mean_good)
+            until += self.rng.expovariate(1.0 / (mean_bad if bad else mean_good))
         self._fade[(i, radio)] = (bad, until)
         return bad
 
 
-def forge(kind: str, captured: bytes | None, rng: np.random.Generator) -> bytes:
+def forge(kind: str, captured: bytes | None, rng: random.Random) -> bytes:
     """One adversarial datagram of `kind` (see FORGERIES), from a captured real one where it needs it."""
     if kind == "random" or captured is None or len(captured) <= HEADER_BYTES:
-        return rng.bytes(int(rng.integers(1, 200)))
+        return rng.randbytes(rng.randint(1, 199))
     if kind == "oversized":
-        return captured[:HEADER_BYTES] + rng.bytes(MAX_DATAGRAM + 1 - HEADER_BYTES)
+        return captured[:HEADER_BYTES] + rng.randbytes(MAX_DATAGRAM + 1 - HEADER_BYTES)
     version, key_id, sender, counter = HEADER.unpack_from(captured)
     if kind == "bit_flip":
         buf = bytearray(captured)
-        k = int(rng.integers(HEADER_BYTES, len(buf)))
-        buf[k] ^= 1 << int(rng.integers(0, 8))
+        k = rng.randrange(HEADER_BYTES, len(buf))
+        buf[k] ^= 1 << rng.randrange(8)
         return bytes(buf)
     if kind == "replay":
         return captured
     if kind == "moved_counter":
-        return HEADER.pack(version, key_id, sender, counter + int(rng.integers(1, 1 << 20))) + captured[HEADER_BYTES:]
+        return HEADER.pack(version, key_id, sender, counter + rng.randint(1, 1 << 20)) + captured[HEADER_BYTES:]
     if kind == "unknown_sender":
         return HEADER.pack(version, key_id, 254 if sender != 254 else 253, counter) + captured[HEADER_BYTES:]
     if kind == "wrong_key":
@@ -272,10 +273,11 @@ class Air:
                                      f"(this rehearsal has {len(ground)})")
         self.ground = list(ground)
         self.faults = tuple(faults)
-        self.show_time = show_time
+        self._show_time = show_time
+        self._show_time_cache = (-math.inf, None)
         self.sim_now = sim_now
         self.speed = speed
-        self.rng = np.random.default_rng(seed)
+        self.rng = random.Random(seed)
         self.channel = RadioChannel(self.faults, len(ground), self.rng)
         self.host = host
         self.stats = [RadioStats() for _ in ground]
@@ -283,6 +285,7 @@ class Air:
         self._upstream: list[dict[tuple, _Socket]] = [{} for _ in ground]
         self._captured: list[list[tuple[bytes, tuple | None]]] = [[] for _ in ground]
         self._tasks: list[asyncio.Task] = []
+        self._tasks_forge = any(f.kind == "forge" for f in self.faults)
 
     async def start(self) -> list[tuple[str, int]]:
         """Open the front sockets and start the forgers; returns the address per radio to give the drones."""
@@ -300,12 +303,21 @@ class Air:
                         self._tasks.append(asyncio.create_task(self._forger(f, r)))
         return out
 
+    def show_time(self) -> float | None:
+        """Show time now, refreshed at most every millisecond of wall time (it is asked per datagram)."""
+        wall = time.monotonic()
+        if wall - self._show_time_cache[0] > 1e-3:
+            self._show_time_cache = (wall, self._show_time())
+        return self._show_time_cache[1]
+
     def _capture(self, r: int, data: bytes, to: tuple | None) -> None:
+        if not self._tasks_forge:
+            return
         cap = self._captured[r]
         if len(cap) < 64:
             cap.append((data, to))
         elif self.rng.random() < 0.05:
-            cap[int(self.rng.integers(0, len(cap)))] = (data, to)
+            cap[self.rng.randrange(len(cap))] = (data, to)
 
     def _from_drone(self, r: int, data: bytes, addr: tuple) -> None:
         up = self._upstream[r].get(addr)
@@ -339,7 +351,7 @@ class Air:
                 continue
             kind = FORGERIES[k % len(FORGERIES)]
             cap = self._captured[r]
-            data, to = cap[int(self.rng.integers(0, len(cap)))] if cap else (None, None)
+            data, to = self.rng.choice(cap) if cap else (None, None)
             datagram = forge(kind, data, self.rng)
             # Alternate targets: the ground station, then the drone a captured downlink datagram went to.
             drones = list(self._upstream[r])
@@ -348,7 +360,7 @@ class Air:
                 target = self.ground[r]
             else:
                 sock = self._front[r]
-                target = to if to is not None else drones[int(self.rng.integers(0, len(drones)))]
+                target = to if to is not None else self.rng.choice(drones)
             sock.sendto(datagram, target)
             self.stats[r].forged[kind] = self.stats[r].forged.get(kind, 0) + 1
             k += 1

@@ -175,6 +175,22 @@ class _Protocol(asyncio.DatagramProtocol):
         pass
 
 
+RECEIVE_BUFFER_BYTES = 4 << 20
+"""Asked-for socket receive buffer of the ground station (the kernel caps it at net.core.rmem_max): a
+fleet's telemetry keeps arriving while the event loop is busy for a moment (a browser connecting)."""
+
+
+def _large_receive_buffer(transport) -> None:
+    import socket
+
+    sock = transport.get_extra_info("socket")
+    if sock is not None:
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
+        except OSError:
+            pass
+
+
 class GroundEndpoint:
     """The ground side: one socket per link serving every drone.
 
@@ -223,6 +239,7 @@ class GroundEndpoint:
         for i, bind in enumerate(self._binds):
             proto = _Protocol(lambda data, addr, i=i: self._received(data, addr, i))
             transport, _ = await loop.create_datagram_endpoint(lambda p=proto: p, local_addr=bind)
+            _large_receive_buffer(transport)
             self._protocols.append(proto)
             out.append(transport.get_extra_info("sockname")[:2])
         return out

@@ -43,6 +43,15 @@ def test_inspect_summary_table(compiled):
     assert full.stdout.count("%") >= 16
 
 
+def test_a_closed_pipe_stops_quietly(compiled):
+    # `nightshow inspect FILE | head -3`: the reader leaves early; no traceback.
+    proc = subprocess.Popen([sys.executable, "-m", "choreography.cli", "inspect", str(compiled[0]), "--all"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=ROOT)
+    proc.stdout.close()                     # before it writes anything (its imports take a while)
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=60) == 141 and "Traceback" not in err, err
+
+
 def test_export_csv_and_independent_check(compiled, tmp_path):
     res = run("export-csv", str(compiled[0]), str(tmp_path / "csv"))
     assert res.returncode == 0, res.stderr

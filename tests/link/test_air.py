@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import random
 
 import numpy as np
 import pytest
@@ -59,7 +60,7 @@ def test_any_text_is_a_fault_or_a_link_fault_error(text):
 
 def test_bernoulli_loss_matches_its_percentage_only_inside_its_window():
     ch = RadioChannel([link_fault("loss", "t", percent=20.0, radio=1, start_s=10.0, end_s=20.0)], 2,
-                      np.random.default_rng(1))
+                      random.Random(1))
     inside = [ch.passes(0, 10.0 + k * 4.9e-4) for k in range(20000)]
     lost = 1 - np.mean(inside)
     assert abs(lost - 0.20) < 4 * math.sqrt(0.2 * 0.8 / 20000)             # four binomial sigmas
@@ -69,7 +70,7 @@ def test_bernoulli_loss_matches_its_percentage_only_inside_its_window():
 
 
 def test_burst_loss_has_its_long_run_fraction_and_mean_fade_length():
-    ch = RadioChannel([link_fault("burst", "t", percent=10.0, mean_ms=400.0)], 1, np.random.default_rng(2))
+    ch = RadioChannel([link_fault("burst", "t", percent=10.0, mean_ms=400.0)], 1, random.Random(2))
     dt = 0.01
     ok = np.array([ch.passes(0, k * dt) for k in range(400_000)])        # 4000 s at 100 Hz
     assert abs((1 - ok.mean()) - 0.10) < 0.015
@@ -83,7 +84,7 @@ def test_burst_loss_has_its_long_run_fraction_and_mean_fade_length():
 
 
 def test_radio_down_drops_everything_on_that_radio_only():
-    ch = RadioChannel([link_fault("radio_down", "t", radio=2, start_s=5.0)], 2, np.random.default_rng(0))
+    ch = RadioChannel([link_fault("radio_down", "t", radio=2, start_s=5.0)], 2, random.Random(0))
     assert ch.passes(1, 4.9) and not ch.passes(1, 5.0) and not ch.passes(1, 1e6) and ch.passes(0, 6.0)
 
 
@@ -96,7 +97,7 @@ def test_every_forgery_is_rejected_for_the_reason_it_was_made_for():
     codec = MavCodec(3)
     captured = drone.seal(codec.pack(_status(1)))
     assert rx.handle(captured, 0).status == "accepted"
-    rng = np.random.default_rng(5)
+    rng = random.Random(5)
     expected = {"bit_flip": {"bad_tag", "replayed"}, "replay": {"replayed"}, "moved_counter": {"bad_tag"},
                 "unknown_sender": {"unknown_sender"}, "wrong_key": {"wrong_key"}, "oversized": {"oversized"},
                 "random": {"truncated", "bad_version", "unknown_sender", "wrong_key", "bad_tag"}}
