@@ -97,7 +97,12 @@ def _start_in(args) -> float:
 
 
 def start_delay(start_at: str, now_utc_s: float, earliest_s: float = 5.0) -> float:
-    """Seconds from `now_utc_s` to the next `HH:MM[:SS]` UTC within 12 hours.
+    """Seconds from now to the next `HH:MM[:SS]` UTC within 12 hours.
+
+    Args:
+        start_at: the `--start-at` text.
+        now_utc_s: UTC now, s.
+        earliest_s: shortest delay accepted, s.
 
     Raises:
         LinkError: malformed, out of range, in the past (by up to 12 h) or sooner than `earliest_s`.

@@ -148,6 +148,15 @@ def _tables(path: Path, data: dict, name: str) -> list[dict]:
 
 
 def check_fault(text: str, where: str) -> str:
+    """Check a drone fault spec and return it.
+
+    Args:
+        text: `DRONE:NAME[=VALUE]@T`, as for `--fault`.
+        where: the flag or file entry, for the error.
+
+    Raises:
+        RehearsalError: naming `where` and what is wrong.
+    """
     from onboard.errors import FaultSpecError
     from onboard.faults import parse_fault
 

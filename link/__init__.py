@@ -6,8 +6,8 @@ AES-128-GCM datagrams with a persisted nonce counter and a replay window
 (`channel`, `_aead`), key files (`keys`), the asyncio UDP endpoints over one
 or two redundant links (`udp`), plain-MAVLink interop telemetry (`interop`),
 the clock abstraction (`clock`) and, for rehearsals, a relay that plays
-the air between the two sides with link faults and a forger (`air`). It does not own what the messages mean
-to either side. Imports nothing from the rest of the project.
+the air between the two sides with link faults and a forger (`air`). It
+does not own what the messages mean to either side. Imports nothing from the rest of the project.
 """
 
 from .channel import SecureChannel as SecureChannel

@@ -83,7 +83,19 @@ _SPEC = re.compile(r"^([a-z_]+)(?::([^@]*))?(?:@([^@]+))?$")
 
 def link_fault(kind: str, where: str, *, radio: int | None = None, start_s: float = -math.inf,
                end_s: float = math.inf, **params: float) -> LinkFault:
-    """Build and check a fault (`where` names the flag or file entry in errors)."""
+    """Build and check a fault.
+
+    Args:
+        kind: one of LINK_FAULT_KINDS.
+        where: names the flag or file entry in errors.
+        radio: radio number from 1, or None for every radio.
+        start_s: show time the fault starts, s.
+        end_s: show time it ends, s.
+        params: the kind's parameters (percent, mean_ms, rate_hz).
+
+    Raises:
+        LinkFaultError: naming `where` and what to change.
+    """
     if kind not in LINK_FAULT_KINDS:
         raise LinkFaultError(f"{where}: unknown link fault {kind!r}; known: {', '.join(LINK_FAULT_KINDS)}")
     unknown = set(params) - _PARAMS[kind] - {"radio"}
@@ -185,7 +197,13 @@ class RadioChannel:
 
 
 def forge(kind: str, captured: bytes | None, rng: random.Random) -> bytes:
-    """One adversarial datagram of `kind` (see FORGERIES), from a captured real one where it needs it."""
+    """One adversarial datagram.
+
+    Args:
+        kind: one of FORGERIES.
+        captured: a real datagram heard on the radio (None: only random bytes can be made).
+        rng: random source.
+    """
     if kind == "random" or captured is None or len(captured) <= HEADER_BYTES:
         return rng.randbytes(rng.randint(1, 199))
     if kind == "oversized":
