@@ -80,7 +80,9 @@ class LiveDrone:
         self.firmware, self.dirty = firmware_version()
         self.show_hash = list(bytes.fromhex(show.source_sha256)[:8])
         self.acks: list[tuple[int, int, int, str]] = []
-        self.log = (FlightLog(Path(state_dir) / f"drone_{drone:03d}.log", clock.now) if state_dir else None)
+        # fsync once per second of wall time: durability is about real power cuts, whatever the clock's speed
+        # (on a 4x clock, once per simulated second would be 64 blocking syncs a second for 16 drones).
+        self.log = (FlightLog(Path(state_dir) / f"drone_{drone:03d}.log", time.monotonic) if state_dir else None)
         self._last_events = 0
         self.path_start_true: float | None = None
         """True UTC of the first control step flown on the path, s."""
