@@ -29,8 +29,9 @@ from link.udp import DroneEndpoint
 from .flightlog import FlightLog
 from .vehicle import MODES, Fleet, FleetConfig
 
-WAKE_S = 0.01
-"""Shortest wall-clock sleep of the live loop (one wake per step at real time, two at 4x)."""
+WAKE_S = 0.02
+"""Shortest wall-clock sleep of the live loop (one wake per step at real time, four at 4x: fewer wakes
+of 16 processes on two cores left the fleet less far behind the clock)."""
 
 _MODE_CODE = {name: getattr(d, f"NS_MODE_{name.upper()}") for name in MODES}
 _REPO = Path(__file__).resolve().parents[1]
