@@ -303,7 +303,7 @@ class Air:
         self._upstream: list[dict[tuple, _Socket]] = [{} for _ in ground]
         self._captured: list[list[tuple[bytes, tuple | None]]] = [[] for _ in ground]
         self._tasks: list[asyncio.Task] = []
-        self._tasks_forge = any(f.kind == "forge" for f in self.faults)
+        self._forging = any(f.kind == "forge" for f in self.faults)
 
     async def start(self) -> list[tuple[str, int]]:
         """Open the front sockets and start the forgers; returns the address per radio to give the drones."""
@@ -329,7 +329,7 @@ class Air:
         return self._show_time_cache[1]
 
     def _capture(self, r: int, data: bytes, to: tuple | None) -> None:
-        if not self._tasks_forge:
+        if not self._forging:
             return
         cap = self._captured[r]
         if len(cap) < 64:
