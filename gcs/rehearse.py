@@ -28,7 +28,7 @@ import numpy as np
 
 from choreography.showfile import read_show, write_atomic
 from link import _dialect as d
-from link.air import LINK_FAULT_KINDS, Air, LinkFault, LinkFaultError, link_fault
+from link.air import LINK_FAULT_KINDS, Air, LinkFault, LinkFaultError, check_radios, link_fault
 from link.clock import ScaledClock
 from link.errors import LinkError
 from link.keys import init_master, load_master, provision_drone
@@ -175,9 +175,7 @@ def rehearse(source: str, config: RehearsalConfig, report_path: str | None = Non
         config: how.
         report_path: where to write the JSON report.
     """
-    for f in config.link_faults:
-        if f.radio is not None and f.radio > RADIOS:
-            raise RehearsalError(f"link fault {f.kind}: radio {f.radio} does not exist (a rehearsal has {RADIOS})")
+    check_radios(config.link_faults, RADIOS)          # before anything starts
     with tempfile.TemporaryDirectory(prefix="nightshow-rehearsal-") as tmp:
         tmpd = Path(tmp)
         nshow = Path(source)

@@ -39,6 +39,7 @@ from typing import Callable
 
 from .channel import HEADER, HEADER_BYTES, MAX_DATAGRAM
 from .errors import LinkError
+from .udp import _Protocol
 
 LINK_FAULT_KINDS = ("radio_down", "loss", "burst", "forge")
 _PARAMS = {"radio_down": {"radio"}, "loss": {"radio", "percent"}, "burst": {"radio", "percent", "mean_ms"},
@@ -152,6 +153,21 @@ def parse_link_fault(text: str) -> LinkFault:
     return link_fault(kind, where, radio=None if radio is None else radio, start_s=start, end_s=end, **params)
 
 
+def check_radios(faults: tuple[LinkFault, ...] | list[LinkFault], n_radios: int) -> None:
+    """Check that every fault's radio exists.
+
+    Args:
+        faults: link faults.
+        n_radios: radios there are.
+
+    Raises:
+        LinkFaultError: a fault names a radio beyond `n_radios`.
+    """
+    for f in faults:
+        if f.radio is not None and f.radio > n_radios:
+            raise LinkFaultError(f"link fault {f.kind}: radio {f.radio} does not exist (there are {n_radios})")
+
+
 class RadioChannel:
     """Whether each datagram crosses each radio: the loss side of the faults (pure, seeded).
 
@@ -243,32 +259,6 @@ class RadioStats:
                 "forged": dict(self.forged)}
 
 
-class _Socket(asyncio.DatagramProtocol):
-    def __init__(self, on_datagram: Callable[[bytes, tuple], None]):
-        self.on_datagram = on_datagram
-        self.transport: asyncio.DatagramTransport | None = None
-        self.pending: list[tuple[bytes, tuple]] = []
-        """Sent before the socket was open; flushed when it opens."""
-
-    def connection_made(self, transport) -> None:
-        self.transport = transport
-        for data, to in self.pending:
-            transport.sendto(data, to)
-        self.pending.clear()
-
-    def sendto(self, data: bytes, to: tuple) -> None:
-        if self.transport is None:
-            self.pending.append((data, to))
-        else:
-            self.transport.sendto(data, to)
-
-    def datagram_received(self, data: bytes, addr) -> None:
-        self.on_datagram(data, addr)
-
-    def error_received(self, exc) -> None:   # an unreachable peer is a lossy radio: carry on
-        pass
-
-
 class Air:
     """Relay every radio between the drones and the ground station, applying the link faults.
 
@@ -285,10 +275,7 @@ class Air:
     def __init__(self, ground: list[tuple[str, int]], faults: tuple[LinkFault, ...] | list[LinkFault],
                  show_time: Callable[[], float | None], sim_now: Callable[[], float], speed: float = 1.0,
                  seed: int = 0, host: str = "127.0.0.1"):
-        for f in faults:
-            if f.radio is not None and f.radio > len(ground):
-                raise LinkFaultError(f"link fault {f.kind}: radio {f.radio} does not exist "
-                                     f"(this rehearsal has {len(ground)})")
+        check_radios(faults, len(ground))
         self.ground = list(ground)
         self.faults = tuple(faults)
         self._show_time = show_time
@@ -299,8 +286,8 @@ class Air:
         self.channel = RadioChannel(self.faults, len(ground), self.rng)
         self.host = host
         self.stats = [RadioStats() for _ in ground]
-        self._front: list[_Socket] = []
-        self._upstream: list[dict[tuple, _Socket]] = [{} for _ in ground]
+        self._front: list[_Protocol] = []
+        self._upstream: list[dict[tuple, _Protocol]] = [{} for _ in ground]
         self._captured: list[list[tuple[bytes, tuple | None]]] = [[] for _ in ground]
         self._tasks: list[asyncio.Task] = []
         self._forging = any(f.kind == "forge" for f in self.faults)
@@ -310,7 +297,7 @@ class Air:
         loop = asyncio.get_running_loop()
         out = []
         for r in range(len(self.ground)):
-            sock = _Socket(lambda data, addr, r=r: self._from_drone(r, data, addr))
+            sock = _Protocol(lambda data, addr, r=r: self._from_drone(r, data, addr))
             await loop.create_datagram_endpoint(lambda s=sock: s, local_addr=(self.host, 0))
             self._front.append(sock)
             out.append(sock.transport.get_extra_info("sockname")[:2])
@@ -340,7 +327,7 @@ class Air:
     def _from_drone(self, r: int, data: bytes, addr: tuple) -> None:
         up = self._upstream[r].get(addr)
         if up is None:
-            up = _Socket(lambda d, _a, r=r, addr=addr: self._from_ground(r, d, addr))
+            up = _Protocol(lambda d, _a, r=r, addr=addr: self._from_ground(r, d, addr))
             self._upstream[r][addr] = up
             self._tasks.append(asyncio.ensure_future(asyncio.get_running_loop().create_datagram_endpoint(
                 lambda s=up: s, local_addr=(self.host, 0))))

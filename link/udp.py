@@ -20,6 +20,7 @@ sealed for each drone under its own key.
 from __future__ import annotations
 
 import asyncio
+import socket
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable
@@ -161,12 +162,24 @@ class Receiver:
 
 
 class _Protocol(asyncio.DatagramProtocol):
+    """A UDP socket's callbacks; `sendto` before the socket is open is held and sent when it opens."""
+
     def __init__(self, on_datagram: Callable[[bytes, tuple], None]):
         self.on_datagram = on_datagram
         self.transport: asyncio.DatagramTransport | None = None
+        self.pending: list[tuple[bytes, tuple]] = []
 
     def connection_made(self, transport) -> None:
         self.transport = transport
+        for data, to in self.pending:
+            transport.sendto(data, to)
+        self.pending.clear()
+
+    def sendto(self, data: bytes, to: tuple) -> None:
+        if self.transport is None:
+            self.pending.append((data, to))
+        else:
+            self.transport.sendto(data, to)
 
     def datagram_received(self, data: bytes, addr) -> None:
         self.on_datagram(data, addr)
@@ -181,8 +194,6 @@ fleet's telemetry keeps arriving while the event loop is busy for a moment (a br
 
 
 def _large_receive_buffer(transport) -> None:
-    import socket
-
     sock = transport.get_extra_info("socket")
     if sock is not None:
         try:

@@ -51,7 +51,6 @@ class BatteryParams:
 class SensorParams:
     """Noise and rates of the sensors."""
 
-    imu_hz: float = 50.0
     accel_noise: float = 0.05
     """White noise per sample, m/s^2."""
     accel_bias: float = 0.05

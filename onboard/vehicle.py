@@ -44,7 +44,7 @@ from .ekf import R_DIAG, kf_init, kf_predict, kf_update
 from .faults import Fault
 from .geofence import CONFIRM_SAMPLES, outside, update_counts
 from .params import G, BatteryParams, ControlParams, SensorParams, VehicleParams
-from .preflight import HORIZON_SAMPLES, preflight_check
+from .preflight import HORIZON_SAMPLES, STUCK_SAMPLES, preflight_check
 from .reference import FleetReference
 from .rpt import invert, rpt_control
 
@@ -73,7 +73,7 @@ _T_HOMEWARD = _table("return_home", "land")
 _T_LEGS = _table("return_home", "land", "safety_landing", "safety_descending")
 _T_LANDING = _table("land", "safety_landing", "safety_descending")
 _T_TO_HOLD = _table("takeoff", "hold")
-_LEG_MODES = {M[n] for n in ("return_home", "land", "safety_landing", "safety_descending")}
+_LEG_MODES = set(np.nonzero(_T_LEGS)[0].tolist())
 
 
 @dataclass(frozen=True)
@@ -510,13 +510,14 @@ class Fleet:
         silent = self.t - self.gcs_heard > cfg.gcs_timeout_s
         tilt = np.degrees(np.maximum(np.abs(self.x[:, 6]), np.abs(self.x[:, 7])))
         low_v = self.voltage < self.cfg.battery.low_v          # critical_v is below low_v
-        alarm = (no_imu | ~self.rc_ok | ~self.highlevel_ok | (self.same_count >= 5) | ~self.rtk_ok | silent
+        alarm = (no_imu | ~self.rc_ok | ~self.highlevel_ok | (self.same_count >= STUCK_SAMPLES) | ~self.rtk_ok | silent
                  | (tilt > cfg.attitude_limit_deg) | low_v)
         if (flying & alarm).any():                              # the common case: nothing to do
             self._precaution(flying & no_imu, "terminated", "both IMUs failed")
             self._precaution(flying & ~self.rc_ok, "safety_landing", "RC link lost")
             self._precaution(flying & ~self.highlevel_ok, "safety_landing", "high-level autopilot crashed")
-            self._precaution(flying & (self.same_count >= 5), "safety_landing", "IMU reading stuck over 5 samples")
+            self._precaution(flying & (self.same_count >= STUCK_SAMPLES), "safety_landing",
+                             f"IMU reading stuck over {STUCK_SAMPLES} samples")
             self._precaution(flying & ~self.rtk_ok & ~self.backup_ok, "safety_descending", "all GPS lost")
             self._precaution(flying & ~self.rtk_ok & self.backup_ok, "return_home",
                              "RTK lost: backup GPS took over")

@@ -2,40 +2,21 @@
 
 from __future__ import annotations
 
-import asyncio
-import socket
-import threading
 import time
 
 from choreography.compile import compile_show
 from choreography.source import parse_show
 from gcs._commands import _check_host
 from gcs.preview import Preview
+from tests.browser.conftest import free_port, serving
 from tests.conftest import ROOT
 
 
 def test_preview_plays_the_show(browser, artifacts):
     show = compile_show(parse_show(ROOT / "shows" / "singapore16.toml"))
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     pv = Preview(show, port=port)
-    stop = threading.Event()
-
-    def loop():
-        async def main():
-            ev = asyncio.Event()
-            task = asyncio.create_task(pv.run(ev))
-            while not stop.is_set():
-                await asyncio.sleep(0.05)
-            ev.set()
-            await task
-
-        asyncio.run(main())
-
-    th = threading.Thread(target=loop, daemon=True)
-    th.start()
-    try:
+    with serving(pv.run):
         page = browser.new_page(viewport={"width": 1300, "height": 900})
         page.goto(f"http://127.0.0.1:{port}")
         page.wait_for_selector("text=validation PASSED", timeout=20000)
@@ -52,9 +33,6 @@ def test_preview_plays_the_show(browser, artifacts):
         page.wait_for_timeout(1500)
         page.screenshot(path=str(artifacts / "preview.png"))
         page.close()
-    finally:
-        stop.set()
-        th.join(timeout=10)
 
 
 def test_binding_beyond_loopback_warns(capsys):
