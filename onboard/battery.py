@@ -7,6 +7,9 @@ P = (V_oc - I R) I; the terminal voltage is V_oc - I R.
 
 from __future__ import annotations
 
+import bisect
+import math
+
 import numpy as np
 
 from .params import G, BatteryParams
@@ -41,9 +44,30 @@ def step_battery(soc: np.ndarray, thrust: np.ndarray, dt: float, params: Battery
     Returns:
         (new soc (N,), loaded terminal voltage (N,) V).
     """
+    if len(soc) == 1:                 # one drone (a live process): the same on floats
+        return _step_one(float(soc[0]), float(thrust[0]), dt, params)
     v_oc = open_circuit_voltage(soc, params)
     power = params.hover_power_w * np.maximum(thrust / G, 0.0) ** 1.5
     disc = np.maximum(v_oc ** 2 - 4 * params.internal_ohm * power, 0.0)
     current = (v_oc - np.sqrt(disc)) / (2 * params.internal_ohm)
     soc = np.minimum(np.maximum(soc - current * dt / 3600.0 / params.capacity_ah, 0.0), 1.0)
     return soc, v_oc - current * params.internal_ohm
+
+
+_SOC_L, _OCV_L = _SOC.tolist(), _OCV.tolist()
+
+
+def _step_one(soc: float, thrust: float, dt: float, params: BatteryParams) -> tuple[np.ndarray, np.ndarray]:
+    # np.interp's formula (slope times offset plus left value), clamped at the table's ends.
+    j = min(max(bisect.bisect_right(_SOC_L, soc) - 1, 0), len(_SOC_L) - 2)
+    if soc <= _SOC_L[0]:
+        ocv = _OCV_L[0]
+    elif soc >= _SOC_L[-1]:
+        ocv = _OCV_L[-1]
+    else:
+        ocv = (_OCV_L[j + 1] - _OCV_L[j]) / (_SOC_L[j + 1] - _SOC_L[j]) * (soc - _SOC_L[j]) + _OCV_L[j]
+    v_oc = params.cells * ocv
+    power = params.hover_power_w * max(thrust / G, 0.0) ** 1.5
+    current = (v_oc - math.sqrt(max(v_oc ** 2 - 4 * params.internal_ohm * power, 0.0))) / (2 * params.internal_ohm)
+    soc = min(max(soc - current * dt / 3600.0 / params.capacity_ah, 0.0), 1.0)
+    return np.array([soc]), np.array([v_oc - current * params.internal_ohm])

@@ -99,8 +99,8 @@ def integrate(x: np.ndarray, u: np.ndarray, dt: float, steps: int, params: Vehic
         for _ in range(steps):
             x = rk4_step(0.0, x, u, dt, params, alpha, wind)
         return x
-    return np.array([_integrate_one([float(v) for v in x[0]], [float(v) for v in u[0]], dt, steps, params,
-                                    float(alpha[0]), [float(v) for v in wind[0]])])
+    return np.array([_integrate_one(x[0].tolist(), u[0].tolist(), dt, steps, params, float(alpha[0]),
+                                    wind[0].tolist())])
 
 
 def _integrate_one(x: list[float], u: list[float], dt: float, steps: int, params: VehicleParams, alpha: float,
@@ -159,6 +159,14 @@ def specific_force_body(x: np.ndarray, u: np.ndarray, params: VehicleParams, alp
         (N, 3) body-frame specific force.
     """
     # R^T (R [0, 0, alpha T] - A (v - w)) = [0, 0, alpha T] - R^T A (v - w).
+    if len(x) == 1:                   # one drone: the same on floats (R's entries written out as in `rotation`)
+        _, _, _, vx, vy, vz, phi, th = x[0].tolist()
+        wx, wy, wz = wind[0].tolist()
+        ax, ay, az = params.drag_per_s
+        dx, dy, dz = ax * (vx - wx), ay * (vy - wy), az * (vz - wz)
+        cp, sp, ct, st = math.cos(phi), math.sin(phi), math.cos(th), math.sin(th)
+        return np.array([[st * dz - ct * dx, -(st * sp * dx + cp * dy + ct * sp * dz),
+                          float(alpha[0]) * float(u[0, 0]) - (st * cp * dx - sp * dy + ct * cp * dz)]])
     drag = np.asarray(params.drag_per_s) * (x[:, 3:6] - wind)
     f = -np.einsum("nji,nj->ni", rotation(x[:, 6], x[:, 7]), drag)
     f[:, 2] += alpha * u[:, 0]
@@ -171,6 +179,10 @@ def rotation(phi: np.ndarray, theta: np.ndarray) -> np.ndarray:
     Its third column [cos phi sin theta, -sin phi, cos phi cos theta] is the
     thrust direction of `dynamics`.
     """
+    if np.shape(phi) == (1,):         # one drone: its nine entries on floats
+        phi_, theta_ = float(phi[0]), float(theta[0])
+        cp, sp, ct, st = math.cos(phi_), math.sin(phi_), math.cos(theta_), math.sin(theta_)
+        return np.array([[[ct, st * sp, st * cp], [0.0, cp, -sp], [-st, ct * sp, ct * cp]]])
     cp, sp, ct, st = np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta)
     r = np.zeros(np.shape(phi) + (3, 3))
     r[..., 0, 0], r[..., 0, 1], r[..., 0, 2] = ct, st * sp, st * cp

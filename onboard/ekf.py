@@ -28,6 +28,7 @@ from .params import G
 Q_DIAG = np.array([0.1] * 3 + [1.0] * 3 + [0.01] * 3)
 R_DIAG = np.array([0.01] * 6)
 _Q = np.diag(Q_DIAG)
+_G_Z = np.array([0.0, 0.0, G])
 
 
 @functools.lru_cache(maxsize=8)
@@ -76,8 +77,7 @@ def kf_predict(x: np.ndarray, p: np.ndarray, accel_body: np.ndarray, rot: np.nda
         Predicted (x, P).
     """
     a, b = kf_matrices(ts)
-    u = np.einsum("nij,nj->ni", rot, accel_body)
-    u[:, 2] -= G
+    u = (rot @ accel_body[:, :, None])[:, :, 0] - _G_Z
     x = x @ a.T + u @ b.T
     p = a @ p @ a.T + _Q
     return x, p

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import bisect
+
 import numpy as np
 
 from choreography.showfile import Show
@@ -34,7 +36,11 @@ class FleetReference:
             rows = c.shape[0]
             self.coeffs = np.concatenate(
                 [np.concatenate([np.zeros((rows - len(s),) + s.shape[1:]), s]) for s in stack], axis=3)
+            self._breaks = b0.tolist()
+            self._one = np.ascontiguousarray(self.coeffs[:, :, 0, :].transpose(1, 0, 2)) if len(trs) == 1 else None
+            """One drone: (K, C, 9), each interval's rows contiguous."""
         else:
+            self._one = None
             self.pps = [t.ppoly() for t in trs]
             self.dpps = [[pp.derivative(1), pp.derivative(2)] for pp in self.pps]
 
@@ -53,6 +59,8 @@ class FleetReference:
                 tk = np.clip(t[k], pp.x[0], pp.x[-1])
                 out.append((pp(tk), d1(tk), d2(tk)))
             return tuple(np.array(x) for x in zip(*out))
+        if self._one is not None:
+            return self._evaluate_one(float(t[0]))
         tt = np.minimum(np.maximum(t, self.breaks[0]), self.breaks[-1])
         k = np.minimum(np.maximum(np.searchsorted(self.breaks, tt, side="right") - 1, 0), len(self.breaks) - 2)
         tau = (tt - self.breaks[k])[:, None]
@@ -62,3 +70,18 @@ class FleetReference:
             val = val * tau + cc[m]
         inside = ((t >= self.breaks[0]) & (t <= self.breaks[-1]))[:, None]
         return val[:, 0:3], np.where(inside, val[:, 3:6], 0.0), np.where(inside, val[:, 6:9], 0.0)
+
+
+    def _evaluate_one(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        # One drone (a live process): the same clamp, interval and Horner steps on floats.
+        b = self._breaks
+        tt = min(max(t, b[0]), b[-1])
+        k = min(max(bisect.bisect_right(b, tt) - 1, 0), len(b) - 2)
+        tau = tt - b[k]
+        rows = self._one[k].tolist()
+        val = rows[0]
+        for row in rows[1:]:
+            val = [v * tau + c for v, c in zip(val, row)]
+        if not b[0] <= t <= b[-1]:
+            val[3:9] = [0.0] * 6
+        return np.array([val[0:3]]), np.array([val[3:6]]), np.array([val[6:9]])

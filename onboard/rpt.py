@@ -58,9 +58,20 @@ def invert(u_v: np.ndarray, vehicle: VehicleParams) -> np.ndarray:
     Returns:
         (N, 3) [T, phi_ref, theta_ref].
     """
+    tilt_max = math.radians(vehicle.max_tilt_deg)
+    k_phi, k_theta = vehicle.attitude_gain
+    if len(u_v) == 1:                 # one drone (a live process): the same steps on floats
+        fx, fy, fz = u_v[0].tolist()
+        fz = max(fz + G, 0.2 * G)
+        horiz, limit = math.hypot(fx, fy), fz * math.tan(tilt_max)
+        if horiz > limit:
+            scale = limit / max(horiz, 1e-12)
+            fx, fy = fx * scale, fy * scale
+        norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+        phi = math.asin(min(max(-fy / max(norm, 1e-9), -1.0), 1.0))
+        return np.array([[min(norm, vehicle.max_thrust_g * G), phi / k_phi, math.atan2(fx, fz) / k_theta]])
     f = u_v + np.array([0.0, 0.0, G])
     f[:, 2] = np.maximum(f[:, 2], 0.2 * G)
-    tilt_max = math.radians(vehicle.max_tilt_deg)
     horiz = np.hypot(f[:, 0], f[:, 1])
     limit = f[:, 2] * math.tan(tilt_max)
     scale = np.where(horiz > limit, limit / np.maximum(horiz, 1e-12), 1.0)
@@ -70,5 +81,4 @@ def invert(u_v: np.ndarray, vehicle: VehicleParams) -> np.ndarray:
     thrust = np.minimum(norm, vehicle.max_thrust_g * G)
     phi = np.arcsin(np.minimum(np.maximum(-f[:, 1] / np.maximum(norm, 1e-9), -1.0), 1.0))
     theta = np.arctan2(f[:, 0], f[:, 2])
-    k_phi, k_theta = vehicle.attitude_gain
     return np.column_stack([thrust, phi / k_phi, theta / k_theta])

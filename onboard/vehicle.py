@@ -57,6 +57,10 @@ _AIRBORNE = {M["takeoff"], M["rendezvous"], M["hold"], M["path"], M["return_home
 
 
 _GUST_AXES = np.array([1.0, 1.0, 0.3])
+_NORM_BLOCKS = np.array([0, 3, 6])
+_FLAG_WEIGHTS = 2.0 ** np.arange(16)
+"""Bit values of the status word's 16 flags (a float matmul with booleans is exact here)."""
+"""Column blocks of the (N, 9) tracking difference: true position, true velocity, estimated position."""
 
 
 def _table(*names: str) -> np.ndarray:
@@ -73,6 +77,7 @@ _T_HOMEWARD = _table("return_home", "land")
 _T_LEGS = _table("return_home", "land", "safety_landing", "safety_descending")
 _T_LANDING = _table("land", "safety_landing", "safety_descending")
 _T_TO_HOLD = _table("takeoff", "hold")
+_T_MOTORS_OFF = ~_T_AIRBORNE | _table("terminated")
 _LEG_MODES = set(np.nonzero(_T_LEGS)[0].tolist())
 
 
@@ -370,7 +375,8 @@ class Fleet:
         # IMUs: eq. 2, a_IMU = a - b - w (a the true specific force in the body frame).
         wind = self._wind()
         f_true = specific_force_body(self.x, self.u * airborne[:, None], cfg.vehicle, self.alpha, wind)
-        f_true[self.on_ground] = [0.0, 0.0, G]
+        if self.on_ground.any():
+            f_true[self.on_ground] = [0.0, 0.0, G]
         bias = self.bias[0]
         if self._imu_faults:                      # any IMU fault injected so far (else all primaries fine)
             use2 = ~self.imu_ok[0] & self.imu_ok[1]
@@ -384,11 +390,11 @@ class Fleet:
         reading = f_true - bias - rng.normal(0, s.accel_noise, (n, 3))
         if self._imu_faults:
             reading = np.where(self.imu_stuck[:, None], self.last_imu, reading)
-        self.same_count = np.where(np.all(reading == self.last_imu, axis=1), self.same_count + 1, 0)
+        self.same_count = (self.same_count + 1) * np.logical_and.reduce(reading == self.last_imu, axis=1)
         self.last_imu = reading
         no_imu = ~self.imu_ok[0] & ~self.imu_ok[1]
         att = self.x[:, 6:8] + rng.normal(0, math.radians(s.attitude_noise_deg), (n, 2))
-        if (self.mode == M["standby"]).any():
+        if M["standby"] in set(self.mode.tolist()):
             self.accel_hist.append(reading.copy())
             self.mag_hist.append(np.array([1.0, 0.0, 0.0]) + rng.normal(0, math.radians(s.mag_noise_deg), (n, 3)))
             self.accel_hist = self.accel_hist[-HORIZON_SAMPLES:]
@@ -398,8 +404,9 @@ class Fleet:
         rot = rotation(att[:, 0], att[:, 1])
         kx, kp = kf_predict(self.kf_x, self.kf_p, reading, rot, self.dt_ctrl)
         grounded = self.on_ground
-        kx[grounded, 0:3] = self.x[grounded, 0:3]
-        kx[grounded, 3:6] = 0.0
+        if grounded.any():
+            kx[grounded, 0:3] = self.x[grounded, 0:3]
+            kx[grounded, 3:6] = 0.0
         if self._step % int(cfg.control.control_hz / s.rtk_hz) == 0:
             rtk = self.rtk_ok & (rng.random(n) > s.rtk_dropout)
             y = np.column_stack([self.x[:, 0:3] + rng.normal(0, s.rtk_pos_noise, (n, 3)),
@@ -440,7 +447,7 @@ class Fleet:
         # First-order gusts (2 s correlation) around the constant wind, plus any injected gust.
         a = math.exp(-self.dt_ctrl / 2.0)
         sigma = self.cfg.gust_fraction * self.cfg.wind_mps
-        self.gust = a * self.gust + math.sqrt(1 - a * a) * sigma * self.rng.standard_normal((self.n, 3)) * _GUST_AXES
+        self.gust = a * self.gust + self.rng.standard_normal((self.n, 3)) * (math.sqrt(1 - a * a) * sigma * _GUST_AXES)
         w = self.wind_const + self.gust
         if self._gusts:
             w = w + np.where((self.t < self.gust_fault_until)[:, None], self.gust_fault, 0.0)
@@ -508,7 +515,7 @@ class Fleet:
         if self.link_ok.any():
             self.gcs_heard[self.link_ok] = self.t
         silent = self.t - self.gcs_heard > cfg.gcs_timeout_s
-        tilt = np.degrees(np.maximum(np.abs(self.x[:, 6]), np.abs(self.x[:, 7])))
+        tilt = np.degrees(np.maximum.reduce(np.abs(self.x[:, 6:8]), axis=1))
         low_v = self.voltage < self.cfg.battery.low_v          # critical_v is below low_v
         alarm = (no_imu | ~self.rc_ok | ~self.highlevel_ok | (self.same_count >= STUCK_SAMPLES) | ~self.rtk_ok | silent
                  | (tilt > cfg.attitude_limit_deg) | low_v)
@@ -561,20 +568,23 @@ class Fleet:
         p_est, v_est = self.kf_x[:, 0:3], self.kf_x[:, 3:6]
         if M["path"] in present:
             path = mode == M["path"]
-            # True position and velocity error, and the estimate's position error, as one (N, 3) norm.
-            d = np.stack([self.x[:, 0:3] - p_ref, self.x[:, 3:6] - v_ref, p_est - p_ref], axis=1)
-            err, verr, est_err = np.sqrt(np.einsum("nki,nki->kn", d, d))
-            self.track_err = np.where(path, est_err, 0.0)
-            self.err_sq += np.where(path, err * err, 0.0)
+            # True position and velocity errors and the estimate's position error: one (N, 9) difference,
+            # squared norms summed per block of three (fewest array operations, for one drone).
+            d = (np.concatenate([self.x[:, 0:6], self.kf_x[:, 0:3]], axis=1)
+                 - np.concatenate([p_ref, v_ref, p_ref], axis=1))
+            sq = np.add.reduceat(d * d, _NORM_BLOCKS, axis=1) * path[:, None]     # 0 off the path
+            self.err_sq += sq[:, 0]
             self.err_n += path
-            self.err_max = np.where(path, np.maximum(self.err_max, err), self.err_max)
-            self.verr_max = np.where(path, np.maximum(self.verr_max, verr), self.verr_max)
+            err = np.sqrt(sq)
+            self.track_err = err[:, 2]
+            np.maximum(self.err_max, err[:, 0], out=self.err_max)
+            np.maximum(self.verr_max, err[:, 1], out=self.verr_max)
         u_v, self.integral = rpt_control(p_ref, v_ref, a_ref, p_est, v_est, self.integral, self.dt_ctrl,
                                          cfg.control)
         if M["safety_descending"] in present:
             u_v[mode == M["safety_descending"], 0:2] = 0.0     # no GPS: hold the attitude level, drift with the wind
         u = invert(u_v, cfg.vehicle)
-        off = ~_T_AIRBORNE[mode] | (mode == M["terminated"]) | self.landed_final | self.on_ground & ~to
+        off = _T_MOTORS_OFF[mode] | self.landed_final | self.on_ground & ~to
         u[off] = 0.0
         self.u = u
 
@@ -583,7 +593,10 @@ class Fleet:
         steps = int(round(self.dt_ctrl / self.dt_phys))
         if free.any():
             xn = integrate(self.x, self.u, self.dt_phys, steps, self.cfg.vehicle, self.alpha, wind)
-            self.x[free] = xn[free]
+            if free.all():
+                self.x = xn
+            else:
+                self.x[free] = xn[free]
         grounded = self.on_ground.any()
         thrust = np.where(self.on_ground & (self.mode != M["takeoff"]), 0.0, self.u[:, 0]) if grounded else self.u[:, 0]
         self.soc, self.voltage = step_battery(self.soc, thrust, self.dt_ctrl, self.cfg.battery)
@@ -615,21 +628,20 @@ class Fleet:
 
     def status_flags(self) -> np.ndarray:
         """The 16-bit low-level status word per drone (paper 7.2.5(4); bits of the NS_LL_FLAG enum)."""
-        bits = np.zeros(self.n, dtype=np.uint32)
         airborne = _T_AIRBORNE[self.mode] & ~self.landed_final
-        bits |= np.where(airborne & (self.mode != M["terminated"]), 1, 0).astype(np.uint32)
-        bits |= np.where(self.soft_count > 0, 2, 0).astype(np.uint32)
-        bits |= np.where(self.hard_count > 0, 4, 0).astype(np.uint32)
-        bits |= np.where(self.rank > 0, 8, 0).astype(np.uint32)
-        bits |= np.where(~self.highlevel_ok, 16, 0).astype(np.uint32)
-        bits |= np.where(self.voltage < self.cfg.battery.low_v, 32, 0).astype(np.uint32)
-        bits |= np.where(self.voltage < self.cfg.battery.critical_v, 64, 0).astype(np.uint32)
-        bits |= np.where(~self.rtk_ok & ~self.backup_ok, 128, 0).astype(np.uint32)
-        bits |= np.where(~self.rtk_ok, 256, 0).astype(np.uint32)
-        bits |= np.where(~self.imu_ok[0] | self.imu_stuck, 512, 0).astype(np.uint32)
-        bits |= np.where(~self.imu_ok[1], 1024, 0).astype(np.uint32)
-        bits |= np.where(~self.rc_ok, 2048, 0).astype(np.uint32)
-        bits |= np.where(self.t - self.gcs_heard > self.cfg.control.gcs_timeout_s, 4096, 0).astype(np.uint32)
-        bits |= np.where(self.preflight_ok, 8192, 0).astype(np.uint32)
-        bits |= np.where(self.track_err > self.cfg.control.tracking_error_limit_m, 16384, 0).astype(np.uint32)
-        return bits.astype(np.uint16)
+        bat, ctl = self.cfg.battery, self.cfg.control
+        flags = np.array([                                         # row i is bit 1 << i
+            airborne & (self.mode != M["terminated"]),            # armed
+            self.soft_count > 0, self.hard_count > 0,             # soft and hard geofence
+            self.rank > 0,                                        # on its own route home
+            ~self.highlevel_ok,
+            self.voltage < bat.low_v, self.voltage < bat.critical_v,
+            ~self.rtk_ok & ~self.backup_ok, ~self.rtk_ok,         # no GPS at all, no RTK
+            ~self.imu_ok[0] | self.imu_stuck, ~self.imu_ok[1],
+            ~self.rc_ok,
+            self.t - self.gcs_heard > ctl.gcs_timeout_s,          # GCS silent
+            self.preflight_ok,
+            self.track_err > ctl.tracking_error_limit_m,
+            np.degrees(np.maximum.reduce(np.abs(self.x[:, 6:8]), axis=1)) > ctl.attitude_limit_deg,   # as _safety
+        ])
+        return (_FLAG_WEIGHTS @ flags).astype(np.uint16)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 
@@ -13,7 +14,7 @@ from choreography.compile import compile_show
 from choreography.source import parse_show
 from onboard.batch import run_batch
 from onboard.faults import parse_fault
-from onboard.vehicle import FleetConfig
+from onboard.vehicle import Fleet, FleetConfig
 from tests.conftest import ROOT
 
 # (fault spec, expected final state, expected cause of the precaution, or None for "the show goes on").
@@ -127,3 +128,59 @@ def test_fleet_reference_matches_each_drones_piecewise_polynomial(show):
         inside = t[row] <= pp.x[-1]
         assert np.allclose(v[row], pp.derivative(1)(tk) if inside else 0.0, atol=1e-9)
         assert np.allclose(a[row], pp.derivative(2)(tk) if inside else 0.0, atol=1e-9)
+
+
+def test_one_drone_reference_takes_the_float_path_with_the_same_values(show):
+    from onboard.reference import FleetReference
+
+    end = show.segments.end_s
+    for i in (0, 7, 15):
+        one, two = FleetReference(show, np.array([i])), FleetReference(show, np.array([i, (i + 1) % 16]))
+        for t in (-3.0, 0.0, 0.123, 0.5 * end, end - 1e-9, end, end + 4.0):
+            got = one.evaluate(np.array([t]))
+            want = two.evaluate(np.array([t, 0.0]))
+            for g, w in zip(got, want):
+                assert g.shape == (1, 3)
+                assert np.array_equal(g[0], w[0])                 # the same Horner steps, bit for bit
+
+
+def test_status_word_sets_each_flag_on_its_ns_ll_bit(show):
+    from link import _dialect as d
+
+    t1 = 1000.0
+    f = Fleet(show, [1, 2, 3], FleetConfig(seed=1), t1, t1 + show.segments.takeoff_end_s + 2)
+    base = f.status_flags()
+    assert base.dtype == np.uint16 and (base == base[0]).all()
+    bat, ctl = f.cfg.battery, f.cfg.control
+    cases = {
+        "NS_LL_GEOFENCE_SOFT": lambda: f.soft_count.__setitem__(1, 1),
+        "NS_LL_GEOFENCE_HARD": lambda: f.hard_count.__setitem__(1, 2),
+        "NS_LL_FAILSAFE": lambda: f.rank.__setitem__(1, 1),
+        "NS_LL_HIGHLEVEL_FAULT": lambda: f.highlevel_ok.__setitem__(1, False),
+        "NS_LL_RTK_LOST": lambda: f.rtk_ok.__setitem__(1, False),
+        "NS_LL_IMU1_BAD": lambda: f.imu_stuck.__setitem__(1, True),
+        "NS_LL_IMU2_BAD": lambda: f.imu_ok[1].__setitem__(1, False),
+        "NS_LL_RC_LOST": lambda: f.rc_ok.__setitem__(1, False),
+        "NS_LL_GCS_LOST": lambda: f.gcs_heard.__setitem__(1, f.t - ctl.gcs_timeout_s - 1),
+        "NS_LL_TRACKING_ERROR": lambda: f.track_err.__setitem__(1, ctl.tracking_error_limit_m + 0.1),
+        "NS_LL_ATTITUDE_LIMIT": lambda: f.x.__setitem__((1, 7), -math.radians(ctl.attitude_limit_deg + 1)),
+    }
+    saved = {k: (getattr(f, k).copy() if hasattr(getattr(f, k), "copy") else getattr(f, k))
+             for k in ("soft_count", "hard_count", "rank", "highlevel_ok", "rtk_ok", "imu_stuck", "rc_ok",
+                       "gcs_heard", "track_err", "x")}
+    imu2 = f.imu_ok[1].copy()
+    for name, change in cases.items():
+        change()
+        got = f.status_flags()
+        assert got[1] == base[1] | getattr(d, name), name
+        assert (got[[0, 2]] == base[[0, 2]]).all(), name
+        for k, v in saved.items():
+            setattr(f, k, v.copy())
+        f.imu_ok[1][:] = imu2
+    f.voltage[1] = (bat.low_v + bat.critical_v) / 2
+    assert f.status_flags()[1] == base[1] | d.NS_LL_BATTERY_LOW
+    f.voltage[1] = bat.critical_v - 0.1
+    assert f.status_flags()[1] == base[1] | d.NS_LL_BATTERY_LOW | d.NS_LL_BATTERY_CRITICAL
+    f.voltage[1] = f.voltage[0]
+    f.backup_ok[1] = f.rtk_ok[1] = False
+    assert f.status_flags()[1] == base[1] | d.NS_LL_GPS_BAD | d.NS_LL_RTK_LOST

@@ -80,6 +80,28 @@ def test_one_drone_scalar_path_matches_the_vectorised_model(x, thrust, phi_ref, 
     assert np.allclose(two[1], ref[0], rtol=0, atol=1e-12)
 
 
+@settings(max_examples=80, deadline=None)
+@given(st.lists(st.floats(-6, 6), min_size=8, max_size=8), st.lists(st.floats(-30, 30), min_size=3, max_size=3),
+       st.floats(0, 3 * G), st.floats(0.8, 1.0), st.lists(st.floats(-8, 8), min_size=3, max_size=3),
+       st.floats(-0.2, 1.2), st.floats(0.001, 1.0))
+def test_every_one_drone_float_path_matches_its_vectorised_rows(x, u_v, thrust, alpha, wind, soc, dt):
+    """A live process (one drone) takes float paths; each must give what a fleet's row gets."""
+    x1 = np.array([x])
+    x1[0, 6:8] *= 0.1
+    two = lambda a: np.concatenate([a, a * 0.5])               # noqa: E731 - a fleet of two, ours first
+    u = np.array([[thrust, 0.1, -0.05]])
+    w, al = np.array([wind]), np.array([alpha])
+    assert np.allclose(rotation(x1[:, 6], x1[:, 7]), rotation(two(x1)[:, 6], two(x1)[:, 7])[:1], rtol=0, atol=1e-14)
+    fleet_row = specific_force_body(two(x1), two(u), VP, two(al), two(w))[:1]
+    assert np.allclose(specific_force_body(x1, u, VP, al, w), fleet_row, rtol=1e-12, atol=1e-12)
+    uv = np.array([u_v])
+    assert np.allclose(invert(uv, VP), invert(two(uv), VP)[:1], rtol=1e-12, atol=1e-12)
+    soc1, th1 = np.array([min(max(soc, 0.0), 1.0)]), np.array([thrust])
+    got, want = step_battery(soc1, th1, dt, BatteryParams()), step_battery(two(soc1), two(th1), dt, BatteryParams())
+    for g, wv in zip(got, want):
+        assert g.shape == (1,) and np.allclose(g, wv[:1], rtol=1e-13, atol=1e-13)
+
+
 def test_rotation_matches_the_thrust_direction_and_is_orthonormal():
     phi, theta = np.array([0.3]), np.array([-0.4])
     r = rotation(phi, theta)[0]
