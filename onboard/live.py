@@ -1,7 +1,7 @@
 """Live mode: one emulated drone on the real (or an accelerated) clock, speaking the encrypted link.
 
 It steps the same `Fleet` code as batch mode with one drone, sends
-NS_FLEET_STATUS and HEARTBEAT at 10 Hz on every link, and answers
+NS_FLEET_STATUS at 10 Hz and HEARTBEAT at 1 Hz on every link, and answers
 NS_TAKEOFF (UTC times in ms, paper 6.4), NS_ORIGIN_SYNC (6.1.1) and
 NS_FLEET_COMMAND (pre-flight check, arm, land, return home, terminate, abort)
 addressed to it or to everyone with an NS_COMMAND_ACK. The GCS counts as
@@ -29,9 +29,14 @@ from link.udp import DroneEndpoint
 from .flightlog import FlightLog
 from .vehicle import MODES, Fleet, FleetConfig
 
-WAKE_S = 0.02
-"""Shortest wall-clock sleep of the live loop (one wake per step at real time, four at 4x: fewer wakes
-of 16 processes on two cores left the fleet less far behind the clock)."""
+WAKE_S = 0.06
+"""Wall time between wakes of the live loop on a fast clock (12 control steps a wake at 4x).
+
+Sixteen drone processes on two cores share the caches: a process that has just woken runs its steps
+about 2.5 times slower than a warm loop, so fewer, longer bursts cost less. Measured with 16 processes
+at 4x: 0.39 ms a step in bursts of 4, 0.32 in bursts of 16, 0.24 in bursts of 50."""
+CATCH_UP_STEPS = 25
+"""Most steps per burst; a drone further behind yields to its event loop, then carries on."""
 
 _MODE_CODE = {name: getattr(d, f"NS_MODE_{name.upper()}") for name in MODES}
 _REPO = Path(__file__).resolve().parents[1]
@@ -91,6 +96,11 @@ class LiveDrone:
         """True UTC rounded to 0.1 s -> true position, for the flown separation."""
         self.max_lag_s = 0.0
         """Largest delay of the emulation behind the clock after catching up (0 when it keeps up)."""
+        self.max_lag_at: float | None = None
+        """Simulated UTC of that delay."""
+        self.step_cpu_s = 0.0
+        """Process CPU time spent in the stepping loop (steps, status, log), s."""
+        self.steps = 0
 
     def _on_message(self, sender: int, msg, link: int) -> None:
         f = self.fleet
@@ -150,14 +160,21 @@ class LiveDrone:
         """Step the emulation to the clock, send status, until `stop` is set."""
         await self.endpoint.start()
         f = self.fleet
-        next_status = f.t
+        next_status = next_beat = f.t
+        beat = d.MAVLink_heartbeat_message(d.MAV_TYPE_QUADROTOR, d.MAV_AUTOPILOT_GENERIC, 0, 0, d.MAV_STATE_ACTIVE, 3)
         speed = getattr(self.clock, "speed", 1.0)
+        # Real time: wake when each control step is due. A fast clock: wake every WAKE_S of wall time,
+        # the fleet's drones at phases spread over that period (golden-ratio steps by drone number), so
+        # they do not all become runnable at the same instant.
+        bursts = f.dt_ctrl / speed < WAKE_S
+        phase = (self.drone * 0.6180339887) % 1.0 * WAKE_S
         try:
             while not stop.is_set():
                 now = self.clock.utc()
                 steps = 0
                 # Catch up in slices so one late drone cannot starve the others on a shared loop.
-                while f.t + f.dt_ctrl <= now and steps < 25:
+                cpu0 = time.process_time()
+                while f.t + f.dt_ctrl <= now and steps < CATCH_UP_STEPS:
                     f.step()
                     steps += 1
                     true_t = f.t - self.true_offset_s
@@ -168,16 +185,28 @@ class LiveDrone:
                         self.track[key] = [round(float(v), 4) for v in f.x[0, 0:3]]
                     if f.t >= next_status:
                         next_status = f.t + 1.0 / status_hz
-                        self.endpoint.send([self.status(), d.MAVLink_heartbeat_message(
-                            d.MAV_TYPE_QUADROTOR, d.MAV_AUTOPILOT_GENERIC, 0, 0, d.MAV_STATE_ACTIVE, 3)])
+                        messages = [self.status()]
+                        if f.t >= next_beat:                                 # MAVLink's 1 Hz heartbeat
+                            next_beat = f.t + 1.0
+                            messages.append(beat)
+                        self.endpoint.send(messages)
                         if self.log is not None:                             # the log at the status rate
                             self._write_log()
+                if steps:
+                    self.step_cpu_s += time.process_time() - cpu0
+                    self.steps += steps
                 now = self.clock.utc()
                 if f.mode[0] != 0:                                           # airborne or done
-                    self.max_lag_s = max(self.max_lag_s, now - f.t - f.dt_ctrl)
-                # Sleep until the next step is due, but at least WAKE_S of wall time: on a fast clock
-                # the loop then runs a few steps per wake (messages are handled meanwhile).
-                await asyncio.sleep(max((f.t + f.dt_ctrl - now) / speed + 1e-4, WAKE_S))
+                    if now - f.t - f.dt_ctrl > self.max_lag_s:
+                        self.max_lag_s, self.max_lag_at = now - f.t - f.dt_ctrl, f.t
+                if steps == CATCH_UP_STEPS:
+                    await asyncio.sleep(0)                                   # behind: carry on after messages
+                    continue
+                if bursts:
+                    wall = time.monotonic()
+                    await asyncio.sleep((math.floor((wall - phase) / WAKE_S) + 1) * WAKE_S + phase - wall)
+                else:
+                    await asyncio.sleep((f.t + f.dt_ctrl - now) / speed + 1e-4)
         finally:
             self.endpoint.close()
             if self.log is not None:
@@ -200,7 +229,10 @@ class LiveDrone:
             "sent": list(self.endpoint.sent), "track": self.track,
             "received": [{"packets": st.packets, "duplicates": st.duplicates, "lost": st.lost,
                           "rejected": dict(st.rejected)} for st in self.endpoint.receiver.stats],
-            "max_lag_ms": round(max(self.max_lag_s, 0.0) * 1000, 1),
+            "cpu_s": round(time.process_time(), 3), "steps": self.steps,
+            "step_cpu_ms": round(1000 * self.step_cpu_s / self.steps, 4) if self.steps else None,
+            "control_hz": f.cfg.control.control_hz,
+            "max_lag_ms": round(max(self.max_lag_s, 0.0) * 1000, 1), "max_lag_at_utc": self.max_lag_at,
         }
 
     def _write_log(self) -> None:
