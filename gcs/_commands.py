@@ -160,6 +160,9 @@ def cmd_rehearse(args: argparse.Namespace) -> int:
     print(f"path-start spread {spread:.2f} ms; min separation flown {report['min_separation_flown_m']:.2f} m "
           f"(planned {report['min_separation_planned_m']:.2f} m); emulation lag behind the clock at most "
           f"{report['max_lag_ms']:.0f} ms (simulated)" if spread is not None else "no path start recorded")
+    if report.get("drone_cores"):
+        print(f"drone processes: {report['step_cpu_ms']:.3f} ms of CPU per control step, "
+              f"{report['drone_cores']:.2f} cores at {args.speed:g}x")
     for i, link in enumerate(report["link"]):
         down = link["downlink"]
         print(f"radio {i + 1}: to ground sent {link['sent']}, received {link['received']}, lost {link['lost']}, "
@@ -179,8 +182,9 @@ def cmd_rehearse(args: argparse.Namespace) -> int:
               f"clock: this machine cannot run {len(report['drones'])} drones at {args.speed:g}x; the fleet was not "
               "synchronous. Use a lower --speed.")
     elif (report["max_lag_ms"] or 0) > WARN_LAG_MS:
+        at = f" at show time {report['max_lag_at_s']:.1f} s" if report.get("max_lag_at_s") is not None else ""
         print(f"rehearsal: warning: the emulation stalled up to {report['max_lag_ms']:.0f} ms (simulated) behind the "
-              "shared clock at some moment (a busy machine)")
+              f"shared clock{at} (a busy machine)")
     print("rehearsal: " + ("every drone landed on its pad" if status == 0 else
                            "FAILED: " + ("; ".join(report["failures"]) or "interrupted")))
     return status

@@ -8,8 +8,14 @@ unless headless), send origin sync and takeoff(h, t1, 1, t2), wait until every
 drone has stopped its motors, stop every process and report.
 
 Every process shares one clock anchor (`ScaledClock`), so `--speed K` runs
-one simulated UTC K times faster for all. Ctrl-C lands every drone it can
-and stops cleanly.
+one simulated UTC K times faster for all.
+
+Ctrl-C (SIGINT) lands every drone it can: drones still on the ground get an
+abort (their scheduled take-off is cancelled), flying ones a land command
+(descend where they are); the rehearsal waits for every motor to stop, then
+stops the processes and writes the report (exit 130). A second Ctrl-C stops
+at once; SIGTERM and SIGHUP stop without landing. The drone processes run in
+their own sessions, so a terminal's Ctrl-C reaches only the rehearsal.
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import signal
 import subprocess
 import sys
 import tempfile
@@ -43,6 +50,8 @@ Seconds of lag mean the host could not run the fleet at this speed (16 drone pro
 cores lag by minutes); a few hundred ms are the host stalling now and then (a browser rendering the
 dashboard in software on the same cores), reported as a warning."""
 WARN_LAG_MS = 250.0
+LAND_TIMEOUT_S = 300.0
+"""Simulated seconds a Ctrl-C landing may take (descent from the highest formation at the landing speed)."""
 RADIOS = 2
 """Radio links per drone (the paper's pair)."""
 
@@ -198,10 +207,12 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
     keys = [provision_drone(keys_dir, k) for k in range(1, n + 1)]
     now = time.time()
     clock = ScaledClock(cfg.speed, now, now)
+    signals = _Signals(asyncio.get_running_loop())
     gs = GroundStation(show, master, clock, [("127.0.0.1", 0)] * RADIOS, http_port=cfg.http_port,
                        log_path=tmp / "events.log", gui=not cfg.headless)
     await gs.start()
     schedule: dict[str, float] = {}
+    report_extra: dict = {}
     air = None
     radio_addrs = gs.link_addrs
     if cfg.link_faults:
@@ -221,14 +232,17 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
         for f in cfg.faults:
             if f.split(":", 1)[0] == str(k):
                 argv += ["--fault", f]
-        procs.append(subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
+        # Each drone in its own session: the terminal's Ctrl-C reaches only this process, which lands them.
+        procs.append(subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                      start_new_session=True))
     stop = asyncio.Event()
     gs_task = asyncio.create_task(gs.run(stop))
     status = 0
     try:
-        await _until(lambda: len(gs.registry.drones) == n, 120.0 * max(1.0, n / 16), "every drone heard", procs)
-        await _until(lambda: all(v.flags & d.NS_LL_PREFLIGHT_OK for v in gs.registry.drones.values()), 60.0,
-                     "the pre-flight checks", procs)
+        await _wait(signals, lambda: len(gs.registry.drones) == n, 120.0 * max(1.0, n / 16), "every drone heard",
+                    procs)
+        await _wait(signals, lambda: all(v.flags & d.NS_LL_PREFLIGHT_OK for v in gs.registry.drones.values()),
+                    60.0, "the pre-flight checks", procs)
         gs.send_origin_sync()
         if cfg.start_utc is None:
             t1 = math.ceil((clock.utc() + cfg.start_in_s) / 0.02) * 0.02
@@ -243,21 +257,25 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
         print(f"rehearsal: {n} drones, take-off at simulated UTC {t1:.3f}, path at {t2:.3f} "
               f"(speed {cfg.speed:g}x)", flush=True)
         take = max(gs.registry.commands)
-        await _until(lambda: len(gs.registry.commands[take].acks) == n, 30.0, "takeoff acknowledgements", procs)
+        await _wait(signals, lambda: len(gs.registry.commands[take].acks) == n, 30.0, "takeoff acknowledgements",
+                    procs)
         refused = {k: why for k, (r, why) in gs.registry.commands[take].acks.items() if r != "accepted"}
         if refused:
             raise RehearsalError(f"takeoff refused by drone(s) {', '.join(f'{k} ({w})' for k, w in refused.items())}")
-        await _until(lambda: clock.utc() > t1 + 1.0, (t1 - clock.utc() + 5) / cfg.speed + 10, "take-off", procs)
+        await _wait(signals, lambda: clock.utc() > t1 + 1.0, (t1 - clock.utc() + 5) / cfg.speed + 10, "take-off",
+                    procs)
         # Done when every drone, on its own clock past the take-off, reports its motors stopped (a drone
         # whose process lags behind the shared clock, or whose last status is stale, is waited for).
-        await _until(lambda: all(v.status.utc_ms / 1000.0 > t1 + 1.0 and not v.flags & d.NS_LL_ARMED
-                                 for v in gs.registry.drones.values()),
-                     cfg.timeout_s / cfg.speed, "every drone to stop its motors", procs)
-    except KeyboardInterrupt:  # pragma: no cover - interactive
-        gs.send_command(d.NS_CMD_LAND)
-        await asyncio.sleep(30.0 / cfg.speed)
+        await _wait(signals, lambda: all(v.status.utc_ms / 1000.0 > t1 + 1.0 and not v.flags & d.NS_LL_ARMED
+                                         for v in gs.registry.drones.values()),
+                    cfg.timeout_s / cfg.speed, "every drone to stop its motors", procs)
+    except _Interrupted as why:
         status = 130
+        report_extra["interrupted"] = why.args[0]
+        if why.args[0] == "SIGINT" and gs.registry.drones:
+            await _land_all(gs, clock, cfg, procs, signals)
     finally:
+        signals.close()
         for p in procs:
             if p.poll() is None:
                 p.terminate()
@@ -272,18 +290,28 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
             air.close()
     report = _report(show, tmp, gs)
     report["t1_utc"], report["t2_utc"] = schedule.get("t1"), schedule.get("t2")
+    report.update(report_extra)
+    worst = max(report["drones"].values(), key=lambda v: v.get("max_lag_ms") or 0.0)
+    report["max_lag_at_s"] = (float(show.segments.show_time(worst["max_lag_at_utc"], schedule["t1"], schedule["t2"]))
+                              if schedule and worst.get("max_lag_at_utc") is not None else None)
+    """Show time of the worst lag (every drone's worst falls within a second of it when the host stalled)."""
+    if report["step_cpu_ms"]:
+        hz = next(v["control_hz"] for v in report["drones"].values() if v.get("control_hz"))
+        report["drone_cores"] = round(report["step_cpu_ms"] / 1000 * hz * cfg.speed * len(report["drones"]), 3)
+        """Cores the drone processes' stepping took on average: the machine's load from the emulation."""
     if air is not None:
         report["air"] = [st.as_dict() for st in air.stats]
     # A drone process that cannot keep up with the shared clock still tracks its own reference, but the
     # fleet is no longer synchronous in real time: the run did not rehearse the show.
     report["kept_up"] = (report["max_lag_ms"] or 0.0) <= MAX_LAG_MS
-    failures = []
+    failures = [f"interrupted ({report['interrupted']})"] if "interrupted" in report else []
     for k, v in report["drones"].items():
         why = [f"ended in {v['final_state']}"] if v["final_state"] != "landed" else []
-        if not any(e["cause"] == "show complete" for e in v["events"]):
-            why.append("did not complete the show")
-        if v["final_state"] == "landed" and not v["landed_on_pad"]:
-            why.append("landed off its pad")
+        if "interrupted" not in report:          # else landing where it was is what was asked for
+            if not any(e["cause"] == "show complete" for e in v["events"]):
+                why.append("did not complete the show")
+            if v["final_state"] == "landed" and not v["landed_on_pad"]:
+                why.append("landed off its pad")
         if why:
             failures.append(f"drone {k} {' and '.join(why)}")
     if not report["kept_up"]:
@@ -294,9 +322,56 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
     return (status or (1 if failures else 0)), report
 
 
-async def _until(cond, wall_timeout: float, what: str, procs) -> None:
+class _Interrupted(Exception):
+    """A signal arrived (its name is the argument)."""
+
+
+class _Signals:
+    """SIGINT (Ctrl-C), SIGTERM and SIGHUP noted on the loop while a rehearsal runs."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop):
+        self.loop = loop
+        self.pending: str | None = None
+        self._installed = []
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+            try:
+                loop.add_signal_handler(sig, self._note, sig.name)
+                self._installed.append(sig)
+            except (NotImplementedError, RuntimeError, ValueError):     # not the main thread (tests)
+                pass
+
+    def _note(self, name: str) -> None:
+        self.pending = name
+
+    def take(self) -> str | None:
+        name, self.pending = self.pending, None
+        return name
+
+    def close(self) -> None:
+        for sig in self._installed:
+            self.loop.remove_signal_handler(sig)
+        self._installed = []
+
+
+async def _land_all(gs: GroundStation, clock, cfg: RehearsalConfig, procs, signals: _Signals) -> None:
+    """Ctrl-C: keep the grounded drones down, land the flying ones where they are, wait for their motors."""
+    since = clock.utc()
+    print("rehearsal: interrupted: landing every drone (Ctrl-C again to stop at once)", flush=True)
+    gs.send_command(d.NS_CMD_ABORT)                 # a scheduled take-off is cancelled (refused once airborne)
+    gs.send_command(d.NS_CMD_LAND)                  # descend on the spot (refused on the ground)
+    try:
+        await _wait(signals, lambda: all(v.status.utc_ms / 1000.0 > since + 0.5 and not v.flags & d.NS_LL_ARMED
+                                         for v in gs.registry.drones.values()),
+                    LAND_TIMEOUT_S / cfg.speed + 10, "every drone to land", procs)
+    except (_Interrupted, RehearsalError) as exc:
+        print(f"rehearsal: stopping without waiting for the landing ({exc})", flush=True)
+
+
+async def _wait(signals: _Signals | None, cond, wall_timeout: float, what: str, procs) -> None:
     end = time.monotonic() + wall_timeout
     while not cond():
+        if signals is not None and (name := signals.take()) is not None:
+            raise _Interrupted(name)
         dead = [k + 1 for k, p in enumerate(procs) if p.poll() is not None]
         if dead:
             err = procs[dead[0] - 1].stderr.read().decode(errors="replace").strip().splitlines()
@@ -347,6 +422,8 @@ def _report(show, tmp: Path, gs: GroundStation) -> dict:
         "show": show.name,
         "start_spread_ms": (max(starts) - min(starts)) * 1000 if len(starts) >= 2 else None,
         "max_lag_ms": max((v.get("max_lag_ms", 0.0) for v in drones.values()), default=None),
+        "step_cpu_ms": (round(float(np.mean(cpu)), 4)
+                        if (cpu := [v["step_cpu_ms"] for v in drones.values() if v.get("step_cpu_ms")]) else None),
         "min_separation_flown_m": flown if math.isfinite(flown) else None,
         "min_separation_planned_m": show.validation.closest[0].distance_m if show.validation.closest else None,
         "link": links,

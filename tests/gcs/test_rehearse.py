@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import signal
 import subprocess
 import sys
 import time
@@ -67,6 +69,42 @@ def test_faulty_drones_take_their_precautions_and_the_rest_finish(short_source, 
     assert d["4"]["final_state"] == "landed" and d["4"]["landed_on_pad"]     # the secondary IMU took over
     assert any("secondary IMU took over" in e["cause"] for e in d["4"]["events"])
     assert rep["min_separation_flown_m"] > 1.0        # nobody collided
+
+
+def _emulator_pids() -> set[int]:
+    out = subprocess.run(["pgrep", "-f", "choreography.cli emulate"], capture_output=True, text=True).stdout
+    return {int(p) for p in out.split()}
+
+
+def test_ctrl_c_lands_every_drone_where_it_is_and_stops_cleanly(short_source, tmp_path):
+    before = _emulator_pids()
+    report = tmp_path / "rehearsal.json"
+    # Its own process group, as a terminal's foreground job: Ctrl-C signals the whole group.
+    p = subprocess.Popen([sys.executable, "-m", "choreography.cli", "rehearse", str(short_source), "--start-in", "4s",
+                          "--speed", "4", "--headless", "--report", str(report)], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, cwd=ROOT, start_new_session=True)
+    try:
+        lines = []
+        while not any("take-off at simulated UTC" in ln for ln in lines):
+            line = p.stdout.readline()
+            assert line, "".join(lines) + p.stderr.read()
+            lines.append(line)
+        time.sleep((4.0 + 6.0) / 4)                   # 6 s (simulated) after take-off: everyone airborne
+        os.killpg(p.pid, signal.SIGINT)
+        out, err = p.communicate(timeout=300)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 130, out + err
+    assert "interrupted: landing every drone" in out and "Traceback" not in err
+    rep = json.loads(report.read_text())
+    assert rep["interrupted"] == "SIGINT" and rep["failures"] == ["interrupted (SIGINT)"]   # all landed
+    for k, v in rep["drones"].items():
+        assert v["final_state"] == "landed", (k, v["events"])
+        assert any(e["mode"] == "land" and e["cause"] == "operator command" for e in v["events"])
+        assert not any(e["cause"] == "show complete" for e in v["events"])
+    assert rep["min_separation_flown_m"] > 1.0
+    assert _emulator_pids() <= before                 # every drone process it started is gone
 
 
 def test_bad_source_exits_2(tmp_path):

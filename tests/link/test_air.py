@@ -15,7 +15,6 @@ from link import _dialect as d
 from link.air import FORGERIES, Air, LinkFault, LinkFaultError, RadioChannel, forge, link_fault, parse_link_fault
 from link.channel import GROUND_ID, SecureChannel, SendCounter
 from link.clock import ManualClock
-from link.keys import MasterKey
 from link.mavlink import MavCodec
 from link.udp import DroneEndpoint, GroundEndpoint, Receiver
 from tests.link.test_udp import MASTER, _status, _until
