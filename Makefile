@@ -23,8 +23,8 @@ $(CHROMIUM):
 	apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium
 
 # The paper's show rehearsed on this machine: 16 drone processes, the dashboard on
-# http://127.0.0.1:8080, take-off 30 s after launch, real time; then the report. (At 2x and 4x the 16 drone
-# processes fall behind the shared clock on a 2-core machine: measured 0.26 s and 116 s.)
+# http://127.0.0.1:8080, take-off 30 s (simulated) after every drone is up, the clock at $(SPEED)x;
+# then the report. At 4x the drone processes take about 0.9 of a 2-core machine's cores.
 demo: $(VENV)/.installed
 	$(NS) compile shows/singapore16.toml -o build/singapore16.nshow
 	$(NS) report build/singapore16.nshow -o build/singapore16-report.html

@@ -266,7 +266,8 @@ class GroundStation:
         now_utc = self.clock.utc()
         clock = [f"**UTC** {time.strftime('%H:%M:%S', time.gmtime(now_utc))}.{int(now_utc * 1000) % 1000:03d}"]
         if self.schedule.t1 is not None:
-            clock.append(f"t1 in {self.schedule.t1 - now_utc:+.1f} s, t2 in {self.schedule.t2 - now_utc:+.1f} s")
+            clock.append(", ".join(f"{name} in {t - now_utc:.1f} s" if t > now_utc else f"{name} {now_utc - t:.1f} s ago"
+                                   for name, t in (("t1", self.schedule.t1), ("t2", self.schedule.t2))))
         self.h_clock.content = "  \n".join(clock)
         self.h_tiles.content = self._tiles_html()
         lines = []

@@ -159,7 +159,9 @@ class FleetRegistry:
             self._event(drone, "link", f"drone {drone} heard again")
         mode = MODE_NAMES.get(msg.mode, f"mode {msg.mode}")
         if mode != view.mode:
-            kind = "failsafe" if msg.mode in _RED_MODES or msg.mode == d.NS_MODE_RETURN_HOME else "mode"
+            # Return home is a failsafe only as a precaution (the failsafe bit); after the show it is the plan.
+            kind = ("failsafe" if msg.mode in _RED_MODES
+                    or msg.mode == d.NS_MODE_RETURN_HOME and msg.ll_flags & d.NS_LL_FAILSAFE else "mode")
             self._event(drone, kind, f"drone {drone}: {view.mode} -> {mode}")
         new_bits = msg.ll_flags & ~view.flags
         for bit in (d.NS_LL_GEOFENCE_SOFT, d.NS_LL_GEOFENCE_HARD):

@@ -78,6 +78,11 @@ def test_events_commands_and_timeouts():
     reg.on_status(1, status(mode=d.NS_MODE_SAFETY_LANDING, flags=d.NS_LL_GEOFENCE_SOFT))
     kinds = [e.kind for e in reg.events]
     assert "failsafe" in kinds and "geofence" in kinds
+    reg.on_status(2, status(mode=d.NS_MODE_PATH))
+    reg.on_status(2, status(mode=d.NS_MODE_RETURN_HOME))                      # the show is over: the plan
+    reg.on_status(3, status(mode=d.NS_MODE_PATH))
+    reg.on_status(3, status(mode=d.NS_MODE_RETURN_HOME, flags=d.NS_LL_ARMED | d.NS_LL_FAILSAFE))   # a precaution
+    assert [e.kind for e in reg.events if "-> return_home" in e.text] == ["mode", "failsafe"]
     cmd = reg.new_command("land", (1, 2))
     reg.on_ack(1, d.MAVLink_ns_command_ack_message(cmd.seq, d.NS_CMD_LAND, d.NS_RESULT_ACCEPTED, b""))
     assert cmd.state(clock.now()) == "waiting"
