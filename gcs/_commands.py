@@ -38,6 +38,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="radio_down:radio=N, loss:percent=P, burst:percent=P,mean_ms=M or forge:rate_hz=R, "
                         "over show time T0 to T1 (default all)")
     p.add_argument("--faults", metavar="FILE", help="faults file: [[drone]] and [[link]] tables")
+    p.add_argument("--wind", type=float, default=0.0, metavar="SPEED",
+                   help="constant wind over the whole fleet, m/s (direction from the seed; plus gusts)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--report", help="JSON report to write")
     p.set_defaults(handler=cmd_rehearse)
@@ -137,6 +139,8 @@ def cmd_rehearse(args: argparse.Namespace) -> int:
 
     if args.speed <= 0:
         raise LinkError(f"--speed must be > 0, got {args.speed}")
+    if not 0 <= args.wind < 30:
+        raise LinkError(f"--wind must be a speed from 0 to 30 m/s, got {args.wind}")
     if not args.headless:
         _check_host("127.0.0.1", args.port)
         print(f"dashboard on http://127.0.0.1:{args.port}", flush=True)
@@ -149,7 +153,7 @@ def cmd_rehearse(args: argparse.Namespace) -> int:
     start_utc = now + start_delay(args.start_at, now) if args.start_at else None
     cfg = RehearsalConfig(speed=args.speed, start_in_s=_start_in(args), start_utc=start_utc,
                           headless=args.headless, http_port=args.port,
-                          faults=drone_faults, link_faults=link_faults, seed=args.seed)
+                          faults=drone_faults, link_faults=link_faults, seed=args.seed, wind_mps=args.wind)
     status, report = rehearse(args.source, cfg, args.report)
     print(f"{'drone':>5} {'rms m':>7} {'max m':>7}  {'final state':<18} pad")
     for k, v in report["drones"].items():

@@ -77,6 +77,8 @@ class RehearsalConfig:
     """`DRONE:NAME@T` specs, passed to that drone's process."""
     link_faults: tuple[LinkFault, ...] = ()
     """Faults of the air between the ground station and the drones (a relay is inserted when any)."""
+    wind_mps: float = 0.0
+    """Constant wind speed; one direction (drawn from the seed) for the whole fleet: one air mass."""
     clock_error_ms: float = 1.0
     """Standard deviation of each drone's UTC error."""
     seed: int = 0
@@ -222,13 +224,17 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
         radio_addrs = await air.start()
     rng = np.random.default_rng(cfg.seed)
     offsets = rng.normal(0.0, cfg.clock_error_ms, n)
+    heading = rng.uniform(0.0, 2 * math.pi)
+    wind = (cfg.wind_mps * math.cos(heading), cfg.wind_mps * math.sin(heading), 0.0)
+    report_extra["wind_mps"] = [round(w, 3) for w in wind]
     gcs = ",".join(f"{h}:{p}" for h, p in radio_addrs)
     procs = []
     for k in range(1, n + 1):
         argv = [sys.executable, "-m", "choreography.cli", "emulate", str(nshow), "--live", "--drone", str(k),
                 "--keys", str(keys[k - 1]), "--gcs", gcs, "--speed", str(cfg.speed), "--anchor", f"{now}:{now}",
                 "--clock-offset-ms", f"{offsets[k - 1]:.4f}", "--state-dir", str(tmp / f"d{k}"),
-                "--report-file", str(tmp / f"d{k}.json"), "--seed", str(cfg.seed + k)]
+                "--report-file", str(tmp / f"d{k}.json"), "--seed", str(cfg.seed + k),
+                "--wind", ",".join(f"{w:.6f}" for w in wind)]
         for f in cfg.faults:
             if f.split(":", 1)[0] == str(k):
                 argv += ["--fault", f]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 
 from link.errors import LinkError
@@ -14,6 +15,19 @@ USER_ERRORS = (OnboardError, LinkError)
 """Errors the CLI prints as one line with exit status 2."""
 
 
+def wind_arg(text: str) -> float | tuple[float, float, float]:
+    """`--wind`: a speed (m/s, >= 0) or an `X,Y,Z` vector (m/s, show frame)."""
+    try:
+        parts = [float(v) for v in text.split(",")]
+    except ValueError:
+        parts = []
+    if len(parts) == 1 and parts[0] >= 0 and math.isfinite(parts[0]):
+        return parts[0]
+    if len(parts) == 3 and all(math.isfinite(v) for v in parts):
+        return (parts[0], parts[1], parts[2])
+    raise argparse.ArgumentTypeError(f"{text!r}: give a speed in m/s (e.g. 4) or a vector X,Y,Z (e.g. 3,-2,0)")
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     """Add `emulate`."""
     p = sub.add_parser("emulate", help="emulate the fleet's autopilots flying a compiled show")
@@ -22,7 +36,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     mode.add_argument("--batch", action="store_true", help="simulated clock, as fast as it computes")
     mode.add_argument("--live", action="store_true", help="one drone on the real (or --speed) clock, over the link")
     p.add_argument("--drones", help="drone numbers, e.g. 1-16 or 1,3,5 (default: all)")
-    p.add_argument("--wind", type=float, default=0.0, help="constant wind speed, m/s (plus gusts)")
+    p.add_argument("--wind", type=wind_arg, default=0.0, metavar="SPEED|X,Y,Z",
+                   help="constant wind (plus gusts), m/s: a speed (direction from the seed) or a show-frame vector")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--fault", action="append", default=[], metavar="DRONE:NAME@T",
                    help="inject a fault at show time T s, e.g. 3:gps_loss@120 (repeatable)")
@@ -89,7 +104,9 @@ def cmd_emulate(args: argparse.Namespace) -> int:
     for f in faults:
         if not 1 <= f.drone <= show.n_drones:
             raise OnboardError(f"--fault {f.drone}:{f.name}@{f.t_s:g}: drone {f.drone} is not in the show")
-    cfg = FleetConfig(wind_mps=args.wind, seed=args.seed, faults=faults)
+    vector = isinstance(args.wind, tuple)
+    cfg = FleetConfig(wind_mps=math.hypot(*args.wind) if vector else args.wind,
+                      wind_vector=args.wind if vector else None, seed=args.seed, faults=faults)
     if args.live:
         return _live(args, show, cfg)
     from .batch import run_batch
@@ -101,7 +118,7 @@ def cmd_emulate(args: argparse.Namespace) -> int:
 
         write_atomic(Path(args.report), (json.dumps(report, indent=1) + "\n").encode())
     d = report["drones"]
-    print(f"emulated {len(drones)} drones of {show.name!r} in {args.wind:g} m/s wind "
+    print(f"emulated {len(drones)} drones of {show.name!r} in {cfg.wind_mps:g} m/s wind "
           f"({report['timing']['simulated_s']:.0f} s simulated in {report['timing']['wall_s']:.1f} s, "
           f"{report['timing']['realtime_factor']}x real time)")
     print(f"{'drone':>5} {'rms m':>7} {'max m':>7} {'max v err':>9}  final state")

@@ -147,6 +147,8 @@ class Fleet:
         wind_dir = rng.uniform(0, 2 * math.pi)
         self.wind_const = (np.asarray(config.wind_vector, dtype=float) if config.wind_vector is not None
                            else config.wind_mps * np.array([math.cos(wind_dir), math.sin(wind_dir), 0.0]))
+        self.gust_sigma = config.gust_fraction * float(np.linalg.norm(self.wind_const))
+        """Standard deviation of the gusts, m/s (a fraction of the constant wind's speed)."""
         self.min_distance = (math.inf, 0, 0, 0.0)
         """Closest approach of two airborne drones as flown: (m, drone, drone, show time s)."""
         self.gust = np.zeros((n, 3))
@@ -446,7 +448,7 @@ class Fleet:
     def _wind(self) -> np.ndarray:
         # First-order gusts (2 s correlation) around the constant wind, plus any injected gust.
         a = math.exp(-self.dt_ctrl / 2.0)
-        sigma = self.cfg.gust_fraction * self.cfg.wind_mps
+        sigma = self.gust_sigma
         self.gust = a * self.gust + self.rng.standard_normal((self.n, 3)) * (math.sqrt(1 - a * a) * sigma * _GUST_AXES)
         w = self.wind_const + self.gust
         if self._gusts:

@@ -34,7 +34,7 @@ def _rehearse(source, tmp_path, *extra, start=("--start-in", "4s")):
 
 
 def test_short_show_every_drone_lands_on_its_pad(short_source, tmp_path):
-    res, rep = _rehearse(short_source, tmp_path)
+    res, rep = _rehearse(short_source, tmp_path, "--wind", "4")        # the accuracy targets' 4 m/s
     assert res.returncode == 0, res.stdout + res.stderr
     assert "every drone landed on its pad" in res.stdout
     assert set(rep["drones"]) == {"1", "2", "3", "4"}
@@ -52,6 +52,8 @@ def test_short_show_every_drone_lands_on_its_pad(short_source, tmp_path):
         assert link["rejected"] == {} and link["downlink"]["rejected"] == {}
         assert link["downlink"]["received"] >= 0.99 * link["downlink"]["sent"] > 0
     assert "air" not in rep                          # no link faults: no relay
+    assert math.isclose(math.hypot(*rep["wind_mps"]), 4.0, rel_tol=1e-3) and rep["wind_mps"][2] == 0.0
+    assert 0 < rep["drone_cores"] < 2 and rep["step_cpu_ms"] > 0
 
 
 def test_faulty_drones_take_their_precautions_and_the_rest_finish(short_source, tmp_path):
@@ -206,7 +208,7 @@ def test_start_at_is_the_next_such_utc_time_and_refuses_the_past():
 
 def test_bad_fault_flags_exit_2_before_anything_starts(short_source):
     for flag in (["--fault", "3:gps_lost@10"], ["--link-fault", "loss:percent=150"],
-                 ["--link-fault", "radio_down:radio=3"]):
+                 ["--link-fault", "radio_down:radio=3"], ["--wind", "-4"]):
         res = subprocess.run([sys.executable, "-m", "choreography.cli", "rehearse", str(short_source), "--headless",
                               *flag], capture_output=True, text=True, timeout=120, cwd=ROOT)
         assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
