@@ -195,16 +195,17 @@ class GroundStation:
         from viser import uplot
 
         empty = (np.zeros(2), np.zeros(2), np.zeros(2))
-        self.h_plots = []
-        for axis in "xyz":
+        seconds = {"x": uplot.Scale(time=False)}          # x is seconds before now, not a date
+        self.h_plots = []                              # x, y, z, then vx, vy, vz
+        for name, unit in [(a, "m") for a in "xyz"] + [(f"v{a}", "m/s") for a in "xyz"]:
             self.h_plots.append(gui.add_uplot(
-                data=empty, series=(uplot.Series(label="t (s)"), uplot.Series(label=f"{axis} reference", stroke="gray"),
-                                    uplot.Series(label=f"{axis} estimate", stroke="blue")),
-                title=f"selected drone: {axis} (m)", aspect=2.5))
+                data=empty, series=(uplot.Series(label="t (s)"), uplot.Series(label=f"{name} reference", stroke="gray"),
+                                    uplot.Series(label=f"{name} estimate", stroke="blue")),
+                title=f"selected drone: {name} ({unit})", aspect=2.5, scales=seconds))
         self.h_sep = gui.add_uplot(data=(np.zeros(2), np.zeros(2), np.full(2, self.show.min_separation_m)),
                                    series=(uplot.Series(label="t (s)"), uplot.Series(label="closest pair", stroke="blue"),
                                            uplot.Series(label="required", stroke="red")),
-                                   title="fleet minimum separation (m)", aspect=2.5)
+                                   title="fleet minimum separation (m)", aspect=2.5, scales=seconds)
         self._sep_hist: list[tuple[float, float]] = []
         self.h_paths = gui.add_checkbox("planned paths", True)
         self.h_paths.on_update(lambda _: setattr(self.h_path_lines, "visible", self.h_paths.value))
@@ -298,7 +299,8 @@ class GroundStation:
             h = np.array(sel.history)
             utc = h[:, 0]
             st = self.show.segments.show_time(utc, self.schedule.t1, self.schedule.t2)
-            ref = self.show.trajectories[sel.drone - 1].evaluate(np.maximum(st, 0.0))
+            traj, st = self.show.trajectories[sel.drone - 1], np.maximum(st, 0.0)
+            ref = np.hstack([traj.evaluate(st), traj.evaluate(st, derivative=1)])     # at rest in the hold
             t = utc - utc[-1]
             for k, plot in enumerate(self.h_plots):
                 plot.data = (t, ref[:, k], h[:, 1 + k])

@@ -51,8 +51,8 @@ class DroneView:
     """The last NS_FLEET_STATUS."""
     mode: str = "standby"
     flags: int = 0
-    history: list[tuple[float, float, float, float]] = field(default_factory=list)
-    """(drone UTC s, x, y, z m) of recent statuses, oldest first."""
+    history: list[tuple[float, ...]] = field(default_factory=list)
+    """(drone UTC s, x, y, z m, vx, vy, vz m/s: the drone's estimates) of recent statuses, oldest first."""
 
 
 @dataclass(frozen=True)
@@ -168,7 +168,8 @@ class FleetRegistry:
             if new_bits & bit:
                 self._event(drone, "geofence", f"drone {drone}: {FLAG_NAMES[bit].replace('_', ' ')} breached")
         view.last_heard, view.status, view.mode, view.flags = now, msg, mode, msg.ll_flags
-        view.history.append((msg.utc_ms / 1000.0, msg.x_mm / 1000.0, msg.y_mm / 1000.0, msg.z_mm / 1000.0))
+        view.history.append((msg.utc_ms / 1000.0, msg.x_mm / 1000.0, msg.y_mm / 1000.0, msg.z_mm / 1000.0,
+                             msg.vx_cms / 100.0, msg.vy_cms / 100.0, msg.vz_cms / 100.0))
         del view.history[:-HISTORY]
 
     def on_ack(self, drone: int, msg) -> None:
@@ -203,7 +204,7 @@ class FleetRegistry:
 
     def min_separation(self) -> tuple[float, int, int] | None:
         """Closest pair among the drones heard and airborne (z above 0.5 m): (distance m, drone, drone)."""
-        pts = [(n, v.history[-1][1:]) for n, v in self.drones.items() if v.history and v.history[-1][3] > 0.5
+        pts = [(n, v.history[-1][1:4]) for n, v in self.drones.items() if v.history and v.history[-1][3] > 0.5
                and self.clock.now() - v.last_heard <= LOST_AFTER_S]
         if len(pts) < 2:
             return None

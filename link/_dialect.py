@@ -6641,22 +6641,22 @@ class MAVLink_ns_fleet_status_message(MAVLink_message):
 
     id = MAVLINK_MSG_ID_NS_FLEET_STATUS
     msgname = "NS_FLEET_STATUS"
-    fieldnames = ["utc_ms", "x_mm", "y_mm", "z_mm", "utc_offset_us", "firmware_commit", "ll_flags", "heading_cdeg", "battery_mv", "tracking_error_mm", "mode", "satellites", "fix_type", "firmware_dirty", "show_hash"]
-    ordered_fieldnames = ["utc_ms", "x_mm", "y_mm", "z_mm", "utc_offset_us", "firmware_commit", "ll_flags", "heading_cdeg", "battery_mv", "tracking_error_mm", "mode", "satellites", "fix_type", "firmware_dirty", "show_hash"]
-    fieldtypes = ["uint64_t", "int32_t", "int32_t", "int32_t", "int32_t", "uint32_t", "uint16_t", "uint16_t", "uint16_t", "uint16_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t"]
+    fieldnames = ["utc_ms", "x_mm", "y_mm", "z_mm", "utc_offset_us", "firmware_commit", "ll_flags", "heading_cdeg", "battery_mv", "tracking_error_mm", "mode", "satellites", "fix_type", "firmware_dirty", "show_hash", "vx_cms", "vy_cms", "vz_cms"]
+    ordered_fieldnames = ["utc_ms", "x_mm", "y_mm", "z_mm", "utc_offset_us", "firmware_commit", "ll_flags", "heading_cdeg", "battery_mv", "tracking_error_mm", "mode", "satellites", "fix_type", "firmware_dirty", "show_hash", "vx_cms", "vy_cms", "vz_cms"]
+    fieldtypes = ["uint64_t", "int32_t", "int32_t", "int32_t", "int32_t", "uint32_t", "uint16_t", "uint16_t", "uint16_t", "uint16_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "int16_t", "int16_t", "int16_t"]
     fielddisplays_by_name: Dict[str, str] = {"ll_flags": "bitmask"}
     fieldenums_by_name: Dict[str, str] = {"ll_flags": "NS_LL_FLAG", "mode": "NS_MODE", "fix_type": "GPS_FIX_TYPE"}
-    fieldunits_by_name: Dict[str, str] = {"utc_ms": "ms", "x_mm": "mm", "y_mm": "mm", "z_mm": "mm", "utc_offset_us": "us", "heading_cdeg": "cdeg", "battery_mv": "mV", "tracking_error_mm": "mm"}
-    native_format = bytearray(b"<QiiiiIHHHHBBBBB")
-    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14]
-    lengths = [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 8]
-    array_lengths = [0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 8]
+    fieldunits_by_name: Dict[str, str] = {"utc_ms": "ms", "x_mm": "mm", "y_mm": "mm", "z_mm": "mm", "utc_offset_us": "us", "heading_cdeg": "cdeg", "battery_mv": "mV", "tracking_error_mm": "mm", "vx_cms": "cm/s", "vy_cms": "cm/s", "vz_cms": "cm/s"}
+    native_format = bytearray(b"<QiiiiIHHHHBBBBBhhh")
+    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17]
+    lengths = [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 8, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 8, 0, 0, 0]
     crc_extra = 185
-    unpacker = struct.Struct("<QiiiiIHHHHBBBB8B")
+    unpacker = struct.Struct("<QiiiiIHHHHBBBB8Bhhh")
     instance_field = None
     instance_offset = -1
 
-    def __init__(self, utc_ms: int, x_mm: int, y_mm: int, z_mm: int, utc_offset_us: int, firmware_commit: int, ll_flags: int, heading_cdeg: int, battery_mv: int, tracking_error_mm: int, mode: int, satellites: int, fix_type: int, firmware_dirty: int, show_hash: Sequence[int]):
+    def __init__(self, utc_ms: int, x_mm: int, y_mm: int, z_mm: int, utc_offset_us: int, firmware_commit: int, ll_flags: int, heading_cdeg: int, battery_mv: int, tracking_error_mm: int, mode: int, satellites: int, fix_type: int, firmware_dirty: int, show_hash: Sequence[int], vx_cms: int = 0, vy_cms: int = 0, vz_cms: int = 0):
         MAVLink_message.__init__(self, MAVLink_ns_fleet_status_message.id, MAVLink_ns_fleet_status_message.msgname)
         self._fieldnames = MAVLink_ns_fleet_status_message.fieldnames
         self._instance_field = MAVLink_ns_fleet_status_message.instance_field
@@ -6676,9 +6676,12 @@ class MAVLink_ns_fleet_status_message(MAVLink_message):
         self.fix_type = fix_type
         self.firmware_dirty = firmware_dirty
         self.show_hash = show_hash
+        self.vx_cms = vx_cms
+        self.vy_cms = vy_cms
+        self.vz_cms = vz_cms
 
     def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
-        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.utc_ms, self.x_mm, self.y_mm, self.z_mm, self.utc_offset_us, self.firmware_commit, self.ll_flags, self.heading_cdeg, self.battery_mv, self.tracking_error_mm, self.mode, self.satellites, self.fix_type, self.firmware_dirty, self.show_hash[0], self.show_hash[1], self.show_hash[2], self.show_hash[3], self.show_hash[4], self.show_hash[5], self.show_hash[6], self.show_hash[7]), force_mavlink1=force_mavlink1)
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.utc_ms, self.x_mm, self.y_mm, self.z_mm, self.utc_offset_us, self.firmware_commit, self.ll_flags, self.heading_cdeg, self.battery_mv, self.tracking_error_mm, self.mode, self.satellites, self.fix_type, self.firmware_dirty, self.show_hash[0], self.show_hash[1], self.show_hash[2], self.show_hash[3], self.show_hash[4], self.show_hash[5], self.show_hash[6], self.show_hash[7], self.vx_cms, self.vy_cms, self.vz_cms), force_mavlink1=force_mavlink1)
 
 
 # Define name on the class for backwards compatibility (it is now msgname).
@@ -17540,7 +17543,7 @@ class MAVLink(object):
         m._header = MAVLink_header(msgId, incompat_flags, compat_flags, mlen, seq, srcSystem, srcComponent)
         return m
 
-    def ns_fleet_status_encode(self, utc_ms: int, x_mm: int, y_mm: int, z_mm: int, utc_offset_us: int, firmware_commit: int, ll_flags: int, heading_cdeg: int, battery_mv: int, tracking_error_mm: int, mode: int, satellites: int, fix_type: int, firmware_dirty: int, show_hash: Sequence[int]) -> MAVLink_ns_fleet_status_message:
+    def ns_fleet_status_encode(self, utc_ms: int, x_mm: int, y_mm: int, z_mm: int, utc_offset_us: int, firmware_commit: int, ll_flags: int, heading_cdeg: int, battery_mv: int, tracking_error_mm: int, mode: int, satellites: int, fix_type: int, firmware_dirty: int, show_hash: Sequence[int], vx_cms: int = 0, vy_cms: int = 0, vz_cms: int = 0) -> MAVLink_ns_fleet_status_message:
         """
         One drone's status for the ground station health tile, sent at 10 Hz.
 
@@ -17559,11 +17562,14 @@ class MAVLink(object):
         fix_type                  : GPS fix type. (type:uint8_t, values:GPS_FIX_TYPE)
         firmware_dirty            : 1 when the firmware has changes after its commit. (type:uint8_t)
         show_hash                 : First 8 bytes of the loaded show's source SHA-256. (type:uint8_t)
+        vx_cms                    : Estimated show-frame x velocity. [cm/s] (type:int16_t)
+        vy_cms                    : Estimated show-frame y velocity. [cm/s] (type:int16_t)
+        vz_cms                    : Estimated show-frame z velocity (up). [cm/s] (type:int16_t)
 
         """
-        return MAVLink_ns_fleet_status_message(utc_ms, x_mm, y_mm, z_mm, utc_offset_us, firmware_commit, ll_flags, heading_cdeg, battery_mv, tracking_error_mm, mode, satellites, fix_type, firmware_dirty, show_hash)
+        return MAVLink_ns_fleet_status_message(utc_ms, x_mm, y_mm, z_mm, utc_offset_us, firmware_commit, ll_flags, heading_cdeg, battery_mv, tracking_error_mm, mode, satellites, fix_type, firmware_dirty, show_hash, vx_cms, vy_cms, vz_cms)
 
-    def ns_fleet_status_send(self, utc_ms: int, x_mm: int, y_mm: int, z_mm: int, utc_offset_us: int, firmware_commit: int, ll_flags: int, heading_cdeg: int, battery_mv: int, tracking_error_mm: int, mode: int, satellites: int, fix_type: int, firmware_dirty: int, show_hash: Sequence[int], force_mavlink1: bool = False) -> None:
+    def ns_fleet_status_send(self, utc_ms: int, x_mm: int, y_mm: int, z_mm: int, utc_offset_us: int, firmware_commit: int, ll_flags: int, heading_cdeg: int, battery_mv: int, tracking_error_mm: int, mode: int, satellites: int, fix_type: int, firmware_dirty: int, show_hash: Sequence[int], vx_cms: int = 0, vy_cms: int = 0, vz_cms: int = 0, force_mavlink1: bool = False) -> None:
         """
         One drone's status for the ground station health tile, sent at 10 Hz.
 
@@ -17582,9 +17588,12 @@ class MAVLink(object):
         fix_type                  : GPS fix type. (type:uint8_t, values:GPS_FIX_TYPE)
         firmware_dirty            : 1 when the firmware has changes after its commit. (type:uint8_t)
         show_hash                 : First 8 bytes of the loaded show's source SHA-256. (type:uint8_t)
+        vx_cms                    : Estimated show-frame x velocity. [cm/s] (type:int16_t)
+        vy_cms                    : Estimated show-frame y velocity. [cm/s] (type:int16_t)
+        vz_cms                    : Estimated show-frame z velocity (up). [cm/s] (type:int16_t)
 
         """
-        self.send(self.ns_fleet_status_encode(utc_ms, x_mm, y_mm, z_mm, utc_offset_us, firmware_commit, ll_flags, heading_cdeg, battery_mv, tracking_error_mm, mode, satellites, fix_type, firmware_dirty, show_hash), force_mavlink1=force_mavlink1)
+        self.send(self.ns_fleet_status_encode(utc_ms, x_mm, y_mm, z_mm, utc_offset_us, firmware_commit, ll_flags, heading_cdeg, battery_mv, tracking_error_mm, mode, satellites, fix_type, firmware_dirty, show_hash, vx_cms, vy_cms, vz_cms), force_mavlink1=force_mavlink1)
 
     def ns_takeoff_encode(self, t1_utc_ms: int, t2_utc_ms: int, seq: int, height_cm: int, target_system: int, path_id: int) -> MAVLink_ns_takeoff_message:
         """

@@ -74,6 +74,10 @@
       <field type="uint8_t" name="fix_type" enum="GPS_FIX_TYPE">GPS fix type.</field>
       <field type="uint8_t" name="firmware_dirty">1 when the firmware has changes after its commit.</field>
       <field type="uint8_t[8]" name="show_hash">First 8 bytes of the loaded show's source SHA-256.</field>
+      <extensions/>
+      <field type="int16_t" name="vx_cms" units="cm/s">Estimated show-frame x velocity.</field>
+      <field type="int16_t" name="vy_cms" units="cm/s">Estimated show-frame y velocity.</field>
+      <field type="int16_t" name="vz_cms" units="cm/s">Estimated show-frame z velocity (up).</field>
     </message>
     <message id="53001" name="NS_TAKEOFF">
       <description>takeoff(h, t1, n, t2): climb to h at UTC t1, start path n at UTC t2 (paper 6.4).</description>

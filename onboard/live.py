@@ -154,7 +154,8 @@ class LiveDrone:
             int(f.t * 1000), int(p[0] * 1000), int(p[1] * 1000), int(p[2] * 1000),
             int(f.clock_off[0] * 1e6), self.firmware, int(f.status_flags()[0]), 0,
             int(min(f.voltage[0], 65.0) * 1000), int(min(f.track_err[0], 65.0) * 1000),
-            _MODE_CODE[MODES[f.mode[0]]], sats, fix, int(self.dirty), self.show_hash)
+            _MODE_CODE[MODES[f.mode[0]]], sats, fix, int(self.dirty), self.show_hash,
+            *(max(-32767, min(32767, round(v * 100))) for v in f.kf_x[0, 3:6].tolist()))
 
     async def run(self, stop: asyncio.Event, status_hz: float = 10.0) -> None:
         """Step the emulation to the clock, send status, until `stop` is set."""

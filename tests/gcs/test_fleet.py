@@ -11,9 +11,22 @@ from link.clock import ManualClock
 HASH = bytes(range(8))
 
 
-def status(mode=d.NS_MODE_PATH, flags=d.NS_LL_ARMED | d.NS_LL_PREFLIGHT_OK, fw=0xABCDEF01, dirty=0, show=HASH):
+def status(mode=d.NS_MODE_PATH, flags=d.NS_LL_ARMED | d.NS_LL_PREFLIGHT_OK, fw=0xABCDEF01, dirty=0, show=HASH,
+           v_cms=(0, 0, 0)):
     return d.MAVLink_ns_fleet_status_message(0, 1000, 2000, 30000, 0, fw, flags, 0, 24000, 20, mode, 18, 6, dirty,
-                                             list(show))
+                                             list(show), *v_cms)
+
+
+def test_history_keeps_position_and_estimated_velocity():
+    from link.mavlink import MavCodec
+
+    codec = MavCodec(4)
+    wire = codec.parse(codec.pack(status(v_cms=(125, -340, 7)))).messages[0]    # through the wire format
+    reg = FleetRegistry(ManualClock(), HASH, 4)
+    reg.on_status(4, wire)
+    assert reg.drones[4].history[-1] == (0.0, 1.0, 2.0, 30.0, 1.25, -3.4, 0.07)
+    reg.on_status(4, codec.parse(codec.pack(status())).messages[0])      # zero extensions: MAVLink 2 trims them
+    assert reg.drones[4].history[-1][4:] == (0.0, 0.0, 0.0)
 
 
 RED = [d.NS_LL_GEOFENCE_HARD, d.NS_LL_GPS_BAD, d.NS_LL_BATTERY_CRITICAL, d.NS_LL_HIGHLEVEL_FAULT, d.NS_LL_IMU1_BAD,

@@ -65,6 +65,9 @@ def test_live_drone_takes_off_on_command_and_lands_when_told(show, tmp_path):
             assert [a for a in acks if a.seq == 7][0].result == d.NS_RESULT_ACCEPTED
             await until(lambda: status[-1].mode == d.NS_MODE_TAKEOFF, "take-off")
             await until(lambda: status[-1].z_mm > 5000, "climbing above 5 m")
+            climbing = [m for m in status if m.mode == d.NS_MODE_TAKEOFF and m.z_mm > 1000]
+            assert climbing and all(m.vz_cms > 10 for m in climbing)            # the estimated climb rate, cm/s
+            assert all(abs(m.vx_cms) < 300 and abs(m.vy_cms) < 300 for m in climbing)
             ground.send(3, [d.MAVLink_ns_fleet_command_message(8, 3, d.NS_CMD_LAND)])
             await until(lambda: any(a.seq == 8 for a in acks), "the land ack")
             assert [a for a in acks if a.seq == 8][0].result == d.NS_RESULT_ACCEPTED
