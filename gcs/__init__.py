@@ -1,7 +1,8 @@
 """gcs: the ground station.
 
 Owns the fleet registry and health rules (`fleet`: tiles' colours, lost
-drones, events, command acknowledgements and timeouts), the viser dashboard
+drones, events, command acknowledgements and timeouts, each drone's clock
+offset from two-way TIMESYNC exchanges), the viser dashboard
 over the encrypted link (`app`: health tiles, 3-D view with the fleet as one
 batched node, commands, clock, plots, event log), the no-fleet show preview
 (`preview`), rehearsal orchestration (`rehearse`: one emulated drone process

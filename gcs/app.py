@@ -83,6 +83,8 @@ class GroundStation:
             self.registry.on_status(sender, msg)
         elif kind == "NS_COMMAND_ACK":
             self.registry.on_ack(sender, msg)
+        elif kind == "TIMESYNC" and msg.tc1 != 0:                 # a drone's reply to our request
+            self.registry.on_timesync(sender, msg.ts1 / 1e9, msg.tc1 / 1e9, self.clock.utc())
 
     def send_command(self, command: int, drones: tuple[int, ...] | None = None) -> None:
         """Send a fleet command to some drones (default: all heard), each under its own key."""
@@ -133,7 +135,9 @@ class GroundStation:
         try:
             while not stop.is_set():
                 if self.clock.now() >= next_beat:
-                    self.endpoint.broadcast([beat], sorted(self.registry.drones))
+                    # With the heartbeat, a time-sync request (MAVLink TIMESYNC, tc1 = 0) stamped per drone.
+                    for n in sorted(self.registry.drones):
+                        self.endpoint.send(n, [beat, d.MAVLink_timesync_message(0, int(self.clock.utc() * 1e9))])
                     next_beat = self.clock.now() + 1.0
                 self.registry.tick(sum(s.rejected_total for s in self.endpoint.receiver.stats))
                 self.redraw()
@@ -331,7 +335,7 @@ class GroundStation:
                 f"<b>{n}</b> {heard[n].mode}<br>x {s.x_mm / 1000:.1f} y {s.y_mm / 1000:.1f} z {s.z_mm / 1000:.1f}"
                 f" hdg {s.heading_cdeg / 100:.0f}<br>"
                 f"{s.battery_mv / 1000:.1f} V sat {s.satellites} fix {s.fix_type}<br>"
-                f"err {s.tracking_error_mm / 1000:.2f} m off {s.utc_offset_us / 1000:.1f} ms<br>"
+                f"err {s.tracking_error_mm / 1000:.2f} m off {_offset_text(heard[n])}<br>"
                 f"fw {s.firmware_commit:08x}{'+' if s.firmware_dirty else ''}"
                 f"{'' if bytes(s.show_hash) == reg.show_hash else ' SHOW?'}<br>"
                 f"<span style='color:{_COLOURS[colour]}'>{html.escape(', '.join(why) or 'ok')}</span>"
@@ -379,3 +383,9 @@ def _box_segments(box) -> np.ndarray:
     c = np.array([[x, y, z] for z in (0.0, h) for x, y in ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))])
     edges = [(0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7)]
     return np.array([[c[a], c[b]] for a, b in edges])
+
+
+def _offset_text(view) -> str:
+    """The tile's clock offset: measured by time sync, with its bound (half the round trip)."""
+    off = view.clock_offset()
+    return "-" if off is None else f"{off[0] * 1000:+.1f}&plusmn;{off[1] * 500:.1f} ms"

@@ -39,6 +39,25 @@ _SEVERITY = {"grey": 3, "red": 2, "yellow": 1, "green": 0}
 
 HISTORY = 300
 """Status samples kept per drone for the plots (30 s at 10 Hz)."""
+SYNC_SAMPLES = 16
+"""Time-sync exchanges kept per drone; the one with the shortest round trip gives the offset."""
+CLOCK_LIMIT_S = 0.005
+"""A drone whose clock is surely this far off the ground station's (beyond half the round trip) is flagged."""
+
+
+def sync_offset(t1: float, t2: float, t4: float) -> tuple[float, float]:
+    """A drone's clock offset from one two-way exchange (NTP's estimate, the reply sent on receipt).
+
+    Args:
+        t1: ground clock when the request left, s.
+        t2: drone clock when it arrived (and the reply left), s.
+        t4: ground clock when the reply arrived, s.
+
+    Returns:
+        (offset drone - ground, s; round trip, s). The offset is within half the round trip of the truth
+        whatever the two one-way delays are.
+    """
+    return t2 - (t1 + t4) / 2, t4 - t1
 
 
 @dataclass
@@ -51,8 +70,17 @@ class DroneView:
     """The last NS_FLEET_STATUS."""
     mode: str = "standby"
     flags: int = 0
+    sync: list[tuple[float, float]] = field(default_factory=list)
+    """(round trip s, offset s) of the last SYNC_SAMPLES time-sync exchanges."""
     history: list[tuple[float, ...]] = field(default_factory=list)
     """(drone UTC s, x, y, z m, vx, vy, vz m/s: the drone's estimates) of recent statuses, oldest first."""
+
+    def clock_offset(self) -> tuple[float, float] | None:
+        """(offset of the drone's clock from the ground's, s; its round trip, s) from the best exchange."""
+        if not self.sync:
+            return None
+        rtt, offset = min(self.sync)
+        return offset, rtt
 
 
 @dataclass(frozen=True)
@@ -110,6 +138,9 @@ def health(view: DroneView, now: float, show_hash: bytes, fleet_firmware: int | 
         reasons.insert(0, "return home")
     if not s.ll_flags & d.NS_LL_PREFLIGHT_OK and s.mode == d.NS_MODE_STANDBY:
         reasons.append("pre-flight not passed")
+    off = view.clock_offset()
+    if off is not None and abs(off[0]) - off[1] / 2 > CLOCK_LIMIT_S:
+        reasons.append(f"clock {off[0] * 1000:+.1f} ms off")
     if s.firmware_dirty:
         reasons.append("firmware dirty")
     if fleet_firmware is not None and s.firmware_commit != fleet_firmware:
@@ -146,6 +177,15 @@ class FleetRegistry:
 
     def _event(self, drone: int | None, kind: str, text: str) -> None:
         self.events.append(Event(self.clock.utc(), drone, kind, text))
+
+    def on_timesync(self, drone: int, t1: float, t2: float, t4: float) -> None:
+        """Take a drone's TIMESYNC reply (see `sync_offset`)."""
+        view = self.drones.get(drone)
+        if view is None or t4 < t1:
+            return
+        offset, rtt = sync_offset(t1, t2, t4)
+        view.sync.append((rtt, offset))
+        del view.sync[:-SYNC_SAMPLES]
 
     def on_status(self, drone: int, msg) -> None:
         """Take an NS_FLEET_STATUS."""

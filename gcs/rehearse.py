@@ -422,8 +422,12 @@ def _report(show, tmp: Path, gs: GroundStation) -> dict:
                                    "received": sum(r["packets"] + r["duplicates"] for r in down),
                                    "lost": sum(r["lost"] for r in down),
                                    "duplicates": sum(r["duplicates"] for r in down), "rejected": rejected_down}})
-    for v in drones.values():
+    for k, v in drones.items():
         v.pop("track", None)
+        view = gs.registry.drones.get(int(k))
+        off = view.clock_offset() if view is not None else None
+        v["clock_offset_measured_ms"] = round(off[0] * 1000, 3) if off else None
+        v["clock_sync_rtt_ms"] = round(off[1] * 1000, 3) if off else None
     return {
         "show": show.name,
         "start_spread_ms": (max(starts) - min(starts)) * 1000 if len(starts) >= 2 else None,

@@ -107,14 +107,16 @@ class LiveDrone:
         f.gcs_heard[:] = f.t
         kind = msg.get_type()
         target = getattr(msg, "target_system", None)
-        if target not in (0, self.drone):
-            return
+        if target is not None and target not in (0, self.drone):
+            return                                          # addressed to another drone
         if kind == "NS_TAKEOFF":
             if abs(msg.height_cm / 100.0 - self.show.takeoff_altitude_m) > 0.5:
                 why = f"h must be {self.show.takeoff_altitude_m:g} m"
             else:
                 why = f.schedule(msg.t1_utc_ms / 1000.0, msg.t2_utc_ms / 1000.0)
             self._ack(msg.seq, d.NS_CMD_TAKEOFF, why)
+        elif kind == "TIMESYNC" and msg.tc1 == 0:          # the ground's request: answer on receipt
+            self.endpoint.send([d.MAVLink_timesync_message(int(self.clock.utc() * 1e9), msg.ts1)])
         elif kind == "NS_ORIGIN_SYNC":
             self._ack(msg.seq, d.NS_CMD_ORIGIN_SYNC, None)
         elif kind == "NS_FLEET_COMMAND":

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from gcs.fleet import LOST_AFTER_S, FleetRegistry, decode_flags, health
+from gcs.fleet import CLOCK_LIMIT_S, LOST_AFTER_S, FleetRegistry, decode_flags, health, sync_offset
 from link import _dialect as d
 from link.clock import ManualClock
 
@@ -68,6 +70,33 @@ def test_lost_after_two_seconds_and_back():
     assert any("lost" in e.text for e in reg.events)
     reg.on_status(2, status())
     assert reg.tiles()[0][1] == "green" and "heard again" in reg.events[-1].text
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(1e9, 2e9), st.floats(-1.0, 1.0), st.floats(0.0, 0.5), st.floats(0.0, 0.5))
+def test_time_sync_offset_is_within_half_the_round_trip(t1, theta, d_up, d_down):
+    # The drone's clock is the ground's plus theta; the request takes d_up, the reply d_down.
+    offset, rtt = sync_offset(t1, t1 + d_up + theta, t1 + d_up + d_down)
+    assert rtt == pytest.approx(d_up + d_down, abs=1e-6)
+    assert abs(offset - theta) <= rtt / 2 + 1e-6
+
+
+def test_registry_keeps_the_shortest_round_trip_and_flags_a_clock_surely_off():
+    clock = ManualClock()
+    reg = FleetRegistry(clock, HASH, 4)
+    reg.on_status(1, status())
+    reg.on_status(2, status())
+    assert reg.drones[1].clock_offset() is None
+    t = 1_800_000_000.0
+    reg.on_timesync(1, t, t + 0.004 + 0.001, t + 0.008)         # 8 ms round trip, offset +1 ms
+    reg.on_timesync(1, t, t + 0.0005 + 0.0012, t + 0.001)       # 1 ms round trip: the better one
+    reg.on_timesync(1, t, t - 1.0, t - 0.5)                     # a reply before its request: ignored
+    off, rtt = reg.drones[1].clock_offset()
+    assert rtt == pytest.approx(0.001, abs=1e-6) and off == pytest.approx(0.0012, abs=1e-6)   # UTC-sized floats
+    assert not any("clock" in w for n, _, w in reg.tiles() if n == 1)
+    reg.on_timesync(2, t, t + 0.001 + 2 * CLOCK_LIMIT_S, t + 0.002)
+    assert ["clock +10.0 ms off"] == [r for n, c, w in reg.tiles() if n == 2 for r in w if "clock" in r]
+    assert dict((n, c) for n, c, _ in reg.tiles())[2] == "yellow"
 
 
 def test_show_hash_and_firmware_warnings():

@@ -54,6 +54,9 @@ def test_short_show_every_drone_lands_on_its_pad(short_source, tmp_path):
     assert "air" not in rep                          # no link faults: no relay
     assert math.isclose(math.hypot(*rep["wind_mps"]), 4.0, rel_tol=1e-3) and rep["wind_mps"][2] == 0.0
     assert 0 < rep["drone_cores"] < 2 and rep["step_cpu_ms"] > 0
+    for v in rep["drones"].values():                  # the ground's time sync finds each drone's clock error
+        assert v["clock_sync_rtt_ms"] < 50
+        assert abs(v["clock_offset_measured_ms"] - v["clock_offset_ms"]) <= v["clock_sync_rtt_ms"] / 2 + 0.002
 
 
 def test_faulty_drones_take_their_precautions_and_the_rest_finish(short_source, tmp_path):
