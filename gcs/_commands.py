@@ -164,6 +164,10 @@ def cmd_rehearse(args: argparse.Namespace) -> int:
     print(f"path-start spread {spread:.2f} ms; min separation flown {report['min_separation_flown_m']:.2f} m "
           f"(planned {report['min_separation_planned_m']:.2f} m); emulation lag behind the clock at most "
           f"{report['max_lag_ms']:.0f} ms (simulated)" if spread is not None else "no path start recorded")
+    if report.get("clock_offset_error_ms") is not None:
+        rtt = max(v["clock_sync_rtt_ms"] for v in report["drones"].values() if v.get("clock_sync_rtt_ms") is not None)
+        print(f"clock sync: each drone's offset measured within {report['clock_offset_error_ms']:.2f} ms of its "
+              f"error (round trips up to {rtt:.2f} ms, simulated)")
     if report.get("drone_cores"):
         print(f"drone processes: {report['step_cpu_ms']:.3f} ms of CPU per control step, "
               f"{report['drone_cores']:.2f} cores at {args.speed:g}x")

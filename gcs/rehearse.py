@@ -428,8 +428,12 @@ def _report(show, tmp: Path, gs: GroundStation) -> dict:
         off = view.clock_offset() if view is not None else None
         v["clock_offset_measured_ms"] = round(off[0] * 1000, 3) if off else None
         v["clock_sync_rtt_ms"] = round(off[1] * 1000, 3) if off else None
+    errs = [abs(v["clock_offset_measured_ms"] - v["clock_offset_ms"]) for v in drones.values()
+            if v.get("clock_offset_measured_ms") is not None and v.get("clock_offset_ms") is not None]
     return {
         "show": show.name,
+        # the largest gap between a drone's clock error and the ground's time-sync measurement of it
+        "clock_offset_error_ms": round(max(errs), 3) if errs else None,
         "start_spread_ms": (max(starts) - min(starts)) * 1000 if len(starts) >= 2 else None,
         "max_lag_ms": max((v.get("max_lag_ms", 0.0) for v in drones.values()), default=None),
         "step_cpu_ms": (round(float(np.mean(cpu)), 4)
