@@ -564,6 +564,14 @@ class Fleet:
         legs = ~(_T_COMPILED[mode] | (_T_HOMEWARD[mode] & (self.rank == 0))) & _T_LEGS[mode]
         if not present.isdisjoint(_LEG_MODES) and legs.any():
             lp, lv, la = self._leg_ref()
+            # A landing leg that ended in the air (its target is the estimated ground, and an estimate on
+            # backup GPS or none can be metres off in height) goes on down at half the landing speed
+            # until the drone touches the ground, as an autopilot's land detector would have it.
+            late = legs & _T_LANDING[mode] & (self.t > self.leg_t0 + self.leg_T)
+            if late.any():
+                rate = cfg.control.landing_speed_mps / 2
+                lp[late, 2] = self.leg_p1[late, 2] - rate * (self.t - self.leg_t0 - self.leg_T)[late]
+                lv[late, 2] = -rate
             p_ref = np.where(legs[:, None], lp, p_ref)
             v_ref = np.where(legs[:, None], lv, v_ref)
             a_ref = np.where(legs[:, None], la, a_ref)

@@ -184,3 +184,14 @@ def test_status_word_sets_each_flag_on_its_ns_ll_bit(show):
     f.voltage[1] = f.voltage[0]
     f.backup_ok[1] = f.rtk_ok[1] = False
     assert f.status_flags()[1] == base[1] | d.NS_LL_GPS_BAD | d.NS_LL_RTK_LOST
+
+
+def test_a_landing_on_backup_gps_goes_on_down_until_it_touches(show):
+    # RTK lost at 200 s: home on the backup GPS, whose height drifts. This drone's landing leg used to
+    # end 2 m above the ground (the estimate said 0) and hover there to the end of the run.
+    rep = run_batch(show, [14], FleetConfig(wind_mps=4.0, seed=2, faults=(parse_fault("14:rtk_loss@200"),)))
+    d = rep["drones"]["14"]
+    assert d["final_state"] == "landed" and d["final_position_m"][2] == 0.0, d["events"]
+    land = next(e["t"] for e in d["events"] if e["mode"] == "land")
+    down = next(e["t"] for e in d["events"] if e["mode"] == "landed")
+    assert down - land < 120                       # about 25 m at 1 m/s, then 0.5 m/s to the ground
