@@ -297,14 +297,14 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
     report = _report(show, tmp, gs)
     report["t1_utc"], report["t2_utc"] = schedule.get("t1"), schedule.get("t2")
     report.update(report_extra)
+    # Show time of the worst lag (when the host stalls, every drone's worst falls at about the same time).
     worst = max(report["drones"].values(), key=lambda v: v.get("max_lag_ms") or 0.0)
     report["max_lag_at_s"] = (float(show.segments.show_time(worst["max_lag_at_utc"], schedule["t1"], schedule["t2"]))
                               if schedule and worst.get("max_lag_at_utc") is not None else None)
-    """Show time of the worst lag (every drone's worst falls within a second of it when the host stalled)."""
     if report["step_cpu_ms"]:
+        # Cores the drone processes' stepping took on average: the machine's load from the emulation.
         hz = next(v["control_hz"] for v in report["drones"].values() if v.get("control_hz"))
         report["drone_cores"] = round(report["step_cpu_ms"] / 1000 * hz * cfg.speed * len(report["drones"]), 3)
-        """Cores the drone processes' stepping took on average: the machine's load from the emulation."""
     if air is not None:
         report["air"] = [st.as_dict() for st in air.stats]
     # A drone process that cannot keep up with the shared clock still tracks its own reference, but the
