@@ -6,8 +6,10 @@ filter (`ekf`), the NDI + RPT cascade (`rpt`), the geofence (`geofence`),
 pre-flight checks (`preflight`), faults (`faults`), the flight log
 (`flightlog`), the compiled show as a fleet reference (`reference`), the
 fleet of autopilots with its mission state machine and safety matrix
-(`vehicle`), batch runs (`batch`), the live drone process (`live`) and the
-`emulate` command. It reads shows through `choreography.showfile` and talks
+(`vehicle`), batch runs (`batch`), Monte Carlo robustness runs
+(`montecarlo`), the live drone process (`live`: float paths for one drone,
+status with the estimated velocity, TIMESYNC answers) and the `emulate` and
+`montecarlo` commands. It reads shows through `choreography.showfile` and talks
 through `link`; it never imports the compiler.
 """
 
