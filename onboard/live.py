@@ -33,8 +33,8 @@ WAKE_S = 0.06
 """Wall time between wakes of the live loop on a fast clock (12 control steps a wake at 4x).
 
 Sixteen drone processes on two cores share the caches: a process that has just woken runs its steps
-about 2.5 times slower than a warm loop, so fewer, longer bursts cost less. Measured with 16 processes
-at 4x: 0.39 ms a step in bursts of 4, 0.32 in bursts of 16, 0.24 in bursts of 50."""
+slower than a warm loop (0.14 ms a step), so fewer, longer bursts cost less. `bench/live_bursts.py`, 16
+processes at 4x: 0.281 ms a step waking every step, 0.240 every 20 ms, 0.197 every 60 ms."""
 CATCH_UP_STEPS = 25
 """Most steps per burst; a drone further behind yields to its event loop, then carries on."""
 
