@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+from collections import Counter
 import math
 import signal
 import subprocess
@@ -373,10 +374,10 @@ async def _land_all(gs: GroundStation, clock, cfg: RehearsalConfig, procs, signa
         print(f"rehearsal: stopping without waiting for the landing ({exc})", flush=True)
 
 
-async def _wait(signals: _Signals | None, cond, wall_timeout: float, what: str, procs) -> None:
+async def _wait(signals: _Signals, cond, wall_timeout: float, what: str, procs) -> None:
     end = time.monotonic() + wall_timeout
     while not cond():
-        if signals is not None and (name := signals.take()) is not None:
+        if (name := signals.take()) is not None:
             raise _Interrupted(name)
         dead = [k + 1 for k, p in enumerate(procs) if p.poll() is not None]
         if dead:
@@ -411,10 +412,7 @@ def _report(show, tmp: Path, gs: GroundStation) -> dict:
     for i, st in enumerate(gs.endpoint.receiver.stats):
         # Drone -> ground as the ground station counted it, and ground -> drone as the drones counted it.
         down = [v["received"][i] for v in drones.values() if len(v.get("received", [])) > i]
-        rejected_down: dict[str, int] = {}
-        for r in down:
-            for reason, k in r["rejected"].items():
-                rejected_down[reason] = rejected_down.get(reason, 0) + k
+        rejected_down = dict(sum((Counter(r["rejected"]) for r in down), Counter()))
         links.append({"sent": int(sum(v["sent"][i] for v in drones.values() if len(v.get("sent", [])) > i)),
                       "received": st.packets + st.duplicates, "lost": st.lost, "duplicates": st.duplicates,
                       "rejected": dict(st.rejected),

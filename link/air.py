@@ -33,7 +33,7 @@ import math
 import random
 import re
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Callable
 
 
@@ -149,8 +149,7 @@ def parse_link_fault(text: str) -> LinkFault:
             end = float(t1) if dash else math.inf
         except ValueError:
             raise LinkFaultError(f"{where}: window {window!r} is not T0 or T0-T1 in seconds") from None
-    radio = params.pop("radio", None)
-    return link_fault(kind, where, radio=None if radio is None else radio, start_s=start, end_s=end, **params)
+    return link_fault(kind, where, radio=params.pop("radio", None), start_s=start, end_s=end, **params)
 
 
 def check_radios(faults: tuple[LinkFault, ...] | list[LinkFault], n_radios: int) -> None:
@@ -255,8 +254,7 @@ class RadioStats:
     """Forged datagrams sent, by kind."""
 
     def as_dict(self) -> dict:
-        return {"up": self.up, "down": self.down, "dropped_up": self.dropped_up, "dropped_down": self.dropped_down,
-                "forged": dict(self.forged)}
+        return asdict(self)
 
 
 class Air:

@@ -59,12 +59,12 @@ _SOC_L, _OCV_L = _SOC.tolist(), _OCV.tolist()
 
 def _step_one(soc: float, thrust: float, dt: float, params: BatteryParams) -> tuple[np.ndarray, np.ndarray]:
     # np.interp's formula (slope times offset plus left value), clamped at the table's ends.
-    j = min(max(bisect.bisect_right(_SOC_L, soc) - 1, 0), len(_SOC_L) - 2)
     if soc <= _SOC_L[0]:
         ocv = _OCV_L[0]
     elif soc >= _SOC_L[-1]:
         ocv = _OCV_L[-1]
     else:
+        j = bisect.bisect_right(_SOC_L, soc) - 1              # _SOC_L[j] <= soc < _SOC_L[j + 1]
         ocv = (_OCV_L[j + 1] - _OCV_L[j]) / (_SOC_L[j + 1] - _SOC_L[j]) * (soc - _SOC_L[j]) + _OCV_L[j]
     v_oc = params.cells * ocv
     power = params.hover_power_w * max(thrust / G, 0.0) ** 1.5

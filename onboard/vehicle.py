@@ -58,9 +58,9 @@ _AIRBORNE = {M["takeoff"], M["rendezvous"], M["hold"], M["path"], M["return_home
 
 _GUST_AXES = np.array([1.0, 1.0, 0.3])
 _NORM_BLOCKS = np.array([0, 3, 6])
+"""Column blocks of the (N, 9) tracking difference: true position, true velocity, estimated position."""
 _FLAG_WEIGHTS = 2.0 ** np.arange(16)
 """Bit values of the status word's 16 flags (a float matmul with booleans is exact here)."""
-"""Column blocks of the (N, 9) tracking difference: true position, true velocity, estimated position."""
 
 
 def _table(*names: str) -> np.ndarray:
@@ -448,8 +448,8 @@ class Fleet:
     def _wind(self) -> np.ndarray:
         # First-order gusts (2 s correlation) around the constant wind, plus any injected gust.
         a = math.exp(-self.dt_ctrl / 2.0)
-        sigma = self.gust_sigma
-        self.gust = a * self.gust + self.rng.standard_normal((self.n, 3)) * (math.sqrt(1 - a * a) * sigma * _GUST_AXES)
+        self.gust = a * self.gust + self.rng.standard_normal((self.n, 3)) * (math.sqrt(1 - a * a) * self.gust_sigma
+                                                                             * _GUST_AXES)
         w = self.wind_const + self.gust
         if self._gusts:
             w = w + np.where((self.t < self.gust_fault_until)[:, None], self.gust_fault, 0.0)
@@ -517,7 +517,7 @@ class Fleet:
         if self.link_ok.any():
             self.gcs_heard[self.link_ok] = self.t
         silent = self.t - self.gcs_heard > cfg.gcs_timeout_s
-        tilt = np.degrees(np.maximum.reduce(np.abs(self.x[:, 6:8]), axis=1))
+        tilt = self.tilt_deg()
         low_v = self.voltage < self.cfg.battery.low_v          # critical_v is below low_v
         alarm = (no_imu | ~self.rc_ok | ~self.highlevel_ok | (self.same_count >= STUCK_SAMPLES) | ~self.rtk_ok | silent
                  | (tilt > cfg.attitude_limit_deg) | low_v)
@@ -636,6 +636,10 @@ class Fleet:
         # that ended the flight (precautions are never undone, so they stay the mode).
         return [MODES[m] for m in self.mode]
 
+    def tilt_deg(self) -> np.ndarray:
+        """(N,) the larger of roll and pitch, degrees (the attitude limit's measure)."""
+        return np.degrees(np.maximum.reduce(np.abs(self.x[:, 6:8]), axis=1))
+
     def status_flags(self) -> np.ndarray:
         """The 16-bit low-level status word per drone (paper 7.2.5(4); bits of the NS_LL_FLAG enum)."""
         airborne = _T_AIRBORNE[self.mode] & ~self.landed_final
@@ -652,6 +656,6 @@ class Fleet:
             self.t - self.gcs_heard > ctl.gcs_timeout_s,          # GCS silent
             self.preflight_ok,
             self.track_err > ctl.tracking_error_limit_m,
-            np.degrees(np.maximum.reduce(np.abs(self.x[:, 6:8]), axis=1)) > ctl.attitude_limit_deg,   # as _safety
+            self.tilt_deg() > ctl.attitude_limit_deg,
         ])
         return (_FLAG_WEIGHTS @ flags).astype(np.uint16)
