@@ -34,7 +34,8 @@ WAKE_S = 0.06
 
 Sixteen drone processes on two cores share the caches: a process that has just woken runs its steps
 slower than a warm loop (0.14 ms a step), so fewer, longer bursts cost less. `bench/live_bursts.py`, 16
-processes at 4x: 0.281 ms a step waking every step, 0.240 every 20 ms, 0.197 every 60 ms."""
+processes at 4x, three runs: 0.28-0.33 ms a step waking every step, 0.24-0.31 every 20 ms, 0.20-0.26 every
+60 ms (1.28x to 1.43x less than every step)."""
 CATCH_UP_STEPS = 25
 """Most steps per burst; a drone further behind yields to its event loop, then carries on."""
 
