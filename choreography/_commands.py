@@ -21,8 +21,9 @@ USER_ERRORS: tuple[type[Exception], ...] = ()
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add this package's subcommands to the `nightshow` parser."""
-    p = sub.add_parser("compile", help="compile a show source (.toml) into a checked .nshow file")
-    p.add_argument("source", help="show source, e.g. shows/singapore16.toml")
+    p = sub.add_parser("compile", help="compile a show source (.toml) or import a Skybrush .skyc into a checked "
+                                       ".nshow file")
+    p.add_argument("source", help="show source, e.g. shows/singapore16.toml, or a Skybrush show.skyc")
     p.add_argument("-o", "--output", required=True, help="compiled show to write, e.g. build/show.nshow")
     p.add_argument("--force", action="store_true",
                    help="write the show even when a hard check fails (it is marked invalid)")
@@ -37,13 +38,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--output", required=True, help="HTML file to write, e.g. build/show-report.html")
     p.set_defaults(handler=cmd_report)
 
-    p = sub.add_parser("inspect", help="summarise a compiled show")
-    p.add_argument("show", help="compiled .nshow file")
-    p.add_argument("--all", action="store_true", help="list every drone, not only the ten busiest")
+    p = sub.add_parser("inspect", help="summarise a compiled show, or decode a Skybrush .skyb")
+    p.add_argument("show", help="compiled .nshow file, or a .skyb file (or a directory of them)")
+    p.add_argument("--all", action="store_true", help="list every drone (every command and entry of a .skyb)")
     p.set_defaults(handler=cmd_inspect)
 
-    p = sub.add_parser("export-csv", help="write one drone_NN.csv per drone at show.rate")
-    p.add_argument("show", help="compiled .nshow file")
+    p = sub.add_parser("export-csv", help="write one drone_NN.csv per drone at show.rate (50 Hz for .skyb)")
+    p.add_argument("show", help="compiled .nshow file, or a .skyb file (or a directory of them)")
     p.add_argument("directory", help="output directory (created if missing)")
     p.set_defaults(handler=cmd_export_csv)
 
@@ -55,6 +56,10 @@ def cmd_compile(args: argparse.Namespace) -> int:
     from .showfile import write_show
     from .source import parse_show
 
+    from .skybrush._commands import compile_skyc, is_skyc
+
+    if is_skyc(args.source):
+        return compile_skyc(args)
     t0 = time.perf_counter()
     src = parse_show(args.source)
     bar = ProgressBar()
@@ -144,8 +149,11 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     import numpy as np
 
     from .showfile import read_show
+    from .skybrush._commands import inspect_skyb, is_skyb
     from .validation import measure_dynamics
 
+    if is_skyb(args.show):
+        return inspect_skyb(args)
     show = read_show(args.show)
     print(f"show        {show.name}")
     print(f"file        {args.show} (format {show.format_version}, source sha256 {show.source_sha256[:16]})")
@@ -207,7 +215,10 @@ def cmd_export_csv(args: argparse.Namespace) -> int:
     import numpy as np
 
     from .showfile import read_show
+    from .skybrush._commands import export_csv_skyb, is_skyb
 
+    if is_skyb(args.show):
+        return export_csv_skyb(args)
     show = read_show(args.show)
     out = Path(args.directory)
     out.mkdir(parents=True, exist_ok=True)

@@ -17,7 +17,8 @@ from typing import Callable, Sequence
 
 from .errors import ShowError
 
-_PACKAGES = ("choreography._commands", "link._commands", "onboard._commands", "gcs._commands")
+_PACKAGES = ("choreography._commands", "choreography.skybrush._commands", "link._commands", "onboard._commands",
+             "gcs._commands")
 """Modules that register subcommands, in help order."""
 
 EXIT_USAGE = 2

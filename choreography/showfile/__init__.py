@@ -11,12 +11,14 @@ from .archive import write_atomic as write_atomic
 from .archive import write_show as write_show
 from .model import FORMAT_VERSION as FORMAT_VERSION
 from .model import POLY_ORDER as POLY_ORDER
+from .model import Cue as Cue
 from .model import Encounter as Encounter
 from .model import Environment as Environment
 from .model import FormationTiming as FormationTiming
 from .model import Geofence as Geofence
 from .model import LightTrack as LightTrack
 from .model import Limits as Limits
+from .model import Music as Music
 from .model import Origin as Origin
 from .model import Segments as Segments
 from .model import Show as Show

@@ -9,7 +9,13 @@ Members, in this order:
   drones' pieces concatenated; drone i owns pieces
   ``traj_index[i][0] : traj_index[i][0] + traj_index[i][1]``.
 - `lights.npz`: `t`, `rgb`, `fade` concatenated the same way (`light_index`).
+- `music` (only when the show has a soundtrack): the audio file's bytes;
+  its name, offset and type are in `show.json`.
 - `MANIFEST`: one line ``<sha256>  <member>`` per member above.
+
+Coefficients are stored with the largest count any drone uses (6 for a
+compiled show; up to 8 for an imported Skybrush show), lower-order pieces
+padded with leading zeros, which changes no value.
 
 Every zip entry carries a fixed timestamp and permissions, so the same show
 gives the same bytes. A member whose digest differs from the manifest, a
@@ -31,8 +37,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ShowFileError
-from .model import (FORMAT_VERSION, POLY_ORDER, Encounter, Environment, FormationTiming, Geofence, LightTrack, Limits,
-                    Origin, Segments, Show, Trajectory, Validation)
+from .model import (FORMAT_VERSION, POLY_ORDER, Cue, Encounter, Environment, FormationTiming, Geofence, LightTrack,
+                    Limits, Music, Origin, Segments, Show, Trajectory, Validation)
 
 _MEMBERS = ("show.json", "trajectories.npz", "lights.npz")
 _EPOCH = (1980, 1, 1, 0, 0, 0)
@@ -49,11 +55,13 @@ def encode_show(show: Show) -> bytes:
     """
     traj_index, breaks, coeffs = [], [], []
     offset = 0
+    order = max([POLY_ORDER] + [tr.coeffs.shape[0] for tr in show.trajectories])
     for tr in show.trajectories:
         k = tr.coeffs.shape[1]
         traj_index.append([offset, k])
         breaks.append(tr.breaks)
-        coeffs.append(tr.coeffs)
+        pad = order - tr.coeffs.shape[0]
+        coeffs.append(np.concatenate([np.zeros((pad,) + tr.coeffs.shape[1:]), tr.coeffs]) if pad else tr.coeffs)
         offset += k
     light_index, lt, lrgb, lfade = [], [], [], []
     offset = 0
@@ -86,6 +94,11 @@ def encode_show(show: Show) -> bytes:
         "light_index": light_index,
         "validation": _validation_to_json(show.validation),
     }
+    if show.cues:
+        meta["cues"] = [dataclasses.asdict(c) for c in show.cues]
+    if show.music is not None:
+        meta["music"] = {"file_name": show.music.file_name, "offset_s": show.music.offset_s,
+                         "media_type": show.music.media_type}
     members = {
         "show.json": (json.dumps(meta, sort_keys=True, indent=1) + "\n").encode(),
         "trajectories.npz": _npz({
@@ -98,7 +111,9 @@ def encode_show(show: Show) -> bytes:
             "fade": np.concatenate(lfade).astype(float) if lfade else np.zeros(0),
         }),
     }
-    manifest = "".join(f"{hashlib.sha256(members[n]).hexdigest()}  {n}\n" for n in _MEMBERS)
+    if show.music is not None:
+        members["music"] = show.music.data
+    manifest = "".join(f"{hashlib.sha256(members[n]).hexdigest()}  {n}\n" for n in members)
     members["MANIFEST"] = manifest.encode()
     return _zip(members)
 
@@ -122,6 +137,8 @@ def decode_show(data: bytes, name: str = "<show>") -> Show:
     except (zipfile.BadZipFile, zlib.error, OSError, EOFError, ValueError, NotImplementedError) as exc:
         raise ShowFileError(f"{name}: not a compiled show archive ({exc})") from exc
     expected = set(_MEMBERS) | {"MANIFEST"}
+    if "music" in contents:
+        expected.add("music")
     if set(contents) != expected:
         missing = sorted(expected - set(contents))
         extra = sorted(set(contents) - expected)
@@ -132,7 +149,10 @@ def decode_show(data: bytes, name: str = "<show>") -> Show:
     for line in contents["MANIFEST"].decode(errors="replace").splitlines():
         digest, _, member = line.partition("  ")
         manifest[member] = digest
-    for member in _MEMBERS:
+    if set(manifest) - set(contents):
+        raise ShowFileError(f"{name}: refused: MANIFEST lists {', '.join(sorted(set(manifest) - set(contents)))}, "
+                            "which the archive lacks")
+    for member in sorted(expected - {"MANIFEST"}):
         if manifest.get(member) != hashlib.sha256(contents[member]).hexdigest():
             raise ShowFileError(f"{name}: refused: {member} does not match its SHA-256 in MANIFEST "
                                 "(the file was modified or damaged); compile the show again")
@@ -173,6 +193,8 @@ def decode_show(data: bytes, name: str = "<show>") -> Show:
             lights=lights,
             validation=_validation_from_json(meta["validation"]),
             format_version=version,
+            cues=tuple(Cue(**c) for c in meta.get("cues", ())),
+            music=_music_from_json(meta, contents, name),
         )
     except ShowFileError:
         raise
@@ -253,6 +275,17 @@ def _zip(members: dict[str, bytes]) -> bytes:
             info.create_system = 3
             zf.writestr(info, payload, compresslevel=6)
     return buf.getvalue()
+
+
+def _music_from_json(meta: dict, contents: dict[str, bytes], name: str) -> Music | None:
+    m = meta.get("music")
+    if m is None:
+        if "music" in contents:
+            raise ShowFileError(f"{name}: refused: a music member without its entry in show.json")
+        return None
+    if "music" not in contents:
+        raise ShowFileError(f"{name}: refused: show.json names music {m.get('file_name')!r} but the archive lacks it")
+    return Music(m["file_name"], float(m["offset_s"]), contents["music"], m.get("media_type", "audio/mpeg"))
 
 
 def _validation_to_json(v: Validation) -> dict:

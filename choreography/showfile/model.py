@@ -18,7 +18,8 @@ FORMAT_VERSION = 1
 """Version of the `.nshow` layout this code reads and writes."""
 
 POLY_ORDER = 6
-"""Coefficients per piece (degree 5): enough for quintic splines, cubics pad with zeros."""
+"""Coefficients per piece the compiler writes (degree 5): enough for quintic splines, cubics pad with zeros.
+Imported shows may hold up to 8 (Skybrush's degree-7 Bézier segments); readers take any count."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -28,7 +29,8 @@ class Trajectory:
     breaks: np.ndarray
     """(K+1,) float64, s of show time, strictly increasing."""
     coeffs: np.ndarray
-    """(POLY_ORDER, K, 3) float64: per piece, per axis, highest power first; metres."""
+    """(C, K, 3) float64: per piece, per axis, highest power first; metres. C is POLY_ORDER for compiled
+    shows, up to 8 for imported ones."""
 
     def ppoly(self) -> PPoly:
         """The trajectory as a `scipy.interpolate.PPoly` of 3-D position."""
@@ -232,6 +234,33 @@ class Validation:
     """Informational lines (detours taken, CAPT condition, parked drones)."""
 
 
+@dataclass(frozen=True)
+class Cue:
+    """A named instant of the show (a beat of the music, a change of scene)."""
+
+    name: str
+    t_s: float
+    """Show time, s."""
+
+
+@dataclass(frozen=True, eq=False)
+class Music:
+    """The show's soundtrack, carried inside the compiled show."""
+
+    file_name: str
+    """Name of the audio file (no directory), e.g. `score.mp3`."""
+    offset_s: float
+    """Show time at which the audio file's start plays, s (negative: the show starts into the music)."""
+    data: bytes
+    """The audio file's bytes."""
+    media_type: str = "audio/mpeg"
+    """MIME type the browser plays it as."""
+
+    def audio_time(self, show_t: np.ndarray | float) -> np.ndarray | float:
+        """Position in the audio file at show times, s (negative before the music starts)."""
+        return np.asarray(show_t) - self.offset_s if np.ndim(show_t) else float(show_t) - self.offset_s
+
+
 @dataclass(frozen=True, eq=False)
 class Show:
     """A compiled show."""
@@ -259,6 +288,10 @@ class Show:
     """One per drone."""
     validation: Validation
     format_version: int = FORMAT_VERSION
+    cues: tuple[Cue, ...] = ()
+    """Named instants, in time order."""
+    music: Music | None = None
+    """The soundtrack, or None."""
 
     @property
     def n_drones(self) -> int:

@@ -13,9 +13,9 @@ them); by the convex-hull property |e(u)| <= max_j |b_j| (each b_j a 3-vector,
 the Bernstein weights summing to one). The bound is therefore always at
 least the true maximum, and close to it once intervals are short.
 
-**The cubic fit** (for `.skyc` and `.skyb` export) places segment ends on the
-millisecond grid (a `.skyb` stores integer milliseconds) near the show's
-own breaks, and on each segment takes the cubic Hermite curve through the
+**The cubic fit** (for `.skyc` and `.skyb` export) places segment ends at
+the show's own breaks (`.skyc`) or on the millisecond grid nearest them (a
+`.skyb` stores integer milliseconds), and on each segment takes the cubic Hermite curve through the
 show's position and velocity at both ends, so the fitted path is C1 where
 the show is. Segments are grown greedily across breaks while the certified
 bound stays within the tolerance and the segment under `max_segment_s`;
@@ -231,16 +231,22 @@ def _eval_cubics(times: np.ndarray, points: np.ndarray, t: np.ndarray, derivativ
     return val / (h ** derivative)[:, None, None] if derivative else val
 
 
-def fit_cubic(breaks: np.ndarray, position, velocity, tol_m: float, max_segment_s: float = 60.0) -> CubicFit:
+def fit_cubic(breaks: np.ndarray, position, velocity, tol_m: float, max_segment_s: float = 60.0, *,
+              millisecond_grid: bool = True, merge_tol_m: float | None = None) -> CubicFit:
     """Fit C1 cubic Bézier segments to piecewise polynomial paths within a certified tolerance.
 
     Args:
-        breaks: (K+1,) the source's breaks, s, strictly increasing; the fit spans [breaks[0], breaks[-1]].
+        breaks: (K+1,) the source's breaks, s, strictly increasing; the fit spans [breaks[0], breaks[-1]]
+            widened to whole milliseconds (the source must hold its end values outside its span).
         position: callable (T,) s -> (T, N, 3) source positions, m (polynomial of degree <= 7 between breaks).
         velocity: callable (T,) s, side -> (T, N, 3) source velocities, m/s; side "left" or "right" gives the
             one-sided derivative at a break.
         tol_m: largest allowed deviation, m.
         max_segment_s: longest segment, s.
+        millisecond_grid: put segment ends on whole milliseconds (a `.skyb` needs it); otherwise at the
+            source's own breaks, where a cubic source piece is reproduced exactly.
+        merge_tol_m: largest deviation allowed for a segment that spans several source pieces (default
+            `tol_m`); a small value keeps the source's pieces (and so its derivatives) where they are cubic.
 
     Returns:
         The fit; `bound_m` <= tol_m for every drone.
@@ -249,10 +255,15 @@ def fit_cubic(breaks: np.ndarray, position, velocity, tol_m: float, max_segment_
         ValueError: the tolerance cannot be met with 1 ms segments.
     """
     b = np.asarray(breaks, dtype=float)
-    grid = np.unique(np.rint(b * 1000.0)) / 1000.0       # candidate ends on the millisecond grid
-    grid[0], grid[-1] = b[0], b[-1]
-    if grid[0] != np.rint(grid[0] * 1000) / 1000 or grid[-1] != np.rint(grid[-1] * 1000) / 1000:
-        raise ValueError("the path must start and end on whole milliseconds")
+    merge_tol = tol_m if merge_tol_m is None else merge_tol_m
+    if millisecond_grid:
+        grid = np.unique(np.rint(b * 1000.0)) / 1000.0       # candidate ends on the millisecond grid
+        # The ends go outward to whole milliseconds; the source holds its end values beyond its span.
+        grid = grid[(grid > b[0]) & (grid < b[-1])]
+        grid = np.unique(np.concatenate([[math.floor(b[0] * 1000.0 + 1e-6) / 1000.0], grid,
+                                         [math.ceil(b[-1] * 1000.0 - 1e-6) / 1000.0]]))
+    else:
+        grid = b.copy()
 
     def hermite(t0: float, t1: float) -> np.ndarray:
         p0 = position(np.array([t0]))[0]
@@ -266,10 +277,10 @@ def fit_cubic(breaks: np.ndarray, position, velocity, tol_m: float, max_segment_
         cand = lambda t: _eval_cubics(np.array([t0, t1]), pts[None], t)   # noqa: E731
         return deviation_bound(position, cand, t0, t1, b)
 
-    def fits(t0: float, t1: float) -> tuple[bool, np.ndarray, np.ndarray]:
+    def fits(t0: float, t1: float, spans: int = 1) -> tuple[bool, np.ndarray, np.ndarray]:
         pts = hermite(t0, t1)
         bd = bound(t0, t1, pts)
-        return bool(bd.max() <= tol_m), pts, bd
+        return bool(bd.max() <= (tol_m if spans <= 1 else merge_tol)), pts, bd
 
     times = [float(grid[0])]
     segs: list[np.ndarray] = []
@@ -283,7 +294,7 @@ def fit_cubic(breaks: np.ndarray, position, velocity, tol_m: float, max_segment_
         # Grow: doubling, then bisection on the number of grid intervals covered.
         step, fail = 1, reach - i + 1
         while i + step <= reach:
-            good, pts, bd = fits(t0, grid[i + step])
+            good, pts, bd = fits(t0, grid[i + step], step)
             if not good:
                 fail = step
                 break
@@ -293,7 +304,7 @@ def fit_cubic(breaks: np.ndarray, position, velocity, tol_m: float, max_segment_
             lo, hi = ok_j - i, fail
             while hi - lo > 1:
                 mid = (lo + hi) // 2
-                good, pts, bd = fits(t0, grid[i + mid])
+                good, pts, bd = fits(t0, grid[i + mid], mid)
                 if good:
                     lo, ok_j, ok_pts, ok_bd = mid, i + mid, pts, bd
                 else:
