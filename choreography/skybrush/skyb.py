@@ -125,15 +125,20 @@ class SkybTrajectory:
         """(3,) the last point, mm."""
         return self.points_mm[-1, -1].copy() if len(self.points_mm) else self.start_mm.copy()
 
-    def sample(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def sample(self, t_s: np.ndarray, *, exact: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Position, velocity and acceleration at times, choosing segments as libskybrush does.
 
-        The segment is chosen by comparing float32 seconds (so a time on a
-        boundary belongs to the earlier segment, exactly as in the library);
-        the curve itself is evaluated in float64.
+        The segment and the normalised time within it are computed in float32
+        seconds, exactly as in the library (so a time on a boundary belongs to
+        the earlier segment). With `exact` (the default) the curve is then
+        evaluated as the library evaluates it: Bézier points turned into float32
+        polynomial coefficients in its order of operations, Horner's rule in
+        float32, derivatives scaled by a float32 1/duration. Otherwise the
+        curve is evaluated in float64 (the show model's values).
 
         Args:
             t_s: (T,) seconds from the trajectory's start.
+            exact: mimic the library's float32 arithmetic.
 
         Returns:
             (pos mm, vel mm/s, acc mm/s^2), each (T, 3).
@@ -149,19 +154,67 @@ class SkybTrajectory:
         k = np.searchsorted(end32, t32, side="left")            # first segment whose end >= t
         inside = k < n
         kk = np.minimum(k, n - 1)
-        start_s = self.start_ms[kk] / 1000.0
-        dur_s = self.duration_ms[kk] / 1000.0
-        tiny = dur_s <= 1e-6
-        u = np.where(tiny, 0.5, (t32.astype(float) - start_s) / np.where(tiny, 1.0, dur_s))
-        pts = np.moveaxis(self.points_mm[kk], 1, 0)              # (8, T, 3)
-        scale1 = np.where(tiny, 1.0, dur_s)[:, None]
-        p = bezier_eval(pts, u)
-        v = bezier_eval(pts, u, 1) / scale1
-        a = bezier_eval(pts, u, 2) / scale1 ** 2
+        # The normalised time as the library computes it, in float32 (it matters late in long shows:
+        # at t = 500 s a float32 second is 30 us apart); the curve is then evaluated in float64.
+        start32 = self.start_ms[kk].astype(np.float32) / np.float32(1000.0)
+        dur32 = self.duration_ms[kk].astype(np.float32) / np.float32(1000.0)
+        tiny = dur32 <= np.float32(1e-6)
+        u32 = (t32 - start32) / np.where(tiny, np.float32(1.0), dur32)
+        u = np.where(tiny, 0.5, u32.astype(float))
+        dur_s = dur32.astype(float)
+        inv32 = np.float32(1.0) / np.where(tiny, np.float32(1.0), dur32)
+        if exact:
+            c0, c1, c2 = self._f32_polys()                           # (S, 8, 3) float32 each, ascending powers
+            uu = np.where(tiny, np.float32(0.5), u32).astype(np.float32)
+            p = _horner32(c0[kk], uu).astype(float)
+            d1 = c1[kk] * inv32[:, None, None]
+            v = _horner32(d1, uu).astype(float)
+            d2 = _deriv32(d1) * inv32[:, None, None]
+            a = _horner32(d2, uu).astype(float)
+        else:
+            pts = np.moveaxis(self.points_mm[kk], 1, 0)              # (8, T, 3)
+            scale1 = np.where(tiny, 1.0, dur_s)[:, None]
+            p = bezier_eval(pts, u)
+            v = bezier_eval(pts, u, 1) / scale1
+            a = bezier_eval(pts, u, 2) / scale1 ** 2
         pos = np.where(inside[:, None], p, pos)
         vel = np.where(inside[:, None], v, 0.0)
         acc = np.where(inside[:, None], a, 0.0)
         return pos, vel, acc
+
+    def _f32_polys(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per segment: float32 coefficients (ascending) of position, its derivative, and that one's derivative.
+
+        As libskybrush's `sb_poly_make_bezier` computes them: coefficient j of
+        a degree-n curve is ``(sum_i (-1)^(i+j) x_i / i! / (j-i)!) * n! / (n-j)!``
+        in float32; a linear axis is ``[x0, x1 - x0]``, a constant ``[x0]``.
+        """
+        cached = getattr(self, "_poly_cache", None)
+        if cached is not None:
+            return cached
+        facs = [1, 1, 2, 6, 24, 120, 720, 5040]
+        out = np.zeros((len(self.native_points_mm), MAX_DEGREE + 1, 3), dtype=np.float32)
+        for k, axes in enumerate(self.native_points_mm):
+            for ax, pts in enumerate(axes):
+                xs = pts.astype(np.float32)
+                n = len(xs) - 1
+                if n == 0:
+                    out[k, 0, ax] = xs[0]
+                elif n == 1:
+                    out[k, 0, ax] = xs[0]
+                    out[k, 1, ax] = (xs[1] - xs[0]) / np.float32(1.0)
+                else:
+                    for j in range(n + 1):
+                        coeff = np.float32(0.0)
+                        sign = -1 if j % 2 else 1
+                        for i in range(j + 1):
+                            coeff = np.float32(coeff + np.float32(np.float32(np.float32(sign) * xs[i]) / np.float32(facs[i]))
+                                               / np.float32(facs[j - i]))
+                            sign = -sign
+                        out[k, j, ax] = np.float32(np.float32(coeff * np.float32(facs[n])) / np.float32(facs[n - j]))
+        result = (out, _deriv32(out), None)
+        object.__setattr__(self, "_poly_cache", result)
+        return result
 
     def to_trajectory(self, offset_s: float = 0.0) -> Trajectory:
         """The show model's exact piecewise polynomial (m, s; zero-length segments dropped).
@@ -184,6 +237,21 @@ class SkybTrajectory:
                           axis=1)
         breaks = np.append(starts, starts[-1] + durs[-1]) + offset_s
         return Trajectory(breaks, coeffs)
+
+
+def _horner32(c: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Evaluate (T, 8, 3) float32 ascending coefficients at (T,) float32 u, in float32 (Horner's rule)."""
+    out = np.zeros((c.shape[0], 3), dtype=np.float32)
+    for m in range(c.shape[1] - 1, -1, -1):
+        out = (out * u[:, None] + c[:, m]).astype(np.float32)
+    return out
+
+
+def _deriv32(c: np.ndarray) -> np.ndarray:
+    """Derivative of ascending float32 coefficients (..., 8, 3): coefficient i-1 becomes i * c_i."""
+    d = np.zeros_like(c)
+    d[..., :-1, :] = (np.arange(1, c.shape[-2], dtype=np.float32)[:, None] * c[..., 1:, :]).astype(np.float32)
+    return d
 
 
 @dataclass(frozen=True)
