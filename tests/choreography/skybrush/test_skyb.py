@@ -94,7 +94,9 @@ def test_bad_crc_is_one_line():
 
 @pytest.mark.parametrize("cut", [3, 5, 8, 12, 200, -1])
 def test_truncation_is_one_line_naming_the_place(cut):
-    data = _file()[:cut]
+    full = _file()
+    cut = cut if cut > 0 else len(full) + cut
+    data = full[:cut]
     if cut > 10:  # keep the CRC right so the truncation itself is what is reported
         data = bytearray(data)
         struct.pack_into("<I", data, 6, skyb.ap_crc32(bytes(data[:6]) + b"\0\0\0\0" + bytes(data[10:])))
