@@ -21,7 +21,6 @@ compile fail, naming the transition, the two drones, the time and the distance.
 
 from __future__ import annotations
 
-import colorsys
 import math
 import time
 from contextlib import contextmanager
@@ -32,13 +31,14 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .assignment import CAPT_FACTOR, assign_slots, assign_with_parking, capt_condition
+from .effects import compile_lights
 from .errors import InfeasibleShowError, SeparationError
 from .formations import closest_pair, shape_points
 from .motions import MotionError, plan_motion
 from .separation import Approach, PhaseCheck, check_lines, check_sampled, check_static
 from .showfile.model import (POLY_ORDER, Encounter, Environment, FormationTiming, Geofence, LightTrack, Limits, Origin,
                              Segments, Show, Trajectory, Validation)
-from .source import Formation, Lights, ShowSource
+from .source import Formation, ShowSource
 from .splines import SplineError
 from .trajectories import Progress, TransitionTooShort, line_pieces, plan_progress
 from .validation import measure_dynamics
@@ -139,7 +139,7 @@ def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None,
     t = prog.duration_s
     takeoff_end = t
 
-    colors = np.zeros((len(src.formations), n, 3), dtype=np.uint8)
+    parked_by_formation = []
     timings = []
     n_steps = len(src.formations) + 2
     for k, f in enumerate(src.formations):
@@ -159,7 +159,7 @@ def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None,
                 exc.min_duration_s) from exc
         pos = goals
         t = f.at_s
-        colors[k] = _formation_colors(f.lights, pos, parked)
+        parked_by_formation.append(parked)
         if f.motion is not None:
             pos = _add_motion(ctx, f, pos, t)
             t += f.hold_s
@@ -186,7 +186,7 @@ def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None,
     with times.stage("assembly"):
         breaks, coeffs = _assemble(ctx.phases)
         trajectories = tuple(Trajectory(breaks, np.ascontiguousarray(coeffs[:, :, i, :])) for i in range(n))
-        lights = _light_tracks(src, colors, show_end)
+        lights = compile_lights(src, lambda tt: _eval_pieces(breaks, coeffs, tt), parked_by_formation, show_end)
     segments = Segments(takeoff_end, show_start, show_end, landing_start, end)
     with times.stage("validation"):
         validation = _validate(ctx, breaks, coeffs, segments)
@@ -213,6 +213,8 @@ def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None,
         trajectories=trajectories,
         lights=lights,
         validation=validation,
+        cues=tuple(sorted(src.cues, key=lambda c: c.t_s)),
+        music=src.music,
     )
 
 
@@ -561,43 +563,6 @@ def _assemble(phases: list[_Phase]) -> tuple[np.ndarray, np.ndarray]:
         blocks.append(c)
     breaks.append(np.array([phases[-1].t1]))
     return np.concatenate(breaks), np.concatenate(blocks, axis=1)
-
-
-def _formation_colors(lights: Lights, pos: np.ndarray, parked: np.ndarray) -> np.ndarray:
-    n = len(pos)
-    out = np.zeros((n, 3))
-    lit = ~parked
-    if lights.kind == "color":
-        out[lit] = lights.colors[0]
-    else:
-        proj = pos[lit] @ np.asarray(lights.axis)
-        span = proj.max() - proj.min() if len(proj) else 0.0
-        u = (proj - proj.min()) / span if span > 0 else np.zeros_like(proj)
-        if lights.kind == "gradient":
-            cols = np.asarray(lights.colors, dtype=float)
-            x = np.linspace(0.0, 1.0, len(cols))
-            out[lit] = np.column_stack([np.interp(u, x, cols[:, c]) for c in range(3)])
-        else:  # rainbow: hue from red through violet along the axis
-            out[lit] = np.array([colorsys.hsv_to_rgb(0.83 * v, 1.0, 1.0) for v in u]) * 255.0
-    return np.rint(out).astype(np.uint8)
-
-
-def _light_tracks(src: ShowSource, colors: np.ndarray, show_end: float) -> tuple[LightTrack, ...]:
-    """Per drone: each formation's colour, fading in to be full when the formation is reached; off after."""
-    fade_out = 1.0
-    times = []
-    fades = []
-    for k, f in enumerate(src.formations):
-        prev_end = src.formations[k - 1].at_s + src.formations[k - 1].hold_s if k else 0.0
-        fade = min(f.lights.fade_s, f.at_s - prev_end)
-        times.append(f.at_s - fade)
-        fades.append(fade)
-    times.append(show_end)
-    fades.append(fade_out)
-    t = np.array(times)
-    fade = np.array(fades)
-    return tuple(LightTrack(t.copy(), np.vstack([colors[:, i, :], np.zeros((1, 3), np.uint8)]), fade.copy())
-                 for i in range(src.show.n_drones))
 
 
 def _margin_and_energy_failures(src: ShowSource, breaks: np.ndarray, coeffs: np.ndarray, seg: Segments) -> list[str]:

@@ -174,6 +174,12 @@ class Lights:
     """Unit axis in the show frame along which a gradient or rainbow runs."""
     fade_s: float
     """Seconds over which the colour fades in, ending when the formation is reached."""
+    fixed: bool = False
+    """The gradient, rainbow or image is a field fixed in space (see `choreography.effects`)."""
+    effect: Any = None
+    """An `effects.Effect` played through the hold, or None."""
+    image: Any = None
+    """An `effects.Image` for kind `image`, or None."""
 
 
 MOTION_KINDS = ("rotate", "spiral", "path", "fountain")
@@ -256,6 +262,10 @@ class ShowSource:
     """Directory relative to which files named in the source are read."""
     text: str = ""
     """The source text, kept to locate keys in later messages."""
+    music: Any = None
+    """The soundtrack (`showfile.Music`), or None (`choreography.music`)."""
+    cues: tuple = ()
+    """Named instants (`showfile.Cue`), in file order."""
 
     def error(self, key: str, message: str) -> ShowSourceError:
         """An error about `key` of this source, with its line when it can be found."""
@@ -461,12 +471,12 @@ def _read_axis(r: _Reader, name: str, default: str) -> tuple[float, float, float
     return tuple(v / norm for v in vec)  # type: ignore[return-value]
 
 
-def _read_lights(r: _Reader | None) -> Lights:
+def _read_lights(r: _Reader | None, base_dir: Path | None = None, shape: Shape | None = None) -> Lights:
     if r is None:
         return Lights("color", ((255, 255, 255),), (1.0, 0.0, 0.0), 0.0)
-    given = [k for k in ("color", "gradient", "rainbow") if r.has(k)]
+    given = [k for k in ("color", "gradient", "rainbow", "image") if r.has(k)]
     if len(given) != 1:
-        r.fail("", "expected exactly one of 'color', 'gradient' or 'rainbow'"
+        r.fail("", "expected exactly one of 'color', 'gradient', 'rainbow' or 'image'"
                + (f"; got {', '.join(given)}" if given else ""))
     kind = given[0]
     fade = r.number("fade", 0.0, ge=0.0, unit="s")
@@ -480,13 +490,37 @@ def _read_lights(r: _Reader | None) -> Lights:
         colors = tuple(parse_color(c, lambda m, i=i: r.fail(f"gradient[{i}]", m))
                        for i, c in enumerate(value))
         axis = _read_axis(r, "axis", "x")
-    else:
+    elif kind == "rainbow":
         if r.raw("rainbow") is not True:
             r.fail("rainbow", "expected true")
         colors = ()
         axis = _read_axis(r, "axis", "x")
+    else:
+        colors, axis = (), _AXES["x"]
+    return _read_effects(r, kind, colors, axis, fade, base_dir or Path.cwd(), shape)
+
+
+def _read_effects(r: _Reader, kind: str, colors, axis, fade: float, base_dir: Path, shape: Shape | None) -> Lights:
+    """The `fixed`, `effect` and `image` keys of a lights table (`choreography.effects`)."""
+    from . import effects
+
+    fixed = r.raw("fixed", False)
+    if not isinstance(fixed, bool):
+        r.fail("fixed", f"expected true or false, got {_describe(fixed)}")
+    if fixed and kind == "color":
+        r.fail("fixed", "a single colour looks the same everywhere; 'fixed' needs a gradient, rainbow or image")
+    eff = r.table("effect", None)
+    effect = effects.read_effect(eff) if eff is not None else None
+    image = None
+    if kind == "image":
+        name = r.string("image")
+        pixels = effects.read_image(base_dir / name, lambda m: r.fail("image", m))
+        default_plane = shape.plane if shape is not None and shape.kind not in ("sphere", "points") else "xz"
+        plane = r.string("plane", default_plane, choices=PLANES)
+        e_u, e_v = effects.plane_axes(plane, shape.orientation_deg if shape is not None else (0.0, 0.0, 0.0))
+        image = effects.Image(name, pixels, tuple(e_u), tuple(e_v))
     r.finish()
-    return Lights(kind, colors, axis, fade)
+    return Lights(kind, colors, axis, fade, fixed, effect, image)
 
 
 def _read_motion(r: _Reader | None) -> Motion | None:
@@ -721,6 +755,10 @@ def parse_show_data(data: dict, *, file: str = "<show>", text: str = "", sha256:
     t.finish()
     takeoff = TakeoffConfig(altitude, home)
 
+    from .music import read_at, read_cues, read_music
+
+    music = read_music(top, base_dir)
+    cue_sheet = read_cues(top, _Reader)
     raw_forms = top.raw("formation")
     if not isinstance(raw_forms, list) or not raw_forms:
         top.fail("formation", "expected one or more [[formation]] tables")
@@ -729,13 +767,13 @@ def parse_show_data(data: dict, *, file: str = "<show>", text: str = "", sha256:
     for i, fd in enumerate(raw_forms):
         f = _Reader(fd, f"formation[{i}]", file, loc)
         fname = f.string("name", f"formation {i}")
-        at = f.number("at", gt=0.0, unit="s")
+        at = read_at(f, cue_sheet)
         hold = f.number("hold", 0.0, ge=0.0, unit="s")
         if at < last_end:
             f.fail("at", f"formations must be in time order: {at:g} s is before the previous one "
                    f"ends at {last_end:g} s")
         shape = _read_shape(f.table("shape"), n_drones, base_dir)
-        lights = _read_lights(f.table("lights", None))
+        lights = _read_lights(f.table("lights", None), base_dir, shape)
         motion = _read_motion(f.table("motion", None))
         if motion is not None and hold <= 0:
             f.fail("hold", "a formation with a motion needs hold > 0 (the motion happens during the hold)")
@@ -744,4 +782,4 @@ def parse_show_data(data: dict, *, file: str = "<show>", text: str = "", sha256:
         last_end = at + hold
     top.finish()
     return ShowSource(file, sha256, meta, vehicle, safety, geofence, environment, takeoff, tuple(formations),
-                      str(base_dir), text)
+                      str(base_dir), text, music, cue_sheet.cues)

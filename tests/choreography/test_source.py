@@ -82,7 +82,7 @@ shape = { kind = "circle", radius = -2.0, center = [0, 0, 20] }
     ('shape = { kind = "circle", radius = 5, center = [0, 0, 20] }\nlights = { color = "#12" }',
      r"lights\.color: expected a colour"),
     ('shape = { kind = "circle", radius = 5, center = [0, 0, 20] }\nlights = { color = "red", rainbow = true }',
-     r"exactly one of 'color', 'gradient' or 'rainbow'"),
+     r"exactly one of 'color', 'gradient', 'rainbow' or 'image'"),
     ('shape = { kind = "circle", radius = 5, center = [0, 0, 20] }\nmotion = { kind = "rotate" }',
      r"motion\.turns: is required but missing"),
     ('hold = 5\nshape = { kind = "circle", radius = 5, center = [0, 0, 20] }\n'
