@@ -11,9 +11,10 @@ A formation's `lights` table gives its colours (`color`, `gradient`,
 - `effect = { kind = ... }` modulates the colours in time, from the moment
   the formation is reached to the end of its hold:
   `pulse` (brightness 1 - depth (1 - cos(2 pi t / period)) / 2),
-  `chase` (a band of width `width` (fraction of the span) runs along `along`
-  (an axis, or `"order"`: drone order in the formation) once per `period`;
-  outside it the brightness is 1 - depth),
+  `chase` (a band of width `width` (fraction of the span) sweeps along
+  `along` (an axis, or `"order"`: drone order in the formation) once per
+  `period`, entering at one end and leaving at the other; outside it the
+  brightness is 1 - depth),
   `ramp` (fade from the colours to `to` over `duration`, default the hold),
   `sparkle` (each drone flashes `color` at random instants, `rate` flashes a
   second on average, each fading back over `flash` seconds; `seed` makes it
@@ -262,9 +263,10 @@ def _effect_brightness_and_colour(effect: Effect, t_rel: np.ndarray, base: np.nd
         b = 1.0 - effect.depth * 0.5 * (1.0 - np.cos(2 * math.pi * t_rel / effect.period_s))
         return base * b[:, None, None]
     if effect.kind == "chase":
-        phase = np.mod(t_rel[:, None] / effect.period_s - u[None, :], 1.0)
-        dist = np.minimum(phase, 1.0 - phase)
-        band = np.clip(1.0 - dist / effect.width, 0.0, 1.0)
+        # The band's centre sweeps from -width to 1 + width once a period, so it enters and leaves the span.
+        w = effect.width
+        centre = -w + (1.0 + 2.0 * w) * np.mod(t_rel / effect.period_s, 1.0)
+        band = np.clip(1.0 - np.abs(u[None, :] - centre[:, None]) / w, 0.0, 1.0)
         return base * (1.0 - effect.depth + effect.depth * band)[..., None]
     if effect.kind == "ramp":
         dur = effect.duration_s or hold_s
@@ -319,7 +321,7 @@ def _chase_u(effect: Effect, pos: np.ndarray) -> np.ndarray:
     if effect.kind != "chase":
         return np.zeros(n)
     if effect.along is None:
-        return np.arange(n) / max(n, 1)
+        return np.arange(n) / max(n - 1, 1)
     proj = pos @ np.asarray(effect.along)
     span = proj.max() - proj.min() if n else 0.0
     return (proj - proj.min()) / span if span > 0 else np.zeros(n)
