@@ -31,6 +31,7 @@ from link.clock import Clock
 from link.keys import MasterKey
 from link.udp import GroundEndpoint
 
+from .audio import AudioPanel
 from .fleet import COMMAND_NAMES, FleetRegistry, decode_flags
 
 _COLOURS = {"green": "#2f9e44", "yellow": "#f08c00", "red": "#e03131", "grey": "#868e96"}
@@ -74,6 +75,7 @@ class GroundStation:
         self.server = None
         self.gui = gui
         self.link_addrs: list[tuple[str, int]] = []
+        self.audio: AudioPanel | None = None
 
     # ------------------------------------------------------------------ link side (asyncio thread)
 
@@ -234,6 +236,8 @@ class GroundStation:
         self.h_fleet = scene.add_point_cloud("fleet", np.zeros((1, 3), np.float32), (0, 0, 0), point_size=1.2,
                                              point_shape="circle")
         self.h_label = scene.add_label("selected", "")
+        # The music follows the show clock once the take-off is scheduled (rehearsals: the simulated clock).
+        self.audio = AudioPanel(gui, self.show.music) if self.show.music is not None else None
 
     def _confirm(self, client, question: str, action) -> None:
         with client.gui.add_modal("Confirm") as modal:
@@ -295,6 +299,13 @@ class GroundStation:
             for e in reversed(ev))
         self._notify_and_log()
         self._draw_fleet()
+        if self.audio is not None:
+            st = self.show_time()
+            rate = float(getattr(self.clock, "speed", 1.0))
+            waiting = (self.schedule.t2 is not None and self.clock.utc() < self.schedule.t2
+                       and st is not None and st >= self.show.segments.takeoff_end_s - 1e-6)   # the hold before t2
+            running = st is not None and 0.0 <= st < self.show.duration_s and not waiting
+            self.audio.update(st if st is not None else 0.0, running, rate, self.clock.now() / rate)
 
     def _draw_plots(self) -> None:
         reg = self.registry

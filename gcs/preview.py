@@ -2,7 +2,8 @@
 
 A timeline slider, play/pause and speed, the fleet as one batched point
 cloud in its light colours, the planned paths, the geofence and the
-validation summary the compiler stored.
+validation summary the compiler stored; the show's music plays in step with
+the timeline (scrubbing moves both; `gcs.audio`) and its cues are listed.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import numpy as np
 from choreography.showfile import Show
 
 from .app import _box_segments
+from .audio import AudioPanel
 
 
 class Preview:
@@ -51,6 +53,10 @@ class Preview:
                                 (60, 110, 220), thickness=2.0, thickness_units="screen")
         self.h_fleet = scene.add_point_cloud("fleet", show.home.astype(np.float32), (60, 60, 60), point_size=1.2,
                                              point_shape="circle")
+        self.audio = AudioPanel(gui, show.music) if show.music is not None else None
+        cues = "  \n".join(f"{c.t_s:7.2f} s  {c.name}" for c in show.cues)
+        if cues:
+            gui.add_markdown(f"**cues**  \n{cues}")
 
     def draw(self, t: float) -> None:
         """Show the fleet at show time t."""
@@ -60,7 +66,8 @@ class Preview:
         self.h_fleet.points = pos
         self.h_fleet.colors = col
         phase = next((f.name for f in self.show.formations if f.at_s <= t <= f.at_s + f.hold_s), "")
-        self.h_info.content = f"t = {t:.1f} s {phase}"
+        cue = next((c.name for c in reversed(self.show.cues) if c.t_s <= t), None)
+        self.h_info.content = f"t = {t:.1f} s {phase}" + (f" (cue {cue})" if cue else "")
 
     async def run(self, stop: asyncio.Event) -> None:
         """Play until `stop` is set."""
@@ -74,6 +81,8 @@ class Preview:
                     self.h_time.value = t
                 last = now
                 self.draw(t)
+                if self.audio is not None:
+                    self.audio.update(t, bool(self.h_play.value), float(self.h_speed.value), now)
                 await asyncio.sleep(0.1)
         finally:
             self.server.stop()
