@@ -3,9 +3,11 @@
 Owns the show source model (`source`), formation shapes (`formations`),
 drone-to-slot assignment (`assignment`), jerk-limited trajectory primitives
 (`trajectories`), the exact separation check (`separation`), limit
-measurements (`validation`), the compiler (`compile`), the compiled show file
-and its reader (`showfile`), and the `compile`, `inspect` and `export-csv`
-commands. Nothing here runs in real time.
+measurements (`validation`), the compiler (`compile`), light effects
+(`effects`), music and cues (`music`), the compiled show file and its reader
+(`showfile`), the Skybrush interchange (`skybrush`: `.skyc` and `.skyb` in
+and out, the LED bytecode), and the `compile`, `inspect`, `export-csv`,
+`export-skyc` and `export-skyb` commands. Nothing here runs in real time.
 
 Public names are loaded lazily so that `choreography.showfile`, which the
 emulator and the ground station import, does not pull in the compiler's

@@ -122,8 +122,10 @@ def summary_lines(show) -> list[str]:
     v = show.validation
     lim = show.limits
     seg = show.segments
-    lines = [f"{show.n_drones} drones, {seg.end_s:.1f} s, {len(show.formations)} formations "
-             f"(take-off until {seg.takeoff_end_s:.1f} s, formations {seg.show_start_s:.1f}-{seg.show_end_s:.1f} s, "
+    body = (f"{len(show.formations)} formations" if show.formations else "imported")
+    middle = "formations" if show.formations else "airborne"
+    lines = [f"{show.n_drones} drones, {seg.end_s:.1f} s, {body} "
+             f"(take-off until {seg.takeoff_end_s:.1f} s, {middle} {seg.show_start_s:.1f}-{seg.show_end_s:.1f} s, "
              f"landing from {seg.landing_start_s:.1f} s)"]
     if v.closest:
         e = v.closest[0]
