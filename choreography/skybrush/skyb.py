@@ -355,7 +355,12 @@ def read_skyb(path: str | Path) -> SkybFile:
 
 
 def decode_skyb(data: bytes, name: str = "<skyb>") -> SkybFile:
-    """Decode the bytes of a `.skyb` file; see :func:`read_skyb`."""
+    """Decode the bytes of a `.skyb` file; see :func:`read_skyb`.
+
+    Args:
+        data: the file's bytes.
+        name: the file name, for messages.
+    """
     if len(data) < 5 or data[:4] != MAGIC:
         raise SkybrushFormatError(f"{name}: not a Skybrush binary show file (expected 'skyb' at byte 0, "
                                   f"got {data[:4]!r})")

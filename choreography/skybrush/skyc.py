@@ -274,7 +274,12 @@ def read_skyc(path: str | Path) -> SkycShow:
 
 
 def decode_skyc(data: bytes, name: str = "<skyc>") -> SkycShow:
-    """Decode the bytes of a `.skyc` file; see :func:`read_skyc`."""
+    """Decode the bytes of a `.skyc` file; see :func:`read_skyc`.
+
+    Args:
+        data: the file's bytes.
+        name: the file name, for messages.
+    """
     arc = _Archive(data, name)
     root = arc.resolve(arc.load("show.json", "show.json"), "", "")
     top = _Check(name, "", root)
