@@ -70,7 +70,17 @@ def cmd_compile(args: argparse.Namespace) -> int:
     write_show(show, args.output)
     elapsed = time.perf_counter() - t0
     print(f"compiled {args.source} -> {args.output} in {elapsed:.2f} s")
-    for line in summary_lines(show):
+    return print_result(show)
+
+
+def print_result(show, extra: tuple[str, ...] = ()) -> int:
+    """Print a written show's summary, its notes and the verdict; the exit status (1: written with --force).
+
+    Args:
+        show: the compiled show.
+        extra: lines printed after the summary, before the notes.
+    """
+    for line in summary_lines(show) + list(extra):
         print(f"  {line}")
     for note in show.validation.notes:
         print(f"  note: {note}")

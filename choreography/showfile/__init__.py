@@ -5,6 +5,7 @@ emulator and the ground station can read shows without the compiler.
 """
 
 from .archive import decode_show as decode_show
+from .archive import deterministic_zip as deterministic_zip
 from .archive import encode_show as encode_show
 from .archive import read_show as read_show
 from .archive import write_atomic as write_atomic

@@ -115,7 +115,7 @@ def encode_show(show: Show) -> bytes:
         members["music"] = show.music.data
     manifest = "".join(f"{hashlib.sha256(members[n]).hexdigest()}  {n}\n" for n in members)
     members["MANIFEST"] = manifest.encode()
-    return _zip(members)
+    return deterministic_zip(members)
 
 
 def decode_show(data: bytes, name: str = "<show>") -> Show:
@@ -262,10 +262,18 @@ def _npz(arrays: dict[str, np.ndarray]) -> bytes:
         buf = io.BytesIO()
         np.lib.format.write_array(buf, np.ascontiguousarray(arrays[key]), allow_pickle=False)
         members[f"{key}.npy"] = buf.getvalue()
-    return _zip(members)
+    return deterministic_zip(members)
 
 
-def _zip(members: dict[str, bytes]) -> bytes:
+def deterministic_zip(members: dict[str, bytes]) -> bytes:
+    """A zip of the members in the given order, with fixed timestamps and permissions (same input, same bytes).
+
+    Args:
+        members: name -> bytes.
+
+    Returns:
+        The archive bytes.
+    """
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w") as zf:
         for name, payload in members.items():

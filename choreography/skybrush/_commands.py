@@ -57,24 +57,15 @@ def compile_skyc(args: argparse.Namespace) -> int:
     result = import_skyc(sky, args.source, hashlib.sha256(data).hexdigest(), force=args.force)
     show = result.show
     write_show(show, args.output)
-    from .._commands import summary_lines
+    from .._commands import print_result
 
     print(f"imported {args.source} -> {args.output} in {time.perf_counter() - t0:.2f} s")
-    for line in summary_lines(show):
-        print(f"  {line}")
+    extra = []
     if show.cues:
-        print(f"  cues: {', '.join(f'{c.name} {c.t_s:.2f} s' for c in show.cues)}")
+        extra.append(f"cues: {', '.join(f'{c.name} {c.t_s:.2f} s' for c in show.cues)}")
     if show.music is not None:
-        print(f"  music: {show.music.file_name} ({len(show.music.data)} bytes) from t={show.music.offset_s:.2f} s")
-    for note in result.notes:
-        print(f"  note: {note}")
-    if show.validation.passed:
-        print("validation: PASSED")
-        return 0
-    print("validation: FAILED (written because of --force; the file is marked invalid)")
-    for f in show.validation.failures:
-        print(f"  {f}")
-    return 1
+        extra.append(f"music: {show.music.file_name} ({len(show.music.data)} bytes) from t={show.music.offset_s:.2f} s")
+    return print_result(show, tuple(extra))
 
 
 def cmd_export_skyc(args: argparse.Namespace) -> int:

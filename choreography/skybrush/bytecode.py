@@ -68,6 +68,8 @@ _ARGS = {
     LOOP_END: (0, False), RESET_CLOCK: (0, False), SET_COLOR_FROM_CHANNELS: (3, True),
     FADE_TO_COLOR_FROM_CHANNELS: (3, True), JUMP: (0, True), SET_PYRO: (1, False), SET_PYRO_ALL: (1, False),
 }
+_SETS = (SET_COLOR, SET_GRAY, SET_BLACK, SET_WHITE, SET_COLOR_FROM_CHANNELS)
+_FADES = (FADE_TO_COLOR, FADE_TO_GRAY, FADE_TO_BLACK, FADE_TO_WHITE, FADE_TO_COLOR_FROM_CHANNELS)
 _MAX_LOOP_DEPTH = 4
 _MAX_STEPS = 2_000_000
 _BLACK = (0, 0, 0)
@@ -313,6 +315,19 @@ def run_program(code: bytes, horizon_ms: int = 24 * 3600 * 1000, name: str = "li
             seen_notes.add(text)
             notes.append(f"{name}: {text}")
 
+    def read_color(op: int) -> tuple[int, int, int]:
+        """The colour argument of a set or fade command (colours from channels are black)."""
+        if op in (SET_COLOR, FADE_TO_COLOR):
+            return (r.byte(), r.byte(), r.byte())
+        if op in (SET_GRAY, FADE_TO_GRAY):
+            g = r.byte()
+            return (g, g, g)
+        if op in (SET_COLOR_FROM_CHANNELS, FADE_TO_COLOR_FROM_CHANNELS):
+            r.byte(), r.byte(), r.byte()
+            note("takes colours from signal channels (shown black: there is no signal source)")
+            return _BLACK
+        return _BLACK if op in (SET_BLACK, FADE_TO_BLACK) else _WHITE
+
     def delay() -> int:
         nonlocal cumulative, wake
         duration = r.varint() * FRAME_MS
@@ -338,34 +353,14 @@ def run_program(code: bytes, horizon_ms: int = 24 * 3600 * 1000, name: str = "li
         if op == END:
             end_ms = now
             break
-        if op in (SET_COLOR, SET_GRAY, SET_BLACK, SET_WHITE, SET_COLOR_FROM_CHANNELS):
-            if op == SET_COLOR:
-                c = (r.byte(), r.byte(), r.byte())
-            elif op == SET_GRAY:
-                g = r.byte()
-                c = (g, g, g)
-            elif op == SET_COLOR_FROM_CHANNELS:
-                r.byte(), r.byte(), r.byte()
-                c = _BLACK
-                note("takes colours from signal channels (shown black: there is no signal source)")
-            else:
-                c = _BLACK if op == SET_BLACK else _WHITE
+        if op in _SETS:
+            c = read_color(op)
             delay()
             color = trans_start = c
             events.append((now, 0, c, c, False))
             event_cmd.append(len(cmd_t) - 1)
-        elif op in (FADE_TO_COLOR, FADE_TO_GRAY, FADE_TO_BLACK, FADE_TO_WHITE, FADE_TO_COLOR_FROM_CHANNELS):
-            if op == FADE_TO_COLOR:
-                c = (r.byte(), r.byte(), r.byte())
-            elif op == FADE_TO_GRAY:
-                g = r.byte()
-                c = (g, g, g)
-            elif op == FADE_TO_COLOR_FROM_CHANNELS:
-                r.byte(), r.byte(), r.byte()
-                c = _BLACK
-                note("takes colours from signal channels (shown black: there is no signal source)")
-            else:
-                c = _BLACK if op == FADE_TO_BLACK else _WHITE
+        elif op in _FADES:
+            c = read_color(op)
             delay()
             duration = wake - now
             events.append((now, duration, trans_start, c, True))

@@ -43,7 +43,6 @@ import numpy as np
 
 from .errors import SkybrushFormatError
 
-_EPOCH = (1980, 1, 1, 0, 0, 0)
 _DEFAULT_LIGHTS = bytes([0x07, 127])
 """Constant white when a drone has no light program (skybrush.js: SET_WHITE for 127 frames)."""
 
@@ -525,16 +524,9 @@ def encode_skyc(show: SkycShow) -> bytes:
         spec["media"] = {"audio": {"data": {"$ref": f"./{asset}"}, "filename": posixpath.basename(asset),
                                    "mediaType": show.audio.media_type, "startTime": _r(show.audio.start_time_s, 3)}}
     spec["swarm"] = {"drones": drones}
-    members = {"show.json": _json(spec), **members}
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w") as zf:
-        for name, payload in members.items():
-            info = zipfile.ZipInfo(name, date_time=_EPOCH)
-            info.compress_type = zipfile.ZIP_DEFLATED
-            info.external_attr = 0o644 << 16
-            info.create_system = 3
-            zf.writestr(info, payload, compresslevel=6)
-    return buf.getvalue()
+    from ..showfile.archive import deterministic_zip
+
+    return deterministic_zip({"show.json": _json(spec), **members})
 
 
 def _r(v: float, nd: int) -> float:
