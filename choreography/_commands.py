@@ -173,6 +173,11 @@ def cmd_inspect(args: argparse.Namespace) -> int:
           f"heading {show.heading_deg:g} deg")
     for line in summary_lines(show):
         print(f"            {line}")
+    if show.music is not None:
+        print(f"music       {show.music.file_name} ({show.music.media_type}, {len(show.music.data)} bytes), "
+              f"starting at show time {show.music.offset_s:g} s")
+    if show.cues:
+        print(f"cues        {', '.join(f'{c.name} {c.t_s:g} s' for c in show.cues)}")
     print()
     print(f"{'formation':<20} {'at s':>8} {'hold s':>8} {'parked':>7}")
     for f in show.formations:

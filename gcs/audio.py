@@ -54,10 +54,7 @@ _SCRIPT = """
           .catch(function () { if (note) { note.textContent = 'click the page to let it play sound'; } });
       }
     }
-    s.dataset.audio = a.currentTime.toFixed(3);
-    s.dataset.drift = (want - a.currentTime).toFixed(3);
-    s.dataset.playing = a.paused ? '0' : '1';
-    s.dataset.want = want.toFixed(3);
+    st.audio = a.currentTime; st.want = want; st.playing = !a.paused; st.rate = a.playbackRate;
   }, 100);
 })();
 """

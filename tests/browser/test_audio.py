@@ -26,10 +26,10 @@ def audio_browser():
 
 
 def _state(page) -> dict:
-    return page.evaluate("() => { const s = document.getElementById('ns-audio-state');"
-                         " const a = document.getElementById('ns-audio');"
-                         " return s && a ? {audio: a.currentTime, paused: a.paused, rate: a.playbackRate,"
-                         " want: parseFloat(s.dataset.want || 'NaN')} : null; }")
+    # The page's own loop publishes what it aimed at in window.__nsAudio.
+    return page.evaluate("() => { const a = document.getElementById('ns-audio'), st = window.__nsAudio;"
+                         " return a && st && st.want !== undefined ? {audio: a.currentTime, paused: a.paused,"
+                         " rate: a.playbackRate, want: st.want} : null; }")
 
 
 def test_preview_music_follows_the_timeline(audio_browser, write_show, tmp_path):
@@ -52,16 +52,18 @@ def test_preview_music_follows_the_timeline(audio_browser, write_show, tmp_path)
         # Playing at 2x: the audio plays at 2x and stays within the resync bound of the timeline.
         pv.h_speed.value = "2"
         pv.h_play.value = True
-        wait(lambda: not _state(page)["paused"], "audio playing")
+        wait(lambda: not (_state(page) or {"paused": True})["paused"], "audio playing")
         # The page converges on the timeline (its drift taken up within the resync bound), at about 2x.
-        wait(lambda: abs(_state(page)["audio"] - _state(page)["want"]) < 0.1, "audio on the page's show time")
+        wait(lambda: (s := _state(page)) is not None and abs(s["audio"] - s["want"]) < 0.1,
+             "audio on the page's show time")
         s = _state(page)
         assert 1.9 <= s["rate"] <= 2.1
         assert abs(s["want"] - (float(pv.h_time.value) - 2.0)) < 1.0     # the page's time is the server's
         # Scrub: the music jumps with the slider.
         pv.h_play.value = False
         pv.h_time.value = 40.0
-        wait(lambda: abs(_state(page)["audio"] - 38.0) < 0.06 and _state(page)["paused"], "audio scrubbed to 38 s")
+        wait(lambda: (s := _state(page)) is not None and abs(s["audio"] - 38.0) < 0.06 and s["paused"],
+             "audio scrubbed to 38 s")
         # Before the music starts it is silent.
         pv.h_time.value = 1.0
         page.wait_for_timeout(500)
