@@ -631,7 +631,13 @@ def export_skyb(show: Show) -> tuple[list[bytes], ExportReport]:
     max_abs = max(float(np.abs(tr.coeffs[-1]).max()) for tr in show.trajectories) * 1000.0
     max_abs = max(max_abs, float(np.abs(show.home).max()) * 1000.0)
     scale = _scale_for(max_abs * 1.01 + 1.0)
-    fits = fit_show(show, min(FIT_TOLERANCE_M, EXPORT_TOLERANCE_M - 0.9e-3 * scale))
+    # Rounding to the scale moves a control point by up to sqrt(3)/2 scale; the fit gets what is left.
+    tol = min(FIT_TOLERANCE_M, EXPORT_TOLERANCE_M - 0.9e-3 * scale)
+    if tol < 1e-3:
+        raise SkybrushExportError(f"coordinates up to {max_abs / 1000:.0f} m need a .skyb scale of {scale} mm, too "
+                                  f"coarse to stay within {EXPORT_TOLERANCE_M * 1000:g} mm of the compiled "
+                                  "trajectories; move the show origin closer to the paths")
+    fits = fit_show(show, tol)
     files = []
     bounds = np.zeros(show.n_drones)
     for i, (times, pts) in enumerate(fits):

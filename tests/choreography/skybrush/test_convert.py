@@ -199,3 +199,16 @@ def test_cli_errors_are_one_line_exit_2(tmp_path):
     res = subprocess.run([sys.executable, "-m", "choreography.cli", "compile", str(notzip), "-o",
                           str(tmp_path / "y.nshow")], capture_output=True, text=True, cwd=ROOT)
     assert res.returncode == 2 and "not a Skybrush compiled show" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_a_show_too_far_from_its_origin_for_skyb_is_refused(tmp_path):
+    far = [[t, [p[0] + 1500.0, p[1], p[2]], [[c[0] + 1500.0, c[1], c[2]] for c in ctrl]] for t, p, ctrl in SMOOTH]
+    src = tmp_path / "far.skyc"
+    src.write_bytes(_skyc_bytes({}, far, home=(1500.0, 0, 0)))
+    out = tmp_path / "far.nshow"
+    assert main(["compile", str(src), "-o", str(out)]) == 0
+    from choreography.skybrush.errors import SkybrushExportError
+    with pytest.raises(SkybrushExportError, match=r"coordinates up to 1515 m need a .skyb scale of 47 mm"):
+        export_skyb(read_show(out))
+    sky, report = export_skyc(read_show(out))          # a .skyc stores floats: no such limit
+    assert report.bound_m.max() <= EXPORT_TOLERANCE_M
