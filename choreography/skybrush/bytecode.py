@@ -71,7 +71,8 @@ _ARGS = {
 _SETS = (SET_COLOR, SET_GRAY, SET_BLACK, SET_WHITE, SET_COLOR_FROM_CHANNELS)
 _FADES = (FADE_TO_COLOR, FADE_TO_GRAY, FADE_TO_BLACK, FADE_TO_WHITE, FADE_TO_COLOR_FROM_CHANNELS)
 _MAX_LOOP_DEPTH = 4
-_MAX_STEPS = 2_000_000
+_MAX_STEPS = 20_000_000
+_MAX_STEPS_WITHOUT_TIME = 100_000
 _BLACK = (0, 0, 0)
 _WHITE = (255, 255, 255)
 
@@ -339,10 +340,16 @@ def run_program(code: bytes, horizon_ms: int = 24 * 3600 * 1000, name: str = "li
     if not code:
         return Timeline(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3), np.int64),
                         np.zeros((0, 3), np.int64), np.zeros(0, bool), 0)
+    stalled, last_now = 0, -1
     for _ in range(_MAX_STEPS):
         now = wake
         if now > horizon_ms:
             break
+        stalled = stalled + 1 if now == last_now else 0
+        last_now = now
+        if stalled > _MAX_STEPS_WITHOUT_TIME:
+            raise SkybrushFormatError(f"{name}: runs {_MAX_STEPS_WITHOUT_TIME} commands without its clock passing "
+                                      f"{now / 1000:.2f} s (a loop that does not advance time)")
         if pending_fade_end is not None and now >= pending_fade_end[0]:
             # The transition is stepped to its end before the next command runs.
             trans_start = pending_fade_end[1]
@@ -421,8 +428,7 @@ def run_program(code: bytes, horizon_ms: int = 24 * 3600 * 1000, name: str = "li
         else:
             raise SkybrushFormatError(f"{name}: unknown opcode 0x{op:02x} at byte {addr}")
     else:
-        raise SkybrushFormatError(f"{name}: runs {_MAX_STEPS} commands without its clock passing "
-                                  f"{wake / 1000:.2f} s (a loop that does not advance time)")
+        raise SkybrushFormatError(f"{name}: more than {_MAX_STEPS} commands before {horizon_ms / 1000:.0f} s")
     if r.overran >= 0:
         note(f"ends inside a command at byte {r.overran} (the missing bytes read as 0, as in the player)")
     if end_ms is None and wake <= horizon_ms:

@@ -37,7 +37,8 @@ def _compile(write_show, text: str, **kw):
 
 
 def _colors(show, t):
-    return np.array([[lt.evaluate(tt) for lt in show.lights] for tt in np.atleast_1d(t)])
+    """(T, N, 3) colours at times t."""
+    return np.stack([lt.evaluate(np.atleast_1d(t)) for lt in show.lights], axis=1)
 
 
 def test_fixed_field_stays_put_while_the_wheel_turns(write_show):

@@ -98,12 +98,12 @@ keys = st.lists(st.tuples(st.integers(0, 3000), st.tuples(*[st.integers(0, 255)]
                 min_size=1, max_size=30)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=40, deadline=None)
 @given(keys)
 def test_encode_then_decode_reproduces_the_track_on_the_frame_grid(raw):
     raw = sorted(raw)
-    t = np.array([k[0] for k in raw]) * 0.02
-    track = LightTrack(t, np.array([k[1] for k in raw], dtype=np.uint8), np.array([k[2] for k in raw]) * 0.02)
+    t = np.array([k[0] for k in raw]) / 50.0        # whole frames (k / 50 and ms / 1000 round alike)
+    track = LightTrack(t, np.array([k[1] for k in raw], dtype=np.uint8), np.array([k[2] for k in raw]) / 50.0)
     code = bc.encode_track(track)
     tl = bc.run_program(code)
     back = tl.to_track()

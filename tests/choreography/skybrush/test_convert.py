@@ -74,9 +74,12 @@ SMOOTH = [[0, [0, 0, 0], []], [8, [0, 0, 10], [[0, 0, 0], [0, 0, 10]]], [18, [10
           [26, [10, 0, 0], [[10, 0, 10], [10, 0, 0]]]]
 
 
+SHORT = [[0, [0, 0, 0], []], [4, [0, 0, 5], [[0, 0, 0], [0, 0, 5]]], [8, [0, 0, 0], [[0, 0, 5], [0, 0, 0]]]]
+
+
 def test_a_show_that_breaks_a_limit_is_refused_with_drones_and_time(tmp_path, capsys):
     src = tmp_path / "close.skyc"
-    src.write_bytes(_skyc_bytes({"settings": {"validation": {"minDistance": 8.0}}}, SMOOTH, spacing=5.0))
+    src.write_bytes(_skyc_bytes({"settings": {"validation": {"minDistance": 8.0}}}, SHORT, spacing=5.0))
     assert main(["compile", str(src), "-o", str(tmp_path / "x.nshow")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "separation" in err and "drones 1 and 2" in err and "t=" in err
@@ -187,18 +190,18 @@ def test_export_csv_on_a_real_skyb(tmp_path):
     assert np.allclose(rows[k, 1:4] * 1000, s[j, 1:4], atol=0.5)
 
 
-def test_cli_errors_are_one_line_exit_2(tmp_path):
+def test_cli_errors_are_one_line_exit_2(tmp_path, capsys):
     bad = tmp_path / "bad.skyb"
-    data = bytearray((SHARED / "hover_3m_with_rth_plan.skyb").read_bytes())
-    bad.write_bytes(bytes(data[:40]))
-    res = subprocess.run([sys.executable, "-m", "choreography.cli", "inspect", str(bad)], capture_output=True,
-                         text=True, cwd=ROOT)
-    assert res.returncode == 2 and res.stderr.count("\n") == 1 and "truncated" in res.stderr
+    bad.write_bytes((SHARED / "hover_3m_with_rth_plan.skyb").read_bytes()[:40])
+    assert main(["inspect", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "truncated" in err
     notzip = tmp_path / "x.skyc"
     notzip.write_bytes(b"nope")
     res = subprocess.run([sys.executable, "-m", "choreography.cli", "compile", str(notzip), "-o",
                           str(tmp_path / "y.nshow")], capture_output=True, text=True, cwd=ROOT)
     assert res.returncode == 2 and "not a Skybrush compiled show" in res.stderr and "Traceback" not in res.stderr
+    assert not (tmp_path / "y.nshow").exists()
 
 
 def test_a_show_too_far_from_its_origin_for_skyb_is_refused(tmp_path):
