@@ -383,8 +383,10 @@ NS_MODE_SAFETY_DESCENDING = 9
 enums["NS_MODE"][9] = EnumEntry("NS_MODE_SAFETY_DESCENDING", """Precaution: descend without GPS.""")
 NS_MODE_TERMINATED = 10
 enums["NS_MODE"][10] = EnumEntry("NS_MODE_TERMINATED", """Precaution: motors cut.""")
-NS_MODE_ENUM_END = 11
-enums["NS_MODE"][11] = EnumEntry("NS_MODE_ENUM_END", """""")
+NS_MODE_POSITION_HOLD = 11
+enums["NS_MODE"][11] = EnumEntry("NS_MODE_POSITION_HOLD", """Off the show on the operator's hold: hovering where it stopped.""")
+NS_MODE_ENUM_END = 12
+enums["NS_MODE"][12] = EnumEntry("NS_MODE_ENUM_END", """""")
 
 # NS_LL_FLAG
 enums["NS_LL_FLAG"] = Enum()
@@ -443,8 +445,10 @@ NS_CMD_TAKEOFF = 7
 enums["NS_COMMAND"][7] = EnumEntry("NS_CMD_TAKEOFF", """Acknowledges an NS_TAKEOFF.""")
 NS_CMD_ORIGIN_SYNC = 8
 enums["NS_COMMAND"][8] = EnumEntry("NS_CMD_ORIGIN_SYNC", """Acknowledges an NS_ORIGIN_SYNC.""")
-NS_COMMAND_ENUM_END = 9
-enums["NS_COMMAND"][9] = EnumEntry("NS_COMMAND_ENUM_END", """""")
+NS_CMD_HOLD = 9
+enums["NS_COMMAND"][9] = EnumEntry("NS_CMD_HOLD", """Leave the show, stop and hover where it is (then land or return home).""")
+NS_COMMAND_ENUM_END = 10
+enums["NS_COMMAND"][10] = EnumEntry("NS_COMMAND_ENUM_END", """""")
 
 # NS_RESULT
 enums["NS_RESULT"] = Enum()

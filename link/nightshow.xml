@@ -18,6 +18,7 @@
       <entry value="8" name="NS_MODE_SAFETY_LANDING"><description>Precaution: land on the spot.</description></entry>
       <entry value="9" name="NS_MODE_SAFETY_DESCENDING"><description>Precaution: descend without GPS.</description></entry>
       <entry value="10" name="NS_MODE_TERMINATED"><description>Precaution: motors cut.</description></entry>
+      <entry value="11" name="NS_MODE_POSITION_HOLD"><description>Off the show on the operator's hold: hovering where it stopped.</description></entry>
     </enum>
     <enum name="NS_LL_FLAG" bitmask="true">
       <description>Low-level autopilot status word (paper 7.2.5(4)): 16 bits.</description>
@@ -48,6 +49,7 @@
       <entry value="6" name="NS_CMD_ABORT"><description>Abort a scheduled take-off.</description></entry>
       <entry value="7" name="NS_CMD_TAKEOFF"><description>Acknowledges an NS_TAKEOFF.</description></entry>
       <entry value="8" name="NS_CMD_ORIGIN_SYNC"><description>Acknowledges an NS_ORIGIN_SYNC.</description></entry>
+      <entry value="9" name="NS_CMD_HOLD"><description>Leave the show, stop and hover where it is (then land or return home).</description></entry>
     </enum>
     <enum name="NS_RESULT">
       <description>Outcome of a command.</description>

@@ -132,6 +132,8 @@ class LiveDrone:
                 why = f.command_land(mask)
             elif cmd == d.NS_CMD_RETURN_HOME:
                 f._precaution(mask, "return_home", "operator command")
+            elif cmd == d.NS_CMD_HOLD:
+                why = f.command_hold(mask)
             elif cmd == d.NS_CMD_TERMINATE:
                 f._precaution(mask, "terminated", "operator command")
             elif cmd == d.NS_CMD_ABORT:

@@ -49,11 +49,11 @@ from .reference import FleetReference
 from .rpt import invert, rpt_control
 
 MODES = ("standby", "takeoff", "rendezvous", "hold", "path", "return_home", "land", "landed",
-         "safety_landing", "safety_descending", "terminated")
+         "safety_landing", "safety_descending", "terminated", "position_hold")
 M = {name: i for i, name in enumerate(MODES)}
 RANK = {"return_home": 1, "safety_landing": 2, "safety_descending": 2, "terminated": 3}
 _AIRBORNE = {M["takeoff"], M["rendezvous"], M["hold"], M["path"], M["return_home"], M["land"],
-             M["safety_landing"], M["safety_descending"], M["terminated"]}
+             M["safety_landing"], M["safety_descending"], M["terminated"], M["position_hold"]}
 
 
 _GUST_AXES = np.array([1.0, 1.0, 0.3])
@@ -74,9 +74,10 @@ _T_AIRBORNE = _table(*(MODES[i] for i in _AIRBORNE))
 _T_FLYING = _table(*(MODES[i] for i in _AIRBORNE - {M["terminated"]}))
 _T_COMPILED = _table("takeoff", "hold", "path")
 _T_HOMEWARD = _table("return_home", "land")
-_T_LEGS = _table("return_home", "land", "safety_landing", "safety_descending")
+_T_LEGS = _table("return_home", "land", "safety_landing", "safety_descending", "position_hold")
 _T_LANDING = _table("land", "safety_landing", "safety_descending")
 _T_TO_HOLD = _table("takeoff", "hold")
+_T_COMPILED_FLIGHT = _table("takeoff", "rendezvous", "hold", "path")
 _T_MOTORS_OFF = ~_T_AIRBORNE | _table("terminated")
 _LEG_MODES = set(np.nonzero(_T_LEGS)[0].tolist())
 
@@ -242,6 +243,30 @@ class Fleet:
         ground[:, 2] = 0.0
         self._leg(flying, self.kf_x[:, 0:3], ground, 1.875 * self.cfg.control.landing_speed_mps)
         self._set_mode(flying, "land", "operator command")
+        return None
+
+    def command_hold(self, mask: np.ndarray) -> str | None:
+        """The operator's hold: leave the show, brake to a stop and hover there; returns why not, or None.
+
+        Only a drone flying its compiled mission (take-off, rendezvous, hold, path) with no precaution
+        holds: a precaution is never undone, and a drone already landing or holding stays as it is. The
+        stop point is the braking distance |v|^2 / (2 a_max) ahead along the estimated velocity; the
+        hover stays until the operator's land or return home, or a precaution (rank 0: a link loss
+        still sends it home). Below 1 m (the start of the take-off) it is refused: land or abort.
+        """
+        p, v = self.kf_x[:, 0:3], self.kf_x[:, 3:6]
+        ok = mask & _T_COMPILED_FLIGHT[self.mode] & (self.rank == 0) & ~self.landed_final & (p[:, 2] > 1.0)
+        if not ok.any():
+            if (mask & (self.rank > 0)).any():
+                return "precaution active"
+            if (mask & (self.mode == M["position_hold"])).any():
+                return "already holding"
+            return "too low to hold" if (mask & _T_COMPILED_FLIGHT[self.mode]).any() else "not flying the show"
+        speed = np.linalg.norm(v, axis=1)
+        stop = p + v * (speed / (2.0 * self.show.limits.max_accel_mps2))[:, None]
+        # The quintic's peak speed is the drone's speed: about the braking time at the show's acceleration.
+        self._leg(ok, p, stop, np.maximum(speed, 0.1))
+        self._set_mode(ok, "position_hold", "operator command")
         return None
 
     # ------------------------------------------------------------------ events

@@ -195,3 +195,40 @@ def test_a_landing_on_backup_gps_goes_on_down_until_it_touches(show):
     land = next(e["t"] for e in d["events"] if e["mode"] == "land")
     down = next(e["t"] for e in d["events"] if e["mode"] == "landed")
     assert down - land < 120                       # about 25 m at 1 m/s, then 0.5 m/s to the ground
+
+
+def _fly_until(f: Fleet, cond, limit_s: float) -> None:
+    for _ in range(int(limit_s * f.cfg.control.control_hz)):
+        if cond():
+            return
+        f.step()
+    raise AssertionError("condition not reached")
+
+
+def test_the_operators_hold_stops_the_drone_and_hovers_until_land_or_return_home(show):
+    from onboard.vehicle import M
+
+    t1 = 1000.0
+    f = Fleet(show, [1, 2, 3], FleetConfig(seed=3), t1, t1 + show.segments.takeoff_end_s + 2)
+    assert f.command_hold(np.array([True, False, False])) == "not flying the show"     # on its pad
+    _fly_until(f, lambda: (f.mode == M["path"]).all() and f.t > t1 + show.segments.takeoff_end_s + 12, 60)
+    speed = float(np.linalg.norm(f.kf_x[0, 3:6]))
+    assert speed > 0.5                                                   # moving when the hold comes
+    assert f.command_hold(np.array([True, False, False])) is None
+    assert f.mode[0] == M["position_hold"] and f.events[0][-1]["cause"] == "operator command"
+    stop = f.leg_p1[0].copy()
+    # Stopped within the braking distance at the show's acceleration (plus a little for the controller).
+    assert np.linalg.norm(stop - f.kf_x[0, 0:3]) <= speed ** 2 / (2 * show.limits.max_accel_mps2) + 1e-6
+    for _ in range(int(8 * f.cfg.control.control_hz)):
+        f.step()
+    assert f.mode[0] == M["position_hold"] and np.linalg.norm(f.x[0, 0:3] - stop) < 0.5
+    assert np.linalg.norm(f.x[0, 3:6]) < 0.3                            # hovering
+    assert (f.mode[1:] == M["path"]).all()                               # the others fly on
+    assert f.command_hold(np.array([True, False, False])) == "already holding"
+    # Return home from the hold is still possible (no precaution rank taken), and then land.
+    f._precaution(np.array([True, False, False]), "return_home", "operator command")
+    assert f.mode[0] == M["return_home"]
+    assert f.command_hold(np.array([True, False, False])) == "precaution active"
+    assert f.command_hold(np.array([False, True, False])) is None
+    assert f.command_land(np.array([False, True, False])) is None and f.mode[1] == M["land"]
+    _fly_until(f, lambda: f.mode[1] == M["landed"], 120)
