@@ -1,18 +1,18 @@
 """The ground station: a viser dashboard over the encrypted fleet link.
 
-viser serves the page from its own thread; the link runs on this process's
-asyncio loop. GUI callbacks stay thin: they hand the operator's intent to the
-loop (`call_soon_threadsafe`), which sends the commands; a redraw task
-updates the panels at 10 Hz (the telemetry rate) from `FleetRegistry`.
+viser serves the page from its own thread; the link runs on this process's asyncio loop. GUI
+callbacks stay thin: they hand the operator's intent to the loop (`call_soon_threadsafe`), which
+sends the commands; a redraw task updates the panels at 10 Hz (the telemetry rate) from the
+registry through the health monitor.
 
-Panels: health tiles (one box per drone up to 32, a compact table sorted by
-severity beyond), the clock (UTC to the millisecond, time to t1 / t2, each
-drone's offset), fleet commands (origin sync, pre-flight check, arm,
-takeoff(h, t1, n, t2), land all, return home all) and per-drone commands
-(land, return home, terminate) with acknowledgements and visible timeouts,
-the event log (also written to a file) and the 3-D view: the fleet as one
-batched point cloud coloured by each drone's show colour, the planned paths,
-the geofence boxes and the pads.
+Layout (dark, for a night show; fits 1280x800 without scrolling the board):
+- right, the board (`panels.board`): the show clock (UTC, show time, phase and what comes next,
+  t1 / t2 countdowns), every drone at a glance (tiles up to 32, a virtualised sortable, filterable
+  table beyond), the alarm list, the commands' outcomes;
+- left, the selected drone (`panels.drone`: details, its commands) and tabs for the fleet
+  commands in tiers (`panels.commands`), the plots and the radios and event log;
+- centre, the 3-D view (`scene`): the fleet in its lights, halos on precautions, the selected
+  drone's path; a click selects.
 """
 
 from __future__ import annotations
@@ -20,7 +20,6 @@ from __future__ import annotations
 import asyncio
 import html
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -31,18 +30,13 @@ from link.clock import Clock
 from link.keys import MasterKey
 from link.udp import GroundEndpoint
 
-from .audio import AudioPanel
-from .fleet import COMMAND_NAMES, FleetRegistry, decode_flags
+from .alarms import toasts
+from .fleet import COLOURS, COMMAND_NAMES, RED, Event, FleetRegistry, HealthConfig
+from .monitor import FleetMonitor, Snapshot
 
-_COLOURS = {"green": "#2f9e44", "yellow": "#f08c00", "red": "#e03131", "grey": "#868e96"}
-
-
-@dataclass
-class Schedule:
-    """The take-off the operator scheduled (UTC seconds), if any."""
-
-    t1: float | None = None
-    t2: float | None = None
+_TOAST_COLOUR = {RED: "red"}
+PLOT_EVERY = 5
+"""Redraws between plot updates (2 Hz: the plots are for trends)."""
 
 
 class GroundStation:
@@ -57,25 +51,33 @@ class GroundStation:
         http_port: its port.
         log_path: event log file.
         gui: serve the dashboard (False: headless, the link and registry only).
+        config: the health monitor's thresholds.
+        may_command: whether a dashboard client may command the fleet (asked on every command).
     """
 
     def __init__(self, show: Show, master: MasterKey, clock: Clock, links: list[tuple[str, int]],
                  http_host: str = "127.0.0.1", http_port: int = 8080, log_path: str | Path | None = None,
-                 gui: bool = True):
+                 gui: bool = True, config: HealthConfig = HealthConfig(), may_command=lambda client: True):
         self.show = show
         self.clock = clock
-        self.registry = FleetRegistry(clock, bytes.fromhex(show.source_sha256)[:8], show.n_drones)
+        self.registry = FleetRegistry(clock, bytes.fromhex(show.source_sha256)[:8], show.n_drones, config)
+        self.monitor = FleetMonitor(self.registry, show, len(links))
         self.endpoint = GroundEndpoint(master, clock, links, drones=range(1, show.n_drones + 1),
                                        on_message=self._on_message)
-        self.schedule = Schedule()
         self.http_host, self.http_port = http_host, http_port
         self.log_path = Path(log_path) if log_path else None
+        self.may_command = may_command
         self._logged = 0
         self._loop: asyncio.AbstractEventLoop | None = None
         self.server = None
         self.gui = gui
         self.link_addrs: list[tuple[str, int]] = []
-        self.audio: AudioPanel | None = None
+        self._redraws = 0
+
+    @property
+    def schedule(self) -> tuple[float, float] | None:
+        """(t1, t2) UTC of the take-off the fleet accepted, or None (a rejected take-off changes nothing)."""
+        return self.registry.schedule
 
     # ------------------------------------------------------------------ link side (asyncio thread)
 
@@ -88,22 +90,37 @@ class GroundStation:
         elif kind == "TIMESYNC" and msg.tc1 != 0:                 # a drone's reply to our request
             self.registry.on_timesync(sender, msg.ts1 / 1e9, msg.tc1 / 1e9, self.clock.utc())
 
-    def send_command(self, command: int, drones: tuple[int, ...] | None = None) -> None:
-        """Send a fleet command to some drones (default: all heard), each under its own key."""
-        targets = drones or tuple(sorted(self.registry.drones))
-        pending = self.registry.new_command(COMMAND_NAMES.get(command, str(command)), targets)
+    def send_command(self, command: int | str, drones: tuple[int, ...] | None = None) -> None:
+        """Send a fleet command to some drones (default: all heard), each under its own key.
+
+        Args:
+            command: an NS_CMD_* code or its name (`land`, `return_home`, `hold`, ...).
+            drones: the drones (default every drone heard).
+        """
+        name = COMMAND_NAMES.get(command, str(command)) if isinstance(command, int) else command
+        code = getattr(d, f"NS_CMD_{name.upper()}")
+        targets = tuple(drones) if drones else tuple(sorted(self.registry.drones))
+        pending = self.registry.new_command(name, targets)
         for n in targets:
-            self.endpoint.send(n, [d.MAVLink_ns_fleet_command_message(pending.seq, n, command)])
+            self.endpoint.send(n, [d.MAVLink_ns_fleet_command_message(pending.seq, n, code)])
 
     def send_takeoff(self, t1: float, t2: float, path_id: int = 1) -> None:
-        """takeoff(h, t1, n, t2) to every drone heard; h is the compiled take-off altitude."""
+        """takeoff(h, t1, n, t2) to every drone heard; h is the compiled take-off altitude.
+
+        The station's clock adopts (t1, t2) only when a drone accepts it.
+        """
         targets = tuple(sorted(self.registry.drones))
-        pending = self.registry.new_command("takeoff", targets)
-        self.schedule = Schedule(t1, t2)
+        pending = self.registry.new_command("takeoff", targets, schedule=(t1, t2),
+                                            effect_after=self.clock.now() + (t1 - self.clock.utc()))
         msg = d.MAVLink_ns_takeoff_message(int(t1 * 1000), int(t2 * 1000), pending.seq,
                                            int(round(self.show.takeoff_altitude_m * 100)), 0, path_id)
         for n in targets:
             self.endpoint.send(n, [msg])
+
+    def send_takeoff_in(self, in_s: float, hold_s: float) -> None:
+        """Take off `in_s` seconds from now; the path starts `hold_s` after the climb."""
+        t1 = self.clock.utc() + in_s
+        self.send_takeoff(t1, t1 + self.show.segments.takeoff_end_s + hold_s)
 
     def send_origin_sync(self) -> None:
         """Broadcast the leader's position and heading: the show origin (paper 6.1.1)."""
@@ -115,10 +132,19 @@ class GroundStation:
         for n in targets:
             self.endpoint.send(n, [msg])
 
-    def _in_loop(self, fn, *args) -> None:
+    def in_loop(self, fn, *args) -> None:
         """Run fn on the link's loop (GUI callbacks come from viser's thread)."""
         assert self._loop is not None
         self._loop.call_soon_threadsafe(fn, *args)
+
+    def selected(self) -> int | None:
+        """The drone selected on the dashboard."""
+        return self.h_drone.selected() if self.server is not None else None
+
+    def select(self, drone: int) -> None:
+        """Select a drone (from the 3-D view; tiles and rows write the field in the page)."""
+        if self.server is not None:
+            self.h_drone.h_select.value = str(drone)
 
     async def start(self) -> None:
         """Open the link sockets and the dashboard."""
@@ -159,244 +185,107 @@ class GroundStation:
     def _build_gui(self) -> None:
         import viser
 
-        self.server = viser.ViserServer(host=self.http_host, port=self.http_port, verbose=False)
-        gui, scene = self.server.gui, self.server.scene
-        zone = self.show.geofence.performance_m
-        self.server.initial_camera.position = (0.0, -1.6 * zone[1], 0.8 * zone[2])
-        self.server.initial_camera.look_at = (0.0, 0.0, 0.4 * zone[2])
-        self.server.initial_camera.up = (0.0, 0.0, 1.0)
-        self.h_clock = gui.add_markdown("")
-        self.h_tiles = gui.add_html("")
-        with gui.add_folder("Fleet commands"):
-            # Every fleet-wide command asks for confirmation first.
-            b = gui.add_button("origin sync")
-            b.on_click(lambda e: self._confirm(e.client, "send the show origin to every drone?", self.send_origin_sync))
-            b = gui.add_button("pre-flight check")
-            b.on_click(lambda e: self._confirm(e.client, "run the pre-flight checks on every drone?",
-                                               lambda: self.send_command(d.NS_CMD_PREFLIGHT_CHECK)))
-            b = gui.add_button("arm")
-            b.on_click(lambda e: self._confirm(e.client, "arm every drone?", lambda: self.send_command(d.NS_CMD_ARM)))
-            self.h_t1 = gui.add_number("take-off in (s)", 30.0, min=1.0, step=1.0)
-            self.h_t2 = gui.add_number("path after take-off (s)", 10.0, min=0.0, step=1.0)
-            b = gui.add_button("takeoff")
-            b.on_click(lambda e: self._confirm(e.client, "take off every drone?", self._takeoff_from_gui))
-            b = gui.add_button("land all", color="orange")
-            b.on_click(lambda e: self._confirm(e.client, "land every drone?",
-                                               lambda: self.send_command(d.NS_CMD_LAND)))
-            b = gui.add_button("return home all", color="orange")
-            b.on_click(lambda e: self._confirm(e.client, "send every drone home?",
-                                               lambda: self.send_command(d.NS_CMD_RETURN_HOME)))
-        with gui.add_folder("Drone"):
-            self.h_drone = gui.add_number("drone", 1, min=1, max=max(1, self.show.n_drones), step=1)
-            b = gui.add_button("land")
-            b.on_click(lambda _: self._in_loop(self.send_command, d.NS_CMD_LAND, (int(self.h_drone.value),)))
-            b = gui.add_button("return home")
-            b.on_click(lambda _: self._in_loop(self.send_command, d.NS_CMD_RETURN_HOME, (int(self.h_drone.value),)))
-            b = gui.add_button("terminate", color="red")
-            b.on_click(lambda e: self._confirm(e.client, f"cut the motors of drone {int(self.h_drone.value)}?",
-                                               lambda: self.send_command(d.NS_CMD_TERMINATE, (int(self.h_drone.value),))))
-        self.h_commands = gui.add_markdown("")
-        self.h_links = gui.add_markdown("")
-        self.h_events = gui.add_markdown("")
-        from viser import uplot
+        from .panels.board import BoardPanel
+        from .panels.commands import CommandsPanel
+        from .panels.drone import DronePanel
+        from .scene import FleetScene
 
-        empty = (np.zeros(2), np.zeros(2), np.zeros(2))
-        seconds = {"x": uplot.Scale(time=False)}          # x is seconds before now, not a date
-        self.h_plots = []                              # x, y, z, then vx, vy, vz
-        for name, unit in [(a, "m") for a in "xyz"] + [(f"v{a}", "m/s") for a in "xyz"]:
-            self.h_plots.append(gui.add_uplot(
-                data=empty, series=(uplot.Series(label="t (s)"), uplot.Series(label=f"{name} reference", stroke="gray"),
-                                    uplot.Series(label=f"{name} estimate", stroke="blue")),
-                title=f"selected drone: {name} ({unit})", aspect=2.5, scales=seconds))
-        self.h_sep = gui.add_uplot(data=(np.zeros(2), np.zeros(2), np.full(2, self.show.min_separation_m)),
-                                   series=(uplot.Series(label="t (s)"), uplot.Series(label="closest pair", stroke="blue"),
-                                           uplot.Series(label="required", stroke="red")),
-                                   title="fleet minimum separation (m)", aspect=2.5, scales=seconds)
-        self._sep_hist: list[tuple[float, float]] = []
-        self.h_paths = gui.add_checkbox("planned paths", True)
-        self.h_paths.on_update(lambda _: setattr(self.h_path_lines, "visible", self.h_paths.value))
-        # 3-D: the fleet is one batched node (one node per drone does not scale).
-        scene.add_grid("ground", width=max(self.show.geofence.hard_m[:2]), height=max(self.show.geofence.hard_m[:2]),
-                       cell_size=10.0)
-        scene.add_point_cloud("pads", self.show.home.astype(np.float32), (120, 120, 120), point_size=0.8)
-        segs, cols = [], []
-        for box, colour in ((self.show.geofence.performance_m, (60, 110, 220)), (self.show.geofence.soft_m, (40, 160, 70)),
-                            (self.show.geofence.hard_m, (220, 50, 50))):
-            s = _box_segments(box)
-            segs.append(s)
-            cols.append(np.tile(colour, (len(s), 2, 1)))
-        scene.add_line_segments("geofence", np.concatenate(segs).astype(np.float32),
-                                np.concatenate(cols).astype(np.uint8), thickness=2.0, thickness_units="screen")
-        t = np.arange(0.0, self.show.duration_s, 1.0)
-        pts = np.stack([tr.evaluate(t) for tr in self.show.trajectories], axis=0)     # (N, T, 3)
-        lines = np.stack([pts[:, :-1], pts[:, 1:]], axis=2).reshape(-1, 2, 3)
-        self.h_path_lines = scene.add_line_segments("paths", lines.astype(np.float32),
-                                                    np.full((len(lines), 2, 3), 90, np.uint8), thickness=1.0,
-                                                    thickness_units="screen")
-        self.h_fleet = scene.add_point_cloud("fleet", np.zeros((1, 3), np.float32), (0, 0, 0), point_size=1.2,
-                                             point_shape="circle")
-        self.h_label = scene.add_label("selected", "")
-        # The music follows the show clock once the take-off is scheduled (rehearsals: the simulated clock).
-        self.audio = AudioPanel(gui, self.show.music) if self.show.music is not None else None
-
-    def _confirm(self, client, question: str, action) -> None:
-        with client.gui.add_modal("Confirm") as modal:
-            client.gui.add_markdown(question)
-            yes = client.gui.add_button("confirm", color="red")
-            no = client.gui.add_button("cancel")
-
-            @yes.on_click
-            def _(_):
-                self._in_loop(action)
-                modal.close()
-
-            @no.on_click
-            def _(_):
-                modal.close()
-
-    def _takeoff_from_gui(self) -> None:
-        now = self.clock.utc()
-        t1 = now + float(self.h_t1.value)
-        self.send_takeoff(t1, t1 + self.show.segments.takeoff_end_s + float(self.h_t2.value))
-
-    def show_time(self) -> float | None:
-        """Show time now by the scheduled take-off, or None."""
-        s = self.schedule
-        if s.t1 is None:
-            return None
-        return float(self.show.segments.show_time(self.clock.utc(), s.t1, s.t2))
+        self.server = server = viser.ViserServer(host=self.http_host, port=self.http_port, verbose=False)
+        gui = server.gui
+        gui.configure_theme(dark_mode=True, show_logo=False, show_share_button=False, control_width="large",
+                            titlebar_content=None)
+        gui.set_panel_label(f"{self.show.name}: {self.show.n_drones} drones")
+        main = gui.main_panel
+        main.dock_right()
+        main.set_width(430)
+        self.h_board = BoardPanel(gui, server)
+        ack = gui.add_button("acknowledge alarms", color="gray")
+        ack.on_click(lambda _: self.monitor.alarms.acknowledge())
+        self.h_commands = CommandsPanel(gui, self, self.may_command)
+        self.h_commands.add_acks(gui)
+        left = gui.add_panel()
+        with left.add_tab("Drone"):
+            self.h_drone = DronePanel(gui, self.show)
+            self.h_commands.add_drone_buttons(gui)
+        with left.add_tab("Fleet"):
+            self.h_commands.add_fleet(gui)
+        with left.add_tab("Plots"):
+            self.h_drone.add_plots(gui)
+        with left.add_tab("Radios"):
+            self.h_links = gui.add_markdown("")
+            self.h_events = gui.add_markdown("")
+        left.dock_left()
+        left.set_width(330)
+        self.scene = FleetScene(server, self.show, self.monitor.plan, self.select)
+        h_paths = gui.add_checkbox("all planned paths", False)
+        h_paths.on_update(lambda _: self.scene.show_all_paths(h_paths.value))
+        self._selected_drawn: int | None = None
 
     def redraw(self) -> None:
-        """Update every panel from the registry (and write the event log, headless too)."""
+        """One update: the monitor, every panel, the toasts and the event log (the monitor headless too)."""
+        snap = self.monitor.update(self.endpoint.receiver.stats)
+        self._log_alarms(snap)
         if self.server is None:
-            self._notify_and_log()
+            self._notify_and_log([])
             return
-        reg = self.registry
-        now_utc = self.clock.utc()
-        clock = [f"**UTC** {time.strftime('%H:%M:%S', time.gmtime(now_utc))}.{int(now_utc * 1000) % 1000:03d}"]
-        if self.schedule.t1 is not None:
-            clock.append(", ".join(f"{name} in {t - now_utc:.1f} s" if t > now_utc else f"{name} {now_utc - t:.1f} s ago"
-                                   for name, t in (("t1", self.schedule.t1), ("t2", self.schedule.t2))))
-        self.h_clock.content = "  \n".join(clock)
-        self.h_tiles.content = self._tiles_html()
+        from .panels.board import board_payload
+
+        self._redraws += 1
+        sel = self.selected()
+        if sel != self._selected_drawn:
+            self.scene.select(sel)
+            self._selected_drawn = sel
+        self.h_board.update(board_payload(self.show, snap, self.monitor.alarms, self.registry.schedule, sel))
+        self.h_commands.update(self.clock.now())
+        self.h_drone.update(self.registry, snap, plots=self._redraws % PLOT_EVERY == 0)
+        if self._redraws % PLOT_EVERY == 0:
+            self._draw_links(snap)
+        self._draw_fleet(snap)
+        self._notify_and_log(snap.raised)
+
+    def _draw_fleet(self, snap: Snapshot) -> None:
+        if not len(snap.drone):
+            return
+        if snap.show_time_s is None:
+            lights = None
+        else:
+            lights = self.monitor.plan.lights(snap.show_time_s, snap.drone)
+        if lights is None:
+            lights = np.full((len(snap.drone), 3), 150, np.uint8)
+        else:
+            lights = lights.copy()
+            lights[lights.astype(int).sum(axis=1) < 40] = (110, 110, 110)    # lights off: still visible
+        self.scene.draw(snap, lights)
+
+    def _draw_links(self, snap: Snapshot) -> None:
+        now = self.clock.now()
         lines = []
-        for cmd in sorted(reg.commands.values(), key=lambda c: -c.seq)[:4]:
-            state = cmd.state(self.clock.now())
-            ok = sum(1 for r, _ in cmd.acks.values() if r == "accepted")
-            lines.append(f"- **{cmd.command}** #{cmd.seq}: {state}, {ok}/{len(cmd.drones)} accepted"
-                         + "".join(f"; {n}: {r}{' (' + why + ')' if why else ''}"
-                                   for n, (r, why) in sorted(cmd.acks.items()) if r != "accepted"))
-        self.h_commands.content = "**Commands**\n\n" + ("\n".join(lines) or "none yet")
-        ev = reg.events[-12:]
-        self.h_links.content = "**Links**\n\n" + "\n".join(
-            f"- radio {i + 1}: {st.packets} packets, {st.duplicates} duplicates, {st.lost} lost, "
-            f"{st.rejected_total} rejected, last heard "
-            + (f"{self.clock.now() - st.last_heard:.1f} s ago" if st.last_heard is not None else "never")
-            for i, st in enumerate(self.endpoint.receiver.stats))
-        self._draw_plots()
+        for st, rs in zip(self.endpoint.receiver.stats, snap.radios):
+            heard = f"{now - st.last_heard:.1f} s ago" if st.last_heard is not None else "never"
+            lines.append(f"- radio {rs.radio}: **{rs.state}**, {rs.loss:.0%} lost (last seconds); {st.packets} packets, "
+                         f"{st.duplicates} duplicates, {st.lost} lost, {st.rejected_total} rejected; last heard {heard}")
+        text = "**Radios**\n\n" + "\n".join(lines)
+        if text != self.h_links.content:
+            self.h_links.content = text
+        ev = self.registry.events[-15:]
         self.h_events.content = "**Events**\n\n" + "\n".join(
-            f"- {time.strftime('%H:%M:%S', time.gmtime(e.utc_s))}.{int(e.utc_s * 1000) % 1000:03d} {html.escape(e.text)}"
-            for e in reversed(ev))
-        self._notify_and_log()
-        self._draw_fleet()
-        if self.audio is not None:
-            st = self.show_time()
-            rate = float(getattr(self.clock, "speed", 1.0))
-            waiting = (self.schedule.t2 is not None and self.clock.utc() < self.schedule.t2
-                       and st is not None and st >= self.show.segments.takeoff_end_s - 1e-6)   # the hold before t2
-            running = st is not None and 0.0 <= st < self.show.duration_s and not waiting
-            self.audio.update(st if st is not None else 0.0, running, rate, self.clock.now() / rate)
+            f"- {time.strftime('%H:%M:%S', time.gmtime(e.utc_s))} {html.escape(e.text)}" for e in reversed(ev))
 
-    def _draw_plots(self) -> None:
-        reg = self.registry
-        sel = reg.drones.get(int(self.h_drone.value))
-        if sel is not None and len(sel.history) >= 2 and self.schedule.t1 is not None:
-            h = np.array(sel.history)
-            utc = h[:, 0]
-            st = self.show.segments.show_time(utc, self.schedule.t1, self.schedule.t2)
-            traj, st = self.show.trajectories[sel.drone - 1], np.maximum(st, 0.0)
-            ref = np.hstack([traj.evaluate(st), traj.evaluate(st, derivative=1)])     # at rest in the hold
-            t = utc - utc[-1]
-            for k, plot in enumerate(self.h_plots):
-                plot.data = (t, ref[:, k], h[:, 1 + k])
-        sep = reg.min_separation()
-        if sep is not None:
-            self._sep_hist.append((self.clock.utc(), sep[0]))
-            del self._sep_hist[:-300]
-            a = np.array(self._sep_hist)
-            self.h_sep.data = (a[:, 0] - a[-1, 0], a[:, 1], np.full(len(a), self.show.min_separation_m))
+    def _log_alarms(self, snap: Snapshot) -> None:
+        for a in snap.raised:
+            self.registry.events.append(Event(a.raised_utc, a.drone, "alarm", f"{COLOURS[a.severity]} alarm: {a.text}"))
 
-    def _tiles_html(self) -> str:
-        reg = self.registry
-        rows = reg.tiles()
-        heard = {n: reg.drones[n] for n, _, _ in rows}
-        if len(rows) > 32:
-            body = "".join(
-                f"<tr data-drone='{n}'><td style='color:{_COLOURS[c]}'>&#9632;</td><td>{n}</td><td>{heard[n].mode}</td>"
-                f"<td>{heard[n].status.battery_mv / 1000:.1f} V</td><td>{html.escape(', '.join(why))}</td></tr>"
-                for n, c, why in rows)
-            return f"<table class='ns-table' style='font-size:11px'>{body}</table>"
-        cells = []
-        for n in sorted(heard):
-            colour, why = next((c, w) for m, c, w in rows if m == n)
-            s = heard[n].status
-            cells.append(
-                f"<div class='ns-tile' data-drone='{n}' data-health='{colour}' style='border:2px solid "
-                f"{_COLOURS[colour]};border-radius:6px;padding:4px;font:11px monospace'>"
-                f"<b>{n}</b> {heard[n].mode}<br>x {s.x_mm / 1000:.1f} y {s.y_mm / 1000:.1f} z {s.z_mm / 1000:.1f}"
-                f" hdg {s.heading_cdeg / 100:.0f}<br>"
-                f"{s.battery_mv / 1000:.1f} V sat {s.satellites} fix {s.fix_type}<br>"
-                f"err {s.tracking_error_mm / 1000:.2f} m off {_offset_text(heard[n])}<br>"
-                f"fw {s.firmware_commit:08x}{'+' if s.firmware_dirty else ''}"
-                f"{'' if bytes(s.show_hash) == reg.show_hash else ' SHOW?'}<br>"
-                f"<span style='color:{_COLOURS[colour]}'>{html.escape(', '.join(why) or 'ok')}</span>"
-                f"<br><small>{html.escape(' '.join(decode_flags(s.ll_flags)))}</small></div>")
-        return ("<div style='display:grid;grid-template-columns:repeat(4,1fr);gap:4px'>" + "".join(cells) + "</div>")
-
-    def _notify_and_log(self) -> None:
+    def _notify_and_log(self, raised) -> None:
         new = self.registry.events[self._logged:]
         self._logged = len(self.registry.events)
-        if not new:
-            return
-        if self.log_path is not None:
+        if new and self.log_path is not None:
             self.log_path.parent.mkdir(parents=True, exist_ok=True)
             with open(self.log_path, "a") as fh:
                 for e in new:
                     fh.write(f"{e.utc_s:.3f} {e.kind} {e.text}\n")
-        for e in new:
-            if self.server is not None and e.kind in ("failsafe", "geofence", "link", "rejected"):
-                for client in self.server.get_clients().values():
-                    client.add_notification(e.kind, e.text, auto_close_seconds=8.0)
-
-    def _draw_fleet(self) -> None:
-        reg = self.registry
-        if not reg.drones:
+        if self.server is None or not raised:
             return
-        nums = sorted(reg.drones)
-        pos = np.array([[reg.drones[n].status.x_mm, reg.drones[n].status.y_mm, reg.drones[n].status.z_mm]
-                        for n in nums], dtype=np.float32) / 1000.0
-        st = self.show_time()
-        if st is None:
-            colours = np.full((len(nums), 3), 200, np.uint8)
-        else:
-            colours = np.array([self.show.lights[n - 1].evaluate(st) for n in nums]).clip(0, 255).astype(np.uint8)
-            colours[colours.sum(axis=1) < 30] = 60          # lights off: still visible
-        self.h_fleet.points = pos
-        self.h_fleet.colors = colours
-        sel = int(self.h_drone.value)
-        if sel in reg.drones:
-            self.h_label.text = f"drone {sel}"
-            self.h_label.position = tuple(pos[nums.index(sel)] + np.array([0, 0, 1.5], np.float32))
-
-
-def _box_segments(box) -> np.ndarray:
-    hx, hy, h = box[0] / 2, box[1] / 2, box[2]
-    c = np.array([[x, y, z] for z in (0.0, h) for x, y in ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))])
-    edges = [(0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7)]
-    return np.array([[c[a], c[b]] for a, b in edges])
-
-
-def _offset_text(view) -> str:
-    """The tile's clock offset: measured by time sync, with its bound (half the round trip)."""
-    off = view.clock_offset()
-    return "-" if off is None else f"{off[0] * 1000:+.1f}&plusmn;{off[1] * 500:.1f} ms"
+        for sev, title, body in toasts(raised):
+            for client in self.server.get_clients().values():
+                client.add_notification(title, body, color=_TOAST_COLOUR.get(sev, "yellow"),
+                                        auto_close_seconds=None if sev >= RED else 12.0)

@@ -1,27 +1,38 @@
-"""The fleet as the ground station sees it: registry, health rules, events, command tracking.
+"""The fleet as the ground station sees it: registry, health states, commands and their outcomes.
 
-Pure logic driven by a clock passed in: the viser panels only draw what this
-holds, and the tests drive it with a `ManualClock`.
+Pure logic driven by a clock passed in: the dashboard only draws what this holds, and the tests
+drive it with a `ManualClock`.
 
-Health colour of a tile (worst condition wins, paper 7.2.5):
+Each drone's state on the dashboard is one colour that means one thing (paper 7.2.5: one box per
+drone, colour-coded) and one short word:
 
-| colour | when |
-|---|---|
-| grey | not heard for `LOST_AFTER_S` (2 s) |
-| red | terminated, safety landing/descending, hard geofence, both GPS lost, battery critical, high-level fault, an IMU failed, RC lost, attitude or tracking limit |
-| yellow | return home, soft geofence, RTK lost, battery low, GCS link lost, pre-flight not passed yet, firmware dirty or different from the fleet, loaded show differs from the GCS's |
-| green | otherwise |
+| colour | means | words |
+|---|---|---|
+| grey | silent: not heard for `HealthConfig.lost_after_s` | silent |
+| red | a precaution (or a condition that forces one) | RTH, S-LAND, DESCEND, KILLED, GPS, BATT, RC, ... |
+| yellow | a warning: the drone flies on, someone should look | RTK, fence, batt, clock, off-plan, sep, fw, show?, ... |
+| blue | a planned phase or an operator's order | check, takeoff, wait, home, land, hold |
+| green | nominal | ready, show, landed |
+
+The worst condition wins; the word names it (red and yellow) or the mode (blue and green). A return
+home is red only as a precaution: after the show it is the plan (blue), and after the operator's
+order it is the order (blue). Every condition's reasons are kept for the alarm list
+(`gcs.alarms`); the classification is cached on a 64-bit key (status word, mode, ground-side
+conditions) so a fleet of 1000 costs one `np.unique` per update, not 1000 Python calls.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
+from operator import attrgetter
+
+import numpy as np
 
 from link import _dialect as d
 from link.clock import Clock
 
-LOST_AFTER_S = 2.0
-COMMAND_TIMEOUT_S = 3.0
+from .orders import COMMANDS, CommandSpec, PendingCommand
 
 MODE_NAMES = {getattr(d, n): n[len("NS_MODE_"):].lower() for n in dir(d) if n.startswith("NS_MODE_")
               and n != "NS_MODE_ENUM_END" and isinstance(getattr(d, n), int)}
@@ -30,19 +41,190 @@ FLAG_NAMES = {getattr(d, n): n[len("NS_LL_"):].lower() for n in dir(d) if n.star
 COMMAND_NAMES = {getattr(d, n): n[len("NS_CMD_"):].lower() for n in dir(d) if n.startswith("NS_CMD_")
                  and isinstance(getattr(d, n), int) and not n.endswith("ENUM_END")}
 
-_RED_FLAGS = (d.NS_LL_GEOFENCE_HARD | d.NS_LL_GPS_BAD | d.NS_LL_BATTERY_CRITICAL | d.NS_LL_HIGHLEVEL_FAULT
-              | d.NS_LL_IMU1_BAD | d.NS_LL_IMU2_BAD | d.NS_LL_RC_LOST | d.NS_LL_ATTITUDE_LIMIT | d.NS_LL_TRACKING_ERROR)
-_YELLOW_FLAGS = d.NS_LL_GEOFENCE_SOFT | d.NS_LL_RTK_LOST | d.NS_LL_BATTERY_LOW | d.NS_LL_GCS_LOST
-_RED_MODES = {d.NS_MODE_TERMINATED, d.NS_MODE_SAFETY_LANDING, d.NS_MODE_SAFETY_DESCENDING}
-_SEVERITY = {"grey": 3, "red": 2, "yellow": 1, "green": 0}
-
+COLOURS = ("green", "blue", "yellow", "red", "grey")
+"""Health colours, least to most severe (their index is the severity)."""
+GREEN, BLUE, YELLOW, RED, GREY = range(5)
 
 HISTORY = 300
 """Status samples kept per drone for the plots (30 s at 10 Hz)."""
 SYNC_SAMPLES = 16
 """Time-sync exchanges kept per drone; the one with the shortest round trip gives the offset."""
-CLOCK_LIMIT_S = 0.005
-"""A drone whose clock is surely this far off the ground station's (beyond half the round trip) is flagged."""
+
+
+@dataclass(frozen=True)
+class HealthConfig:
+    """Thresholds of the ground station's own checks (the drones report the rest in their status word)."""
+
+    lost_after_s: float = 2.0
+    """A drone not heard for this long is silent (20 missed statuses at 10 Hz)."""
+    clock_limit_s: float = 0.005
+    """A clock surely this far off the ground station's (beyond half the round trip) is a warning."""
+    off_plan_m: float = 1.5
+    """Distance between the reported and the planned position that is a warning, while flying the plan."""
+    off_plan_for_s: float = 1.0
+    """...held this long (a single sample is not an alarm)."""
+    pad_tolerance_m: float = 1.5
+    """A drone landed farther than this from its pad (horizontally) landed off its pad."""
+    preflight_grace_s: float = 20.0
+    """A drone heard this long without passing its pre-flight checks is a warning (before: `check`)."""
+    separation_allowance_m: float = 0.1
+    """Below `min_separation` by more than this is an alarm: the estimates are noisy to a few
+    centimetres, and drones on pads exactly the minimum apart must not flap."""
+    battery_empty_v: float = 21.0
+    """Loaded voltage drawn as an empty battery bar (3.5 V per cell, the emulator's critical)."""
+    battery_full_v: float = 25.2
+    """...and as a full one (4.2 V per cell)."""
+    execute_timeout_s: float = 3.0
+    """An accepted command whose effect is not seen in the drone's status this long after is not executed."""
+    radio_down_after_s: float = 2.0
+    """A radio that received nothing this long while drones are heard is down."""
+    radio_window_s: float = 5.0
+    """Window over which a radio's loss is measured."""
+    radio_degraded_loss: float = 0.2
+    """Fraction lost over the window that makes a radio degraded."""
+
+
+# Ground-side condition bits, above the 16-bit status word and the mode byte in a drone's health key.
+_SHIFT_MODE = 16
+SILENT = 1 << 24
+CLOCK_OFF = 1 << 25
+FW_DIFFERS = 1 << 26
+SHOW_DIFFERS = 1 << 27
+OFF_PLAN = 1 << 28
+SEPARATION = 1 << 29
+OFF_PAD = 1 << 30
+ORDERED = 1 << 31
+"""The drone's mode is the one the operator's accepted command asked for."""
+LANDING_UNPLANNED = 1 << 32
+"""Landing (or landed) with no precaution, before the plan's landing and not on this station's order."""
+PREFLIGHT_LATE = 1 << 33
+AIRBORNE = 1 << 34
+"""Set with SILENT: the drone was flying when last heard."""
+FW_DIRTY = 1 << 35
+
+_M = {name: code for code, name in MODE_NAMES.items()}
+_AIRBORNE_MODES = {_M[n] for n in ("takeoff", "rendezvous", "hold", "path", "return_home", "land", "safety_landing",
+                                   "safety_descending", "position_hold")}
+_PLAN_MODES = {_M[n] for n in ("takeoff", "rendezvous", "hold", "path")}
+"""Modes in which a drone flies its compiled plan (the off-plan check applies)."""
+
+# Red: the precaution the mode is, and the words for its cause found in the status word (first match).
+_PRECAUTION_WORD = {_M["terminated"]: "KILLED", _M["safety_landing"]: "S-LAND", _M["safety_descending"]: "DESCEND",
+                    _M["return_home"]: "RTH", _M["land"]: "RTH"}
+_PRECAUTION_TEXT = {_M["terminated"]: "motors cut", _M["safety_landing"]: "safety landing",
+                    _M["safety_descending"]: "safety descending", _M["return_home"]: "return home",
+                    _M["land"]: "landing after a return home"}
+_CAUSES = ((d.NS_LL_GEOFENCE_HARD, "hard geofence breached"), (d.NS_LL_GPS_BAD, "GPS lost"),
+           (d.NS_LL_BATTERY_CRITICAL, "battery critical"), (d.NS_LL_RC_LOST, "RC link lost"),
+           (d.NS_LL_HIGHLEVEL_FAULT, "high-level autopilot fault"), (d.NS_LL_ATTITUDE_LIMIT, "attitude beyond 45 deg"),
+           (d.NS_LL_TRACKING_ERROR, "tracking error over the limit"), (d.NS_LL_BATTERY_LOW, "battery low"),
+           (d.NS_LL_GEOFENCE_SOFT, "soft geofence breached"), (d.NS_LL_RTK_LOST, "RTK lost"),
+           (d.NS_LL_GCS_LOST, "ground station link lost"))
+# Status bits that are red on their own: each forces a precaution onboard (paper 7.2.2).
+_RED_FLAGS = ((d.NS_LL_GEOFENCE_HARD, "FENCE", "hard geofence breached"), (d.NS_LL_GPS_BAD, "GPS", "GPS lost"),
+              (d.NS_LL_BATTERY_CRITICAL, "BATT", "battery critical"), (d.NS_LL_HIGHLEVEL_FAULT, "HL", "high-level autopilot fault"),
+              (d.NS_LL_RC_LOST, "RC", "RC link lost"), (d.NS_LL_ATTITUDE_LIMIT, "ATT", "attitude beyond 45 deg"),
+              (d.NS_LL_TRACKING_ERROR, "TRACK", "tracking error over the limit"))
+# Status bits that are warnings: the drone flies on (or a precaution shown by its mode follows).
+_YELLOW_FLAGS = ((d.NS_LL_GEOFENCE_SOFT, "fence", "soft geofence breached"), (d.NS_LL_RTK_LOST, "RTK", "RTK lost"),
+                 (d.NS_LL_BATTERY_LOW, "batt", "battery low"), (d.NS_LL_GCS_LOST, "link", "hears no ground station"),
+                 (d.NS_LL_IMU1_BAD, "IMU", "primary IMU failed"), (d.NS_LL_IMU2_BAD, "IMU", "secondary IMU failed"))
+_MODE_WORD = {_M["standby"]: (GREEN, "ready"), _M["takeoff"]: (BLUE, "takeoff"), _M["rendezvous"]: (BLUE, "wait"),
+              _M["hold"]: (BLUE, "wait"), _M["path"]: (GREEN, "show"), _M["return_home"]: (BLUE, "home"),
+              _M["land"]: (BLUE, "land"), _M["landed"]: (GREEN, "landed"), _M["position_hold"]: (BLUE, "hold"),
+              _M["safety_landing"]: (RED, "S-LAND"), _M["safety_descending"]: (RED, "DESCEND"),
+              _M["terminated"]: (RED, "KILLED")}
+
+
+@dataclass(frozen=True)
+class Reason:
+    """One condition of one drone."""
+
+    kind: str
+    """Stable name of the condition (an alarm's identity with the drone): `precaution`, `rtk_lost`, ..."""
+    severity: int
+    """GREEN..GREY."""
+    word: str
+    """The tile's word for it."""
+    text: str
+    """The cause in words: `GPS lost: safety descending`."""
+
+
+@dataclass(frozen=True)
+class Health:
+    """A drone's state on the dashboard."""
+
+    colour: int
+    """GREEN..GREY."""
+    word: str
+    reasons: tuple[Reason, ...]
+    """Every condition found, worst first (nominal and planned states have none)."""
+
+
+def classify(key: int) -> Health:
+    """The dashboard state for one health key (status word | mode << 16 | ground-side bits).
+
+    Args:
+        key: as built by `FleetRegistry.health_keys`.
+
+    Returns:
+        Colour, word and reasons.
+    """
+    flags, mode = key & 0xFFFF, (key >> _SHIFT_MODE) & 0xFF
+    reasons: list[Reason] = []
+    if key & SILENT:
+        where = "in the air" if key & AIRBORNE else "on the ground"
+        reasons.append(Reason("silent", RED if key & AIRBORNE else YELLOW, "silent", f"silent ({where} when last heard)"))
+    ordered = bool(key & ORDERED)
+    failsafe = bool(flags & d.NS_LL_FAILSAFE)
+    base, word = _MODE_WORD.get(mode, (YELLOW, f"mode {mode}"))
+    precaution = mode in (_M["terminated"], _M["safety_landing"], _M["safety_descending"]) or (
+        mode in (_M["return_home"], _M["land"]) and failsafe)
+    if precaution:
+        what = _PRECAUTION_TEXT[mode]
+        if ordered:
+            base, word = (RED, "KILLED") if mode == _M["terminated"] else _MODE_WORD[mode]
+            reasons.append(Reason("ordered", base if mode == _M["terminated"] else BLUE, word, f"{what} (operator)"))
+        else:
+            cause = next((text for bit, text in _CAUSES if flags & bit), None)
+            if mode == _M["terminated"] and flags & d.NS_LL_IMU1_BAD and flags & d.NS_LL_IMU2_BAD:
+                cause = "both IMUs failed"
+            reasons.append(Reason("precaution", RED, _PRECAUTION_WORD[mode], f"{cause}: {what}" if cause else what))
+    elif ordered and mode in _MODE_WORD:
+        reasons.append(Reason("ordered", BLUE, word, f"{MODE_NAMES[mode].replace('_', ' ')} (operator)"))
+    elif mode == _M["landed"] and failsafe:
+        reasons.append(Reason("precaution_landed", YELLOW, "RTH'd", "landed after a precaution"))
+    for bit, w, text in _RED_FLAGS:
+        if flags & bit:
+            reasons.append(Reason(FLAG_NAMES[bit], RED, w, text))
+    for bit, w, text in _YELLOW_FLAGS:
+        if flags & bit:
+            reasons.append(Reason(FLAG_NAMES[bit], YELLOW, w, text))
+    for bit, kind, w, text in ((SEPARATION, "separation", "sep", "closer than the minimum separation"),
+                               (OFF_PLAN, "off_plan", "off-plan", "off its planned position"),
+                               (LANDING_UNPLANNED, "landing_unplanned", "land?", "landing off-plan"),
+                               (OFF_PAD, "off_pad", "off pad", "landed off its pad"),
+                               (CLOCK_OFF, "clock", "clock", "clock off the ground station's"),
+                               (PREFLIGHT_LATE, "preflight", "check", "pre-flight checks not passed"),
+                               (FW_DIRTY, "firmware", "fw", "firmware dirty"),
+                               (FW_DIFFERS, "firmware_differs", "fw", "firmware differs from the fleet"),
+                               (SHOW_DIFFERS, "show", "show?", "loaded show differs from the station's")):
+        if key & bit:
+            reasons.append(Reason(kind, YELLOW, w, text))
+    if mode == _M["standby"] and not flags & d.NS_LL_PREFLIGHT_OK and not key & PREFLIGHT_LATE:
+        base, word = BLUE, "check"
+    reasons.sort(key=lambda r: -r.severity)
+    if key & SILENT:
+        return Health(GREY, "silent", tuple(reasons))
+    worst = reasons[0] if reasons else None
+    if worst is not None and worst.severity > base:
+        return Health(worst.severity, worst.word, tuple(reasons))
+    return Health(base, word, tuple(reasons))
+
+
+def decode_flags(flags: int) -> list[str]:
+    """Names of the bits set in a low-level status word."""
+    return [name for bit, name in sorted(FLAG_NAMES.items()) if flags & bit]
 
 
 def sync_offset(t1: float, t2: float, t4: float) -> tuple[float, float]:
@@ -65,6 +247,7 @@ class DroneView:
     """What the GCS knows of one drone."""
 
     drone: int
+    first_heard: float
     last_heard: float
     status: object
     """The last NS_FLEET_STATUS."""
@@ -72,8 +255,12 @@ class DroneView:
     flags: int = 0
     sync: list[tuple[float, float]] = field(default_factory=list)
     """(round trip s, offset s) of the last SYNC_SAMPLES time-sync exchanges."""
-    history: list[tuple[float, ...]] = field(default_factory=list)
-    """(drone UTC s, x, y, z m, vx, vy, vz m/s: the drone's estimates) of recent statuses, oldest first."""
+    history: deque = field(default_factory=lambda: deque(maxlen=HISTORY))
+    """The last HISTORY statuses, oldest first."""
+    ordered: frozenset = frozenset()
+    """Modes the operator's last accepted flight command asked for (empty once the drone left them)."""
+    awaiting: list = field(default_factory=list)
+    """Sequence numbers of accepted commands whose effect has not been seen yet."""
 
     def clock_offset(self) -> tuple[float, float] | None:
         """(offset of the drone's clock from the ground's, s; its round trip, s) from the best exchange."""
@@ -81,6 +268,11 @@ class DroneView:
             return None
         rtt, offset = min(self.sync)
         return offset, rtt
+
+    def samples(self) -> np.ndarray:
+        """(T, 7) float64: drone UTC s, x, y, z m, vx, vy, vz m/s (its estimates) of the kept statuses."""
+        return np.array([(m.utc_ms / 1000.0, m.x_mm / 1000.0, m.y_mm / 1000.0, m.z_mm / 1000.0,
+                          m.vx_cms / 100.0, m.vy_cms / 100.0, m.vz_cms / 100.0) for m in self.history]).reshape(-1, 7)
 
 
 @dataclass(frozen=True)
@@ -90,93 +282,46 @@ class Event:
     utc_s: float
     drone: int | None
     kind: str
-    """mode, failsafe, geofence, link, rejected, command."""
+    """mode, failsafe, geofence, link, rejected, command, alarm."""
     text: str
 
 
-@dataclass
-class PendingCommand:
-    """A command sent, waiting for acknowledgements."""
-
-    seq: int
-    command: str
-    drones: tuple[int, ...]
-    sent_at: float
-    acks: dict[int, tuple[str, str]] = field(default_factory=dict)
-    """Drone -> (result, reason)."""
-
-    def state(self, now: float) -> str:
-        """`done` when every drone answered, `timed out` after COMMAND_TIMEOUT_S, else `waiting`."""
-        if len(self.acks) == len(self.drones):
-            return "done"
-        return "timed out" if now - self.sent_at > COMMAND_TIMEOUT_S else "waiting"
-
-
-def health(view: DroneView, now: float, show_hash: bytes, fleet_firmware: int | None) -> tuple[str, list[str]]:
-    """Colour of a tile and the reasons for it.
-
-    Args:
-        view: the drone.
-        now: clock time, s.
-        show_hash: first 8 bytes of the GCS's show source hash.
-        fleet_firmware: the most common firmware commit of the fleet.
-
-    Returns:
-        (colour, reasons): colour in green, yellow, red, grey.
-    """
-    s = view.status
-    reasons = []
-    if now - view.last_heard > LOST_AFTER_S:
-        return "grey", [f"lost: not heard for {now - view.last_heard:.1f} s"]
-    red = [FLAG_NAMES[b] for b in FLAG_NAMES if s.ll_flags & b & _RED_FLAGS]
-    if s.mode in _RED_MODES:
-        red.insert(0, MODE_NAMES[s.mode])
-    if red:
-        return "red", red
-    reasons = [FLAG_NAMES[b] for b in FLAG_NAMES if s.ll_flags & b & _YELLOW_FLAGS]
-    if s.mode == d.NS_MODE_RETURN_HOME:
-        reasons.insert(0, "return home")
-    if not s.ll_flags & d.NS_LL_PREFLIGHT_OK and s.mode == d.NS_MODE_STANDBY:
-        reasons.append("pre-flight not passed")
-    off = view.clock_offset()
-    if off is not None and abs(off[0]) - off[1] / 2 > CLOCK_LIMIT_S:
-        reasons.append(f"clock {off[0] * 1000:+.1f} ms off")
-    if s.firmware_dirty:
-        reasons.append("firmware dirty")
-    if fleet_firmware is not None and s.firmware_commit != fleet_firmware:
-        reasons.append("firmware differs from the fleet")
-    if bytes(s.show_hash) != show_hash:
-        reasons.append("loaded show differs")
-    return ("yellow", reasons) if reasons else ("green", [])
-
-
-def decode_flags(flags: int) -> list[str]:
-    """Names of the bits set in a low-level status word."""
-    return [name for bit, name in sorted(FLAG_NAMES.items()) if flags & bit]
+_STATUS_FIELDS = attrgetter("mode", "ll_flags", "x_mm", "y_mm", "z_mm", "battery_mv", "utc_ms", "tracking_error_mm",
+                            "firmware_commit", "firmware_dirty")
 
 
 class FleetRegistry:
-    """Drones as they are heard, their events, and commands in flight.
+    """Drones as they are heard, their health, and commands in flight.
 
     Args:
         clock: the ground station's clock.
         show_hash: first 8 bytes of the show source SHA-256 the GCS flies.
-        expected: drone numbers the show has.
+        expected: drone numbers the show has (1..expected).
+        config: thresholds.
     """
 
-    def __init__(self, clock: Clock, show_hash: bytes, expected: int):
+    def __init__(self, clock: Clock, show_hash: bytes, expected: int, config: HealthConfig = HealthConfig()):
         self.clock = clock
         self.show_hash = show_hash
+        self._show_hash_list = list(show_hash)
         self.expected = expected
+        self.config = config
         self.drones: dict[int, DroneView] = {}
         self.events: list[Event] = []
         self.commands: dict[int, PendingCommand] = {}
+        self.schedule: tuple[float, float] | None = None
+        """(t1, t2) UTC of the take-off the fleet accepted, or None."""
         self._lost: set[int] = set()
         self._rejected_seen = 0
         self._seq = 0
+        self._fw_or_show_changed = True
+        self._fleet_fw: int | None = None
+        self._health_cache: dict[int, Health] = {}
 
     def _event(self, drone: int | None, kind: str, text: str) -> None:
         self.events.append(Event(self.clock.utc(), drone, kind, text))
+
+    # ------------------------------------------------------------------ ingest
 
     def on_timesync(self, drone: int, t1: float, t2: float, t4: float) -> None:
         """Take a drone's TIMESYNC reply (see `sync_offset`)."""
@@ -188,46 +333,119 @@ class FleetRegistry:
         del view.sync[:-SYNC_SAMPLES]
 
     def on_status(self, drone: int, msg) -> None:
-        """Take an NS_FLEET_STATUS."""
+        """Take an NS_FLEET_STATUS (cheap: it runs for every drone at 10 Hz)."""
         now = self.clock.now()
         view = self.drones.get(drone)
         if view is None:
-            view = self.drones[drone] = DroneView(drone, now, msg)
+            if not 1 <= drone <= self.expected:
+                return                                   # not a drone of this show
+            view = self.drones[drone] = DroneView(drone, now, now, msg)
+            self._fw_or_show_changed = True
             self._event(drone, "link", f"drone {drone} heard")
+        elif (msg.firmware_commit != view.status.firmware_commit or msg.firmware_dirty != view.status.firmware_dirty
+              or msg.show_hash != view.status.show_hash):
+            self._fw_or_show_changed = True
         if drone in self._lost:
             self._lost.discard(drone)
             self._event(drone, "link", f"drone {drone} heard again")
+        if msg.mode != view.status.mode or view.mode == "standby" and len(view.history) == 0:
+            self._mode_changed(view, msg)
+        new_bits = msg.ll_flags & ~view.flags
+        if new_bits & (d.NS_LL_GEOFENCE_SOFT | d.NS_LL_GEOFENCE_HARD):
+            for bit in (d.NS_LL_GEOFENCE_SOFT, d.NS_LL_GEOFENCE_HARD):
+                if new_bits & bit:
+                    self._event(drone, "geofence", f"drone {drone}: {FLAG_NAMES[bit].replace('_', ' ')} breached")
+        view.last_heard, view.status, view.flags = now, msg, msg.ll_flags
+        view.history.append(msg)
+        if view.awaiting:
+            self._check_effects(view, msg, now)
+
+    def _mode_changed(self, view: DroneView, msg) -> None:
         mode = MODE_NAMES.get(msg.mode, f"mode {msg.mode}")
+        if view.ordered and msg.mode not in view.ordered:
+            view.ordered = frozenset()
         if mode != view.mode:
             # Return home is a failsafe only as a precaution (the failsafe bit); after the show it is the plan.
-            kind = ("failsafe" if msg.mode in _RED_MODES
-                    or msg.mode == d.NS_MODE_RETURN_HOME and msg.ll_flags & d.NS_LL_FAILSAFE else "mode")
-            self._event(drone, kind, f"drone {drone}: {view.mode} -> {mode}")
-        new_bits = msg.ll_flags & ~view.flags
-        for bit in (d.NS_LL_GEOFENCE_SOFT, d.NS_LL_GEOFENCE_HARD):
-            if new_bits & bit:
-                self._event(drone, "geofence", f"drone {drone}: {FLAG_NAMES[bit].replace('_', ' ')} breached")
-        view.last_heard, view.status, view.mode, view.flags = now, msg, mode, msg.ll_flags
-        view.history.append((msg.utc_ms / 1000.0, msg.x_mm / 1000.0, msg.y_mm / 1000.0, msg.z_mm / 1000.0,
-                             msg.vx_cms / 100.0, msg.vy_cms / 100.0, msg.vz_cms / 100.0))
-        del view.history[:-HISTORY]
+            kind = ("failsafe" if msg.mode in (_M["terminated"], _M["safety_landing"], _M["safety_descending"])
+                    or msg.mode == _M["return_home"] and msg.ll_flags & d.NS_LL_FAILSAFE else "mode")
+            if view.ordered:
+                kind = "mode"
+            self._event(view.drone, kind, f"drone {view.drone}: {view.mode} -> {mode}")
+        view.mode = mode
+
+    def _check_effects(self, view: DroneView, msg, now: float) -> None:
+        keep = []
+        for seq in view.awaiting:
+            cmd = self.commands.get(seq)
+            if cmd is None:
+                continue
+            spec = cmd.spec
+            if (spec.modes and msg.mode in spec.modes) or (spec.flag and msg.ll_flags & spec.flag):
+                cmd.executed[view.drone] = now
+            else:
+                keep.append(seq)
+        view.awaiting = keep
 
     def on_ack(self, drone: int, msg) -> None:
-        """Take an NS_COMMAND_ACK."""
+        """Take an NS_COMMAND_ACK: adopt what an accepted command changes, and nothing for a rejected one."""
         pending = self.commands.get(msg.seq)
-        if pending is None:
+        if pending is None or drone not in pending.drones:
             return
         result = {d.NS_RESULT_ACCEPTED: "accepted", d.NS_RESULT_REJECTED: "rejected",
                   d.NS_RESULT_FAILED: "failed"}.get(msg.result, str(msg.result))
         reason = msg.reason.decode(errors="replace") if isinstance(msg.reason, bytes) else str(msg.reason)
-        pending.acks[drone] = (result, reason.rstrip("\0"))
+        reason = reason.rstrip("\0")
+        first = drone not in pending.acks
+        pending.acks[drone] = (result, reason)
+        if not first:
+            return                                        # a repeated answer changes nothing
         self._event(drone, "command", f"drone {drone}: {pending.command} {result}" + (f" ({reason})" if reason else ""))
+        view = self.drones.get(drone)
+        spec = pending.spec
+        if result != "accepted":
+            if view is not None and spec.ordered and view.ordered == spec.modes and view.status.mode not in spec.modes:
+                view.ordered = frozenset()                # the order did not happen: nothing changes here
+            return
+        now = self.clock.now()
+        pending.accepted_at[drone] = now
+        if pending.schedule is not None and self.schedule != pending.schedule:
+            self.schedule = pending.schedule
+            self._event(None, "command", "take-off scheduled: t1 %.3f, t2 %.3f (UTC)" % pending.schedule)
+        if view is None:
+            return
+        if spec.ordered:
+            view.ordered = spec.modes
+        if pending.observable:
+            if (spec.modes and view.status.mode in spec.modes and pending.command != "takeoff") or (
+                    spec.flag and view.status.ll_flags & spec.flag):
+                pending.executed[drone] = now              # already showing: e.g. the pre-flight passed
+            else:
+                view.awaiting.append(pending.seq)
 
-    def new_command(self, command: str, drones: tuple[int, ...]) -> PendingCommand:
-        """Register a command about to be sent; returns it with its sequence number."""
-        self._seq = (self._seq + 1) % 65536
-        cmd = PendingCommand(self._seq, command, drones, self.clock.now())
+    def new_command(self, command: str, drones: tuple[int, ...], schedule: tuple[float, float] | None = None,
+                    effect_after: float | None = None) -> PendingCommand:
+        """Register a command about to be sent; returns it with its sequence number.
+
+        Args:
+            command: a name of COMMANDS.
+            drones: the drones it goes to.
+            schedule: (t1, t2) UTC of a take-off: the station adopts it only once a drone accepts.
+            effect_after: clock time from which its effect is due (default now).
+        """
+        self._seq = self._seq % 65535 + 1
+        now = self.clock.now()
+        cmd = PendingCommand(self._seq, command, tuple(drones), now, schedule=schedule,
+                             effect_after=now if effect_after is None else effect_after)
         self.commands[cmd.seq] = cmd
+        if cmd.spec.ordered:
+            # Provisionally the operator's order from now: the drone's status may show the new mode
+            # before its acknowledgement arrives, and that must not look like a precaution.
+            for n in drones:
+                if n in self.drones:
+                    self.drones[n].ordered = cmd.spec.modes
+        if len(self.commands) > 256:                       # keep the recent ones (sequence numbers wrap)
+            for seq in sorted(self.commands, key=lambda s: self.commands[s].sent_at)[:-256]:
+                del self.commands[seq]
         self._event(None, "command", f"{command} sent to {len(drones)} drone(s)")
         return cmd
 
@@ -235,35 +453,89 @@ class FleetRegistry:
         """Periodic checks: drones gone silent, bursts of rejected packets."""
         now = self.clock.now()
         for drone, view in self.drones.items():
-            if drone not in self._lost and now - view.last_heard > LOST_AFTER_S:
+            if drone not in self._lost and now - view.last_heard > self.config.lost_after_s:
                 self._lost.add(drone)
-                self._event(drone, "link", f"drone {drone} lost: silent for {LOST_AFTER_S:g} s")
+                self._event(drone, "link", f"drone {drone} lost: silent for {self.config.lost_after_s:g} s")
         if rejected_total - self._rejected_seen >= 10:
             self._event(None, "rejected", f"{rejected_total - self._rejected_seen} packets rejected")
         self._rejected_seen = rejected_total
 
-    def min_separation(self) -> tuple[float, int, int] | None:
-        """Closest pair among the drones heard and airborne (z above 0.5 m): (distance m, drone, drone)."""
-        pts = [(n, v.history[-1][1:4]) for n, v in self.drones.items() if v.history and v.history[-1][3] > 0.5
-               and self.clock.now() - v.last_heard <= LOST_AFTER_S]
-        if len(pts) < 2:
-            return None
-        import numpy as np
-        from scipy.spatial import cKDTree
-
-        p = np.array([q for _, q in pts])
-        dist, idx = cKDTree(p).query(p, k=2)
-        k = int(np.argmin(dist[:, 1]))
-        return float(dist[k, 1]), pts[k][0], pts[int(idx[k, 1])][0]
+    # ------------------------------------------------------------------ fleet arrays
 
     def fleet_firmware(self) -> int | None:
         """The most common firmware commit among the drones heard."""
-        commits = [v.status.firmware_commit for v in self.drones.values()]
-        return max(set(commits), key=commits.count) if commits else None
+        if self._fw_or_show_changed:
+            commits = [v.status.firmware_commit for v in self.drones.values()]
+            self._fleet_fw = max(set(commits), key=commits.count) if commits else None
+        return self._fleet_fw
 
-    def tiles(self) -> list[tuple[int, str, list[str]]]:
-        """(drone, colour, reasons) for every drone heard, worst first, then by number."""
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The last status of every drone heard, as arrays in drone order.
+
+        Returns:
+            `drone` (M,) int; `mode`, `flags` (M,) int64; `p` (M, 3) m; `battery_v`, `utc_s`, `error_m`,
+            `age_s` (time since heard) (M,) float64; `fw` (M,) int64; `dirty` (M,) bool.
+        """
+        nums = sorted(self.drones)
+        views = [self.drones[n] for n in nums]
+        rows = np.array([_STATUS_FIELDS(v.status) for v in views], dtype=np.float64).reshape(-1, 10)
         now = self.clock.now()
+        return {"drone": np.array(nums, dtype=int), "mode": rows[:, 0].astype(np.int64),
+                "flags": rows[:, 1].astype(np.int64), "p": rows[:, 2:5] / 1000.0, "battery_v": rows[:, 5] / 1000.0,
+                "utc_s": rows[:, 6] / 1000.0, "error_m": rows[:, 7] / 1000.0,
+                "age_s": now - np.array([v.last_heard for v in views]), "fw": rows[:, 8].astype(np.int64),
+                "dirty": rows[:, 9] > 0}
+
+    def health_keys(self, a: dict[str, np.ndarray], ground_bits: np.ndarray) -> np.ndarray:
+        """Each drone's health key: status word | mode << 16 | ground-side bits (see `classify`).
+
+        Args:
+            a: `arrays()`.
+            ground_bits: (M,) int64 bits the caller found (separation, off-plan, off pad, ...).
+        """
+        cfg = self.config
+        key = a["flags"] | (a["mode"] << _SHIFT_MODE) | ground_bits
+        silent = a["age_s"] > cfg.lost_after_s
+        key |= np.where(silent, SILENT, 0)
+        key |= np.where(silent & np.isin(a["mode"], list(_AIRBORNE_MODES)), AIRBORNE, 0)
+        key |= np.where(a["dirty"], FW_DIRTY, 0)
         fw = self.fleet_firmware()
-        rows = [(n, *health(v, now, self.show_hash, fw)) for n, v in self.drones.items()]
-        return sorted(rows, key=lambda r: (-_SEVERITY[r[1]], r[0]))
+        if fw is not None:
+            key |= np.where(a["fw"] != fw, FW_DIFFERS, 0)
+        views = [self.drones[n] for n in a["drone"]]
+        if self._fw_or_show_changed:
+            self._show_bad = {v.drone for v in views if list(v.status.show_hash) != self._show_hash_list}
+            self._fw_or_show_changed = False
+        extra = np.zeros(len(views), dtype=np.int64)
+        now = self.clock.now()
+        for i, v in enumerate(views):
+            # Per-drone state the arrays do not hold; most drones have none of it.
+            if v.ordered and v.status.mode in v.ordered:
+                extra[i] |= ORDERED
+            if v.drone in self._show_bad:
+                extra[i] |= SHOW_DIFFERS
+            if v.sync:
+                rtt, off = min(v.sync)
+                if abs(off) - rtt / 2 > cfg.clock_limit_s:
+                    extra[i] |= CLOCK_OFF
+            if v.mode == "standby" and not v.flags & d.NS_LL_PREFLIGHT_OK and now - v.first_heard > cfg.preflight_grace_s:
+                extra[i] |= PREFLIGHT_LATE
+        return key | extra
+
+    def health(self, keys: np.ndarray) -> tuple[np.ndarray, list[Health]]:
+        """Classify every key once per distinct value.
+
+        Returns:
+            ((M,) int colour codes, [Health] per drone).
+        """
+        uniq, inv = np.unique(keys, return_inverse=True)
+        states = []
+        for k in uniq.tolist():
+            h = self._health_cache.get(k)
+            if h is None:
+                h = self._health_cache[k] = classify(k)
+                if len(self._health_cache) > 4096:
+                    self._health_cache.clear()
+            states.append(h)
+        colours = np.array([h.colour for h in states], dtype=np.int64)[inv.reshape(-1)]
+        return colours, [states[i] for i in inv.reshape(-1).tolist()]

@@ -15,8 +15,7 @@ import numpy as np
 
 from choreography.showfile import Show
 
-from .app import _box_segments
-from .audio import AudioPanel
+from .scene import box_segments as _box_segments
 
 
 class Preview:

@@ -1,0 +1,261 @@
+"""Alarms: what needs the operator, kept in a list, toasted once, cleared when the cause is gone.
+
+An alarm is a condition with an identity (`key`: the drone and the kind of condition, a pair of
+drones for a separation, a radio), a severity (the dashboard's colours: red is a precaution or a
+breach of the show's safety, yellow a warning), the cause in words and when it was raised. The
+`AlarmBook` takes the set of conditions found at each update: a new one is raised (and toasted), a
+known one keeps its time (its measured value may grow worse), a gone one is cleared after
+`CLEAR_AFTER_S` (so a value wavering on a threshold does not flap) and stays in the list, greyed,
+until the list is full. Planned phases and the operator's own orders are never alarms: the health
+rules (`gcs.fleet.classify`) give them blue reasons, which are not passed here.
+
+The ground station's own checks live here too: radios (`RadioMonitor`: down, or degraded by loss
+over a window) and separation (`close_pairs`: every pair of airborne drones closer than the
+show's `safety.min_separation`, from their telemetry).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from .fleet import RED, YELLOW
+
+CLEAR_AFTER_S = 1.0
+"""A condition absent this long clears its alarm."""
+KEEP = 200
+"""Alarms kept in the list (active ones always; the oldest cleared ones go first)."""
+MAX_TOASTS = 3
+"""Toasts one update may raise; more new alarms are summed up in the last."""
+
+
+@dataclass
+class Alarm:
+    """One alarm of the list."""
+
+    key: tuple
+    """Identity: ("drone", n, kind), ("separation", a, b), ("radio", i), ..."""
+    severity: int
+    """YELLOW or RED."""
+    drone: int | None
+    """The drone it concerns (the first of a pair), or None for the fleet."""
+    cause: str
+    """The cause in words, without the drone: `GPS lost: safety descending`."""
+    raised_utc: float
+    cleared_utc: float | None = None
+    acknowledged: bool = False
+    absent_since: float | None = None
+    """Clock time the condition was last found missing (None while it holds)."""
+
+    @property
+    def active(self) -> bool:
+        """Not cleared yet."""
+        return self.cleared_utc is None
+
+    @property
+    def text(self) -> str:
+        """`drone 7: GPS lost: safety descending`, or the fleet-level cause alone."""
+        return f"drone {self.drone}: {self.cause}" if self.key[0] == "drone" else self.cause
+
+
+@dataclass(frozen=True)
+class Condition:
+    """A condition found at one update."""
+
+    severity: int
+    drone: int | None
+    cause: str
+
+
+class AlarmBook:
+    """The alarm list.
+
+    Args:
+        clock: `now()` for clearing delays and `utc()` for the times shown.
+    """
+
+    def __init__(self, clock):
+        self.clock = clock
+        self._alarms: dict[tuple, Alarm] = {}
+        self._cleared: deque[Alarm] = deque()
+
+    def update(self, found: dict[tuple, Condition]) -> list[Alarm]:
+        """Take the conditions found now; returns the alarms newly raised (or made more severe).
+
+        Args:
+            found: key -> condition, every condition that holds now.
+        """
+        now, utc = self.clock.now(), self.clock.utc()
+        raised = []
+        for key, c in found.items():
+            a = self._alarms.get(key)
+            if a is None:
+                a = self._alarms[key] = Alarm(key, c.severity, c.drone, c.cause, utc)
+                raised.append(a)
+                continue
+            a.absent_since = None
+            a.cause = c.cause                             # a measured value may have grown worse
+            if c.severity > a.severity:
+                a.severity, a.acknowledged = c.severity, False
+                raised.append(a)
+        for key, a in list(self._alarms.items()):
+            if key in found:
+                continue
+            if a.absent_since is None:
+                a.absent_since = now
+            elif now - a.absent_since >= CLEAR_AFTER_S:
+                a.cleared_utc = utc
+                del self._alarms[key]
+                self._cleared.append(a)
+        while len(self._alarms) + len(self._cleared) > KEEP and self._cleared:
+            self._cleared.popleft()
+        return raised
+
+    def active(self) -> list[Alarm]:
+        """Active alarms, most severe first, then newest first."""
+        return sorted(self._alarms.values(), key=lambda a: (-a.severity, -a.raised_utc))
+
+    def listing(self) -> list[Alarm]:
+        """The whole list: active alarms (most severe, newest first), then the cleared ones, newest first."""
+        return self.active() + sorted(self._cleared, key=lambda a: -(a.cleared_utc or 0.0))
+
+    def acknowledge(self) -> int:
+        """Mark every active alarm seen; returns how many were not yet."""
+        n = 0
+        for a in self._alarms.values():
+            n += not a.acknowledged
+            a.acknowledged = True
+        return n
+
+
+def toasts(raised: list[Alarm]) -> list[tuple[int, str, str]]:
+    """Group newly raised alarms into at most MAX_TOASTS toasts (most severe first).
+
+    Alarms of the same severity and cause become one toast naming the drones; past MAX_TOASTS groups
+    the last toast counts the rest (the list has them all).
+
+    Returns:
+        (severity, title, body) per toast.
+    """
+    groups: dict[tuple[int, str], list[Alarm]] = {}
+    for a in sorted(raised, key=lambda a: (-a.severity, a.drone or 0)):
+        groups.setdefault((a.severity, a.cause if a.key[0] == "drone" else a.text), []).append(a)
+    out = []
+    items = list(groups.items())
+    for i, ((sev, cause), alarms) in enumerate(items):
+        if i == MAX_TOASTS - 1 and len(items) > MAX_TOASTS:
+            rest = sum(len(g) for _, g in items[i:])
+            out.append((sev, f"{rest} more alarms", "; ".join(c for (_, c), _ in items[i:i + 3]) + " ... (see the list)"))
+            break
+        drones = sorted(a.drone for a in alarms if a.drone is not None and a.key[0] == "drone")
+        if not drones:
+            out.append((sev, cause, ""))
+        elif len(drones) == 1:
+            out.append((sev, f"drone {drones[0]}", cause))
+        else:
+            shown = ", ".join(map(str, drones[:10])) + (f" and {len(drones) - 10} more" if len(drones) > 10 else "")
+            out.append((sev, f"{len(drones)} drones: {cause}", f"drones {shown}"))
+    return out
+
+
+def close_pairs(p: np.ndarray, r_m: float) -> list[tuple[int, int, float]]:
+    """Every pair of points closer than r_m.
+
+    Args:
+        p: (M, 3) float64 positions, m.
+        r_m: distance, m.
+
+    Returns:
+        (i, j, distance m) with i < j, indices into p, closest first.
+    """
+    if len(p) < 2:
+        return []
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(p).query_pairs(r_m, output_type="ndarray")
+    if len(pairs) == 0:
+        return []
+    dist = np.linalg.norm(p[pairs[:, 0]] - p[pairs[:, 1]], axis=1)
+    order = np.argsort(dist)
+    return [(int(pairs[k, 0]), int(pairs[k, 1]), float(dist[k])) for k in order]
+
+
+@dataclass(frozen=True)
+class RadioState:
+    """One radio link as the ground station judges it."""
+
+    radio: int
+    """From 1."""
+    state: str
+    """`ok`, `degraded`, `down` or `idle` (nothing heard yet on any radio)."""
+    loss: float
+    """Fraction lost over the window (0 when nothing was expected)."""
+    silent_s: float | None
+    """Seconds since it last received anything, or None if never."""
+
+
+class RadioMonitor:
+    """Per-radio health from the receiver's counters, sampled at each update.
+
+    Args:
+        n_radios: links.
+        down_after_s: silence that makes a radio down (while another hears, or drones were heard).
+        window_s: loss window.
+        degraded_loss: loss fraction that makes it degraded.
+    """
+
+    def __init__(self, n_radios: int, down_after_s: float, window_s: float, degraded_loss: float):
+        self.n = n_radios
+        self.down_after_s = down_after_s
+        self.window_s = window_s
+        self.degraded_loss = degraded_loss
+        self._samples: deque[tuple[float, tuple[tuple[int, int], ...]]] = deque()
+        self.ever_heard = False
+
+    def update(self, now: float, stats) -> list[RadioState]:
+        """Sample the counters and judge each radio.
+
+        Args:
+            now: clock time, s.
+            stats: per radio, an object with `packets`, `duplicates`, `lost` and `last_heard` (clock s or None).
+        """
+        counts = tuple((s.packets + s.duplicates, s.lost) for s in stats)
+        self._samples.append((now, counts))
+        while len(self._samples) > 2 and now - self._samples[1][0] >= self.window_s:
+            self._samples.popleft()
+        t0, old = self._samples[0]
+        heard = [s.last_heard for s in stats]
+        self.ever_heard = self.ever_heard or any(h is not None for h in heard)
+        out = []
+        for i, s in enumerate(stats):
+            got = counts[i][0] - old[i][0]
+            lost = counts[i][1] - old[i][1]
+            loss = lost / (got + lost) if got + lost > 0 else 0.0
+            silent = None if heard[i] is None else now - heard[i]
+            if not self.ever_heard:
+                state = "idle"
+            elif silent is None or silent > self.down_after_s:
+                state = "down"
+            elif got + lost >= 20 and loss > self.degraded_loss:
+                state = "degraded"
+            else:
+                state = "ok"
+            out.append(RadioState(i + 1, state, loss, silent))
+        return out
+
+
+def radio_conditions(states: list[RadioState]) -> dict[tuple, Condition]:
+    """Alarms for radios: down is yellow while another radio is up (the fleet is still heard), red when
+    none is; degraded is yellow."""
+    up = [s for s in states if s.state in ("ok", "degraded")]
+    found = {}
+    for s in states:
+        if s.state == "down":
+            when = "never received anything" if s.silent_s is None else f"nothing received for {s.silent_s:.0f} s+"
+            found[("radio", s.radio, "down")] = Condition(YELLOW if up else RED, None, f"radio {s.radio} down: {when}")
+        elif s.state == "degraded":
+            found[("radio", s.radio, "degraded")] = Condition(
+                YELLOW, None, f"radio {s.radio} degraded: {s.loss:.0%} lost over the last seconds")
+    return found

@@ -1,0 +1,184 @@
+"""The fleet health monitor (paper 7.2.5): every update, every drone's state and the fleet's alarms.
+
+One `FleetMonitor.update` turns the registry's last statuses into arrays, adds what only the
+ground station can know (each drone against its plan at its own show time, landed on its pad or
+not, pairs closer than the show's minimum separation, clocks, radios, drones gone silent),
+classifies every drone (`gcs.fleet.classify`, cached per distinct state) and feeds the alarm list.
+Everything is vectorised over the fleet so that 1000 drones fit in a few milliseconds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from choreography.showfile import Show
+from link import _dialect as d
+
+from .alarms import AlarmBook, Condition, RadioMonitor, RadioState, close_pairs, radio_conditions
+from .fleet import FLAG_NAMES, LANDING_UNPLANNED, MODE_NAMES, OFF_PAD, OFF_PLAN, RED, SEPARATION, YELLOW, FleetRegistry, Health
+from .plan import FleetPlan
+
+_M = {name: code for code, name in MODE_NAMES.items()}
+_PLAN = np.array([_M[n] for n in ("takeoff", "rendezvous", "hold", "path")])
+_LANDING = np.array([_M["land"], _M["landed"]])
+_GROUND = np.array([_M["standby"], _M["landed"]])
+_FLAG_KINDS = set(FLAG_NAMES.values())
+
+
+@dataclass(frozen=True, eq=False)
+class Snapshot:
+    """The fleet at one update, in drone order (M drones heard)."""
+
+    utc_s: float
+    drone: np.ndarray
+    """(M,) int drone numbers."""
+    p: np.ndarray
+    """(M, 3) float64 reported positions, m, show frame."""
+    mode: np.ndarray
+    """(M,) int mode codes."""
+    colour: np.ndarray
+    """(M,) int GREEN..GREY."""
+    health: list[Health]
+    battery: np.ndarray
+    """(M,) float64 battery bar, 0..1."""
+    battery_v: np.ndarray
+    error_m: np.ndarray
+    """(M,) float64 the drone's reported distance from its own reference, m."""
+    deviation_m: np.ndarray
+    """(M,) float64 distance from the compiled plan at its show time, m (NaN when not flying the plan)."""
+    age_s: np.ndarray
+    """(M,) float64 seconds since heard."""
+    show_time_s: np.ndarray | None
+    """(M,) float64 each drone's show time by its own clock (None before a take-off was accepted)."""
+    radios: list[RadioState]
+    closest: tuple[float, int, int] | None
+    """(distance m, drone, drone) of the closest airborne pair, or None."""
+    raised: list
+    """Alarms newly raised at this update."""
+
+
+class FleetMonitor:
+    """Health of every drone and the fleet's alarms, one update at a time.
+
+    Args:
+        registry: the fleet as heard.
+        show: the compiled show.
+        n_radios: radio links.
+    """
+
+    def __init__(self, registry: FleetRegistry, show: Show, n_radios: int):
+        cfg = registry.config
+        self.registry = registry
+        self.show = show
+        self.plan = FleetPlan(show)
+        self.alarms = AlarmBook(registry.clock)
+        self.radios = RadioMonitor(n_radios, cfg.radio_down_after_s, cfg.radio_window_s, cfg.radio_degraded_loss)
+        self._off_since = np.full(show.n_drones, np.nan)
+        """Per drone (index drone - 1): clock time it went off-plan, NaN while on it."""
+        self._sep_active: set[tuple[int, int]] = set()
+        self._sep_worst: dict[tuple[int, int], float] = {}
+        self.last: Snapshot | None = None
+
+    def update(self, link_stats) -> Snapshot:
+        """One update: states, alarms, radios.
+
+        Args:
+            link_stats: per radio, the receiver's stats (`packets`, `duplicates`, `lost`, `last_heard`).
+        """
+        reg, cfg, show = self.registry, self.registry.config, self.show
+        now, utc = reg.clock.now(), reg.clock.utc()
+        radios = self.radios.update(now, link_stats)
+        found: dict[tuple, Condition] = radio_conditions(radios)
+        if not reg.drones:
+            self._sep_active.clear()
+            raised = self.alarms.update(found)
+            self.last = Snapshot(utc, np.zeros(0, int), np.zeros((0, 3)), np.zeros(0, int), np.zeros(0, int), [],
+                                 np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), None, radios, None,
+                                 raised)
+            return self.last
+        a = reg.arrays()
+        drone, mode, p = a["drone"], a["mode"], a["p"]
+        heard = a["age_s"] <= cfg.lost_after_s
+        bits = np.zeros(len(drone), dtype=np.int64)
+        deviation = np.full(len(drone), np.nan)
+        st = None
+        if reg.schedule is not None:
+            t1, t2 = reg.schedule
+            st = np.asarray(show.segments.show_time(a["utc_s"], t1, t2), dtype=float)
+            on_plan = np.isin(mode, _PLAN) & heard
+            if on_plan.any():
+                deviation[on_plan] = np.linalg.norm(p[on_plan] - self.plan.positions(st[on_plan], drone[on_plan]), axis=1)
+            off = on_plan & (deviation > cfg.off_plan_m)
+            idx = drone - 1
+            since = self._off_since[idx]
+            self._off_since[idx] = np.where(off, np.where(np.isnan(since), now, since), np.nan)
+            bits |= np.where(off & (now - self._off_since[idx] >= cfg.off_plan_for_s - 1e-9), OFF_PLAN, 0)
+            early = st < show.segments.landing_start_s - 1.0
+        else:
+            early = np.ones(len(drone), dtype=bool)
+        # Landed away from the pad; landing with no precaution, before the plan's landing, not ordered here.
+        landed = mode == _M["landed"]
+        if landed.any():
+            home = show.home[drone - 1]
+            bits |= np.where(landed & (np.linalg.norm(p[:, :2] - home[:, :2], axis=1) > cfg.pad_tolerance_m), OFF_PAD, 0)
+        unplanned = np.isin(mode, _LANDING) & ~(a["flags"] & d.NS_LL_FAILSAFE).astype(bool) & early
+        bits |= np.where(unplanned, LANDING_UNPLANNED, 0)
+        # Separation, from the telemetry: airborne drones heard now.
+        closest = None
+        air = heard & ~np.isin(mode, _GROUND) & (p[:, 2] > 0.5)
+        sep_now: set[tuple[int, int]] = set()
+        if air.sum() >= 2:
+            ia = np.nonzero(air)[0]
+            need = show.min_separation_m
+            pairs = close_pairs(p[ia], need)
+            for i, j, dist in pairs:
+                pair = (int(drone[ia[i]]), int(drone[ia[j]]))
+                if dist < need - cfg.separation_allowance_m or pair in self._sep_active:
+                    sep_now.add(pair)
+                    worst = self._sep_worst[pair] = min(self._sep_worst.get(pair, dist), dist)
+                    found[("separation",) + pair] = Condition(
+                        RED, pair[0], f"drones {pair[0]} and {pair[1]} {dist:.2f} m apart, {need:.2f} m required "
+                                      f"(closest {worst:.2f} m)")
+                    bits[ia[i]] |= SEPARATION
+                    bits[ia[j]] |= SEPARATION
+            if pairs:
+                i, j, dist = pairs[0]
+                closest = (dist, int(drone[ia[i]]), int(drone[ia[j]]))
+            else:
+                from scipy.spatial import cKDTree
+
+                dd, ii = cKDTree(p[ia]).query(p[ia], k=2)
+                k = int(np.argmin(dd[:, 1]))
+                closest = (float(dd[k, 1]), int(drone[ia[k]]), int(drone[ia[int(ii[k, 1])]]))
+        for pair in self._sep_active - sep_now:
+            self._sep_worst.pop(pair, None)
+        self._sep_active = sep_now
+        keys = reg.health_keys(a, bits)
+        colour, health = reg.health(keys)
+        # One alarm per drone and condition for every warning or worse (the pair alarm covers separation).
+        for k in np.nonzero(colour >= YELLOW)[0]:
+            n = int(drone[k])
+            # A precaution names its cause; the status bits behind it are details, not alarms of their own.
+            named = any(r.kind == "precaution" for r in health[k].reasons)
+            for r in health[k].reasons:
+                if r.severity < YELLOW or r.kind == "separation" or named and r.kind in _FLAG_KINDS:
+                    continue
+                cause = r.text
+                if r.kind == "off_plan":
+                    cause = f"{deviation[k]:.1f} m off its planned position"
+                elif r.kind == "silent":
+                    cause = f"silent for {a['age_s'][k]:.0f} s ({r.text.split('(', 1)[1]}"
+                elif r.kind == "clock":
+                    off = reg.drones[n].clock_offset()
+                    cause = f"clock {off[0] * 1000:+.1f} ms off (measured to +/-{off[1] * 500:.1f} ms)" if off else r.text
+                elif r.kind == "off_pad":
+                    cause = f"landed {np.linalg.norm(p[k, :2] - show.home[n - 1, :2]):.1f} m off its pad"
+                found[("drone", n, r.kind)] = Condition(r.severity, n, cause)
+        raised = self.alarms.update(found)
+        span = cfg.battery_full_v - cfg.battery_empty_v
+        battery = np.clip((a["battery_v"] - cfg.battery_empty_v) / span, 0.0, 1.0)
+        self.last = Snapshot(utc, drone, p, mode, colour, health, battery, a["battery_v"], a["error_m"], deviation,
+                             a["age_s"], st, radios, closest, raised)
+        return self.last

@@ -1,0 +1,135 @@
+"""The board: show clock, every drone at a glance (tiles, or a table past 32), the alarm list.
+
+The server builds one compact payload per update (`board_payload`, a pure function the tests read)
+and puts it in a hidden element of the panel; `dashboard.js`, sent once to every page, draws it.
+Per-drone fields travel as base64 arrays (a 1000-drone update is about 20 kB and costs the server
+a fraction of a millisecond), so the page, not the server, builds the 1000 rows, and only those
+in view exist (the table is virtualised). The script also turns the page red when updates stop
+arriving: a frozen clock over green tiles is what a dead station looked like before.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import time
+from importlib import resources
+
+import numpy as np
+
+from ..alarms import AlarmBook
+from ..monitor import Snapshot
+from ..plan import show_phase
+
+TILES_MAX = 32
+"""Up to this many drones the board shows tiles (one network's worth at 1280x800); beyond, the table."""
+NETWORK_SIZE = 254
+"""Drones per network: MAVLink system ids 1..254 (DESIGN: larger fleets use several networks)."""
+ALARMS_SHOWN = 60
+
+
+def _b64(a: np.ndarray, dtype) -> str:
+    return base64.b64encode(np.ascontiguousarray(a, dtype=dtype).tobytes()).decode()
+
+
+def script() -> str:
+    """The page script with its stylesheet inlined."""
+    here = resources.files(__package__)
+    css = (here / "dashboard.css").read_text()
+    return (here / "dashboard.js").read_text().replace("__CSS__", json.dumps(css))
+
+
+def clock_payload(show, utc: float, schedule: tuple[float, float] | None) -> dict:
+    """The show clock: UTC, show time, phase (and what comes next), seconds to t1 and t2."""
+    if schedule is None:
+        return {"utc": utc, "show": None, "phase": "no take-off scheduled", "next": "", "t1": None, "t2": None}
+    t1, t2 = schedule
+    st = float(show.segments.show_time(utc, t1, t2))
+    in_hold = t1 + show.segments.takeoff_end_s <= utc < t2
+    phase = show_phase(show, st, in_hold)
+    nxt = ""
+    if phase.ends_s is not None:
+        left = (t2 - utc) if in_hold else (t1 - utc if st < 0 else phase.ends_s - st)
+        following = show_phase(show, phase.ends_s + 1e-6, False) if not in_hold else show_phase(show, st + 1e-6)
+        nxt = f"{following.name} in {_span(left)}"
+    return {"utc": utc, "show": st, "phase": phase.name, "next": nxt, "t1": t1 - utc, "t2": t2 - utc}
+
+
+def _span(s: float) -> str:
+    m, sec = divmod(max(s, 0.0), 60.0)
+    return f"{int(m)}:{sec:04.1f}" if m else f"{sec:.1f} s"
+
+
+def board_payload(show, snap: Snapshot, alarms: AlarmBook, schedule, selected: int | None) -> dict:
+    """Everything the board draws, for one update.
+
+    Args:
+        show: the compiled show.
+        snap: the monitor's snapshot.
+        alarms: the alarm list.
+        schedule: (t1, t2) UTC the fleet accepted, or None.
+        selected: the selected drone.
+    """
+    words: dict[str, int] = {}
+    causes: dict[str, int] = {}
+    wi = np.empty(len(snap.drone), dtype=np.uint8)
+    ci = np.empty(len(snap.drone), dtype=np.uint16)
+    cache: dict[int, tuple[int, int]] = {}
+    for k, h in enumerate(snap.health):
+        got = cache.get(id(h))
+        if got is None:
+            w = words.setdefault(h.word, len(words))
+            text = "; ".join(r.text for r in h.reasons) or "nominal"
+            got = cache[id(h)] = (w, causes.setdefault(text, len(causes)))
+        wi[k], ci[k] = got
+    counts = np.bincount(snap.colour, minlength=5) if len(snap.colour) else np.zeros(5, int)
+    summary = " ".join(f"{c} {name}" for c, name in zip(counts, ("green", "blue", "yellow", "red", "grey")) if c)
+    clock = clock_payload(show, snap.utc_s, schedule)
+    clock["fleet"] = f"{len(snap.drone)} of {show.n_drones} heard" + (f": {summary}" if summary else "")
+    listing = alarms.listing()
+    active = [a for a in listing if a.active]
+    return {
+        "clock": clock,
+        "fleet": {"expected": show.n_drones, "table": show.n_drones > TILES_MAX,
+                  "num": _b64(snap.drone, "<u2"), "col": _b64(snap.colour, "u1"), "word": _b64(wi, "u1"),
+                  "bat": _b64(np.round(snap.battery * 100), "u1"), "cause": _b64(ci, "<u2"),
+                  "err": _b64(np.clip(np.round(snap.error_m * 100), 0, 65535), "<u2"),
+                  "net": _b64((snap.drone - 1) // NETWORK_SIZE + 1, "u1"),
+                  "words": list(words), "causes": list(causes)},
+        "alarms": {"active": len(active), "unacked": sum(not a.acknowledged for a in active),
+                   "list": [{"s": a.severity, "t": a.raised_utc if a.active else a.cleared_utc, "x": a.text,
+                             "d": a.drone, "on": a.active} for a in listing[:ALARMS_SHOWN]]},
+        "sel": selected,
+    }
+
+
+class BoardPanel:
+    """The board's viser elements: the clock, the fleet and the alarm containers, and the data element.
+
+    Args:
+        gui: the viser GUI API to add to (the main panel's).
+        server: the viser server (the script goes to every page, present and future).
+    """
+
+    def __init__(self, gui, server):
+        from viser import _messages
+
+        # viser has no public call for page script; RunJavascriptMessage is how viser itself loads
+        # plotly.js, and it is replayed to every client that connects later.
+        server.gui._websock_interface.queue_message(_messages.RunJavascriptMessage(source=script()))
+        gui.add_html("<div class='ns-board'><div id='ns-clock' class='ns-clock'></div><div id='ns-fleet'></div>"
+                     "<div id='ns-alarms'></div></div>")
+        self.h_data = gui.add_html("")
+        self._last = ""
+
+    def update(self, payload: dict) -> None:
+        """Send one payload (only when it changed)."""
+        text = json.dumps(payload, separators=(",", ":")).replace("</", "<\\/")
+        if text != self._last:
+            self._last = text
+            self.h_data.content = f"<script type='application/json' id='ns-data'>{text}</script>"
+
+
+def utc_text(utc: float) -> str:
+    """`19:20:00.125`."""
+    return f"{time.strftime('%H:%M:%S', time.gmtime(utc))}.{int(utc * 1000) % 1000:03d}"

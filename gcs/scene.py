@@ -1,0 +1,220 @@
+"""The 3-D view: the fleet in its lights on a dark field, framed on the show, selectable.
+
+The fleet is one batched mesh node (one node per drone does not scale: DESIGN's figures), each
+instance a small sphere in the drone's show colour (dim grey while its lights are off, darker grey
+when silent). A drone in a precaution wears a red ring (a second batched node holding only those
+drones), the selected one a white ring and its label. Clicking a drone selects it (viser reports
+the instance clicked). Planned paths are off by default: the selected drone's path is drawn, and
+every path on request. `set_route` draws a route of the selected drone (the contingency route
+the drone would fly if it aborted now, once the show carries one).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from choreography.showfile import Show
+
+from .fleet import GREY, RED
+from .monitor import Snapshot
+from .plan import FleetPlan
+
+DRONE_RADIUS_M = 0.45
+RING_RADIUS_M = 1.3
+FOV_RAD = 50.0 * math.pi / 180.0
+
+
+def sphere_mesh(radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """An icosahedron: (12, 3) float32 vertices, (20, 3) uint32 faces (small spheres need no more)."""
+    g = (1 + 5 ** 0.5) / 2
+    v = np.array([(-1, g, 0), (1, g, 0), (-1, -g, 0), (1, -g, 0), (0, -1, g), (0, 1, g), (0, -1, -g), (0, 1, -g),
+                  (g, 0, -1), (g, 0, 1), (-g, 0, -1), (-g, 0, 1)], dtype=np.float64)
+    v = v / np.linalg.norm(v, axis=1, keepdims=True) * radius
+    f = np.array([(0, 11, 5), (0, 5, 1), (0, 1, 7), (0, 7, 10), (0, 10, 11), (1, 5, 9), (5, 11, 4), (11, 10, 2),
+                  (10, 7, 6), (7, 1, 8), (3, 9, 4), (3, 4, 2), (3, 2, 6), (3, 6, 8), (3, 8, 9), (4, 9, 5),
+                  (2, 4, 11), (6, 2, 10), (8, 6, 7), (9, 8, 1)], dtype=np.uint32)
+    return v.astype(np.float32), f
+
+
+def ring_mesh(radius: float, tube: float, segments: int = 24, sides: int = 6) -> tuple[np.ndarray, np.ndarray]:
+    """A torus in the horizontal plane: vertices (segments * sides, 3) float32, faces uint32."""
+    u = np.linspace(0, 2 * np.pi, segments, endpoint=False)
+    w = np.linspace(0, 2 * np.pi, sides, endpoint=False)
+    uu, ww = np.meshgrid(u, w, indexing="ij")
+    r = radius + tube * np.cos(ww)
+    v = np.stack([r * np.cos(uu), r * np.sin(uu), tube * np.sin(ww)], axis=-1).reshape(-1, 3)
+    faces = []
+    for i in range(segments):
+        for j in range(sides):
+            a, b = i * sides + j, ((i + 1) % segments) * sides + j
+            c, e = ((i + 1) % segments) * sides + (j + 1) % sides, i * sides + (j + 1) % sides
+            faces += [(a, b, c), (a, c, e)]
+    return v.astype(np.float32), np.array(faces, dtype=np.uint32)
+
+
+def frame(bounds_min, bounds_max, fov_rad: float = FOV_RAD) -> tuple[np.ndarray, np.ndarray]:
+    """A camera that frames a box from the south-east and a little above.
+
+    Args:
+        bounds_min: (3,) lowest x, y, z, m.
+        bounds_max: (3,) highest x, y, z, m.
+        fov_rad: vertical field of view.
+
+    Returns:
+        (camera position (3,), look-at point (3,)), m, show frame.
+    """
+    lo, hi = np.asarray(bounds_min, float), np.asarray(bounds_max, float)
+    centre = (lo + hi) / 2
+    radius = max(float(np.linalg.norm(hi - lo)) / 2, 5.0)
+    dist = 1.15 * radius / math.sin(fov_rad / 2)
+    direction = np.array([0.35, -1.0, 0.35])
+    return centre + dist * direction / np.linalg.norm(direction), centre
+
+
+class FleetScene:
+    """The ground station's 3-D view.
+
+    Args:
+        server: the viser server.
+        show: the compiled show.
+        plan: the fleet's plan (for the selected drone's path).
+        on_select: called with a drone number when a drone is clicked in the view.
+    """
+
+    def __init__(self, server, show: Show, plan: FleetPlan, on_select: Callable[[int], None]):
+        self.server, self.show, self.plan = server, show, plan
+        self.on_select = on_select
+        scene = server.scene
+        v = show.validation
+        lo = np.minimum(np.array(v.bounds_min_m), show.home.min(axis=0))
+        hi = np.maximum(np.array(v.bounds_max_m), show.home.max(axis=0))
+        pos, look = frame(lo, hi)
+        server.initial_camera.position = tuple(pos)
+        server.initial_camera.look_at = tuple(look)
+        server.initial_camera.up = (0.0, 0.0, 1.0)
+        server.initial_camera.fov = FOV_RAD
+        server.initial_camera.far = 2000.0
+        size = max(show.geofence.hard_m[:2])
+        scene.add_grid("ground", width=size, height=size, cell_size=10.0, section_size=50.0,
+                       cell_color=(48, 52, 58), section_color=(70, 76, 84), plane_opacity=0.0, shadow_opacity=0.0)
+        scene.add_point_cloud("pads", show.home.astype(np.float32), (90, 96, 104), point_size=0.35, point_shape="circle")
+        segs, cols = [], []
+        for box, colour in ((show.geofence.performance_m, (52, 96, 170)), (show.geofence.soft_m, (40, 110, 60)),
+                            (show.geofence.hard_m, (150, 40, 40))):
+            s = box_segments(box)
+            segs.append(s)
+            cols.append(np.tile(colour, (len(s), 2, 1)))
+        scene.add_line_segments("geofence", np.concatenate(segs).astype(np.float32),
+                                np.concatenate(cols).astype(np.uint8), thickness=1.0, thickness_units="screen")
+        t = np.arange(0.0, show.duration_s, 1.0)
+        pts = np.stack([tr.evaluate(t) for tr in show.trajectories], axis=0)          # (N, T, 3)
+        lines = np.stack([pts[:, :-1], pts[:, 1:]], axis=2).reshape(-1, 2, 3)
+        self.h_all_paths = scene.add_line_segments("paths", lines.astype(np.float32),
+                                                   np.full((len(lines), 2, 3), 70, np.uint8), thickness=1.0,
+                                                   thickness_units="screen", visible=False)
+        self.h_path = scene.add_spline_catmull_rom("selected/path", np.zeros((2, 3)), color=(120, 200, 255),
+                                                   line_width=2.0, visible=False)
+        self.h_route = scene.add_spline_catmull_rom("selected/route", np.zeros((2, 3)), color=(255, 170, 60),
+                                                    line_width=2.5, visible=False)
+        sv, sf = sphere_mesh(DRONE_RADIUS_M)
+        rv, rf = ring_mesh(RING_RADIUS_M, 0.12)
+        one = np.array([[1.0, 0.0, 0.0, 0.0]], np.float32)
+        home = show.home[:1].astype(np.float32)
+        self.h_fleet = scene.add_batched_meshes_simple("fleet", sv, sf, one, home, batched_colors=(110, 110, 110),
+                                                       material="toon3", flat_shading=True, cast_shadow=False,
+                                                       receive_shadow=False, lod="off", visible=False)
+        self.h_halo = scene.add_batched_meshes_simple("halo", rv, rf, one, home, batched_colors=(255, 40, 40),
+                                                      material="toon3", cast_shadow=False, receive_shadow=False,
+                                                      lod="off", visible=False)
+        self.h_ring = scene.add_batched_meshes_simple("selected/ring", rv * 1.25, rf, one, home,
+                                                      batched_colors=(255, 255, 255), material="toon3", cast_shadow=False,
+                                                      receive_shadow=False, lod="off", visible=False)
+        # The lights themselves: unlit points, as bright as the show colour (the spheres under them are
+        # shaded, and they are what a click hits).
+        self.h_lights = scene.add_point_cloud("lights", home, (110, 110, 110), point_size=2.0 * DRONE_RADIUS_M + 0.3,
+                                              point_shape="circle", visible=False)
+        self.h_label = scene.add_label("selected/label", "", position=(0.0, 0.0, 0.0), visible=False)
+        self._order = np.zeros(0, dtype=int)
+        self._selected: int | None = None
+        self._n_shown = 0
+
+        @self.h_fleet.on_click
+        def _(event) -> None:
+            k = event.instance_index
+            if k is not None and 0 <= k < len(self._order):
+                self.on_select(int(self._order[k]))
+
+    def show_all_paths(self, on: bool) -> None:
+        """Every planned path (grey), or none."""
+        self.h_all_paths.visible = on
+
+    def select(self, drone: int | None) -> None:
+        """Draw the selected drone's planned path (its ring and label follow at the next draw)."""
+        self._selected = drone
+        if drone is None or not 1 <= drone <= self.show.n_drones:
+            self.h_path.visible = self.h_ring.visible = self.h_label.visible = self.h_route.visible = False
+            return
+        self.h_path.points = self.plan.path(drone).astype(np.float32)
+        self.h_path.visible = True
+        self.h_label.text = f"drone {drone}"
+
+    def set_route(self, points: np.ndarray | None) -> None:
+        """Draw a route of the selected drone (e.g. its contingency route from now), or hide it.
+
+        Args:
+            points: (T, 3) float64, m, show frame; None hides it.
+        """
+        if points is None or len(points) < 2:
+            self.h_route.visible = False
+            return
+        self.h_route.points = np.asarray(points, np.float32)
+        self.h_route.visible = True
+
+    def draw(self, snap: Snapshot, lights: np.ndarray) -> None:
+        """Move the fleet to its reported positions.
+
+        Args:
+            snap: the monitor's snapshot.
+            lights: (M, 3) uint8 each drone's show colour now (already dimmed where off).
+        """
+        n = len(snap.drone)
+        if n == 0:
+            return
+        self._order = snap.drone
+        pos = snap.p.astype(np.float32)
+        colours = lights.copy()
+        colours[snap.colour == GREY] = (60, 60, 66)
+        if n != self._n_shown:
+            self.h_fleet.batched_wxyzs = np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (n, 1))
+            self._n_shown = n
+        self.h_fleet.batched_positions = pos
+        self.h_fleet.batched_colors = colours
+        self.h_fleet.visible = True
+        self.h_lights.points = pos
+        self.h_lights.colors = colours
+        self.h_lights.visible = True
+        red = np.nonzero(snap.colour == RED)[0]
+        if len(red):
+            self.h_halo.batched_wxyzs = np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (len(red), 1))
+            self.h_halo.batched_positions = pos[red]
+            self.h_halo.batched_colors = np.tile(np.array([255, 40, 40], np.uint8), (len(red), 1))
+        self.h_halo.visible = bool(len(red))
+        sel = self._selected
+        k = np.nonzero(snap.drone == sel)[0] if sel is not None else []
+        if len(k):
+            self.h_ring.batched_positions = pos[k[:1]]
+            self.h_label.position = tuple(float(x) for x in pos[k[0]] + np.array([0.0, 0.0, 2.0], np.float32))
+            self.h_ring.visible = self.h_label.visible = True
+        else:
+            self.h_ring.visible = self.h_label.visible = False
+
+
+def box_segments(box) -> np.ndarray:
+    """The 12 edges of a geofence box: (12, 2, 3) float64, m (centred on the origin in x, y; z from 0)."""
+    hx, hy, h = box[0] / 2, box[1] / 2, box[2]
+    c = np.array([[x, y, z] for z in (0.0, h) for x, y in ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))])
+    edges = [(0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7)]
+    return np.array([[c[a], c[b]] for a, b in edges])
