@@ -35,6 +35,10 @@ from .fleet import COLOURS, COMMAND_NAMES, RED, Event, FleetRegistry, HealthConf
 from .monitor import FleetMonitor, Snapshot
 
 _TOAST_COLOUR = {RED: "red"}
+NETWORK_SIZE = 254
+"""Drones one link network reaches (MAVLink system ids). The board shows a fleet over several networks,
+but this station's endpoint speaks to the first network only: larger fleets are monitored, not yet
+commanded, past drone 254."""
 PLOT_EVERY = 5
 """Redraws between plot updates (2 Hz: the plots are for trends)."""
 
@@ -99,7 +103,7 @@ class GroundStation:
         """
         name = COMMAND_NAMES.get(command, str(command)) if isinstance(command, int) else command
         code = getattr(d, f"NS_CMD_{name.upper()}")
-        targets = tuple(drones) if drones else tuple(sorted(self.registry.drones))
+        targets = tuple(n for n in (drones or sorted(self.registry.drones)) if n <= NETWORK_SIZE)
         pending = self.registry.new_command(name, targets)
         for n in targets:
             self.endpoint.send(n, [d.MAVLink_ns_fleet_command_message(pending.seq, n, code)])
@@ -109,7 +113,7 @@ class GroundStation:
 
         The station's clock adopts (t1, t2) only when a drone accepts it.
         """
-        targets = tuple(sorted(self.registry.drones))
+        targets = tuple(n for n in sorted(self.registry.drones) if n <= NETWORK_SIZE)
         pending = self.registry.new_command("takeoff", targets, schedule=(t1, t2),
                                             effect_after=self.clock.now() + (t1 - self.clock.utc()))
         msg = d.MAVLink_ns_takeoff_message(int(t1 * 1000), int(t2 * 1000), pending.seq,
@@ -124,7 +128,7 @@ class GroundStation:
 
     def send_origin_sync(self) -> None:
         """Broadcast the leader's position and heading: the show origin (paper 6.1.1)."""
-        targets = tuple(sorted(self.registry.drones))
+        targets = tuple(n for n in sorted(self.registry.drones) if n <= NETWORK_SIZE)
         pending = self.registry.new_command("origin_sync", targets)
         o = self.show.origin
         msg = d.MAVLink_ns_origin_sync_message(int(o.lat_deg * 1e7), int(o.lon_deg * 1e7), int(o.amsl_m * 1000),
@@ -165,7 +169,8 @@ class GroundStation:
                 if self.clock.now() >= next_beat:
                     # With the heartbeat, a time-sync request (MAVLink TIMESYNC, tc1 = 0) stamped per drone.
                     for n in sorted(self.registry.drones):
-                        self.endpoint.send(n, [beat, d.MAVLink_timesync_message(0, int(self.clock.utc() * 1e9))])
+                        if n <= NETWORK_SIZE:
+                            self.endpoint.send(n, [beat, d.MAVLink_timesync_message(0, int(self.clock.utc() * 1e9))])
                     next_beat = self.clock.now() + 1.0
                 self.registry.tick(sum(s.rejected_total for s in self.endpoint.receiver.stats))
                 self.redraw()

@@ -395,10 +395,9 @@ class FleetRegistry:
                   d.NS_RESULT_FAILED: "failed"}.get(msg.result, str(msg.result))
         reason = msg.reason.decode(errors="replace") if isinstance(msg.reason, bytes) else str(msg.reason)
         reason = reason.rstrip("\0")
-        first = drone not in pending.acks
-        pending.acks[drone] = (result, reason)
-        if not first:
+        if drone in pending.acks:
             return                                        # a repeated answer changes nothing
+        pending.acks[drone] = (result, reason)
         self._event(drone, "command", f"drone {drone}: {pending.command} {result}" + (f" ({reason})" if reason else ""))
         view = self.drones.get(drone)
         spec = pending.spec

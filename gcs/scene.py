@@ -24,6 +24,7 @@ from .plan import FleetPlan
 
 DRONE_RADIUS_M = 0.45
 RING_RADIUS_M = 1.3
+HALO_RADIUS_M = 1.8
 FOV_RAD = 50.0 * math.pi / 180.0
 
 
@@ -121,13 +122,15 @@ class FleetScene:
                                                     line_width=2.5, visible=False)
         sv, sf = sphere_mesh(DRONE_RADIUS_M)
         rv, rf = ring_mesh(RING_RADIUS_M, 0.12)
+        hv, hf = sphere_mesh(HALO_RADIUS_M)
         one = np.array([[1.0, 0.0, 0.0, 0.0]], np.float32)
         home = show.home[:1].astype(np.float32)
         self.h_fleet = scene.add_batched_meshes_simple("fleet", sv, sf, one, home, batched_colors=(110, 110, 110),
                                                        material="toon3", flat_shading=True, cast_shadow=False,
                                                        receive_shadow=False, lod="off", visible=False)
-        self.h_halo = scene.add_batched_meshes_simple("halo", rv, rf, one, home, batched_colors=(255, 40, 40),
-                                                      material="toon3", cast_shadow=False, receive_shadow=False,
+        # A precaution: a red wire cage around the drone, seen from any side and unlike any show light.
+        self.h_halo = scene.add_batched_meshes_simple("halo", hv, hf, one, home, batched_colors=(255, 50, 50),
+                                                      wireframe=True, cast_shadow=False, receive_shadow=False,
                                                       lod="off", visible=False)
         self.h_ring = scene.add_batched_meshes_simple("selected/ring", rv * 1.25, rf, one, home,
                                                       batched_colors=(255, 255, 255), material="toon3", cast_shadow=False,

@@ -147,23 +147,35 @@
     drawRows(f);
   }
   function drawRows(f) {
+    // A pool of row elements updated in place: a row under the pointer is never replaced (a click
+    // whose press and release land on two different elements is no click).
     const el = document.getElementById("ns-fleet");
     const scroll = el.querySelector(".ns-scroll"), space = el.querySelector(".ns-space");
     const H = 20;
     space.style.height = order.length * H + "px";
     const first = Math.max(0, Math.floor(scroll.scrollTop / H) - 5);
     const lastRow = Math.min(order.length, Math.ceil((scroll.scrollTop + scroll.clientHeight) / H) + 5);
-    const rows = [];
-    for (let r = first; r < lastRow; r++) {
-      const i = order[r];
-      rows.push('<div class="ns-row' + (f.num[i] === f.sel ? " sel" : "") + '" data-drone="' + f.num[i] +
-        '" data-health="' + COLOURS[f.col[i]] + '" style="top:' + r * H + 'px">' +
-        '<span class="dot ns-c' + f.col[i] + '"></span><span>' + f.num[i] + "</span><span>" + f.net[i] +
-        "</span><span>" + esc(f.words[f.word[i]]) + "</span><span>" + f.bat[i] + "%</span><span>" +
-        (f.err[i] / 100).toFixed(2) + "</span><span>" + esc(f.causes[f.cause[i]]) + "</span></div>");
+    const need = lastRow - first;
+    while (space.children.length < need) {
+      const row = document.createElement("div");
+      row.className = "ns-row";
+      row.innerHTML = '<span class="dot"></span><span></span><span></span><span></span><span></span><span></span><span></span>';
+      space.appendChild(row);
     }
-    const html = rows.join("");
-    if (space.innerHTML !== html) space.innerHTML = html;
+    while (space.children.length > need) space.removeChild(space.lastChild);
+    for (let r = first; r < lastRow; r++) {
+      const i = order[r], row = space.children[r - first], c = row.children;
+      const cls = "ns-row" + (f.num[i] === f.sel ? " sel" : "");
+      if (row.className !== cls) row.className = cls;
+      row.style.top = r * H + "px";
+      row.dataset.drone = f.num[i];
+      row.dataset.health = COLOURS[f.col[i]];
+      const vals = [null, String(f.num[i]), String(f.net[i]), f.words[f.word[i]], f.bat[i] + "%",
+                    (f.err[i] / 100).toFixed(2), f.causes[f.cause[i]]];
+      const dot = "dot ns-c" + f.col[i];
+      if (c[0].className !== dot) c[0].className = dot;
+      for (let k = 1; k < 7; k++) if (c[k].textContent !== vals[k]) c[k].textContent = vals[k];
+    }
   }
   document.addEventListener("click", (e) => {
     const row = e.target.closest && e.target.closest(".ns-row, .ns-alarm[data-drone]");

@@ -1,22 +1,34 @@
-"""Fleet registry and health: every flag's colour, lost-link timing, show-hash and firmware checks."""
+"""Fleet registry and health: one meaning per colour, causes in words, lost drones, show-hash and firmware checks."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.fleet import CLOCK_LIMIT_S, LOST_AFTER_S, FleetRegistry, decode_flags, health, sync_offset
+from gcs.fleet import (AIRBORNE, BLUE, CLOCK_OFF, GREEN, GREY, LANDING_UNPLANNED, OFF_PAD, OFF_PLAN, ORDERED,
+                       PREFLIGHT_LATE, RED, SEPARATION, SILENT, YELLOW, FleetRegistry, HealthConfig, classify,
+                       decode_flags, sync_offset)
 from link import _dialect as d
 from link.clock import ManualClock
 
 HASH = bytes(range(8))
+FLYING = d.NS_LL_ARMED | d.NS_LL_PREFLIGHT_OK
 
 
-def status(mode=d.NS_MODE_PATH, flags=d.NS_LL_ARMED | d.NS_LL_PREFLIGHT_OK, fw=0xABCDEF01, dirty=0, show=HASH,
-           v_cms=(0, 0, 0)):
-    return d.MAVLink_ns_fleet_status_message(0, 1000, 2000, 30000, 0, fw, flags, 0, 24000, 20, mode, 18, 6, dirty,
+def status(mode=d.NS_MODE_PATH, flags=FLYING, fw=0xABCDEF01, dirty=0, show=HASH, v_cms=(0, 0, 0), utc_ms=0):
+    return d.MAVLink_ns_fleet_status_message(utc_ms, 1000, 2000, 30000, 0, fw, flags, 0, 24000, 20, mode, 18, 6, dirty,
                                              list(show), *v_cms)
+
+
+def key(mode, flags=FLYING, bits=0):
+    return flags | (mode << 16) | bits
+
+
+def state(mode, flags=FLYING, bits=0):
+    h = classify(key(mode, flags, bits))
+    return h.colour, h.word
 
 
 def test_history_keeps_position_and_estimated_velocity():
@@ -26,50 +38,117 @@ def test_history_keeps_position_and_estimated_velocity():
     wire = codec.parse(codec.pack(status(v_cms=(125, -340, 7)))).messages[0]    # through the wire format
     reg = FleetRegistry(ManualClock(), HASH, 4)
     reg.on_status(4, wire)
-    assert reg.drones[4].history[-1] == (0.0, 1.0, 2.0, 30.0, 1.25, -3.4, 0.07)
+    assert reg.drones[4].samples()[-1].tolist() == pytest.approx([0.0, 1.0, 2.0, 30.0, 1.25, -3.4, 0.07])
     reg.on_status(4, codec.parse(codec.pack(status())).messages[0])      # zero extensions: MAVLink 2 trims them
-    assert reg.drones[4].history[-1][4:] == (0.0, 0.0, 0.0)
+    assert reg.drones[4].samples()[-1][4:].tolist() == [0.0, 0.0, 0.0]
 
 
-RED = [d.NS_LL_GEOFENCE_HARD, d.NS_LL_GPS_BAD, d.NS_LL_BATTERY_CRITICAL, d.NS_LL_HIGHLEVEL_FAULT, d.NS_LL_IMU1_BAD,
-       d.NS_LL_IMU2_BAD, d.NS_LL_RC_LOST, d.NS_LL_ATTITUDE_LIMIT, d.NS_LL_TRACKING_ERROR]
-YELLOW = [d.NS_LL_GEOFENCE_SOFT, d.NS_LL_RTK_LOST, d.NS_LL_BATTERY_LOW, d.NS_LL_GCS_LOST]
-NEUTRAL = [d.NS_LL_ARMED, d.NS_LL_FAILSAFE, d.NS_LL_PREFLIGHT_OK]
+@pytest.mark.parametrize("mode, expected", [
+    (d.NS_MODE_STANDBY, (GREEN, "ready")), (d.NS_MODE_TAKEOFF, (BLUE, "takeoff")), (d.NS_MODE_HOLD, (BLUE, "wait")),
+    (d.NS_MODE_PATH, (GREEN, "show")), (d.NS_MODE_RETURN_HOME, (BLUE, "home")), (d.NS_MODE_LAND, (BLUE, "land")),
+    (d.NS_MODE_LANDED, (GREEN, "landed")), (d.NS_MODE_POSITION_HOLD, (BLUE, "hold")),
+    (d.NS_MODE_SAFETY_LANDING, (RED, "S-LAND")), (d.NS_MODE_SAFETY_DESCENDING, (RED, "DESCEND")),
+    (d.NS_MODE_TERMINATED, (RED, "KILLED"))])
+def test_each_mode_has_one_colour_and_one_word(mode, expected):
+    assert state(mode) == expected
 
 
-@pytest.mark.parametrize("bit", RED + YELLOW + NEUTRAL)
-def test_every_flag_has_its_colour(bit):
-    reg = FleetRegistry(ManualClock(), HASH, 16)
-    reg.on_status(3, status(flags=d.NS_LL_PREFLIGHT_OK | bit))
-    colour, reasons = health(reg.drones[3], 0.0, HASH, 0xABCDEF01)
-    expected = "red" if bit in RED else "yellow" if bit in YELLOW else "green"
-    assert colour == expected, (bit, reasons)
-    if expected != "green":
-        assert decode_flags(bit)[0] in reasons
+def test_the_planned_landing_is_blue_and_a_precaution_return_is_red():
+    # After the show the drones go home on the plan: no failsafe bit, blue, no reason to alarm.
+    assert state(d.NS_MODE_RETURN_HOME) == (BLUE, "home") and not classify(key(d.NS_MODE_RETURN_HOME)).reasons
+    assert state(d.NS_MODE_LAND) == (BLUE, "land")
+    # A precaution's return (the failsafe bit) is red and names its cause.
+    h = classify(key(d.NS_MODE_RETURN_HOME, FLYING | d.NS_LL_FAILSAFE | d.NS_LL_RTK_LOST))
+    assert (h.colour, h.word) == (RED, "RTH") and h.reasons[0].text == "RTK lost: return home"
+    assert state(d.NS_MODE_LAND, FLYING | d.NS_LL_FAILSAFE) == (RED, "RTH")
+    # The operator's order is blue, whatever the failsafe bit says.
+    h = classify(key(d.NS_MODE_RETURN_HOME, FLYING | d.NS_LL_FAILSAFE, ORDERED))
+    assert (h.colour, h.word) == (BLUE, "home") and h.reasons[0].text == "return home (operator)"
+    assert state(d.NS_MODE_LANDED, d.NS_LL_FAILSAFE) == (YELLOW, "RTH'd")       # home after a precaution
 
 
-@pytest.mark.parametrize("mode, colour", [(d.NS_MODE_TERMINATED, "red"), (d.NS_MODE_SAFETY_LANDING, "red"),
-                                          (d.NS_MODE_SAFETY_DESCENDING, "red"), (d.NS_MODE_RETURN_HOME, "yellow"),
-                                          (d.NS_MODE_PATH, "green"), (d.NS_MODE_LANDED, "green")])
-def test_modes(mode, colour):
-    reg = FleetRegistry(ManualClock(), HASH, 4)
-    reg.on_status(1, status(mode=mode))
-    assert health(reg.drones[1], 0.0, HASH, 0xABCDEF01)[0] == colour
+@pytest.mark.parametrize("flags, cause", [
+    (d.NS_LL_GPS_BAD | d.NS_LL_RTK_LOST, "GPS lost: safety descending"),
+])
+def test_a_precaution_says_its_cause_in_words(flags, cause):
+    h = classify(key(d.NS_MODE_SAFETY_DESCENDING, FLYING | d.NS_LL_FAILSAFE | flags))
+    assert h.reasons[0].text == cause and h.reasons[0].kind == "precaution"
+
+
+@pytest.mark.parametrize("flags, text", [
+    (d.NS_LL_BATTERY_CRITICAL | d.NS_LL_BATTERY_LOW, "battery critical: safety landing"),
+    (d.NS_LL_RC_LOST, "RC link lost: safety landing"), (d.NS_LL_ATTITUDE_LIMIT, "attitude beyond 45 deg: safety landing"),
+    (d.NS_LL_TRACKING_ERROR, "tracking error over the limit: safety landing"), (0, "safety landing")])
+def test_safety_landing_causes(flags, text):
+    assert classify(key(d.NS_MODE_SAFETY_LANDING, FLYING | flags)).reasons[0].text == text
+
+
+def test_termination_causes_and_the_operators_kill():
+    assert classify(key(d.NS_MODE_TERMINATED, d.NS_LL_GEOFENCE_HARD)).reasons[0].text == "hard geofence breached: motors cut"
+    both = d.NS_LL_IMU1_BAD | d.NS_LL_IMU2_BAD
+    assert classify(key(d.NS_MODE_TERMINATED, both)).reasons[0].text == "both IMUs failed: motors cut"
+    h = classify(key(d.NS_MODE_TERMINATED, 0, ORDERED))
+    assert (h.colour, h.word) == (RED, "KILLED") and h.reasons[0].kind == "ordered"   # red, but no alarm
+
+
+RED_BITS = [d.NS_LL_GEOFENCE_HARD, d.NS_LL_GPS_BAD, d.NS_LL_BATTERY_CRITICAL, d.NS_LL_HIGHLEVEL_FAULT, d.NS_LL_RC_LOST,
+            d.NS_LL_ATTITUDE_LIMIT, d.NS_LL_TRACKING_ERROR]
+YELLOW_BITS = [d.NS_LL_GEOFENCE_SOFT, d.NS_LL_RTK_LOST, d.NS_LL_BATTERY_LOW, d.NS_LL_GCS_LOST, d.NS_LL_IMU1_BAD,
+               d.NS_LL_IMU2_BAD]
+NEUTRAL = [d.NS_LL_ARMED, d.NS_LL_PREFLIGHT_OK]
+
+
+@pytest.mark.parametrize("bit", RED_BITS + YELLOW_BITS + NEUTRAL)
+def test_every_status_bit_has_its_colour(bit):
+    colour, word = state(d.NS_MODE_PATH, d.NS_LL_PREFLIGHT_OK | bit)
+    assert colour == (RED if bit in RED_BITS else YELLOW if bit in YELLOW_BITS else GREEN), decode_flags(bit)
+    if colour != GREEN:
+        assert decode_flags(bit)[0] in [r.kind for r in classify(key(d.NS_MODE_PATH, d.NS_LL_PREFLIGHT_OK | bit)).reasons]
+
+
+@pytest.mark.parametrize("bit, word", [(SEPARATION, "sep"), (OFF_PLAN, "off-plan"), (LANDING_UNPLANNED, "land?"),
+                                       (OFF_PAD, "off pad"), (CLOCK_OFF, "clock")])
+def test_ground_side_warnings_are_yellow(bit, word):
+    assert state(d.NS_MODE_PATH, FLYING, bit) == (YELLOW, word)
+
+
+def test_silent_is_grey_and_outranks_everything():
+    assert state(d.NS_MODE_SAFETY_LANDING, FLYING, SILENT | AIRBORNE) == (GREY, "silent")
+    assert classify(key(d.NS_MODE_PATH, FLYING, SILENT | AIRBORNE)).reasons[0].severity == RED
+    assert classify(key(d.NS_MODE_STANDBY, 0, SILENT)).reasons[0].severity == YELLOW    # on the ground
+
+
+def test_preflight_in_progress_is_blue_then_a_warning():
+    assert state(d.NS_MODE_STANDBY, 0) == (BLUE, "check")
+    assert state(d.NS_MODE_STANDBY, 0, PREFLIGHT_LATE) == (YELLOW, "check")
+    assert state(d.NS_MODE_STANDBY, d.NS_LL_PREFLIGHT_OK) == (GREEN, "ready")
+
+
+def test_words_fit_a_tile():
+    # Every word the board can show fits a 48 px tile at 9 px (about 8 characters).
+    from gcs import fleet
+
+    words = {w for _, w in fleet._MODE_WORD.values()} | {w for _, w, _ in fleet._RED_FLAGS + fleet._YELLOW_FLAGS}
+    words |= set(fleet._PRECAUTION_WORD.values())
+    assert max(len(w) for w in words) <= 8, words
 
 
 def test_lost_after_two_seconds_and_back():
     clock = ManualClock()
     reg = FleetRegistry(clock, HASH, 4)
     reg.on_status(2, status())
-    clock.advance(LOST_AFTER_S - 0.1)
+    clock.advance(HealthConfig().lost_after_s + 0.1)
     reg.tick(0)
-    assert reg.tiles()[0][1] == "green"
-    clock.advance(0.2)
-    reg.tick(0)
-    assert reg.tiles()[0][1] == "grey"
     assert any("lost" in e.text for e in reg.events)
     reg.on_status(2, status())
-    assert reg.tiles()[0][1] == "green" and "heard again" in reg.events[-1].text
+    assert "heard again" in reg.events[-1].text
+
+
+def test_a_drone_outside_the_show_is_ignored():
+    reg = FleetRegistry(ManualClock(), HASH, 4)
+    reg.on_status(5, status())
+    reg.on_status(0, status())
+    assert not reg.drones
 
 
 @settings(max_examples=200, deadline=None)
@@ -79,6 +158,11 @@ def test_time_sync_offset_is_within_half_the_round_trip(t1, theta, d_up, d_down)
     offset, rtt = sync_offset(t1, t1 + d_up + theta, t1 + d_up + d_down)
     assert rtt == pytest.approx(d_up + d_down, abs=1e-6)
     assert abs(offset - theta) <= rtt / 2 + 1e-6
+
+
+def _keys(reg):
+    a = reg.arrays()
+    return dict(zip(a["drone"].tolist(), reg.health_keys(a, np.zeros(len(a["drone"]), np.int64)).tolist()))
 
 
 def test_registry_keeps_the_shortest_round_trip_and_flags_a_clock_surely_off():
@@ -93,10 +177,9 @@ def test_registry_keeps_the_shortest_round_trip_and_flags_a_clock_surely_off():
     reg.on_timesync(1, t, t - 1.0, t - 0.5)                     # a reply before its request: ignored
     off, rtt = reg.drones[1].clock_offset()
     assert rtt == pytest.approx(0.001, abs=1e-6) and off == pytest.approx(0.0012, abs=1e-6)   # UTC-sized floats
-    assert not any("clock" in w for n, _, w in reg.tiles() if n == 1)
-    reg.on_timesync(2, t, t + 0.001 + 2 * CLOCK_LIMIT_S, t + 0.002)
-    assert ["clock +10.0 ms off"] == [r for n, c, w in reg.tiles() if n == 2 for r in w if "clock" in r]
-    assert dict((n, c) for n, c, _ in reg.tiles())[2] == "yellow"
+    reg.on_timesync(2, t, t + 0.001 + 2 * HealthConfig().clock_limit_s, t + 0.002)
+    keys = _keys(reg)
+    assert not keys[1] & CLOCK_OFF and keys[2] & CLOCK_OFF
 
 
 def test_show_hash_and_firmware_warnings():
@@ -105,40 +188,29 @@ def test_show_hash_and_firmware_warnings():
     reg.on_status(2, status())
     reg.on_status(3, status(fw=0x12345678))
     reg.on_status(4, status(show=bytes(8)))
-    tiles = {n: (c, why) for n, c, why in reg.tiles()}
-    assert tiles[1][0] == "green"
-    assert tiles[3] == ("yellow", ["firmware differs from the fleet"])
-    assert tiles[4] == ("yellow", ["loaded show differs"])
+    words = {n: classify(k).word for n, k in _keys(reg).items()}
+    assert words == {1: "show", 2: "show", 3: "fw", 4: "show?"}
+    reg.on_status(4, status())                                   # the right show loaded: the warning goes
     reg.on_status(1, status(dirty=1))
-    assert "firmware dirty" in dict((n, w) for n, _, w in reg.tiles())[1]
+    words = {n: classify(k).word for n, k in _keys(reg).items()}
+    assert words[4] == "show" and words[1] == "fw"
 
 
-def test_events_commands_and_timeouts():
+def test_preflight_late_after_the_grace():
     clock = ManualClock()
     reg = FleetRegistry(clock, HASH, 4)
-    reg.on_status(1, status(mode=d.NS_MODE_PATH))
-    reg.on_status(1, status(mode=d.NS_MODE_SAFETY_LANDING, flags=d.NS_LL_GEOFENCE_SOFT))
-    kinds = [e.kind for e in reg.events]
-    assert "failsafe" in kinds and "geofence" in kinds
-    reg.on_status(2, status(mode=d.NS_MODE_PATH))
-    reg.on_status(2, status(mode=d.NS_MODE_RETURN_HOME))                      # the show is over: the plan
-    reg.on_status(3, status(mode=d.NS_MODE_PATH))
-    reg.on_status(3, status(mode=d.NS_MODE_RETURN_HOME, flags=d.NS_LL_ARMED | d.NS_LL_FAILSAFE))   # a precaution
-    assert [e.kind for e in reg.events if "-> return_home" in e.text] == ["mode", "failsafe"]
-    cmd = reg.new_command("land", (1, 2))
-    reg.on_ack(1, d.MAVLink_ns_command_ack_message(cmd.seq, d.NS_CMD_LAND, d.NS_RESULT_ACCEPTED, b""))
-    assert cmd.state(clock.now()) == "waiting"
-    clock.advance(3.5)
-    assert cmd.state(clock.now()) == "timed out"
-    reg.on_ack(2, d.MAVLink_ns_command_ack_message(cmd.seq, d.NS_CMD_LAND, d.NS_RESULT_REJECTED, b"not flying"))
-    assert cmd.state(clock.now()) == "done" and cmd.acks[2] == ("rejected", "not flying")
-    reg.tick(25)
-    assert reg.events[-1].kind == "rejected"
+    reg.on_status(1, status(mode=d.NS_MODE_STANDBY, flags=0))
+    assert not _keys(reg)[1] & PREFLIGHT_LATE
+    clock.advance(HealthConfig().preflight_grace_s + 0.5)
+    reg.on_status(1, status(mode=d.NS_MODE_STANDBY, flags=0))
+    assert _keys(reg)[1] & PREFLIGHT_LATE
 
 
-def test_severity_sorting():
-    reg = FleetRegistry(ManualClock(), HASH, 4)
-    reg.on_status(1, status())
-    reg.on_status(2, status(flags=d.NS_LL_RC_LOST))
-    reg.on_status(3, status(flags=d.NS_LL_BATTERY_LOW))
-    assert [n for n, _, _ in reg.tiles()] == [2, 3, 1]
+def test_health_is_classified_once_per_distinct_state():
+    reg = FleetRegistry(ManualClock(), HASH, 1000)
+    for n in range(1, 1001):
+        reg.on_status(n, status(flags=FLYING | (d.NS_LL_RTK_LOST if n % 100 == 0 else 0)))
+    a = reg.arrays()
+    colours, health = reg.health(reg.health_keys(a, np.zeros(1000, np.int64)))
+    assert len(reg._health_cache) == 2 and (colours == YELLOW).sum() == 10
+    assert health[99].word == "RTK" and health[0].word == "show"

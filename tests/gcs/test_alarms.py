@@ -1,0 +1,111 @@
+"""The alarm list, toasts, radios and close pairs."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from gcs.alarms import CLEAR_AFTER_S, MAX_TOASTS, AlarmBook, Condition, RadioMonitor, close_pairs, radio_conditions, toasts
+from gcs.fleet import RED, YELLOW
+from link.clock import ManualClock
+from link.udp import LinkStats
+
+
+def test_raised_once_kept_then_cleared_after_the_delay_and_kept_in_the_list():
+    clock = ManualClock()
+    book = AlarmBook(clock)
+    gps = {("drone", 3, "precaution"): Condition(RED, 3, "GPS lost: safety descending")}
+    assert [a.text for a in book.update(gps)] == ["drone 3: GPS lost: safety descending"]
+    clock.advance(0.1)
+    assert book.update(gps) == []                                   # known: no second toast
+    clock.advance(0.1)
+    assert book.update({}) == [] and book.active()                  # gone for a moment: not cleared yet
+    clock.advance(0.1)
+    book.update(gps)                                                # back before the delay: same alarm
+    assert len(book.listing()) == 1
+    book.update({})
+    clock.advance(CLEAR_AFTER_S + 0.01)
+    book.update({})
+    assert not book.active() and book.listing()[0].cleared_utc is not None and not book.listing()[0].active
+
+
+def test_worse_is_raised_again_and_acknowledge():
+    clock = ManualClock()
+    book = AlarmBook(clock)
+    book.update({("radio", 1, "down"): Condition(YELLOW, None, "radio 1 down")})
+    assert book.acknowledge() == 1 and book.acknowledge() == 0
+    raised = book.update({("radio", 1, "down"): Condition(RED, None, "radio 1 down")})
+    assert raised and raised[0].severity == RED and not raised[0].acknowledged
+
+
+def test_the_list_is_bounded_but_keeps_every_active_alarm():
+    clock = ManualClock()
+    book = AlarmBook(clock)
+    for k in range(300):
+        book.update({("drone", k, "x"): Condition(YELLOW, k, "x")})
+        clock.advance(CLEAR_AFTER_S + 0.1)
+    book.update({})
+    assert len(book.listing()) <= 200
+    many = {("drone", k, "y"): Condition(YELLOW, k, "y") for k in range(250)}
+    book.update(many)
+    assert len([a for a in book.active() if a.cause == "y"]) == 250
+
+
+def test_toasts_group_the_same_cause_and_stay_few():
+    clock = ManualClock()
+    book = AlarmBook(clock)
+    raised = book.update({("drone", k, "rtk"): Condition(YELLOW, k, "RTK lost") for k in range(1, 14)})
+    assert toasts(raised) == [(YELLOW, "13 drones: RTK lost", "drones 1, 2, 3, 4, 5, 6, 7, 8, 9, 10 and 3 more")]
+    raised = book.update({("drone", k, f"c{k}"): Condition(RED if k == 9 else YELLOW, k, f"cause {k}") for k in range(1, 9)}
+                         | {("drone", 9, "c9"): Condition(RED, 9, "cause 9")})
+    out = toasts(raised)
+    assert len(out) == MAX_TOASTS and out[0] == (RED, "drone 9", "cause 9") and "more alarms" in out[-1][1]
+
+
+def _stats(packets, lost, heard):
+    s = LinkStats()
+    s.packets, s.lost, s.last_heard = packets, lost, heard
+    return s
+
+
+def test_radio_down_degraded_and_ok():
+    mon = RadioMonitor(2, down_after_s=2.0, window_s=5.0, degraded_loss=0.2)
+    assert [r.state for r in mon.update(0.0, [_stats(0, 0, None), _stats(0, 0, None)])] == ["idle", "idle"]
+    assert radio_conditions(mon.update(0.1, [_stats(0, 0, None), _stats(0, 0, None)])) == {}
+    t = 0.0
+    for k in range(1, 40):
+        t = k * 0.1
+        states = mon.update(t, [_stats(100 * k, 0, t), _stats(60 * k, 40 * k, t)])
+    assert [r.state for r in states] == ["ok", "degraded"] and abs(states[1].loss - 0.4) < 1e-9
+    found = radio_conditions(states)
+    assert list(found) == [("radio", 2, "degraded")] and found[("radio", 2, "degraded")].severity == YELLOW
+    # Radio 1 goes silent: down, yellow while radio 2 still hears; red once neither does.
+    for k in range(40, 80):
+        t = k * 0.1
+        states = mon.update(t, [_stats(3900, 0, 3.9), _stats(100 * k, 0, t)])
+    assert [r.state for r in states] == ["down", "ok"]
+    assert radio_conditions(states)[("radio", 1, "down")].severity == YELLOW
+    states = mon.update(t + 3, [_stats(3900, 0, 3.9), _stats(100 * 80, 0, t)])
+    assert all(c.severity == RED for c in radio_conditions(states).values())
+
+
+def test_a_radio_that_never_heard_while_the_other_does_is_down():
+    mon = RadioMonitor(2, 2.0, 5.0, 0.2)
+    for k in range(30):
+        states = mon.update(k * 0.1, [_stats(10 * k, 0, k * 0.1), _stats(0, 0, None)])
+    assert states[1].state == "down" and "never received" in radio_conditions(states)[("radio", 2, "down")].cause
+
+
+@settings(max_examples=100, deadline=None)
+@given(arrays(np.float64, st.tuples(st.integers(0, 30), st.just(3)), elements=st.floats(-10, 10)), st.floats(0.1, 5.0))
+def test_close_pairs_are_every_pair_within_the_distance(p, r):
+    got = {(i, j) for i, j, _ in close_pairs(p, r)}
+    want = {(i, j) for i in range(len(p)) for j in range(i + 1, len(p)) if np.linalg.norm(p[i] - p[j]) <= r}
+    # Pairs at exactly r may fall either side of floating point; every pair clearly inside is found.
+    inside = {(i, j) for (i, j) in want if np.linalg.norm(p[i] - p[j]) < r - 1e-9}
+    assert inside <= got <= want | {(i, j) for i in range(len(p)) for j in range(i + 1, len(p))
+                                   if abs(np.linalg.norm(p[i] - p[j]) - r) < 1e-9}
+    dists = [dd for _, _, dd in close_pairs(p, r)]
+    assert dists == sorted(dists)

@@ -1,0 +1,139 @@
+"""Commands: accepted, rejected (with reasons) and executed counted apart; a rejected take-off changes nothing."""
+
+from __future__ import annotations
+
+from gcs.fleet import ORDERED, FleetRegistry, classify
+from gcs.orders import COMMANDS
+from link import _dialect as d
+from link.clock import ManualClock
+from tests.gcs.test_fleet import HASH, status
+
+
+def ack(reg, drone, seq, result=d.NS_RESULT_ACCEPTED, reason=b""):
+    reg.on_ack(drone, d.MAVLink_ns_command_ack_message(seq, 0, result, reason))
+
+
+def fleet(n=4, mode=d.NS_MODE_PATH):
+    clock = ManualClock()
+    reg = FleetRegistry(clock, HASH, n)
+    for k in range(1, n + 1):
+        reg.on_status(k, status(mode=mode))
+    return clock, reg
+
+
+def test_tiers():
+    assert {n for n, s in COMMANDS.items() if s.tier == "routine"} == {"origin_sync", "preflight_check", "arm"}
+    assert {n for n, s in COMMANDS.items() if s.tier == "flight"} == {"takeoff", "land", "return_home", "hold", "abort"}
+    assert {n for n, s in COMMANDS.items() if s.tier == "terminate"} == {"terminate"}
+
+
+def test_accepted_is_not_executed_until_the_mode_changes():
+    clock, reg = fleet(4)
+    cmd = reg.new_command("return_home", (1, 2, 3, 4))
+    for k in (1, 2, 3, 4):
+        ack(reg, k, cmd.seq)
+    # Three drones were already landing on the operator's order: they accept, but stay in land.
+    reg.on_status(1, status(mode=d.NS_MODE_RETURN_HOME, flags=d.NS_LL_ARMED | d.NS_LL_FAILSAFE))
+    for k in (2, 3, 4):
+        reg.on_status(k, status(mode=d.NS_MODE_LAND))
+    o = cmd.outcome(clock.now(), reg.drones, 3.0)
+    assert o["accepted"] == [1, 2, 3, 4] and o["executed"] == [1, 2, 3, 4]     # land is a return home's end
+    clock2, reg2 = fleet(4, mode=d.NS_MODE_SAFETY_LANDING)
+    cmd = reg2.new_command("return_home", (1, 2, 3, 4))
+    for k in (1, 2, 3, 4):
+        ack(reg2, k, cmd.seq)
+    o = cmd.outcome(clock2.now(), reg2.drones, 3.0)
+    assert o["executed"] == [] and o["pending"] == [1, 2, 3, 4] and o["not_executed"] == []
+    clock2.advance(3.5)
+    for k in (1, 2, 3, 4):
+        reg2.on_status(k, status(mode=d.NS_MODE_SAFETY_LANDING))
+    o = cmd.outcome(clock2.now(), reg2.drones, 3.0)
+    assert o["not_executed"] == [(k, "safety_landing") for k in (1, 2, 3, 4)]
+    line = cmd.summary(clock2.now(), reg2.drones, 3.0)
+    assert line.startswith("return home to drones 1-4: 4 accepted, 0 executed; NOT executed (still safety_landing")
+
+
+def test_rejections_are_reported_with_their_reasons_and_silence_times_out():
+    clock, reg = fleet(3)
+    cmd = reg.new_command("land", (1, 2, 3))
+    ack(reg, 1, cmd.seq)
+    ack(reg, 2, cmd.seq, d.NS_RESULT_REJECTED, b"not flying")
+    reg.on_status(1, status(mode=d.NS_MODE_LAND))
+    o = cmd.outcome(clock.now(), reg.drones, 3.0)
+    assert o["rejected"] == [(2, "not flying")] and o["waiting"] == [3] and o["executed"] == [1]
+    clock.advance(3.5)
+    line = cmd.summary(clock.now(), reg.drones, 3.0)
+    assert line == "land to drones 1-3: 1 accepted, 1 executed; 1 rejected (not flying: drone 2); 1 did not answer (drone 3)"
+
+
+def test_a_rejected_takeoff_changes_nothing_on_the_station():
+    clock, reg = fleet(16)
+    first = reg.new_command("takeoff", tuple(range(1, 17)), schedule=(1000.0, 1015.0))
+    for k in range(1, 17):
+        ack(reg, k, first.seq)
+    assert reg.schedule == (1000.0, 1015.0)
+    # Mid-show, a second take-off: every drone refuses it. The clock keeps the first schedule.
+    again = reg.new_command("takeoff", tuple(range(1, 17)), schedule=(2000.0, 2015.0))
+    for k in range(1, 17):
+        ack(reg, k, again.seq, d.NS_RESULT_REJECTED, b"not in standby")
+    assert reg.schedule == (1000.0, 1015.0)
+    line = again.summary(clock.now(), reg.drones, 3.0)
+    assert "0 accepted" in line and "16 rejected (not in standby: drones 1-16)" in line
+    # A repeated answer (a duplicate datagram) changes nothing either.
+    ack(reg, 1, again.seq)
+    assert again.acks[1] == ("rejected", "not in standby") and reg.schedule == (1000.0, 1015.0)
+
+
+def test_a_takeoff_is_scheduled_until_t1_then_executed():
+    clock, reg = fleet(2, mode=d.NS_MODE_STANDBY)
+    cmd = reg.new_command("takeoff", (1, 2), schedule=(100.0, 115.0), effect_after=clock.now() + 30.0)
+    ack(reg, 1, cmd.seq)
+    ack(reg, 2, cmd.seq)
+    clock.advance(10.0)
+    assert "2 scheduled" in cmd.summary(clock.now(), reg.drones, 3.0)
+    clock.advance(21.0)
+    reg.on_status(1, status(mode=d.NS_MODE_TAKEOFF))
+    reg.on_status(2, status(mode=d.NS_MODE_STANDBY))
+    clock.advance(3.0)
+    o = cmd.outcome(clock.now(), reg.drones, 3.0)
+    assert o["executed"] == [1] and o["not_executed"] == [(2, "standby")]
+
+
+def test_the_operators_order_is_known_even_before_its_ack():
+    clock, reg = fleet(2)
+    reg.new_command("return_home", (1,))
+    # The status showing the new mode overtakes the acknowledgement: still the operator's order.
+    reg.on_status(1, status(mode=d.NS_MODE_RETURN_HOME, flags=d.NS_LL_ARMED | d.NS_LL_FAILSAFE))
+    assert reg.events[-1].kind == "mode"
+    a = reg.arrays()
+    import numpy as np
+
+    keys = reg.health_keys(a, np.zeros(2, np.int64))
+    assert keys[0] & ORDERED and classify(int(keys[0])).colour == 1          # blue
+    # A precaution on the other drone (no order) is a failsafe event.
+    reg.on_status(2, status(mode=d.NS_MODE_RETURN_HOME, flags=d.NS_LL_ARMED | d.NS_LL_FAILSAFE))
+    assert reg.events[-1].kind == "failsafe"
+
+
+def test_a_rejected_order_is_no_order():
+    clock, reg = fleet(1)
+    cmd = reg.new_command("land", (1,))
+    ack(reg, 1, cmd.seq, d.NS_RESULT_REJECTED, b"not flying")
+    assert not reg.drones[1].ordered
+
+
+def test_preflight_executed_when_the_bit_shows():
+    clock, reg = fleet(2, mode=d.NS_MODE_STANDBY)
+    cmd = reg.new_command("preflight_check", (1, 2))
+    ack(reg, 1, cmd.seq)
+    ack(reg, 2, cmd.seq, d.NS_RESULT_REJECTED, b"pre-flight checks have not passed yet")
+    assert cmd.outcome(clock.now(), reg.drones, 3.0)["executed"] == [1]
+
+
+def test_commands_with_no_visible_effect_stop_at_accepted():
+    clock, reg = fleet(2, mode=d.NS_MODE_STANDBY)
+    cmd = reg.new_command("abort", (1, 2))
+    ack(reg, 1, cmd.seq)
+    ack(reg, 2, cmd.seq)
+    clock.advance(10)
+    assert cmd.summary(clock.now(), reg.drones, 3.0) == "abort take-off to drones 1, 2: 2 accepted"
