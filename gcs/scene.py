@@ -117,9 +117,9 @@ class FleetScene:
                                                    np.full((len(lines), 2, 3), 70, np.uint8), thickness=1.0,
                                                    thickness_units="screen", visible=False)
         self.h_path = scene.add_spline_catmull_rom("selected/path", np.zeros((2, 3)), color=(120, 200, 255),
-                                                   line_width=2.0, visible=False)
+                                                   thickness=2.0, thickness_units="screen", visible=False)
         self.h_route = scene.add_spline_catmull_rom("selected/route", np.zeros((2, 3)), color=(255, 170, 60),
-                                                    line_width=2.5, visible=False)
+                                                    thickness=2.5, thickness_units="screen", visible=False)
         sv, sf = sphere_mesh(DRONE_RADIUS_M)
         rv, rf = ring_mesh(RING_RADIUS_M, 0.12)
         hv, hf = sphere_mesh(HALO_RADIUS_M)

@@ -1,23 +1,51 @@
-"""The ground station in headless Chromium with 16 emulated drones: tiles, and a per-drone land command."""
+"""The ground station in headless Chromium: tiles, alarms, tiered commands, selection, a dead station.
+
+Live tests fly `onboard.live.LiveDrone`s over the real encrypted link; the board tests feed a
+scripted fleet (statuses from the plan, faults on demand) into the same station.
+"""
 
 from __future__ import annotations
 
 import asyncio
+import json
 import time
+
+import numpy as np
+import pytest
 
 from choreography.compile import compile_show
 from choreography.source import parse_show
 from gcs.app import GroundStation
+from link import _dialect as d
 from link.clock import ScaledClock
-from link.keys import init_master, load_master, provision_drone
+from link.keys import MasterKey, init_master, load_master, provision_drone
 from onboard.live import LiveDrone
 from onboard.vehicle import M, FleetConfig
 from tests.browser.conftest import free_port, serving, wait
-from tests.conftest import ROOT
+from tests.browser.scripted import Override, ScriptedFleet
+from tests.conftest import ROOT, show_text
+
+THIRTY_TWO = """\
+[[formation]]
+name = "wall"
+at = 25.0
+hold = 30.0
+shape = { kind = "grid", rows = 4, cols = 8, spacing = 4.0, center = [0, 0, 20], plane = "xz" }
+lights = { color = "#2060ff" }
+"""
 
 
-def test_dashboard_shows_16_tiles_and_lands_one_drone(browser, artifacts, tmp_path):
-    show = compile_show(parse_show(ROOT / "shows" / "singapore16.toml"))
+def payload(page) -> dict:
+    return json.loads(page.locator("#ns-data").text_content())
+
+
+@pytest.fixture(scope="module")
+def show16():
+    return compile_show(parse_show(ROOT / "shows" / "singapore16.toml"))
+
+
+def test_live_fleet_select_land_rejected_takeoff_and_two_step_terminate(browser, artifacts, tmp_path, show16):
+    show = show16
     init_master(tmp_path / "keys")
     keys = [provision_drone(tmp_path / "keys", n) for n in range(1, 17)]
     master = load_master(tmp_path / "keys")
@@ -38,60 +66,201 @@ def test_dashboard_shows_16_tiles_and_lands_one_drone(browser, artifacts, tmp_pa
     with serving(fleet):
         wait(lambda: "gs" in state and len(state["gs"].registry.drones) == 16, "16 drones heard")
         wait(lambda: all(dr.fleet.preflight_ok.all() for dr in state["drones"]), "pre-flight checks")
-        gs, loop = state["gs"], state["loop"]
+        gs, loop, drones = state["gs"], state["loop"], state["drones"]
         t1 = clock.utc() + 2.0
         loop.call_soon_threadsafe(gs.send_takeoff, t1, t1 + show.segments.takeoff_end_s + 30.0)
-        five = state["drones"][4]
-        wait(lambda: five.fleet.x[0, 2] > 4.0, "drone 5 climbing")
+        wait(lambda: gs.registry.schedule is not None, "the take-off accepted")
+        schedule = gs.registry.schedule
+        wait(lambda: drones[4].fleet.x[0, 2] > 4.0 and drones[6].fleet.x[0, 2] > 4.0, "drones 5 and 7 climbing")
 
-        page = browser.new_page(viewport={"width": 1400, "height": 1000})
+        page = browser.new_page(viewport={"width": 1280, "height": 800})
         page.goto(f"http://127.0.0.1:{port}")
         page.wait_for_function("document.querySelectorAll('.ns-tile').length === 16", timeout=30000)
-        assert page.locator(".ns-tile[data-drone='5']").count() == 1
-        field = page.get_by_label("drone", exact=True)
-        field.fill("5")
-        field.press("Enter")
-        wait(lambda: int(gs.h_drone.value) == 5, "the drone field")
-        page.get_by_role("button", name="land", exact=True).click()
-        # The drone itself reports the command: its own mode, and its acknowledgement at the GCS.
-        wait(lambda: five.fleet.mode[0] == M["land"], "drone 5 landing")
-        assert any(e["cause"] == "operator command" for e in five.fleet.events[0]), five.fleet.events[0]
-        wait(lambda: any(c.command == "land" and 5 in c.acks for c in gs.registry.commands.values()), "the ack")
-        others = [dr.fleet.mode[0] for k, dr in enumerate(state["drones"]) if k != 4]
+        # Selecting a drone from its tile.
+        page.locator(".ns-tile[data-drone='5']").click()
+        wait(lambda: gs.selected() == 5, "drone 5 selected from its tile")
+        page.get_by_text("drone 5", exact=True).first.wait_for(timeout=10000)
+        assert "sel" in page.locator(".ns-tile[data-drone='5']").get_attribute("class")
+
+        # A flight command on one drone: a confirmation naming it, then the drone's own answer.
+        page.get_by_role("button", name="land this drone", exact=True).click()
+        dialog = page.get_by_role("dialog")
+        dialog.get_by_text("drone 5", exact=False).first.wait_for(timeout=10000)
+        dialog.get_by_role("button", name="land", exact=True).click()
+        wait(lambda: drones[4].fleet.mode[0] == M["land"], "drone 5 landing")
+        assert any(e["cause"] == "operator command" for e in drones[4].fleet.events[0])
+        others = [dr.fleet.mode[0] for k, dr in enumerate(drones) if k != 4]
         assert M["land"] not in others
+        page.get_by_text("land to drone 5: 1 accepted, 1 executed").wait_for(timeout=15000)
+        # The operator's land is blue (an order), never an alarm or a toast.
+        wait(lambda: page.locator(".ns-tile[data-drone='5']").get_attribute("data-health") == "blue", "a blue tile")
+        assert not [a for a in gs.monitor.alarms.active() if a.drone == 5]
+
+        # A second take-off while flying: every drone refuses; the station's clock stays as it was.
+        page.get_by_role("tab", name="Fleet").click()
+        page.get_by_role("button", name="take-off", exact=True).click()
+        page.get_by_role("dialog").get_by_role("button", name="take-off", exact=True).click()
+        page.get_by_text("16 rejected (not in standby: drones 1-16)", exact=False).wait_for(timeout=15000)
+        assert gs.registry.schedule == schedule
+        p = payload(page)
+        assert abs(p["clock"]["utc"] + p["clock"]["t1"] - schedule[0]) < 1e-3 and p["clock"]["show"] > 0
+
+        # Terminate: two deliberate steps; a wrong confirmation sends nothing.
+        page.get_by_role("tab", name="Drone").click()
+        page.locator(".ns-tile[data-drone='7']").click()
+        wait(lambda: gs.selected() == 7, "drone 7 selected")
+        page.get_by_role("button", name="terminate this drone...", exact=True).click()
+        dialog = page.get_by_role("dialog")
+        dialog.get_by_text("Type 7 to confirm").wait_for(timeout=10000)
+        dialog.locator("input").fill("8")
+        page.wait_for_timeout(600)
+        dialog.get_by_role("button", name="cut motors", exact=True).click()
+        dialog.get_by_text("type 7 exactly: nothing was sent").wait_for(timeout=10000)
+        assert not any(c.command == "terminate" for c in gs.registry.commands.values())
+        assert drones[6].fleet.mode[0] != M["terminated"]
+        dialog.locator("input").fill("7")
+        page.wait_for_timeout(600)
+        dialog.get_by_role("button", name="cut motors", exact=True).click()
+        wait(lambda: drones[6].fleet.mode[0] == M["terminated"], "drone 7 terminated")
+        assert [c.drones for c in gs.registry.commands.values() if c.command == "terminate"] == [(7,)]
         page.wait_for_timeout(1500)                       # WebGL renders in software: give the scene a moment
-        page.screenshot(path=str(artifacts / "gcs.png"))
-        assert "land" in page.inner_text("body")
+        page.screenshot(path=str(artifacts / "gcs-live.png"))
         page.close()
-    assert "takeoff sent to 16 drone(s)" in (tmp_path / "events.log").read_text()
+    log = (tmp_path / "events.log").read_text()
+    assert "takeoff sent to 16 drone(s)" in log and "take-off scheduled" in log
 
 
-def test_fleet_wide_commands_ask_first(browser, tmp_path):
-    """A fleet-wide command opens a confirmation; cancel sends nothing, confirm sends it."""
-    show = compile_show(parse_show(ROOT / "shows" / "singapore16.toml"))
-    init_master(tmp_path / "keys")
-    master = load_master(tmp_path / "keys")
+def test_fleet_wide_commands_name_the_drones_and_cancel_sends_nothing(browser, tmp_path, show16):
     port = free_port()
     now = time.time()
     clock = ScaledClock(1.0, now, now)
     state: dict = {}
 
     async def ground(stop):
-        gs = GroundStation(show, master, clock, [("127.0.0.1", 0)], http_port=port)
+        gs = GroundStation(show16, MasterKey(1, bytes(32)), clock, [("127.0.0.1", 0)], http_port=port)
         await gs.start()
+        fleet = ScriptedFleet(gs, drones=6)
+        fleet.step()
         state["gs"] = gs
         await gs.run(stop)
 
     with serving(ground):
         wait(lambda: "gs" in state, "the ground station")
-        page = browser.new_page()
+        gs = state["gs"]
+        page = browser.new_page(viewport={"width": 1280, "height": 800})
         page.goto(f"http://127.0.0.1:{port}")
+        page.get_by_role("tab", name="Fleet").click()
         page.get_by_role("button", name="land all", exact=True).click()
-        page.get_by_text("land every drone?").wait_for(timeout=10000)
+        page.get_by_role("dialog").get_by_text("Land drones 1-6?").wait_for(timeout=10000)
         page.get_by_role("button", name="cancel", exact=True).click()
         page.wait_for_timeout(500)
-        assert not state["gs"].registry.commands
-        page.get_by_role("button", name="land all", exact=True).click()
-        page.get_by_role("button", name="confirm", exact=True).click()
-        wait(lambda: any(c.command == "land" for c in state["gs"].registry.commands.values()), "the command")
+        assert not gs.registry.commands
+        page.get_by_role("button", name="arm", exact=True).click()         # routine: one confirmation
+        page.get_by_role("dialog").get_by_role("button", name="send", exact=True).click()
+        wait(lambda: any(c.command == "arm" for c in gs.registry.commands.values()), "the command")
+        page.close()
+
+
+def _board_show(tmp_path):
+    src = tmp_path / "thirty_two.toml"
+    src.write_text(show_text(THIRTY_TWO, drones=32, rows=4, cols=8))
+    return compile_show(parse_show(src))
+
+
+def test_board_32_tiles_at_1280x800_during_alarms_separation_and_a_dead_station(browser, artifacts, tmp_path):
+    show = _board_show(tmp_path)
+    port = free_port()
+    now = time.time()
+    clock = ScaledClock(1.0, now, now)
+    state: dict = {}
+
+    async def ground(stop):
+        gs = GroundStation(show, MasterKey(1, bytes(32)), clock, [("127.0.0.1", 0), ("127.0.0.1", 0)], http_port=port)
+        await gs.start()
+        fleet = ScriptedFleet(gs)
+        t1 = clock.utc() - 40.0                               # the wall, mid-show
+        gs.registry.schedule = (t1, t1 + show.segments.takeoff_end_s + 2.0)
+        state.update(gs=gs, fleet=fleet)
+
+        async def feed():
+            while not stop.is_set() and not state.get("kill"):
+                fleet.step()
+                for s in gs.endpoint.receiver.stats:
+                    s.packets += 32
+                    s.last_heard = clock.now()
+                await asyncio.sleep(0.1)
+
+        task = asyncio.create_task(feed())
+        await gs.run(stop)
+        await task
+
+    with serving(ground):
+        wait(lambda: "gs" in state, "the ground station")
+        gs, fleet = state["gs"], state["fleet"]
+        page = browser.new_page(viewport={"width": 1280, "height": 800})
+        page.goto(f"http://127.0.0.1:{port}")
+        page.wait_for_function("document.querySelectorAll('.ns-tile[data-health=green]').length === 32", timeout=30000)
+        # Alarms: a precaution with a long cause, a warning, and drones 4 and 9 at 1.0 m (1.5 m required).
+        fleet.override[3] = Override(mode=d.NS_MODE_SAFETY_DESCENDING,
+                                     flags=d.NS_LL_GPS_BAD | d.NS_LL_RTK_LOST | d.NS_LL_FAILSAFE)
+        fleet.override[7] = Override(flags=d.NS_LL_RTK_LOST | d.NS_LL_BATTERY_LOW)
+        snap = gs.monitor.last
+        k4, k9 = (int(np.nonzero(snap.drone == n)[0][0]) for n in (4, 9))
+        fleet.override[9] = Override(offset_m=tuple(snap.p[k4] + np.array([0.0, 1.0, 0.0]) - snap.p[k9]))
+        alarms = page.locator("#ns-alarms")
+        alarms.get_by_text("drone 3: GPS lost: safety descending").wait_for(timeout=10000)
+        alarms.get_by_text("drones 4 and 9", exact=False).wait_for(timeout=10000)
+        page.locator("[class*='Notification']", has_text="GPS lost: safety descending").first.wait_for(timeout=10000)
+        # Every tile readable without scrolling, none covered (by a toast or anything else).
+        boxes = page.evaluate("""() => Array.from(document.querySelectorAll('.ns-tile')).map(t => {
+            const r = t.getBoundingClientRect();
+            const top = document.elementFromPoint(r.x + r.width / 2, r.y + r.height / 2);
+            return [r.x, r.y, r.width, r.height, t.contains(top)]; })""")
+        assert len(boxes) == 32
+        for x, y, w, h, on_top in boxes:
+            assert 0 <= x and x + w <= 1280 and 0 <= y and y + h <= 800 and w >= 44 and h >= 36 and on_top
+        assert page.locator(".ns-tile[data-drone='3']").get_attribute("data-health") == "red"
+        assert page.locator(".ns-tile[data-drone='3'] .w").text_content() == "DESCEND"
+        assert page.locator(".ns-tile[data-drone='7']").get_attribute("data-health") == "yellow"
+        widths = {round(b[2]) for b in boxes}
+        assert len(widths) == 1                              # fixed columns, whatever the words
+        page.wait_for_timeout(1500)
+        page.screenshot(path=str(artifacts / "gcs-board-32.png"))
+        # The alarm selects its drone.
+        alarms.get_by_text("drone 3: GPS lost: safety descending").click()
+        wait(lambda: gs.selected() == 3, "drone 3 selected from its alarm")
+        # The station dies: the page says so in red at once, and greys what it shows.
+        assert not page.locator("#ns-lost").is_visible()
+        state["kill"] = True
+        gs._loop.call_soon_threadsafe(gs.close)
+        page.wait_for_function("document.body.classList.contains('ns-stale')", timeout=10000)
+        assert "CONNECTION LOST" in page.locator("#ns-lost").text_content()
+        assert page.locator("#ns-lost").is_visible()
+        page.close()
+
+
+def test_radio_down_is_an_alarm(browser, tmp_path, show16):
+    """Four live drones talk on radio 1 only: radio 2 hears nothing, and the board says so."""
+    init_master(tmp_path / "keys")
+    keys = [provision_drone(tmp_path / "keys", n) for n in range(1, 5)]
+    master = load_master(tmp_path / "keys")
+    port = free_port()
+    now = time.time()
+    clock = ScaledClock(1.0, now, now)
+    state: dict = {}
+
+    async def fleet(stop):
+        gs = GroundStation(show16, master, clock, [("127.0.0.1", 0), ("127.0.0.1", 0)], http_port=port)
+        await gs.start()
+        drones = [LiveDrone(show16, n, keys[n - 1], gs.link_addrs[:1], FleetConfig(seed=n), clock) for n in range(1, 5)]
+        tasks = [asyncio.create_task(dr.run(stop)) for dr in drones] + [asyncio.create_task(gs.run(stop))]
+        state.update(gs=gs)
+        await asyncio.gather(*tasks)
+
+    with serving(fleet):
+        wait(lambda: "gs" in state and len(state["gs"].registry.drones) == 4, "4 drones heard")
+        page = browser.new_page(viewport={"width": 1280, "height": 800})
+        page.goto(f"http://127.0.0.1:{port}")
+        page.locator("#ns-alarms").get_by_text("radio 2 down", exact=False).wait_for(timeout=20000)
+        assert "never received anything" in page.locator("#ns-alarms").text_content()
         page.close()
