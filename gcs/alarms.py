@@ -48,6 +48,8 @@ class Alarm:
     acknowledged: bool = False
     absent_since: float | None = None
     """Clock time the condition was last found missing (None while it holds)."""
+    group: str = ""
+    """The cause without its value, for grouping toasts."""
 
     @property
     def active(self) -> bool:
@@ -67,6 +69,8 @@ class Condition:
     severity: int
     drone: int | None
     cause: str
+    group: str | None = None
+    """What toasts group by (default the cause): the cause without its measured value."""
 
 
 class AlarmBook:
@@ -92,7 +96,7 @@ class AlarmBook:
         for key, c in found.items():
             a = self._alarms.get(key)
             if a is None:
-                a = self._alarms[key] = Alarm(key, c.severity, c.drone, c.cause, utc)
+                a = self._alarms[key] = Alarm(key, c.severity, c.drone, c.cause, utc, group=c.group or c.cause)
                 raised.append(a)
                 continue
             a.absent_since = None
@@ -141,7 +145,7 @@ def toasts(raised: list[Alarm]) -> list[tuple[int, str, str]]:
     """
     groups: dict[tuple[int, str], list[Alarm]] = {}
     for a in sorted(raised, key=lambda a: (-a.severity, a.drone or 0)):
-        groups.setdefault((a.severity, a.cause if a.key[0] == "drone" else a.text), []).append(a)
+        groups.setdefault((a.severity, a.group if a.key[0] == "drone" else a.text), []).append(a)
     out = []
     items = list(groups.items())
     for i, ((sev, cause), alarms) in enumerate(items):

@@ -39,6 +39,9 @@ NETWORK_SIZE = 254
 """Drones one link network reaches (MAVLink system ids). The board shows a fleet over several networks,
 but this station's endpoint speaks to the first network only: larger fleets are monitored, not yet
 commanded, past drone 254."""
+RED_TOAST_S = 30.0
+YELLOW_TOAST_S = 12.0
+"""How long toasts stay (the alarm list keeps every alarm; a toast only draws the eye to it)."""
 PLOT_EVERY = 5
 """Redraws between plot updates (2 Hz: the plots are for trends)."""
 
@@ -293,4 +296,4 @@ class GroundStation:
         for sev, title, body in toasts(raised):
             for client in self.server.get_clients().values():
                 client.add_notification(title, body, color=_TOAST_COLOUR.get(sev, "yellow"),
-                                        auto_close_seconds=None if sev >= RED else 12.0)
+                                        auto_close_seconds=RED_TOAST_S if sev >= RED else YELLOW_TOAST_S)

@@ -184,6 +184,7 @@ def classify(key: int) -> Health:
         what = _PRECAUTION_TEXT[mode]
         if ordered:
             base, word = (RED, "KILLED") if mode == _M["terminated"] else _MODE_WORD[mode]
+            what = "motors cut" if mode == _M["terminated"] else MODE_NAMES[mode].replace("_", " ")
             reasons.append(Reason("ordered", base if mode == _M["terminated"] else BLUE, word, f"{what} (operator)"))
         else:
             cause = next((text for bit, text in _CAUSES if flags & bit), None)

@@ -175,7 +175,7 @@ class FleetMonitor:
                     cause = f"clock {off[0] * 1000:+.1f} ms off (measured to +/-{off[1] * 500:.1f} ms)" if off else r.text
                 elif r.kind == "off_pad":
                     cause = f"landed {np.linalg.norm(p[k, :2] - show.home[n - 1, :2]):.1f} m off its pad"
-                found[("drone", n, r.kind)] = Condition(r.severity, n, cause)
+                found[("drone", n, r.kind)] = Condition(r.severity, n, cause, r.text)
         raised = self.alarms.update(found)
         span = cfg.battery_full_v - cfg.battery_empty_v
         battery = np.clip((a["battery_v"] - cfg.battery_empty_v) / span, 0.0, 1.0)
