@@ -1,21 +1,30 @@
 #!/usr/bin/env python3
-"""Ground-station benchmark: one dashboard update at 32, 254 and 1000 drones; telemetry-to-scene latency.
+"""Ground-station benchmark: one dashboard update at 32, 254 and 1000 drones; latency; the page in Chromium.
 
-    python bench/gcs.py [--sizes 32,254,1000]
+    python bench/gcs.py [--sizes 32,254,1000] [--baseline REV] [--no-page]
 
-1. Server-side cost of one full redraw (tiles or table, clock, commands,
-   links, events, plots, the batched fleet point cloud) with N drones in the
-   registry, against the naive scene (one node per drone, each moved), in
-   this process. No browser is connected: this is the server's share.
+1. Server-side cost of one full dashboard update (N statuses taken in, then
+   the redraw: health, alarms, board payload, commands, the selected drone,
+   the batched fleet scene) with N drones, median of 20, side by side with
+   the dashboard as it was at git revision REV (default: before issue 16),
+   loaded from git into this process; and the fleet scene as one batched
+   node against the naive one node per drone. No browser is connected: this
+   is the server's share.
 2. 32 drones sending status at 10 Hz over loopback sockets to a running
    ground station: the time from a status being sent to the redraw that puts
    it in the scene (median and 95th percentile).
+3. The page with 1000 drones (a scripted fleet at 10 Hz) in headless
+   Chromium at 1280x800, today's dashboard and the baseline's: the main
+   thread's long tasks (over 50 ms) and frame gaps over 10 s, and for
+   today's the time from a click on a table row to the selection reaching
+   the server.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import importlib.util
 import socket
 import sys
 import tempfile
@@ -63,20 +72,64 @@ def _status(n: int, t: float, p) -> object:
                                              d.NS_MODE_PATH, 18, 6, 0, [0] * 8)
 
 
-def update_cost(n: int, show) -> None:
+BASELINE = "a156263"
+"""The main revision before issue 16 (the dashboard the issue measured)."""
+
+
+def load_baseline(rev: str):
+    """The `gcs` package at git revision `rev`, imported as `gcs_before` (None when git cannot give it)."""
+    import importlib
+    import subprocess
+
+    tmp = Path(tempfile.mkdtemp(prefix="gcs-before-")) / "gcs_before"
+    tmp.mkdir()
+    for name in ("__init__.py", "app.py", "fleet.py"):
+        res = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:gcs/{name}"], capture_output=True, text=True)
+        if res.returncode != 0:
+            return None
+        (tmp / name).write_text(res.stdout)
+    sys.path.insert(0, str(tmp.parent))
+    return importlib.import_module("gcs_before.app")
+
+
+def _flying(show, rng, t_show: float = 40.0) -> np.ndarray:
+    """Every drone where the show has it at `t_show`, with 5 cm of noise: a fleet in flight."""
+    from gcs.plan import FleetPlan
+
+    if getattr(show, "_bench_plan", None) is None:
+        object.__setattr__(show, "_bench_plan", FleetPlan(show))
+    return show._bench_plan.positions(np.full(show.n_drones, t_show)) + rng.normal(0.0, 0.05, (show.n_drones, 3))
+
+
+def _timed(gs, n: int, rng, repeats: int = 20) -> tuple[float, float]:
+    """(median ms of ingest + redraw, median ms of the redraw alone) over `repeats` updates."""
+    full, redraw = [], []
+    for r in range(repeats):
+        # The statuses are built first: making pymavlink messages is the drones' work, not the station's.
+        pos = _flying(gs.show, rng, 40.0 + 0.1 * r)
+        msgs = [_status(k, time.time(), pos[k - 1]) for k in range(1, n + 1)]
+        t0 = time.perf_counter()
+        for k, m in enumerate(msgs, 1):
+            gs.registry.on_status(k, m)
+        t1 = time.perf_counter()
+        gs.redraw()
+        t2 = time.perf_counter()
+        full.append(t2 - t0)
+        redraw.append(t2 - t1)
+    return float(np.median(full)) * 1e3, float(np.median(redraw)) * 1e3
+
+
+def update_cost(n: int, show, before) -> None:
     async def main():
         gs = GroundStation(show, MASTER, SystemClock(), [("127.0.0.1", 0)], http_port=_port())
         await gs.start()
         rng = np.random.default_rng(0)
+        pos = _flying(show, rng)
         for k in range(1, n + 1):
-            gs.registry.on_status(k, _status(k, time.time(), rng.uniform(-30, 30, 3)))
+            gs.registry.on_status(k, _status(k, time.time(), pos[k - 1]))
+        gs.h_drone.h_select.value = "1"                   # a selected drone: its details and plots are drawn
         gs.redraw()
-        t0 = time.perf_counter()
-        for _ in range(20):
-            for k in range(1, n + 1):
-                gs.registry.on_status(k, _status(k, time.time(), rng.uniform(-30, 30, 3)))
-            gs.redraw()
-        ours = (time.perf_counter() - t0) / 20
+        ours, ours_redraw = _timed(gs, n, rng)
         # Naive scene: one node per drone, each moved on every update.
         nodes = [gs.server.scene.add_icosphere(f"naive/{k}", radius=0.3, position=(0.0, 0.0, 0.0))
                  for k in range(n)]
@@ -85,13 +138,25 @@ def update_cost(n: int, show) -> None:
             for node in nodes:
                 node.position = tuple(rng.uniform(-30, 30, 3))
         naive = (time.perf_counter() - t0) / 5
+        snap = gs.monitor.last
         t0 = time.perf_counter()
         for _ in range(20):
-            gs._draw_fleet()
+            gs._draw_fleet(snap)
         batched = (time.perf_counter() - t0) / 20
         gs.close()
-        print(f"{n} drones: one full dashboard update {ours * 1e3:.1f} ms; fleet scene alone {batched * 1e3:.2f} ms "
-              f"as one batched node vs {naive * 1e3:.1f} ms as {n} nodes ({naive / batched:.0f}x)")
+        old = ""
+        if before is not None:
+            og = before.GroundStation(show, MASTER, SystemClock(), [("127.0.0.1", 0)], http_port=_port())
+            await og.start()
+            for k in range(1, n + 1):
+                og.registry.on_status(k, _status(k, time.time(), pos[k - 1]))
+            og.redraw()
+            then, then_redraw = _timed(og, n, rng)
+            og.close()
+            old = f"; before: {then:.1f} ms ({then_redraw:.1f} ms redraw), {then / ours:.1f}x ours"
+        print(f"{n} drones: one full dashboard update {ours:.1f} ms ({ours_redraw:.1f} ms redraw, "
+              f"{ours - ours_redraw:.1f} ms taking in {n} statuses){old}; fleet scene alone {batched * 1e3:.2f} ms "
+              f"as one batched node vs {naive * 1e3:.1f} ms as {n} nodes ({naive / batched:.0f}x)", flush=True)
 
     asyncio.run(main())
 
@@ -104,13 +169,13 @@ def latency(show) -> None:
         samples: list[float] = []
         original = gs._draw_fleet
 
-        def measured():
-            original()
+        def measured(snap):
+            original(snap)
             now = time.time()
             for n, v in gs.registry.drones.items():
-                if v.history and (n, v.history[-1][0]) not in seen:
-                    seen.add((n, v.history[-1][0]))
-                    samples.append(now - v.history[-1][0])
+                if v.history and (n, v.history[-1].utc_ms) not in seen:
+                    seen.add((n, v.history[-1].utc_ms))
+                    samples.append(now - v.history[-1].utc_ms / 1000.0)
 
         seen: set = set()
         gs._draw_fleet = measured
@@ -135,18 +200,109 @@ def latency(show) -> None:
     asyncio.run(main())
 
 
+PAGE_JS = """() => new Promise(done => {
+    const long = []; const gaps = []; let last = performance.now();
+    const obs = new PerformanceObserver(l => l.getEntries().forEach(e => long.push(e.duration)));
+    obs.observe({entryTypes: ['longtask']});
+    function frame(t) { gaps.push(t - last); last = t; if (gaps.length < 100000) requestAnimationFrame(frame); }
+    requestAnimationFrame(frame);
+    setTimeout(() => { obs.disconnect(); done({long, gaps}); }, 10000);
+})"""
+
+
+def page(show, before) -> None:
+    """The page with 1000 drones in Chromium: long tasks, frame gaps, row click to the server."""
+    import threading
+
+    from playwright.sync_api import sync_playwright
+
+    spec = importlib.util.spec_from_file_location("scripted", ROOT / "tests" / "browser" / "scripted.py")
+    scripted = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(scripted)
+    from gcs.plan import FleetPlan
+
+    plan = FleetPlan(show)
+    args = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+            "--disable-sync", "--no-first-run", "--disable-quic"]
+    for label, mod in (("today", None), ("before", before)):
+        if label == "before" and mod is None:
+            continue
+        port = _port()
+        state: dict = {}
+        done = threading.Event()
+
+        async def serve():
+            cls = GroundStation if mod is None else mod.GroundStation
+            gs = cls(show, MASTER, SystemClock(), [("127.0.0.1", 0)], http_port=port)
+            await gs.start()
+            t1 = time.time() - 40.0
+            t2 = t1 + show.segments.takeoff_end_s + 2.0
+            if mod is None:
+                gs.registry.schedule = (t1, t2)
+            else:
+                gs.schedule = mod.Schedule(t1, t2)
+            nums = np.arange(1, show.n_drones + 1)
+            state["gs"] = gs
+            while not done.is_set():
+                st = np.full(show.n_drones, float(show.segments.show_time(time.time(), t1, t2)))
+                pos = plan.positions(st, nums)
+                for k in range(show.n_drones):
+                    gs.registry.on_status(k + 1, _status(k + 1, time.time(), pos[k]))
+                gs.redraw()
+                await asyncio.sleep(0.1)
+            gs.close()
+
+        th = threading.Thread(target=lambda: asyncio.run(serve()), daemon=True)
+        th.start()
+        while "gs" not in state:
+            time.sleep(0.05)
+        with sync_playwright() as pw:
+            b = pw.chromium.launch(executable_path="/usr/bin/chromium", headless=True, args=args)
+            pg = b.new_page(viewport={"width": 1280, "height": 800})
+            pg.goto(f"http://127.0.0.1:{port}")
+            pg.wait_for_timeout(5000)
+            r = pg.evaluate(PAGE_JS)
+            clicks = []
+            if mod is None:
+                gs = state["gs"]
+                for k in range(10):
+                    row = pg.locator(".ns-row").nth(k)
+                    n = int(row.get_attribute("data-drone"))
+                    t0 = time.perf_counter()
+                    row.click()
+                    while gs.selected() != n:
+                        time.sleep(0.002)
+                    clicks.append(time.perf_counter() - t0)
+            b.close()
+        done.set()
+        th.join(timeout=30)
+        gaps = np.array(r["gaps"][1:]) if len(r["gaps"]) > 1 else np.zeros(1)
+        extra = (f"; a table row's click reaches the server in {np.median(clicks) * 1e3:.0f} ms median "
+                 f"(max {max(clicks) * 1e3:.0f})" if clicks else "")
+        print(f"page, {show.n_drones} drones, {label}: {len(r['long'])} long tasks in 10 s (longest "
+              f"{max(r['long'], default=0):.0f} ms, {sum(r['long']) / 100:.0f}% of the time), frame gap median "
+              f"{np.median(gaps):.0f} ms, 95th percentile {np.percentile(gaps, 95):.0f} ms{extra}", flush=True)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", default="32,254,1000")
+    parser.add_argument("--baseline", default=BASELINE, help="git revision of the dashboard to compare with")
+    parser.add_argument("--no-page", action="store_true", help="skip the Chromium page measurement")
     args = parser.parse_args()
+    before = load_baseline(args.baseline)
+    if before is None:
+        print(f"baseline {args.baseline} not available from git: today's figures only")
     with tempfile.TemporaryDirectory() as tmp:
         for n in (int(x) for x in args.sizes.split(",")):
             path = Path(tmp) / f"g{n}.toml"
             path.write_text(make_show(n, 2.0, 3))
             show = compile_show(parse_show(path))
-            update_cost(n, show)
+            update_cost(n, show, before)
             if n == 32:
                 latency(show)
+            if n == 1000 and not args.no_page:
+                page(show, before)
     return 0
 
 

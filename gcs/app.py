@@ -31,14 +31,10 @@ from link.keys import MasterKey
 from link.udp import GroundEndpoint
 
 from .alarms import toasts
-from .fleet import COLOURS, COMMAND_NAMES, RED, Event, FleetRegistry, HealthConfig
+from .fleet import COLOURS, COMMAND_NAMES, NETWORK_SIZE, RED, Event, FleetRegistry, HealthConfig
 from .monitor import FleetMonitor, Snapshot
 
 _TOAST_COLOUR = {RED: "red"}
-NETWORK_SIZE = 254
-"""Drones one link network reaches (MAVLink system ids). The board shows a fleet over several networks,
-but this station's endpoint speaks to the first network only: larger fleets are monitored, not yet
-commanded, past drone 254."""
 RED_TOAST_S = 30.0
 YELLOW_TOAST_S = 12.0
 """How long toasts stay (the alarm list keeps every alarm; a toast only draws the eye to it)."""
@@ -99,6 +95,9 @@ class GroundStation:
 
     def send_command(self, command: int | str, drones: tuple[int, ...] | None = None) -> None:
         """Send a fleet command to some drones (default: all heard), each under its own key.
+
+        The endpoint speaks to one network (drones 1..NETWORK_SIZE): the board shows a larger fleet,
+        but commands reach only the first network.
 
         Args:
             command: an NS_CMD_* code or its name (`land`, `return_home`, `hold`, ...).

@@ -45,6 +45,8 @@ COLOURS = ("green", "blue", "yellow", "red", "grey")
 """Health colours, least to most severe (their index is the severity)."""
 GREEN, BLUE, YELLOW, RED, GREY = range(5)
 
+NETWORK_SIZE = 254
+"""Drones one link network holds (MAVLink system ids 1..254; DESIGN: larger fleets use several networks)."""
 HISTORY = 300
 """Status samples kept per drone for the plots (30 s at 10 Hz)."""
 SYNC_SAMPLES = 16
@@ -67,6 +69,9 @@ class HealthConfig:
     """A drone landed farther than this from its pad (horizontally) landed off its pad."""
     preflight_grace_s: float = 20.0
     """A drone heard this long without passing its pre-flight checks is a warning (before: `check`)."""
+    fresh_s: float = 0.5
+    """Positions older than this (5 missed statuses) take no part in the separation check: a drone that
+    stopped reporting is not where it was."""
     separation_allowance_m: float = 0.1
     """Below `min_separation` by more than this is an alarm: the estimates are noisy to a few
     centimetres, and drones on pads exactly the minimum apart must not flap."""

@@ -127,7 +127,7 @@ class FleetMonitor:
         bits |= np.where(unplanned, LANDING_UNPLANNED, 0)
         # Separation, from the telemetry: airborne drones heard now.
         closest = None
-        air = heard & ~np.isin(mode, _GROUND) & (p[:, 2] > 0.5)
+        air = (a["age_s"] <= cfg.fresh_s) & ~np.isin(mode, _GROUND) & (p[:, 2] > 0.5)
         sep_now: set[tuple[int, int]] = set()
         if air.sum() >= 2:
             ia = np.nonzero(air)[0]

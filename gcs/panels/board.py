@@ -18,13 +18,12 @@ from importlib import resources
 import numpy as np
 
 from ..alarms import AlarmBook
+from ..fleet import NETWORK_SIZE
 from ..monitor import Snapshot
 from ..plan import show_phase
 
 TILES_MAX = 32
 """Up to this many drones the board shows tiles (one network's worth at 1280x800); beyond, the table."""
-NETWORK_SIZE = 254
-"""Drones per network: MAVLink system ids 1..254 (DESIGN: larger fleets use several networks)."""
 ALARMS_SHOWN = 60
 
 
@@ -93,7 +92,9 @@ def board_payload(show, snap: Snapshot, alarms: AlarmBook, schedule, selected: i
         "fleet": {"expected": show.n_drones, "table": show.n_drones > TILES_MAX,
                   "num": _b64(snap.drone, "<u2"), "col": _b64(snap.colour, "u1"), "word": _b64(wi, "u1"),
                   "bat": _b64(np.round(snap.battery * 100), "u1"), "cause": _b64(ci, "<u2"),
-                  "err": _b64(np.clip(np.round(snap.error_m * 100), 0, 65535), "<u2"),
+                  # Decimetres: the table reads to 0.1 m, and a value that changes every update would send
+                  # every drone's arrays every update.
+                  "err": _b64(np.clip(np.round(snap.error_m * 10), 0, 65535), "<u2"),
                   "net": _b64((snap.drone - 1) // NETWORK_SIZE + 1, "u1"),
                   "words": list(words), "causes": list(causes)},
         "alarms": {"active": len(active), "unacked": sum(not a.acknowledged for a in active),
@@ -119,12 +120,23 @@ class BoardPanel:
         server.gui._websock_interface.queue_message(_messages.RunJavascriptMessage(source=script()))
         gui.add_html("<div class='ns-board'><div id='ns-clock' class='ns-clock'></div><div id='ns-fleet'></div>"
                      "<div id='ns-alarms'></div></div>")
+        # Two elements: the fleet's arrays change only when a drone's state does (most updates change the
+        # clock alone), so a 1000-drone update usually sends well under a kilobyte.
+        self.h_fleet = gui.add_html("")
         self.h_data = gui.add_html("")
-        self._last = ""
+        self._last = self._last_fleet = ""
+        self._version = 0
 
     def update(self, payload: dict) -> None:
-        """Send one payload (only when it changed)."""
-        text = json.dumps(payload, separators=(",", ":")).replace("</", "<\\/")
+        """Send one payload: the fleet part only when it changed."""
+        fleet = json.dumps(payload["fleet"], separators=(",", ":")).replace("</", "<\\/")
+        if fleet != self._last_fleet:
+            self._last_fleet = fleet
+            self._version += 1
+            self.h_fleet.content = f"<script type='application/json' id='ns-fleet-data'>{fleet}</script>"
+        rest = {k: v for k, v in payload.items() if k != "fleet"}
+        rest["fv"] = self._version
+        text = json.dumps(rest, separators=(",", ":")).replace("</", "<\\/")
         if text != self._last:
             self._last = text
             self.h_data.content = f"<script type='application/json' id='ns-data'>{text}</script>"

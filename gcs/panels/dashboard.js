@@ -171,7 +171,7 @@
       row.dataset.drone = f.num[i];
       row.dataset.health = COLOURS[f.col[i]];
       const vals = [null, String(f.num[i]), String(f.net[i]), f.words[f.word[i]], f.bat[i] + "%",
-                    (f.err[i] / 100).toFixed(2), f.causes[f.cause[i]]];
+                    (f.err[i] / 10).toFixed(1), f.causes[f.cause[i]]];
       const dot = "dot ns-c" + f.col[i];
       if (c[0].className !== dot) c[0].className = dot;
       for (let k = 1; k < 7; k++) if (c[k].textContent !== vals[k]) c[k].textContent = vals[k];
@@ -200,20 +200,25 @@
       (rows.length ? rows.join("") : '<div class="ns-noalarm">no alarms</div>') + "</div>";
   }
 
+  let fleetText = "";
   function take() {
-    const src = document.getElementById("ns-data");
-    if (!src) return;
-    const text = src.textContent;
-    if (text === lastText) return;
-    lastText = text;
+    const src = document.getElementById("ns-data"), fsrc = document.getElementById("ns-fleet-data");
+    if (!src || !fsrc) return;
+    const text = src.textContent, ftext = fsrc.textContent;
+    if (text === lastText && ftext === fleetText) return;
     const p = JSON.parse(text);
-    if (p.clock.utc === lastUtc) return;
-    lastUtc = p.clock.utc;
-    lastAt = Date.now();
-    const f = p.fleet;
-    f.num = Array.from(b64(f.num, Uint16Array));
-    f.col = b64(f.col, Uint8Array); f.word = b64(f.word, Uint8Array); f.bat = b64(f.bat, Uint8Array);
-    f.cause = b64(f.cause, Uint16Array); f.err = b64(f.err, Uint16Array); f.net = b64(f.net, Uint8Array);
+    if (ftext !== fleetText || !last) {
+      const f = JSON.parse(ftext);
+      f.num = Array.from(b64(f.num, Uint16Array));
+      f.col = b64(f.col, Uint8Array); f.word = b64(f.word, Uint8Array); f.bat = b64(f.bat, Uint8Array);
+      f.cause = b64(f.cause, Uint16Array); f.err = b64(f.err, Uint16Array); f.net = b64(f.net, Uint8Array);
+      p.fleet = f;
+      fleetText = ftext;
+    } else {
+      p.fleet = last.fleet;
+    }
+    lastText = text;
+    if (p.clock.utc !== lastUtc) { lastUtc = p.clock.utc; lastAt = Date.now(); }
     last = p;
     document.body.classList.remove("ns-stale");
     drawClock(p.clock);
