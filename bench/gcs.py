@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import importlib.util
 import socket
 import sys
 import tempfile
@@ -216,9 +215,6 @@ def page(show, before) -> None:
 
     from playwright.sync_api import sync_playwright
 
-    spec = importlib.util.spec_from_file_location("scripted", ROOT / "tests" / "browser" / "scripted.py")
-    scripted = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(scripted)
     from gcs.plan import FleetPlan
 
     plan = FleetPlan(show)

@@ -104,7 +104,8 @@ class DronePanel:
              + ("" if np.isnan(dev) else f", {dev:.2f} m from the plan")),
             ("clock", "-" if off is None else f"{off[0] * 1000:+.1f} ms (+/-{off[1] * 500:.1f})"),
             ("firmware", f"{s.firmware_commit:08x}{' (dirty)' if s.firmware_dirty else ''}"),
-            ("heard", f"{snap.age_s[k]:.1f} s ago"),
+            # "now" while statuses flow: a value that changes every update would resend the panel each time.
+            ("heard", "now" if snap.age_s[k] < 0.5 else f"{snap.age_s[k]:.1f} s ago"),
             ("status bits", " ".join(decode_flags(s.ll_flags)) or "none"),
         ]
         table = "".join(f"<tr><td style='color:#adb5bd;padding-right:8px;vertical-align:top'>{a}</td>"
