@@ -41,7 +41,17 @@ def sphere_mesh(radius: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def ring_mesh(radius: float, tube: float, segments: int = 24, sides: int = 6) -> tuple[np.ndarray, np.ndarray]:
-    """A torus in the horizontal plane: vertices (segments * sides, 3) float32, faces uint32."""
+    """A torus in the horizontal plane.
+
+    Args:
+        radius: from the centre to the middle of the tube, m.
+        tube: the tube's radius, m.
+        segments: around the ring.
+        sides: around the tube.
+
+    Returns:
+        (vertices (segments * sides, 3) float32, faces (2 * segments * sides, 3) uint32).
+    """
     u = np.linspace(0, 2 * np.pi, segments, endpoint=False)
     w = np.linspace(0, 2 * np.pi, sides, endpoint=False)
     uu, ww = np.meshgrid(u, w, indexing="ij")

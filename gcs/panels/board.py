@@ -39,7 +39,13 @@ def script() -> str:
 
 
 def clock_payload(show, utc: float, schedule: tuple[float, float] | None) -> dict:
-    """The show clock: UTC, show time, phase (and what comes next), seconds to t1 and t2."""
+    """The show clock: UTC, show time, phase (and what comes next), seconds to t1 and t2.
+
+    Args:
+        show: the compiled show.
+        utc: the station's UTC now, s.
+        schedule: (t1, t2) UTC the fleet accepted, or None.
+    """
     if schedule is None:
         return {"utc": utc, "show": None, "phase": "no take-off scheduled", "next": "", "t1": None, "t2": None}
     t1, t2 = schedule
