@@ -26,6 +26,10 @@ def test_raised_once_kept_then_cleared_after_the_delay_and_kept_in_the_list():
     book.update(gps)                                                # back before the delay: same alarm
     assert len(book.listing()) == 1
     book.update({})
+    clock.advance(0.2)
+    book.update({})
+    assert book.active()                                            # 0.2 s gone is not gone
+    book.update({})
     clock.advance(CLEAR_AFTER_S + 0.01)
     book.update({})
     assert not book.active() and book.listing()[0].cleared_utc is not None and not book.listing()[0].active

@@ -178,8 +178,10 @@ def test_registry_keeps_the_shortest_round_trip_and_flags_a_clock_surely_off():
     off, rtt = reg.drones[1].clock_offset()
     assert rtt == pytest.approx(0.001, abs=1e-6) and off == pytest.approx(0.0012, abs=1e-6)   # UTC-sized floats
     reg.on_timesync(2, t, t + 0.001 + 2 * HealthConfig().clock_limit_s, t + 0.002)
+    reg.on_status(3, status())
+    reg.on_timesync(3, t, t + 0.003 + 0.0055, t + 0.006)       # 5.5 ms off, but to within 3 ms: not surely
     keys = _keys(reg)
-    assert not keys[1] & CLOCK_OFF and keys[2] & CLOCK_OFF
+    assert not keys[1] & CLOCK_OFF and keys[2] & CLOCK_OFF and not keys[3] & CLOCK_OFF
 
 
 def test_show_hash_and_firmware_warnings():

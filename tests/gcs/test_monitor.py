@@ -123,6 +123,20 @@ def test_the_separation_allowance(show, gap, alarm):
     assert bool([a for a in mon.alarms.active() if a.key[0] == "separation"]) == alarm
 
 
+def test_a_stale_position_takes_no_part_in_the_separation_check(show):
+    # Drone 2 last reported 1 s ago (not silent yet) where drone 1 is now: no separation alarm.
+    clock = ManualClock()
+    reg = FleetRegistry(clock, bytes.fromhex(show.source_sha256)[:8], show.n_drones)
+    mon = FleetMonitor(reg, show, 1)
+    at = lambda x: d.MAVLink_ns_fleet_status_message(0, int(x * 1000), 0, 20000, 0, 1, d.NS_LL_ARMED, 0, 24000, 0,  # noqa: E731
+                                                    d.NS_MODE_PATH, 18, 6, 0, [0] * 8)
+    reg.on_status(2, at(0.5))
+    clock.advance(1.0)
+    reg.on_status(1, at(0.0))
+    mon.update([LinkStats()])
+    assert not [a for a in mon.alarms.active() if a.key[0] == "separation"]
+
+
 def test_off_plan_after_it_holds_for_a_second(show):
     rig = Rig(show)
     rig.fleet.override[5] = Override(offset_m=(0.0, 2.0, 0.0))

@@ -44,7 +44,9 @@ def test_accepted_is_not_executed_until_the_mode_changes():
         ack(reg2, k, cmd.seq)
     o = cmd.outcome(clock2.now(), reg2.drones, 3.0)
     assert o["executed"] == [] and o["pending"] == [1, 2, 3, 4] and o["not_executed"] == []
-    clock2.advance(3.5)
+    clock2.advance(2.0)                                    # within the time an effect may take: still pending
+    assert cmd.outcome(clock2.now(), reg2.drones, 3.0)["not_executed"] == []
+    clock2.advance(1.5)
     for k in (1, 2, 3, 4):
         reg2.on_status(k, status(mode=d.NS_MODE_SAFETY_LANDING))
     o = cmd.outcome(clock2.now(), reg2.drones, 3.0)
@@ -72,6 +74,7 @@ def test_a_rejected_takeoff_changes_nothing_on_the_station():
     for k in range(1, 17):
         ack(reg, k, first.seq)
     assert reg.schedule == (1000.0, 1015.0)
+    assert sum("take-off scheduled" in e.text for e in reg.events) == 1      # adopted once, not per drone
     # Mid-show, a second take-off: every drone refuses it. The clock keeps the first schedule.
     again = reg.new_command("takeoff", tuple(range(1, 17)), schedule=(2000.0, 2015.0))
     for k in range(1, 17):
