@@ -31,6 +31,7 @@ from link.keys import MasterKey
 from link.udp import GroundEndpoint
 
 from .alarms import toasts
+from .audio import AudioPanel
 from .fleet import COLOURS, COMMAND_NAMES, NETWORK_SIZE, RED, Event, FleetRegistry, HealthConfig
 from .monitor import FleetMonitor, Snapshot
 
@@ -76,6 +77,7 @@ class GroundStation:
         self.gui = gui
         self.link_addrs: list[tuple[str, int]] = []
         self._redraws = 0
+        self.audio: AudioPanel | None = None
 
     @property
     def schedule(self) -> tuple[float, float] | None:
@@ -226,6 +228,8 @@ class GroundStation:
         self.scene = FleetScene(server, self.show, self.monitor.plan, self.select)
         h_paths = gui.add_checkbox("all planned paths", False)
         h_paths.on_update(lambda _: self.scene.show_all_paths(h_paths.value))
+        # The music follows the show clock once the take-off is scheduled (rehearsals: the simulated clock).
+        self.audio = AudioPanel(gui, self.show.music) if self.show.music is not None else None
         self._selected_drawn: int | None = None
 
     def redraw(self) -> None:
@@ -249,6 +253,17 @@ class GroundStation:
             self._draw_links(snap)
         self._draw_fleet(snap)
         self._notify_and_log(snap.raised)
+        if self.audio is not None:
+            self._play_music()
+
+    def _play_music(self) -> None:
+        sched, utc = self.registry.schedule, self.clock.utc()
+        st = float(self.show.segments.show_time(utc, *sched)) if sched is not None else None
+        rate = float(getattr(self.clock, "speed", 1.0))
+        waiting = (sched is not None and utc < sched[1] and st is not None
+                   and st >= self.show.segments.takeoff_end_s - 1e-6)          # the hold before t2
+        running = st is not None and 0.0 <= st < self.show.duration_s and not waiting
+        self.audio.update(st if st is not None else 0.0, running, rate, self.clock.now() / rate)
 
     def _draw_fleet(self, snap: Snapshot) -> None:
         if not len(snap.drone):

@@ -15,6 +15,7 @@ import numpy as np
 
 from choreography.showfile import Show
 
+from .audio import AudioPanel
 from .scene import box_segments as _box_segments
 
 
