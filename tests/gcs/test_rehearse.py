@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -77,8 +78,17 @@ def test_faulty_drones_take_their_precautions_and_the_rest_finish(short_source, 
 
 
 def _emulator_pids() -> set[int]:
+    """Emulator processes of this checkout (their working directory is ROOT): other checkouts on the
+    same machine may be rehearsing at the same time."""
     out = subprocess.run(["pgrep", "-f", "choreography.cli emulate"], capture_output=True, text=True).stdout
-    return {int(p) for p in out.split()}
+    mine = set()
+    for p in out.split():
+        try:
+            if Path(f"/proc/{p}/cwd").resolve() == ROOT.resolve():
+                mine.add(int(p))
+        except OSError:                      # gone meanwhile
+            pass
+    return mine
 
 
 def test_ctrl_c_lands_every_drone_where_it_is_and_stops_cleanly(short_source, tmp_path):
