@@ -241,6 +241,8 @@ class TakeoffConfig:
     """Altitude the fleet climbs to from its pads, m (the `h` of takeoff(h, t1, n, t2))."""
     home: Shape
     """Launch pads on the ground (kind `grid` or `points`, plane `xy`, z = 0)."""
+    placement_error_m: float = 0.3
+    """Standard deviation of where the crew puts a drone down around its pad, m (the take-off corrects it)."""
 
 
 @dataclass(frozen=True)
@@ -752,8 +754,9 @@ def parse_show_data(data: dict, *, file: str = "<show>", text: str = "", sha256:
         t.fail("altitude", f"expected at most the performance zone height {geofence.performance[2]:g} m, "
                f"got {altitude:g}")
     home = _read_shape(t.table("home"), n_drones, base_dir, home=True)
+    placement = t.number("placement_error", 0.3, ge=0.0, unit="m")
     t.finish()
-    takeoff = TakeoffConfig(altitude, home)
+    takeoff = TakeoffConfig(altitude, home, placement)
 
     from .music import read_at, read_cues, read_music
 

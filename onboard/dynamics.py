@@ -11,6 +11,16 @@ unit mass:
 
 with R's third column [cos phi sin theta, -sin phi, cos phi cos theta] for
 yaw 0 and w the wind (the disturbance W = A w plus gust forces).
+
+A ninth state, when x has nine columns, is the thrust the motors actually
+produce: the commanded thrust through a first-order motor response,
+
+    T_m'   = (T - T_m) / tau_motor,
+
+and T_m replaces T in v'. With eight columns the thrust is instant (the
+NMPC paper's model as written). The drag A, the inner-loop gains K and time
+constants tau may be tuples (one airframe) or (N, 3) / (N, 2) arrays (each
+drone its own, for the emulator's airframe spread).
 """
 
 from __future__ import annotations
@@ -28,27 +38,31 @@ def dynamics(t: float, x: np.ndarray, u: np.ndarray, params: VehicleParams, alph
 
     Args:
         t: time, s (unused: the model is time-invariant; kept for the f(t, x, u, params) shape).
-        x: (N, 8) state.
+        x: (N, 8) state, or (N, 9) with the motors' thrust (m/s^2) last.
         u: (N, 3) input [T m/s^2, phi_ref rad, theta_ref rad].
-        params: vehicle parameters.
+        params: vehicle parameters (`VehicleParams`, or a `params.Airframe` of per-drone arrays).
         alpha: (N,) thrust efficiency.
         wind: (N, 3) air velocity, m/s.
 
     Returns:
-        (N, 8) derivative.
+        (N, 8) or (N, 9) derivative, like x.
     """
     v = x[:, 3:6]
     phi, theta = x[:, 6], x[:, 7]
-    thrust = alpha * u[:, 0]
+    motor = x.shape[1] == 9
+    thrust = alpha * (x[:, 8] if motor else u[:, 0])
     tc = thrust * np.cos(phi)
+    gain, tau = np.asarray(params.attitude_gain), np.asarray(params.attitude_tau_s)
     out = np.empty_like(x)
     out[:, 0:3] = v
     out[:, 3] = tc * np.sin(theta)
     out[:, 4] = -thrust * np.sin(phi)
     out[:, 5] = tc * np.cos(theta) - G
-    out[:, 3:6] -= params.drag_per_s * (v - wind)
-    out[:, 6] = (params.attitude_gain[0] * u[:, 1] - phi) / params.attitude_tau_s[0]
-    out[:, 7] = (params.attitude_gain[1] * u[:, 2] - theta) / params.attitude_tau_s[1]
+    out[:, 3:6] -= np.asarray(params.drag_per_s) * (v - wind)
+    out[:, 6] = (gain[..., 0] * u[:, 1] - phi) / tau[..., 0]
+    out[:, 7] = (gain[..., 1] * u[:, 2] - theta) / tau[..., 1]
+    if motor:
+        out[:, 8] = (u[:, 0] - x[:, 8]) / params.motor_tau_s
     return out
 
 
@@ -58,7 +72,7 @@ def rk4_step(t: float, x: np.ndarray, u: np.ndarray, dt: float, params: VehicleP
 
     Args:
         t: time, s.
-        x: (N, 8) state.
+        x: (N, 8) or (N, 9) state.
         u: (N, 3) input.
         dt: step, s.
         params: vehicle parameters.
@@ -66,7 +80,7 @@ def rk4_step(t: float, x: np.ndarray, u: np.ndarray, dt: float, params: VehicleP
         wind: (N, 3) air velocity, m/s.
 
     Returns:
-        (N, 8) state at t + dt.
+        State at t + dt, like x.
     """
     k1 = dynamics(t, x, u, params, alpha, wind)
     k2 = dynamics(t + dt / 2, x + dt / 2 * k1, u, params, alpha, wind)
@@ -84,7 +98,7 @@ def integrate(x: np.ndarray, u: np.ndarray, dt: float, steps: int, params: Vehic
     on one-element arrays (tests hold the two paths to 1e-12).
 
     Args:
-        x: (N, 8) state.
+        x: (N, 8) or (N, 9) state.
         u: (N, 3) input.
         dt: physics step, s.
         steps: how many.
@@ -93,7 +107,7 @@ def integrate(x: np.ndarray, u: np.ndarray, dt: float, steps: int, params: Vehic
         wind: (N, 3) air velocity, m/s.
 
     Returns:
-        (N, 8) state after steps * dt.
+        State after steps * dt, like x.
     """
     if len(x) != 1:
         for _ in range(steps):
@@ -103,31 +117,42 @@ def integrate(x: np.ndarray, u: np.ndarray, dt: float, steps: int, params: Vehic
                                     wind[0].tolist())])
 
 
+def _row(values, n_cols: int) -> list[float]:
+    """One drone's parameter row: a tuple as given, or row 0 of an (1, n_cols) array."""
+    a = np.asarray(values, dtype=float)
+    return (a.reshape(-1, n_cols)[0] if a.ndim == 2 else a).tolist()
+
+
 def _integrate_one(x: list[float], u: list[float], dt: float, steps: int, params: VehicleParams, alpha: float,
                    wind: list[float]) -> list[float]:
-    # `dynamics` for one drone on floats, then RK4 on its stages.
-    thrust = alpha * u[0]
-    ax, ay, az = params.drag_per_s
+    # `dynamics` for one drone on floats, then RK4 on its stages (the motor state, when present, included).
+    ax, ay, az = _row(params.drag_per_s, 3)
     wx, wy, wz = wind
-    tp, tt = params.attitude_tau_s
-    phi_ref, theta_ref = params.attitude_gain[0] * u[1], params.attitude_gain[1] * u[2]
+    tp, tt = _row(params.attitude_tau_s, 2)
+    kp, kt = _row(params.attitude_gain, 2)
+    phi_ref, theta_ref = kp * u[1], kt * u[2]
+    motor = len(x) == 9
+    t_cmd = u[0]
+    tm = params.motor_tau_s
     cos, sin = math.cos, math.sin
 
-    def rates(vx: float, vy: float, vz: float, phi: float, th: float) -> tuple[float, ...]:
+    def rates(vx: float, vy: float, vz: float, phi: float, th: float, f: float) -> tuple[float, ...]:
+        thrust = alpha * f
         tc = thrust * cos(phi)
         return (tc * sin(th) - ax * (vx - wx), -thrust * sin(phi) - ay * (vy - wy), tc * cos(th) - G - az * (vz - wz),
-                (phi_ref - phi) / tp, (theta_ref - th) / tt)
+                (phi_ref - phi) / tp, (theta_ref - th) / tt, (t_cmd - f) / tm if motor else 0.0)
 
-    px, py, pz, vx, vy, vz, phi, th = x
+    px, py, pz, vx, vy, vz, phi, th = x[:8]
+    f = x[8] if motor else t_cmd
     h2, h6 = dt / 2, dt / 6
     for _ in range(steps):
-        a1x, a1y, a1z, r1, q1 = rates(vx, vy, vz, phi, th)
+        a1x, a1y, a1z, r1, q1, m1 = rates(vx, vy, vz, phi, th, f)
         vx2, vy2, vz2 = vx + h2 * a1x, vy + h2 * a1y, vz + h2 * a1z
-        a2x, a2y, a2z, r2, q2 = rates(vx2, vy2, vz2, phi + h2 * r1, th + h2 * q1)
+        a2x, a2y, a2z, r2, q2, m2 = rates(vx2, vy2, vz2, phi + h2 * r1, th + h2 * q1, f + h2 * m1)
         vx3, vy3, vz3 = vx + h2 * a2x, vy + h2 * a2y, vz + h2 * a2z
-        a3x, a3y, a3z, r3, q3 = rates(vx3, vy3, vz3, phi + h2 * r2, th + h2 * q2)
+        a3x, a3y, a3z, r3, q3, m3 = rates(vx3, vy3, vz3, phi + h2 * r2, th + h2 * q2, f + h2 * m2)
         vx4, vy4, vz4 = vx + dt * a3x, vy + dt * a3y, vz + dt * a3z
-        a4x, a4y, a4z, r4, q4 = rates(vx4, vy4, vz4, phi + dt * r3, th + dt * q3)
+        a4x, a4y, a4z, r4, q4, m4 = rates(vx4, vy4, vz4, phi + dt * r3, th + dt * q3, f + dt * m3)
         px += h6 * (vx + 2 * vx2 + 2 * vx3 + vx4)
         py += h6 * (vy + 2 * vy2 + 2 * vy3 + vy4)
         pz += h6 * (vz + 2 * vz2 + 2 * vz3 + vz4)
@@ -136,7 +161,8 @@ def _integrate_one(x: list[float], u: list[float], dt: float, steps: int, params
         vz += h6 * (a1z + 2 * a2z + 2 * a3z + a4z)
         phi += h6 * (r1 + 2 * r2 + 2 * r3 + r4)
         th += h6 * (q1 + 2 * q2 + 2 * q3 + q4)
-    return [px, py, pz, vx, vy, vz, phi, th]
+        f += h6 * (m1 + 2 * m2 + 2 * m3 + m4)
+    return [px, py, pz, vx, vy, vz, phi, th] + ([f] if motor else [])
 
 
 def specific_force_body(x: np.ndarray, u: np.ndarray, params: VehicleParams, alpha: np.ndarray,
@@ -144,8 +170,8 @@ def specific_force_body(x: np.ndarray, u: np.ndarray, params: VehicleParams, alp
     """What an ideal accelerometer reads: specific force in the body frame (thrust and drag), m/s^2.
 
     Args:
-        x: (N, 8) state.
-        u: (N, 3) input.
+        x: (N, 8) state, or (N, 9) with the motors' thrust.
+        u: (N, 3) input (its thrust counts when x has no motor state).
         params: vehicle parameters.
         alpha: (N,) thrust efficiency.
         wind: (N, 3) air velocity.
@@ -154,17 +180,18 @@ def specific_force_body(x: np.ndarray, u: np.ndarray, params: VehicleParams, alp
         (N, 3) body-frame specific force.
     """
     # R^T (R [0, 0, alpha T] - A (v - w)) = [0, 0, alpha T] - R^T A (v - w).
+    thrust = x[:, 8] if x.shape[1] == 9 else u[:, 0]
     if len(x) == 1:                   # one drone: the same on floats (R's entries written out as in `rotation`)
-        _, _, _, vx, vy, vz, phi, th = x[0].tolist()
+        _, _, _, vx, vy, vz, phi, th = x[0, :8].tolist()
         wx, wy, wz = wind[0].tolist()
-        ax, ay, az = params.drag_per_s
+        ax, ay, az = _row(params.drag_per_s, 3)
         dx, dy, dz = ax * (vx - wx), ay * (vy - wy), az * (vz - wz)
         cp, sp, ct, st = math.cos(phi), math.sin(phi), math.cos(th), math.sin(th)
         return np.array([[st * dz - ct * dx, -(st * sp * dx + cp * dy + ct * sp * dz),
-                          float(alpha[0]) * float(u[0, 0]) - (st * cp * dx - sp * dy + ct * cp * dz)]])
+                          float(alpha[0]) * float(thrust[0]) - (st * cp * dx - sp * dy + ct * cp * dz)]])
     drag = np.asarray(params.drag_per_s) * (x[:, 3:6] - wind)
     f = -np.einsum("nji,nj->ni", rotation(x[:, 6], x[:, 7]), drag)
-    f[:, 2] += alpha * u[:, 0]
+    f[:, 2] += alpha * thrust
     return f
 
 

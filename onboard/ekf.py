@@ -15,6 +15,28 @@ eq. 10 writes P(0) = B Q B^T, whose dimensions only agree with Q's velocity
 block, so P(0) = B diag(1, 1, 1) B^T; x(-1) = [p_RTK(0), v_RTK(0), 0].
 Position-only updates (the backup GPS, the barometer) use the matching rows
 of C with their own noise.
+
+Three departures from the paper, each because the real sensors demand it:
+
+- Noise from the sensors, not the paper's Q and R. With Q = diag(0.1, 1,
+  0.01) per 20 ms step and R = 0.01 the steady gain on position is about
+  0.98: the filter passes every RTK fix, noise and outliers included, straight
+  through. `filter_noise` derives Q from the IMU's noise, the attitude
+  error and the bias drift, and R from the RTK receiver's noise, so the
+  filter averages RTK and the IMU as eq. 3 intends.
+- Innovation gating: an update whose normalised innovation squared
+  y~^T S^-1 y~ exceeds the chi-square quantile of its dimension at
+  p = 0.001 (`CHI2_GATE`: 22.46 for six measurements, 16.27 for three) is
+  rejected (a multipath jump, a wrong fix). The caller counts rejections in
+  a row (`detection.GpsMonitor`).
+- Latency: an RTK fix describes the vehicle `rtk_latency_s` ago, so its
+  innovation is taken against the estimate of that instant (kept by the
+  caller) and the correction applied to the present estimate (the standard
+  stored-state approximation).
+
+On the ground (motors off) a zero-velocity update (`ZUPT_STD_MPS`) holds
+the velocity at zero, so the filter, not the truth, keeps a parked drone's
+estimate still.
 """
 
 from __future__ import annotations
@@ -26,9 +48,40 @@ import numpy as np
 from .params import G
 
 Q_DIAG = np.array([0.1] * 3 + [1.0] * 3 + [0.01] * 3)
+"""The paper's Q (eq. 9), kept for reference and the tests that compare against it."""
 R_DIAG = np.array([0.01] * 6)
-_Q = np.diag(Q_DIAG)
+"""The paper's R (eq. 9)."""
+CHI2_GATE = {1: 10.83, 3: 16.27, 6: 22.46}
+"""Chi-square quantiles at p = 0.001 by measurement dimension: the innovation gate."""
+ZUPT_STD_MPS = 0.02
+"""Standard deviation of the zero-velocity pseudo-measurement on the ground, m/s."""
 _G_Z = np.array([0.0, 0.0, G])
+
+
+def filter_noise(accel_noise: float, attitude_noise_rad: float, bias_walk: float, rtk_pos: tuple[float, float],
+                 rtk_vel: float, ts: float, model_accel: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
+    """Q and R diagonals from the sensors' noise.
+
+    Args:
+        accel_noise: accelerometer white noise per sample, m/s^2.
+        attitude_noise_rad: attitude estimate noise, rad (tilts g into the horizontal).
+        bias_walk: accelerometer bias random walk, m/s^2/sqrt(s).
+        rtk_pos: RTK position noise (horizontal, vertical), m.
+        rtk_vel: RTK velocity noise, m/s.
+        ts: process period, s.
+        model_accel: acceleration the process model does not explain (attitude calibration error, vibration,
+            the latency approximation), m/s^2.
+
+    Returns:
+        (q (9,), r (6,)): state noise per step and RTK measurement variances.
+    """
+    sigma_a = float(np.sqrt(accel_noise ** 2 + (G * attitude_noise_rad) ** 2 + model_accel ** 2))
+    q_v = (sigma_a * ts) ** 2
+    q = np.array([q_v * ts * ts / 4] * 3 + [q_v] * 3 + [bias_walk ** 2 * ts] * 3)
+    h, v = rtk_pos
+    # R at twice the receiver's noise: the fix's latency is compensated only approximately.
+    r = np.array([(2 * h) ** 2, (2 * h) ** 2, (2 * v) ** 2] + [(2 * rtk_vel) ** 2] * 3)
+    return q, r
 
 
 @functools.lru_cache(maxsize=8)
@@ -43,13 +96,16 @@ def kf_matrices(ts: float) -> tuple[np.ndarray, np.ndarray]:
     return a, b
 
 
-def kf_init(p_rtk: np.ndarray, v_rtk: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
-    """Initial estimate and covariance (eq. 10).
+def kf_init(p_rtk: np.ndarray, v_rtk: np.ndarray, ts: float, p0_diag: np.ndarray | None = None
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """Initial estimate and covariance (eq. 10): x(-1) from the first RTK fix.
 
     Args:
         p_rtk: (N, 3) first RTK position.
         v_rtk: (N, 3) first RTK velocity.
         ts: process period, s.
+        p0_diag: (9,) initial variances (None: the paper's P(0) = B B^T, which leaves the position and
+            the bias with no uncertainty at all).
 
     Returns:
         (x (N, 9), P (N, 9, 9)).
@@ -57,13 +113,16 @@ def kf_init(p_rtk: np.ndarray, v_rtk: np.ndarray, ts: float) -> tuple[np.ndarray
     n = len(p_rtk)
     x = np.zeros((n, 9))
     x[:, 0:3], x[:, 3:6] = p_rtk, v_rtk
-    _, b = kf_matrices(ts)
-    p0 = b @ np.eye(3) @ b.T
+    if p0_diag is None:
+        _, b = kf_matrices(ts)
+        p0 = b @ np.eye(3) @ b.T
+    else:
+        p0 = np.diag(p0_diag)
     return x, np.repeat(p0[None], n, axis=0)
 
 
-def kf_predict(x: np.ndarray, p: np.ndarray, accel_body: np.ndarray, rot: np.ndarray, ts: float
-               ) -> tuple[np.ndarray, np.ndarray]:
+def kf_predict(x: np.ndarray, p: np.ndarray, accel_body: np.ndarray, rot: np.ndarray, ts: float,
+               q_diag: np.ndarray = Q_DIAG) -> tuple[np.ndarray, np.ndarray]:
     """Process update (eqs. 7-8) with the IMU.
 
     Args:
@@ -72,19 +131,22 @@ def kf_predict(x: np.ndarray, p: np.ndarray, accel_body: np.ndarray, rot: np.nda
         accel_body: (N, 3) accelerometer reading a_IMU, body frame, m/s^2.
         rot: (N, 3, 3) body-to-show rotation from the attitude estimate.
         ts: period, s.
+        q_diag: (9,) state noise per step (default the paper's).
 
     Returns:
         Predicted (x, P).
     """
     a, b = kf_matrices(ts)
+    # u = R a_IMU - g e_z - b_a: the bias state is subtracted through A's coupling (eq. 8, in the show frame).
     u = (rot @ accel_body[:, :, None])[:, :, 0] - _G_Z
     x = x @ a.T + u @ b.T
-    p = a @ p @ a.T + _Q
+    p = a @ p @ a.T + np.diag(q_diag)
     return x, p
 
 
 def kf_update(x: np.ndarray, p: np.ndarray, y: np.ndarray, rows: np.ndarray, r_diag: np.ndarray,
-              mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+              mask: np.ndarray, *, gate: float | None = None, x_then: np.ndarray | None = None
+              ) -> tuple[np.ndarray, np.ndarray]:
     """Measurement update on the drones in `mask`.
 
     Args:
@@ -92,24 +154,45 @@ def kf_update(x: np.ndarray, p: np.ndarray, y: np.ndarray, rows: np.ndarray, r_d
         p: (N, 9, 9) covariance.
         y: (N, m) measurements.
         rows: (m,) which state each measurement observes (rows of C).
-        r_diag: (m,) measurement noise variances.
+        r_diag: (m,) measurement noise variances, or (N, m) per drone.
         mask: (N,) bool, drones that have this measurement now.
+        gate: reject a drone's update when its normalised innovation squared exceeds this (None: take all).
+        x_then: (N, 9) the estimate at the instant the measurement describes (None: now).
 
     Returns:
-        Updated (x, P).
+        Updated (x, P). With a gate, use `kf_update_gated` to learn which were taken.
     """
+    return kf_update_gated(x, p, y, rows, r_diag, mask, gate=gate, x_then=x_then)[:2]
+
+
+def kf_update_gated(x: np.ndarray, p: np.ndarray, y: np.ndarray, rows: np.ndarray, r_diag: np.ndarray,
+                    mask: np.ndarray, *, gate: float | None = None, x_then: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`kf_update` that also returns (N,) bool: which drones' measurements were taken (mask and in the gate)."""
     if not mask.any():
-        return x, p
+        return x, p, mask.copy()
     c = np.zeros((len(rows), 9))
     c[np.arange(len(rows)), rows] = 1.0
     xs, ps = x[mask], p[mask]
-    s = c @ ps @ c.T + np.diag(r_diag)
-    k = ps @ c.T @ np.linalg.inv(s)
-    innov = y[mask] - xs @ c.T
+    r_full = np.asarray(r_diag, dtype=float)
+    r_rows = np.broadcast_to(r_full[mask] if r_full.ndim == 2 else r_full, (len(xs), len(rows)))
+    s = c @ ps @ c.T + r_rows[:, :, None] * np.eye(len(rows))
+    s_inv = np.linalg.inv(s)
+    innov = y[mask] - (x_then if x_then is not None else x)[mask] @ c.T
+    taken = mask.copy()
+    if gate is not None:
+        nis = np.einsum("ni,nij,nj->n", innov, s_inv, innov)
+        ok = nis <= gate
+        taken[mask] = ok
+        if not ok.all():
+            xs, ps, innov, s_inv, r_rows = xs[ok], ps[ok], innov[ok], s_inv[ok], r_rows[ok]
+            if not ok.any():
+                return x, p, taken
+    k = ps @ c.T @ s_inv
     xs = xs + np.einsum("nij,nj->ni", k, innov)
     ikc = np.eye(9) - k @ c
     # Joseph form: keeps P symmetric and positive definite in floating point.
-    ps = ikc @ ps @ np.swapaxes(ikc, 1, 2) + k @ np.diag(r_diag) @ np.swapaxes(k, 1, 2)
+    ps = ikc @ ps @ np.swapaxes(ikc, 1, 2) + (k * r_rows[:, None, :]) @ np.swapaxes(k, 1, 2)
     x, p = x.copy(), p.copy()
-    x[mask], p[mask] = xs, ps
-    return x, p
+    x[taken], p[taken] = xs, ps
+    return x, p, taken

@@ -1,10 +1,26 @@
 """Faults injectable by name and show time: `--fault DRONE:NAME@T` (T in s of show time).
 
-Names: gps_loss, rtk_loss, imu1_fail, imu_both_fail, imu_stuck, battery_low,
-battery_critical, link_loss, rc_loss, highlevel_crash, gust, thrust_loss,
-clock_offset. Three take a value after `=`: `gust=[vx,vy,vz]` (m/s of extra
-wind for 5 s), `thrust_loss=ALPHA` (thrust efficiency from then on, default
-0.7), `clock_offset=MS` (added to the drone's UTC, default 50).
+Each fault changes the drone's hardware or its world, never a decision: the
+autopilot finds out from its own data (`detection`), as a real one would.
+
+| name | what breaks | what the drone sees |
+|---|---|---|
+| gps_loss | both receivers stop | no fix: RTK, then the backup, age out |
+| rtk_loss | the base station's corrections stop | the RTK receiver falls back to a 3-D fix |
+| rtk_jump=[dx,dy,dz] | a multipath error of that many metres that stays (default [3,0,0]) | fixes the filter's gate rejects |
+| imu1_fail | the primary IMU goes silent (zeros) | zero variance over 5 readings |
+| imu1_bias=B | the primary IMU reads B m/s^2 wrong on x (default 3) | disagreement with IMU 2 |
+| imu_stuck | the primary IMU repeats its last reading | zero variance over 5 readings |
+| imu_both_fail | both IMUs go silent | zero variance on both |
+| battery_low, battery_critical | the pack drops to that charge | the measured voltage |
+| link_loss | the drone's radios hear nothing from the ground | GCS silence |
+| rc_loss | the RC receiver's frames stop | RC silence |
+| highlevel_crash | the high-level autopilot stops | its heartbeat stops |
+| hl_sensor_stuck | the high-level's navigation input freezes | zero variance of it |
+| lowlevel_lockup | the low-level autopilot freezes, holding its outputs | its heartbeat stops |
+| gust=[vx,vy,vz] | extra wind for 5 s (default [3,0,0]) | (the drone is pushed) |
+| thrust_loss=ALPHA | thrust efficiency from then on (default 0.7) | (the drone sags) |
+| clock_offset=MS | MS added to the drone's UTC (default 50) | (its clock is off) |
 """
 
 from __future__ import annotations
@@ -15,9 +31,9 @@ from dataclasses import dataclass
 
 from .errors import FaultSpecError
 
-FAULT_NAMES = ("gps_loss", "rtk_loss", "imu1_fail", "imu_both_fail", "imu_stuck", "battery_low",
-               "battery_critical", "link_loss", "rc_loss", "highlevel_crash", "gust", "thrust_loss",
-               "clock_offset")
+FAULT_NAMES = ("gps_loss", "rtk_loss", "rtk_jump", "imu1_fail", "imu1_bias", "imu_both_fail", "imu_stuck",
+               "battery_low", "battery_critical", "link_loss", "rc_loss", "highlevel_crash", "hl_sensor_stuck",
+               "lowlevel_lockup", "gust", "thrust_loss", "clock_offset")
 
 
 @dataclass(frozen=True)
@@ -52,7 +68,8 @@ def parse_fault(text: str) -> Fault:
         t_s = float(t)
     except ValueError:
         raise FaultSpecError(f"--fault {text!r}: time {t!r} is not a number") from None
-    defaults = {"gust": (3.0, 0.0, 0.0), "thrust_loss": (0.7,), "clock_offset": (50.0,)}
+    defaults = {"gust": (3.0, 0.0, 0.0), "thrust_loss": (0.7,), "clock_offset": (50.0,), "rtk_jump": (3.0, 0.0, 0.0),
+                "imu1_bias": (3.0,)}
     if value is None:
         vals = defaults.get(name, ())
     elif name not in defaults:
@@ -63,8 +80,10 @@ def parse_fault(text: str) -> Fault:
             vals = tuple(float(x) for x in (parsed if isinstance(parsed, list) else [parsed]))
         except (ValueError, TypeError):
             raise FaultSpecError(f"--fault {text!r}: bad value {value!r}") from None
-        if name == "gust" and len(vals) != 3:
-            raise FaultSpecError(f"--fault {text!r}: gust takes a vector [vx,vy,vz] in m/s")
+        if name in ("gust", "rtk_jump") and len(vals) != 3:
+            raise FaultSpecError(f"--fault {text!r}: {name} takes a vector [x,y,z]")
+        if name not in ("gust", "rtk_jump") and len(vals) != 1:
+            raise FaultSpecError(f"--fault {text!r}: {name} takes one number")
         if name == "thrust_loss" and not 0.0 < vals[0] <= 1.0:
             raise FaultSpecError(f"--fault {text!r}: thrust_loss takes an efficiency in (0, 1]")
     return Fault(drone, name, t_s, vals)

@@ -39,14 +39,22 @@ import numpy as np
 from choreography.showfile import Show
 
 from .battery import step_battery
+from .detection import STUCK_SAMPLES, GpsMonitor, ImuMonitor, silent, zero_variance
 from .dynamics import integrate, rotation, specific_force_body
-from .ekf import R_DIAG, kf_init, kf_predict, kf_update
+from .ekf import CHI2_GATE, ZUPT_STD_MPS, filter_noise, kf_init, kf_predict, kf_update, kf_update_gated
 from .faults import Fault
 from .geofence import CONFIRM_SAMPLES, outside, update_counts
-from .params import G, BatteryParams, ControlParams, SensorParams, VehicleParams
-from .preflight import HORIZON_SAMPLES, STUCK_SAMPLES, preflight_check
+from .params import G, AirframeSpread, BatteryParams, ControlParams, SensorParams, VehicleParams, draw_airframes
+from .preflight import HORIZON_SAMPLES, preflight_check
 from .reference import FleetReference
 from .rpt import invert, rpt_control
+from .sensors import FIX_RTK, IMU_BIASED, IMU_SILENT, IMU_STUCK, SensorSuite
+from .turbulence import dryden_step, wind_axes
+
+ORIGIN_TOLERANCE_M = 0.5
+"""Largest distance (horizontal, and in height) between a received origin and the show's, m."""
+HEADING_TOLERANCE_DEG = 0.5
+"""Largest difference between a received heading and the show's, deg."""
 
 MODES = ("standby", "takeoff", "rendezvous", "hold", "path", "return_home", "land", "landed",
          "safety_landing", "safety_descending", "terminated", "position_hold")
@@ -56,7 +64,9 @@ _AIRBORNE = {M["takeoff"], M["rendezvous"], M["hold"], M["path"], M["return_home
              M["safety_landing"], M["safety_descending"], M["terminated"], M["position_hold"]}
 
 
-_GUST_AXES = np.array([1.0, 1.0, 0.3])
+CAUSE_GROUPS = ("imu", "gps", "battery", "link", "rc", "highlevel", "lowlevel", "geofence", "control")
+"""Roots of precaution causes: a second cause escalates to termination only from another root (7.2.2)."""
+_G = {name: i for i, name in enumerate(CAUSE_GROUPS)}
 _NORM_BLOCKS = np.array([0, 3, 6])
 """Column blocks of the (N, 9) tracking difference: true position, true velocity, estimated position."""
 _FLAG_WEIGHTS = 2.0 ** np.arange(16)
@@ -90,16 +100,18 @@ class FleetConfig:
     """Constant wind speed; its direction is drawn from the seed."""
     wind_vector: tuple[float, float, float] | None = None
     """Constant wind as a vector, m/s (overrides wind_mps and its drawn direction)."""
-    gust_fraction: float = 0.25
-    """Standard deviation of the gusts as a fraction of the wind (first-order, 2 s correlation)."""
+    turbulence: bool = True
+    """Dryden low-altitude turbulence around the mean wind (`turbulence`), its intensity from the wind speed."""
     seed: int = 0
     faults: tuple[Fault, ...] = ()
     vehicle: VehicleParams = VehicleParams()
     battery: BatteryParams = BatteryParams()
     sensors: SensorParams = SensorParams()
     control: ControlParams = ControlParams()
-    placement_error_m: float = 0.3
-    """Standard deviation of where a drone is put down around its pad (corrected during take-off)."""
+    airframe: AirframeSpread = AirframeSpread()
+    placement_error_m: float | None = None
+    """Standard deviation of where a drone is put down around its pad, m (corrected during take-off from
+    the estimate); None: the show's `takeoff.placement_error`."""
     clock_error_ms: float = 1.0
     """Standard deviation of each drone's disciplined UTC error."""
 
@@ -135,52 +147,94 @@ class Fleet:
         self.seg = seg
         self.dt_phys = 1.0 / config.vehicle.physics_hz
         self.dt_ctrl = 1.0 / config.control.control_hz
-        # By default three seconds of standby before t1, for the pre-flight samples.
-        self.t = start_utc if start_utc is not None else t1_utc - 3.0
+        # By default ten seconds of standby before t1: the receivers' first RTK fix (up to 4 s) and the
+        # pre-flight samples (1.2 s).
+        self.t = start_utc if start_utc is not None else t1_utc - 10.0
         # Truth.
-        self.x = np.zeros((n, 8))
-        self.start = self.pads + np.column_stack([rng.normal(0, config.placement_error_m, (n, 2)), np.zeros(n)])
+        # Truth (the emulator's side: nothing onboard reads these).
+        self.x = np.zeros((n, 9))
+        """(N, 9) true state: position, velocity, roll, pitch, the motors' thrust (`dynamics`)."""
+        placement = config.placement_error_m if config.placement_error_m is not None else show.placement_error_m
+        self.start = self.pads + np.column_stack([rng.normal(0, placement, (n, 2)), np.zeros(n)])
         self.x[:, 0:3] = self.start
         self.on_ground = np.ones(n, dtype=bool)
-        self.alpha = np.full(n, config.vehicle.thrust_efficiency)
+        self.airframe = draw_airframes(n, config.vehicle, config.airframe, rng)
+        self.alpha = config.vehicle.thrust_efficiency * self.airframe.mass_ratio
+        """(N,) thrust efficiency as flown: the nominal one over the drone's mass difference (and any fault)."""
         self.soc = np.full(n, 1.0)
         self.voltage = np.full(n, 25.2)
         wind_dir = rng.uniform(0, 2 * math.pi)
         self.wind_const = (np.asarray(config.wind_vector, dtype=float) if config.wind_vector is not None
                            else config.wind_mps * np.array([math.cos(wind_dir), math.sin(wind_dir), 0.0]))
-        self.gust_sigma = config.gust_fraction * float(np.linalg.norm(self.wind_const))
-        """Standard deviation of the gusts, m/s (a fraction of the constant wind's speed)."""
+        self.w20 = float(np.linalg.norm(self.wind_const)) if config.turbulence else 0.0
+        """Mean wind speed taken as the Dryden model's W20, m/s (0: no turbulence)."""
+        self.turb = np.zeros((n, 5))
+        self.turb_axes = wind_axes(self.wind_const)
         self.min_distance = (math.inf, 0, 0, 0.0)
         """Closest approach of two airborne drones as flown: (m, drone, drone, show time s)."""
         self.gust = np.zeros((n, 3))
         self.gust_fault_until = np.full(n, -np.inf)
         self.gust_fault = np.zeros((n, 3))
         self.clock_off = rng.normal(0, config.clock_error_ms / 1000.0, n)
-        # Sensors.
+        # Sensors and what is made of them onboard.
         s = config.sensors
-        self.bias = [rng.normal(0, s.accel_bias, (n, 3)), rng.normal(0, s.accel_bias, (n, 3))]
-        self.imu_ok = [np.ones(n, dtype=bool), np.ones(n, dtype=bool)]
-        self.imu_stuck = np.zeros(n, dtype=bool)
-        self.active_imu = np.zeros(n, dtype=int)
-        self.last_imu = np.zeros((n, 3))
-        self.same_count = np.zeros(n, dtype=int)
+        self.t0 = self.t
+        self.sensors = SensorSuite(n, s, rng, self.dt_ctrl)
+        self.imu_mon = ImuMonitor(n)
+        self.gps_mon = GpsMonitor(n, self.t)
         self.accel_hist: list[np.ndarray] = []
         self.mag_hist: list[np.ndarray] = []
-        self.rtk_ok = np.ones(n, dtype=bool)
-        self.backup_ok = np.ones(n, dtype=bool)
-        self.backup_bias = rng.normal(0, s.backup_pos_noise, (n, 3))
-        # Estimation and control.
-        self.kf_x, self.kf_p = kf_init(self.start, np.zeros((n, 3)), self.dt_ctrl)
+        self.rtk_ok = np.zeros(n, dtype=bool)
+        """(N,) RTK usable, as detected (fix type, fix age, the gate's verdicts)."""
+        self.backup_ok = np.zeros(n, dtype=bool)
+        """(N,) backup GPS usable, as detected (fix age)."""
+        self.att_est = np.zeros((n, 2))
+        self.v_meas = np.full(n, 25.2)
+        """(N,) measured battery voltage, V."""
+        self.low_since = np.full(n, np.inf)
+        self.crit_since = np.full(n, np.inf)
+        # Estimation and control: no estimate until the first RTK-fixed solution (eq. 10's x(-1)).
+        self.kf_q, self.kf_r = filter_noise(s.accel_noise, math.radians(s.attitude_noise_deg), s.accel_bias_walk,
+                                            (s.rtk_pos_noise, s.rtk_pos_noise_z), s.rtk_vel_noise, self.dt_ctrl)
+        self.kf_p0 = np.concatenate([self.kf_r[0:3], self.kf_r[3:6], np.full(3, s.accel_bias ** 2)])
+        self.kf_valid = np.zeros(n, dtype=bool)
+        self.kf_x = np.zeros((n, 9))
+        self.kf_p = np.repeat(np.diag(self.kf_p0)[None], n, axis=0)
+        self._kf_lag = max(0, int(round(s.rtk_latency_s / self.dt_ctrl))) if s.rtk_latency_compensated else 0
+        self._kf_hist: list[np.ndarray] = []
+        self.start_est = np.zeros((n, 3))
+        """(N, 3) estimated position at t1: where the take-off's offset adjustment starts from."""
         self.integral = np.zeros((n, 3))
         self.u = np.zeros((n, 3))
+        self.u_frozen = np.zeros((n, 3))
         # Mission and safety.
         self.mode = np.full(n, M["standby"])
         self.rank = np.zeros(n, dtype=int)
         self.preflight_ok = np.zeros(n, dtype=bool)
+        self.preflight_why = [f"horizon: 0 of {HORIZON_SAMPLES} samples collected"] * n
+        """The first failed pre-flight check of each drone ("ok" once passed)."""
+        self.origin_error: list[str | None] = [None] * n
+        """Why each drone's origin sync did not match its show (None: matched, or none received)."""
         self.link_ok = np.ones(n, dtype=bool)
+        """(N,) batch runs: the GCS heartbeat reaches the drone (live drones hear it through the link)."""
+        self.link_cut = np.zeros(n, dtype=bool)
+        """(N,) link_loss: the drone's radios hear nothing, whatever the ground sends."""
         self.gcs_heard = np.full(n, self.t)
+        self.rc_signal = np.ones(n, dtype=bool)
+        self.rc_heard = np.full(n, self.t)
+        self.hl_running = np.ones(n, dtype=bool)
+        self.hl_beat = np.full(n, self.t)
+        self.ll_running = np.ones(n, dtype=bool)
+        self.ll_beat = np.full(n, self.t)
+        self.hl_input_stuck = np.zeros(n, dtype=bool)
+        self.hl_window = np.zeros((STUCK_SAMPLES, n, 3))
+        self.hl_samples = np.zeros(n, dtype=int)
         self.rc_ok = np.ones(n, dtype=bool)
+        """(N,) RC frames heard within the timeout, as detected."""
         self.highlevel_ok = np.ones(n, dtype=bool)
+        """(N,) the high-level autopilot's heartbeat and input healthy, as detected."""
+        self.cause_t = np.full((n, len(CAUSE_GROUPS)), np.inf)
+        """(N, groups) when each root of a precaution cause was first seen, s."""
         self.soft_count = np.zeros(n, dtype=int)
         self.hard_count = np.zeros(n, dtype=int)
         self.track_count = np.zeros(n, dtype=int)
@@ -200,9 +254,18 @@ class Fleet:
         self.track_err = np.zeros(n)
         self._faults = sorted(config.faults, key=lambda f: f.t_s)
         self._next_fault = 0
-        self._imu_faults = False
         self._gusts = False
         self._step = 0
+
+    @property
+    def imu_ok(self) -> list[np.ndarray]:
+        """[(N,), (N,)] IMU 1 and IMU 2 healthy, as detected."""
+        return [~self.imu_mon.failed[0], ~self.imu_mon.failed[1]]
+
+    @property
+    def active_imu(self) -> np.ndarray:
+        """(N,) the IMU in use: 0 primary, 1 secondary."""
+        return self.imu_mon.active
 
     # ------------------------------------------------------------------ time
 
@@ -228,10 +291,38 @@ class Fleet:
             return "not in standby"
         if not self.preflight_ok.all():
             return "pre-flight checks have not passed"
+        mismatch = next((why for why in self.origin_error if why), None)
+        if mismatch:
+            return mismatch
         if t2_utc < t1_utc + self.seg.takeoff_end_s - 1e-6:
             return f"t2 must be at least {self.seg.takeoff_end_s:.1f} s after t1"
         self.t1, self.t2 = t1_utc, t2_utc
         return None
+
+    def origin_sync(self, lat_deg: float, lon_deg: float, amsl_m: float, heading_deg: float) -> str | None:
+        """Compare a received origin and heading with the show's (paper 6.1.1); returns why not, or None.
+
+        A mismatch is remembered: the drone refuses to arm and to take off until a matching origin arrives.
+        Tolerances are `ORIGIN_TOLERANCE_M` on the ground and in height and `HEADING_TOLERANCE_DEG`.
+        """
+        import pymap3d
+
+        o = self.show.origin
+        e, nn, u = pymap3d.geodetic2enu(lat_deg, lon_deg, amsl_m, o.lat_deg, o.lon_deg, o.amsl_m)
+        dh = (heading_deg - self.show.heading_deg + 180.0) % 360.0 - 180.0
+        why = None
+        if math.hypot(e, nn) > ORIGIN_TOLERANCE_M:
+            why = f"origin {math.hypot(e, nn):.1f} m off the show's"
+        elif abs(u) > ORIGIN_TOLERANCE_M:
+            why = f"origin height {u:+.1f} m off the show's"
+        elif abs(dh) > HEADING_TOLERANCE_DEG:
+            why = f"heading {heading_deg:.1f} deg, show {self.show.heading_deg:.1f}"
+        self.origin_error = [why] * self.n
+        if why:
+            for k in range(self.n):
+                self.events[k].append({"t": round(self.show_time_of(self.t), 3), "mode": MODES[self.mode[k]],
+                                       "cause": f"origin sync refused: {why}"})
+        return why
 
     def command_land(self, mask: np.ndarray) -> str | None:
         """The operator's land command: descend where it is (not a failsafe); returns why not, or None."""
@@ -355,35 +446,45 @@ class Fleet:
             if not hit.any():
                 continue
             k = int(np.argmax(hit))
+            # Each fault changes the hardware or the world; the autopilot notices it only through its data.
+            sen = self.sensors
             if f.name == "gps_loss":
-                self.rtk_ok[k] = self.backup_ok[k] = False
+                sen.rtk_powered[k] = sen.backup_powered[k] = False
             elif f.name == "rtk_loss":
-                self.rtk_ok[k] = False
+                sen.corrections[k] = False                  # the base station's corrections stop arriving
+            elif f.name == "rtk_jump":
+                sen.multipath[k] = f.value                  # a multipath error that does not go away
+                sen.multipath_until[k] = np.inf
             elif f.name == "imu1_fail":
-                self.imu_ok[0][k] = False
-                self._imu_faults = True
+                sen.imu_state[0, k] = IMU_SILENT
+            elif f.name == "imu1_bias":
+                sen.imu_state[0, k] = IMU_BIASED
+                sen.imu_step_bias[0, k] = [f.value[0], 0.0, 0.0]
             elif f.name == "imu_both_fail":
-                self.imu_ok[0][k] = self.imu_ok[1][k] = False
-                self._imu_faults = True
+                sen.imu_state[:, k] = IMU_SILENT
             elif f.name == "imu_stuck":
-                self.imu_stuck[k] = True
-                self._imu_faults = True
+                sen.imu_state[0, k] = IMU_STUCK
             elif f.name == "battery_low":
                 self.soc[k] = min(self.soc[k], 0.12)   # loaded ~21.3 V: below low (21.6), above critical (21.0)
             elif f.name == "battery_critical":
                 self.soc[k] = min(self.soc[k], 0.01)
             elif f.name == "link_loss":
-                self.link_ok[k] = False
+                self.link_cut[k] = True
             elif f.name == "rc_loss":
-                self.rc_ok[k] = False
+                self.rc_signal[k] = False
             elif f.name == "highlevel_crash":
-                self.highlevel_ok[k] = False
+                self.hl_running[k] = False
+            elif f.name == "hl_sensor_stuck":
+                self.hl_input_stuck[k] = True
+            elif f.name == "lowlevel_lockup":
+                self.ll_running[k] = False
+                self.u_frozen[k] = self.u[k]
             elif f.name == "gust":
                 self.gust_fault[k] = f.value
                 self.gust_fault_until[k] = self.t + 5.0
                 self._gusts = True
             elif f.name == "thrust_loss":
-                self.alpha[k] = f.value[0]
+                self.alpha[k] = f.value[0] * self.airframe.mass_ratio[k]
             elif f.name == "clock_offset":
                 self.clock_off[k] += f.value[0] / 1000.0
             self.events[k].append({"t": round(f.t_s, 3), "mode": MODES[self.mode[k]], "cause": f"fault {f.name}"})
@@ -393,63 +494,87 @@ class Fleet:
     def step(self) -> None:
         """Advance the fleet by one control period (50 Hz): sensors, filter, mission, control, physics."""
         cfg, s = self.cfg, self.cfg.sensors
-        rng = self.rng
         n = self.n
         self._apply_faults()
         utc = self.utc()
         airborne = _T_AIRBORNE[self.mode] & ~self.landed_final
+        grounded = (self.mode == M["standby"]) | self.landed_final
+        """The drone's own knowledge that it is parked: motors off on its pad, before or after the flight."""
 
-        # IMUs: eq. 2, a_IMU = a - b - w (a the true specific force in the body frame).
+        # Sensors: readings of the true state (eq. 2, a_IMU = a - b - w).
         wind = self._wind()
-        f_true = specific_force_body(self.x, self.u * airborne[:, None], cfg.vehicle, self.alpha, wind)
+        f_true = specific_force_body(self.x, self.u * airborne[:, None], self.airframe, self.alpha, wind)
         if self.on_ground.any():
             f_true[self.on_ground] = [0.0, 0.0, G]
-        bias = self.bias[0]
-        if self._imu_faults:                      # any IMU fault injected so far (else all primaries fine)
-            use2 = ~self.imu_ok[0] & self.imu_ok[1]
-            swapped = use2 & (self.active_imu == 0)
-            if swapped.any():
-                for k in np.nonzero(swapped)[0]:
-                    self.events[k].append({"t": round(self.show_time_of(self.t), 3), "mode": MODES[self.mode[k]],
-                                           "cause": "primary IMU failed: secondary IMU took over"})
-                self.active_imu[swapped] = 1
-            bias = np.where(self.active_imu[:, None] == 1, self.bias[1], self.bias[0])
-        reading = f_true - bias - rng.normal(0, s.accel_noise, (n, 3))
-        if self._imu_faults:
-            reading = np.where(self.imu_stuck[:, None], self.last_imu, reading)
-        self.same_count = (self.same_count + 1) * np.logical_and.reduce(reading == self.last_imu, axis=1)
-        self.last_imu = reading
-        no_imu = ~self.imu_ok[0] & ~self.imu_ok[1]
-        att = self.x[:, 6:8] + rng.normal(0, math.radians(s.attitude_noise_deg), (n, 2))
+        sen = self.sensors
+        readings = sen.imu(f_true)
+        # The reference for arbitrating a disagreement: what the commanded thrust gives (g at rest).
+        predicted = np.zeros((n, 3))
+        predicted[:, 2] = np.where(grounded | self.on_ground, G, self.u[:, 0] * cfg.vehicle.thrust_efficiency)
+        was_active = self.imu_mon.active.copy()
+        reading = self.imu_mon.update(readings, predicted)
+        swapped = self.imu_mon.active != was_active
+        for k in np.nonzero(swapped)[0]:
+            self.events[k].append({"t": round(self.show_time_of(self.t), 3), "mode": MODES[self.mode[k]],
+                                   "cause": f"primary IMU failed ({self.imu_mon.why[0][k]}): secondary IMU took over"})
+        att = sen.attitude(self.x[:, 6:8])
+        self.att_est = att
         if M["standby"] in set(self.mode.tolist()):
             self.accel_hist.append(reading.copy())
-            self.mag_hist.append(np.array([1.0, 0.0, 0.0]) + rng.normal(0, math.radians(s.mag_noise_deg), (n, 3)))
+            self.mag_hist.append(sen.magnetometer())
             self.accel_hist = self.accel_hist[-HORIZON_SAMPLES:]
             self.mag_hist = self.mag_hist[-HORIZON_SAMPLES:]
+        sen.advance(self.t - self.t0, self.x[:, 0:3], self.x[:, 3:6])
+        self.v_meas = sen.voltage(self.voltage)
 
-        # Kalman filter (eqs. 7-10): process at 50 Hz, RTK (or backup GPS) at 10 Hz, barometer.
-        rot = rotation(att[:, 0], att[:, 1])
-        kx, kp = kf_predict(self.kf_x, self.kf_p, reading, rot, self.dt_ctrl)
-        grounded = self.on_ground
-        if grounded.any():
-            kx[grounded, 0:3] = self.x[grounded, 0:3]
-            kx[grounded, 3:6] = 0.0
-        if self._step % int(cfg.control.control_hz / s.rtk_hz) == 0:
-            rtk = self.rtk_ok & (rng.random(n) > s.rtk_dropout)
-            y = np.column_stack([self.x[:, 0:3] + rng.normal(0, s.rtk_pos_noise, (n, 3)),
-                                 self.x[:, 3:6] + rng.normal(0, s.rtk_vel_noise, (n, 3))])
-            kx, kp = kf_update(kx, kp, y, np.arange(6), R_DIAG, rtk)
-            backup = ~self.rtk_ok & self.backup_ok
-            self.backup_bias += rng.normal(0, 0.02, (n, 3))
-            yb = self.x[:, 0:3] + self.backup_bias + rng.normal(0, 0.3, (n, 3))
-            kx, kp = kf_update(kx, kp, yb, np.arange(3), np.full(3, s.backup_pos_noise ** 2), backup)
-            yz = self.x[:, 2:3] + rng.normal(0, s.baro_noise, (n, 1))
-            kx, kp = kf_update(kx, kp, yz, np.array([2]), np.array([s.baro_noise ** 2]), ~self.rtk_ok & ~self.backup_ok)
+        # Kalman filter (eqs. 7-10): process at 50 Hz from the IMU in use, a zero-velocity update while
+        # parked, RTK at 10 Hz (gated, latency-compensated), else the backup GPS, else the barometer.
+        kx, kp = kf_predict(self.kf_x, self.kf_p, reading, rotation(att[:, 0], att[:, 1]), self.dt_ctrl, self.kf_q)
+        kx, kp = kf_update(kx, kp, np.zeros((n, 3)), np.arange(3, 6), np.full(3, ZUPT_STD_MPS ** 2),
+                           grounded & self.kf_valid)
+        rtk = sen.rtk()
+        now = self.t
+        if rtk.has.any():
+            fixed = rtk.has & (rtk.fix_type == FIX_RTK)
+            new = fixed & ~self.kf_valid
+            then = self._kf_hist[0] if len(self._kf_hist) >= self._kf_lag and self._kf_lag else kx
+            y = np.concatenate([rtk.p, rtk.v], axis=1)
+            # The fix's timing is known to +-jitter only: its position is uncertain by the distance flown in
+            # that time (and its velocity by the speed change), added to R per drone.
+            dt_fix = s.rtk_latency_jitter_s / math.sqrt(3.0) + (0.0 if self._kf_lag else s.rtk_latency_s)
+            speed2 = np.sum(kx[:, 3:6] ** 2, axis=1, keepdims=True)
+            r = self.kf_r + np.concatenate([speed2 * dt_fix ** 2 * np.ones((1, 3)),
+                                            np.full((n, 3), (3.0 * dt_fix) ** 2)], axis=1)
+            kx, kp, taken = kf_update_gated(kx, kp, y, np.arange(6), r, fixed & self.kf_valid,
+                                            gate=CHI2_GATE[6], x_then=then)
+            if new.any():                                      # eq. 10: x(-1) from the first fix
+                x0, p0 = kf_init(rtk.p[new], rtk.v[new], self.dt_ctrl, self.kf_p0)
+                kx[new], kp[new] = x0, p0
+                for h in self._kf_hist:
+                    h[new] = x0
+                self.kf_valid |= new
+            self.gps_mon.rtk_fix(now, rtk.has, rtk.fix_type, rtk.eph, rtk.epv, taken | new)
+        backup = sen.backup()
+        if backup.has.any():
+            self.gps_mon.backup_fix(now, backup.has, backup.fix_type)
+        self.rtk_ok = self.gps_mon.rtk_ok(now, cfg.control.rtk_max_age_s, cfg.control.rtk_reject_limit)
+        self.backup_ok = self.gps_mon.backup_ok(now, cfg.control.backup_max_age_s)
+        use_backup = backup.has & ~self.rtk_ok & self.kf_valid
+        if use_backup.any():
+            kx, kp = kf_update(kx, kp, backup.p, np.arange(3), np.full(3, s.backup_pos_noise ** 2), use_backup)
+        if self._step % 5 == 0:
+            baro = ~self.rtk_ok & ~self.backup_ok & self.kf_valid
+            if baro.any():
+                yz = sen.barometer(self.x[:, 2])[:, None]
+                kx, kp = kf_update(kx, kp, yz, np.array([2]), np.array([s.baro_noise ** 2]), baro)
         self.kf_x, self.kf_p = kx, kp
+        if self._kf_lag:
+            self._kf_hist.append(kx.copy())
+            del self._kf_hist[:-self._kf_lag]
 
         st = self.show_time(utc)
         self._mission(utc, st)
-        self._safety(utc, no_imu)
+        self._safety(utc)
         self._control(utc, st)
         self._physics(wind)
         if self._step % 5 == 0 and self.n > 1:            # flown separation at 10 Hz
@@ -471,10 +596,12 @@ class Fleet:
             self.min_distance = (float(dist[j, 1]), min(a, b), max(a, b), self.show_time_of(self.t))
 
     def _wind(self) -> np.ndarray:
-        # First-order gusts (2 s correlation) around the constant wind, plus any injected gust.
-        a = math.exp(-self.dt_ctrl / 2.0)
-        self.gust = a * self.gust + self.rng.standard_normal((self.n, 3)) * (math.sqrt(1 - a * a) * self.gust_sigma
-                                                                             * _GUST_AXES)
+        # Dryden turbulence (low altitude) around the mean wind, plus any injected gust.
+        if self.w20 > 0.0:
+            airspeed = np.linalg.norm(self.x[:, 3:6] - self.wind_const, axis=1)
+            self.turb, g = dryden_step(self.turb, self.x[:, 2], airspeed, self.w20, self.dt_ctrl,
+                                       self.rng.standard_normal((self.n, 3)))
+            self.gust = g @ self.turb_axes.T
         w = self.wind_const + self.gust
         if self._gusts:
             w = w + np.where((self.t < self.gust_fault_until)[:, None], self.gust_fault, 0.0)
@@ -506,14 +633,24 @@ class Fleet:
         if not self.preflight_ok.all() and len(self.accel_hist) >= HORIZON_SAMPLES:
             acc = np.stack(self.accel_hist, axis=0)
             mag = np.stack(self.mag_hist, axis=0)
+            gm = self.gps_mon
             for k in np.nonzero(standby & ~self.preflight_ok)[0]:
-                ok, reason = preflight_check(acc[:, k], mag[:, k], self.rtk_ok[k], 0.02, 0.03)
+                # The receiver's own EPH / EPV, and a lock only once the filter runs on an RTK fix.
+                locked = bool(self.kf_valid[k] and self.rtk_ok[k])
+                ok, reason = preflight_check(acc[:, k], mag[:, k], locked, float(gm.eph[k]), float(gm.epv[k]))
+                if ok and (self.imu_mon.failed[:, k]).any():
+                    ok, reason = False, f"imu {1 + int(np.argmax(self.imu_mon.failed[:, k]))} failed"
                 self.preflight_ok[k] = ok
-                if not ok and not any(e["cause"].startswith("pre-flight") for e in self.events[k]):
-                    self.events[k].append({"t": round(self.show_time_of(self.t), 3), "mode": "standby",
-                                           "cause": f"pre-flight check failed: {reason}"})
+                self.preflight_why[k] = reason
+        # A drone still failing its checks when t1 comes stays on the ground and says why (once).
+        late = standby & ~self.preflight_ok & (utc >= self.t1)
+        for k in np.nonzero(late)[0]:
+            if not any(e["cause"].startswith("pre-flight") for e in self.events[k]):
+                self.events[k].append({"t": round(self.show_time_of(self.t), 3), "mode": "standby",
+                                       "cause": f"pre-flight check failed: {self.preflight_why[k]}"})
         go = standby & (utc >= self.t1) & self.preflight_ok
         if go.any():
+            self.start_est[go] = self.kf_x[go, 0:3]           # the offset adjustment starts from the estimate
             self._set_mode(go, "takeoff", f"takeoff({self.show.takeoff_altitude_m:g}, t1, 1, t2)")
             self.on_ground[go] = False
 
@@ -536,30 +673,51 @@ class Fleet:
                     self.events[k].append({"t": round(self.show_time_of(self.t), 3), "mode": "land",
                                            "cause": "over the pad (own route)"})
 
-    def _safety(self, utc: np.ndarray, no_imu: np.ndarray) -> None:
+    def _safety(self, utc: np.ndarray) -> None:
+        """The in-flight checks (7.2.2, Table 2) on what the drone itself sees, and its watchdogs."""
         cfg = self.cfg.control
+        now = self.t
         flying = _T_FLYING[self.mode] & ~self.landed_final
-        if self.link_ok.any():
-            self.gcs_heard[self.link_ok] = self.t
-        silent = self.t - self.gcs_heard > cfg.gcs_timeout_s
+        # Heartbeats: the GCS (batch runs; live drones note it per datagram), the RC receiver's frames, the
+        # two autopilot layers' 50 Hz heartbeats to each other, and the high-level's view of its input.
+        heard = self.link_ok & ~self.link_cut
+        self.gcs_heard[heard] = now
+        self.rc_heard[self.rc_signal] = now
+        self.hl_beat[self.hl_running] = now
+        self.ll_beat[self.ll_running] = now
+        self.hl_window = np.roll(self.hl_window, -1, axis=0)
+        self.hl_window[-1] = np.where(self.hl_input_stuck[:, None], self.hl_window[-2], self.kf_x[:, 0:3])
+        self.hl_samples = np.where(self.kf_valid, self.hl_samples + 1, 0)
+        hl_stuck = zero_variance(self.hl_window) & (self.hl_samples >= STUCK_SAMPLES)
+        gcs_silent = silent(self.gcs_heard, now, cfg.gcs_timeout_s)
+        self.rc_ok = ~silent(self.rc_heard, now, cfg.rc_timeout_s)
+        hl_silent = silent(self.hl_beat, now, cfg.highlevel_timeout_s)
+        self.highlevel_ok = ~hl_silent & ~hl_stuck
+        ll_silent = silent(self.ll_beat, now, cfg.lowlevel_timeout_s)
         tilt = self.tilt_deg()
-        low_v = self.voltage < self.cfg.battery.low_v          # critical_v is below low_v
-        alarm = (no_imu | ~self.rc_ok | ~self.highlevel_ok | (self.same_count >= STUCK_SAMPLES) | ~self.rtk_ok | silent
+        # Battery: the measured voltage below a threshold for battery_confirm_s.
+        self.low_since = np.where(self.v_meas < self.cfg.battery.low_v, np.minimum(self.low_since, now), np.inf)
+        self.crit_since = np.where(self.v_meas < self.cfg.battery.critical_v, np.minimum(self.crit_since, now),
+                                   np.inf)
+        low_v = now - self.low_since >= cfg.battery_confirm_s
+        crit_v = now - self.crit_since >= cfg.battery_confirm_s
+        no_imu = self.imu_mon.both_failed
+        no_gps = ~self.rtk_ok & ~self.backup_ok
+        alarm = (no_imu | ~self.rc_ok | ~self.highlevel_ok | ll_silent | ~self.rtk_ok | gcs_silent
                  | (tilt > cfg.attitude_limit_deg) | low_v)
         if (flying & alarm).any():                              # the common case: nothing to do
-            self._precaution(flying & no_imu, "terminated", "both IMUs failed")
-            self._precaution(flying & ~self.rc_ok, "safety_landing", "RC link lost")
-            self._precaution(flying & ~self.highlevel_ok, "safety_landing", "high-level autopilot crashed")
-            self._precaution(flying & (self.same_count >= STUCK_SAMPLES), "safety_landing",
-                             f"IMU reading stuck over {STUCK_SAMPLES} samples")
-            self._precaution(flying & ~self.rtk_ok & ~self.backup_ok, "safety_descending", "all GPS lost")
-            self._precaution(flying & ~self.rtk_ok & self.backup_ok, "return_home",
-                             "RTK lost: backup GPS took over")
-            self._precaution(flying & silent, "return_home", "GCS link silent over 10 s")
-            self._precaution(flying & (tilt > cfg.attitude_limit_deg), "safety_landing", "attitude beyond 45 deg")
-            self._precaution(flying & (self.voltage < self.cfg.battery.critical_v), "safety_landing",
-                             "battery critical")
-            self._precaution(flying & low_v, "safety_landing", "battery low")
+            react = self._react
+            react(flying & ll_silent, "terminated", "low-level autopilot locked up (watchdog)", "lowlevel")
+            react(flying & no_imu, "terminated", "both IMUs failed", "imu")
+            react(flying & ~self.rc_ok, "safety_landing", "RC link lost", "rc")
+            react(flying & hl_silent, "safety_landing", "high-level autopilot crashed (watchdog)", "highlevel")
+            react(flying & hl_stuck, "safety_landing", "high-level sensor reading stuck", "highlevel")
+            react(flying & no_gps, "safety_descending", "all GPS lost", "gps")
+            react(flying & ~self.rtk_ok & self.backup_ok, "return_home", "RTK lost: backup GPS took over", "gps")
+            react(flying & gcs_silent, "return_home", "GCS link silent over 10 s", "link")
+            react(flying & (tilt > cfg.attitude_limit_deg), "safety_landing", "attitude beyond 45 deg", "control")
+            react(flying & crit_v, "safety_landing", "battery critical", "battery")
+            react(flying & low_v, "safety_landing", "battery low", "battery")
         if self._step % int(self.cfg.control.control_hz / 10) == 0:       # 10 Hz geofence and tracking checks
             p = self.kf_x[:, 0:3]
             gf = self.show.geofence
@@ -567,11 +725,32 @@ class Fleet:
             fixed = flying & (self.rtk_ok | self.backup_ok)
             self.hard_count, hard = update_counts(self.hard_count, outside(p, gf.hard_m) & fixed)
             self.soft_count, soft = update_counts(self.soft_count, outside(p, gf.soft_m) & fixed)
-            self._precaution(hard, "terminated", "hard geofence breached")
-            self._precaution(soft, "return_home", "soft geofence breached")
+            self._react(hard, "terminated", "hard geofence breached", "geofence")
+            self._react(soft, "return_home", "soft geofence breached", "geofence")
             over = (self.mode == M["path"]) & (self.track_err > cfg.tracking_error_limit_m)
             self.track_count = np.where(over, self.track_count + 1, 0)
-            self._precaution(self.track_count >= CONFIRM_SAMPLES, "safety_landing", "tracking error over the limit")
+            self._react(self.track_count >= CONFIRM_SAMPLES, "safety_landing", "tracking error over the limit",
+                        "control")
+
+    def _react(self, mask: np.ndarray, kind: str, cause: str, group: str) -> None:
+        """Take a precaution for a cause; a cause of another root within the escalation window terminates.
+
+        Paper 7.2.2: termination is triggered when "several conditions happen together". A cause counts
+        from the first step it is seen; causes of one root (`CAUSE_GROUPS`) count once.
+        """
+        if not mask.any():
+            return
+        g = _G[group]
+        new = mask & ~np.isfinite(self.cause_t[:, g])
+        if new.any():
+            self.cause_t[new, g] = self.t
+        self._precaution(mask, kind, cause)
+        if new.any():
+            others = np.delete(self.cause_t, g, axis=1)
+            together = new & (np.isfinite(others) & (self.t - others <= self.cfg.control.escalation_window_s)).any(axis=1)
+            if together.any():
+                w = self.cfg.control.escalation_window_s
+                self._precaution(together, "terminated", f"several faults together: {cause} within {w:g} s of another")
 
     def _control(self, utc: np.ndarray, st: np.ndarray) -> None:
         cfg = self.cfg
@@ -583,7 +762,7 @@ class Fleet:
         to = mode == M["takeoff"]
         if M["takeoff"] in present:
             s = np.clip((utc - self.t1) / max(self.seg.takeoff_end_s, 1e-6), 0.0, 1.0)
-            off = self.start - self.pads
+            off = self.start_est - self.pads
             sig = s ** 3 * (10 - 15 * s + 6 * s * s)
             p_ref = np.where(to[:, None], p_ref + (1 - sig)[:, None] * off, p_ref)
         legs = ~(_T_COMPILED[mode] | (_T_HOMEWARD[mode] & (self.rank == 0))) & _T_LEGS[mode]
@@ -619,6 +798,8 @@ class Fleet:
         if M["safety_descending"] in present:
             u_v[mode == M["safety_descending"], 0:2] = 0.0     # no GPS: hold the attitude level, drift with the wind
         u = invert(u_v, cfg.vehicle)
+        if not self.ll_running.all():                      # a locked-up low level holds its last outputs
+            u[~self.ll_running] = self.u_frozen[~self.ll_running]
         off = _T_MOTORS_OFF[mode] | self.landed_final | self.on_ground & ~to
         u[off] = 0.0
         self.u = u
@@ -627,7 +808,7 @@ class Fleet:
         free = ~self.on_ground
         steps = int(round(self.dt_ctrl / self.dt_phys))
         if free.any():
-            xn = integrate(self.x, self.u, self.dt_phys, steps, self.cfg.vehicle, self.alpha, wind)
+            xn = integrate(self.x, self.u, self.dt_phys, steps, self.airframe, self.alpha, wind)
             if free.all():
                 self.x = xn
             else:
@@ -643,7 +824,7 @@ class Fleet:
             (self.x[:, 2] <= 0.0) | (landing & (self.x[:, 2] <= 0.03) & (self.x[:, 5] <= 0.1)))
         if touch.any():
             self.x[touch, 2] = 0.0
-            self.x[touch, 3:8] = 0.0
+            self.x[touch, 3:9] = 0.0
             self.on_ground[touch] = True
             self.landed_final[touch] = True
             normal = touch & (self.mode == M["land"])
@@ -662,8 +843,8 @@ class Fleet:
         return [MODES[m] for m in self.mode]
 
     def tilt_deg(self) -> np.ndarray:
-        """(N,) the larger of roll and pitch, degrees (the attitude limit's measure)."""
-        return np.degrees(np.maximum.reduce(np.abs(self.x[:, 6:8]), axis=1))
+        """(N,) the larger of roll and pitch as the drone estimates them, degrees (the attitude limit's measure)."""
+        return np.degrees(np.maximum.reduce(np.abs(self.att_est), axis=1))
 
     def status_flags(self) -> np.ndarray:
         """The 16-bit low-level status word per drone (paper 7.2.5(4); bits of the NS_LL_FLAG enum)."""
@@ -674,9 +855,9 @@ class Fleet:
             self.soft_count > 0, self.hard_count > 0,             # soft and hard geofence
             self.rank > 0,                                        # on its own route home
             ~self.highlevel_ok,
-            self.voltage < bat.low_v, self.voltage < bat.critical_v,
+            self.v_meas < bat.low_v, self.v_meas < bat.critical_v,
             ~self.rtk_ok & ~self.backup_ok, ~self.rtk_ok,         # no GPS at all, no RTK
-            ~self.imu_ok[0] | self.imu_stuck, ~self.imu_ok[1],
+            ~self.imu_ok[0], ~self.imu_ok[1],
             ~self.rc_ok,
             self.t - self.gcs_heard > ctl.gcs_timeout_s,          # GCS silent
             self.preflight_ok,

@@ -86,6 +86,7 @@ def encode_show(show: Show) -> bytes:
         "min_separation_m": show.min_separation_m,
         "min_altitude_m": show.min_altitude_m,
         "takeoff_altitude_m": show.takeoff_altitude_m,
+        "placement_error_m": show.placement_error_m,
         "n_drones": show.n_drones,
         "home": np.asarray(show.home, dtype=float).tolist(),
         "segments": dataclasses.asdict(show.segments),
@@ -195,6 +196,7 @@ def decode_show(data: bytes, name: str = "<show>") -> Show:
             format_version=version,
             cues=tuple(Cue(**c) for c in meta.get("cues", ())),
             music=_music_from_json(meta, contents, name),
+            placement_error_m=float(meta.get("placement_error_m", 0.3)),
         )
     except ShowFileError:
         raise

@@ -292,6 +292,8 @@ class Show:
     """Named instants, in time order."""
     music: Music | None = None
     """The soundtrack, or None."""
+    placement_error_m: float = 0.3
+    """Standard deviation of where a drone is put down around its pad, m (`takeoff.placement_error`)."""
 
     @property
     def n_drones(self) -> int:

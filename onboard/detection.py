@@ -1,0 +1,150 @@
+"""Fault detection from the drone's own data (paper 7.2.1 (5), 7.2.2, 7.2.3): no fault flag is read here.
+
+- IMU failure: a reading whose variance over the last `STUCK_SAMPLES` (the
+  paper's current and four previous readings) is exactly zero on every axis
+  is no reading (a silent or unpowered IMU reads constant zeros; a stuck one
+  repeats itself; a live MEMS sensor never repeats to the last bit). Two
+  IMUs that disagree by more than `DISAGREE_MPS2` for `DISAGREE_SAMPLES`
+  readings have one failed: the one further from what the commanded thrust
+  predicts is declared failed (the only reference a drone has, 7.2.3). A
+  failed primary hands the attitude loop and the filter to the secondary.
+- RTK: lost when its last RTK-fixed solution is older than
+  `rtk_max_age_s` (the receiver stopped, or fell back to a 3-D fix), or
+  when `rtk_reject_limit` fixes in a row were rejected by the filter's
+  innovation gate (a fix that is there but wrong).
+- Every GPS lost: the backup receiver's last 3-D fix is older than
+  `backup_max_age_s` as well.
+- Watchdogs: a heartbeat not seen within its timeout.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .sensors import FIX_3D, FIX_RTK
+
+STUCK_SAMPLES = 5
+"""Readings whose variance is checked (paper 7.2.1 (5): the current and the four previous)."""
+DISAGREE_MPS2 = 1.5
+"""Disagreement between the two accelerometers that counts, m/s^2 (their noise and bias differ by ~0.2)."""
+DISAGREE_SAMPLES = 10
+"""Consecutive disagreeing readings (0.2 s at 50 Hz) before one IMU is declared failed."""
+
+
+def zero_variance(window: np.ndarray) -> np.ndarray:
+    """Whether each drone's readings are identical over the window on every axis.
+
+    Args:
+        window: (S, N, 3) the last S readings.
+
+    Returns:
+        (N,) bool.
+    """
+    return np.all(window == window[-1:], axis=(0, 2))
+
+
+class ImuMonitor:
+    """Health of both IMUs of every drone and which one is in use.
+
+    Args:
+        n: drones.
+    """
+
+    def __init__(self, n: int):
+        self.window = np.zeros((STUCK_SAMPLES, 2, n, 3))
+        self.count = 0
+        self.failed = np.zeros((2, n), dtype=bool)
+        """(2, N) IMU 1 / IMU 2 declared failed (latched: an IMU that failed is not trusted again)."""
+        self.why = np.full((2, n), "", dtype=object)
+        self.disagree = np.zeros(n, dtype=int)
+        self.active = np.zeros(n, dtype=int)
+        """(N,) 0 for IMU 1, 1 for IMU 2."""
+
+    def update(self, readings: np.ndarray, predicted: np.ndarray) -> np.ndarray:
+        """Take one pair of readings; returns the (N, 3) reading the drone uses.
+
+        Args:
+            readings: (2, N, 3) both IMUs, m/s^2.
+            predicted: (N, 3) specific force the commanded thrust predicts, body frame, m/s^2.
+        """
+        self.window = np.roll(self.window, -1, axis=0)
+        self.window[-1] = readings
+        self.count += 1
+        if self.count >= STUCK_SAMPLES:
+            for i in (0, 1):
+                stuck = zero_variance(self.window[:, i]) & ~self.failed[i]
+                self.failed[i] |= stuck
+                self.why[i][stuck] = f"no reading: zero variance over {STUCK_SAMPLES} samples"
+        both = ~self.failed[0] & ~self.failed[1]
+        apart = np.linalg.norm(readings[0] - readings[1], axis=1) > DISAGREE_MPS2
+        self.disagree = np.where(both & apart, self.disagree + 1, 0)
+        decide = self.disagree >= DISAGREE_SAMPLES
+        if decide.any():
+            off = np.linalg.norm(readings - predicted[None], axis=2)          # (2, N)
+            worse = np.where(off[0] >= off[1], 0, 1)
+            for i in (0, 1):
+                hit = decide & (worse == i)
+                self.failed[i] |= hit
+                self.why[i][hit] = "disagrees with the other IMU and the thrust"
+            self.disagree[decide] = 0
+        self.active = np.where(self.failed[0] & ~self.failed[1], 1, np.where(self.failed[1], 0, self.active))
+        return np.where((self.active == 1)[:, None], readings[1], readings[0])
+
+    @property
+    def both_failed(self) -> np.ndarray:
+        """(N,) bool: no IMU left."""
+        return self.failed[0] & self.failed[1]
+
+
+class GpsMonitor:
+    """Which position source is usable, from fix types, fix ages and the filter's verdicts.
+
+    Args:
+        n: drones.
+        t0: time of the start, s.
+    """
+
+    def __init__(self, n: int, t0: float):
+        self.rtk_at = np.full(n, -np.inf)
+        """Time of the last RTK-fixed solution received, s (the fix age's origin)."""
+        self.backup_at = np.full(n, -np.inf)
+        self.rejected = np.zeros(n, dtype=int)
+        """RTK fixes rejected by the innovation gate in a row."""
+        self.fix_type = np.zeros(n, dtype=int)
+        self.eph = np.full(n, np.inf)
+        self.epv = np.full(n, np.inf)
+
+    def rtk_fix(self, t: float, has: np.ndarray, fix_type: np.ndarray, eph: np.ndarray, epv: np.ndarray,
+                accepted: np.ndarray) -> None:
+        """Note an RTK solution and whether the filter took it.
+
+        Args:
+            t: now, s.
+            has: (N,) a solution arrived.
+            fix_type: (N,) its fix type.
+            eph, epv: (N,) its error estimates, m.
+            accepted: (N,) it passed the filter's gate (meaningful where has and RTK fixed).
+        """
+        self.fix_type = np.where(has, fix_type, self.fix_type)
+        self.eph = np.where(has, eph, self.eph)
+        self.epv = np.where(has, epv, self.epv)
+        rtk = has & (fix_type == FIX_RTK)
+        self.rtk_at = np.where(rtk, t, self.rtk_at)
+        self.rejected = np.where(rtk, np.where(accepted, 0, self.rejected + 1), self.rejected)
+
+    def backup_fix(self, t: float, has: np.ndarray, fix_type: np.ndarray) -> None:
+        """Note a backup-GPS solution."""
+        self.backup_at = np.where(has & (fix_type >= FIX_3D), t, self.backup_at)
+
+    def rtk_ok(self, t: float, max_age_s: float, reject_limit: int) -> np.ndarray:
+        """(N,) bool: RTK is fresh, fixed, and the filter has not rejected it `reject_limit` times in a row."""
+        return (t - self.rtk_at <= max_age_s) & (self.rejected < reject_limit)
+
+    def backup_ok(self, t: float, max_age_s: float) -> np.ndarray:
+        """(N,) bool: the backup receiver's last fix is fresh."""
+        return t - self.backup_at <= max_age_s
+
+
+def silent(last_beat: np.ndarray, now: float, timeout_s: float) -> np.ndarray:
+    """(N,) bool: a watchdog's heartbeat was last seen more than `timeout_s` before `now`."""
+    return now - last_beat > timeout_s

@@ -1,0 +1,194 @@
+"""The drone's sensors as its autopilot sees them: readings made from the true state, never the truth itself.
+
+One `SensorSuite` serves a fleet (rows of arrays). Each sensor has the error
+sources of `params.SensorParams` (noise, bias and its drift, latency,
+outliers, dropouts, start-up time) and the hardware faults of `faults`
+(a receiver that stops, an IMU that goes silent or sticks or reads wrong).
+Everything the autopilot decides is made from these outputs:
+
+- two accelerometers (IMU 1 primary, IMU 2 secondary): body-frame specific
+  force with a turn-on bias, a random-walk drift and white noise (paper
+  eq. 2, a_IMU = a - b - w);
+- the attitude estimate: true roll and pitch plus a constant calibration
+  error and white noise;
+- the RTK receiver at 10 Hz: position and Doppler velocity of `rtk_latency_s`
+  ago, with fix type (MAVLink GPS_FIX_TYPE: 0 none, 3 3-D, 6 RTK fixed),
+  EPH and EPV as a receiver reports them; before its first fix and without
+  corrections it gives a 3-D fix metres off; multipath jumps add an error the
+  receiver does not know of (its EPH stays small: an outlier the filter must
+  catch);
+- the backup GPS (uBlox) at 5 Hz: a wandering bias of metres;
+- barometer, magnetometer and the battery voltage.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .params import SensorParams
+
+FIX_NONE, FIX_3D, FIX_RTK = 0, 3, 6
+"""Fix types as MAVLink's GPS_FIX_TYPE numbers them (no fix, 3-D fix, RTK fixed)."""
+IMU_OK, IMU_SILENT, IMU_STUCK, IMU_BIASED = 0, 1, 2, 3
+"""Hardware states of an IMU: working, no reading (zeros), reading frozen, reading wrong by a step bias."""
+BACKUP_HZ = 5.0
+_EPH_RTK, _EPV_RTK = 0.014, 0.025
+_EPH_3D, _EPV_3D = 1.8, 3.0
+
+
+@dataclass(frozen=True)
+class GpsFix:
+    """What a GPS receiver delivered this control step (rows without `has` carry no data)."""
+
+    has: np.ndarray
+    """(N,) bool: a solution arrived now."""
+    p: np.ndarray
+    """(N, 3) position, m, show frame."""
+    v: np.ndarray
+    """(N, 3) velocity, m/s (zeros where the receiver gives none)."""
+    fix_type: np.ndarray
+    """(N,) int, FIX_* (of the last solution, or FIX_NONE)."""
+    eph: np.ndarray
+    """(N,) the receiver's own horizontal error estimate, m (1 sigma)."""
+    epv: np.ndarray
+    """(N,) the receiver's own vertical error estimate, m."""
+
+
+class SensorSuite:
+    """The sensors of a fleet.
+
+    Args:
+        n: drones.
+        params: sensor parameters.
+        rng: the run's generator (the suite draws its own stream from it).
+        dt: control period, s (the rate readings are made at).
+    """
+
+    def __init__(self, n: int, params: SensorParams, rng: np.random.Generator, dt: float):
+        self.n, self.p, self.dt = n, params, dt
+        self.rng = np.random.default_rng(rng.integers(2 ** 63))
+        r = self.rng
+        self.imu_bias = r.normal(0, params.accel_bias, (2, n, 3))
+        self.imu_state = np.zeros((2, n), dtype=int)
+        self.imu_step_bias = np.zeros((2, n, 3))
+        self.imu_last = np.zeros((2, n, 3))
+        self.att_bias = np.radians(r.normal(0, params.attitude_bias_deg, (n, 2)))
+        self.t = 0.0
+        self.rtk_ready_at = r.uniform(*params.rtk_fix_after_s, n)
+        self.rtk_powered = np.ones(n, dtype=bool)
+        self.corrections = np.ones(n, dtype=bool)
+        self.multipath = np.zeros((n, 3))
+        self.multipath_until = np.full(n, -np.inf)
+        self.standalone_bias = r.normal(0, params.backup_pos_noise / math.sqrt(2), (n, 3)) * [1, 1, 1.5]
+        self.backup_powered = np.ones(n, dtype=bool)
+        self.backup_bias = r.normal(0, params.backup_pos_noise / math.sqrt(2), (n, 3)) * [1, 1, 1.5]
+        self.baro_bias = r.normal(0, 0.5, n)
+        self._lag = max(0, int(round(params.rtk_latency_s / dt)))
+        self._lag_max = max(0, int(round((params.rtk_latency_s + params.rtk_latency_jitter_s) / dt)))
+        self._lag_min = max(0, int(round((params.rtk_latency_s - params.rtk_latency_jitter_s) / dt)))
+        self._hist: list[tuple[np.ndarray, np.ndarray]] = []
+        self._step = 0
+        self._rtk_every = max(1, int(round(1.0 / (params.rtk_hz * dt))))
+        self._backup_every = max(1, int(round(1.0 / (BACKUP_HZ * dt))))
+
+    # ------------------------------------------------------------------ inertial
+
+    def imu(self, f_body: np.ndarray) -> np.ndarray:
+        """Both accelerometers' readings of the true specific force.
+
+        Args:
+            f_body: (N, 3) true specific force, body frame, m/s^2.
+
+        Returns:
+            (2, N, 3) readings of IMU 1 and IMU 2, m/s^2.
+        """
+        p, r = self.p, self.rng
+        self.imu_bias += r.normal(0, p.accel_bias_walk * math.sqrt(self.dt), self.imu_bias.shape)
+        out = f_body[None] - self.imu_bias - r.normal(0, p.accel_noise, self.imu_bias.shape)
+        if self.imu_state.any():
+            st = self.imu_state[:, :, None]
+            out = np.where(st == IMU_SILENT, 0.0, out)
+            out = np.where(st == IMU_STUCK, self.imu_last, out)
+            out = np.where(st == IMU_BIASED, out + self.imu_step_bias, out)
+        self.imu_last = out
+        return out
+
+    def attitude(self, att: np.ndarray) -> np.ndarray:
+        """(N, 2) roll and pitch estimates, rad, of the true (N, 2) attitude."""
+        return att + self.att_bias + self.rng.normal(0, math.radians(self.p.attitude_noise_deg), att.shape)
+
+    def magnetometer(self) -> np.ndarray:
+        """(N, 3) unit-field readings with direction noise (the vehicle points along the show x axis)."""
+        return np.array([1.0, 0.0, 0.0]) + self.rng.normal(0, math.radians(self.p.mag_noise_deg), (self.n, 3))
+
+    def barometer(self, z: np.ndarray) -> np.ndarray:
+        """(N,) altitude readings of the true (N,) altitude, m."""
+        return z + self.baro_bias + self.rng.normal(0, self.p.baro_noise, self.n)
+
+    def voltage(self, v: np.ndarray) -> np.ndarray:
+        """(N,) measured battery voltage of the true (N,) loaded voltage, V."""
+        return v + self.rng.normal(0, self.p.voltage_noise_v, self.n)
+
+    # ------------------------------------------------------------------ satellite
+
+    def advance(self, t: float, p: np.ndarray, v: np.ndarray) -> None:
+        """Note the true state at emulation time t (s since the start), for the receivers' latency.
+
+        Args:
+            t: time since the emulation started, s.
+            p: (N, 3) true position, m.
+            v: (N, 3) true velocity, m/s.
+        """
+        self.t = t
+        self._hist.append((p.copy(), v.copy()))
+        del self._hist[:-(self._lag_max + 1)]
+        self._step += 1
+
+    def rtk(self) -> GpsFix:
+        """The RTK receiver's output this step (a solution every 1 / rtk_hz, `rtk_latency_s` old)."""
+        p, r, n = self.p, self.rng, self.n
+        none = np.zeros(n, dtype=bool)
+        zeros = np.zeros((n, 3))
+        if (self._step - 1) % self._rtk_every or not self._hist:
+            return GpsFix(none, zeros, zeros, np.zeros(n, dtype=int), np.full(n, np.inf), np.full(n, np.inf))
+        # Each drone's fix describes it some latency ago: the nominal one plus this fix's jitter.
+        lag = r.integers(self._lag_min, self._lag_max + 1, n)
+        idx = np.clip(len(self._hist) - 1 - lag, 0, len(self._hist) - 1)
+        hp = np.stack([h[0] for h in self._hist])
+        hv = np.stack([h[1] for h in self._hist])
+        rows = np.arange(n)
+        p_true, v_true = hp[idx, rows], hv[idx, rows]
+        fixed = self.corrections & (self.t >= self.rtk_ready_at)
+        has = self.rtk_powered & (r.random(n) > p.rtk_dropout)
+        # Multipath: jumps start at random, last an exponential time, and the receiver does not flag them.
+        start = (r.random(n) < p.rtk_multipath_rate_hz / p.rtk_hz) & (self.t >= self.multipath_until)
+        if start.any():
+            k = np.nonzero(start)[0]
+            self.multipath[k] = r.normal(0, p.rtk_multipath_m, (len(k), 3)) * [1, 1, 0.5]
+            self.multipath_until[k] = self.t + r.exponential(p.rtk_multipath_s, len(k))
+        jump = np.where((self.t < self.multipath_until)[:, None], self.multipath, 0.0)
+        self.standalone_bias += r.normal(0, 0.02, (n, 3))
+        noise = r.normal(0, 1, (n, 3)) * [p.rtk_pos_noise, p.rtk_pos_noise, p.rtk_pos_noise_z]
+        pos = np.where(fixed[:, None], p_true + noise + jump, p_true + self.standalone_bias + r.normal(0, 0.3, (n, 3)))
+        vel = v_true + r.normal(0, p.rtk_vel_noise, (n, 3)) * np.where(fixed, 1.0, 3.0)[:, None]
+        fix_type = np.where(has, np.where(fixed, FIX_RTK, FIX_3D), FIX_NONE)
+        jitter = 1 + 0.1 * r.standard_normal(n)
+        eph = np.where(fixed, _EPH_RTK, _EPH_3D) * jitter
+        epv = np.where(fixed, _EPV_RTK, _EPV_3D) * jitter
+        return GpsFix(has, pos, vel, fix_type, np.where(has, eph, np.inf), np.where(has, epv, np.inf))
+
+    def backup(self) -> GpsFix:
+        """The backup receiver's output this step (5 Hz, metres off, no velocity)."""
+        n = self.n
+        zeros = np.zeros((n, 3))
+        if (self._step - 1) % self._backup_every or not self._hist:
+            none = np.zeros(n, dtype=bool)
+            return GpsFix(none, zeros, zeros, np.zeros(n, dtype=int), np.full(n, np.inf), np.full(n, np.inf))
+        self.backup_bias += self.rng.normal(0, 0.02, (n, 3))
+        pos = self._hist[-1][0] + self.backup_bias + self.rng.normal(0, 0.3, (n, 3))
+        has = self.backup_powered.copy()
+        return GpsFix(has, pos, zeros, np.where(has, FIX_3D, FIX_NONE), np.where(has, _EPH_3D, np.inf),
+                      np.where(has, _EPV_3D, np.inf))
