@@ -161,9 +161,13 @@ def cmd_rehearse(args: argparse.Namespace) -> int:
         mx = f"{v['max_error_m']:7.3f}" if v.get("max_error_m") is not None else f"{'-':>7}"
         print(f"{k:>5} {rms} {mx}  {v['final_state']:<18} {'yes' if v['landed_on_pad'] else 'NO'}")
     spread = report["start_spread_ms"]
-    print(f"path-start spread {spread:.2f} ms; min separation flown {report['min_separation_flown_m']:.2f} m "
-          f"(planned {report['min_separation_planned_m']:.2f} m); emulation lag behind the clock at most "
+    print(f"path-start spread {spread:.2f} ms; emulation lag behind the clock at most "
           f"{report['max_lag_ms']:.0f} ms (simulated)" if spread is not None else "no path start recorded")
+    if report["min_separation_flown_m"] is not None:
+        pair, t = report["min_separation_flown_pair"], report.get("min_separation_flown_t")
+        print(f"closest approach flown: {report['min_separation_flown_m']:.2f} m (drones {pair[0]} and {pair[1]}"
+              + (f" at t={t:.1f} s" if t is not None else "") + f"; planned {report['min_separation_planned_m']:.2f} m, "
+              f"safety.min_separation {report['min_separation_required_m']:g} m)")
     if report.get("clock_offset_error_ms") is not None:
         rtt = max(v["clock_sync_rtt_ms"] for v in report["drones"].values() if v.get("clock_sync_rtt_ms") is not None)
         print(f"clock sync: each drone's offset measured within {report['clock_offset_error_ms']:.2f} ms of its "

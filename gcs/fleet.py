@@ -49,8 +49,10 @@ NETWORK_SIZE = 254
 """Drones one link network holds (MAVLink system ids 1..254; DESIGN: larger fleets use several networks)."""
 HISTORY = 300
 """Status samples kept per drone for the plots (30 s at 10 Hz)."""
-SYNC_SAMPLES = 16
-"""Time-sync exchanges kept per drone; the one with the shortest round trip gives the offset."""
+SYNC_SAMPLES = 5
+"""Time-sync exchanges kept per drone (5 s at the 1 Hz heartbeat); the one with the shortest round trip
+gives the offset. Few enough that a clock that jumps shows within 5 s; enough that one quick exchange
+among them bounds the error by half its round trip even when most are delayed by load."""
 
 
 @dataclass(frozen=True)

@@ -40,6 +40,7 @@ from link.air import LINK_FAULT_KINDS, Air, LinkFault, LinkFaultError, check_rad
 from link.clock import ScaledClock
 from link.errors import LinkError
 from link.keys import init_master, load_master, provision_drone
+from onboard.batch import separation_failure
 
 from .app import GroundStation
 
@@ -286,11 +287,7 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
         for p in procs:
             if p.poll() is None:
                 p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        _reap(procs)
         stop.set()
         await gs_task
         if air is not None:
@@ -323,10 +320,30 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
             failures.append(f"drone {k} {' and '.join(why)}")
     if not report["kept_up"]:
         failures.append(f"the emulation fell {report['max_lag_ms'] / 1000:.1f} s (simulated) behind the shared clock")
+    if report["min_separation_flown_m"] is not None and schedule:
+        t_show = float(show.segments.show_time(report["min_separation_flown_true_utc"], schedule["t1"], schedule["t2"]))
+        report["min_separation_flown_t"] = round(t_show, 2)
+        unsafe = separation_failure(show.min_separation_m, report["min_separation_flown_m"],
+                                    tuple(report["min_separation_flown_pair"]), t_show)
+        if unsafe:
+            failures.append(unsafe)
     report["failures"] = failures
     if report_path:
         write_atomic(Path(report_path), (json.dumps(report, indent=1) + "\n").encode())
     return (status or (1 if failures else 0)), report
+
+
+def _reap(procs: list[subprocess.Popen], grace_s: float = 20.0) -> None:
+    """Wait for every drone process to exit (SIGKILL after `grace_s` of wall time), so none outlives the run."""
+    end = time.monotonic() + grace_s
+    for p in procs:
+        try:
+            p.wait(timeout=max(0.0, end - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+        if p.stderr is not None:
+            p.stderr.close()
 
 
 class _Interrupted(Exception):
@@ -401,13 +418,16 @@ def _report(show, tmp: Path, gs: GroundStation) -> dict:
     grid: dict[str, list] = {}
     for k, v in drones.items():
         for t, p in v.get("track", {}).items():
-            grid.setdefault(t, []).append(p)
-    flown = math.inf
-    for pts in grid.values():
+            grid.setdefault(t, []).append((int(k), p))
+    flown, flown_pair, flown_t = math.inf, (0, 0), None
+    for t, pts in grid.items():
         if len(pts) >= 2:
-            a = np.array(pts)
+            a = np.array([p for _, p in pts])
             dist = np.linalg.norm(a[:, None] - a[None], axis=-1) + np.eye(len(a)) * 1e9
-            flown = min(flown, float(dist.min()))
+            i, j = np.unravel_index(int(np.argmin(dist)), dist.shape)
+            if dist[i, j] < flown:
+                pair = sorted((pts[i][0], pts[j][0]))
+                flown, flown_pair, flown_t = float(dist[i, j]), (pair[0], pair[1]), float(t)
     links = []
     for i, st in enumerate(gs.endpoint.receiver.stats):
         # Drone -> ground as the ground station counted it, and ground -> drone as the drones counted it.
@@ -437,6 +457,9 @@ def _report(show, tmp: Path, gs: GroundStation) -> dict:
         "step_cpu_ms": (round(float(np.mean(cpu)), 4)
                         if (cpu := [v["step_cpu_ms"] for v in drones.values() if v.get("step_cpu_ms")]) else None),
         "min_separation_flown_m": flown if math.isfinite(flown) else None,
+        "min_separation_flown_pair": list(flown_pair) if math.isfinite(flown) else None,
+        "min_separation_flown_true_utc": flown_t,
+        "min_separation_required_m": show.min_separation_m,
         "min_separation_planned_m": show.validation.closest[0].distance_m if show.validation.closest else None,
         "link": links,
         "drones": drones,

@@ -63,6 +63,24 @@ class ManualClock:
         self._t += dt
 
 
+def paired_reading(tries: int = 8) -> tuple[float, float]:
+    """(monotonic s, wall s) read at one instant, as nearly as the machine allows.
+
+    Reading the two clocks one after the other lets a loaded machine preempt the process in between: the
+    pair is then off by the preemption (tens of ms under load), and a `ScaledClock` built on it runs that
+    far (times its speed) from every other process's. The pair kept is the one whose bracketing monotonic
+    reads are closest together.
+    """
+    best = (float("inf"), 0.0, 0.0)
+    for _ in range(tries):
+        m0 = time.monotonic()
+        w = time.time()
+        m1 = time.monotonic()
+        if m1 - m0 < best[0]:
+            best = (m1 - m0, (m0 + m1) / 2, w)
+    return best[1], best[2]
+
+
 class ScaledClock:
     """Simulated UTC running `speed` times faster than the wall clock, from a shared anchor.
 
@@ -83,8 +101,7 @@ class ScaledClock:
         self.anchor_wall_s = anchor_wall_s
         self.anchor_utc_s = anchor_utc_s
         self.utc_offset_s = utc_offset_s
-        self._mono0 = time.monotonic()
-        self._wall0 = time.time()
+        self._mono0, self._wall0 = paired_reading()
 
     def now(self) -> float:
         """Simulated monotonic seconds."""

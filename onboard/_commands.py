@@ -130,9 +130,16 @@ def cmd_emulate(args: argparse.Namespace) -> int:
         print(f"{k:>5} {fmt(v['rms_error_m'], 7)} {fmt(v['max_error_m'], 7)} {fmt(v['max_velocity_error_mps'], 9)}"
               f"  {v['final_state']}{' (' + causes[0] + ')' if causes else ''}"
               f"{'' if v['landed_on_pad'] or v['final_state'] != 'landed' else ' OFF PAD'}")
+    flown = report["min_separation_flown_m"]
+    if flown is not None:
+        at = report["min_separation_flown_at"]
+        print(f"closest approach flown: {flown:.2f} m (drones {at['drones'][0]} and {at['drones'][1]} at "
+              f"t={at['t']:.1f} s; safety.min_separation {show.min_separation_m:g} m)")
     if args.report:
         print(f"report: {args.report}")
-    return 0
+    for line in report["failures"]:
+        print(f"UNSAFE: {line}")
+    return 1 if report["failures"] else 0
 
 
 def cmd_montecarlo(args: argparse.Namespace) -> int:

@@ -13,6 +13,31 @@ from .vehicle import Fleet, FleetConfig
 
 T1_UTC = 1_800_000_000.0
 """Simulated UTC of take-off in batch runs (the date does not matter, only differences)."""
+TRACKING_ALLOWANCE_M = 1.0
+"""How far below `safety.min_separation` a flown pair may come before the run fails, m: the paper's largest
+position error in flight (section 8: "less than 1 m"). Below half the minimum a run fails whatever this is."""
+
+
+def separation_failure(required_m: float, flown_m: float | None, pair: tuple[int, int], t_s: float) -> str | None:
+    """Why a run's flown separation makes it fail, or None when it is safe.
+
+    Args:
+        required_m: the show's `safety.min_separation`, m.
+        flown_m: closest approach of two airborne drones as flown (None: never two in the air).
+        pair: the two drones.
+        t_s: show time of the closest approach, s.
+
+    Returns:
+        One line naming the pair, the time, the distance and the limit, or None.
+    """
+    if flown_m is None:
+        return None
+    limit = max(required_m - TRACKING_ALLOWANCE_M, required_m / 2)
+    if flown_m >= limit:
+        return None
+    return (f"drones {pair[0]} and {pair[1]} flew {flown_m:.2f} m apart at t={t_s:.1f} s, below "
+            f"{limit:.2f} m (safety.min_separation {required_m:g} m less the {TRACKING_ALLOWANCE_M:g} m tracking "
+            f"allowance, at least half of it)")
 
 
 def run_batch(show: Show, drones: list[int], config: FleetConfig, *, end_margin_s: float = 60.0,
@@ -28,7 +53,8 @@ def run_batch(show: Show, drones: list[int], config: FleetConfig, *, end_margin_
 
     Returns:
         The report dict: {"drones": {"3": {"rms_error_m", "max_error_m", "max_velocity_error_mps",
-        "events", "final_state", "landed_on_pad"}}, "config": ..., "timing": ...}.
+        "events", "final_state", "landed_on_pad", "active_imu"}}, "min_separation_flown_m", "failures" (a flown
+        separation below `separation_failure`'s limit), "config": ..., "timing": ...}.
     """
     t1 = T1_UTC
     t2 = t1 + show.segments.takeoff_end_s
@@ -60,12 +86,16 @@ def run_batch(show: Show, drones: list[int], config: FleetConfig, *, end_margin_
             "landed_on_pad": bool(finals[k] == "landed" and pad_dist < 0.5 and fleet.x[k, 2] < 0.05),
             "final_position_m": [round(float(v), 3) for v in fleet.x[k, 0:3]],
             "battery_v": round(float(fleet.voltage[k]), 2),
+            "active_imu": int(fleet.active_imu[k]) + 1,
         }
     md = fleet.min_distance
+    unsafe = separation_failure(show.min_separation_m, md[0] if math.isfinite(md[0]) else None, (md[1], md[2]), md[3])
     return {
         "show": show.name,
         "min_separation_flown_m": md[0] if math.isfinite(md[0]) else None,
         "min_separation_flown_at": {"drones": [md[1], md[2]], "t": round(md[3], 2)} if math.isfinite(md[0]) else None,
+        "min_separation_required_m": show.min_separation_m,
+        "failures": [unsafe] if unsafe else [],
         "source_sha256": show.source_sha256,
         "drones": out,
         "config": {"wind_mps": config.wind_mps, "seed": config.seed,

@@ -80,7 +80,7 @@ class LiveDrone:
         dt = 1.0 / config.control.control_hz
         self.fleet = Fleet(show, [drone], config, math.inf, math.inf, start_utc=math.ceil(clock.utc() / dt) * dt)
         self.fleet.clock_off[:] = 0.0          # this process's clock is the drone's clock
-        self.fleet.link_ok[:] = False           # the GCS is heard only through the link
+        self.fleet.link_ok[:] = False           # the GCS is heard only through the link (`_on_message`)
         self.fleet.gcs_heard[:] = self.fleet.t
         self.endpoint = DroneEndpoint(load_drone(keys_file), clock, ground, state_dir=state_dir,
                                       on_message=self._on_message)
@@ -103,8 +103,14 @@ class LiveDrone:
         """Process CPU time spent in the stepping loop (steps, status, log), s."""
         self.steps = 0
 
+    def drone_utc(self) -> float:
+        """UTC as this drone believes it: its clock plus any injected clock fault, s."""
+        return self.clock.utc() + float(self.fleet.clock_off[0])
+
     def _on_message(self, sender: int, msg, link: int) -> None:
         f = self.fleet
+        if f.link_cut[0]:
+            return                                          # link_loss: the radios hear nothing at all
         f.gcs_heard[:] = f.t
         kind = msg.get_type()
         target = getattr(msg, "target_system", None)
@@ -117,9 +123,10 @@ class LiveDrone:
                 why = f.schedule(msg.t1_utc_ms / 1000.0, msg.t2_utc_ms / 1000.0)
             self._ack(msg.seq, d.NS_CMD_TAKEOFF, why)
         elif kind == "TIMESYNC" and msg.tc1 == 0:          # the ground's request: answer on receipt
-            self.endpoint.send([d.MAVLink_timesync_message(int(self.clock.utc() * 1e9), msg.ts1)])
+            self.endpoint.send([d.MAVLink_timesync_message(int(self.drone_utc() * 1e9), msg.ts1)])
         elif kind == "NS_ORIGIN_SYNC":
-            self._ack(msg.seq, d.NS_CMD_ORIGIN_SYNC, None)
+            why = f.origin_sync(msg.lat_e7 / 1e7, msg.lon_e7 / 1e7, msg.amsl_mm / 1000.0, msg.heading_cdeg / 100.0)
+            self._ack(msg.seq, d.NS_CMD_ORIGIN_SYNC, why)
         elif kind == "NS_FLEET_COMMAND":
             cmd = msg.command
             mask = np.ones(1, dtype=bool)
@@ -127,7 +134,8 @@ class LiveDrone:
             if cmd == d.NS_CMD_PREFLIGHT_CHECK:
                 why = None if f.preflight_ok.all() else "pre-flight checks have not passed yet"
             elif cmd == d.NS_CMD_ARM:
-                why = None if f.preflight_ok.all() else "pre-flight checks have not passed"
+                why = ("pre-flight checks have not passed" if not f.preflight_ok.all()
+                       else next((w for w in f.origin_error if w), None))
             elif cmd == d.NS_CMD_LAND:
                 why = f.command_land(mask)
             elif cmd == d.NS_CMD_RETURN_HOME:
@@ -231,7 +239,8 @@ class LiveDrone:
             "max_velocity_error_mps": float(f.verr_max[0]) if n else None,
             "events": f.events[0], "final_state": final,
             "landed_on_pad": bool(final == "landed" and pad < 0.5 and f.x[0, 2] < 0.05),
-            "path_start_true_utc": self.path_start_true, "clock_offset_ms": self.true_offset_s * 1000,
+            "path_start_true_utc": self.path_start_true,
+            "clock_offset_ms": (self.true_offset_s + float(f.clock_off[0])) * 1000,
             "sent": list(self.endpoint.sent), "track": self.track,
             "received": [{"packets": st.packets, "duplicates": st.duplicates, "lost": st.lost,
                           "rejected": dict(st.rejected)} for st in self.endpoint.receiver.stats],
