@@ -42,6 +42,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="constant wind over the whole fleet, m/s (direction from the seed; plus gusts)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--report", help="JSON report to write")
+    p.add_argument("--max-lag-ms", type=float, default=1000.0, metavar="MS",
+                   help="largest lag (simulated ms) of a drone behind the shared clock for the run to count "
+                        "(default 1000)")
     p.set_defaults(handler=cmd_rehearse)
 
     p = sub.add_parser("preview", help="play a compiled show in the browser, no fleet")
@@ -153,7 +156,8 @@ def cmd_rehearse(args: argparse.Namespace) -> int:
     start_utc = now + start_delay(args.start_at, now) if args.start_at else None
     cfg = RehearsalConfig(speed=args.speed, start_in_s=_start_in(args), start_utc=start_utc,
                           headless=args.headless, http_port=args.port,
-                          faults=drone_faults, link_faults=link_faults, seed=args.seed, wind_mps=args.wind)
+                          faults=drone_faults, link_faults=link_faults, seed=args.seed, wind_mps=args.wind,
+                          max_lag_ms=args.max_lag_ms)
     status, report = rehearse(args.source, cfg, args.report)
     print(f"{'drone':>5} {'rms m':>7} {'max m':>7}  {'final state':<18} pad")
     for k, v in report["drones"].items():

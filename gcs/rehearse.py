@@ -86,6 +86,8 @@ class RehearsalConfig:
     seed: int = 0
     timeout_s: float = 3600.0
     """Simulated seconds after t1 before giving up."""
+    max_lag_ms: float = MAX_LAG_MS
+    """Largest lag of a drone behind the shared clock for the run to count as synchronous, simulated ms."""
 
 
 def load_faults(path: str | Path) -> tuple[tuple[str, ...], tuple[LinkFault, ...]]:
@@ -284,6 +286,8 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
             await _land_all(gs, clock, cfg, procs, signals)
     finally:
         signals.close()
+        # Each drone's dashboard tile as the run ended (before its process stops and the tile goes grey).
+        report_extra["tiles"] = {str(n): [colour, reasons] for n, colour, reasons in gs.registry.tiles()}
         for p in procs:
             if p.poll() is None:
                 p.terminate()
@@ -307,7 +311,8 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
         report["air"] = [st.as_dict() for st in air.stats]
     # A drone process that cannot keep up with the shared clock still tracks its own reference, but the
     # fleet is no longer synchronous in real time: the run did not rehearse the show.
-    report["kept_up"] = (report["max_lag_ms"] or 0.0) <= MAX_LAG_MS
+    report["kept_up"] = (report["max_lag_ms"] or 0.0) <= cfg.max_lag_ms
+    report["drone_pids"] = [p.pid for p in procs]
     failures = [f"interrupted ({report['interrupted']})"] if "interrupted" in report else []
     for k, v in report["drones"].items():
         why = [f"ended in {v['final_state']}"] if v["final_state"] != "landed" else []

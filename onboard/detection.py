@@ -40,7 +40,7 @@ def zero_variance(window: np.ndarray) -> np.ndarray:
     Returns:
         (N,) bool.
     """
-    return np.all(window == window[-1:], axis=(0, 2))
+    return np.all(window == window[:1], axis=(0, 2))
 
 
 class ImuMonitor:
@@ -67,8 +67,7 @@ class ImuMonitor:
             readings: (2, N, 3) both IMUs, m/s^2.
             predicted: (N, 3) specific force the commanded thrust predicts, body frame, m/s^2.
         """
-        self.window = np.roll(self.window, -1, axis=0)
-        self.window[-1] = readings
+        self.window[self.count % STUCK_SAMPLES] = readings        # a ring: the variance ignores the order
         self.count += 1
         if self.count >= STUCK_SAMPLES:
             for i in (0, 1):

@@ -554,6 +554,12 @@ class Fleet:
                     h[new] = x0
                 self.kf_valid |= new
             self.gps_mon.rtk_fix(now, rtk.has, rtk.fix_type, rtk.eph, rtk.epv, taken | new)
+            # A parked drone whose filter keeps rejecting fixes (it landed with its estimate off, and the
+            # zero-velocity updates keep the covariance small) starts again from the next fix (eq. 10).
+            reset = grounded & (self.gps_mon.rejected >= cfg.control.rtk_reject_limit)
+            if reset.any():
+                self.kf_valid[reset] = False
+                self.gps_mon.rejected[reset] = 0
         backup = sen.backup()
         if backup.has.any():
             self.gps_mon.backup_fix(now, backup.has, backup.fix_type)
@@ -685,8 +691,8 @@ class Fleet:
         self.rc_heard[self.rc_signal] = now
         self.hl_beat[self.hl_running] = now
         self.ll_beat[self.ll_running] = now
-        self.hl_window = np.roll(self.hl_window, -1, axis=0)
-        self.hl_window[-1] = np.where(self.hl_input_stuck[:, None], self.hl_window[-2], self.kf_x[:, 0:3])
+        slot = self._step % STUCK_SAMPLES                 # a ring of the high-level's last inputs
+        self.hl_window[slot] = np.where(self.hl_input_stuck[:, None], self.hl_window[slot - 1], self.kf_x[:, 0:3])
         self.hl_samples = np.where(self.kf_valid, self.hl_samples + 1, 0)
         hl_stuck = zero_variance(self.hl_window) & (self.hl_samples >= STUCK_SAMPLES)
         gcs_silent = silent(self.gcs_heard, now, cfg.gcs_timeout_s)

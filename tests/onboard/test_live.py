@@ -1,4 +1,7 @@
-"""Live mode: a drone on an accelerated clock talks to a ground endpoint over the encrypted link."""
+"""Live mode: a drone on a manual clock talks to a ground endpoint over the encrypted link.
+
+The test moves the clock itself, 0.1 s (simulated) at a time, and waits for the drone to have stepped
+to it: the outcome does not depend on how fast this machine is or how loaded."""
 
 from __future__ import annotations
 
@@ -10,7 +13,7 @@ import pytest
 from choreography.compile import compile_show
 from choreography.source import parse_show
 from link import _dialect as d
-from link.clock import ScaledClock
+from link.clock import ManualClock
 from link.keys import init_master, load_master, provision_drone
 from link.udp import GroundEndpoint
 from onboard.live import LiveDrone
@@ -29,8 +32,7 @@ def test_live_drone_takes_off_on_command_and_lands_when_told(show, tmp_path):
     master = load_master(tmp_path / "keys")
 
     async def main():
-        now = time.time()
-        clock = ScaledClock(20.0, now, now)
+        clock = ManualClock(0.0, time.time())
         status: list = []
         acks: list = []
 
@@ -46,12 +48,21 @@ def test_live_drone_takes_off_on_command_and_lands_when_told(show, tmp_path):
         stop = asyncio.Event()
         task = asyncio.create_task(live.run(stop))
 
-        async def until(cond, what, timeout=20.0):
-            end = asyncio.get_running_loop().time() + timeout
+        async def settle():
+            # Let the drone step to the clock and the datagrams of both sides arrive.
+            while live.fleet.t + live.fleet.dt_ctrl <= clock.utc() and not task.done():
+                await asyncio.sleep(0.001)
+            for _ in range(3):
+                await asyncio.sleep(0.001)
+
+        async def until(cond, what, sim_s=20.0):
+            end = clock.utc() + sim_s
             while not cond():
-                if asyncio.get_running_loop().time() > end:
-                    raise AssertionError(f"timed out waiting for {what}")
-                await asyncio.sleep(0.01)
+                assert not task.done(), task.exception()
+                if clock.utc() > end:
+                    raise AssertionError(f"no {what} within {sim_s:g} s (simulated)")
+                clock.advance(0.1)
+                await settle()
 
         try:
             await until(lambda: status and status[-1].ll_flags & d.NS_LL_PREFLIGHT_OK, "pre-flight checks")
@@ -61,6 +72,7 @@ def test_live_drone_takes_off_on_command_and_lands_when_told(show, tmp_path):
             t2 = t1 + show.segments.takeoff_end_s + 5.0
             ground.send(3, [d.MAVLink_ns_takeoff_message(int(t1 * 1000), int(t2 * 1000), 7,
                                                           int(show.takeoff_altitude_m * 100), 0, 1)])
+            await settle()
             await until(lambda: any(a.seq == 7 for a in acks), "the takeoff ack")
             assert [a for a in acks if a.seq == 7][0].result == d.NS_RESULT_ACCEPTED
             await until(lambda: status[-1].mode == d.NS_MODE_TAKEOFF, "take-off")
@@ -71,7 +83,7 @@ def test_live_drone_takes_off_on_command_and_lands_when_told(show, tmp_path):
             ground.send(3, [d.MAVLink_ns_fleet_command_message(8, 3, d.NS_CMD_LAND)])
             await until(lambda: any(a.seq == 8 for a in acks), "the land ack")
             assert [a for a in acks if a.seq == 8][0].result == d.NS_RESULT_ACCEPTED
-            await until(lambda: status[-1].mode == d.NS_MODE_LANDED, "touch-down", timeout=30.0)
+            await until(lambda: status[-1].mode == d.NS_MODE_LANDED, "touch-down", sim_s=60.0)
             # A takeoff for someone else is ignored; one that is too early for the take-off is refused.
             ground.send(3, [d.MAVLink_ns_takeoff_message(0, 0, 9, 2500, 5, 1)])
             ground.send(3, [d.MAVLink_ns_fleet_command_message(10, 0, d.NS_CMD_ABORT)])
