@@ -37,7 +37,9 @@ class VehicleParams:
     """Largest thrust per unit mass, in g."""
     max_tilt_deg: float = 35.0
     """Tilt the controller commands at most."""
-    physics_hz: float = 200.0
+    physics_hz: float = 100.0
+    """RK4 rate of the model: 10 ms steps, a quarter of the fastest time constant (the motors' 40 ms), where
+    RK4 is accurate to well under a millimetre per control period."""
 
 
 @dataclass(frozen=True)

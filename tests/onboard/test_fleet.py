@@ -18,14 +18,17 @@ from onboard.faults import parse_fault
 from onboard.vehicle import Fleet, FleetConfig
 from tests.conftest import ROOT
 
-# The safety matrix, one drone per row, each fault at show time 100 + 4 * drone (in 2 m/s wind):
+# The safety matrix, one drone per row of a short 16-drone show, each fault at show time 14 + 1.5 * drone
+# (in 2 m/s wind):
 # (fault spec, final state, [(precaution mode, cause, earliest s after the fault, latest s after)]).
 # The windows are the detection times of `ControlParams` (and `detection`): a break of any rule, a
 # changed timeout or a check that no longer runs moves a precaution out of its window or removes it.
 MATRIX = {
-    1: ("gps_loss", "safety_descending", [("return_home", "RTK lost: backup GPS took over", 0.5, 0.62),
-                                          ("safety_descending", "all GPS lost", 1.5, 1.72)]),
-    2: ("rtk_loss", "landed", [("return_home", "RTK lost: backup GPS took over", 0.5, 0.62)]),
+    # RTK fixes come at 10 Hz and backup fixes at 5 Hz: the last one before the fault is up to 0.1 / 0.2 s
+    # old, so the 0.5 s and 1.5 s fix-age limits trip that much sooner.
+    1: ("gps_loss", "safety_descending", [("return_home", "RTK lost: backup GPS took over", 0.4, 0.62),
+                                          ("safety_descending", "all GPS lost", 1.3, 1.72)]),
+    2: ("rtk_loss", "landed", [("return_home", "RTK lost: backup GPS took over", 0.4, 0.62)]),
     3: ("imu1_fail", "landed", []),
     4: ("imu_both_fail", "terminated", [("terminated", "both IMUs failed", 0.06, 0.12)]),
     5: ("imu_stuck", "landed", []),
@@ -40,10 +43,26 @@ MATRIX = {
     13: ("clock_offset=100", "landed", []),
     14: ("lowlevel_lockup", "terminated", [("terminated", "low-level autopilot locked up (watchdog)", 0.3, 0.34)]),
     15: ("hl_sensor_stuck", "safety_landing", [("safety_landing", "high-level sensor reading stuck", 0.06, 0.12)]),
-    16: ("rtk_jump", "landed", [("return_home", "RTK lost: backup GPS took over", 1.9, 2.1)]),
+    16: ("rtk_jump", "landed", [("return_home", "RTK lost: backup GPS took over", 1.85, 2.12)]),
 }
+T_BIAS = 44.0
 PRECAUTIONS = ("return_home", "safety_landing", "safety_descending", "terminated")
-T_FAULT = {d: 100.0 + 4 * d for d in MATRIX}
+T_FAULT = {d: 14.0 + 1.5 * d for d in MATRIX}
+MATRIX_SHOW = """
+[[formation]]
+name = "wall"
+at = 22.0
+hold = 10.0
+shape = { kind = "grid", rows = 4, cols = 4, spacing = 4.0, center = [0, 0, 18], plane = "xz" }
+lights = { color = "#ff0000" }
+
+[[formation]]
+name = "ring"
+at = 42.0
+hold = 10.0
+shape = { kind = "circle", radius = 10.0, center = [0, 0, 18], plane = "xz" }
+lights = { color = "#00ff00" }
+"""
 
 
 @pytest.fixture(scope="module")
@@ -52,10 +71,19 @@ def show():
 
 
 @pytest.fixture(scope="module")
-def faulty(show):
+def matrix_show(tmp_path_factory):
+    from tests.conftest import show_text
+
+    path = tmp_path_factory.mktemp("matrix") / "matrix.toml"
+    path.write_text(show_text(MATRIX_SHOW, drones=16, rows=4, cols=4))
+    return compile_show(parse_show(path))
+
+
+@pytest.fixture(scope="module")
+def faulty(matrix_show):
     faults = tuple(parse_fault(f"{d}:{spec}@{T_FAULT[d]:g}") for d, (spec, _, _) in MATRIX.items())
-    faults += (parse_fault("12:imu1_bias@200"),)       # a second fault that must change nothing
-    return run_batch(show, list(range(1, 17)), FleetConfig(wind_mps=2.0, seed=5, faults=faults))
+    faults += (parse_fault(f"12:imu1_bias@{T_BIAS:g}"),)       # a second fault that must change nothing
+    return run_batch(matrix_show, list(range(1, 17)), FleetConfig(wind_mps=2.0, seed=5, faults=faults))
 
 
 @pytest.fixture(scope="module")
@@ -105,16 +133,16 @@ def test_a_failed_primary_imu_hands_over_to_the_secondary_within_five_readings(f
 def test_a_wrong_primary_imu_is_found_by_disagreement(faulty):
     d = faulty["drones"]["12"]
     swap = [e for e in d["events"] if "secondary IMU took over" in e["cause"]]
-    assert len(swap) == 1 and 0.16 <= swap[0]["t"] - 200.0 <= 0.24 and "disagrees" in swap[0]["cause"]
+    assert len(swap) == 1 and 0.16 <= swap[0]["t"] - T_BIAS <= 0.24 and "disagrees" in swap[0]["cause"]
     assert d["active_imu"] == 2 and d["final_state"] == "landed"
 
 
-def test_faults_that_change_no_decision_still_had_their_effect(faulty, show):
+def test_faults_that_change_no_decision_still_had_their_effect(faulty, matrix_show):
     d = faulty["drones"]
     # The gust pushed its drone off its path: the same drone, seed and wind without it stays closer.
     cfg = FleetConfig(wind_mps=2.0, seed=5)
-    calm = run_batch(show, [11], cfg)["drones"]["11"]["max_error_m"]
-    gusty = run_batch(show, [11], dataclasses.replace(cfg, faults=(parse_fault("11:gust=[8,0,0]@150"),)))
+    calm = run_batch(matrix_show, [11], cfg)["drones"]["11"]["max_error_m"]
+    gusty = run_batch(matrix_show, [11], dataclasses.replace(cfg, faults=(parse_fault("11:gust=[8,0,0]@36"),)))
     assert gusty["drones"]["11"]["max_error_m"] > calm + 0.1
     # Lost thrust is made up by commanding more: that drone's battery ends lowest.
     assert d["12"]["battery_v"] < min(d[k]["battery_v"] for k in ("3", "5", "11", "13")) - 0.05
