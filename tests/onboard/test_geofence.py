@@ -1,0 +1,91 @@
+"""Geofence reactions in flight (paper 7.3.1): breaches confirmed after 5 samples at 10 Hz, soft -> return
+home, hard -> termination, the ceiling included; each within its window of the estimate leaving the box."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from choreography.compile import compile_show
+from choreography.source import parse_show
+from onboard.faults import parse_fault
+from onboard.geofence import CONFIRM_SAMPLES, RATE_HZ, outside
+from onboard.params import ControlParams
+from onboard.vehicle import MODES, Fleet, FleetConfig
+from tests.conftest import show_text
+
+TIGHT = """
+[[formation]]
+name = "line"
+at = 14.0
+hold = 30.0
+shape = { kind = "line", length = 6.0, center = [0, 0, 15] }
+lights = { color = "#ffffff" }
+"""
+
+
+@pytest.fixture(scope="module")
+def tight_show(tmp_path_factory):
+    text = show_text(TIGHT).replace("performance = [80, 80, 60]", "performance = [30, 60, 16]")
+    text = text.replace("soft = [100, 100, 70]", "soft = [34, 64, 18]").replace("hard = [150, 150, 80]",
+                                                                                  "hard = [40, 70, 21]")
+    path = tmp_path_factory.mktemp("fence") / "tight.toml"
+    path.write_text(text)
+    # Fences far tighter than the compiler accepts for the wind (a breach would drift through them): forced.
+    return compile_show(parse_show(path), force=True)
+
+
+def _fly(show, faults, until_s):
+    t1 = 1000.0
+    # The tracking-error landing is set aside here so that the fence alone decides.
+    cfg = FleetConfig(seed=2, faults=tuple(parse_fault(s) for s in faults),
+                      control=ControlParams(tracking_error_limit_m=100.0))
+    f = Fleet(show, [1, 2, 3, 4], cfg, t1, t1 + show.segments.takeoff_end_s)
+    trace = []
+    while f.show_time_of(f.t) < until_s:
+        t = f.show_time_of(f.t)                  # the step's time: its checks and events carry it
+        f.step()
+        trace.append((t, f.kf_x[:, 0:3].copy()))
+    return f, trace
+
+
+def _first_outside(trace, k, box):
+    return next(t for t, p in trace if outside(p[k:k + 1], box)[0])
+
+
+def test_breaches_take_their_precautions_within_the_confirmation_window(tight_show):
+    gf = tight_show.geofence
+    f, trace = _fly(tight_show, ["1:gust=[32,0,0]@20", "2:gust=[0,0,30]@20"], 30.0)
+    window = (CONFIRM_SAMPLES - 1) / RATE_HZ, (CONFIRM_SAMPLES + 1) / RATE_HZ + 0.02
+    # Drone 1, blown sideways: soft fence -> return home, then the hard fence -> terminated.
+    ev = {e["mode"]: e for e in f.events[0] if e["mode"] in ("return_home", "terminated")}
+    assert ev["return_home"]["cause"] == "soft geofence breached"
+    assert window[0] <= ev["return_home"]["t"] - _first_outside(trace, 0, gf.soft_m) <= window[1]
+    assert ev["terminated"]["cause"] == "hard geofence breached"
+    assert window[0] <= ev["terminated"]["t"] - _first_outside(trace, 0, gf.hard_m) <= window[1]
+    assert MODES[f.mode[0]] == "terminated"
+    # Drone 2, lifted through the ceiling: the height counts as much as the sides.
+    up = {e["mode"]: e for e in f.events[1] if e["mode"] in ("return_home", "terminated")}
+    assert up["return_home"]["cause"] == "soft geofence breached"
+    assert window[0] <= up["return_home"]["t"] - _first_outside(trace, 1, gf.soft_m) <= window[1]
+    assert up["terminated"]["cause"] == "hard geofence breached"
+    assert window[0] <= up["terminated"]["t"] - _first_outside(trace, 1, gf.hard_m) <= window[1]
+    # Drones 3 and 4 stayed inside and flew on.
+    for k in (2, 3):
+        assert not any(e["cause"].endswith("geofence breached") for e in f.events[k])
+        assert MODES[f.mode[k]] == "path"
+
+
+def test_a_short_excursion_is_not_a_breach(tight_show):
+    # Four samples outside then back: not confirmed (a brief estimate glitch is not a breach).
+    from onboard.geofence import update_counts
+
+    counts = np.zeros(1, dtype=int)
+    for out in [True] * (CONFIRM_SAMPLES - 1) + [False] + [True] * (CONFIRM_SAMPLES - 1):
+        counts, confirmed = update_counts(counts, np.array([out]))
+        assert not confirmed.any()
+    counts, confirmed = update_counts(counts, np.array([True]))
+    assert confirmed.all()
+    assert math.isclose(RATE_HZ, 10.0)
