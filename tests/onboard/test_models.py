@@ -266,3 +266,63 @@ def test_flight_log_loses_at_most_the_last_second_when_killed(tmp_path):
     records = [json.loads(line) for line in lines if line.endswith("}")]
     assert records and [r["k"] for r in records] == list(range(len(records)))   # append-only, in order
     assert killed_at - records[-1]["t"] < 1.0
+
+
+def _sensor_filter(steps=600, jump_at=None, jump_m=0.0, seed=3):
+    """The filter on the emulator's Q and R (`filter_noise`), RTK at 10 Hz, a level hovering vehicle."""
+    from onboard.ekf import CHI2_GATE, filter_noise, kf_update_gated
+
+    rng = np.random.default_rng(seed)
+    ts = 0.02
+    q, r = filter_noise(0.05, math.radians(0.3), 0.002, (0.015, 0.03), 0.05, ts)
+    x, p = kf_init(np.zeros((1, 3)), np.zeros((1, 3)), ts, np.r_[r, np.full(3, 0.05 ** 2)])
+    verdicts = []
+    for k in range(steps):
+        x, p = kf_predict(x, p, np.array([[0, 0, G]]) - rng.normal(0, 0.05, (1, 3)), np.eye(3)[None], ts, q)
+        if k % 5 == 0:
+            y = np.column_stack([rng.normal(0, 0.015, (1, 3)), rng.normal(0, 0.05, (1, 3))])
+            if jump_at is not None and k >= jump_at:
+                y[0, 0] += jump_m
+            x, p, taken = kf_update_gated(x, p, y, np.arange(6), r, np.ones(1, dtype=bool), gate=CHI2_GATE[6])
+            verdicts.append(bool(taken[0]))
+    return x, p, verdicts, q, r
+
+
+def test_sensor_noise_filter_averages_rtk_instead_of_passing_it_through():
+    x, p, verdicts, _, r = _sensor_filter()
+    gain = p[0, 0, 0] / (p[0, 0, 0] + r[0])
+    assert gain < 0.5                                   # the paper's Q and R give about 0.98
+    assert sum(verdicts) >= 0.99 * len(verdicts)        # good fixes pass the gate
+    assert abs(x[0, 0]) < 0.03
+
+
+def test_the_gate_rejects_a_multipath_jump_and_keeps_the_estimate():
+    x, _, verdicts, _, _ = _sensor_filter(steps=500, jump_at=400, jump_m=1.0)
+    # 2 s of a 1 m jump: all rejected (the gate widens as the covariance grows without updates, so a jump
+    # that stays is taken in the end: `rtk_reject_limit` makes RTK invalid before that).
+    assert sum(verdicts[:80]) >= 79 and not any(verdicts[80:100])
+    assert abs(x[0, 0]) < 0.2                           # not dragged a metre by the outlier
+
+
+def test_gated_update_uses_the_estimate_of_the_measurements_instant_and_per_drone_r():
+    from onboard.ekf import kf_update_gated
+
+    x = np.zeros((2, 9))
+    x[:, 0] = [1.0, 1.0]
+    p = np.repeat(np.eye(9)[None] * 0.01, 2, axis=0)
+    then = np.zeros((2, 9))                             # the estimate when the fix was taken: at 0
+    y = np.zeros((2, 3))
+    r = np.array([[1e-4] * 3, [1e6] * 3])               # drone 2's fix is worthless
+    x2, _, taken = kf_update_gated(x, p, y, np.arange(3), r, np.ones(2, dtype=bool), gate=16.27, x_then=then)
+    assert taken.all()
+    assert x2[0, 0] == pytest.approx(1.0, abs=1e-2)     # innovation 0 against `then`: no pull towards y
+    assert x2[1, 0] == pytest.approx(1.0, abs=1e-6)
+    x3, _, taken = kf_update_gated(x, p, y, np.arange(3), r, np.array([True, False]), gate=16.27)
+    assert taken.tolist() == [False, False] and np.array_equal(x3, x)     # innovation 1 m at sigma 0.1: rejected
+
+
+def test_paper_initial_covariance_and_a_given_one():
+    x, p = kf_init(np.ones((2, 3)), np.zeros((2, 3)), 0.02)
+    assert np.allclose(x[:, 0:3], 1.0) and np.allclose(np.diag(p[0])[0:3], 0.0)     # eq. 10 as written
+    _, p = kf_init(np.ones((1, 3)), np.zeros((1, 3)), 0.02, np.arange(1.0, 10.0))
+    assert np.allclose(np.diag(p[0]), np.arange(1.0, 10.0))
