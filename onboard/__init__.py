@@ -1,9 +1,12 @@
 """onboard: the emulated autopilot of every drone (paper sections 2, 3, 6, 7; NMPC paper section 5).
 
-Owns the quadrotor model and RK4 integration (`dynamics`), the battery
-(`battery`), sensor and vehicle parameters (`params`), the 9-state Kalman
-filter (`ekf`), the NDI + RPT cascade (`rpt`), the geofence (`geofence`),
-pre-flight checks (`preflight`), faults (`faults`), the flight log
+Owns the quadrotor model with its motor lag and RK4 integration (`dynamics`),
+low-altitude Dryden turbulence (`turbulence`), the battery (`battery`), sensor,
+airframe and vehicle parameters with their sources (`params`), the sensors'
+readings with their error sources (`sensors`), fault detection from the drone's
+own data (`detection`), the 9-state Kalman filter with its innovation gate
+(`ekf`), the NDI + RPT cascade (`rpt`), the geofence (`geofence`), pre-flight
+checks (`preflight`), injectable hardware and world faults (`faults`), the flight log
 (`flightlog`), the compiled show as a fleet reference (`reference`), the
 fleet of autopilots with its mission state machine and safety matrix
 (`vehicle`), batch runs (`batch`), Monte Carlo robustness runs

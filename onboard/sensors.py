@@ -93,6 +93,11 @@ class SensorSuite:
         self._step = 0
         self._rtk_every = max(1, int(round(1.0 / (params.rtk_hz * dt))))
         self._backup_every = max(1, int(round(1.0 / (BACKUP_HZ * dt))))
+        zeros = np.zeros((n, 3))
+        zeros.flags.writeable = False
+        self._nothing = GpsFix(np.zeros(n, dtype=bool), zeros, zeros, np.zeros(n, dtype=int), np.full(n, np.inf),
+                               np.full(n, np.inf))
+        """What a receiver delivers between its solutions (read-only, shared)."""
 
     # ------------------------------------------------------------------ inertial
 
@@ -150,10 +155,8 @@ class SensorSuite:
     def rtk(self) -> GpsFix:
         """The RTK receiver's output this step (a solution every 1 / rtk_hz, `rtk_latency_s` old)."""
         p, r, n = self.p, self.rng, self.n
-        none = np.zeros(n, dtype=bool)
-        zeros = np.zeros((n, 3))
         if (self._step - 1) % self._rtk_every or not self._hist:
-            return GpsFix(none, zeros, zeros, np.zeros(n, dtype=int), np.full(n, np.inf), np.full(n, np.inf))
+            return self._nothing
         # Each drone's fix describes it some latency ago: the nominal one plus this fix's jitter.
         lag = r.integers(self._lag_min, self._lag_max + 1, n)
         idx = np.clip(len(self._hist) - 1 - lag, 0, len(self._hist) - 1)
@@ -183,10 +186,9 @@ class SensorSuite:
     def backup(self) -> GpsFix:
         """The backup receiver's output this step (5 Hz, metres off, no velocity)."""
         n = self.n
-        zeros = np.zeros((n, 3))
         if (self._step - 1) % self._backup_every or not self._hist:
-            none = np.zeros(n, dtype=bool)
-            return GpsFix(none, zeros, zeros, np.zeros(n, dtype=int), np.full(n, np.inf), np.full(n, np.inf))
+            return self._nothing
+        zeros = np.zeros((n, 3))
         self.backup_bias += self.rng.normal(0, 0.02, (n, 3))
         pos = self._hist[-1][0] + self.backup_bias + self.rng.normal(0, 0.3, (n, 3))
         has = self.backup_powered.copy()

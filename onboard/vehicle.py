@@ -67,6 +67,8 @@ _AIRBORNE = {M["takeoff"], M["rendezvous"], M["hold"], M["path"], M["return_home
 CAUSE_GROUPS = ("imu", "gps", "battery", "link", "rc", "highlevel", "lowlevel", "geofence", "control")
 """Roots of precaution causes: a second cause escalates to termination only from another root (7.2.2)."""
 _G = {name: i for i, name in enumerate(CAUSE_GROUPS)}
+TURBULENCE_EVERY = 5
+"""Control periods per turbulence update (10 Hz: the Dryden filters' time constants L / V are over 0.7 s)."""
 _NORM_BLOCKS = np.array([0, 3, 6])
 """Column blocks of the (N, 9) tracking difference: true position, true velocity, estimated position."""
 _FLAG_WEIGHTS = 2.0 ** np.arange(16)
@@ -530,8 +532,9 @@ class Fleet:
         # Kalman filter (eqs. 7-10): process at 50 Hz from the IMU in use, a zero-velocity update while
         # parked, RTK at 10 Hz (gated, latency-compensated), else the backup GPS, else the barometer.
         kx, kp = kf_predict(self.kf_x, self.kf_p, reading, rotation(att[:, 0], att[:, 1]), self.dt_ctrl, self.kf_q)
-        kx, kp = kf_update(kx, kp, np.zeros((n, 3)), np.arange(3, 6), np.full(3, ZUPT_STD_MPS ** 2),
-                           grounded & self.kf_valid)
+        zupt = grounded & self.kf_valid
+        if zupt.any():
+            kx, kp = kf_update(kx, kp, np.zeros((n, 3)), np.arange(3, 6), np.full(3, ZUPT_STD_MPS ** 2), zupt)
         rtk = sen.rtk()
         now = self.t
         if rtk.has.any():
@@ -603,9 +606,10 @@ class Fleet:
 
     def _wind(self) -> np.ndarray:
         # Dryden turbulence (low altitude) around the mean wind, plus any injected gust.
-        if self.w20 > 0.0:
+        # The filters' time constants are seconds (L / V): updated at 10 Hz, the gust held in between.
+        if self.w20 > 0.0 and self._step % TURBULENCE_EVERY == 0:
             airspeed = np.linalg.norm(self.x[:, 3:6] - self.wind_const, axis=1)
-            self.turb, g = dryden_step(self.turb, self.x[:, 2], airspeed, self.w20, self.dt_ctrl,
+            self.turb, g = dryden_step(self.turb, self.x[:, 2], airspeed, self.w20, TURBULENCE_EVERY * self.dt_ctrl,
                                        self.rng.standard_normal((self.n, 3)))
             self.gust = g @ self.turb_axes.T
         w = self.wind_const + self.gust
