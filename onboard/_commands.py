@@ -128,7 +128,7 @@ def cmd_emulate(args: argparse.Namespace) -> int:
                                                                     "safety_descending", "terminated")
                   and not e["cause"].startswith("show")]
         print(f"{k:>5} {fmt(v['rms_error_m'], 7)} {fmt(v['max_error_m'], 7)} {fmt(v['max_velocity_error_mps'], 9)}"
-              f"  {v['final_state']}{' (' + causes[0] + ')' if causes else ''}"
+              f"  {v['final_state']}{' (' + causes[-1] + ')' if causes else ''}"
               f"{'' if v['landed_on_pad'] or v['final_state'] != 'landed' else ' OFF PAD'}")
     flown = report["min_separation_flown_m"]
     if flown is not None:

@@ -67,6 +67,12 @@ _AIRBORNE = {M["takeoff"], M["rendezvous"], M["hold"], M["path"], M["return_home
 CAUSE_GROUPS = ("imu", "gps", "battery", "link", "rc", "highlevel", "lowlevel", "geofence", "control")
 """Roots of precaution causes: a second cause escalates to termination only from another root (7.2.2)."""
 _G = {name: i for i, name in enumerate(CAUSE_GROUPS)}
+LAND_SPEED_MPS = 0.25
+"""Estimated speed under which a landing drone may be down, m/s."""
+LAND_THRUST_G = 0.7
+"""Commanded thrust (in g) under which a landing drone may be down: it pushes down and does not move."""
+LAND_DETECT_S = 0.5
+"""How long both must hold for the land detector to stop the motors, s."""
 TURBULENCE_EVERY = 5
 """Control periods per turbulence update (10 Hz: the Dryden filters' time constants L / V are over 0.7 s)."""
 _NORM_BLOCKS = np.array([0, 3, 6])
@@ -247,6 +253,9 @@ class Fleet:
         self.route = np.zeros((n, 3, 3))
         self.route_leg = np.full(n, -1)
         self.landed_final = np.zeros(n, dtype=bool)
+        self.land_since = np.full(n, np.inf)
+        self.impact = np.zeros((n, 3))
+        """(N, 3) velocity the ground took from each drone in the last step, m/s (felt by the IMUs)."""
         self.events = [[] for _ in range(n)]
         # Tracking statistics over the path phase.
         self.err_sq = np.zeros(n)
@@ -508,11 +517,12 @@ class Fleet:
         f_true = specific_force_body(self.x, self.u * airborne[:, None], self.airframe, self.alpha, wind)
         if self.on_ground.any():
             f_true[self.on_ground] = [0.0, 0.0, G]
+            f_true += self.impact / self.dt_ctrl           # a touch-down's deceleration (body ~ show frame there)
         sen = self.sensors
         readings = sen.imu(f_true)
         # The reference for arbitrating a disagreement: what the commanded thrust gives (g at rest).
         predicted = np.zeros((n, 3))
-        predicted[:, 2] = np.where(grounded | self.on_ground, G, self.u[:, 0] * cfg.vehicle.thrust_efficiency)
+        predicted[:, 2] = np.where(grounded, G, self.u[:, 0] * cfg.vehicle.thrust_efficiency)
         was_active = self.imu_mon.active.copy()
         reading = self.imu_mon.update(readings, predicted)
         swapped = self.imu_mon.active != was_active
@@ -789,6 +799,16 @@ class Fleet:
             p_ref = np.where(legs[:, None], lp, p_ref)
             v_ref = np.where(legs[:, None], lv, v_ref)
             a_ref = np.where(legs[:, None], la, a_ref)
+        if M["land"] in present:
+            # After the compiled landing ends (at the estimated ground) the drone goes on down at half the
+            # landing speed, so a land detector sees it push against the ground if the estimate was high.
+            over = (mode == M["land"]) & (self.rank == 0) & (st > self.seg.end_s)
+            if over.any():
+                rate = cfg.control.landing_speed_mps / 2
+                p_ref = p_ref.copy()
+                v_ref = v_ref.copy()
+                p_ref[over, 2] -= rate * (st[over] - self.seg.end_s)
+                v_ref[over, 2] = -rate
         p_est, v_est = self.kf_x[:, 0:3], self.kf_x[:, 3:6]
         if M["path"] in present:
             path = mode == M["path"]
@@ -810,12 +830,14 @@ class Fleet:
         u = invert(u_v, cfg.vehicle)
         if not self.ll_running.all():                      # a locked-up low level holds its last outputs
             u[~self.ll_running] = self.u_frozen[~self.ll_running]
-        off = _T_MOTORS_OFF[mode] | self.landed_final | self.on_ground & ~to
+        off = _T_MOTORS_OFF[mode] | self.landed_final
         u[off] = 0.0
         self.u = u
 
     def _physics(self, wind: np.ndarray) -> None:
-        free = ~self.on_ground
+        # The world: every drone whose motors may run moves; the ground stops what reaches it.
+        parked = self.landed_final | (self.mode == M["standby"])
+        free = ~parked
         steps = int(round(self.dt_ctrl / self.dt_phys))
         if free.any():
             xn = integrate(self.x, self.u, self.dt_phys, steps, self.airframe, self.alpha, wind)
@@ -823,26 +845,34 @@ class Fleet:
                 self.x = xn
             else:
                 self.x[free] = xn[free]
-        grounded = self.on_ground.any()
-        thrust = np.where(self.on_ground & (self.mode != M["takeoff"]), 0.0, self.u[:, 0]) if grounded else self.u[:, 0]
-        self.soc, self.voltage = step_battery(self.soc, thrust, self.dt_ctrl, self.cfg.battery)
-        if not grounded and self.x[:, 2].min() > 0.03:
-            return                                  # nobody near the ground
-        # Ground contact: a descending drone touching down stops; landing modes end there.
-        landing = _T_LANDING[self.mode]
-        touch = ~self.on_ground & (self.mode != M["takeoff"]) & (
-            (self.x[:, 2] <= 0.0) | (landing & (self.x[:, 2] <= 0.03) & (self.x[:, 5] <= 0.1)))
-        if touch.any():
-            self.x[touch, 2] = 0.0
-            self.x[touch, 3:9] = 0.0
-            self.on_ground[touch] = True
-            self.landed_final[touch] = True
-            normal = touch & (self.mode == M["land"])
-            self._set_mode(normal, "landed", "touched down")
-            self.u[touch] = 0.0
-        low = self.x[:, 2] < 0.0
-        self.x[low, 2] = 0.0
-        self.x[low, 5] = np.maximum(self.x[low, 5], 0.0)
+        self.soc, self.voltage = step_battery(self.soc, self.u[:, 0], self.dt_ctrl, self.cfg.battery)
+        contact = free & (self.x[:, 2] <= 0.0)
+        self.impact = np.zeros((self.n, 3))
+        if contact.any():
+            # A touch-down: the ground stops the drone within the step, and the accelerometers feel it (in
+            # the next step; resting on the ground afterwards they read g, thrust and ground together).
+            new = contact & ~self.on_ground
+            self.impact[new] = -self.x[new, 3:6]
+            self.impact[new, 2] = np.maximum(self.impact[new, 2], 0.0)
+            self.x[contact, 2] = 0.0
+            self.x[contact, 3:5] = 0.0
+            self.x[contact, 5] = np.maximum(self.x[contact, 5], 0.0)
+            # A terminated drone is down where it hit the ground (no decision: the flight is over).
+            down = contact & (self.mode == M["terminated"])
+            self.landed_final[down] = True
+        self.on_ground = parked | contact
+        # The land detector (onboard): in a landing mode, the estimate still (|v| < LAND_SPEED_MPS) while
+        # the controller asks for well under hover thrust, for LAND_DETECT_S: the drone is down; motors off.
+        cand = _T_LANDING[self.mode] & ~self.landed_final
+        if cand.any():
+            cand &= (np.linalg.norm(self.kf_x[:, 3:6], axis=1) < LAND_SPEED_MPS) & (self.u[:, 0] < LAND_THRUST_G * G)
+            self.land_since = np.where(cand, np.minimum(self.land_since, self.t), np.inf)
+            done = cand & (self.t - self.land_since >= LAND_DETECT_S)
+            if done.any():
+                self.landed_final[done] = True
+                self._set_mode(done & (self.mode == M["land"]), "landed", "touched down")
+                self.u[done] = 0.0
+                self.on_ground |= done
 
     # ------------------------------------------------------------------ results
 

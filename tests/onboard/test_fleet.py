@@ -139,11 +139,19 @@ def test_a_wrong_primary_imu_is_found_by_disagreement(faulty):
 
 def test_faults_that_change_no_decision_still_had_their_effect(faulty, matrix_show):
     d = faulty["drones"]
-    # The gust pushed its drone off its path: the same drone, seed and wind without it stays closer.
+    # The gust pushed its drone: the same drone, seed and wind without it flies the same until the gust,
+    # then stays where the gusty one is blown downwind (0.39 m on this seed: the cascade fights it).
     cfg = FleetConfig(wind_mps=2.0, seed=5)
-    calm = run_batch(matrix_show, [11], cfg)["drones"]["11"]["max_error_m"]
-    gusty = run_batch(matrix_show, [11], dataclasses.replace(cfg, faults=(parse_fault("11:gust=[8,0,0]@36"),)))
-    assert gusty["drones"]["11"]["max_error_m"] > calm + 0.1
+    t1 = 1000.0
+    calm, gusty = (Fleet(matrix_show, [11], c, t1, t1 + matrix_show.segments.takeoff_end_s)
+                   for c in (cfg, dataclasses.replace(cfg, faults=(parse_fault("11:gust=[8,0,0]@36"),))))
+    apart = []
+    while calm.show_time_of(calm.t) < 42.0:
+        calm.step()
+        gusty.step()
+        apart.append((calm.show_time_of(calm.t), gusty.x[0, 0] - calm.x[0, 0]))
+    assert all(dx == 0.0 for t, dx in apart if t < 35.99)
+    assert max(dx for t, dx in apart) > 0.25
     # Lost thrust is made up by commanding more: that drone's battery ends lowest.
     assert d["12"]["battery_v"] < min(d[k]["battery_v"] for k in ("3", "5", "11", "13")) - 0.05
     # A clock 100 ms fast flies everything 100 ms early, the landing too (events are in true show time).
