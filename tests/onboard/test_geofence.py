@@ -89,3 +89,18 @@ def test_a_short_excursion_is_not_a_breach(tight_show):
     counts, confirmed = update_counts(counts, np.array([True]))
     assert confirmed.all()
     assert math.isclose(RATE_HZ, 10.0)
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_outside_each_side_and_the_ceiling_exactly(axis):
+    box = (30.0, 60.0, 16.0)
+    edge = [15.0, 30.0, 16.0][axis]
+    p = np.zeros((4, 3))
+    p[:, 2] = 5.0
+    p[0, axis] = edge                       # on the fence: inside
+    p[1, axis] = np.nextafter(edge, np.inf)  # the smallest step beyond: outside
+    p[2, axis] = edge - 1.0                 # a metre inside
+    p[3, axis] = -edge if axis < 2 else 5.0     # the other side's fence (the ground for z: inside)
+    assert outside(p, box).tolist() == [False, True, False, False]
+    p[3, axis] = -np.nextafter(edge, np.inf) if axis < 2 else -1.0
+    assert outside(p[3:], box).tolist() == [axis < 2]        # below the ground is not a geofence breach
