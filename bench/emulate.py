@@ -5,7 +5,8 @@
 
 Batch: `shows/singapore16.toml` (16 drones) and `shows/grid100.toml` (100
 drones), compiled here, flown for `--seconds` of simulated time in 4 m/s wind
-on one core; prints simulated seconds per wall second (targets 20x and 5x)
+on one core, from the path's start (drones airborne: the mid-show cost); prints simulated seconds per wall
+second (targets 20x and 5x) and per CPU second of the process (steadier on a busy machine)
 against a naive per-drone loop (the same code with one drone at a time) run
 in this process. Live: one `nightshow emulate --live` process at real time
 against a ground endpoint here, its CPU share from the kernel's accounting.
@@ -34,14 +35,17 @@ from link.udp import GroundEndpoint  # noqa: E402
 from onboard.vehicle import Fleet, FleetConfig  # noqa: E402
 
 
-def batch(show, seconds: float, drones: list[int]) -> float:
+def batch(show, seconds: float, drones: list[int]) -> tuple[float, float]:
+    """(simulated s per wall s, simulated s per CPU s of this process) over `seconds` from the path's start."""
     t1 = 1.8e9
-    fleet = Fleet(show, drones, FleetConfig(wind_mps=4.0, seed=1), t1, t1 + show.segments.takeoff_end_s)
+    fleet = Fleet(show, drones, FleetConfig(wind_mps=4.0, seed=1), t1, t1 + show.segments.takeoff_end_s,
+                  start_utc=t1 + show.segments.takeoff_end_s)
     steps = int(seconds / fleet.dt_ctrl)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(steps):
         fleet.step()
-    return steps * fleet.dt_ctrl / (time.perf_counter() - t0)
+    sim = steps * fleet.dt_ctrl
+    return sim / (time.perf_counter() - t0), sim / (time.process_time() - c0)
 
 
 def live_cpu(nshow: Path, seconds: float) -> tuple[float, int]:
@@ -86,11 +90,12 @@ def main() -> int:
     for name in ("singapore16", "grid100"):
         show = compile_show(parse_show(ROOT / "shows" / f"{name}.toml"))
         drones = list(range(1, show.n_drones + 1))
-        fast = batch(show, args.seconds, drones)
-        naive_each = batch(show, args.seconds / 4, [1])     # one drone at a time: N runs of this
+        fast, fast_cpu = batch(show, args.seconds, drones)
+        naive_each, naive_cpu = batch(show, args.seconds / 4, [1])     # one drone at a time: N runs of this
         naive = naive_each / show.n_drones
-        print(f"{name}: {show.n_drones} drones batch {fast:.1f}x real time (vectorised); one drone at a time "
-              f"{naive:.2f}x for the fleet; ratio {fast / naive:.1f}x")
+        print(f"{name}: {show.n_drones} drones batch {fast:.1f}x real time ({fast_cpu:.1f}x per CPU second; "
+              f"vectorised); one drone at a time {naive:.2f}x for the fleet ({naive_cpu / show.n_drones:.2f}x per CPU "
+              f"second); ratio {fast / naive:.1f}x")
     with tempfile.TemporaryDirectory() as tmp:
         nshow = Path(tmp) / "s.nshow"
         write_show(compile_show(parse_show(ROOT / "shows" / "singapore16.toml")), nshow)

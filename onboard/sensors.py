@@ -86,10 +86,10 @@ class SensorSuite:
         self.backup_powered = np.ones(n, dtype=bool)
         self.backup_bias = r.normal(0, params.backup_pos_noise / math.sqrt(2), (n, 3)) * [1, 1, 1.5]
         self.baro_bias = r.normal(0, 0.5, n)
-        self._lag = max(0, int(round(params.rtk_latency_s / dt)))
         self._lag_max = max(0, int(round((params.rtk_latency_s + params.rtk_latency_jitter_s) / dt)))
         self._lag_min = max(0, int(round((params.rtk_latency_s - params.rtk_latency_jitter_s) / dt)))
-        self._hist: list[tuple[np.ndarray, np.ndarray]] = []
+        self._ring = np.zeros((self._lag_max + 1, 2, n, 3))
+        """The true position and velocity of the last lag_max + 1 steps, a ring indexed by step."""
         self._step = 0
         self._rtk_every = max(1, int(round(1.0 / (params.rtk_hz * dt))))
         self._backup_every = max(1, int(round(1.0 / (BACKUP_HZ * dt))))
@@ -148,22 +148,20 @@ class SensorSuite:
             v: (N, 3) true velocity, m/s.
         """
         self.t = t
-        self._hist.append((p.copy(), v.copy()))
-        del self._hist[:-(self._lag_max + 1)]
+        slot = self._step % len(self._ring)
+        self._ring[slot, 0], self._ring[slot, 1] = p, v
         self._step += 1
 
     def rtk(self) -> GpsFix:
         """The RTK receiver's output this step (a solution every 1 / rtk_hz, `rtk_latency_s` old)."""
         p, r, n = self.p, self.rng, self.n
-        if (self._step - 1) % self._rtk_every or not self._hist:
+        if (self._step - 1) % self._rtk_every or not self._step:
             return self._nothing
         # Each drone's fix describes it some latency ago: the nominal one plus this fix's jitter.
-        lag = r.integers(self._lag_min, self._lag_max + 1, n)
-        idx = np.clip(len(self._hist) - 1 - lag, 0, len(self._hist) - 1)
-        hp = np.stack([h[0] for h in self._hist])
-        hv = np.stack([h[1] for h in self._hist])
+        lag = np.minimum(r.integers(self._lag_min, self._lag_max + 1, n), self._step - 1)
+        slots = (self._step - 1 - lag) % len(self._ring)
         rows = np.arange(n)
-        p_true, v_true = hp[idx, rows], hv[idx, rows]
+        p_true, v_true = self._ring[slots, 0, rows], self._ring[slots, 1, rows]
         fixed = self.corrections & (self.t >= self.rtk_ready_at)
         has = self.rtk_powered & (r.random(n) > p.rtk_dropout)
         # Multipath: jumps start at random, last an exponential time, and the receiver does not flag them.
@@ -186,11 +184,11 @@ class SensorSuite:
     def backup(self) -> GpsFix:
         """The backup receiver's output this step (5 Hz, metres off, no velocity)."""
         n = self.n
-        if (self._step - 1) % self._backup_every or not self._hist:
+        if (self._step - 1) % self._backup_every or not self._step:
             return self._nothing
         zeros = np.zeros((n, 3))
         self.backup_bias += self.rng.normal(0, 0.02, (n, 3))
-        pos = self._hist[-1][0] + self.backup_bias + self.rng.normal(0, 0.3, (n, 3))
+        pos = self._ring[(self._step - 1) % len(self._ring), 0] + self.backup_bias + self.rng.normal(0, 0.3, (n, 3))
         has = self.backup_powered.copy()
         return GpsFix(has, pos, zeros, np.where(has, FIX_3D, FIX_NONE), np.where(has, _EPH_3D, np.inf),
                       np.where(has, _EPV_3D, np.inf))
