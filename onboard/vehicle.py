@@ -40,7 +40,7 @@ from choreography.showfile import Show
 
 from .battery import step_battery
 from .detection import STUCK_SAMPLES, GpsMonitor, ImuMonitor, silent, zero_variance
-from .dynamics import integrate, rotation, specific_force_body
+from .dynamics import integrate, rotation
 from .ekf import CHI2_GATE, ZUPT_STD_MPS, filter_noise, kf_init, kf_predict, kf_update, kf_update_gated
 from .faults import Fault
 from .geofence import CONFIRM_SAMPLES, outside, update_counts
@@ -254,8 +254,8 @@ class Fleet:
         self.route_leg = np.full(n, -1)
         self.landed_final = np.zeros(n, dtype=bool)
         self.land_since = np.full(n, np.inf)
-        self.impact = np.zeros((n, 3))
-        """(N, 3) velocity the ground took from each drone in the last step, m/s (felt by the IMUs)."""
+        self.f_body = np.tile([0.0, 0.0, G], (n, 1))
+        """(N, 3) true specific force over the last control period, body frame, m/s^2 (what the IMUs sense)."""
         self.events = [[] for _ in range(n)]
         # Tracking statistics over the path phase.
         self.err_sq = np.zeros(n)
@@ -514,10 +514,9 @@ class Fleet:
 
         # Sensors: readings of the true state (eq. 2, a_IMU = a - b - w).
         wind = self._wind()
-        f_true = specific_force_body(self.x, self.u * airborne[:, None], self.airframe, self.alpha, wind)
-        if self.on_ground.any():
-            f_true[self.on_ground] = [0.0, 0.0, G]
-            f_true += self.impact / self.dt_ctrl           # a touch-down's deceleration (body ~ show frame there)
+        # What the accelerometers felt over the last control period: the true velocity change plus g, in the
+        # body frame (thrust, drag, wind and the ground's push alike; a parked drone feels g).
+        f_true = self.f_body
         sen = self.sensors
         readings = sen.imu(f_true)
         # The reference for arbitrating a disagreement: what the commanded thrust gives (g at rest).
@@ -839,6 +838,7 @@ class Fleet:
         parked = self.landed_final | (self.mode == M["standby"])
         free = ~parked
         steps = int(round(self.dt_ctrl / self.dt_phys))
+        v_before = self.x[:, 3:6].copy()
         if free.any():
             xn = integrate(self.x, self.u, self.dt_phys, steps, self.airframe, self.alpha, wind)
             if free.all():
@@ -847,13 +847,7 @@ class Fleet:
                 self.x[free] = xn[free]
         self.soc, self.voltage = step_battery(self.soc, self.u[:, 0], self.dt_ctrl, self.cfg.battery)
         contact = free & (self.x[:, 2] <= 0.0)
-        self.impact = np.zeros((self.n, 3))
         if contact.any():
-            # A touch-down: the ground stops the drone within the step, and the accelerometers feel it (in
-            # the next step; resting on the ground afterwards they read g, thrust and ground together).
-            new = contact & ~self.on_ground
-            self.impact[new] = -self.x[new, 3:6]
-            self.impact[new, 2] = np.maximum(self.impact[new, 2], 0.0)
             self.x[contact, 2] = 0.0
             self.x[contact, 3:5] = 0.0
             self.x[contact, 5] = np.maximum(self.x[contact, 5], 0.0)
@@ -861,6 +855,8 @@ class Fleet:
             down = contact & (self.mode == M["terminated"])
             self.landed_final[down] = True
         self.on_ground = parked | contact
+        f_world = (self.x[:, 3:6] - v_before) / self.dt_ctrl + np.array([0.0, 0.0, G])
+        self.f_body = np.einsum("nji,nj->ni", rotation(self.x[:, 6], self.x[:, 7]), f_world)
         # The land detector (onboard): in a landing mode, the estimate still (|v| < LAND_SPEED_MPS) while
         # the controller asks for well under hover thrust, for LAND_DETECT_S: the drone is down; motors off.
         cand = _T_LANDING[self.mode] & ~self.landed_final
