@@ -390,3 +390,21 @@ def test_an_unsafe_run_exits_1_naming_the_pair(tmp_path, show):
     assert "closest approach flown:" in res.stdout
     line = next(ln for ln in res.stdout.splitlines() if ln.startswith("UNSAFE: drones "))
     assert "below 7.00 m" in line and " at t=" in line
+
+
+@pytest.mark.parametrize("drone", [d for d in sorted(MATRIX) if MATRIX[d][2]])
+def test_each_cause_alone_in_a_healthy_fleet(matrix_show, drone):
+    # The same rows, each fault alone: a check must not rely on another drone's alarm to run.
+    spec, _, expected = MATRIX[drone]
+    t_fault = T_FAULT[drone]
+    t1 = 1000.0
+    f = Fleet(matrix_show, [drone, 1 if drone != 1 else 2], FleetConfig(wind_mps=2.0, seed=5,
+                                                                         faults=(parse_fault(f"{drone}:{spec}@{t_fault:g}"),)),
+              t1, t1 + matrix_show.segments.takeoff_end_s)
+    mode, cause, lo, hi = expected[0]
+    while f.show_time_of(f.t) < t_fault + hi + 0.1:
+        f.step()
+    got = [e for e in f.events[0] if e["mode"] in PRECAUTIONS]
+    assert got and (got[0]["mode"], got[0]["cause"]) == (mode, cause), f.events[0]
+    assert lo - 1e-6 <= got[0]["t"] - t_fault <= hi + 1e-6
+    assert not any(e["mode"] in PRECAUTIONS for e in f.events[1])      # the healthy one flies on
