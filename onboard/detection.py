@@ -145,5 +145,14 @@ class GpsMonitor:
 
 
 def silent(last_beat: np.ndarray, now: float, timeout_s: float) -> np.ndarray:
-    """(N,) bool: a watchdog's heartbeat was last seen more than `timeout_s` before `now`."""
+    """Whether each watchdog's heartbeat was last seen more than `timeout_s` before `now`.
+
+    Args:
+        last_beat: (N,) time of the last heartbeat, s.
+        now: the time now, s.
+        timeout_s: the watchdog's timeout, s.
+
+    Returns:
+        (N,) bool.
+    """
     return now - last_beat > timeout_s

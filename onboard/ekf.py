@@ -168,7 +168,21 @@ def kf_update(x: np.ndarray, p: np.ndarray, y: np.ndarray, rows: np.ndarray, r_d
 def kf_update_gated(x: np.ndarray, p: np.ndarray, y: np.ndarray, rows: np.ndarray, r_diag: np.ndarray,
                     mask: np.ndarray, *, gate: float | None = None, x_then: np.ndarray | None = None
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """`kf_update` that also returns (N,) bool: which drones' measurements were taken (mask and in the gate)."""
+    """`kf_update` that also says which drones' measurements were taken.
+
+    Args:
+        x: (N, 9) estimate.
+        p: (N, 9, 9) covariance.
+        y: (N, m) measurements.
+        rows: (m,) which state each measurement observes.
+        r_diag: (m,) or (N, m) measurement noise variances.
+        mask: (N,) bool, drones that have this measurement now.
+        gate: normalised-innovation-squared threshold (None: take all).
+        x_then: (N, 9) the estimate at the instant the measurement describes (None: now).
+
+    Returns:
+        (x, P, taken): taken (N,) bool is mask and inside the gate.
+    """
     if not mask.any():
         return x, p, mask.copy()
     c = np.zeros((len(rows), 9))
