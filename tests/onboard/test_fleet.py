@@ -15,7 +15,7 @@ from choreography.compile import compile_show
 from choreography.source import parse_show
 from onboard.batch import run_batch
 from onboard.faults import parse_fault
-from onboard.vehicle import Fleet, FleetConfig
+from onboard.vehicle import MODES, Fleet, FleetConfig
 from tests.conftest import ROOT
 
 # The safety matrix, one drone per row of a short 16-drone show, each fault at show time 14 + 1.5 * drone
@@ -401,10 +401,22 @@ def test_each_cause_alone_in_a_healthy_fleet(matrix_show, drone):
     f = Fleet(matrix_show, [drone, 1 if drone != 1 else 2], FleetConfig(wind_mps=2.0, seed=5,
                                                                          faults=(parse_fault(f"{drone}:{spec}@{t_fault:g}"),)),
               t1, t1 + matrix_show.segments.takeoff_end_s)
-    mode, cause, lo, hi = expected[0]
-    while f.show_time_of(f.t) < t_fault + hi + 0.1:
+    while f.show_time_of(f.t) < t_fault + expected[-1][3] + 0.1:
         f.step()
     got = [e for e in f.events[0] if e["mode"] in PRECAUTIONS]
-    assert got and (got[0]["mode"], got[0]["cause"]) == (mode, cause), f.events[0]
-    assert lo - 1e-6 <= got[0]["t"] - t_fault <= hi + 1e-6
+    assert [(e["mode"], e["cause"]) for e in got] == [(m, c) for m, c, _, _ in expected], f.events[0]
+    for e, (_, _, lo, hi) in zip(got, expected):
+        assert lo - 1e-6 <= e["t"] - t_fault <= hi + 1e-6, (e, lo, hi)
     assert not any(e["mode"] in PRECAUTIONS for e in f.events[1])      # the healthy one flies on
+
+
+def test_a_drone_that_cannot_follow_its_path_lands(matrix_show):
+    # 40 % of its thrust left: it sinks away from its path; 5 m of error for 5 samples (0.5 s) lands it.
+    t1 = 1000.0
+    f = Fleet(matrix_show, [6], FleetConfig(seed=5, faults=(parse_fault("6:thrust_loss=0.4@20"),)), t1,
+              t1 + matrix_show.segments.takeoff_end_s)
+    while f.show_time_of(f.t) < 30.0 and MODES[f.mode[0]] != "safety_landing":
+        f.step()
+    got = [e for e in f.events[0] if e["mode"] == "safety_landing"]
+    assert got and got[0]["cause"] == "tracking error over the limit", f.events[0]
+    assert 20.5 <= got[0]["t"] <= 30.0
