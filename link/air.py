@@ -292,13 +292,11 @@ class Air:
 
     async def start(self) -> list[tuple[str, int]]:
         """Open the front sockets and start the forgers; returns the address per radio to give the drones."""
-        loop = asyncio.get_running_loop()
         out = []
         for r in range(len(self.ground)):
             sock = _Protocol(lambda data, addr, r=r: self._from_drone(r, data, addr))
-            await loop.create_datagram_endpoint(lambda s=sock: s, local_addr=(self.host, 0))
+            out.append(await sock.open(self.host, 0))
             self._front.append(sock)
-            out.append(sock.transport.get_extra_info("sockname")[:2])
         for f in self.faults:
             if f.kind == "forge":
                 for r in range(len(self.ground)):
@@ -327,8 +325,7 @@ class Air:
         if up is None:
             up = _Protocol(lambda d, _a, r=r, addr=addr: self._from_ground(r, d, addr))
             self._upstream[r][addr] = up
-            self._tasks.append(asyncio.ensure_future(asyncio.get_running_loop().create_datagram_endpoint(
-                lambda s=up: s, local_addr=(self.host, 0))))
+            self._tasks.append(asyncio.ensure_future(up.open(self.host, 0)))
         self._capture(r, data, None)
         if not self.channel.passes(r, self.show_time()):
             self.stats[r].dropped_up += 1

@@ -161,13 +161,39 @@ class Receiver:
             self._highest[k] = counter
 
 
+DRAIN_DATAGRAMS = 512
+"""Most datagrams one wake of a socket reads. asyncio's datagram transport reads one datagram per turn of
+the event loop: a loop that also runs other work (the dashboard, or drones stepping in the same process)
+then reads a fleet's telemetry slower than it arrives, and every message, acknowledgements included,
+waits behind a queue that grows as long as the socket's buffer allows (tens of seconds at 4 MiB)."""
+
+
 class _Protocol(asyncio.DatagramProtocol):
-    """A UDP socket's callbacks; `sendto` before the socket is open is held and sent when it opens."""
+    """A UDP socket's callbacks; `sendto` before the socket is open is held and sent when it opens.
+
+    Opened with `open`, it keeps its socket and reads every datagram queued on it (up to
+    `DRAIN_DATAGRAMS`) when the loop wakes it, not one per turn of the loop.
+    """
 
     def __init__(self, on_datagram: Callable[[bytes, tuple], None]):
         self.on_datagram = on_datagram
         self.transport: asyncio.DatagramTransport | None = None
         self.pending: list[tuple[bytes, tuple]] = []
+        self._sock: socket.socket | None = None
+
+    async def open(self, host: str, port: int = 0) -> tuple[str, int]:
+        """Bind a socket at (host, port) and serve it on the running loop; returns the bound (host, port)."""
+        family, kind, proto, _, addr = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
+        sock = socket.socket(family, kind, proto)
+        try:
+            sock.setblocking(False)
+            sock.bind(addr)
+            await asyncio.get_running_loop().create_datagram_endpoint(lambda: self, sock=sock)
+        except BaseException:
+            sock.close()
+            raise
+        self._sock = sock
+        return sock.getsockname()[:2]
 
     def connection_made(self, transport) -> None:
         self.transport = transport
@@ -183,6 +209,18 @@ class _Protocol(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr) -> None:
         self.on_datagram(data, addr)
+        sock = self._sock
+        for _ in range(DRAIN_DATAGRAMS if sock is not None else 0):   # what else is queued, now
+            if self.transport is None or self.transport.is_closing():
+                return
+            try:
+                data, addr = sock.recvfrom(1 << 16)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:
+                self.error_received(exc)
+                return
+            self.on_datagram(data, addr)
 
     def error_received(self, exc) -> None:  # ICMP unreachable and the like: the link is lossy, carry on
         pass
@@ -245,14 +283,12 @@ class GroundEndpoint:
 
     async def start(self) -> list[tuple[str, int]]:
         """Open the sockets; returns the bound (host, port) per link."""
-        loop = asyncio.get_running_loop()
         out = []
         for i, bind in enumerate(self._binds):
             proto = _Protocol(lambda data, addr, i=i: self._received(data, addr, i))
-            transport, _ = await loop.create_datagram_endpoint(lambda p=proto: p, local_addr=bind)
-            _large_receive_buffer(transport)
+            out.append(await proto.open(*bind))
+            _large_receive_buffer(proto.transport)
             self._protocols.append(proto)
-            out.append(transport.get_extra_info("sockname")[:2])
         return out
 
     def _received(self, data: bytes, addr, link: int) -> None:
@@ -329,10 +365,9 @@ class DroneEndpoint:
 
     async def start(self) -> None:
         """Open one socket per link."""
-        loop = asyncio.get_running_loop()
         for i in range(len(self._ground)):
             proto = _Protocol(lambda data, addr, i=i: self.enabled[i] and self.receiver.handle(data, i))
-            await loop.create_datagram_endpoint(lambda p=proto: p, local_addr=(self._bind_host, 0))
+            await proto.open(self._bind_host, 0)
             self._protocols.append(proto)
 
     def send(self, messages: list) -> int:

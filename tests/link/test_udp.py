@@ -144,3 +144,27 @@ def test_mutated_datagrams_are_rejected_and_replays_always_refused(data):
     assert rx.handle(good, 0).status == "accepted"                  # a forgery never locks the drone out
     assert rx.handle(good, 0).status == "rejected"                  # a replay never gets through
     assert rx.stats[0].rejected.get("replayed") == 1
+
+
+def test_one_wake_reads_everything_queued():
+    """A busy loop must not fall behind a fleet's telemetry: one wake of the socket reads every datagram
+    queued on it (asyncio's transport alone reads one per turn of the loop, so an acknowledgement would
+    wait behind the whole queue)."""
+    async def main():
+        got = []
+        clock = ManualClock()
+        ground = GroundEndpoint(MASTER, clock, [("127.0.0.1", 0)], drones=[3],
+                                on_message=lambda s, m, link: got.append(m.get_type()))
+        addrs = await ground.start()
+        drone = DroneEndpoint(MASTER.derive(3), clock, addrs)
+        await drone.start()
+        for k in range(200):                                  # the loop does not run while these queue
+            drone.send([_status(k)])
+        drone.send([d.MAVLink_ns_command_ack_message(7, d.NS_CMD_LAND, d.NS_RESULT_ACCEPTED, b"")])
+        for _ in range(3):                                    # three turns of the loop, no waiting
+            await asyncio.sleep(0)
+        assert len(got) == 201 and got[-1] == "NS_COMMAND_ACK", len(got)
+        ground.close()
+        drone.close()
+
+    asyncio.run(main())
