@@ -5,7 +5,8 @@
 
 Batch: `shows/singapore16.toml` (16 drones) and `shows/grid100.toml` (100
 drones), compiled here, flown for `--seconds` of simulated time in 4 m/s wind
-on one core, from the path's start (drones airborne: the mid-show cost); prints simulated seconds per wall
+on one core, from the path's start (take-off untimed; every drone airborne:
+the mid-show cost); prints simulated seconds per wall
 second (targets 20x and 5x) and per CPU second of the process (steadier on a busy machine)
 against a naive per-drone loop (the same code with one drone at a time) run
 in this process. Live: one `nightshow emulate --live` process at real time
@@ -32,14 +33,21 @@ from choreography.source import parse_show  # noqa: E402
 from link.clock import SystemClock  # noqa: E402
 from link.keys import init_master, load_master, provision_drone  # noqa: E402
 from link.udp import GroundEndpoint  # noqa: E402
-from onboard.vehicle import Fleet, FleetConfig  # noqa: E402
+from onboard.vehicle import MODES, Fleet, FleetConfig  # noqa: E402
 
 
 def batch(show, seconds: float, drones: list[int]) -> tuple[float, float]:
-    """(simulated s per wall s, simulated s per CPU s of this process) over `seconds` from the path's start."""
+    """(simulated s per wall s, simulated s per CPU s of this process) over `seconds` from the path's start.
+
+    The fleet starts in standby before t1 (first fixes, pre-flight) and takes off untimed; the timed part
+    is the show itself, every drone airborne on its path (a parked or landing fleet is much cheaper).
+    """
     t1 = 1.8e9
-    fleet = Fleet(show, drones, FleetConfig(wind_mps=4.0, seed=1), t1, t1 + show.segments.takeoff_end_s,
-                  start_utc=t1 + show.segments.takeoff_end_s)
+    fleet = Fleet(show, drones, FleetConfig(wind_mps=4.0, seed=1), t1, t1 + show.segments.takeoff_end_s)
+    while fleet.t < t1 + show.segments.takeoff_end_s + 0.5:
+        fleet.step()
+    if not (fleet.mode == MODES.index("path")).all():
+        raise SystemExit(f"{show.name}: not every drone is on its path after take-off (bench invalid)")
     steps = int(seconds / fleet.dt_ctrl)
     t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(steps):

@@ -28,15 +28,17 @@ sys.path.insert(0, str(ROOT))
 from choreography.compile import compile_show  # noqa: E402
 from choreography.source import parse_show  # noqa: E402
 from onboard.live import WAKE_S  # noqa: E402
-from onboard.vehicle import Fleet, FleetConfig  # noqa: E402
+from onboard.vehicle import MODES, Fleet, FleetConfig  # noqa: E402
 
 
 def _worker(show, drone: int, wake_s: float, phase: float, speed: float, seconds: float, out) -> None:
     t1 = 1000.0
     fleet = Fleet(show, [drone], FleetConfig(wind_mps=4.0, seed=drone), t1,
-                  t1 + show.segments.takeoff_end_s + 2, start_utc=t1 - 1)
+                  t1 + show.segments.takeoff_end_s + 2)   # standby from t1 - 10 s: first fix, pre-flight
     while fleet.utc()[0] < t1 + 20:                      # warm up into the path, untimed
         fleet.step()
+    if MODES[fleet.mode[0]] != "path":
+        raise SystemExit(f"drone {drone} is in {MODES[fleet.mode[0]]}, not on its path (bench invalid)")
     start_wall, start_sim = time.monotonic(), fleet.t
     cpu, steps = 0.0, 0
     while time.monotonic() - start_wall < seconds:

@@ -3,7 +3,9 @@
 - IMU failure: a reading whose variance over the last `STUCK_SAMPLES` (the
   paper's current and four previous readings) is exactly zero on every axis
   is no reading (a silent or unpowered IMU reads constant zeros; a stuck one
-  repeats itself; a live MEMS sensor never repeats to the last bit). Two
+  repeats itself; a live MEMS sensor never repeats to the last bit). Zero
+  variance over five readings is four repeats in a row (`count_repeats`),
+  which is what is kept: one comparison a reading, not a window. Two
   IMUs that disagree by more than `DISAGREE_MPS2` for `DISAGREE_SAMPLES`
   readings have one failed: the one further from what the commanded thrust
   predicts is declared failed (the only reference a drone has, 7.2.3). A
@@ -19,6 +21,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .sensors import FIX_3D, FIX_RTK
@@ -32,7 +36,8 @@ DISAGREE_SAMPLES = 10
 
 
 def zero_variance(window: np.ndarray) -> np.ndarray:
-    """Whether each drone's readings are identical over the window on every axis.
+    """Whether each drone's readings are identical over the window on every axis (the definition that
+    `count_repeats` keeps incrementally).
 
     Args:
         window: (S, N, 3) the last S readings.
@@ -43,6 +48,23 @@ def zero_variance(window: np.ndarray) -> np.ndarray:
     return np.all(window == window[:1], axis=(0, 2))
 
 
+def count_repeats(count: np.ndarray, last: np.ndarray, reading: np.ndarray) -> np.ndarray:
+    """Readings in a row identical to the one before, to the last bit on every axis.
+
+    The last `STUCK_SAMPLES` readings have zero variance exactly when this count is at least
+    `STUCK_SAMPLES - 1`.
+
+    Args:
+        count: (..., N) int, the count so far.
+        last: (..., N, 3) the previous reading (NaN where there is none: no repeat).
+        reading: (..., N, 3) the reading now.
+
+    Returns:
+        (..., N) int: count + 1 where the reading repeats the last one, else 0.
+    """
+    return np.where(np.all(reading == last, axis=-1), count + 1, 0)
+
+
 class ImuMonitor:
     """Health of both IMUs of every drone and which one is in use.
 
@@ -51,31 +73,40 @@ class ImuMonitor:
     """
 
     def __init__(self, n: int):
-        self.window = np.zeros((STUCK_SAMPLES, 2, n, 3))
-        self.count = 0
+        self.last = np.full((2, n, 3), np.nan)
+        """(2, N, 3) the previous readings (NaN: none yet)."""
+        self.repeats = np.zeros((2, n), dtype=int)
+        """(2, N) readings in a row that repeated the one before (`count_repeats`)."""
         self.failed = np.zeros((2, n), dtype=bool)
         """(2, N) IMU 1 / IMU 2 declared failed (latched: an IMU that failed is not trusted again)."""
         self.why = np.full((2, n), "", dtype=object)
         self.disagree = np.zeros(n, dtype=int)
         self.active = np.zeros(n, dtype=int)
         """(N,) 0 for IMU 1, 1 for IMU 2."""
+        self._rows = np.arange(n)
+        self._one = [None, None, 0, 0, 0] if n == 1 else None
+        """One drone: the last readings (lists), both repeat counts and the disagreement count, on floats."""
 
     def update(self, readings: np.ndarray, predicted: np.ndarray) -> np.ndarray:
         """Take one pair of readings; returns the (N, 3) reading the drone uses.
 
         Args:
-            readings: (2, N, 3) both IMUs, m/s^2.
+            readings: (2, N, 3) both IMUs, m/s^2 (kept as the next step's `last`: not to be changed after).
             predicted: (N, 3) specific force the commanded thrust predicts, body frame, m/s^2.
         """
-        self.window[self.count % STUCK_SAMPLES] = readings        # a ring: the variance ignores the order
-        self.count += 1
-        if self.count >= STUCK_SAMPLES:
-            for i in (0, 1):
-                stuck = zero_variance(self.window[:, i]) & ~self.failed[i]
-                self.failed[i] |= stuck
-                self.why[i][stuck] = f"no reading: zero variance over {STUCK_SAMPLES} samples"
-        both = ~self.failed[0] & ~self.failed[1]
-        apart = np.linalg.norm(readings[0] - readings[1], axis=1) > DISAGREE_MPS2
+        if self._one is not None:
+            return self._update_one(readings, predicted)
+        self.repeats = count_repeats(self.repeats, self.last, readings)
+        self.last = readings
+        changed = False
+        stuck = (self.repeats >= STUCK_SAMPLES - 1) & ~self.failed
+        if stuck.any():
+            self.failed |= stuck
+            self.why[stuck] = f"no reading: zero variance over {STUCK_SAMPLES} samples"
+            changed = True
+        both = ~(self.failed[0] | self.failed[1])
+        diff = readings[0] - readings[1]
+        apart = np.einsum("ij,ij->i", diff, diff) > DISAGREE_MPS2 ** 2
         self.disagree = np.where(both & apart, self.disagree + 1, 0)
         decide = self.disagree >= DISAGREE_SAMPLES
         if decide.any():
@@ -86,8 +117,44 @@ class ImuMonitor:
                 self.failed[i] |= hit
                 self.why[i][hit] = "disagrees with the other IMU and the thrust"
             self.disagree[decide] = 0
-        self.active = np.where(self.failed[0] & ~self.failed[1], 1, np.where(self.failed[1], 0, self.active))
-        return np.where((self.active == 1)[:, None], readings[1], readings[0])
+            changed = True
+        if changed:
+            self.active = np.where(self.failed[0] & ~self.failed[1], 1, np.where(self.failed[1], 0, self.active))
+        if not self.active.any():
+            return readings[0]
+        return readings[self.active, self._rows]
+
+    def _update_one(self, readings: np.ndarray, predicted: np.ndarray) -> np.ndarray:
+        # `update` for one drone (a live process): the same counts and decisions on Python floats.
+        (a,), (b,) = readings.tolist()
+        last_a, last_b, rep_a, rep_b, dis = self._one
+        rep_a = rep_a + 1 if a == last_a else 0
+        rep_b = rep_b + 1 if b == last_b else 0
+        failed = self.failed
+        changed = False
+        for i, rep in ((0, rep_a), (1, rep_b)):
+            if rep >= STUCK_SAMPLES - 1 and not failed[i, 0]:
+                failed[i, 0] = True
+                self.why[i, 0] = f"no reading: zero variance over {STUCK_SAMPLES} samples"
+                changed = True
+        if failed[0, 0] or failed[1, 0]:
+            dis = 0
+        else:
+            d2 = (a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (a[2] - b[2]) ** 2
+            dis = dis + 1 if d2 > DISAGREE_MPS2 ** 2 else 0
+            if dis >= DISAGREE_SAMPLES:
+                f = predicted[0].tolist()
+                off_a = math.dist(a, f)
+                worse = 0 if off_a >= math.dist(b, f) else 1
+                failed[worse, 0] = True
+                self.why[worse, 0] = "disagrees with the other IMU and the thrust"
+                dis = 0
+                changed = True
+        self._one = [a, b, rep_a, rep_b, dis]
+        self.disagree[0] = dis
+        if changed:
+            self.active[0] = 1 if failed[0, 0] and not failed[1, 0] else (0 if failed[1, 0] else self.active[0])
+        return readings[int(self.active[0])]
 
     @property
     def both_failed(self) -> np.ndarray:
@@ -144,15 +211,15 @@ class GpsMonitor:
         return t - self.backup_at <= max_age_s
 
 
-def silent(last_beat: np.ndarray, now: float, timeout_s: float) -> np.ndarray:
-    """Whether each watchdog's heartbeat was last seen more than `timeout_s` before `now`.
+def silent(last_beat: np.ndarray, now: float, timeout_s) -> np.ndarray:
+    """Whether each watchdog's heartbeat was last seen more than its timeout before `now`.
 
     Args:
-        last_beat: (N,) time of the last heartbeat, s.
+        last_beat: (N,) or (W, N) time of the last heartbeat, s.
         now: the time now, s.
-        timeout_s: the watchdog's timeout, s.
+        timeout_s: the watchdogs' timeout, s: a float, or (W, 1) one per row of `last_beat`.
 
     Returns:
-        (N,) bool.
+        Like last_beat, bool.
     """
     return now - last_beat > timeout_s

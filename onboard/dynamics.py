@@ -211,3 +211,21 @@ def rotation(phi: np.ndarray, theta: np.ndarray) -> np.ndarray:
     r[..., 1, 0], r[..., 1, 1], r[..., 1, 2] = 0.0, cp, -sp
     r[..., 2, 0], r[..., 2, 1], r[..., 2, 2] = -st, ct * sp, ct * cp
     return r
+
+
+def world_to_body(phi: np.ndarray, theta: np.ndarray, f_world: np.ndarray) -> np.ndarray:
+    """Vectors in the show frame seen in the body frame: R(phi, theta)^T f (yaw 0, `rotation`'s R).
+
+    Args:
+        phi, theta: (N,) roll and pitch, rad.
+        f_world: (N, 3) vectors, show frame.
+
+    Returns:
+        (N, 3) the same vectors, body frame.
+    """
+    if np.shape(phi) == (1,):         # one drone: R^T's entries written out on floats
+        cp, sp, ct, st = math.cos(phi[0]), math.sin(phi[0]), math.cos(theta[0]), math.sin(theta[0])
+        fx, fy, fz = f_world[0].tolist()
+        return np.array([[ct * fx - st * fz, st * sp * fx + cp * fy + ct * sp * fz,
+                          st * cp * fx - sp * fy + ct * cp * fz]])
+    return np.einsum("nji,nj->ni", rotation(phi, theta), f_world)

@@ -56,6 +56,7 @@ CHI2_GATE = {1: 10.83, 3: 16.27, 6: 22.46}
 ZUPT_STD_MPS = 0.02
 """Standard deviation of the zero-velocity pseudo-measurement on the ground, m/s."""
 _G_Z = np.array([0.0, 0.0, G])
+_DIAG9 = np.arange(9)
 
 
 def filter_noise(accel_noise: float, attitude_noise_rad: float, bias_walk: float, rtk_pos: tuple[float, float],
@@ -137,11 +138,30 @@ def kf_predict(x: np.ndarray, p: np.ndarray, accel_body: np.ndarray, rot: np.nda
         Predicted (x, P).
     """
     a, b = kf_matrices(ts)
+    if len(x) == 1:                   # one drone (a live process): the state on floats, P as one matrix
+        return _predict_one(x, p, accel_body, rot, ts, q_diag, a)
     # u = R a_IMU - g e_z - b_a: the bias state is subtracted through A's coupling (eq. 8, in the show frame).
     u = (rot @ accel_body[:, :, None])[:, :, 0] - _G_Z
     x = x @ a.T + u @ b.T
-    p = a @ p @ a.T + np.diag(q_diag)
+    p = a @ p @ a.T
+    p[:, _DIAG9, _DIAG9] += q_diag
     return x, p
+
+
+def _predict_one(x: np.ndarray, p: np.ndarray, accel_body: np.ndarray, rot: np.ndarray, ts: float,
+                 q_diag: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    # `kf_predict` for one drone: A x + B u written out (p += T v, v += T (u + b)), then A P A^T + Q.
+    (r0, r1, r2), = rot.tolist()
+    fx, fy, fz = accel_body[0].tolist()
+    px, py, pz, vx, vy, vz, bx, by, bz = x[0].tolist()
+    ux = r0[0] * fx + r0[1] * fy + r0[2] * fz
+    uy = r1[0] * fx + r1[1] * fy + r1[2] * fz
+    uz = r2[0] * fx + r2[1] * fy + r2[2] * fz - G
+    xn = np.array([[px + ts * vx, py + ts * vy, pz + ts * vz, vx + ts * (ux + bx), vy + ts * (uy + by),
+                    vz + ts * (uz + bz), bx, by, bz]])
+    pn = a @ p[0] @ a.T
+    pn[_DIAG9, _DIAG9] += q_diag
+    return xn, pn[None]
 
 
 def kf_update(x: np.ndarray, p: np.ndarray, y: np.ndarray, rows: np.ndarray, r_diag: np.ndarray,
@@ -185,28 +205,36 @@ def kf_update_gated(x: np.ndarray, p: np.ndarray, y: np.ndarray, rows: np.ndarra
     """
     if not mask.any():
         return x, p, mask.copy()
-    c = np.zeros((len(rows), 9))
-    c[np.arange(len(rows)), rows] = 1.0
-    xs, ps = x[mask], p[mask]
+    # C selects states: P C^T is P's columns `rows`, C P C^T their rows too, K C is K in those columns.
+    rows = np.asarray(rows)
+    m = len(rows)
+    every = bool(mask.all())
+    xs, ps = (x, p) if every else (x[mask], p[mask])
     r_full = np.asarray(r_diag, dtype=float)
-    r_rows = np.broadcast_to(r_full[mask] if r_full.ndim == 2 else r_full, (len(xs), len(rows)))
-    s = c @ ps @ c.T + r_rows[:, :, None] * np.eye(len(rows))
+    r_rows = np.broadcast_to(r_full if every or r_full.ndim == 1 else r_full[mask], (len(xs), m))
+    ph = ps[:, :, rows]                                            # P C^T, (n, 9, m)
+    s = ph[:, rows, :]                                             # C P C^T (a copy: fancy indexing)
+    s[:, np.arange(m), np.arange(m)] += r_rows
     s_inv = np.linalg.inv(s)
-    innov = y[mask] - (x_then if x_then is not None else x)[mask] @ c.T
+    then = x_then if x_then is not None else x
+    innov = (y if every else y[mask]) - (then if every else then[mask])[:, rows]
     taken = mask.copy()
     if gate is not None:
         nis = np.einsum("ni,nij,nj->n", innov, s_inv, innov)
         ok = nis <= gate
         taken[mask] = ok
         if not ok.all():
-            xs, ps, innov, s_inv, r_rows = xs[ok], ps[ok], innov[ok], s_inv[ok], r_rows[ok]
             if not ok.any():
                 return x, p, taken
-    k = ps @ c.T @ s_inv
+            xs, ps, ph, innov, s_inv, r_rows = xs[ok], ps[ok], ph[ok], innov[ok], s_inv[ok], r_rows[ok]
+    k = ph @ s_inv                                                 # (n, 9, m)
     xs = xs + np.einsum("nij,nj->ni", k, innov)
-    ikc = np.eye(9) - k @ c
+    ikc = np.broadcast_to(np.eye(9), ps.shape).copy()
+    ikc[:, :, rows] -= k
     # Joseph form: keeps P symmetric and positive definite in floating point.
     ps = ikc @ ps @ np.swapaxes(ikc, 1, 2) + (k * r_rows[:, None, :]) @ np.swapaxes(k, 1, 2)
+    if taken.all():
+        return xs, ps, taken
     x, p = x.copy(), p.copy()
     x[taken], p[taken] = xs, ps
     return x, p, taken

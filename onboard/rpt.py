@@ -43,8 +43,18 @@ def rpt_control(p_ref, v_ref, a_ref, p, v, integral, dt, params: ControlParams):
         (u_v (N, 3) m/s^2, new integral (N, 3)).
     """
     kp, kd, ki = rpt_gains(params)
+    lim = params.integral_limit
+    if len(p) == 1:                   # one drone (a live process): the same law on floats
+        u, i_new = [], []
+        for pr, vr, ar, pe, ve, ie in zip(p_ref[0].tolist(), v_ref[0].tolist(), a_ref[0].tolist(), p[0].tolist(),
+                                          v[0].tolist(), integral[0].tolist()):
+            e = pr - pe
+            ie = min(max(ie + e * dt, -lim), lim)
+            i_new.append(ie)
+            u.append(ar + kp * e + kd * (vr - ve) + ki * ie)
+        return np.array([u]), np.array([i_new])
     e = p_ref - p
-    integral = np.minimum(np.maximum(integral + e * dt, -params.integral_limit), params.integral_limit)
+    integral = np.minimum(np.maximum(integral + e * dt, -lim), lim)
     return a_ref + kp * e + kd * (v_ref - v) + ki * integral, integral
 
 

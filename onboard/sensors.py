@@ -35,8 +35,32 @@ FIX_NONE, FIX_3D, FIX_RTK = 0, 3, 6
 IMU_OK, IMU_SILENT, IMU_STUCK, IMU_BIASED = 0, 1, 2, 3
 """Hardware states of an IMU: working, no reading (zeros), reading frozen, reading wrong by a step bias."""
 BACKUP_HZ = 5.0
+BLOCK_DRAWS = 256
+"""Draws of a sensor's noise made at once (one generator call per block, not per reading)."""
 _EPH_RTK, _EPV_RTK = 0.014, 0.025
 _EPH_3D, _EPV_3D = 1.8, 3.0
+
+
+class _Draws:
+    """Random draws of a fixed shape made `BLOCK_DRAWS` at a time; `next()` gives the next one.
+
+    Args:
+        draw: the generator's method, called with a size (`standard_normal`, `random`).
+        shape: one draw's shape.
+    """
+
+    def __init__(self, draw, shape: tuple[int, ...]):
+        self.draw, self.shape = draw, shape
+        self._k = BLOCK_DRAWS
+        self._block = np.empty((0,) + shape)
+
+    def next(self) -> np.ndarray:
+        """The next draw, of `shape` (a view into the block: read it, do not keep it)."""
+        if self._k == BLOCK_DRAWS:
+            self._block = self.draw((BLOCK_DRAWS,) + self.shape)
+            self._k = 0
+        self._k += 1
+        return self._block[self._k - 1]
 
 
 @dataclass(frozen=True)
@@ -95,6 +119,13 @@ class SensorSuite:
         self._backup_every = max(1, int(round(1.0 / (BACKUP_HZ * dt))))
         zeros = np.zeros((n, 3))
         zeros.flags.writeable = False
+        self._imu_z = _Draws(r.standard_normal, (4, n, 3))  # both IMUs' bias walk, then their white noise
+        self._att_z = _Draws(r.standard_normal, (n, 2))
+        self._volt_z = _Draws(r.standard_normal, (n,))
+        self._rtk_z = _Draws(r.standard_normal, (5, n, 3))  # standalone walk, fixed noise, standalone noise, velocity,
+        self._rtk_u = _Draws(r.random, (3, n))              # EPH jitter; uniforms: latency, dropout, multipath start
+        self._rtk_scale = np.array([params.rtk_pos_noise, params.rtk_pos_noise, params.rtk_pos_noise_z])
+        self._rows = np.arange(n)
         self._nothing = GpsFix(np.zeros(n, dtype=bool), zeros, zeros, np.zeros(n, dtype=int), np.full(n, np.inf),
                                np.full(n, np.inf))
         """What a receiver delivers between its solutions (read-only, shared)."""
@@ -110,9 +141,10 @@ class SensorSuite:
         Returns:
             (2, N, 3) readings of IMU 1 and IMU 2, m/s^2.
         """
-        p, r = self.p, self.rng
-        self.imu_bias += r.normal(0, p.accel_bias_walk * math.sqrt(self.dt), self.imu_bias.shape)
-        out = f_body[None] - self.imu_bias - r.normal(0, p.accel_noise, self.imu_bias.shape)
+        p = self.p
+        z = self._imu_z.next()
+        self.imu_bias += (p.accel_bias_walk * math.sqrt(self.dt)) * z[0:2]
+        out = f_body[None] - self.imu_bias - p.accel_noise * z[2:4]
         if self.imu_state.any():
             st = self.imu_state[:, :, None]
             out = np.where(st == IMU_SILENT, 0.0, out)
@@ -123,7 +155,7 @@ class SensorSuite:
 
     def attitude(self, att: np.ndarray) -> np.ndarray:
         """(N, 2) roll and pitch estimates, rad, of the true (N, 2) attitude."""
-        return att + self.att_bias + self.rng.normal(0, math.radians(self.p.attitude_noise_deg), att.shape)
+        return att + self.att_bias + math.radians(self.p.attitude_noise_deg) * self._att_z.next()
 
     def magnetometer(self) -> np.ndarray:
         """(N, 3) unit-field readings with direction noise (the vehicle points along the show x axis)."""
@@ -135,7 +167,7 @@ class SensorSuite:
 
     def voltage(self, v: np.ndarray) -> np.ndarray:
         """(N,) measured battery voltage of the true (N,) loaded voltage, V."""
-        return v + self.rng.normal(0, self.p.voltage_noise_v, self.n)
+        return v + self.p.voltage_noise_v * self._volt_z.next()
 
     # ------------------------------------------------------------------ satellite
 
@@ -158,28 +190,34 @@ class SensorSuite:
         if (self._step - 1) % self._rtk_every or not self._step:
             return self._nothing
         # Each drone's fix describes it some latency ago: the nominal one plus this fix's jitter.
-        lag = np.minimum(r.integers(self._lag_min, self._lag_max + 1, n), self._step - 1)
+        u, z = self._rtk_u.next(), self._rtk_z.next()
+        lag = np.minimum(self._lag_min + (u[0] * (self._lag_max - self._lag_min + 1)).astype(int), self._step - 1)
         slots = (self._step - 1 - lag) % len(self._ring)
-        rows = np.arange(n)
-        p_true, v_true = self._ring[slots, 0, rows], self._ring[slots, 1, rows]
+        p_true, v_true = self._ring[slots, 0, self._rows], self._ring[slots, 1, self._rows]
         fixed = self.corrections & (self.t >= self.rtk_ready_at)
-        has = self.rtk_powered & (r.random(n) > p.rtk_dropout)
+        has = self.rtk_powered & (u[1] > p.rtk_dropout)
         # Multipath: jumps start at random, last an exponential time, and the receiver does not flag them.
-        start = (r.random(n) < p.rtk_multipath_rate_hz / p.rtk_hz) & (self.t >= self.multipath_until)
+        start = (u[2] < p.rtk_multipath_rate_hz / p.rtk_hz) & (self.t >= self.multipath_until)
         if start.any():
             k = np.nonzero(start)[0]
             self.multipath[k] = r.normal(0, p.rtk_multipath_m, (len(k), 3)) * [1, 1, 0.5]
             self.multipath_until[k] = self.t + r.exponential(p.rtk_multipath_s, len(k))
-        jump = np.where((self.t < self.multipath_until)[:, None], self.multipath, 0.0)
-        self.standalone_bias += r.normal(0, 0.02, (n, 3))
-        noise = r.normal(0, 1, (n, 3)) * [p.rtk_pos_noise, p.rtk_pos_noise, p.rtk_pos_noise_z]
-        pos = np.where(fixed[:, None], p_true + noise + jump, p_true + self.standalone_bias + r.normal(0, 0.3, (n, 3)))
-        vel = v_true + r.normal(0, p.rtk_vel_noise, (n, 3)) * np.where(fixed, 1.0, 3.0)[:, None]
+        self.standalone_bias += 0.02 * z[0]
+        if fixed.all():
+            pos = p_true + z[1] * self._rtk_scale
+            if (self.t < self.multipath_until).any():
+                pos += np.where((self.t < self.multipath_until)[:, None], self.multipath, 0.0)
+            vel = v_true + p.rtk_vel_noise * z[3]
+        else:
+            jump = np.where((self.t < self.multipath_until)[:, None], self.multipath, 0.0)
+            pos = np.where(fixed[:, None], p_true + z[1] * self._rtk_scale + jump,
+                           p_true + self.standalone_bias + 0.3 * z[2])
+            vel = v_true + p.rtk_vel_noise * z[3] * np.where(fixed, 1.0, 3.0)[:, None]
         fix_type = np.where(has, np.where(fixed, FIX_RTK, FIX_3D), FIX_NONE)
-        jitter = 1 + 0.1 * r.standard_normal(n)
-        eph = np.where(fixed, _EPH_RTK, _EPH_3D) * jitter
-        epv = np.where(fixed, _EPV_RTK, _EPV_3D) * jitter
-        return GpsFix(has, pos, vel, fix_type, np.where(has, eph, np.inf), np.where(has, epv, np.inf))
+        jitter = 1 + 0.1 * z[4, :, 0]
+        eph = np.where(has, np.where(fixed, _EPH_RTK, _EPH_3D) * jitter, np.inf)
+        epv = np.where(has, np.where(fixed, _EPV_RTK, _EPV_3D) * jitter, np.inf)
+        return GpsFix(has, pos, vel, fix_type, eph, epv)
 
     def backup(self) -> GpsFix:
         """The backup receiver's output this step (5 Hz, metres off, no velocity)."""

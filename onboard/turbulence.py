@@ -73,6 +73,8 @@ def dryden_step(state: np.ndarray, h_m: np.ndarray, airspeed_mps: np.ndarray, w2
     Returns:
         (new state (N, 5), gust (N, 3) [along the wind, across it, up] m/s).
     """
+    if len(state) == 1:               # one drone (a live process): the same filters on floats
+        return _dryden_one(state[0].tolist(), float(h_m[0]), float(airspeed_mps[0]), w20_mps, dt, noise[0].tolist())
     l_uv, l_w, s_uv, s_w = dryden_scales(h_m, w20_mps)
     v = np.maximum(airspeed_mps, MIN_AIRSPEED_MPS)
     t_uv, t_w = l_uv / v, l_w / v
@@ -87,6 +89,28 @@ def dryden_step(state: np.ndarray, h_m: np.ndarray, airspeed_mps: np.ndarray, w2
     gust = np.column_stack([out[:, 0], _SQ3 * out[:, 1] + (1 - _SQ3) * out[:, 2],
                             _SQ3 * out[:, 3] + (1 - _SQ3) * out[:, 4]])
     return out, gust
+
+
+def _dryden_one(state: list[float], h_m: float, airspeed_mps: float, w20_mps: float, dt: float,
+                noise: list[float]) -> tuple[np.ndarray, np.ndarray]:
+    # `dryden_scales` and `dryden_step` for one drone, step for step.
+    h_ft = max(h_m, MIN_ALTITUDE_M) / FT
+    k = 0.177 + 0.000823 * h_ft
+    l_w = h_ft * FT
+    l_uv = l_w / k ** 1.2
+    s_w = 0.1 * w20_mps
+    s_uv = s_w / k ** 0.4
+    v = max(airspeed_mps, MIN_AIRSPEED_MPS)
+    t_uv, t_w = l_uv / v, l_w / v
+    u, z1v, z2v, z1w, z2w = state
+    a = math.exp(-dt / t_uv)
+    u = a * u + s_uv * math.sqrt(1 - a * a) * noise[0]
+    eta_v = s_uv * math.sqrt(t_uv / dt) * noise[1]
+    eta_w = s_w * math.sqrt(t_w / dt) * noise[2]
+    z1v, z2v = z1v + dt * (eta_v - z1v) / t_uv, z2v + dt * (z1v - z2v) / t_uv
+    z1w, z2w = z1w + dt * (eta_w - z1w) / t_w, z2w + dt * (z1w - z2w) / t_w
+    return (np.array([[u, z1v, z2v, z1w, z2w]]),
+            np.array([[u, _SQ3 * z1v + (1 - _SQ3) * z2v, _SQ3 * z1w + (1 - _SQ3) * z2w]]))
 
 
 def wind_axes(wind_mps: np.ndarray) -> np.ndarray:

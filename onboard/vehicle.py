@@ -39,8 +39,8 @@ import numpy as np
 from choreography.showfile import Show
 
 from .battery import step_battery
-from .detection import STUCK_SAMPLES, GpsMonitor, ImuMonitor, silent, zero_variance
-from .dynamics import integrate, rotation
+from .detection import STUCK_SAMPLES, GpsMonitor, ImuMonitor, count_repeats, silent
+from .dynamics import integrate, rotation, world_to_body
 from .ekf import CHI2_GATE, ZUPT_STD_MPS, filter_noise, kf_init, kf_predict, kf_update, kf_update_gated
 from .faults import Fault
 from .geofence import CONFIRM_SAMPLES, outside, update_counts
@@ -64,6 +64,8 @@ _AIRBORNE = {M["takeoff"], M["rendezvous"], M["hold"], M["path"], M["return_home
              M["safety_landing"], M["safety_descending"], M["terminated"], M["position_hold"]}
 
 
+WATCHDOGS = ("gcs", "rc", "highlevel", "lowlevel")
+"""The heartbeats watched, in the order of `Fleet.beats` rows."""
 CAUSE_GROUPS = ("imu", "gps", "battery", "link", "rc", "highlevel", "lowlevel", "geofence", "control")
 """Roots of precaution causes: a second cause escalates to termination only from another root (7.2.2)."""
 _G = {name: i for i, name in enumerate(CAUSE_GROUPS)}
@@ -77,6 +79,7 @@ TURBULENCE_EVERY = 5
 """Control periods per turbulence update (10 Hz: the Dryden filters' time constants L / V are over 0.7 s)."""
 _NORM_BLOCKS = np.array([0, 3, 6])
 """Column blocks of the (N, 9) tracking difference: true position, true velocity, estimated position."""
+_G_UP = np.array([0.0, 0.0, G])
 _FLAG_WEIGHTS = 2.0 ** np.arange(16)
 """Bit values of the status word's 16 flags (a float matmul with booleans is exact here)."""
 
@@ -181,6 +184,8 @@ class Fleet:
         self.min_distance = (math.inf, 0, 0, 0.0)
         """Closest approach of two airborne drones as flown: (m, drone, drone, show time s)."""
         self.gust = np.zeros((n, 3))
+        self._air = self.wind_const + self.gust
+        """(N, 3) the air's velocity at each drone (mean wind and turbulence; held between updates), m/s."""
         self.gust_fault_until = np.full(n, -np.inf)
         self.gust_fault = np.zeros((n, 3))
         self.clock_off = rng.normal(0, config.clock_error_ms / 1000.0, n)
@@ -199,8 +204,9 @@ class Fleet:
         self.att_est = np.zeros((n, 2))
         self.v_meas = np.full(n, 25.2)
         """(N,) measured battery voltage, V."""
-        self.low_since = np.full(n, np.inf)
-        self.crit_since = np.full(n, np.inf)
+        self.v_below_since = np.full((2, n), np.inf)
+        """(2, N) since when the measured voltage has been below the low / the critical threshold, s."""
+        self._v_limits = np.array([[config.battery.low_v], [config.battery.critical_v]])
         # Estimation and control: no estimate until the first RTK-fixed solution (eq. 10's x(-1)).
         self.kf_q, self.kf_r = filter_noise(s.accel_noise, math.radians(s.attitude_noise_deg), s.accel_bias_walk,
                                             (s.rtk_pos_noise, s.rtk_pos_noise_z), s.rtk_vel_noise, self.dt_ctrl)
@@ -223,20 +229,25 @@ class Fleet:
         """The first failed pre-flight check of each drone ("ok" once passed)."""
         self.origin_error: list[str | None] = [None] * n
         """Why each drone's origin sync did not match its show (None: matched, or none received)."""
-        self.link_ok = np.ones(n, dtype=bool)
+        # The watchdogs, one row each: the GCS link, the RC receiver's frames, the high-level autopilot's
+        # 50 Hz heartbeat (watched by the low level) and the low-level's (watched by the high level).
+        self.beats = np.full((len(WATCHDOGS), n), self.t)
+        """(4, N) when each watchdog last heard its source, s (rows `WATCHDOGS`)."""
+        self.beating = np.ones((len(WATCHDOGS), n), dtype=bool)
+        """(4, N) whether each source reaches its watchdog this step (the world's side: faults clear it)."""
+        self._timeouts = np.array([[config.control.gcs_timeout_s], [config.control.rc_timeout_s],
+                                   [config.control.highlevel_timeout_s], [config.control.lowlevel_timeout_s]])
+        self.link_ok = self.beating[0]
         """(N,) batch runs: the GCS heartbeat reaches the drone (live drones hear it through the link)."""
+        self.rc_signal = self.beating[1]
+        self.hl_running = self.beating[2]
+        self.ll_running = self.beating[3]
         self.link_cut = np.zeros(n, dtype=bool)
         """(N,) link_loss: the drone's radios hear nothing, whatever the ground sends."""
-        self.gcs_heard = np.full(n, self.t)
-        self.rc_signal = np.ones(n, dtype=bool)
-        self.rc_heard = np.full(n, self.t)
-        self.hl_running = np.ones(n, dtype=bool)
-        self.hl_beat = np.full(n, self.t)
-        self.ll_running = np.ones(n, dtype=bool)
-        self.ll_beat = np.full(n, self.t)
         self.hl_input_stuck = np.zeros(n, dtype=bool)
-        self.hl_window = np.zeros((STUCK_SAMPLES, n, 3))
-        self.hl_samples = np.zeros(n, dtype=int)
+        self.hl_last = np.full((n, 3), np.nan)
+        """(N, 3) the high-level's last input (the position estimate; NaN while there is none)."""
+        self.hl_repeats = np.zeros(n, dtype=int)
         self.rc_ok = np.ones(n, dtype=bool)
         """(N,) RC frames heard within the timeout, as detected."""
         self.highlevel_ok = np.ones(n, dtype=bool)
@@ -267,6 +278,15 @@ class Fleet:
         self._next_fault = 0
         self._gusts = False
         self._step = 0
+
+    @property
+    def gcs_heard(self) -> np.ndarray:
+        """(N,) when the GCS was last heard, s (a view of `beats`)."""
+        return self.beats[0]
+
+    @gcs_heard.setter
+    def gcs_heard(self, value) -> None:
+        self.beats[0] = value
 
     @property
     def imu_ok(self) -> list[np.ndarray]:
@@ -481,6 +501,7 @@ class Fleet:
                 self.soc[k] = min(self.soc[k], 0.01)
             elif f.name == "link_loss":
                 self.link_cut[k] = True
+                self.link_ok[k] = False
             elif f.name == "rc_loss":
                 self.rc_signal[k] = False
             elif f.name == "highlevel_crash":
@@ -617,11 +638,13 @@ class Fleet:
         # Dryden turbulence (low altitude) around the mean wind, plus any injected gust.
         # The filters' time constants are seconds (L / V): updated at 10 Hz, the gust held in between.
         if self.w20 > 0.0 and self._step % TURBULENCE_EVERY == 0:
-            airspeed = np.linalg.norm(self.x[:, 3:6] - self.wind_const, axis=1)
+            rel = self.x[:, 3:6] - self.wind_const
+            airspeed = np.sqrt(np.einsum("ij,ij->i", rel, rel))
             self.turb, g = dryden_step(self.turb, self.x[:, 2], airspeed, self.w20, TURBULENCE_EVERY * self.dt_ctrl,
                                        self.rng.standard_normal((self.n, 3)))
             self.gust = g @ self.turb_axes.T
-        w = self.wind_const + self.gust
+            self._air = self.wind_const + self.gust
+        w = self._air
         if self._gusts:
             w = w + np.where((self.t < self.gust_fault_until)[:, None], self.gust_fault, 0.0)
         return w
@@ -699,31 +722,28 @@ class Fleet:
         flying = _T_FLYING[self.mode] & ~self.landed_final
         # Heartbeats: the GCS (batch runs; live drones note it per datagram), the RC receiver's frames, the
         # two autopilot layers' 50 Hz heartbeats to each other, and the high-level's view of its input.
-        heard = self.link_ok & ~self.link_cut
-        self.gcs_heard[heard] = now
-        self.rc_heard[self.rc_signal] = now
-        self.hl_beat[self.hl_running] = now
-        self.ll_beat[self.ll_running] = now
-        slot = self._step % STUCK_SAMPLES                 # a ring of the high-level's last inputs
-        self.hl_window[slot] = np.where(self.hl_input_stuck[:, None], self.hl_window[slot - 1], self.kf_x[:, 0:3])
-        self.hl_samples = np.where(self.kf_valid, self.hl_samples + 1, 0)
-        hl_stuck = zero_variance(self.hl_window) & (self.hl_samples >= STUCK_SAMPLES)
-        gcs_silent = silent(self.gcs_heard, now, cfg.gcs_timeout_s)
-        self.rc_ok = ~silent(self.rc_heard, now, cfg.rc_timeout_s)
-        hl_silent = silent(self.hl_beat, now, cfg.highlevel_timeout_s)
-        self.highlevel_ok = ~hl_silent & ~hl_stuck
-        ll_silent = silent(self.ll_beat, now, cfg.lowlevel_timeout_s)
-        tilt = self.tilt_deg()
-        # Battery: the measured voltage below a threshold for battery_confirm_s.
-        self.low_since = np.where(self.v_meas < self.cfg.battery.low_v, np.minimum(self.low_since, now), np.inf)
-        self.crit_since = np.where(self.v_meas < self.cfg.battery.critical_v, np.minimum(self.crit_since, now),
-                                   np.inf)
-        low_v = now - self.low_since >= cfg.battery_confirm_s
-        crit_v = now - self.crit_since >= cfg.battery_confirm_s
+        np.copyto(self.beats, now, where=self.beating)
+        gcs_silent, rc_silent, hl_silent, ll_silent = silent(self.beats, now, self._timeouts)
+        # The high-level's input stuck: zero variance over STUCK_SAMPLES readings of a running filter.
+        hl_in = self.kf_x[:, 0:3]
+        if self.hl_input_stuck.any():                    # a stuck input repeats its last value
+            held = self.hl_input_stuck & ~np.isnan(self.hl_last[:, 0])
+            hl_in = np.where(held[:, None], self.hl_last, hl_in)
+        self.hl_repeats = count_repeats(self.hl_repeats, self.hl_last, hl_in)
+        self.hl_last = hl_in.copy()
+        if not self.kf_valid.all():                      # no estimate, no input: nothing repeats
+            self.hl_repeats[~self.kf_valid] = 0
+            self.hl_last = np.where(self.kf_valid[:, None], hl_in, np.nan)
+        hl_stuck = self.hl_repeats >= STUCK_SAMPLES - 1
+        self.rc_ok = ~rc_silent
+        self.highlevel_ok = ~(hl_silent | hl_stuck)
+        over_tilt = np.abs(self.att_est).max(axis=1) > math.radians(cfg.attitude_limit_deg)
+        # Battery: the measured voltage below a threshold (low, critical) for battery_confirm_s.
+        self.v_below_since = np.where(self.v_meas < self._v_limits, np.minimum(self.v_below_since, now), np.inf)
+        low_v, crit_v = now - self.v_below_since >= cfg.battery_confirm_s
         no_imu = self.imu_mon.both_failed
         no_gps = ~self.rtk_ok & ~self.backup_ok
-        alarm = (no_imu | ~self.rc_ok | ~self.highlevel_ok | ll_silent | ~self.rtk_ok | gcs_silent
-                 | (tilt > cfg.attitude_limit_deg) | low_v)
+        alarm = no_imu | gcs_silent | rc_silent | ~self.highlevel_ok | ll_silent | ~self.rtk_ok | over_tilt | low_v
         if (flying & alarm).any():                              # the common case: nothing to do
             react = self._react
             react(flying & ll_silent, "terminated", "low-level autopilot locked up (watchdog)", "lowlevel")
@@ -734,7 +754,7 @@ class Fleet:
             react(flying & no_gps, "safety_descending", "all GPS lost", "gps")
             react(flying & ~self.rtk_ok & self.backup_ok, "return_home", "RTK lost: backup GPS took over", "gps")
             react(flying & gcs_silent, "return_home", "GCS link silent over 10 s", "link")
-            react(flying & (tilt > cfg.attitude_limit_deg), "safety_landing", "attitude beyond 45 deg", "control")
+            react(flying & over_tilt, "safety_landing", "attitude beyond 45 deg", "control")
             react(flying & crit_v, "safety_landing", "battery critical", "battery")
             react(flying & low_v, "safety_landing", "battery low", "battery")
         if self._step % int(self.cfg.control.control_hz / 10) == 0:       # 10 Hz geofence and tracking checks
@@ -855,8 +875,8 @@ class Fleet:
             down = contact & (self.mode == M["terminated"])
             self.landed_final[down] = True
         self.on_ground = parked | contact
-        f_world = (self.x[:, 3:6] - v_before) / self.dt_ctrl + np.array([0.0, 0.0, G])
-        self.f_body = np.einsum("nji,nj->ni", rotation(self.x[:, 6], self.x[:, 7]), f_world)
+        f_world = (self.x[:, 3:6] - v_before) * (1.0 / self.dt_ctrl) + _G_UP
+        self.f_body = world_to_body(self.x[:, 6], self.x[:, 7], f_world)
         # The land detector (onboard): in a landing mode, the estimate still (|v| < LAND_SPEED_MPS) while
         # the controller asks for well under hover thrust, for LAND_DETECT_S: the drone is down; motors off.
         cand = _T_LANDING[self.mode] & ~self.landed_final

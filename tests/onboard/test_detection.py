@@ -112,3 +112,31 @@ def test_watchdog_boundary():
     beats = np.array([0.0, 0.0])
     assert silent(beats, 0.5, 0.5).tolist() == [False, False]
     assert silent(beats, 0.5001, 0.5).tolist() == [True, True]
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2 ** 32 - 1), st.lists(st.sampled_from(["ok", "repeat_a", "repeat_b", "apart", "zero_a"]),
+                                             min_size=5, max_size=60))
+def test_one_drone_monitor_decides_as_a_fleets_row(seed, script):
+    """The live process's float path of ImuMonitor against row 0 of a two-drone monitor, reading for reading."""
+    rng = np.random.default_rng(seed)
+    one, fleet = ImuMonitor(1), ImuMonitor(2)
+    last = rng.normal(0, 0.05, (2, 1, 3)) + [0.0, 0.0, G]
+    for what in script:
+        r = rng.normal(0, 0.05, (2, 1, 3)) + [0.0, 0.0, G]
+        if what == "repeat_a":
+            r[0] = last[0]
+        elif what == "repeat_b":
+            r[1] = last[1]
+        elif what == "apart":
+            r[1] += [0.0, 0.0, 2 * DISAGREE_MPS2]
+        elif what == "zero_a":
+            r[0] = 0.0
+        last = r
+        predicted = np.array([[0.0, 0.0, G]])
+        other = r * 0.5 + 1.0                                   # the second drone: something else entirely
+        got = one.update(r.copy(), predicted)
+        want = fleet.update(np.concatenate([r, other], axis=1), np.vstack([predicted, predicted]))
+        assert np.array_equal(got, want[:1])
+        assert np.array_equal(one.failed[:, 0], fleet.failed[:, 0]) and one.active[0] == fleet.active[0]
+        assert list(one.why[:, 0]) == list(fleet.why[:, 0]) and one.disagree[0] == fleet.disagree[0]

@@ -102,6 +102,43 @@ def test_every_one_drone_float_path_matches_its_vectorised_rows(x, u_v, thrust, 
         assert g.shape == (1,) and np.allclose(g, wv[:1], rtol=1e-13, atol=1e-13)
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(-30, 30), min_size=9, max_size=9), st.lists(st.floats(-20, 20), min_size=3, max_size=3),
+       st.floats(-0.6, 0.6), st.floats(-0.6, 0.6), st.lists(st.floats(-3, 3), min_size=9, max_size=9),
+       st.floats(1, 60), st.floats(0, 15), st.lists(st.floats(-3, 3), min_size=3, max_size=3))
+def test_the_estimator_controller_and_turbulence_float_paths_match_their_vectorised_rows(x, f, phi, theta, e, h,
+                                                                                         air, z):
+    """kf_predict, rpt_control, dryden_step and world_to_body take float paths for one drone."""
+    from onboard.dynamics import world_to_body
+    from onboard.ekf import Q_DIAG
+    from onboard.turbulence import dryden_step
+
+    two = lambda a: np.concatenate([a, a * 0.5 + 0.1])         # noqa: E731 - a fleet of two, ours first
+    x1, f1 = np.array([x]), np.array([f])
+    ph, th = np.array([phi]), np.array([theta])
+    rot = rotation(ph, th)
+    m = np.diag(np.linspace(0.5, 2.0, 9)) + 0.05                 # a positive definite covariance
+    p1 = (m @ m.T)[None]
+    got = kf_predict(x1, p1, f1, rot, 0.02, Q_DIAG)
+    want = kf_predict(two(x1), two(p1), two(f1), rotation(two(ph), two(th)), 0.02, Q_DIAG)
+    for g, w in zip(got, want):
+        assert g.shape == w[:1].shape and np.allclose(g, w[:1], rtol=1e-12, atol=1e-12)
+    ref = np.array([e[0:3]]), np.array([e[3:6]]), np.array([e[6:9]])
+    est, integ = np.array([e[3:6]]) * 0.3, np.array([e[0:3]]) * 0.2
+    got = rpt_control(*ref, x1[:, 0:3] * 0.1, est, integ, 0.02, ControlParams())
+    want = rpt_control(*(two(r) for r in ref), two(x1[:, 0:3] * 0.1), two(est), two(integ), 0.02, ControlParams())
+    for g, w in zip(got, want):
+        assert g.shape == (1, 3) and np.allclose(g, w[:1], rtol=1e-12, atol=1e-12)
+    state, noise = np.array([e[0:5]]) * 0.2, np.array([z])
+    got = dryden_step(state, np.array([h]), np.array([air]), 4.0, 0.1, noise)
+    want = dryden_step(two(state), two(np.array([h])), two(np.array([air])), 4.0, 0.1, two(noise))
+    for g, w in zip(got, want):
+        assert g.shape == w[:1].shape and np.allclose(g, w[:1], rtol=1e-12, atol=1e-12)
+    got = world_to_body(ph, th, f1)
+    assert np.allclose(got, (rot[0].T @ f1[0])[None], rtol=1e-12, atol=1e-12)
+    assert np.allclose(got, world_to_body(two(ph), two(th), two(f1))[:1], rtol=1e-12, atol=1e-12)
+
+
 def test_rotation_matches_the_thrust_direction_and_is_orthonormal():
     phi, theta = np.array([0.3]), np.array([-0.4])
     r = rotation(phi, theta)[0]
