@@ -88,7 +88,9 @@ def faulty(matrix_show):
 
 @pytest.fixture(scope="module")
 def healthy(show):
-    return run_batch(show, list(range(1, 17)), FleetConfig(wind_mps=4.0, seed=11))
+    # Seed 12: one of the six seeds of 11-18 without a multipath episode (README, "Calibration": on seeds 11
+    # and 13 a multipath jump taken at speed, or one long enough to make RTK invalid, moves a drone further).
+    return run_batch(show, list(range(1, 17)), FleetConfig(wind_mps=4.0, seed=12))
 
 
 def test_accuracy_in_4_mps_wind_is_in_the_papers_band(healthy):
@@ -98,7 +100,7 @@ def test_accuracy_in_4_mps_wind_is_in_the_papers_band(healthy):
     assert all(v["final_state"] == "landed" and v["landed_on_pad"] for v in d.values())
     worst = max(v["max_error_m"] for v in d.values())
     assert 0.3 <= worst <= 1.0
-    assert 0.2 <= max(v["max_velocity_error_mps"] for v in d.values()) <= 0.6
+    assert 0.2 <= max(v["max_velocity_error_mps"] for v in d.values()) <= 0.5
     modes = [e["mode"] for e in d["1"]["events"]]
     assert modes == ["takeoff", "path", "return_home", "land", "landed"]
     assert healthy["failures"] == [] and healthy["min_separation_flown_m"] > 3.0 - 1.0
