@@ -140,3 +140,54 @@ def test_one_drone_monitor_decides_as_a_fleets_row(seed, script):
         assert np.array_equal(got, want[:1])
         assert np.array_equal(one.failed[:, 0], fleet.failed[:, 0]) and one.active[0] == fleet.active[0]
         assert list(one.why[:, 0]) == list(fleet.why[:, 0]) and one.disagree[0] == fleet.disagree[0]
+
+
+def _changing(n: int, i: int) -> np.ndarray:
+    """Both IMUs of n drones reading the same, different every step, exactly representable values."""
+    r = np.zeros((2, n, 3))
+    r[:, :, 2] = 9.75 + 0.25 * i
+    return r
+
+
+def test_disagreement_counts_exactly_and_the_limit_itself_is_agreement():
+    """DISAGREE_SAMPLES readings more than DISAGREE_MPS2 apart decide, not one more; exactly the limit apart
+    (on any axis) is agreement, a little more is not. The fleet's arrays (two drones) and the one-drone float
+    path alike."""
+    for n in (1, 2):
+        for axis in (0, 1, 2):
+            mon = ImuMonitor(n)
+            for i in range(DISAGREE_SAMPLES):
+                r = _changing(n, i)
+                r[0, :, axis] += 2 * DISAGREE_MPS2
+                mon.update(r, np.tile(REST, (n, 1)))
+                assert mon.failed[0].all() == (i == DISAGREE_SAMPLES - 1), (n, axis, i)
+            assert not mon.failed[1].any() and (mon.active == 1).all()
+            edge, near = ImuMonitor(n), ImuMonitor(n)
+            for i in range(3 * DISAGREE_SAMPLES):
+                r = _changing(n, i)
+                r[0, :, axis] += DISAGREE_MPS2                # exactly the limit apart (1.5 is exact)
+                edge.update(r, np.tile(REST, (n, 1)))
+                r = _changing(n, i)
+                r[0, :, axis] += DISAGREE_MPS2 + 0.25         # just beyond it
+                near.update(r, np.tile(REST, (n, 1)))
+            assert not edge.failed.any(), (n, axis)
+            assert near.failed[0].all() and not near.failed[1].any(), (n, axis)
+
+
+def test_each_imu_stuck_fails_after_exactly_its_readings_and_the_other_takes_or_keeps_the_lead():
+    for n in (1, 2):
+        for which in (0, 1):
+            mon = ImuMonitor(n)
+            for i in range(3):
+                mon.update(_changing(n, i), np.tile(REST, (n, 1)))
+            frozen = _changing(n, 3)[which].copy()
+            for k in range(STUCK_SAMPLES):
+                r = _changing(n, 4 + k)
+                r[which] = frozen                              # the same reading, to the last bit
+                mon.update(r, np.tile(REST, (n, 1)))
+                assert mon.failed[which].all() == (k == STUCK_SAMPLES - 1), (n, which, k)   # 5 identical readings
+                if mon.failed[which].all():
+                    break
+            assert not mon.failed[1 - which].any()
+            assert (mon.active == (1 if which == 0 else 0)).all(), (n, which)
+            assert "zero variance" in mon.why[which][0]
