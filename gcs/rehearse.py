@@ -43,6 +43,7 @@ from link.keys import init_master, load_master, provision_drone
 from onboard.batch import separation_failure
 
 from .app import GroundStation
+from .fleet import COLOURS
 
 
 MAX_LAG_MS = 1000.0
@@ -205,6 +206,25 @@ def rehearse(source: str, config: RehearsalConfig, report_path: str | None = Non
         return asyncio.run(_run(show, nshow, tmpd, config, report_path))
 
 
+
+def _tiles(gs: GroundStation) -> dict[str, list]:
+    """Each drone's dashboard tile now: {"3": [colour, [reason, ...]]}, a measured clock offset in numbers."""
+    snap = gs.monitor.update(gs.endpoint.receiver.stats)
+    out = {}
+    for k, n in enumerate(snap.drone.tolist()):
+        health = snap.health[k]
+        reasons = []
+        for r in health.reasons:
+            text = r.text
+            if r.kind == "clock":
+                off = gs.registry.drones[n].clock_offset()
+                if off:
+                    text = f"clock {off[0] * 1000:+.1f} ms off (measured to +/-{off[1] * 500:.1f} ms)"
+            reasons.append(text)
+        out[str(n)] = [COLOURS[health.colour], reasons]
+    return out
+
+
 async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: str | None) -> tuple[int, dict]:
     keys_dir = tmp / "keys"
     init_master(keys_dir)
@@ -287,7 +307,7 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
     finally:
         signals.close()
         # Each drone's dashboard tile as the run ended (before its process stops and the tile goes grey).
-        report_extra["tiles"] = {str(n): [colour, reasons] for n, colour, reasons in gs.registry.tiles()}
+        report_extra["tiles"] = _tiles(gs)
         for p in procs:
             if p.poll() is None:
                 p.terminate()
