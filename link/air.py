@@ -13,9 +13,11 @@ the whole flight) and on one radio (`radio=N`, from 1) or on every radio:
 - `forge:rate_hz=R`: an attacker in radio range sends R datagrams per
   simulated second on the radio, alternately to the ground station and to a
   drone: random bytes, captured datagrams with a flipped bit, replays of
-  captured datagrams, captured headers with a moved counter, an unknown
-  sender id, a wrong key id, an oversized datagram. Every one must be
-  rejected by the receiver's checks.
+  captured datagrams (handshakes included), captured headers with a moved
+  counter, an unknown sender id, a wrong key id, an oversized datagram, a
+  handshake INIT with a made-up key and MAC. Every one must be rejected by
+  the receiver's checks (a replay of a copy that one radio lost is an
+  authentic duplicate on that radio, and changes nothing either).
 
 Flag form: `KIND[:KEY=VALUE,...][@T0[-T1]]`, e.g. `radio_down:radio=2@60-120`,
 `loss:percent=20`, `burst:percent=5,mean_ms=400@30`, `forge:rate_hz=10@40-80`.
@@ -37,7 +39,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Callable
 
 
-from .channel import HEADER, HEADER_BYTES, MAX_DATAGRAM
+from .channel import MAX_DATAGRAM, PREFIX, PREFIX_BYTES, TYPE_INIT, VERSION
 from .errors import LinkError
 from .udp import _Protocol
 
@@ -45,7 +47,8 @@ LINK_FAULT_KINDS = ("radio_down", "loss", "burst", "forge")
 _PARAMS = {"radio_down": {"radio"}, "loss": {"radio", "percent"}, "burst": {"radio", "percent", "mean_ms"},
            "forge": {"radio", "rate_hz"}}
 _REQUIRED = {"radio_down": set(), "loss": {"percent"}, "burst": {"percent", "mean_ms"}, "forge": {"rate_hz"}}
-FORGERIES = ("random", "bit_flip", "replay", "moved_counter", "unknown_sender", "wrong_key", "oversized")
+FORGERIES = ("random", "bit_flip", "replay", "moved_counter", "unknown_sender", "wrong_key", "oversized",
+             "forged_handshake")
 
 
 class LinkFaultError(LinkError, ValueError):
@@ -219,24 +222,27 @@ def forge(kind: str, captured: bytes | None, rng: random.Random) -> bytes:
         captured: a real datagram heard on the radio (None: only random bytes can be made).
         rng: random source.
     """
-    if kind == "random" or captured is None or len(captured) <= HEADER_BYTES:
+    if kind == "random" or captured is None or len(captured) < 16:
         return rng.randbytes(rng.randint(1, 199))
     if kind == "oversized":
-        return captured[:HEADER_BYTES] + rng.randbytes(MAX_DATAGRAM + 1 - HEADER_BYTES)
-    version, key_id, sender, counter = HEADER.unpack_from(captured)
+        return captured[:PREFIX_BYTES] + rng.randbytes(MAX_DATAGRAM + 1 - PREFIX_BYTES)
+    version, dtype, key_id, sender = PREFIX.unpack_from(captured)
     if kind == "bit_flip":
         buf = bytearray(captured)
-        k = rng.randrange(HEADER_BYTES, len(buf))
+        k = rng.randrange(PREFIX_BYTES, len(buf))
         buf[k] ^= 1 << rng.randrange(8)
         return bytes(buf)
     if kind == "replay":
         return captured
-    if kind == "moved_counter":
-        return HEADER.pack(version, key_id, sender, counter + rng.randint(1, 1 << 20)) + captured[HEADER_BYTES:]
+    if kind == "moved_counter":             # the data header's counter field (a handshake's MAC covers it too)
+        counter = int.from_bytes(captured[8:16], "big") + rng.randint(1, 1 << 20)
+        return captured[:8] + (counter % (1 << 64)).to_bytes(8, "big") + captured[16:]
     if kind == "unknown_sender":
-        return HEADER.pack(version, key_id, 254 if sender != 254 else 253, counter) + captured[HEADER_BYTES:]
+        return PREFIX.pack(version, dtype, key_id, 254 if sender != 254 else 253) + captured[PREFIX_BYTES:]
     if kind == "wrong_key":
-        return HEADER.pack(version, (key_id + 1) % 256, sender, counter) + captured[HEADER_BYTES:]
+        return PREFIX.pack(version, dtype, (key_id + 1) % 256, sender) + captured[PREFIX_BYTES:]
+    if kind == "forged_handshake":           # an INIT under a key the forger made up
+        return PREFIX.pack(VERSION, TYPE_INIT, key_id, sender) + rng.randbytes(68)
     raise ValueError(f"unknown forgery {kind!r}")
 
 

@@ -1,196 +1,248 @@
-"""The secure channel: one peer's keys, the send counter and the replay window.
+"""One session's secure channel: its two keys, its send counter and its replay window.
 
-Datagram layout (all integers big-endian):
+Every datagram starts with the same 4-byte prefix (all integers big-endian):
 
-    offset 0   version   u8   = 1
-    offset 1   key id    u8
-    offset 2   sender    u8   MAVLink system id (0 = the ground station)
-    offset 3   counter   u64  = epoch << 32 | sequence
-    offset 11  AES-128-GCM(ciphertext of one or more MAVLink 2 frames) || 16-byte tag
+    offset 0   version   u8   = 2
+    offset 1   type      u8   1 init, 2 response, 3 cookie, 4 hint (the handshake, `handshake`), 5 data
+    offset 2   key id    u8   the fleet key's id
+    offset 3   sender    u8   MAVLink system id (0 = the ground station)
 
-The 11-byte header is the associated data. Counters never repeat under a key:
-the epoch is read from a file, incremented and written (fsync) before the
-first datagram of a run, and bumped again if the 32-bit sequence wraps.
+A data datagram then carries
 
-Replay protection is a sliding window (RFC 4303 section 3.4.3 style) of the
-last `WINDOW` counters per sender, updated only after the tag verifies, so a
-forged datagram cannot move it (pymavlink 2.4.50's signing check updates its
-timestamp state before verifying, so one forged frame can lock a drone out).
+    offset 4   receiver  u32  the receiver's index of the session (it picked it in the handshake)
+    offset 8   counter   u64  1, 2, 3, ... per session and direction
+    offset 16  AES-128-GCM ciphertext of zero or more MAVLink 2 frames || 16-byte tag
+
+with the 16-byte header as associated data and the nonce = the session's
+4-byte salt || counter (`_aead`). Session keys are fresh for every session
+(both sides' randomness, `handshake`), so a counter that starts at 1 again
+in the next session never repeats a nonce under any key, whatever happened
+to files on disk.
+
+Replay protection is a sliding window (RFC 4303 section 3.4.3) of the last
+`WINDOW` counters, kept per link, updated only after the tag verifies, so a
+forged datagram cannot move it (pymavlink 2.4.50's signing check updates
+its timestamp state before verifying, so one forged frame can lock a drone
+out). A jump of any size costs O(WINDOW): the bitmap is cleared, not shifted
+by the jump. A copy of an accepted datagram arriving on another link is a
+duplicate only once its own tag has verified.
 """
 
 from __future__ import annotations
 
-import os
 import struct
 from dataclasses import dataclass
-from pathlib import Path
 
 from ._aead import TAG_BYTES, Aead
-from .errors import AuthenticationError, FrameError, ReplayError
+from .errors import FrameError, ReplayError
 from .keys import DirectionKey
 
-VERSION = 1
-HEADER = struct.Struct(">BBBQ")
-HEADER_BYTES = HEADER.size
+VERSION = 2
+TYPE_INIT = 1
+TYPE_RESPONSE = 2
+TYPE_COOKIE = 3
+TYPE_HINT = 4
+TYPE_DATA = 5
+PREFIX = struct.Struct(">BBBB")
+PREFIX_BYTES = PREFIX.size
+DATA_HEADER = struct.Struct(">BBBBIQ")
+DATA_HEADER_BYTES = DATA_HEADER.size
 MAX_DATAGRAM = 1400
 """Largest datagram accepted or sent, bytes (fits an Ethernet MTU with IP/UDP headers)."""
 WINDOW = 1024
+"""Counters below the highest one seen that the replay window remembers."""
 GROUND_ID = 0
+MAX_COUNTER = (1 << 64) - 1
+
+FRESH, DUPLICATE = 0, 1
+"""What `ReplayWindow.classify` says of a counter not yet seen on a link: never seen, or seen on another link."""
 
 
 @dataclass(frozen=True)
-class Header:
-    """The clear header of a datagram."""
+class DataHeader:
+    """The clear header of a data datagram."""
 
-    version: int
     key_id: int
     sender: int
+    receiver_index: int
     counter: int
 
 
-def parse_header(datagram: bytes) -> Header:
-    """Read the clear header.
+def parse_data_header(datagram: bytes) -> DataHeader:
+    """Read a data datagram's clear header.
 
     Raises:
-        FrameError: too short, too long, or an unknown version.
+        FrameError: too short, too long, an unknown version, or not a data datagram.
     """
     if len(datagram) > MAX_DATAGRAM:
         raise FrameError(f"datagram of {len(datagram)} bytes exceeds {MAX_DATAGRAM}", MAX_DATAGRAM)
-    if len(datagram) < HEADER_BYTES + TAG_BYTES:
+    if len(datagram) < DATA_HEADER_BYTES + TAG_BYTES:
         raise FrameError(f"datagram of {len(datagram)} bytes is truncated", len(datagram))
-    version, key_id, sender, counter = HEADER.unpack_from(datagram)
+    version, kind, key_id, sender, index, counter = DATA_HEADER.unpack_from(datagram)
     if version != VERSION:
         raise FrameError(f"unknown datagram version {version}", 0)
-    return Header(version, key_id, sender, counter)
+    if kind != TYPE_DATA:
+        raise FrameError(f"datagram type {kind} is not data", 1)
+    return DataHeader(key_id, sender, index, counter)
 
 
 class SendCounter:
-    """Datagram counters that never repeat, across restarts.
+    """A session's send counter: 1, 2, 3, ...; never repeats, refuses to wrap."""
 
-    Args:
-        epoch_file: where the last epoch is kept; None keeps it in memory
-            (tests, and a process whose key is used once).
-    """
+    __slots__ = ("value",)
 
-    def __init__(self, epoch_file: str | Path | None = None):
-        self._file = Path(epoch_file) if epoch_file is not None else None
-        self._epoch = self._load() if self._file else 0
-        self._seq = 0
-        self._bump()
-
-    def _load(self) -> int:
-        try:
-            return int(self._file.read_text().strip() or 0)
-        except FileNotFoundError:
-            return 0
-        except ValueError:
-            raise FrameError(f"{self._file}: corrupt counter epoch file", 0) from None
-
-    def _bump(self) -> None:
-        self._epoch += 1
-        if self._epoch >= 1 << 32:
-            raise OverflowError("counter epochs exhausted: provision a new key")
-        if self._file is not None:
-            self._file.parent.mkdir(parents=True, exist_ok=True)
-            tmp = self._file.with_suffix(".tmp")
-            with open(tmp, "w") as fh:
-                fh.write(f"{self._epoch}\n")
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, self._file)
-        self._seq = 0
-
-    @property
-    def epoch(self) -> int:
-        """The current epoch."""
-        return self._epoch
+    def __init__(self) -> None:
+        self.value = 0
+        """The last counter handed out (0: none yet)."""
 
     def next(self) -> int:
-        """The next counter value."""
-        if self._seq >= (1 << 32) - 1:
-            self._bump()
-        self._seq += 1
-        return (self._epoch << 32) | self._seq
+        """The next counter value.
+
+        Raises:
+            OverflowError: all 2**64 - 1 counters of the session are used (a new session is needed).
+        """
+        if self.value >= MAX_COUNTER:
+            raise OverflowError("session counter exhausted: a new session is needed")
+        self.value += 1
+        return self.value
 
 
 class ReplayWindow:
-    """Counters seen from one sender: the highest, and a bitmap of the `WINDOW` below it."""
+    """Counters one receiver accepted in one session, per link.
 
-    __slots__ = ("highest", "_bits")
+    Bit k of `seen[l]` says counter `highest - k` was accepted on link l. Each
+    bitmap is `WINDOW` bits, whatever the jumps: a counter `WINDOW` or more
+    beyond the highest clears them instead of shifting.
 
-    def __init__(self) -> None:
+    Args:
+        n_links: links the datagrams may arrive on.
+    """
+
+    __slots__ = ("highest", "seen")
+
+    def __init__(self, n_links: int = 1):
         self.highest = 0
-        self._bits = 0
+        self.seen = [0] * n_links
 
-    def is_fresh(self, counter: int) -> bool:
-        """True when `counter` was not seen and is not too old. Does not change the window."""
+    def classify(self, counter: int, link: int) -> int:
+        """FRESH, DUPLICATE (accepted on another link only), or raise; changes nothing.
+
+        Args:
+            counter: the datagram's counter.
+            link: the link it arrived on.
+
+        Raises:
+            ReplayError: already accepted on this link, too old for the window, or 0.
+        """
         if counter > self.highest:
-            return True
+            return FRESH
         age = self.highest - counter
-        return age < WINDOW and counter > 0 and not (self._bits >> age) & 1
+        if age >= WINDOW or counter <= 0:
+            raise ReplayError(f"counter {counter} is too old for the window (highest {self.highest})")
+        bit = 1 << age
+        if self.seen[link] & bit:
+            raise ReplayError(f"counter {counter} already seen on link {link}")
+        for bits in self.seen:
+            if bits & bit:
+                return DUPLICATE
+        return FRESH
 
-    def commit(self, counter: int) -> None:
-        """Record `counter` as seen (call only after the tag verified)."""
-        if counter > self.highest:
-            shift = counter - self.highest
-            self._bits = ((self._bits << shift) | 1) & ((1 << WINDOW) - 1)
+    def commit(self, counter: int, link: int) -> None:
+        """Record `counter` as accepted on `link` (call only after its tag verified)."""
+        shift = counter - self.highest
+        if shift > 0:
+            if shift >= WINDOW:
+                self.seen = [0] * len(self.seen)
+            else:
+                mask = (1 << WINDOW) - 1
+                self.seen = [(bits << shift) & mask for bits in self.seen]
             self.highest = counter
+            self.seen[link] |= 1
         else:
-            self._bits |= 1 << (self.highest - counter)
+            self.seen[link] |= 1 << -shift
 
 
 class SecureChannel:
-    """Seal outgoing and open incoming datagrams for one peer.
+    """One session with one peer: seal outgoing and open incoming data datagrams.
 
     Args:
         sender_id: our MAVLink system id in headers we send (0 for the ground).
-        key_id: key identifier in headers.
-        send_key: the direction we send in.
-        recv_key: the direction we receive in.
-        counter: our send counter.
+        peer: the peer's system id.
+        key_id: the fleet key id in headers.
+        local_index: our index of this session (the peer writes it in datagrams to us).
+        peer_index: the peer's index (we write it in datagrams to the peer).
+        send_key: this session's key for what we send.
+        recv_key: this session's key for what we receive.
+        session_id: a short public name of the session (for logs and the audit).
+        n_links: links datagrams may arrive on.
+        created_at: clock time the session was made, s.
     """
 
-    def __init__(self, sender_id: int, key_id: int, send_key: DirectionKey, recv_key: DirectionKey,
-                 counter: SendCounter):
+    __slots__ = ("sender_id", "peer", "key_id", "local_index", "peer_index", "session_id", "_send", "_recv",
+                 "counter", "window", "link_highest", "created_at", "confirmed", "_header")
+
+    def __init__(self, sender_id: int, peer: int, key_id: int, local_index: int, peer_index: int,
+                 send_key: DirectionKey, recv_key: DirectionKey, session_id: str, n_links: int = 1,
+                 created_at: float = 0.0):
         self.sender_id = sender_id
+        self.peer = peer
         self.key_id = key_id
+        self.local_index = local_index
+        self.peer_index = peer_index
+        self.session_id = session_id
         self._send = Aead(send_key.key, send_key.salt)
         self._recv = Aead(recv_key.key, recv_key.salt)
-        self._counter = counter
-        self.window = ReplayWindow()
+        self.counter = SendCounter()
+        self.window = ReplayWindow(n_links)
+        self.link_highest = [0] * n_links
+        """Per link, the highest counter authenticated on it (for loss counting)."""
+        self.created_at = created_at
+        self.confirmed = False
+        """True once the peer is known to hold the session (it sent on it, or it answered our handshake)."""
+        self._header = PREFIX.pack(VERSION, TYPE_DATA, key_id, sender_id) + struct.pack(">I", peer_index)
 
     def __repr__(self) -> str:
-        return f"SecureChannel(sender={self.sender_id}, key_id={self.key_id}, <keys hidden>)"
+        return (f"SecureChannel(sender={self.sender_id}, peer={self.peer}, session={self.session_id}, "
+                "<keys hidden>)")
 
     def seal(self, frames: bytes) -> bytes:
-        """One datagram carrying `frames` (one or more MAVLink 2 frames)."""
-        counter = self._counter.next()
-        header = HEADER.pack(VERSION, self.key_id, self.sender_id, counter)
+        """One data datagram carrying `frames` (zero or more MAVLink 2 frames).
+
+        Raises:
+            FrameError: the datagram would exceed MAX_DATAGRAM.
+            OverflowError: the session's counters are used up.
+        """
+        counter = self.counter.next()
+        header = self._header + counter.to_bytes(8, "big")
         datagram = header + self._send.seal(counter, frames, header)
         if len(datagram) > MAX_DATAGRAM:
             raise FrameError(f"datagram of {len(datagram)} bytes exceeds {MAX_DATAGRAM}", MAX_DATAGRAM)
         return datagram
 
-    def open(self, datagram: bytes, header: Header | None = None) -> tuple[int, bytes]:
-        """Verify, check freshness, decrypt; the window moves only on success.
+    def open(self, datagram: bytes, link: int = 0) -> tuple[int, int, bytes]:
+        """Check freshness, verify, decrypt; the window moves only when the tag verified.
 
         Args:
-            datagram: the bytes received.
-            header: the already parsed header, if any.
+            datagram: a data datagram addressed to this session (its header already read).
+            link: the link it arrived on.
 
         Returns:
-            (counter, plaintext frames).
+            (FRESH or DUPLICATE, counter, plaintext frames).
 
         Raises:
-            FrameError: malformed.
-            AuthenticationError: wrong key or tampered.
-            ReplayError: counter already seen or too old.
+            ReplayError: already accepted on this link, or too old.
+            AuthenticationError: tampered, forged, or under other keys.
         """
-        h = header or parse_header(datagram)
-        if h.key_id != self.key_id:
-            raise AuthenticationError()
-        if not self.window.is_fresh(h.counter):
-            raise ReplayError(f"counter {h.counter} already seen or too old")
-        plain = self._recv.open(h.counter, datagram[HEADER_BYTES:], datagram[:HEADER_BYTES])
-        self.window.commit(h.counter)
-        return h.counter, plain
+        counter = int.from_bytes(datagram[8:16], "big")
+        status = self.window.classify(counter, link)
+        plain = self._recv.open(counter, datagram[DATA_HEADER_BYTES:], datagram[:DATA_HEADER_BYTES])
+        self.window.commit(counter, link)
+        return status, counter, plain
+
+    def note_link(self, counter: int, link: int) -> int:
+        """Record an authenticated `counter` on `link`; returns how many counters this link skipped before it."""
+        prev = self.link_highest[link]
+        if counter <= prev:
+            return 0
+        self.link_highest[link] = counter
+        return counter - prev - 1

@@ -1,7 +1,14 @@
 """Fleet keys: a master key file, per-drone per-direction keys derived with HKDF.
 
-Files are text, mode 0600, and refused when group or others can read them.
+Files are text, mode 0600 in a 0700 directory, created durably, and refused
+when group or others can read them, when they belong to another user, or
+when others could replace them (`files`). A running process locks the key
+file it uses (`lock_key`), so two processes never share a key unnoticed.
 Key bytes never appear in a repr, a log line or an exception message.
+
+The per-drone keys are long-term secrets: no datagram is ever encrypted
+under them. They only authenticate the handshake that derives each
+session's fresh keys (`handshake`).
 
     master.key        nightshow-master-key 1 / key_id / 32-byte secret (hex)
     drone_NNN.key     nightshow-drone-key 1 / drone / key_id / up key+salt / down key+salt
@@ -13,9 +20,7 @@ salt, with salt b"nightshow-link-v1" and info b"drone <N> <up|down> <key_id>".
 
 from __future__ import annotations
 
-import os
 import secrets
-import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,6 +29,7 @@ from cryptography.hazmat.primitives.kdf.hkdf import HKDF
 
 from ._aead import KEY_BYTES, SALT_BYTES
 from .errors import KeyFileError
+from .files import FileLock, check_private_file, create_private_file, lock_exclusive, private_dir
 
 MASTER_FILE = "master.key"
 _SALT = b"nightshow-link-v1"
@@ -76,17 +82,16 @@ def init_master(directory: str | Path, key_id: int = 1) -> Path:
     """Create `DIR/master.key` (mode 0600). Refuses to overwrite.
 
     Args:
-        directory: key directory (created 0700 if missing).
+        directory: key directory (created 0700 if missing; an existing one must be ours and 0700).
         key_id: identifier carried in every datagram header (1..255).
 
     Returns:
         The file path.
 
     Raises:
-        KeyFileError: the file already exists.
+        KeyFileError: the file already exists, or the directory is not private.
     """
-    d = Path(directory)
-    d.mkdir(mode=0o700, parents=True, exist_ok=True)
+    d = private_dir(directory)
     path = d / MASTER_FILE
     secret = secrets.token_bytes(32)
     _write_private(path, f"nightshow-master-key 1\n{key_id}\n{secret.hex()}\n")
@@ -104,6 +109,7 @@ def provision_drone(directory: str | Path, drone: int) -> Path:
         The file path.
     """
     master = load_master(directory)
+    private_dir(directory, create=False)
     keys = master.derive(drone)
     path = Path(directory) / f"drone_{drone:03d}.key"
     _write_private(path, f"nightshow-drone-key 1\n{drone}\n{keys.key_id}\n"
@@ -115,7 +121,7 @@ def load_master(directory: str | Path) -> MasterKey:
     """Read `DIR/master.key`.
 
     Raises:
-        KeyFileError: missing, readable by others, or malformed.
+        KeyFileError: missing, readable by others, someone else's, or malformed.
     """
     path = Path(directory) / MASTER_FILE
     lines = _read_private(path)
@@ -134,7 +140,7 @@ def load_drone(path: str | Path) -> DroneKeys:
     """Read a drone key file.
 
     Raises:
-        KeyFileError: missing, readable by others, or malformed.
+        KeyFileError: missing, readable by others, someone else's, or malformed.
     """
     path = Path(path)
     lines = _read_private(path)
@@ -152,25 +158,34 @@ def load_drone(path: str | Path) -> DroneKeys:
     return DroneKeys(drone, key_id, DirectionKey(up_k, up_s), DirectionKey(dn_k, dn_s))
 
 
+def lock_key(path: str | Path) -> FileLock:
+    """Lock a key file for this process (released when it ends); a second user of the key is refused.
+
+    Args:
+        path: `DIR/master.key` or a drone key file.
+
+    Returns:
+        The held lock.
+
+    Raises:
+        KeyFileError: another running process holds the key.
+    """
+    path = Path(path)
+    what = "the fleet master key" if path.name == MASTER_FILE else "a drone key"
+    return lock_exclusive(path, what)
+
+
+def master_path(directory: str | Path) -> Path:
+    """The master key file of a key directory."""
+    return Path(directory) / MASTER_FILE
+
+
 def _write_private(path: Path, text: str) -> None:
-    try:
-        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-    except FileExistsError:
-        raise KeyFileError(f"{path} already exists; refusing to overwrite a key") from None
-    with os.fdopen(fd, "w") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
+    create_private_file(path, text.encode())
 
 
 def _read_private(path: Path) -> list[str]:
-    try:
-        st = path.stat()
-    except FileNotFoundError:
-        raise KeyFileError(f"{path}: key file not found") from None
-    if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
-        raise KeyFileError(f"{path}: key file is accessible by group or others (mode "
-                           f"{stat.S_IMODE(st.st_mode):o}); run chmod 600 {path}")
+    check_private_file(path)
     try:
         return path.read_text().splitlines()
     except (OSError, UnicodeDecodeError):

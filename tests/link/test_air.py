@@ -13,11 +13,11 @@ from hypothesis import strategies as st
 
 from link import _dialect as d
 from link.air import FORGERIES, Air, LinkFault, LinkFaultError, RadioChannel, forge, link_fault, parse_link_fault
-from link.channel import GROUND_ID, SecureChannel, SendCounter
+from link.channel import TYPE_DATA
 from link.clock import ManualClock
-from link.mavlink import MavCodec
-from link.udp import DroneEndpoint, GroundEndpoint, Receiver
+from link.udp import DroneEndpoint, GroundEndpoint
 from tests.link.test_udp import MASTER, _status, _until
+from tests.link.wire import Fleet
 
 
 @pytest.mark.parametrize("text, expect", [
@@ -87,30 +87,39 @@ def test_radio_down_drops_everything_on_that_radio_only():
     assert ch.passes(1, 4.9) and not ch.passes(1, 5.0) and not ch.passes(1, 1e6) and ch.passes(0, 6.0)
 
 
-def test_every_forgery_is_rejected_for_the_reason_it_was_made_for():
-    keys = MASTER.derive(3)
-    clock = ManualClock()
-    drone = SecureChannel(keys.drone, keys.key_id, keys.up, keys.down, SendCounter(None))
-    ground = SecureChannel(GROUND_ID, keys.key_id, keys.down, keys.up, SendCounter(None))
-    rx = Receiver(lambda s: ground if s == 3 else None, clock, 1)
-    codec = MavCodec(3)
-    captured = drone.seal(codec.pack(_status(1)))
-    assert rx.handle(captured, 0).status == "accepted"
+@pytest.mark.parametrize("captured_kind", ["data", "handshake"])
+def test_every_forgery_is_rejected_for_the_reason_it_was_made_for(captured_kind):
+    f = Fleet(n_links=1)
+    f.drone.send([_status(1)])
+    f.air.deliver()
+    from_drone = [r.data for r in f.air.log if r.src[0].startswith("drone")]
+    captured = next(dg for dg in from_drone if (dg[1] == TYPE_DATA) == (captured_kind == "data"))
+    rx = f.ground.receiver
+    packets = rx.stats[0].packets
     rng = random.Random(5)
-    expected = {"bit_flip": {"bad_tag", "replayed"}, "replay": {"replayed"}, "moved_counter": {"bad_tag"},
+    data = {"bit_flip": {"bad_tag", "replayed", "unknown_session"}, "replay": {"replayed"},
+            "moved_counter": {"bad_tag"}}
+    shake = {"bit_flip": {"bad_handshake", "stale_handshake"}, "replay": {"stale_handshake"},
+             "moved_counter": {"bad_handshake"}}
+    expected = {**(data if captured_kind == "data" else shake),
                 "unknown_sender": {"unknown_sender"}, "wrong_key": {"wrong_key"}, "oversized": {"oversized"},
-                "random": {"truncated", "bad_version", "unknown_sender", "wrong_key", "bad_tag"}}
+                "forged_handshake": {"bad_handshake"},
+                "random": {"truncated", "bad_version", "unknown_sender", "wrong_key", "unknown_type",
+                           "unknown_session", "bad_tag", "bad_handshake"}}
     assert set(expected) == set(FORGERIES)
+    session = f.ground.session_of(3)
     for kind in FORGERIES:
         for _ in range(50):
             before = dict(rx.stats[0].rejected)
-            out = rx.handle(forge(kind, captured, rng), 0)
+            out = f.ground.datagram_received(forge(kind, captured, rng), ("forger", 0), 0)
             assert out.status == "rejected", kind
             grew = {r for r, n in rx.stats[0].rejected.items() if n > before.get(r, 0)}
             assert grew <= expected[kind], (kind, grew)
-    assert rx.stats[0].packets == 1
+    assert rx.stats[0].packets == packets and f.ground.session_of(3) == session
     # The window did not move: the drone's next real datagram is still accepted.
-    assert rx.handle(drone.seal(codec.pack(_status(2))), 0).status == "accepted"
+    f.drone.send([_status(2)])
+    f.air.deliver()
+    assert rx.stats[0].packets == packets + 1
 
 
 def test_the_relay_carries_both_ways_drops_a_pulled_radio_and_rejects_forgeries():
@@ -128,12 +137,14 @@ def test_the_relay_carries_both_ways_drops_a_pulled_radio_and_rejects_forgeries(
         front = await air.start()
         assert front != addrs
         drone_got = []
-        drone = DroneEndpoint(MASTER.derive(3), clock, front,
+        drone = DroneEndpoint(MASTER.derive(3), clock, front, bind_host="127.0.0.1",
                               on_message=lambda s, m, link: drone_got.append((m.get_type(), link)))
         await drone.start()
+        await _until(lambda: ground.session_of(3) is not None)          # the handshake crosses the relay
+        base = sum(s.packets + s.duplicates for s in ground.receiver.stats)
         for k in range(5):
             drone.send([_status(k)])
-        await _until(lambda: sum(s.packets + s.duplicates for s in ground.receiver.stats) == 10)
+        await _until(lambda: sum(s.packets + s.duplicates for s in ground.receiver.stats) == base + 10)
         ground.send(3, [d.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)])   # replies go back through the relay
         await _until(lambda: len(drone_got) == 1)
         show_t["t"] = 10.0                                                  # radio 2 goes down

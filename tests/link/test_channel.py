@@ -1,13 +1,16 @@
-"""Secure channel: AES-GCM vectors, round trip, tampering, replay window, counters across restarts."""
+"""Secure channel: AES-GCM vectors, the data datagram's bytes, tampering, the per-link replay window."""
 
 from __future__ import annotations
+
+import tracemalloc
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from link._aead import Aead
-from link.channel import HEADER_BYTES, WINDOW, ReplayWindow, SecureChannel, SendCounter, parse_header
+from link.channel import (DATA_HEADER_BYTES, DUPLICATE, FRESH, MAX_COUNTER, WINDOW, ReplayWindow, SecureChannel,
+                          SendCounter, parse_data_header)
 from link.errors import AuthenticationError, FrameError, ReplayError
 from link.keys import DirectionKey, MasterKey
 
@@ -28,22 +31,36 @@ def test_aes_gcm_published_vector():
     assert aead.open(counter, expected, aad) == pt
 
 
-def _pair():
-    m = MasterKey(1, bytes(range(32)))
-    k = m.derive(7)
-    drone = SecureChannel(7, 1, k.up, k.down, SendCounter())
-    ground = SecureChannel(0, 1, k.down, k.up, SendCounter())
+UP = DirectionKey(bytes.fromhex("00112233445566778899aabbccddeeff"), bytes.fromhex("01020304"))
+DOWN = DirectionKey(bytes.fromhex("ffeeddccbbaa99887766554433221100"), bytes.fromhex("0a0b0c0d"))
+
+
+def _pair(n_links: int = 1):
+    drone = SecureChannel(7, 0, 1, local_index=0x11111111, peer_index=0x22222222, send_key=UP, recv_key=DOWN,
+                          session_id="s", n_links=n_links)
+    ground = SecureChannel(0, 7, 1, local_index=0x22222222, peer_index=0x11111111, send_key=DOWN, recv_key=UP,
+                           session_id="s", n_links=n_links)
     return drone, ground
 
 
-def test_round_trip_and_header():
+def test_data_datagram_golden_bytes():
     drone, ground = _pair()
-    dg = drone.seal(b"frames")
-    h = parse_header(dg)
-    assert (h.version, h.key_id, h.sender) == (1, 1, 7)
-    counter, plain = ground.open(dg)
-    assert plain == b"frames" and counter == h.counter
-    assert b"frames" not in dg                                  # encrypted, not just signed
+    dg = drone.seal(b"\xfd\x00")
+    assert dg[:DATA_HEADER_BYTES] == bytes.fromhex(
+        "02"                    # version 2
+        "05"                    # type 5: data
+        "01"                    # key id 1
+        "07"                    # sender: drone 7
+        "22222222"              # the receiver's (ground's) session index
+        "0000000000000001")     # counter 1: the first datagram of the session
+    nonce = UP.salt + (1).to_bytes(8, "big")
+    from cryptography.hazmat.primitives.ciphers.aead import AESGCM
+
+    assert dg[DATA_HEADER_BYTES:] == AESGCM(UP.key).encrypt(nonce, b"\xfd\x00", dg[:DATA_HEADER_BYTES])
+    h = parse_data_header(dg)
+    assert (h.key_id, h.sender, h.receiver_index, h.counter) == (1, 7, 0x22222222, 1)
+    status, counter, plain = ground.open(dg)
+    assert (status, counter, plain) == (FRESH, 1, b"\xfd\x00")
 
 
 def test_every_byte_is_authenticated():
@@ -52,7 +69,7 @@ def test_every_byte_is_authenticated():
     for k in range(len(dg)):
         bad = bytearray(dg)
         bad[k] ^= 0x01
-        with pytest.raises((AuthenticationError, FrameError, ReplayError)):
+        with pytest.raises((AuthenticationError, ReplayError)):
             ground.open(bytes(bad))
     ground.open(dg)                                              # the window was not moved by any forgery
 
@@ -76,7 +93,7 @@ def test_replay_is_refused_and_forgeries_do_not_move_the_window():
             ground.open(dg)
     # A forged datagram with a huge counter must not push real traffic out of the window.
     forged = bytearray(drone.seal(b"c"))
-    forged[3:11] = (2**63).to_bytes(8, "big")
+    forged[8:16] = (2**63).to_bytes(8, "big")
     with pytest.raises(AuthenticationError):
         ground.open(bytes(forged))
     ground.open(drone.seal(b"d"))
@@ -84,47 +101,93 @@ def test_replay_is_refused_and_forgeries_do_not_move_the_window():
 
 def test_window_edges():
     w = ReplayWindow()
-    w.commit(5000)
-    assert not w.is_fresh(5000) and w.is_fresh(4999)
-    assert w.is_fresh(5000 - WINDOW + 1) and not w.is_fresh(5000 - WINDOW)
-    w.commit(4999)
-    assert not w.is_fresh(4999)
+    w.commit(5000, 0)
+    with pytest.raises(ReplayError):
+        w.classify(5000, 0)
+    assert w.classify(4999, 0) == FRESH
+    assert w.classify(5000 - WINDOW + 1, 0) == FRESH
+    with pytest.raises(ReplayError, match="too old"):
+        w.classify(5000 - WINDOW, 0)
+    with pytest.raises(ReplayError):
+        w.classify(0, 0)
+    w.commit(4999, 0)
+    with pytest.raises(ReplayError):
+        w.classify(4999, 0)
+
+
+def test_a_copy_on_another_link_is_a_duplicate_once():
+    w = ReplayWindow(2)
+    w.commit(10, 0)
+    assert w.classify(10, 1) == DUPLICATE
+    w.commit(10, 1)
+    for link in (0, 1):
+        with pytest.raises(ReplayError):
+            w.classify(10, link)
+    w.commit(12, 1)                   # link 1 ahead: 12 is new, 11 unseen on both
+    assert w.classify(11, 0) == FRESH and w.classify(12, 0) == DUPLICATE
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.lists(st.integers(1, 5000), min_size=1, max_size=60))
-def test_window_accepts_each_counter_once(counters):
-    w = ReplayWindow()
-    seen = set()
-    for c in counters:
-        fresh = w.is_fresh(c)
-        if c in seen:
-            assert not fresh
-        if fresh:
-            w.commit(c)
-            seen.add(c)
+@given(st.lists(st.tuples(st.integers(1, 5000), st.integers(0, 1)), min_size=1, max_size=80))
+def test_window_accepts_each_counter_once_per_link_and_first_copy_once(arrivals):
+    w = ReplayWindow(2)
+    seen: dict[int, set[int]] = {}
+    for c, link in arrivals:
+        try:
+            status = w.classify(c, link)
+        except ReplayError:
+            assert link in seen.get(c, set()) or w.highest - c >= WINDOW
+            continue
+        assert link not in seen.get(c, set())
+        assert status == (DUPLICATE if seen.get(c) else FRESH)
+        w.commit(c, link)
+        seen.setdefault(c, set()).add(link)
 
 
-def test_counters_never_repeat_across_restarts(tmp_path):
-    f = tmp_path / "drone.epoch"
-    first = SendCounter(f)
-    a = [first.next() for _ in range(3)]
-    second = SendCounter(f)                 # a restart: new epoch, written before use
-    b = [second.next() for _ in range(3)]
-    assert second.epoch == first.epoch + 1
-    assert min(b) > max(a)
-    assert f.read_text().strip() == str(second.epoch)
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.integers(1, MAX_COUNTER), min_size=1, max_size=20))
+def test_any_jump_costs_the_window_not_the_jump(counters):
+    # One jump of 2**32 used to allocate a 2**32-bit integer (1.1 GB) and shift it: the window must stay
+    # WINDOW bits per link whatever the counters, and the memory a commit takes must not grow with the jump.
+    w = ReplayWindow(2)
+    tracemalloc.start()
+    try:
+        for c in sorted(counters):
+            try:
+                w.classify(c, 0)
+            except ReplayError:
+                continue
+            w.commit(c, 0)
+            assert all(bits.bit_length() <= WINDOW for bits in w.seen)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 64 * 1024
+    assert w.highest == max(counters)
 
 
-def test_truncated_oversized_and_unknown_version():
+def test_counters_never_wrap():
+    c = SendCounter()
+    assert [c.next() for _ in range(3)] == [1, 2, 3]
+    c.value = MAX_COUNTER - 1
+    assert c.next() == MAX_COUNTER
+    with pytest.raises(OverflowError, match="new session"):
+        c.next()
+
+
+def test_truncated_oversized_unknown_version_and_type():
     drone, _ = _pair()
     dg = drone.seal(b"x")
     with pytest.raises(FrameError, match="truncated"):
-        parse_header(dg[:HEADER_BYTES + 3])
+        parse_data_header(dg[:DATA_HEADER_BYTES + 3])
     with pytest.raises(FrameError, match="exceeds"):
-        parse_header(dg + bytes(2000))
+        parse_data_header(dg + bytes(2000))
     with pytest.raises(FrameError, match="version"):
-        parse_header(b"\x02" + dg[1:])
+        parse_data_header(b"\x01" + dg[1:])
+    with pytest.raises(FrameError, match="not data"):
+        parse_data_header(dg[:1] + b"\x01" + dg[2:])
+    with pytest.raises(FrameError, match="exceeds"):
+        drone.seal(bytes(1400))
 
 
 def test_keys_stay_out_of_reprs():
@@ -132,4 +195,4 @@ def test_keys_stay_out_of_reprs():
     k = MasterKey(1, bytes(range(32)))
     for obj in (drone, k, k.derive(3), DirectionKey(b"K" * 16, b"SALT")):
         text = repr(obj)
-        assert "000102" not in text and "KKKK" not in text and "SALT" not in text
+        assert "000102" not in text and "KKKK" not in text and "SALT" not in text and "00112233" not in text

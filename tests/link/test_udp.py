@@ -1,4 +1,5 @@
-"""UDP endpoints: two links, de-duplication, a pulled radio, rejection by reason, never a crash."""
+"""UDP endpoints: sessions over real loopback sockets, two links, de-duplication, a pulled radio, rejection
+by reason, send errors counted, never a crash."""
 
 from __future__ import annotations
 
@@ -8,17 +9,16 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from link import _dialect as d
-from link.channel import SecureChannel, SendCounter
 from link.clock import ManualClock
 from link.keys import MasterKey
-from link.mavlink import MavCodec
-from link.udp import DroneEndpoint, GroundEndpoint, Receiver
+from link.udp import DroneEndpoint, GroundEndpoint
+from tests.link.wire import Fleet, status
 
 MASTER = MasterKey(1, bytes(range(32)))
 
 
 def _status(n: int):
-    return d.MAVLink_ns_fleet_status_message(n, 1, 2, 3, 0, 0, 0, 0, 24000, 0, 4, 15, 6, 0, [0] * 8)
+    return status(n)
 
 
 async def _until(cond, timeout=3.0):
@@ -39,15 +39,17 @@ def test_two_links_deduplicate_and_survive_a_pulled_radio():
                                 on_message=lambda s, m, link: got.append((s, m.utc_ms, link)))
         addrs = await ground.start()
         drone_got = []
-        drone = DroneEndpoint(MASTER.derive(3), clock, addrs,
+        drone = DroneEndpoint(MASTER.derive(3), clock, addrs, bind_host="127.0.0.1",
                               on_message=lambda s, m, link: drone_got.append((m.get_type(), link)))
         await drone.start()
+        await _until(lambda: ground.session_of(3) is not None and ground.session_of(3) == drone.session_id)
+        base = sum(s.packets + s.duplicates for s in ground.receiver.stats)     # the empty confirmation
         for k in range(5):
             drone.send([_status(k)])
-        await _until(lambda: sum(s.packets + s.duplicates for s in ground.receiver.stats) == 10)
+        await _until(lambda: sum(s.packets + s.duplicates for s in ground.receiver.stats) == base + 10)
         assert sorted(u for _, u, _ in got) == [0, 1, 2, 3, 4]        # each message once
         st0, st1 = ground.receiver.stats
-        assert st0.packets + st1.packets == 5 and st0.duplicates + st1.duplicates == 5
+        assert st0.packets + st1.packets == 5 + base // 2 and st0.duplicates + st1.duplicates == 5 + base // 2
         drone.enabled[0] = False                                      # pull radio 0 mid-flight
         for k in range(5, 10):
             drone.send([_status(k)])
@@ -58,89 +60,119 @@ def test_two_links_deduplicate_and_survive_a_pulled_radio():
         await _until(lambda: drone_got)
         assert drone_got[0][0] == "NS_FLEET_COMMAND"
         assert ground.send(9, [d.MAVLink_ns_fleet_command_message(1, 9, d.NS_CMD_LAND)]) == 0
+        assert all(s["errors"] == 0 for s in ground.send_report() + drone.send_report())
         ground.close()
         drone.close()
 
     asyncio.run(main())
 
 
+def test_send_errors_are_counted_not_swallowed():
+    # A socket that cannot reach the ground (here an IPv4 socket told to send to an IPv6 address: the
+    # kernel refuses before anything leaves) must not count its datagrams as sent.
+    async def main():
+        clock = ManualClock()
+        drone = DroneEndpoint(MASTER.derive(3), clock, [("::1", 9), ("::1", 9)], bind_host="127.0.0.1")
+        await drone.start()
+        drone.poll()
+        report = drone.send_report()
+        assert all(r["errors"] >= 1 and r["handshakes"] == 0 and r["last_error"] for r in report)
+        assert drone.send([_status(1)]) == 0 and drone.unsent == 1      # no session could start
+        drone.close()
+
+    asyncio.run(main())
+
+
+def test_a_bind_address_not_on_this_machine_is_one_line():
+    from link.errors import LinkError
+
+    async def main():
+        drone = DroneEndpoint(MASTER.derive(3), ManualClock(), [("127.0.0.1", 9)], bind_host="192.0.2.1")
+        try:
+            await drone.start()
+        except LinkError as exc:
+            return str(exc)
+        raise AssertionError("bound an address this machine does not have")
+
+    text = asyncio.run(main())
+    assert "192.0.2.1" in text and "--bind" in text
+
+
 def test_loss_is_counted_per_link():
-    clock = ManualClock()
-    ch = SecureChannel(4, 1, MASTER.derive(4).up, MASTER.derive(4).down, SendCounter())
-    ground_ch = SecureChannel(0, 1, MASTER.derive(4).down, MASTER.derive(4).up, SendCounter())
-    rx = Receiver(lambda s: ground_ch if s == 4 else None, clock, 2)
-    codec = MavCodec(4)
-    dgs = [ch.seal(codec.pack(_status(k))) for k in range(10)]
-    for k, dg in enumerate(dgs):
-        rx.handle(dg, 0)
-        if k % 3 == 0:
-            rx.handle(dg, 1)                                         # link 1 only gets every third
-    a, b = rx.stats
-    assert a.packets == 10 and a.lost == 0
-    assert b.duplicates == 4 and b.lost == 6
+    f = Fleet()
+    f.air.drop = lambda r: r.link == 1 and r.src[0].startswith("drone") and drop_next.pop(0)
+    drop_next = [k % 3 != 0 for k in range(10)]                       # link 1 only gets every third
+    for k in range(10):
+        f.drone.send([_status(k)])
+    f.air.deliver()
+    a, b = f.ground.receiver.stats
+    assert a.lost == 0 and a.packets == 11                           # the confirmation and ten statuses
+    assert b.duplicates == 1 + 4 and b.lost == 6
 
 
-def _receiver():
-    ground_ch = {5: SecureChannel(0, 1, MASTER.derive(5).down, MASTER.derive(5).up, SendCounter())}
-    return Receiver(ground_ch.get, ManualClock(), 1)
-
-
-def _valid(k: int = 0) -> bytes:
-    ch = SecureChannel(5, 1, MASTER.derive(5).up, MASTER.derive(5).down, SendCounter())
-    for _ in range(k):
-        ch.seal(b"")
-    return ch.seal(MavCodec(5).pack(_status(7)))
+def _fleet_and_good():
+    f = Fleet(n_links=1)
+    f.drone.send([_status(7)])
+    good = f.air.queue[-1].data
+    return f, good
 
 
 def test_every_rejection_reason():
-    rx = _receiver()
-    good = _valid()
-    assert rx.handle(good, 0).status == "accepted"
+    f, good = _fleet_and_good()
+    rx = f.ground.receiver
+    assert f.ground.datagram_received(good, ("drone 3.1", 0), 0).status == "accepted"
+    header = bytearray(good)
     cases = {
         "replayed": good,
         "truncated": good[:20],
         "oversized": good + bytes(2000),
-        "bad_version": b"\x09" + good[1:],
-        "unknown_sender": good[:2] + b"\x06" + good[3:],
-        "wrong_key": good[:1] + b"\x02" + good[2:],
+        "bad_version": b"\x01" + good[1:],
+        "unknown_sender": good[:3] + b"\x06" + good[4:],
+        "wrong_key": good[:2] + b"\x02" + good[3:],
+        "unknown_type": good[:1] + b"\x09" + good[2:],
+        "unknown_session": good[:4] + bytes(4) + good[8:],
+        "bad_handshake": good[:1] + b"\x01" + good[2:],                    # an INIT of the wrong size
     }
-    fresh = _valid(1)                                               # an unseen counter: only the tag can fail
-    cases["bad_tag"] = fresh[:-1] + bytes([fresh[-1] ^ 1])
+    header[15] ^= 0x40                                                     # an unseen counter: only the tag fails
+    cases["bad_tag"] = bytes(header)
     for reason, dg in cases.items():
         before = rx.stats[0].rejected.get(reason, 0)
-        assert rx.handle(dg, 0).status == "rejected"
+        res = f.ground.datagram_received(dg, ("attacker", 0), 0)
+        assert res.status == "rejected" and res.reason == reason, (reason, res)
         assert rx.stats[0].rejected[reason] == before + 1, reason
-    other = SecureChannel(5, 1, MasterKey(1, bytes(32)).derive(5).up, MASTER.derive(5).down, SendCounter())
-    assert rx.handle(other.seal(b"x"), 0).status == "rejected"      # another fleet's key: a bad tag
     # Inside a valid datagram, a frame with a bad CRC is dropped and counted, the rest delivered.
-    ch = SecureChannel(5, 1, MASTER.derive(5).up, MASTER.derive(5).down, SendCounter())
-    for _ in range(3):
-        ch.seal(b"")
-    frame = bytearray(MavCodec(5).pack(_status(1)))
+    from link.mavlink import MavCodec
+
+    frame = bytearray(MavCodec(3).pack(_status(1)))
     frame[12] ^= 0xFF
-    res = rx.handle(ch.seal(bytes(frame) + MavCodec(5).pack(_status(2))), 0)
+    dg = f.drone.sessions.current.seal(bytes(frame) + MavCodec(3).pack(_status(2)))
+    res = f.ground.datagram_received(dg, ("drone 3.1", 0), 0)
     assert res.status == "accepted" and len(res.messages) == 1 and rx.stats[0].rejected["bad_crc"] == 1
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.binary(max_size=1600))
 def test_random_datagrams_never_crash(blob):
-    rx = _receiver()
-    res = rx.handle(blob, 0)
+    f, _ = _fleet_and_good()
+    before = f.ground.receiver.stats[0].packets
+    res = f.ground.datagram_received(blob, ("attacker", 0), 0)
     assert res.status == "rejected" and not res.messages
-    assert rx.stats[0].packets == 0
+    assert f.ground.receiver.stats[0].packets == before
+    res = f.drone.datagram_received(blob, ("attacker", 0), 0)
+    assert res.status == "rejected" and not res.messages
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.data())
 def test_mutated_datagrams_are_rejected_and_replays_always_refused(data):
-    rx = _receiver()
-    good = _valid()
+    f, good = _fleet_and_good()
     raw = bytearray(good)
     for _ in range(data.draw(st.integers(1, 3))):
         k = data.draw(st.integers(0, len(raw) - 1))
         raw[k] = data.draw(st.integers(0, 255).filter(lambda v, k=k: v != raw[k]))
-    assert rx.handle(bytes(raw), 0).status == "rejected"
-    assert rx.handle(good, 0).status == "accepted"                  # a forgery never locks the drone out
-    assert rx.handle(good, 0).status == "rejected"                  # a replay never gets through
-    assert rx.stats[0].rejected.get("replayed") == 1
+    src = ("drone 3.1", 0)
+    assert f.ground.datagram_received(bytes(raw), src, 0).status == "rejected"
+    replayed = f.ground.receiver.stats[0].rejected.get("replayed", 0)
+    assert f.ground.datagram_received(good, src, 0).status == "accepted"   # a forgery never locks the drone out
+    assert f.ground.datagram_received(good, src, 0).status == "rejected"   # a replay never gets through
+    assert f.ground.receiver.stats[0].rejected.get("replayed") == replayed + 1

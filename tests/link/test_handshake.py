@@ -1,0 +1,392 @@
+"""Sessions under attack: nonce reuse, replays across sessions, restarts, forged handshakes, floods.
+
+Driven without sockets (`tests.link.wire.Air`) on a ManualClock: every datagram either side sends is
+recorded, can be dropped, replayed or forged.
+"""
+
+from __future__ import annotations
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import link.handshake as hs
+from link._aead import Aead
+from link import _dialect as d
+from link.channel import WINDOW, TYPE_COOKIE, TYPE_DATA, TYPE_HINT, TYPE_INIT, TYPE_RESPONSE
+from link.handshake import (COOKIELESS_BURST, HANDSHAKE_RETRY_S, PREVIOUS_TTL_S, SILENCE_REKEY_S, build_init,
+                            handshake_keys)
+from tests.link.wire import MASTER, Air, Fleet, cmd as _cmd, status as _status
+
+SLOW = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+def test_a_session_is_up_after_one_round_trip_and_carries_both_ways():
+    f = Fleet()
+    assert f.drone.session_id is not None and f.drone.session_id == f.ground.session_of(3)
+    assert f.ground.send(3, [_cmd(1)]) == 2
+    assert f.drone.send([_status(1)]) == 2
+    f.air.deliver()
+    assert f.commands() == [1] and len(f.ground_got) == 1
+    kinds = [r.data[1] for r in f.air.log]
+    assert kinds[:4] == [TYPE_INIT, TYPE_INIT, TYPE_RESPONSE, TYPE_RESPONSE]     # one exchange, on both links
+
+
+# -------------------------------------------------------------------------------- nonce reuse, lost state
+
+
+@SLOW
+@given(st.integers(2, 4), st.integers(1, 6), st.booleans())
+def test_no_key_and_nonce_pair_ever_repeats_across_runs_without_any_state(runs, n_msgs, restart_midway):
+    # Every run starts from nothing on disk (the old design's lost epoch file), and the same key file
+    # may be used by two processes at once (two drones here): every (key, nonce) sealed must be unique.
+    sealed: list[tuple[bytes, bytes, int]] = []
+    real_init, real_seal = Aead.__init__, Aead.seal
+    key_of: dict[int, tuple[Aead, bytes]] = {}               # keeps each Aead alive, so ids are not reused
+
+    def init(self, key, salt):
+        real_init(self, key, salt)
+        key_of[id(self)] = (self, key)
+
+    def seal(self, counter, plaintext, aad):
+        sealed.append((key_of[id(self)][1], self._salt, counter))
+        return real_seal(self, counter, plaintext, aad)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(Aead, "__init__", init)
+        mp.setattr(Aead, "seal", seal)
+        for _ in range(runs):
+            f = Fleet()
+            twin = f.air.start_drone(3)                         # a second process with the same key file
+            f.air.deliver()
+            for k in range(n_msgs):
+                f.drone.send([_status(k)])
+                twin.send([_status(k)])
+                f.ground.send(3, [_cmd(k)])
+                if restart_midway and k == n_msgs // 2:
+                    f.start_ground()
+                f.air.step(0.01)
+    assert len(sealed) > runs * n_msgs
+    assert len(sealed) == len(set(sealed))
+    keys = {k for k, _, _ in sealed}
+    assert len(keys) >= 2 * runs                              # a key per session and direction, never shared
+
+
+def test_two_runs_sending_the_same_bytes_produce_unrelated_ciphertexts():
+    # The attack the old design allowed: same key, same counter in two runs, so C1 xor C2 = P1 xor P2.
+    outs = []
+    for _ in range(2):
+        f = Fleet()
+        f.drone.send([_status(7)])
+        f.air.deliver()
+        data = [r.data for r in f.air.log if r.data[1] == TYPE_DATA and r.src[0].startswith("drone")]
+        outs.append(data[1])                                  # [0] is the empty confirmation
+    a, b = outs
+    assert a[8:16] == b[8:16]                                 # the same counter in both runs...
+    assert a[16:] != b[16:]                                   # ...under different keys
+
+
+# ------------------------------------------------------------------------- replay across sessions, restarts
+
+
+@SLOW
+@given(restart=st.sampled_from(["ground", "drone", "both"]), wait=st.booleans())
+def test_nothing_recorded_in_an_earlier_session_is_accepted_in_a_later_one(restart, wait):
+    f = Fleet()
+    for k in range(3):
+        f.ground.send(3, [_cmd(10 + k)])
+        f.drone.send([_status(k)])
+    f.air.deliver()
+    recorded = list(f.air.log)
+    old_session = f.drone.session_id
+    assert f.commands() == [10, 11, 12]
+    if restart in ("ground", "both"):
+        f.start_ground()
+    if restart in ("drone", "both"):
+        f.start_drone()
+    f.fly(1.0)                                                # hint or init, new session
+    if wait:
+        f.fly(PREVIOUS_TTL_S + 0.1)                           # the old session is gone everywhere
+    new_session = f.drone.session_id
+    assert new_session != old_session and new_session == f.ground.session_of(3)
+    before_drone, before_ground = list(f.drone_got), list(f.ground_got)
+    for r in recorded:                                        # every datagram of the old session, to both sides
+        for dst in [("ground", r.link)] + [a for a, (ep, _) in f.air._where.items() if ep is f.drone]:
+            f.air.inject(r.data, dst, src=r.src, link=dst[1])
+    f.air.deliver()
+    assert [m for m in f.drone_got if m not in before_drone] == []
+    assert len(f.ground_got) == len(before_ground)
+    assert f.drone.session_id == new_session == f.ground.session_of(3)   # nothing knocked the session over
+    assert f.commands() == [10, 11, 12]
+    f.ground.send(3, [_cmd(20)])
+    f.air.deliver()
+    assert f.commands() == [10, 11, 12, 20]
+
+
+@pytest.mark.parametrize("restart", ["ground", "drone"])
+@pytest.mark.parametrize("alive", [0, 1])
+def test_either_side_restarting_is_commanded_within_a_second_on_either_link(restart, alive):
+    f = Fleet()
+    f.air.drop = lambda r: r.link != alive                    # only one radio works
+    f.fly(0.5)
+    if restart == "ground":
+        f.start_ground()
+    else:
+        f.start_drone()
+    new = f.ground if restart == "ground" else f.drone
+    fresh = {a for a, (ep, _) in f.air._where.items() if ep is new}
+    heard_at = None                                           # the other side first hears the restarted one
+    got_at = None
+    for k in range(300):                                      # 3 s in 10 ms steps
+        if k % 10 == 0:
+            f.drone.send([_status(k)])
+        f.ground.send(3, [_cmd(100 + k)])
+        f.air.clock.advance(0.01)
+        f.drone.poll()
+        for r in f.air.queue:
+            if heard_at is None and r.link == alive and (r.dst in fresh if restart == "ground" else r.src in fresh):
+                heard_at = f.air.clock.now()
+        f.air.deliver()
+        if got_at is None and f.commands() and f.commands()[-1] >= 100:
+            got_at = f.air.clock.now()
+            break
+    assert got_at is not None, "never commandable after the restart"
+    assert heard_at is not None and got_at - heard_at <= 1.0
+    assert set(r.link for r in f.air.log[-5:]) >= {alive}
+
+
+def test_restarted_ground_is_hinted_and_the_old_drone_session_keeps_no_lockout():
+    f = Fleet()
+    old = f.drone.session_id
+    f.start_ground()
+    f.drone.send([_status(1)])
+    f.air.deliver()
+    g = f.ground.receiver.stats[0]
+    assert g.rejected.get("unknown_session") == 1                       # the old session's datagram
+    kinds = [r.data[1] for r in f.air.log[-8:]]
+    assert TYPE_HINT in kinds and TYPE_INIT in kinds
+    assert f.drone.session_id not in (None, old) and f.ground.session_of(3) == f.drone.session_id
+    assert f.ground.send(3, [_cmd(5)]) == 2
+    f.air.deliver()
+    assert f.commands() == [5]
+
+
+def test_a_replayed_hint_does_nothing_once_its_session_is_gone():
+    f = Fleet()
+    f.start_ground()
+    f.drone.send([_status(1)])
+    f.air.deliver()
+    hints = [r for r in f.air.log if r.data[1] == TYPE_HINT]
+    assert hints
+    session = f.drone.session_id
+    started = f.drone.sessions.handshakes_started
+    for h in hints * 3:
+        f.air.inject(h.data, h.dst, link=h.link)
+    f.air.deliver()
+    assert f.drone.session_id == session and f.drone.sessions.handshakes_started == started
+    assert f.drone.receiver.stats[0].rejected.get("stale_handshake", 0) >= 1
+
+
+def test_silence_and_age_start_a_new_session_without_losing_a_command(monkeypatch):
+    monkeypatch.setattr(hs, "REKEY_AFTER_S", 5.0)
+    f = Fleet()
+    first = f.drone.session_id
+    f.fly(6.0)                                                # past REKEY_AFTER_S: a new session
+    second = f.drone.session_id
+    assert second != first and f.ground.session_of(3) == second
+    f.air.drop = lambda r: r.dst[0].startswith("drone")      # the downlink goes quiet
+    f.fly(SILENCE_REKEY_S + HANDSHAKE_RETRY_S)
+    assert f.drone.sessions.outstanding is not None          # it is trying, on the old session meanwhile
+    f.air.drop = None
+    f.fly(1.0)
+    assert f.drone.session_id not in (first, second) and f.ground.session_of(3) == f.drone.session_id
+    for k in range(5):
+        f.ground.send(3, [_cmd(50 + k)])
+        f.air.step(0.01)
+    assert f.commands()[-5:] == [50, 51, 52, 53, 54]
+
+
+def test_a_command_in_flight_during_a_rekey_still_arrives():
+    f = Fleet()
+    f.drone.sessions._initiate(f.air.clock.now())            # a rekey starts...
+    f.drone._flush()
+    f.air.drop = lambda r: r.data[1] == TYPE_DATA and r.src[0].startswith("drone")   # ...its confirmation is late
+    f.air.deliver()
+    assert f.drone.session_id != f.ground.session_of(3)      # drone on the new session, ground still on the old
+    f.ground.send(3, [_cmd(9)])                               # sent on the old session
+    f.air.deliver()
+    assert f.commands() == [9]                                # the previous session is accepted a while
+
+
+# --------------------------------------------------------------------------------------- forged handshakes
+
+
+def _snapshot(f: Fleet):
+    g = f.ground.sessions
+    p = g.peer(3)
+    return (f.drone.session_id, f.ground.session_of(3), len(p.pending), dict(g._by_index).keys(),
+            f.drone.sessions.outstanding, f.drone.sessions.handshakes_started, g.handshakes_answered)
+
+
+@settings(max_examples=150, deadline=None)
+@given(kind=st.sampled_from([TYPE_INIT, TYPE_RESPONSE, TYPE_COOKIE, TYPE_HINT]), body=st.binary(max_size=80),
+       to_ground=st.booleans())
+def test_a_forged_handshake_changes_nothing(kind, body, to_ground):
+    f = _forged_fleet()
+    before = _snapshot(f)
+    n_log = len(f.air.log)
+    dg = bytes([2, kind, 1, 3 if to_ground else 0]) + body
+    f.air.inject(dg, ("ground", 0) if to_ground else _drone_addr(f, 0))
+    f.air.deliver()
+    assert _snapshot(f) == before
+    assert len(f.air.log) == n_log + 1                       # nothing was sent in answer
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.data())
+def test_a_bit_flipped_genuine_handshake_changes_nothing(data):
+    f = _forged_fleet()
+    genuine = [r for r in f.air.log if r.data[1] != TYPE_DATA]
+    r = data.draw(st.sampled_from(genuine))
+    raw = bytearray(r.data)
+    k = data.draw(st.integers(4, len(raw) - 1))
+    raw[k] ^= 1 << data.draw(st.integers(0, 7))
+    before = _snapshot(f)
+    n_log = len(f.air.log)
+    f.air.inject(bytes(raw), r.dst, link=r.link)
+    f.air.deliver()
+    assert _snapshot(f) == before and len(f.air.log) == n_log + 1
+
+
+_CACHE: dict = {}
+
+
+def _forged_fleet() -> Fleet:
+    f = Fleet()
+    f.fly(0.3)
+    return f
+
+
+def _drone_addr(f: Fleet, link: int):
+    return next(a for a, (ep, lk) in f.air._where.items() if ep is f.drone and lk == link)
+
+
+# ------------------------------------------------------------------------------------------------- floods
+
+
+def _recorded_inits(n: int) -> list[bytes]:
+    """Genuine INITs of drone 3 from `n` earlier runs (what an attacker in radio range collects)."""
+    out = []
+    hk = handshake_keys(MASTER.derive(3))
+    from cryptography.hazmat.primitives.asymmetric.x25519 import X25519PrivateKey
+
+    for k in range(n):
+        pub = X25519PrivateKey.generate().public_key().public_bytes_raw()
+        out.append(build_init(hk, 1000 + k, pub))
+    return out
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.integers(20, 200), st.integers(1, 20))
+def test_a_flood_of_replayed_handshakes_cannot_starve_the_drone(n_replays, per_step):
+    f = Fleet()
+    replays = _recorded_inits(n_replays)
+    f.start_ground()                                          # a fresh ground, the flood begins
+    answered0 = f.ground.sessions.handshakes_answered
+    f.start_drone()                                           # and the real drone starts now
+    t0 = f.air.clock.now()
+    up_at = None
+    k = 0
+    while f.air.clock.now() - t0 < 2.0:
+        for _ in range(per_step):
+            f.air.inject(replays[k % len(replays)], ("ground", k % 2), src=("attacker", k % 2))
+            k += 1
+        f.drone.send([_status(k)])
+        f.air.step(0.01)
+        if up_at is None and f.ground.session_of(3) == f.drone.session_id is not None:
+            up_at = f.air.clock.now()
+    assert up_at is not None and up_at - t0 <= 1.0
+    assert f.ground.send(3, [_cmd(77)]) >= 1
+    f.air.deliver()
+    assert f.commands() == [77]
+    # Replays cost at most the cookieless allowance in X25519 work, plus the real drone's handshakes.
+    elapsed = f.air.clock.now() - t0
+    answered = f.ground.sessions.handshakes_answered - answered0
+    assert answered <= COOKIELESS_BURST + hs.COOKIELESS_PER_S * elapsed + f.drone.sessions.handshakes_started + 1
+    assert f.ground.receiver.stats[0].rejected.get("cookie_required", 0) > 0
+
+
+def test_copies_of_a_genuine_init_are_answered_without_new_work():
+    f = Fleet()
+    init = next(r for r in f.air.log if r.data[1] == TYPE_INIT)
+    answered = f.ground.sessions.handshakes_answered
+    for _ in range(50):
+        f.air.inject(init.data, ("ground", 0), src=("attacker", 0))
+    f.air.step(1.0)
+    assert f.ground.sessions.handshakes_answered == answered
+    assert f.drone.session_id == f.ground.session_of(3)
+
+
+def test_under_load_the_real_drone_gets_in_with_a_cookie():
+    f = Fleet()
+    for init in _recorded_inits(COOKIELESS_BURST):            # the allowance is spent by replays
+        f.air.inject(init, ("ground", 0))
+    f.air.deliver()
+    f.start_drone()
+    f.air.deliver()
+    kinds = [r.data[1] for r in f.air.log]
+    assert TYPE_COOKIE in kinds
+    assert f.drone.session_id is not None and f.drone.session_id == f.ground.session_of(3)
+    mine = {a for a, (ep, _) in f.air._where.items() if ep is f.drone}
+    cookie = next(r for r in f.air.log if r.data[1] == TYPE_COOKIE and r.dst in mine)
+    f.air.inject(cookie.data, cookie.dst, link=cookie.link)   # a replayed cookie: stale
+    f.air.deliver()
+    assert f.drone.receiver.stats[cookie.link].rejected.get("stale_handshake", 0) >= 1
+
+
+# ----------------------------------------------------------------------------- duplicates and addresses
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.binary(min_size=17, max_size=120))
+def test_an_unauthenticated_duplicate_moves_no_address(body):
+    f = Fleet()
+    f.drone.send([_status(1)])
+    f.air.deliver()
+    real = [r for r in f.air.log if r.data[1] == TYPE_DATA and r.src[0].startswith("drone")][-1]
+    addrs = f.ground.sessions.addresses(3)
+    dups = [s.duplicates for s in f.ground.receiver.stats]
+    forged = real.data[:16] + body                            # a seen header, a made-up body
+    f.air.inject(forged, ("ground", 1), src=("attacker", 1))
+    f.air.deliver()
+    assert f.ground.sessions.addresses(3) == addrs
+    assert [s.duplicates for s in f.ground.receiver.stats] == dups
+    assert f.ground.receiver.stats[1].rejected.get("bad_tag", 0) + f.ground.receiver.stats[1].rejected.get(
+        "replayed", 0) == 1
+
+
+def test_an_authentic_copy_teaches_the_second_link():
+    f = Fleet(n_links=2)
+    f.air.drop = lambda r: r.link == 1 and r.src[0].startswith("drone")
+    f.drone.send([_status(1)])
+    f.air.deliver()
+    f.air.drop = None
+    real = [r for r in f.air.log if r.data[1] == TYPE_DATA and r.link == 0 and r.src[0].startswith("drone")][-1]
+    link1 = f.ground.sessions.addresses(3)[1]
+    f.air.inject(real.data, ("ground", 1), src=("drone relay", 1))  # the genuine bytes, late, on link 1
+    f.air.deliver()
+    assert f.ground.receiver.stats[1].duplicates >= 1
+    assert f.ground.sessions.addresses(3)[1] == ("drone relay", 1) != link1
+    f.air.inject(real.data, ("ground", 1), src=("elsewhere", 1))     # once more: a replay, teaches nothing
+    f.air.deliver()
+    assert f.ground.sessions.addresses(3)[1] == ("drone relay", 1)
+
+
+def test_a_huge_counter_jump_from_the_peer_costs_nothing():
+    f = Fleet()
+    f.drone.sessions.current.counter.value = (1 << 63) - 1
+    f.drone.send([_status(1)])
+    f.air.deliver()
+    w = f.ground.sessions.sending(3).window
+    assert w.highest == 1 << 63 and all(b.bit_length() <= WINDOW for b in w.seen)
+    assert len(f.ground_got) == 1
