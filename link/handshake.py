@@ -11,8 +11,9 @@ docs/link-protocol.md; in short (after the 4-byte prefix of `channel`):
 
 - INIT (drone -> ground, 72 B): drone's session index, ephemeral public key,
   cookie (zeros unless asked for), MAC.
-- RESPONSE (ground -> drone, 60 B): ground's index, the drone's index,
-  ground's ephemeral public key, MAC bound to the init's MAC.
+- RESPONSE (ground -> drone, 64 B): ground's index, the drone's index,
+  ground's ephemeral public key, the ground's run id (random per process:
+  sessions with one ground process share it), MAC bound to the init's MAC.
 - COOKIE (ground -> drone, 40 B): under load, a fresh value the drone must
   MAC into its init before the ground does any public-key work.
 - HINT (ground -> drone, 32 B): "I hold no session for index X" (a ground
@@ -61,7 +62,7 @@ from .channel import (GROUND_ID, PREFIX, TYPE_COOKIE, TYPE_HINT, TYPE_INIT, TYPE
 from .keys import DirectionKey, DroneKeys, MasterKey
 
 INIT = struct.Struct(">BBBBI32s16s16s")
-RESPONSE = struct.Struct(">BBBBII32s16s")
+RESPONSE = struct.Struct(">BBBBII32s4s16s")
 COOKIE = struct.Struct(">BBBBI16s16s")
 HINT = struct.Struct(">BBBBIQ16s")
 MAC_BYTES = 16
@@ -150,17 +151,18 @@ def build_init(hk: HandshakeKeys, index: int, ephemeral_public: bytes, cookie: b
     return body[:-MAC_BYTES] + _mac(hk.mac_key, body[:-MAC_BYTES])
 
 
-def build_response(hk: HandshakeKeys, index: int, init: bytes, ephemeral_public: bytes) -> bytes:
-    """A RESPONSE datagram (60 bytes) answering `init`.
+def build_response(hk: HandshakeKeys, index: int, init: bytes, ephemeral_public: bytes, run_id: bytes) -> bytes:
+    """A RESPONSE datagram (64 bytes) answering `init`.
 
     Args:
         hk: the drone's handshake keys.
         index: the ground's index for the new session.
         init: the INIT answered.
         ephemeral_public: the ground's ephemeral X25519 public key.
+        run_id: the ground process's 4-byte run id.
     """
     body = RESPONSE.pack(VERSION, TYPE_RESPONSE, hk.key_id, GROUND_ID, index, _u32(init, 4), ephemeral_public,
-                         NO_COOKIE)
+                         run_id, NO_COOKIE)
     return body[:-MAC_BYTES] + _mac(hk.mac_key, init[-MAC_BYTES:] + body[:-MAC_BYTES])
 
 
@@ -408,6 +410,7 @@ class DroneSessions:
         ch = SecureChannel(self.keys.drone, GROUND_ID, self.keys.key_id, out.index, _u32(data, 4), up, down, sid,
                            self.n_links, now)
         ch.confirmed = True                                 # the ground holds it (it answered)
+        ch.peer_run = data[44:48].hex()
         if self.current is not None:
             self.previous, self.previous_until = self.current, now + PREVIOUS_TTL_S
         self.current = ch
@@ -496,6 +499,9 @@ class GroundSessions:
         self._replies = AddressLimiter(REPLY_INTERVAL_S, REPLY_TABLE)
         self._cookie_secret = (secrets.token_bytes(32), secrets.token_bytes(32))
         self._cookie_born: float | None = None
+        self.run_id = secrets.token_bytes(4)
+        """This ground process's id, sent in every RESPONSE (a drone tells a retransmission from this process
+        in a new session from a new process's command with the same sequence number)."""
         self.handshakes_answered = 0
         self.outbox: list[tuple[bytes, int, tuple]] = []
         """Datagrams to send: (bytes, link, address)."""
@@ -612,7 +618,7 @@ class GroundSessions:
         except ValueError:
             return "bad_handshake"
         index = _new_index(self._by_index)
-        response = build_response(p.hk, index, data, _public(private))
+        response = build_response(p.hk, index, data, _public(private), self.run_id)
         up, down, sid = session_keys(p.hk, data, response, shared)
         ch = SecureChannel(GROUND_ID, p.hk.drone, self.key_id, index, _u32(data, 4), down, up, sid, self.n_links, now)
         for pend in list(p.pending):

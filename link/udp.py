@@ -129,6 +129,8 @@ class Receiver:
         """Sender id -> clock time of its last accepted datagram."""
         self.session_id: str | None = None
         """The session of the datagram whose messages `on_message` is being given (for an audit)."""
+        self.peer_run: str = ""
+        """On a drone, the run id of the ground process that sent them (see `handshake`)."""
 
     def _reject(self, st: LinkStats, reason: str, sender: int | None) -> Delivery:
         st.reject(reason)
@@ -198,7 +200,7 @@ class Receiver:
         for reason, n in result.rejected.items():
             st.reject(reason, n)
         if self.on_message is not None:
-            self.session_id = ch.session_id
+            self.session_id, self.peer_run = ch.session_id, ch.peer_run
             for m in result.messages:
                 self.on_message(sender, m, link)
         return Delivery("accepted", sender, result.messages)

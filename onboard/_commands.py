@@ -46,7 +46,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--drone", type=int, help="live: this drone's number")
     p.add_argument("--keys", help="live: this drone's key file")
     p.add_argument("--speed", type=float, default=1.0, help="live: simulated seconds per wall second")
-    p.add_argument("--state-dir", help="live: where the link counter epoch and the flight log go")
+    p.add_argument("--state-dir", help="live: where the flight log goes (a private directory, created 0700)")
+    p.add_argument("--bind", metavar="HOST", help="live: local address of the drone's sockets (default: all "
+                   "interfaces, so a ground station on another machine is reachable)")
     p.add_argument("--anchor", help="live: WALL:UTC seconds shared by a rehearsal's processes (with --speed)")
     p.add_argument("--clock-offset-ms", type=float, default=0.0, help="live: this drone's clock error")
     p.add_argument("--report-file", help="live: JSON report written on exit")
@@ -185,6 +187,7 @@ def _live(args: argparse.Namespace, show, cfg) -> int:
             raise OnboardError(f"--anchor {args.anchor!r}: expected WALL:UTC seconds") from None
         anchor = (wall, utc)
     asyncio.run(run_live(show, args.drone, args.keys, addrs, cfg, speed=args.speed, state_dir=args.state_dir,
-                         anchor=anchor, clock_offset_ms=args.clock_offset_ms, report_file=args.report_file))
+                         anchor=anchor, clock_offset_ms=args.clock_offset_ms, report_file=args.report_file,
+                         bind_host=args.bind))
     return 0
 

@@ -2,7 +2,9 @@
 
 One JSON object per line, written through immediately (the OS has it even if
 the process dies); `os.fsync` at most once per second of the given clock
-bounds what a power cut can take.
+bounds what a power cut can take. The log is private: its directory is
+0700 and the file 0600, both ours (`link.files`), since it holds the
+drone's command audit.
 """
 
 from __future__ import annotations
@@ -12,20 +14,22 @@ import os
 from pathlib import Path
 from typing import Callable
 
+from link.files import open_private_append, private_dir
+
 
 class FlightLog:
     """Append records to `path`.
 
     Args:
-        path: the log file (appended to; created if missing).
+        path: the log file (appended to; created 0600 if missing, in a 0700 directory).
         clock: monotonic seconds, for the sync cadence.
         sync_every_s: longest time between fsyncs.
     """
 
     def __init__(self, path: str | Path, clock: Callable[[], float], sync_every_s: float = 1.0):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = open(self.path, "a", buffering=1)
+        private_dir(self.path.parent)
+        self._fh = open_private_append(self.path)
         self._clock = clock
         self._every = sync_every_s
         self._last_sync = clock()

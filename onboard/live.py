@@ -7,6 +7,15 @@ NS_FLEET_COMMAND (pre-flight check, arm, land, return home, terminate, abort)
 addressed to it or to everyone with an NS_COMMAND_ACK. The GCS counts as
 heard on every authenticated datagram; 10 s of silence while flying makes
 the drone return home.
+
+Every command the drone accepts is audited: its flight log and its report
+list it once as `{utc, command, session, seq}` (`commands_accepted`; the
+refused ones with their reason in `commands_refused`), whatever the link
+does: a retransmission of a command already answered (the same sequence
+number from the same ground process, even in a new session) is answered
+again, not obeyed again, and nothing recorded in another session can reach
+it. The drone locks its key file
+while it runs; errors its sockets report are counted, logged and printed.
 """
 
 from __future__ import annotations
@@ -15,15 +24,17 @@ import asyncio
 import functools
 import math
 import subprocess
+import sys
 import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
 from choreography.showfile import Show
 from link import _dialect as d
 from link.clock import Clock, ScaledClock, SystemClock
-from link.keys import load_drone
+from link.keys import load_drone, lock_key
 from link.udp import DroneEndpoint
 
 from .flightlog import FlightLog
@@ -40,6 +51,11 @@ CATCH_UP_STEPS = 25
 """Most steps per burst; a drone further behind yields to its event loop, then carries on."""
 
 _MODE_CODE = {name: getattr(d, f"NS_MODE_{name.upper()}") for name in MODES}
+COMMAND_NAMES = {getattr(d, n): n[len("NS_CMD_"):].lower() for n in dir(d)
+                 if n.startswith("NS_CMD_") and not n.endswith("ENUM_END") and isinstance(getattr(d, n), int)}
+"""NS_COMMAND value -> the audit's name (land, return_home, terminate, abort, takeoff, origin_sync, ...)."""
+ANSWERED = 64
+"""Commands remembered per drone to answer a retransmission without obeying it twice."""
 _REPO = Path(__file__).resolve().parents[1]
 
 
@@ -66,11 +82,17 @@ class LiveDrone:
         ground: the GCS's (host, port) per link.
         config: emulation configuration (its faults apply as in batch mode).
         clock: the drone's clock.
-        state_dir: for the counter epoch and the flight log (None: in memory, no log).
+        state_dir: for the flight log (None: no log); created 0700.
+        bind_host: local address of the drone's sockets (None: all interfaces).
+        warn: where socket errors are printed (default stderr).
+
+    Raises:
+        KeyFileError: the key file is bad or another running process uses it.
     """
 
     def __init__(self, show: Show, drone: int, keys_file: str | Path, ground: list[tuple[str, int]],
-                 config: FleetConfig, clock: Clock, state_dir: str | Path | None = None):
+                 config: FleetConfig, clock: Clock, state_dir: str | Path | None = None,
+                 bind_host: str | None = None, warn: Callable[[str], None] | None = None):
         self.show = show
         self.drone = drone
         self.clock = clock
@@ -82,11 +104,19 @@ class LiveDrone:
         self.fleet.clock_off[:] = 0.0          # this process's clock is the drone's clock
         self.fleet.link_ok[:] = False           # the GCS is heard only through the link
         self.fleet.gcs_heard[:] = self.fleet.t
-        self.endpoint = DroneEndpoint(load_drone(keys_file), clock, ground, state_dir=state_dir,
-                                      on_message=self._on_message)
+        keys = load_drone(keys_file)
+        self._key_lock = lock_key(keys_file)
+        self.endpoint = DroneEndpoint(keys, clock, ground, on_message=self._on_message, bind_host=bind_host)
         self.firmware, self.dirty = firmware_version()
         self.show_hash = list(bytes.fromhex(show.source_sha256)[:8])
         self.acks: list[tuple[int, int, int, str]] = []
+        self.commands_accepted: list[dict] = []
+        """Every command obeyed, once: {utc, command, session, seq}."""
+        self.commands_refused: list[dict] = []
+        """Every command refused, once: {utc, command, session, seq, reason}."""
+        self._answered: dict[tuple, tuple[int, int, str]] = {}
+        self._warn = warn or (lambda text: print(text, file=sys.stderr, flush=True))
+        self._errors_seen = [0] * len(ground)
         # fsync once per second of wall time: durability is about real power cuts, whatever the clock's speed
         # (on a 4x clock, once per simulated second would be 64 blocking syncs a second for 16 drones).
         self.log = (FlightLog(Path(state_dir) / f"drone_{drone:03d}.log", time.monotonic) if state_dir else None)
@@ -110,6 +140,12 @@ class LiveDrone:
         target = getattr(msg, "target_system", None)
         if target is not None and target not in (0, self.drone):
             return                                          # addressed to another drone
+        if kind in ("NS_TAKEOFF", "NS_ORIGIN_SYNC", "NS_FLEET_COMMAND"):
+            key = (self.endpoint.receiver.peer_run, msg.seq, kind, getattr(msg, "command", None))
+            done = self._answered.get(key)
+            if done is not None:                            # a retransmission: answer again, obey once
+                self._send_ack(msg.seq, *done)
+                return
         if kind == "NS_TAKEOFF":
             if abs(msg.height_cm / 100.0 - self.show.takeoff_altitude_m) > 0.5:
                 why = f"h must be {self.show.takeoff_altitude_m:g} m"
@@ -146,8 +182,38 @@ class LiveDrone:
 
     def _ack(self, seq: int, command: int, why: str | None) -> None:
         result = d.NS_RESULT_ACCEPTED if why is None else d.NS_RESULT_REJECTED
+        session = self.endpoint.receiver.session_id
+        kind = {d.NS_CMD_TAKEOFF: "NS_TAKEOFF", d.NS_CMD_ORIGIN_SYNC: "NS_ORIGIN_SYNC"}.get(command, "NS_FLEET_COMMAND")
+        key = (self.endpoint.receiver.peer_run, seq, kind, None if kind != "NS_FLEET_COMMAND" else command)
+        self._answered[key] = (command, result, why or "")
+        if len(self._answered) > ANSWERED:
+            del self._answered[next(iter(self._answered))]
+        entry = {"utc": round(self.clock.utc(), 3), "command": COMMAND_NAMES.get(command, str(command)),
+                 "session": session, "seq": seq}
+        if why is None:
+            self.commands_accepted.append(entry)
+        else:
+            entry["reason"] = why
+            self.commands_refused.append(entry)
+        if self.log is not None:
+            self.log.write({**entry, "result": "accepted" if why is None else "refused"})
         self.acks.append((seq, command, result, why or ""))
-        self.endpoint.send([d.MAVLink_ns_command_ack_message(seq, command, result, (why or "").encode()[:24])])
+        self._send_ack(seq, command, result, why or "")
+
+    def _send_ack(self, seq: int, command: int, result: int, why: str) -> None:
+        self.endpoint.send([d.MAVLink_ns_command_ack_message(seq, command, result, why.encode()[:24])])
+
+    def _check_send_errors(self) -> None:
+        """Socket errors are reported, not swallowed: the flight log and stderr get each link's new ones."""
+        for i, st in enumerate(self.endpoint.send_report()):
+            if st["errors"] > self._errors_seen[i]:
+                new = st["errors"] - self._errors_seen[i]
+                self._errors_seen[i] = st["errors"]
+                text = (f"drone {self.drone}: link {i + 1}: {new} send error(s) ({st['errors']} in all), "
+                        f"last: {st['last_error']}")
+                if self.log is not None:
+                    self.log.write({"utc": round(self.fleet.t, 3), "event": text})
+                self._warn(text)
 
     def status(self):
         """The NS_FLEET_STATUS message for now."""
@@ -196,6 +262,7 @@ class LiveDrone:
                             next_beat = f.t + 1.0
                             messages.append(beat)
                         self.endpoint.send(messages)
+                        self._check_send_errors()
                         if self.log is not None:                             # the log at the status rate
                             self._write_log()
                 if steps:
@@ -215,6 +282,7 @@ class LiveDrone:
                     await asyncio.sleep((f.t + f.dt_ctrl - now) / speed + 1e-4)
         finally:
             self.endpoint.close()
+            self._key_lock.release()
             if self.log is not None:
                 self._write_log()
                 self.log.close()
@@ -233,8 +301,12 @@ class LiveDrone:
             "landed_on_pad": bool(final == "landed" and pad < 0.5 and f.x[0, 2] < 0.05),
             "path_start_true_utc": self.path_start_true, "clock_offset_ms": self.true_offset_s * 1000,
             "sent": list(self.endpoint.sent), "track": self.track,
+            "send": self.endpoint.send_report(), "unsent": self.endpoint.unsent,
             "received": [{"packets": st.packets, "duplicates": st.duplicates, "lost": st.lost,
-                          "rejected": dict(st.rejected)} for st in self.endpoint.receiver.stats],
+                          "handshakes": st.handshakes, "rejected": dict(st.rejected)}
+                         for st in self.endpoint.receiver.stats],
+            "sessions": list(self.endpoint.sessions.established),
+            "commands_accepted": list(self.commands_accepted), "commands_refused": list(self.commands_refused),
             "cpu_s": round(time.process_time(), 3), "steps": self.steps,
             "step_cpu_ms": round(1000 * self.step_cpu_s / self.steps, 4) if self.steps else None,
             "control_hz": f.cfg.control.control_hz,
@@ -255,7 +327,7 @@ class LiveDrone:
 async def run_live(show: Show, drone: int, keys_file: str, ground: list[tuple[str, int]], config: FleetConfig,
                    *, speed: float = 1.0, state_dir: str | None = None, stop: asyncio.Event | None = None,
                    anchor: tuple[float, float] | None = None, clock_offset_ms: float = 0.0,
-                   report_file: str | None = None) -> None:
+                   report_file: str | None = None, bind_host: str | None = None) -> None:
     """Run one live drone until interrupted (or `stop` is set).
 
     Args:
@@ -265,11 +337,12 @@ async def run_live(show: Show, drone: int, keys_file: str, ground: list[tuple[st
         ground: GCS (host, port) per link.
         config: emulation configuration.
         speed: simulated seconds per wall second (1: real time).
-        state_dir: counter epoch and flight log directory.
+        state_dir: flight log directory.
         stop: set to end the loop (SIGTERM and SIGINT set it too).
         anchor: (wall s, simulated UTC s) shared by every process of a rehearsal.
         clock_offset_ms: this drone's clock error.
-        report_file: where to write `LiveDrone.report()` on exit.
+        report_file: where to write `LiveDrone.report()` on exit (durably, mode 0600).
+        bind_host: the drone's local address (None: all interfaces).
     """
     import json
     import signal
@@ -278,7 +351,7 @@ async def run_live(show: Show, drone: int, keys_file: str, ground: list[tuple[st
     wall, utc = anchor or (now, now)
     clock: Clock = (SystemClock(clock_offset_ms / 1000.0) if speed == 1.0 and anchor is None
                     else ScaledClock(speed, wall, utc, clock_offset_ms / 1000.0))
-    live = LiveDrone(show, drone, keys_file, ground, config, clock, state_dir)
+    live = LiveDrone(show, drone, keys_file, ground, config, clock, state_dir, bind_host=bind_host)
     stop = stop or asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGTERM, signal.SIGINT):
@@ -288,6 +361,6 @@ async def run_live(show: Show, drone: int, keys_file: str, ground: list[tuple[st
             pass
     await live.run(stop)
     if report_file:
-        from choreography.showfile import write_atomic
+        from link.files import write_private_atomic
 
-        write_atomic(Path(report_file), json.dumps(live.report()).encode())
+        write_private_atomic(Path(report_file), json.dumps(live.report()).encode())

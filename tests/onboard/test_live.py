@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import asyncio
+import json
+import stat
 import time
 
 import pytest
@@ -11,6 +13,7 @@ from choreography.compile import compile_show
 from choreography.source import parse_show
 from link import _dialect as d
 from link.clock import ScaledClock
+from link.errors import KeyFileError
 from link.keys import init_master, load_master, provision_drone
 from link.udp import GroundEndpoint
 from onboard.live import LiveDrone
@@ -42,9 +45,20 @@ def test_live_drone_takes_off_on_command_and_lands_when_told(show, tmp_path):
 
         ground = GroundEndpoint(master, clock, [("127.0.0.1", 0), ("127.0.0.1", 0)], drones=[3], on_message=on_msg)
         addrs = await ground.start()
-        live = LiveDrone(show, 3, key_file, addrs, FleetConfig(seed=1), clock, state_dir=tmp_path / "state")
+        live = LiveDrone(show, 3, key_file, addrs, FleetConfig(seed=1), clock, state_dir=tmp_path / "state",
+                         bind_host="127.0.0.1")
+        with pytest.raises(KeyFileError, match="in use by another running process"):
+            LiveDrone(show, 3, key_file, addrs, FleetConfig(seed=1), clock, bind_host="127.0.0.1")
         stop = asyncio.Event()
         task = asyncio.create_task(live.run(stop))
+
+        async def heartbeat():                  # as a ground station does, at 1 Hz of the (20x) clock
+            beat = d.MAVLink_heartbeat_message(d.MAV_TYPE_GCS, d.MAV_AUTOPILOT_INVALID, 0, 0, d.MAV_STATE_ACTIVE, 3)
+            while not stop.is_set():
+                ground.send(3, [beat])
+                await asyncio.sleep(1.0 / 20.0)
+
+        beating = asyncio.create_task(heartbeat())
 
         async def until(cond, what, timeout=20.0):
             end = asyncio.get_running_loop().time() + timeout
@@ -71,6 +85,9 @@ def test_live_drone_takes_off_on_command_and_lands_when_told(show, tmp_path):
             ground.send(3, [d.MAVLink_ns_fleet_command_message(8, 3, d.NS_CMD_LAND)])
             await until(lambda: any(a.seq == 8 for a in acks), "the land ack")
             assert [a for a in acks if a.seq == 8][0].result == d.NS_RESULT_ACCEPTED
+            # A retransmission (its ack was lost, say) is answered again but obeyed once.
+            ground.send(3, [d.MAVLink_ns_fleet_command_message(8, 3, d.NS_CMD_LAND)])
+            await until(lambda: sum(a.seq == 8 for a in acks) == 2, "the second land ack")
             await until(lambda: status[-1].mode == d.NS_MODE_LANDED, "touch-down", timeout=30.0)
             # A takeoff for someone else is ignored; one that is too early for the take-off is refused.
             ground.send(3, [d.MAVLink_ns_takeoff_message(0, 0, 9, 2500, 5, 1)])
@@ -78,11 +95,30 @@ def test_live_drone_takes_off_on_command_and_lands_when_told(show, tmp_path):
             await until(lambda: any(a.seq == 10 for a in acks), "the abort ack")
             assert not any(a.seq == 9 for a in acks)
             assert ground.receiver.stats[0].packets > 10 and ground.receiver.stats[1].duplicates > 10
+            session = ground.session_of(3)
         finally:
             stop.set()
             await task
+            await beating
             ground.close()
+        return live, session
 
-    asyncio.run(main())
-    log = (tmp_path / "state" / "drone_003.log").read_text()
+    live, session = asyncio.run(main())
+    audit = live.report()["commands_accepted"]
+    assert [(c["command"], c["seq"]) for c in audit] == [("takeoff", 7), ("land", 8)]
+    refused = live.report()["commands_refused"]
+    assert [(c["command"], c["seq"], c["reason"]) for c in refused] == [("abort", 10, "already flying")]
+    # One session: the ground's heartbeat keeps the drone from starting another on silence.
+    assert live.report()["sessions"] == [session] and all(c["session"] == session for c in audit)
+    assert all(abs(c["utc"] - time.time()) < 3600 * 20 for c in audit)
+    assert live.report()["send"][0]["errors"] == 0
+    log_file = tmp_path / "state" / "drone_003.log"
+    log = log_file.read_text()
     assert '"mode":"takeoff"' in log and '"operator command"' in log
+    logged = [json.loads(line) for line in log.splitlines() if '"command"' in line]
+    assert [(e["command"], e["seq"], e["result"]) for e in logged] == [
+        ("takeoff", 7, "accepted"), ("land", 8, "accepted"), ("abort", 10, "refused")]
+    assert stat.S_IMODE(log_file.stat().st_mode) == 0o600 and stat.S_IMODE(log_file.parent.stat().st_mode) == 0o700
+    # The lock went with the drone: the key can be used again.
+    LiveDrone(show, 3, key_file, [("127.0.0.1", 9)], FleetConfig(seed=1), ScaledClock(1.0, 0, 0),
+              bind_host="127.0.0.1")._key_lock.release()
