@@ -1,4 +1,4 @@
-"""The `nightshow gcs` and `nightshow preview` subcommands. Only argparse at module level."""
+"""The `nightshow gcs`, `command`, `rehearse` and `preview` subcommands. Only argparse at module level."""
 
 from __future__ import annotations
 
@@ -7,10 +7,12 @@ import sys
 
 from link.errors import LinkError
 
-USER_ERRORS = (LinkError,)
+from .errors import GcsError
+
+USER_ERRORS = (LinkError, GcsError)
 """Errors the CLI prints as one line with exit status 2."""
 
-_WARNING = ("warning: the dashboard has no login: anyone who can reach {host}:{port} can command the fleet")
+_PREVIEW_NOTE = "note: the preview has no login: anyone who can reach {host}:{port} can watch it (it has no commands)"
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -19,11 +21,37 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--show", required=True, help="compiled .nshow the fleet flies")
     p.add_argument("--keys", required=True, help="key directory with master.key")
     p.add_argument("--port", type=int, default=8080, help="dashboard port (default 8080)")
-    p.add_argument("--host", default="127.0.0.1", help="dashboard address (default loopback; see the warning)")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="dashboard address (default loopback; another needs the token, which is always on unless "
+                        "--no-token)")
+    p.add_argument("--no-token", action="store_true",
+                   help="serve the dashboard without its per-run token (loopback only; the Origin check stays)")
     p.add_argument("--link", action="append", default=[], metavar="HOST:PORT",
                    help="a radio link to listen on (repeat for the second link; default 127.0.0.1:14550)")
     p.add_argument("--log", default="gcs-events.log", help="event log file")
     p.set_defaults(handler=cmd_gcs)
+
+    from .command import ACTIONS
+
+    p = sub.add_parser("command", help="send one fleet command from the terminal, without the dashboard",
+                       description="Listen on the ground station's links (instead of `nightshow gcs`), let each "
+                                   "addressed drone start a session, send the command until it answers. Exit 0 "
+                                   "when every drone accepted, 1 otherwise, 2 on bad input.")
+    p.add_argument("action", choices=sorted(ACTIONS), metavar="ACTION",
+                   help="one of " + ", ".join(sorted(ACTIONS)))
+    p.add_argument("--keys", required=True, help="key directory with master.key")
+    p.add_argument("--link", action="append", required=True, metavar="HOST:PORT",
+                   help="a radio link to listen on, as for gcs (repeat for the second link)")
+    p.add_argument("--drone", required=True, help="N, a list such as 1-4,7, or all")
+    p.add_argument("--confirm", action="store_true", help="required for terminate (it cuts the motors)")
+    p.add_argument("--show", help="compiled .nshow: needed by takeoff and origin_sync; sets what all means")
+    p.add_argument("--in", dest="takeoff_in", type=float, default=30.0, metavar="SECONDS",
+                   help="takeoff: t1 this many seconds from now (default 30)")
+    p.add_argument("--hold", type=float, default=10.0, metavar="SECONDS",
+                   help="takeoff: hover between the climb and the path (default 10)")
+    p.add_argument("--timeout", type=float, default=10.0, metavar="SECONDS",
+                   help="give up on a drone that has not answered after this long (default 10)")
+    p.set_defaults(handler=cmd_command)
     p = sub.add_parser("rehearse", help="fly the whole fleet on this machine: one process per drone, the real link")
     p.add_argument("source", help="show source (.toml, compiled first) or compiled .nshow")
     when = p.add_mutually_exclusive_group()
@@ -51,9 +79,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler=cmd_preview)
 
 
-def _check_host(host: str, port: int) -> None:
-    if host not in ("127.0.0.1", "localhost", "::1"):
-        print(_WARNING.format(host=host, port=port), file=sys.stderr)
+def _links(texts: list[str]) -> list[tuple[str, int]]:
+    links = []
+    for text in texts:
+        host, _, port = text.rpartition(":")
+        if not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise GcsError(f"--link {text!r}: expected HOST:PORT")
+        links.append((host.strip("[]"), int(port)))
+    return links
 
 
 def cmd_gcs(args: argparse.Namespace) -> int:
@@ -62,29 +95,66 @@ def cmd_gcs(args: argparse.Namespace) -> int:
 
     from choreography.showfile import read_show
     from link.clock import SystemClock
-    from link.keys import load_master
+    from link.keys import load_master, lock_key, master_path
 
+    from .access import DashboardAccess, new_token
     from .app import GroundStation
 
+    access = DashboardAccess(args.host, None if args.no_token else new_token())
     show = read_show(args.show)
     master = load_master(args.keys)
-    links = []
-    for text in args.link or ["127.0.0.1:14550"]:
-        host, _, port = text.rpartition(":")
-        if not host or not port.isdigit():
-            raise LinkError(f"--link {text!r}: expected HOST:PORT")
-        links.append((host, int(port)))
-    _check_host(args.host, args.port)
-    gs = GroundStation(show, master, SystemClock(), links, args.host, args.port, args.log)
+    lock = lock_key(master_path(args.keys))
+    links = _links(args.link or ["127.0.0.1:14550"])
+    gs = GroundStation(show, master, SystemClock(), links, args.host, args.port, args.log, access=access)
 
     async def main():
         await gs.start()
-        print(f"dashboard on http://{args.host}:{args.port}; links on "
-              + ", ".join(f"{h}:{p}" for h, p in gs.link_addrs), flush=True)
+        print(f"dashboard on {gs.url}\nlinks on " + ", ".join(f"{h}:{p}" for h, p in gs.link_addrs), flush=True)
         await gs.run(asyncio.Event())
 
-    asyncio.run(main())
+    try:
+        asyncio.run(main())
+    finally:
+        lock.release()
     return 0
+
+
+def cmd_command(args: argparse.Namespace) -> int:
+    """`nightshow command --keys DIR --link HOST:PORT [--link HOST:PORT] --drone N|all ACTION`."""
+    import asyncio
+
+    from link.clock import SystemClock
+    from link.keys import load_master, lock_key, master_path
+
+    from .command import MIN_TAKEOFF_IN_S, NEEDS_CONFIRM, NEEDS_SHOW, parse_drones, send_command, summary
+
+    if args.action in NEEDS_CONFIRM and not args.confirm:
+        raise GcsError(f"{args.action} cuts the motors of every drone addressed: add --confirm to send it")
+    show = None
+    if args.show:
+        from choreography.showfile import read_show
+
+        show = read_show(args.show)
+    elif args.action in NEEDS_SHOW:
+        raise GcsError(f"{args.action} takes its content from the show: add --show FILE.nshow")
+    if args.action == "takeoff" and not args.takeoff_in >= MIN_TAKEOFF_IN_S:
+        raise GcsError(f"--in {args.takeoff_in:g}: take-off must be at least {MIN_TAKEOFF_IN_S:g} s away")
+    if not args.timeout > 0:
+        raise GcsError(f"--timeout must be > 0 s, got {args.timeout:g}")
+    if not args.hold >= 0:
+        raise GcsError(f"--hold must be >= 0 s, got {args.hold:g}")
+    links = _links(args.link)
+    drones = parse_drones(args.drone, args.keys, show.n_drones if show is not None else None)
+    if show is not None and drones[-1] > show.n_drones:
+        raise GcsError(f"--drone: drone {drones[-1]} is not in the show (it has drones 1..{show.n_drones})")
+    master = load_master(args.keys)
+    with lock_key(master_path(args.keys)):
+        answers = asyncio.run(send_command(master, SystemClock(), links, drones, args.action, show=show,
+                                           takeoff_in_s=args.takeoff_in, hold_s=args.hold,
+                                           timeout_s=args.timeout))
+    lines, ok = summary(args.action, answers)
+    print("\n".join(lines), flush=True)
+    return 0 if ok else 1
 
 
 def _start_in(args) -> float:
@@ -141,9 +211,6 @@ def cmd_rehearse(args: argparse.Namespace) -> int:
         raise LinkError(f"--speed must be > 0, got {args.speed}")
     if not 0 <= args.wind < 30:
         raise LinkError(f"--wind must be a speed from 0 to 30 m/s, got {args.wind}")
-    if not args.headless:
-        _check_host("127.0.0.1", args.port)
-        print(f"dashboard on http://127.0.0.1:{args.port}", flush=True)
     drone_faults = tuple(check_fault(f, f"--fault {f!r}") for f in args.fault)
     link_faults = tuple(parse_link_fault(f) for f in args.link_fault)
     if args.faults:
@@ -207,7 +274,10 @@ def cmd_preview(args: argparse.Namespace) -> int:
     from .preview import Preview
 
     show = read_show(args.show)
-    _check_host(args.host, args.port)
+    from .access import is_loopback
+
+    if not is_loopback(args.host):
+        print(_PREVIEW_NOTE.format(host=args.host, port=args.port), file=sys.stderr)
     pv = Preview(show, args.host, args.port)
     print(f"preview on http://{args.host}:{args.port}", flush=True)
     asyncio.run(pv.run(asyncio.Event()))

@@ -13,6 +13,11 @@ Layout (dark, for a night show; fits 1280x800 without scrolling the board):
   commands in tiers (`panels.commands`), the plots and the radios and event log;
 - centre, the 3-D view (`scene`): the fleet in its lights, halos on precautions, the selected
   drone's path; a click selects.
+
+The dashboard is served through `access.DashboardAccess`: only a browser given this run's token,
+on the dashboard's own page, gets anything (refusals go to the event log), and every command
+control asks `may_command(client)`, which by default re-checks that client's own WebSocket
+handshake against the same gate.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ from link.clock import Clock
 from link.keys import MasterKey
 from link.udp import GroundEndpoint
 
+from .access import DashboardAccess, new_token
 from .alarms import toasts
 from .audio import AudioPanel
 from .fleet import COLOURS, COMMAND_NAMES, NETWORK_SIZE, RED, Event, FleetRegistry, HealthConfig
@@ -56,12 +62,15 @@ class GroundStation:
         log_path: event log file.
         gui: serve the dashboard (False: headless, the link and registry only).
         config: the health monitor's thresholds.
-        may_command: whether a dashboard client may command the fleet (asked on every command).
+        access: who may use the dashboard (default: a fresh token on `http_host`).
+        may_command: whether a dashboard client may command the fleet (asked on every command and on
+            acknowledging alarms; default `access.may_command`: the client's handshake passed the gate).
     """
 
     def __init__(self, show: Show, master: MasterKey, clock: Clock, links: list[tuple[str, int]],
                  http_host: str = "127.0.0.1", http_port: int = 8080, log_path: str | Path | None = None,
-                 gui: bool = True, config: HealthConfig = HealthConfig(), may_command=lambda client: True):
+                 gui: bool = True, config: HealthConfig = HealthConfig(), access: DashboardAccess | None = None,
+                 may_command=None):
         self.show = show
         self.clock = clock
         self.registry = FleetRegistry(clock, bytes.fromhex(show.source_sha256)[:8], show.n_drones, config)
@@ -70,7 +79,9 @@ class GroundStation:
                                        on_message=self._on_message)
         self.http_host, self.http_port = http_host, http_port
         self.log_path = Path(log_path) if log_path else None
-        self.may_command = may_command
+        self.access = access or DashboardAccess(http_host, new_token())
+        self.may_command = may_command or self.access.may_command
+        self._refusals_logged = (0, -1e18)
         self._logged = 0
         self._loop: asyncio.AbstractEventLoop | None = None
         self.server = None
@@ -140,6 +151,13 @@ class GroundStation:
         for n in targets:
             self.endpoint.send(n, [msg])
 
+    @property
+    def url(self) -> str | None:
+        """The dashboard's address with its token (None before `start`, or headless)."""
+        if self.server is None:
+            return None
+        return self.access.url(self.server.get_port())
+
     def in_loop(self, fn, *args) -> None:
         """Run fn on the link's loop (GUI callbacks come from viser's thread)."""
         assert self._loop is not None
@@ -192,14 +210,12 @@ class GroundStation:
     # ------------------------------------------------------------------ dashboard (viser)
 
     def _build_gui(self) -> None:
-        import viser
-
         from .panels.board import BoardPanel
         from .panels.commands import CommandsPanel
         from .panels.drone import DronePanel
         from .scene import FleetScene
 
-        self.server = server = viser.ViserServer(host=self.http_host, port=self.http_port, verbose=False)
+        self.server = server = self.access.serve(self.http_port, verbose=False)
         gui = server.gui
         gui.configure_theme(dark_mode=True, show_logo=False, show_share_button=False, control_width="large",
                             titlebar_content=None)
@@ -209,7 +225,7 @@ class GroundStation:
         main.set_width(430)
         self.h_board = BoardPanel(gui, server)
         ack = gui.add_button("acknowledge alarms", color="gray")
-        ack.on_click(lambda _: self.monitor.alarms.acknowledge())
+        ack.on_click(lambda e: self.monitor.alarms.acknowledge() if self.may_command(e.client) else None)
         self.h_commands = CommandsPanel(gui, self, self.may_command)
         self.h_commands.add_acks(gui)
         left = gui.add_panel()
@@ -282,10 +298,15 @@ class GroundStation:
     def _draw_links(self, snap: Snapshot) -> None:
         now = self.clock.now()
         lines = []
-        for st, rs in zip(self.endpoint.receiver.stats, snap.radios):
+        sends = self.endpoint.send_report()
+        for i, (st, rs) in enumerate(zip(self.endpoint.receiver.stats, snap.radios)):
             heard = f"{now - st.last_heard:.1f} s ago" if st.last_heard is not None else "never"
+            why = ", ".join(f"{html.escape(r)} {n}" for r, n in sorted(st.rejected.items(), key=lambda kv: -kv[1])[:4])
+            errors = (f"; **{sends[i]['errors']} send errors** ({html.escape(sends[i]['last_error'] or '')})"
+                      if sends[i]["errors"] else "")
             lines.append(f"- radio {rs.radio}: **{rs.state}**, {rs.loss:.0%} lost (last seconds); {st.packets} packets, "
-                         f"{st.duplicates} duplicates, {st.lost} lost, {st.rejected_total} rejected; last heard {heard}")
+                         f"{st.duplicates} duplicates, {st.lost} lost, {st.rejected_total} rejected"
+                         + (f" ({why})" if why else "") + f"; last heard {heard}{errors}")
         text = "**Radios**\n\n" + "\n".join(lines)
         if text != self.h_links.content:
             self.h_links.content = text
@@ -297,7 +318,17 @@ class GroundStation:
         for a in snap.raised:
             self.registry.events.append(Event(a.raised_utc, a.drone, "alarm", f"{COLOURS[a.severity]} alarm: {a.text}"))
 
+    def _note_refusals(self) -> None:
+        """Refused dashboard connections go to the event log (at most one line every 10 s)."""
+        count, at = self._refusals_logged
+        now = self.clock.now()
+        if self.access.refused > count and now - at >= 10.0:
+            self.registry.note("rejected", f"dashboard refused {self.access.refused - count} request(s): "
+                                           f"{self.access.last_refusal}")
+            self._refusals_logged = (self.access.refused, now)
+
     def _notify_and_log(self, raised) -> None:
+        self._note_refusals()
         new = self.registry.events[self._logged:]
         self._logged = len(self.registry.events)
         if new and self.log_path is not None:

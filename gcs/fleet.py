@@ -327,6 +327,10 @@ class FleetRegistry:
     def _event(self, drone: int | None, kind: str, text: str) -> None:
         self.events.append(Event(self.clock.utc(), drone, kind, text))
 
+    def note(self, kind: str, text: str) -> None:
+        """Log an event the link did not bring (the dashboard's own, such as a refused connection)."""
+        self._event(None, kind, text)
+
     # ------------------------------------------------------------------ ingest
 
     def on_timesync(self, drone: int, t1: float, t2: float, t4: float) -> None:

@@ -214,6 +214,8 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
     gs = GroundStation(show, master, clock, [("127.0.0.1", 0)] * RADIOS, http_port=cfg.http_port,
                        log_path=tmp / "events.log", gui=not cfg.headless)
     await gs.start()
+    if gs.url is not None:
+        print(f"dashboard on {gs.url}", flush=True)
     schedule: dict[str, float] = {}
     report_extra: dict = {}
     air = None
@@ -232,7 +234,8 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
     procs = []
     for k in range(1, n + 1):
         argv = [sys.executable, "-m", "choreography.cli", "emulate", str(nshow), "--live", "--drone", str(k),
-                "--keys", str(keys[k - 1]), "--gcs", gcs, "--speed", str(cfg.speed), "--anchor", f"{now}:{now}",
+                "--keys", str(keys[k - 1]), "--gcs", gcs, "--bind", "127.0.0.1", "--speed", str(cfg.speed),
+                "--anchor", f"{now}:{now}",
                 "--clock-offset-ms", f"{offsets[k - 1]:.4f}", "--state-dir", str(tmp / f"d{k}"),
                 "--report-file", str(tmp / f"d{k}.json"), "--seed", str(cfg.seed + k),
                 "--wind", ",".join(f"{w:.6f}" for w in wind)]

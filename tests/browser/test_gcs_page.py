@@ -1,4 +1,5 @@
-"""The ground station in headless Chromium: tiles, alarms, tiered commands, selection, a dead station.
+"""The ground station in headless Chromium: tiles, alarms, tiered commands, selection, a dead station;
+no dashboard for a hostile page or a visit without the token.
 
 Live tests fly `onboard.live.LiveDrone`s over the real encrypted link; the board tests feed a
 scripted fleet (statuses from the plan, faults on demand) into the same station.
@@ -63,7 +64,8 @@ def test_live_fleet_select_land_rejected_takeoff_and_two_step_terminate(browser,
         gs = GroundStation(show, master, clock, [("127.0.0.1", 0), ("127.0.0.1", 0)], http_port=port,
                            log_path=tmp_path / "events.log")
         await gs.start()
-        drones = [LiveDrone(show, n, keys[n - 1], gs.link_addrs, FleetConfig(seed=n), clock) for n in range(1, LIVE + 1)]
+        drones = [LiveDrone(show, n, keys[n - 1], gs.link_addrs, FleetConfig(seed=n), clock, bind_host="127.0.0.1")
+                  for n in range(1, LIVE + 1)]
         for dr in drones:
             dr.dirty = False          # a checkout with edits reports dirty firmware: not what this test is about
         tasks = [asyncio.create_task(dr.run(stop)) for dr in drones] + [asyncio.create_task(gs.run(stop))]
@@ -81,7 +83,7 @@ def test_live_fleet_select_land_rejected_takeoff_and_two_step_terminate(browser,
         wait(lambda: drones[4].fleet.x[0, 2] > 4.0 and drones[6].fleet.x[0, 2] > 4.0, "drones 5 and 7 climbing")
 
         page = browser.new_page(viewport={"width": 1280, "height": 800})
-        page.goto(f"http://127.0.0.1:{port}")
+        page.goto(state["gs"].url)                        # the printed URL, with this run's token
         page.wait_for_function("document.querySelectorAll('.ns-tile').length === 16", timeout=30000)
         assert page.locator(".ns-tile.unheard").count() == 16 - LIVE
         # Selecting a drone from its tile.
@@ -156,7 +158,7 @@ def test_fleet_wide_commands_name_the_drones_and_cancel_sends_nothing(browser, t
         wait(lambda: "gs" in state, "the ground station")
         gs = state["gs"]
         page = browser.new_page(viewport={"width": 1280, "height": 800})
-        page.goto(f"http://127.0.0.1:{port}")
+        page.goto(state["gs"].url)                        # the printed URL, with this run's token
         page.get_by_role("tab", name="Fleet").click()
         page.get_by_role("button", name="land all", exact=True).click()
         page.get_by_role("dialog").get_by_text("Land drones 1-6?").wait_for(timeout=10000)
@@ -206,7 +208,7 @@ def test_board_32_tiles_at_1280x800_during_alarms_separation_and_a_dead_station(
         wait(lambda: "gs" in state, "the ground station")
         gs, fleet = state["gs"], state["fleet"]
         page = browser.new_page(viewport={"width": 1280, "height": 800})
-        page.goto(f"http://127.0.0.1:{port}")
+        page.goto(state["gs"].url)                        # the printed URL, with this run's token
         page.wait_for_function("document.querySelectorAll('.ns-tile[data-health=green]').length === 32", timeout=30000)
         # Alarms: a precaution with a long cause, a warning, and drones 4 and 9 at 1.0 m (1.5 m required).
         fleet.override[3] = Override(mode=d.NS_MODE_SAFETY_DESCENDING,
@@ -260,7 +262,8 @@ def test_radio_down_is_an_alarm(browser, tmp_path, show16):
     async def fleet(stop):
         gs = GroundStation(show16, master, clock, [("127.0.0.1", 0), ("127.0.0.1", 0)], http_port=port)
         await gs.start()
-        drones = [LiveDrone(show16, n, keys[n - 1], gs.link_addrs[:1], FleetConfig(seed=n), clock) for n in range(1, 5)]
+        drones = [LiveDrone(show16, n, keys[n - 1], gs.link_addrs[:1], FleetConfig(seed=n), clock,
+                            bind_host="127.0.0.1") for n in range(1, 5)]
         tasks = [asyncio.create_task(dr.run(stop)) for dr in drones] + [asyncio.create_task(gs.run(stop))]
         state.update(gs=gs)
         await asyncio.gather(*tasks)
@@ -268,7 +271,58 @@ def test_radio_down_is_an_alarm(browser, tmp_path, show16):
     with serving(fleet):
         wait(lambda: "gs" in state and len(state["gs"].registry.drones) == 4, "4 drones heard")
         page = browser.new_page(viewport={"width": 1280, "height": 800})
-        page.goto(f"http://127.0.0.1:{port}")
+        page.goto(state["gs"].url)                        # the printed URL, with this run's token
         page.locator("#ns-alarms").get_by_text("radio 2 down", exact=False).wait_for(timeout=20000)
         assert "never received anything" in page.locator("#ns-alarms").text_content()
         page.close()
+
+
+def test_a_hostile_page_and_a_tokenless_visit_get_no_dashboard(browser, tmp_path, show16):
+    """A page from another origin opening the dashboard's WebSocket gets nothing; without the token neither
+    the page nor its commands are served."""
+    import http.server
+    import threading
+
+    port = free_port()
+    now = time.time()
+    clock = ScaledClock(1.0, now, now)
+    state: dict = {}
+    evil_port = free_port()
+    (tmp_path / "evil").mkdir()
+    (tmp_path / "evil" / "index.html").write_text(
+        "<script>window.events = []; const ws = new WebSocket('ws://127.0.0.1:%d/', ['viser-v1.1.1']);"
+        "ws.onopen = () => window.events.push('open'); ws.onmessage = () => window.events.push('message');"
+        "ws.onerror = () => window.events.push('error'); ws.onclose = () => window.events.push('close');"
+        "</script>" % port)
+    handler = lambda *a, **k: http.server.SimpleHTTPRequestHandler(*a, directory=str(tmp_path / "evil"), **k)
+    evil = http.server.ThreadingHTTPServer(("127.0.0.1", evil_port), handler)
+    threading.Thread(target=evil.serve_forever, daemon=True).start()
+
+    async def ground(stop):
+        gs = GroundStation(show16, MasterKey(1, bytes(32)), clock, [("127.0.0.1", 0)], http_port=port)
+        await gs.start()
+        state["gs"] = gs
+        await gs.run(stop)
+
+    try:
+        with serving(ground):
+            wait(lambda: "gs" in state, "the ground station")
+            gs = state["gs"]
+            page = browser.new_page()
+            page.goto(f"http://127.0.0.1:{port}/")                  # the bare URL, no token
+            assert "needs its token" in page.inner_text("body")
+            assert page.get_by_role("button", name="land all").count() == 0 and page.locator(".ns-tile").count() == 0
+            page.goto(f"http://127.0.0.1:{evil_port}/")             # a hostile page in the same browser
+            page.wait_for_function("window.events.includes('close')", timeout=10000)
+            assert "open" not in page.evaluate("window.events") and "message" not in page.evaluate("window.events")
+            # Even once this browser holds the dashboard's cookie, the hostile page gets nothing.
+            page.goto(gs.url)
+            page.get_by_role("tab", name="Fleet").click(timeout=30000)
+            page.get_by_role("button", name="land all").wait_for(timeout=30000)
+            page.goto(f"http://127.0.0.1:{evil_port}/")
+            page.wait_for_function("window.events.includes('close')", timeout=10000)
+            assert "open" not in page.evaluate("window.events")
+            page.close()
+            assert not gs.registry.commands and gs.access.refused >= 3
+    finally:
+        evil.shutdown()
