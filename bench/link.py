@@ -1,21 +1,31 @@
 #!/usr/bin/env python3
-"""Link benchmark: what encryption adds to MAVLink, and a ground endpoint's CPU at 254 drones x 10 Hz.
+"""Link benchmark: what sessions and encryption add to MAVLink, a ground endpoint's CPU at 254 drones x 10 Hz,
+and how long a handshake plus the first command take on loopback.
 
-    python bench/link.py [--n 20000]
+    python bench/link.py [--n 20000] [--handshakes 30]
 
-1. Per status message: pack + encrypt + decrypt + parse (our path: MavCodec
-   and SecureChannel) against plain pymavlink pack + parse, in this process;
-   prints messages per second for both, the ratio, and the crypto's share.
-2. A ground endpoint's receive pipeline (header, replay window, AES-GCM open,
-   MAVLink parse, per-link stats) fed 254 drones' datagrams: the time per
-   datagram times 2540 per second is its CPU share of one core. Then the same
-   over real loopback sockets for 3 s, measuring this process's CPU time.
+1. Per status message: pack + seal + open + parse, three ways in this process:
+   plain pymavlink (no link at all), the version-1 datagram (one static key
+   per drone and direction, an 11-byte header: the format before sessions,
+   rebuilt here as the baseline) and ours (a session's keys, the 16-byte
+   header, the per-link window). Prints each cost and the ratio of ours to
+   the version-1 datagram.
+2. A ground endpoint's receive pipeline (`Receiver.handle`: header, session
+   lookup, replay window, AES-GCM open, MAVLink parse, per-link stats) fed 254
+   drones' datagrams: the time per datagram times 2540 per second is its CPU
+   share of one core. Then the same over real loopback sockets for 3 s.
+3. The handshake's CPU on each side (X25519, HKDF, HMAC), and over real
+   loopback sockets the wall time from a drone endpoint's start to the
+   ground's receipt of the acknowledgement of its first command (INIT,
+   RESPONSE, the confirming datagram, the command, the ack).
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import statistics
+import struct
 import sys
 import time
 from pathlib import Path
@@ -23,11 +33,14 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from link import _dialect as d  # noqa: E402
-from link.channel import SecureChannel, SendCounter  # noqa: E402
-from link.clock import SystemClock  # noqa: E402
+from link._aead import Aead  # noqa: E402
+from link.channel import ReplayWindow  # noqa: E402
+from link.clock import ManualClock, SystemClock  # noqa: E402
+from link.handshake import DroneSessions, GroundSessions  # noqa: E402
 from link.keys import MasterKey  # noqa: E402
 from link.mavlink import MavCodec  # noqa: E402
 from link.udp import DroneEndpoint, GroundEndpoint, Receiver  # noqa: E402
+from tests.link.wire import Fleet  # noqa: E402
 
 MASTER = MasterKey(1, bytes(range(32)))
 
@@ -37,10 +50,44 @@ def status(k: int):
                                              0x2001, 9000, 24100, 35, 4, 17, 6, 0, [1, 2, 3, 4, 5, 6, 7, 8])
 
 
+class V1Channel:
+    """The version-1 datagram, as it was: header (version, key id, sender, 64-bit counter) as associated
+    data, AES-128-GCM under the drone's static direction key, a 1024-counter window shifted by the jump."""
+
+    HEADER = struct.Struct(">BBBQ")
+
+    def __init__(self, sender: int, send_key, recv_key):
+        self.sender = sender
+        self._send = Aead(send_key.key, send_key.salt)
+        self._recv = Aead(recv_key.key, recv_key.salt)
+        self._seq = 0
+        self.highest, self.bits = 0, 0
+
+    def seal(self, frames: bytes) -> bytes:
+        self._seq += 1
+        counter = (1 << 32) | self._seq
+        header = self.HEADER.pack(1, 1, self.sender, counter)
+        return header + self._send.seal(counter, frames, header)
+
+    def open(self, datagram: bytes) -> bytes:
+        version, key_id, sender, counter = self.HEADER.unpack_from(datagram)
+        age = self.highest - counter
+        if counter <= self.highest and (age >= 1024 or (self.bits >> age) & 1):
+            raise ValueError("replay")
+        plain = self._recv.open(counter, datagram[11:], datagram[:11])
+        if counter > self.highest:
+            self.bits = ((self.bits << (counter - self.highest)) | 1) & ((1 << 1024) - 1)
+            self.highest = counter
+        else:
+            self.bits |= 1 << age
+        return plain
+
+
 def bench_codec(n: int) -> None:
     keys = MASTER.derive(7)
-    tx_ch = SecureChannel(7, 1, keys.up, keys.down, SendCounter())
-    rx_ch = SecureChannel(0, 1, keys.down, keys.up, SendCounter())
+    v1_tx, v1_rx = V1Channel(7, keys.up, keys.down), V1Channel(0, keys.down, keys.up)
+    f = Fleet(n_links=1)
+    tx_ch, rx_ch = f.drone.sessions.current, f.ground.sessions.sending(3)
     codec = MavCodec(7)
     msgs = [status(k) for k in range(n)]
 
@@ -53,38 +100,55 @@ def bench_codec(n: int) -> None:
 
     t0 = time.perf_counter()
     for m in msgs:
-        _, frames = rx_ch.open(tx_ch.seal(codec.pack(m)))
+        codec.parse(v1_rx.open(v1_tx.seal(codec.pack(m))))
+    v1 = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    for m in msgs:
+        _, _, frames = rx_ch.open(tx_ch.seal(codec.pack(m)))
         codec.parse(frames)
     ours = time.perf_counter() - t0
 
-    t0 = time.perf_counter()
     blobs = [codec.pack(m) for m in msgs]
-    t_pack = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for b in blobs:
+        v1_rx.open(v1_tx.seal(b))
+    crypto_v1 = time.perf_counter() - t0
     t0 = time.perf_counter()
     for b in blobs:
         rx_ch.open(tx_ch.seal(b))
     crypto = time.perf_counter() - t0
     print(f"status message, {n} times:")
-    print(f"  plain pymavlink pack+parse      {n / plain:9.0f} msg/s ({plain / n * 1e6:.1f} us each)")
-    print(f"  pack+encrypt+decrypt+parse      {n / ours:9.0f} msg/s ({ours / n * 1e6:.1f} us each), "
-          f"ratio {ours / plain:.2f}x the plain cost")
-    print(f"  of which seal+open (AES-128-GCM, header, replay window) {crypto / n * 1e6:.1f} us: "
-          f"{100 * crypto / plain:.0f}% of the plain MAVLink cost (pack alone {t_pack / n * 1e6:.1f} us)")
+    print(f"  plain pymavlink pack+parse           {n / plain:9.0f} msg/s ({plain / n * 1e6:.1f} us each)")
+    print(f"  version-1 datagram (static keys)     {n / v1:9.0f} msg/s ({v1 / n * 1e6:.1f} us each), "
+          f"{v1 / plain:.2f}x plain")
+    print(f"  session datagram (ours)              {n / ours:9.0f} msg/s ({ours / n * 1e6:.1f} us each), "
+          f"{ours / plain:.2f}x plain; {ours / v1:.3f}x the version-1 datagram")
+    print(f"  of which seal+open: {crypto / n * 1e6:.2f} us (version 1: {crypto_v1 / n * 1e6:.2f} us), "
+          f"{100 * crypto / plain:.0f}% of the plain MAVLink cost")
 
 
 def bench_ground(seconds: float = 3.0) -> None:
     n_drones = 254
-    channels = {i: SecureChannel(0, 1, MASTER.derive(i).down, MASTER.derive(i).up, SendCounter())
-                for i in range(1, n_drones + 1)}
-    senders = {i: SecureChannel(i, 1, MASTER.derive(i).up, MASTER.derive(i).down, SendCounter())
-               for i in range(1, n_drones + 1)}
-    codecs = {i: MavCodec(i) for i in senders}
-    dgs = [senders[i].seal(codecs[i].pack(status(k))) for k in range(10) for i in senders]
-    rx = Receiver(channels.get, SystemClock(), 2)
+    # Sessions for every drone, made through the real handshake (in memory).
+    ground = GroundSessions(MASTER, set(range(1, n_drones + 1)), 2)
+    rx = Receiver(ground, 1, ManualClock(), 2)
+    drones = {}
+    for i in range(1, n_drones + 1):
+        ds = DroneSessions(MASTER.derive(i), 2)
+        ds.start(0.0)
+        rx.handle(ds.outbox.pop()[0], 0, ("drone", i))
+        ds.on_handshake(ground.outbox.pop()[0], 0, None, 0.0)
+        rx.handle(ds.outbox.pop()[0], 0, ("drone", i))          # the confirmation
+        drones[i] = ds
+    rx.stats[0].packets = 0
+    codecs = {i: MavCodec(i) for i in drones}
+    dgs = [(drones[i].current.seal(codecs[i].pack(status(k))), i) for k in range(10) for i in drones]
     t0 = time.perf_counter()
-    for dg in dgs:
-        rx.handle(dg, 0)
+    for dg, i in dgs:
+        rx.handle(dg, 0, ("drone", i))
     per = (time.perf_counter() - t0) / len(dgs)
+    assert rx.stats[0].packets == len(dgs), rx.stats[0]
     print(f"ground receive pipeline: {per * 1e6:.1f} us per datagram -> {100 * per * 2540:.1f}% of one core "
           f"for 254 drones x 10 Hz")
 
@@ -92,35 +156,92 @@ def bench_ground(seconds: float = 3.0) -> None:
         clock = SystemClock()
         ground = GroundEndpoint(MASTER, clock, [("127.0.0.1", 0)])
         addrs = await ground.start()
-        drones = [DroneEndpoint(MASTER.derive(i), clock, addrs) for i in range(1, n_drones + 1)]
-        for dr in drones:
+        eps = [DroneEndpoint(MASTER.derive(i), clock, addrs, bind_host="127.0.0.1") for i in range(1, n_drones + 1)]
+        for dr in eps:
             await dr.start()
-        packed = [[dr.codec.pack(status(k)) for k in range(int(seconds * 10))] for dr in drones]
+        while sum(ground.session_of(i) is not None for i in range(1, n_drones + 1)) < n_drones:
+            await asyncio.sleep(0.01)
+        packed = [[dr.codec.pack(status(k)) for k in range(int(seconds * 10))] for dr in eps]
         # Senders' sealing is done up front so the measured CPU is the receiving side's.
-        sealed = [[dr._channel.seal(p) for p in ps] for dr, ps in zip(drones, packed)]
+        sealed = [[dr.sessions.current.seal(p) for p in ps] for dr, ps in zip(eps, packed)]
+        before = ground.receiver.stats[0].packets
         cpu0, wall0 = time.process_time(), time.perf_counter()
         for k in range(int(seconds * 10)):
-            for dr, s in zip(drones, sealed):
+            for dr, s in zip(eps, sealed):
                 dr._protocols[0].transport.sendto(s[k], addrs[0])
             await asyncio.sleep(0.1)
         await asyncio.sleep(0.2)
         cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
-        got = ground.receiver.stats[0].packets
+        got = ground.receiver.stats[0].packets - before
         print(f"over loopback sockets: {got} of {n_drones * int(seconds * 10)} datagrams in {wall:.1f} s, "
-              f"process CPU {100 * cpu / wall:.1f}% of one core (includes the senders' sendto calls)")
+              f"process CPU {100 * cpu / wall:.1f}% of one core (includes the senders' sendto calls and "
+              f"the drones' handshake timers)")
         ground.close()
-        for dr in drones:
+        for dr in eps:
             dr.close()
 
     asyncio.run(sockets())
 
 
+def bench_handshake(n: int) -> None:
+    t_ground, t_drone, t_init = [], [], []
+    ground = GroundSessions(MASTER, {7}, 2)
+    for k in range(n):
+        ds = DroneSessions(MASTER.derive(7), 2)
+        t0 = time.perf_counter()
+        ds.start(float(k))
+        t1 = time.perf_counter()
+        init = ds.outbox.pop()[0]
+        ground.on_handshake(init, 0, ("d", 7), 10.0 * k)
+        t2 = time.perf_counter()
+        ds.on_handshake(ground.outbox.pop()[0], 0, None, float(k))
+        t3 = time.perf_counter()
+        t_init.append(t1 - t0)
+        t_ground.append(t2 - t1)
+        t_drone.append(t3 - t2)
+    med = lambda xs: statistics.median(xs) * 1e6  # noqa: E731
+    print(f"handshake CPU, median of {n}: drone INIT {med(t_init):.0f} us, ground INIT -> RESPONSE "
+          f"{med(t_ground):.0f} us, drone RESPONSE -> session {med(t_drone):.0f} us")
+
+    async def one() -> float:
+        clock = SystemClock()
+        done = asyncio.Event()
+        ground = GroundEndpoint(MASTER, clock, [("127.0.0.1", 0), ("127.0.0.1", 0)], drones=[7],
+                                on_message=lambda s, m, link: m.get_type() == "NS_COMMAND_ACK" and done.set())
+        addrs = await ground.start()
+
+        def on_drone(sender, msg, link):
+            if msg.get_type() == "NS_FLEET_COMMAND":
+                drone.send([d.MAVLink_ns_command_ack_message(msg.seq, msg.command, 0, b"")])
+
+        drone = DroneEndpoint(MASTER.derive(7), clock, addrs, bind_host="127.0.0.1", on_message=on_drone)
+        t0 = time.perf_counter()
+        await drone.start()
+        while ground.session_of(7) is None:
+            await asyncio.sleep(0)
+        ground.send(7, [d.MAVLink_ns_fleet_command_message(1, 7, d.NS_CMD_LAND)])
+        await done.wait()
+        took = time.perf_counter() - t0
+        ground.close()
+        drone.close()
+        return took
+
+    async def many() -> list[float]:
+        return [await one() for _ in range(n)]
+
+    times = sorted(asyncio.run(many()))
+    print(f"over loopback sockets, two links: a drone's start to the ack of its first command: median "
+          f"{statistics.median(times) * 1e3:.2f} ms, max {times[-1] * 1e3:.2f} ms of {n} (target 20 ms)")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=20000)
+    parser.add_argument("--handshakes", type=int, default=30)
     args = parser.parse_args()
     bench_codec(args.n)
     bench_ground()
+    bench_handshake(args.handshakes)
     return 0
 
 
