@@ -43,6 +43,21 @@ class Aead:
         """Encrypt and authenticate; returns ciphertext || 16-byte tag."""
         return self._gcm.encrypt(self._salt + struct.pack(">Q", counter), plaintext, aad)
 
+    def seal_raw(self, counter_bytes: bytes, plaintext: bytes, aad: bytes) -> bytes:
+        """`seal` with the counter already as its 8 big-endian bytes (the datagram's own field)."""
+        return self._gcm.encrypt(self._salt + counter_bytes, plaintext, aad)
+
+    def open_raw(self, counter_bytes: bytes, ciphertext: bytes, aad: bytes) -> bytes:
+        """`open` with the counter as its 8 big-endian bytes.
+
+        Raises:
+            AuthenticationError: the tag does not verify (any cause).
+        """
+        try:
+            return self._gcm.decrypt(self._salt + counter_bytes, ciphertext, aad)
+        except InvalidTag:
+            raise AuthenticationError() from None
+
     def open(self, counter: int, ciphertext: bytes, aad: bytes) -> bytes:
         """Verify and decrypt.
 

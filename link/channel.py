@@ -53,6 +53,8 @@ WINDOW = 1024
 """Counters below the highest one seen that the replay window remembers."""
 GROUND_ID = 0
 MAX_COUNTER = (1 << 64) - 1
+_MASK = (1 << WINDOW) - 1
+_MAX_FRAMES = MAX_DATAGRAM - DATA_HEADER_BYTES - TAG_BYTES
 
 FRESH, DUPLICATE = 0, 1
 """What `ReplayWindow.classify` says of a counter not yet seen on a link: never seen, or seen on another link."""
@@ -150,16 +152,18 @@ class ReplayWindow:
     def commit(self, counter: int, link: int) -> None:
         """Record `counter` as accepted on `link` (call only after its tag verified)."""
         shift = counter - self.highest
+        seen = self.seen
         if shift > 0:
             if shift >= WINDOW:
-                self.seen = [0] * len(self.seen)
+                for i in range(len(seen)):
+                    seen[i] = 0
             else:
-                mask = (1 << WINDOW) - 1
-                self.seen = [(bits << shift) & mask for bits in self.seen]
+                for i in range(len(seen)):
+                    seen[i] = (seen[i] << shift) & _MASK
             self.highest = counter
-            self.seen[link] |= 1
+            seen[link] |= 1
         else:
-            self.seen[link] |= 1 << -shift
+            seen[link] |= 1 << -shift
 
 
 class SecureChannel:
@@ -214,12 +218,12 @@ class SecureChannel:
             FrameError: the datagram would exceed MAX_DATAGRAM.
             OverflowError: the session's counters are used up.
         """
-        counter = self.counter.next()
-        header = self._header + counter.to_bytes(8, "big")
-        datagram = header + self._send.seal(counter, frames, header)
-        if len(datagram) > MAX_DATAGRAM:
-            raise FrameError(f"datagram of {len(datagram)} bytes exceeds {MAX_DATAGRAM}", MAX_DATAGRAM)
-        return datagram
+        if len(frames) > _MAX_FRAMES:
+            raise FrameError(f"datagram of {len(frames) + DATA_HEADER_BYTES + TAG_BYTES} bytes exceeds "
+                             f"{MAX_DATAGRAM}", MAX_DATAGRAM)
+        cb = self.counter.next().to_bytes(8, "big")
+        header = self._header + cb
+        return header + self._send.seal_raw(cb, frames, header)
 
     def open(self, datagram: bytes, link: int = 0) -> tuple[int, int, bytes]:
         """Check freshness, verify, decrypt; the window moves only when the tag verified.
@@ -235,10 +239,12 @@ class SecureChannel:
             ReplayError: already accepted on this link, or too old.
             AuthenticationError: tampered, forged, or under other keys.
         """
-        counter = int.from_bytes(datagram[8:16], "big")
-        status = self.window.classify(counter, link)
-        plain = self._recv.open(counter, datagram[DATA_HEADER_BYTES:], datagram[:DATA_HEADER_BYTES])
-        self.window.commit(counter, link)
+        cb = datagram[8:16]
+        counter = int.from_bytes(cb, "big")
+        window = self.window
+        status = FRESH if counter > window.highest else window.classify(counter, link)
+        plain = self._recv.open_raw(cb, datagram[DATA_HEADER_BYTES:], datagram[:DATA_HEADER_BYTES])
+        window.commit(counter, link)
         return status, counter, plain
 
     def note_link(self, counter: int, link: int) -> int:

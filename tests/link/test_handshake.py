@@ -390,3 +390,47 @@ def test_a_huge_counter_jump_from_the_peer_costs_nothing():
     w = f.ground.sessions.sending(3).window
     assert w.highest == 1 << 63 and all(b.bit_length() <= WINDOW for b in w.seen)
     assert len(f.ground_got) == 1
+
+
+# ------------------------------------------------------------------------------------ formats, pinned
+
+
+def test_handshake_key_derivation_is_pinned():
+    # HKDF-SHA256 over the drone key file's contents, salt "nightshow-session-v2": a change here would make
+    # ground and drones of different versions unable to shake hands, so it must be deliberate.
+    hk = handshake_keys(MASTER.derive(7))
+    assert hk.mac_key.hex() == "88d655e8f7788281334816858c689291f7461d2e0edf9f1d0ccbea5b932a7f2b"
+    assert hk.kdf_key.hex() == "daef09a239a6c372f7b668f1d45f01eb7bde18a7962611d489775088bfdde19a"
+    assert handshake_keys(MASTER.derive(8)).mac_key != hk.mac_key
+
+
+def test_handshake_messages_golden_layout():
+    import hashlib
+    import hmac as _hmac
+
+    hk = handshake_keys(MASTER.derive(7))
+    eph = bytes(range(32))
+    init = build_init(hk, 0x0A0B0C0D, eph)
+    assert init[:56] == bytes.fromhex(
+        "02" "01" "01" "07"            # version 2, type 1 INIT, key id 1, sender drone 7
+        "0a0b0c0d"                      # the drone's session index
+        + eph.hex()                     # its ephemeral X25519 public key
+        + "00" * 16)                    # no cookie
+    assert init[56:] == _hmac.new(hk.mac_key, init[:56], hashlib.sha256).digest()[:16]
+    resp = hs.build_response(hk, 0x01020304, init, bytes(32), b"RUN!")
+    assert resp[:48] == bytes.fromhex(
+        "02" "02" "01" "00"            # version 2, type 2 RESPONSE, key id 1, sender the ground
+        "01020304"                      # the ground's session index
+        "0a0b0c0d"                      # the INIT's index, echoed
+        + "00" * 32                     # the ground's ephemeral public key
+        + b"RUN!".hex())                # the ground process's run id
+    assert resp[48:] == _hmac.new(hk.mac_key, init[56:] + resp[:48], hashlib.sha256).digest()[:16]
+    cookie = hs.build_cookie_reply(hk, init, b"C" * 16)
+    assert cookie[:24] == bytes.fromhex("02" "03" "01" "00" "0a0b0c0d") + b"C" * 16
+    assert cookie[24:] == _hmac.new(hk.mac_key, init[56:] + cookie[:24], hashlib.sha256).digest()[:16]
+    hint = hs.build_hint(hk, 0x11223344, 99)
+    assert hint[:16] == bytes.fromhex("02" "04" "01" "00" "11223344" "0000000000000063")
+    assert hint[16:] == _hmac.new(hk.mac_key, hint[:16], hashlib.sha256).digest()[:16]
+    assert [len(m) for m in (init, resp, cookie, hint)] == [72, 64, 40, 32]
+    up, down, sid = hs.session_keys(hk, init, resp, bytes(32))
+    assert sid == hashlib.sha256(init + resp).hexdigest()[:8] and up.key != down.key
