@@ -40,8 +40,8 @@ def test_a_session_is_up_after_one_round_trip_and_carries_both_ways():
 def test_no_key_and_nonce_pair_ever_repeats_across_runs_without_any_state(runs, n_msgs, restart_midway):
     # Every run starts from nothing on disk (the old design's lost epoch file), and the same key file
     # may be used by two processes at once (two drones here): every (key, nonce) sealed must be unique.
-    sealed: list[tuple[bytes, bytes, int]] = []
-    real_init, real_seal = Aead.__init__, Aead.seal
+    sealed: list[tuple[bytes, bytes]] = []                  # (key, nonce) of every encryption
+    real_init, real_seal, real_raw = Aead.__init__, Aead.seal, Aead.seal_raw
     key_of: dict[int, tuple[Aead, bytes]] = {}               # keeps each Aead alive, so ids are not reused
 
     def init(self, key, salt):
@@ -49,12 +49,17 @@ def test_no_key_and_nonce_pair_ever_repeats_across_runs_without_any_state(runs, 
         key_of[id(self)] = (self, key)
 
     def seal(self, counter, plaintext, aad):
-        sealed.append((key_of[id(self)][1], self._salt, counter))
+        sealed.append((key_of[id(self)][1], self._salt + counter.to_bytes(8, "big")))
         return real_seal(self, counter, plaintext, aad)
+
+    def seal_raw(self, counter_bytes, plaintext, aad):
+        sealed.append((key_of[id(self)][1], self._salt + counter_bytes))
+        return real_raw(self, counter_bytes, plaintext, aad)
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(Aead, "__init__", init)
         mp.setattr(Aead, "seal", seal)
+        mp.setattr(Aead, "seal_raw", seal_raw)
         for _ in range(runs):
             f = Fleet()
             twin = f.air.start_drone(3)                         # a second process with the same key file
@@ -68,7 +73,7 @@ def test_no_key_and_nonce_pair_ever_repeats_across_runs_without_any_state(runs, 
                 f.air.step(0.01)
     assert len(sealed) > runs * n_msgs
     assert len(sealed) == len(set(sealed))
-    keys = {k for k, _, _ in sealed}
+    keys = {k for k, _ in sealed}
     assert len(keys) >= 2 * runs                              # a key per session and direction, never shared
 
 

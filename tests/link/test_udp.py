@@ -168,8 +168,10 @@ def test_mutated_datagrams_are_rejected_and_replays_always_refused(data):
     f, good = _fleet_and_good()
     raw = bytearray(good)
     for _ in range(data.draw(st.integers(1, 3))):
-        k = data.draw(st.integers(0, len(raw) - 1))
-        raw[k] = data.draw(st.integers(0, 255).filter(lambda v, k=k: v != raw[k]))
+        # Draws independent of the bytes (each run's session keys are new): a position and a non-zero XOR.
+        raw[data.draw(st.integers(0, len(raw) - 1))] ^= data.draw(st.integers(1, 255))
+    if bytes(raw) == good:                                  # two XORs on one byte cancelled out
+        return
     src = ("drone 3.1", 0)
     assert f.ground.datagram_received(bytes(raw), src, 0).status == "rejected"
     replayed = f.ground.receiver.stats[0].rejected.get("replayed", 0)
