@@ -56,7 +56,8 @@ def live_cpu(nshow: Path, seconds: float) -> tuple[float, int]:
                                     on_message=lambda s, m, link: got.append(m))
             (host, port), = await ground.start()
             proc = subprocess.Popen([sys.executable, "-m", "choreography.cli", "emulate", str(nshow), "--live",
-                                     "--gcs", f"{host}:{port}", "--drone", "1", "--keys", str(key)], cwd=ROOT)
+                                     "--gcs", f"{host}:{port}", "--bind", "127.0.0.1", "--drone", "1", "--keys", str(key)],
+                                    cwd=ROOT)
             while not got:                                 # start-up (imports) is not part of the steady state
                 await asyncio.sleep(0.05)
             t0 = time.perf_counter()

@@ -180,9 +180,11 @@ def latency(show) -> None:
         gs._draw_fleet = measured
         stop = asyncio.Event()
         task = asyncio.create_task(gs.run(stop))
-        drones = [DroneEndpoint(MASTER.derive(k), clock, gs.link_addrs) for k in range(1, 33)]
+        drones = [DroneEndpoint(MASTER.derive(k), clock, gs.link_addrs, bind_host="127.0.0.1") for k in range(1, 33)]
         for dr in drones:
             await dr.start()
+        while any(gs.endpoint.session_of(k) is None for k in range(1, 33)):    # every drone's handshake
+            await asyncio.sleep(0.01)
         for step in range(50):                       # 5 s at 10 Hz
             for k, dr in enumerate(drones, 1):
                 dr.send([_status(k, time.time(), (k, 0.0, 20.0))])

@@ -31,7 +31,6 @@ duplicate only once its own tag has verified.
 from __future__ import annotations
 
 import struct
-from dataclasses import dataclass
 
 from ._aead import TAG_BYTES, Aead
 from .errors import FrameError, ReplayError
@@ -58,34 +57,6 @@ _MAX_FRAMES = MAX_DATAGRAM - DATA_HEADER_BYTES - TAG_BYTES
 
 FRESH, DUPLICATE = 0, 1
 """What `ReplayWindow.classify` says of a counter not yet seen on a link: never seen, or seen on another link."""
-
-
-@dataclass(frozen=True)
-class DataHeader:
-    """The clear header of a data datagram."""
-
-    key_id: int
-    sender: int
-    receiver_index: int
-    counter: int
-
-
-def parse_data_header(datagram: bytes) -> DataHeader:
-    """Read a data datagram's clear header.
-
-    Raises:
-        FrameError: too short, too long, an unknown version, or not a data datagram.
-    """
-    if len(datagram) > MAX_DATAGRAM:
-        raise FrameError(f"datagram of {len(datagram)} bytes exceeds {MAX_DATAGRAM}", MAX_DATAGRAM)
-    if len(datagram) < DATA_HEADER_BYTES + TAG_BYTES:
-        raise FrameError(f"datagram of {len(datagram)} bytes is truncated", len(datagram))
-    version, kind, key_id, sender, index, counter = DATA_HEADER.unpack_from(datagram)
-    if version != VERSION:
-        raise FrameError(f"unknown datagram version {version}", 0)
-    if kind != TYPE_DATA:
-        raise FrameError(f"datagram type {kind} is not data", 1)
-    return DataHeader(key_id, sender, index, counter)
 
 
 class SendCounter:

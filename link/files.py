@@ -26,10 +26,14 @@ DIR_MODE = 0o700
 FILE_MODE = 0o600
 
 
-def _owner_check(path: Path, st: os.stat_result, what: str) -> None:
+def _check_private(path: Path, st: os.stat_result, what: str, chmod: str) -> None:
+    """Refuse what another user owns or group or others may use."""
     if st.st_uid != os.geteuid():
         raise KeyFileError(f"{path}: {what} belongs to uid {st.st_uid}, not to this user (uid {os.geteuid()}); "
-                           f"use a {what} of your own")
+                           f"use a {what.split()[-1]} of your own")
+    if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
+        raise KeyFileError(f"{path}: {what} is accessible by group or others (mode "
+                           f"{stat.S_IMODE(st.st_mode):o}); run chmod {chmod} {path}")
 
 
 def private_dir(path: str | Path, create: bool = True) -> Path:
@@ -56,10 +60,7 @@ def private_dir(path: str | Path, create: bool = True) -> Path:
         raise KeyFileError(f"{path}: directory not found") from None
     if not stat.S_ISDIR(st.st_mode):
         raise KeyFileError(f"{path}: not a directory")
-    _owner_check(path, st, "directory")
-    if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
-        raise KeyFileError(f"{path}: directory is accessible by group or others (mode "
-                           f"{stat.S_IMODE(st.st_mode):o}); run chmod 700 {path}")
+    _check_private(path, st, "directory", "700")
     return path
 
 
@@ -82,10 +83,7 @@ def check_private_file(path: str | Path) -> os.stat_result:
         raise KeyFileError(f"{path}: key file not found") from None
     if not stat.S_ISREG(st.st_mode):
         raise KeyFileError(f"{path}: not a regular file")
-    _owner_check(path, st, "file")
-    if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
-        raise KeyFileError(f"{path}: key file is accessible by group or others (mode "
-                           f"{stat.S_IMODE(st.st_mode):o}); run chmod 600 {path}")
+    _check_private(path, st, "key file", "600")
     parent = path.resolve().parent
     pst = parent.stat()
     if pst.st_mode & (stat.S_IWGRP | stat.S_IWOTH) and not pst.st_mode & stat.S_ISVTX:
@@ -167,11 +165,7 @@ def open_private_append(path: str | Path):
     path = Path(path)
     fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, FILE_MODE)
     try:
-        st = os.fstat(fd)
-        _owner_check(path, st, "file")
-        if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
-            raise KeyFileError(f"{path}: file is accessible by group or others (mode "
-                               f"{stat.S_IMODE(st.st_mode):o}); run chmod 600 {path}")
+        _check_private(path, os.fstat(fd), "file", "600")
     except BaseException:
         os.close(fd)
         raise

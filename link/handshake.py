@@ -610,7 +610,8 @@ class GroundSessions:
         elif not p.cookieless.take(now):
             # Under load: make the initiator prove it holds the key now, before any X25519 work.
             if addr is not None and self._replies.allow((p.hk.drone, link, addr, TYPE_COOKIE), now):
-                self.outbox.append((build_cookie_reply(p.hk, data, self._cookie(p, data, now)), link, addr))
+                cookie = self._cookie(p, data, self._secrets(now)[0])
+                self.outbox.append((build_cookie_reply(p.hk, data, cookie), link, addr))
             return "cookie_required"
         private = X25519PrivateKey.generate()
         try:
@@ -643,9 +644,9 @@ class GroundSessions:
             self._cookie_born = now
         return self._cookie_secret
 
-    def _cookie(self, p: _Peer, init: bytes, now: float, secret: bytes | None = None) -> bytes:
-        secret = secret if secret is not None else self._secrets(now)[0]
+    @staticmethod
+    def _cookie(p: _Peer, init: bytes, secret: bytes) -> bytes:
         return _mac(secret, bytes([p.hk.drone]) + init[4:40])
 
     def _cookie_ok(self, p: _Peer, init: bytes, cookie: bytes, now: float) -> bool:
-        return any(hmac.compare_digest(self._cookie(p, init, now, s), cookie) for s in self._secrets(now))
+        return any(hmac.compare_digest(self._cookie(p, init, s), cookie) for s in self._secrets(now))

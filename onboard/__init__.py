@@ -8,7 +8,8 @@ pre-flight checks (`preflight`), faults (`faults`), the flight log
 fleet of autopilots with its mission state machine and safety matrix
 (`vehicle`), batch runs (`batch`), Monte Carlo robustness runs
 (`montecarlo`), the live drone process (`live`: one drone on the link, its
-status with the estimated velocity, TIMESYNC answers) and the `emulate` and
+status with the estimated velocity, TIMESYNC answers, the audit of every
+command it obeys) and the `emulate` and
 `montecarlo` commands. It reads shows through `choreography.showfile` and talks
 through `link`; it never imports the compiler.
 """

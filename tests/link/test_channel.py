@@ -9,8 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from link._aead import Aead
-from link.channel import (DATA_HEADER_BYTES, DUPLICATE, FRESH, MAX_COUNTER, WINDOW, ReplayWindow, SecureChannel,
-                          SendCounter, parse_data_header)
+from link.channel import (DATA_HEADER, DATA_HEADER_BYTES, DUPLICATE, FRESH, MAX_COUNTER, MAX_DATAGRAM, WINDOW,
+                          ReplayWindow, SecureChannel, SendCounter)
 from link.errors import AuthenticationError, FrameError, ReplayError
 from link.keys import DirectionKey, MasterKey
 
@@ -57,8 +57,7 @@ def test_data_datagram_golden_bytes():
     from cryptography.hazmat.primitives.ciphers.aead import AESGCM
 
     assert dg[DATA_HEADER_BYTES:] == AESGCM(UP.key).encrypt(nonce, b"\xfd\x00", dg[:DATA_HEADER_BYTES])
-    h = parse_data_header(dg)
-    assert (h.key_id, h.sender, h.receiver_index, h.counter) == (1, 7, 0x22222222, 1)
+    assert DATA_HEADER.unpack_from(dg) == (2, 5, 1, 7, 0x22222222, 1)
     status, counter, plain = ground.open(dg)
     assert (status, counter, plain) == (FRESH, 1, b"\xfd\x00")
 
@@ -175,19 +174,14 @@ def test_counters_never_wrap():
         c.next()
 
 
-def test_truncated_oversized_unknown_version_and_type():
-    drone, _ = _pair()
-    dg = drone.seal(b"x")
-    with pytest.raises(FrameError, match="truncated"):
-        parse_data_header(dg[:DATA_HEADER_BYTES + 3])
-    with pytest.raises(FrameError, match="exceeds"):
-        parse_data_header(dg + bytes(2000))
-    with pytest.raises(FrameError, match="version"):
-        parse_data_header(b"\x01" + dg[1:])
-    with pytest.raises(FrameError, match="not data"):
-        parse_data_header(dg[:1] + b"\x01" + dg[2:])
-    with pytest.raises(FrameError, match="exceeds"):
-        drone.seal(bytes(1400))
+def test_the_largest_datagram_is_sealed_and_one_byte_more_is_refused():
+    drone, ground = _pair()
+    biggest = MAX_DATAGRAM - DATA_HEADER_BYTES - 16
+    dg = drone.seal(bytes(biggest))
+    assert len(dg) == MAX_DATAGRAM and ground.open(dg)[2] == bytes(biggest)
+    with pytest.raises(FrameError, match="1401 bytes exceeds 1400"):
+        drone.seal(bytes(biggest + 1))
+    assert drone.counter.value == 1                             # a refused datagram spends no counter
 
 
 def test_keys_stay_out_of_reprs():
@@ -196,3 +190,4 @@ def test_keys_stay_out_of_reprs():
     for obj in (drone, k, k.derive(3), DirectionKey(b"K" * 16, b"SALT")):
         text = repr(obj)
         assert "000102" not in text and "KKKK" not in text and "SALT" not in text and "00112233" not in text
+    assert repr(drone) == "SecureChannel(sender=7, peer=0, session=s, <keys hidden>)"

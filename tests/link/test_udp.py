@@ -140,6 +140,13 @@ def test_every_rejection_reason():
         res = f.ground.datagram_received(dg, ("attacker", 0), 0)
         assert res.status == "rejected" and res.reason == reason, (reason, res)
         assert rx.stats[0].rejected[reason] == before + 1, reason
+    # The size limit is exact: 1400 bytes is a datagram, 1401 is not.
+    from link.channel import MAX_DATAGRAM
+
+    largest = f.drone.sessions.current.seal(bytes(MAX_DATAGRAM - 32))
+    assert len(largest) == MAX_DATAGRAM
+    assert f.ground.datagram_received(largest, ("drone 3.1", 0), 0).status == "accepted"
+    assert f.ground.datagram_received(largest + b"\0", ("drone 3.1", 0), 0).reason == "oversized"
     # Inside a valid datagram, a frame with a bad CRC is dropped and counted, the rest delivered.
     from link.mavlink import MavCodec
 
