@@ -93,7 +93,7 @@ class ReplayWindow:
 
     __slots__ = ("highest", "seen")
 
-    def __init__(self, n_links: int = 1):
+    def __init__(self, n_links: int):
         self.highest = 0
         self.seen = [0] * n_links
 
@@ -153,15 +153,13 @@ class SecureChannel:
         created_at: clock time the session was made, s.
     """
 
-    __slots__ = ("sender_id", "peer", "key_id", "local_index", "peer_index", "session_id", "_send", "_recv",
+    __slots__ = ("sender_id", "peer", "local_index", "peer_index", "session_id", "_send", "_recv",
                  "counter", "window", "link_highest", "created_at", "confirmed", "peer_run", "_header")
 
     def __init__(self, sender_id: int, peer: int, key_id: int, local_index: int, peer_index: int,
-                 send_key: DirectionKey, recv_key: DirectionKey, session_id: str, n_links: int = 1,
-                 created_at: float = 0.0):
+                 send_key: DirectionKey, recv_key: DirectionKey, session_id: str, n_links: int, created_at: float):
         self.sender_id = sender_id
         self.peer = peer
-        self.key_id = key_id
         self.local_index = local_index
         self.peer_index = peer_index
         self.session_id = session_id

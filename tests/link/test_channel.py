@@ -37,9 +37,9 @@ DOWN = DirectionKey(bytes.fromhex("ffeeddccbbaa99887766554433221100"), bytes.fro
 
 def _pair(n_links: int = 1):
     drone = SecureChannel(7, 0, 1, local_index=0x11111111, peer_index=0x22222222, send_key=UP, recv_key=DOWN,
-                          session_id="s", n_links=n_links)
+                          session_id="s", n_links=n_links, created_at=0.0)
     ground = SecureChannel(0, 7, 1, local_index=0x22222222, peer_index=0x11111111, send_key=DOWN, recv_key=UP,
-                           session_id="s", n_links=n_links)
+                           session_id="s", n_links=n_links, created_at=0.0)
     return drone, ground
 
 
@@ -99,7 +99,11 @@ def test_replay_is_refused_and_forgeries_do_not_move_the_window():
 
 
 def test_window_edges():
-    w = ReplayWindow()
+    w = ReplayWindow(1)
+    w.commit(3, 0)
+    with pytest.raises(ReplayError, match="too old"):
+        w.classify(0, 0)                                   # never a counter, even inside the window
+    w = ReplayWindow(1)
     w.commit(5000, 0)
     with pytest.raises(ReplayError):
         w.classify(5000, 0)
@@ -110,7 +114,7 @@ def test_window_edges():
     with pytest.raises(ReplayError):
         w.classify(0, 0)
     w.commit(4999, 0)
-    with pytest.raises(ReplayError):
+    with pytest.raises(ReplayError, match="4999 already seen on link 0"):
         w.classify(4999, 0)
 
 
@@ -165,6 +169,17 @@ def test_any_jump_costs_the_window_not_the_jump(counters):
     assert w.highest == max(counters)
 
 
+def test_loss_per_link_counts_gaps_and_forgives_reordering():
+    drone, ground = _pair(n_links=2)
+    dgs = [drone.seal(b"") for _ in range(6)]
+    lost = []
+    for k in (1, 2, 0, 5):                                 # link 1 misses counter 1 (the first), then 4 and 5
+        _, counter, _ = ground.open(dgs[k], 1)
+        lost.append(ground.note_link(counter, 1))
+    assert lost == [1, 0, 0, 2]                            # counter 1, late: not lost twice, not counted back
+    assert ground.note_link(1, 0) == 0 and ground.note_link(6, 0) == 4
+
+
 def test_counters_never_wrap():
     c = SendCounter()
     assert [c.next() for _ in range(3)] == [1, 2, 3]
@@ -179,8 +194,9 @@ def test_the_largest_datagram_is_sealed_and_one_byte_more_is_refused():
     biggest = MAX_DATAGRAM - DATA_HEADER_BYTES - 16
     dg = drone.seal(bytes(biggest))
     assert len(dg) == MAX_DATAGRAM and ground.open(dg)[2] == bytes(biggest)
-    with pytest.raises(FrameError, match="1401 bytes exceeds 1400"):
+    with pytest.raises(FrameError, match="1401 bytes exceeds 1400") as exc:
         drone.seal(bytes(biggest + 1))
+    assert exc.value.offset == MAX_DATAGRAM
     assert drone.counter.value == 1                             # a refused datagram spends no counter
 
 

@@ -439,3 +439,18 @@ def test_handshake_messages_golden_layout():
     assert [len(m) for m in (init, resp, cookie, hint)] == [72, 64, 40, 32]
     up, down, sid = hs.session_keys(hk, init, resp, bytes(32))
     assert sid == hashlib.sha256(init + resp).hexdigest()[:8] and up.key != down.key
+
+
+def test_an_answer_never_confirmed_is_forgotten():
+    f = Fleet()
+    f.air.drop = lambda r: r.data[1] == TYPE_DATA and r.src[0].startswith("drone")     # confirmations lost
+    f.start_drone()
+    f.air.deliver()
+    held = [r for r in f.air.log if r.data[1] == TYPE_DATA and r.src[0].startswith("drone")][-1]
+    assert len(f.ground.sessions.peer(3).pending) == 1
+    f.air.clock.advance(hs.PENDING_TTL_S + 0.1)
+    f.air.drop = None
+    f.air.inject(held.data, ("ground", 0), src=held.src)        # the confirmation, too late
+    f.air.deliver()
+    assert f.ground.receiver.stats[0].rejected.get("unknown_session") == 1
+    assert not f.ground.sessions.peer(3).pending
