@@ -432,6 +432,7 @@ class DroneSessions:
             return "bad_handshake"
         out.init = build_init(self.hk, out.index, _public(out.private), data[8:24])
         out.cookie_used = True
+        out.started_at = now                                # a full retry period for the second round trip
         self.outbox.append((out.init, None, None))
         return None
 

@@ -454,3 +454,27 @@ def test_an_answer_never_confirmed_is_forgotten():
     f.air.deliver()
     assert f.ground.receiver.stats[0].rejected.get("unknown_session") == 1
     assert not f.ground.sessions.peer(3).pending
+
+
+def test_a_slow_cookie_round_trip_is_not_cut_short_by_the_retry():
+    f = Fleet()
+    for init in _recorded_inits(COOKIELESS_BURST):            # the allowance is spent: a cookie is needed
+        f.air.inject(init, ("ground", 0))
+    f.air.deliver()
+    f.start_drone()
+    mine = {a for a, (ep, _) in f.air._where.items() if ep is f.drone}
+    held = []
+    f.air.drop = lambda r: r.src[0] == "ground" and r.dst in mine and not held.append(r)
+    f.air.deliver()                                           # the INIT goes out, its cookie is held back
+    cookie = next(r for r in held if r.data[1] == TYPE_COOKIE)
+    f.air.clock.advance(HANDSHAKE_RETRY_S * 0.8)              # a slow radio: the cookie comes late
+    f.air.inject(cookie.data, cookie.dst, src=("late", 0), link=cookie.link)
+    f.air.deliver()                                           # the INIT with the cookie; its answer held back
+    response = next(r for r in held if r.data[1] == TYPE_RESPONSE)
+    f.air.clock.advance(HANDSHAKE_RETRY_S * 0.8)              # the answer is late too
+    f.drone.poll()
+    assert f.drone.sessions.handshakes_started == 1           # it waited for the answer to its cookie
+    f.air.drop = None
+    f.air.inject(response.data, response.dst, link=response.link)
+    f.air.deliver()
+    assert f.drone.session_id is not None and f.drone.session_id == f.ground.session_of(3)
