@@ -478,3 +478,119 @@ def test_a_slow_cookie_round_trip_is_not_cut_short_by_the_retry():
     f.air.inject(response.data, response.dst, link=response.link)
     f.air.deliver()
     assert f.drone.session_id is not None and f.drone.session_id == f.ground.session_of(3)
+
+
+def test_the_drone_checks_every_field_of_a_hint_and_a_cookie():
+    f = Fleet()
+    d_, hk = f.drone, f.drone.sessions.hk
+    cur = d_.sessions.current
+    sent = cur.counter.value
+    cases = [
+        (hs.build_hint(hk, cur.peer_index, 1), None),                  # its first datagram: the confirmation
+        (hs.build_hint(hk, cur.peer_index, sent), None),
+        (hs.build_hint(hk, cur.peer_index, 0), "stale_handshake"),     # counter 0 is never sent
+        (hs.build_hint(hk, cur.peer_index, sent + 1), "stale_handshake"),
+        (hs.build_hint(hk, cur.peer_index, (1 << 56) + 1), "stale_handshake"),   # high bytes count
+        (hs.build_hint(hk, cur.peer_index ^ 1, 1), "stale_handshake"),  # another session
+        (hs.build_hint(handshake_keys(MASTER.derive(4)), cur.peer_index, 1), "bad_handshake"),   # another key
+        (hs.build_hint(hk, cur.peer_index, 1)[:-1], "bad_handshake"),  # short
+    ]
+    for dg, reason in cases:
+        d_.sessions.outstanding = None
+        assert d_.sessions.on_handshake(dg, 0, None, 0.0) == reason, (dg.hex(), reason)
+        assert (d_.sessions.outstanding is not None) == (reason is None)
+    # Cookies: only for the handshake in flight, only once, only under this drone's key.
+    d_.sessions._initiate(0.0)
+    out = d_.sessions.outstanding
+    good = hs.build_cookie_reply(hk, out.init, b"C" * 16)
+    assert d_.sessions.on_handshake(good[:-1], 0, None, 0.0) == "bad_handshake"
+    assert d_.sessions.on_handshake(hs.build_cookie_reply(handshake_keys(MASTER.derive(4)), out.init, b"C" * 16),
+                                    0, None, 0.0) == "bad_handshake"
+    other = build_init(hk, out.index ^ 1, bytes(32))
+    assert d_.sessions.on_handshake(hs.build_cookie_reply(hk, other, b"C" * 16), 0, None, 0.0) == "stale_handshake"
+    d_.sessions.outbox.clear()
+    assert d_.sessions.on_handshake(good, 0, None, 0.0) is None
+    assert d_.sessions.outstanding.init[40:56] == b"C" * 16 and len(d_.sessions.outbox) == 1
+    assert d_.sessions.on_handshake(good, 1, None, 0.0) == "stale_handshake"   # the other link's copy
+    assert len(d_.sessions.outbox) == 1
+    assert d_.sessions.on_handshake(bytes([2, 1, 1, 0]) + bytes(68), 0, None, 0.0) == "bad_handshake"  # an INIT
+    assert "session=" in repr(d_.sessions) and "DroneSessions(drone=3" in repr(d_.sessions)
+
+
+def _fresh_init(hk, index: int, cookie: bytes = hs.NO_COOKIE) -> bytes:
+    from cryptography.hazmat.primitives.asymmetric.x25519 import X25519PrivateKey
+
+    return build_init(hk, index, X25519PrivateKey.generate().public_key().public_bytes_raw(), cookie)
+
+
+def test_the_ground_checks_every_init():
+    g = hs.GroundSessions(MASTER, {3}, 2)
+    hk = handshake_keys(MASTER.derive(3))
+    a = ("drone", 0)
+    init = _fresh_init(hk, 11)
+    assert g.on_handshake(init[:-1], 0, a, 0.0) == "bad_handshake"
+    assert g.on_handshake(init[:1] + bytes([TYPE_RESPONSE]) + init[2:], 0, a, 0.0) == "bad_handshake"
+    assert g.on_handshake(_fresh_init(handshake_keys(MASTER.derive(4)), 12), 0, a, 0.0) == "unknown_sender"
+    assert g.on_handshake(build_init(handshake_keys(hs.MasterKey(1, bytes(32)).derive(3)), 13, bytes(32)), 0, a,
+                          0.0) == "bad_handshake"                      # another fleet's key
+    assert g.outbox == [] and g.handshakes_answered == 0
+    assert g.on_handshake(init, 0, a, 0.0) is None and len(g.outbox) == 1 and g.handshakes_answered == 1
+    response = g.outbox[0][0]
+    assert g.on_handshake(init, 0, a, 0.1) == "stale_handshake"        # the same link again, too soon
+    assert g.on_handshake(init, 1, a, 0.1) is None and g.outbox[-1][0] == response    # its twin on link 2
+    assert g.on_handshake(init, 0, a, 0.1 + hs.RESEND_S) is None and g.handshakes_answered == 1
+    # Past the allowance, a cookie; with it, an answer; beyond the keyed rate, refused.
+    for k in range(COOKIELESS_BURST):                        # one used at 0 s, one refilled by 1 s
+        assert g.on_handshake(_fresh_init(hk, 20 + k), 0, a, 1.0) is None
+    g.outbox.clear()
+    late = _fresh_init(hk, 30)
+    assert g.on_handshake(late, 0, a, 1.0) == "cookie_required"
+    (cookie_dg, link, to), = g.outbox
+    assert cookie_dg[1] == TYPE_COOKIE and (link, to) == (0, a)
+    assert g.on_handshake(_fresh_init(hk, 31), 0, a, 1.0) == "cookie_required" and len(g.outbox) == 1  # limited
+    from cryptography.hazmat.primitives.asymmetric.x25519 import X25519PrivateKey
+
+    cookie = cookie_dg[8:24]
+    with_cookie = build_init(hk, 30, late[8:40], cookie)
+    assert g.on_handshake(with_cookie, 0, a, 1.0) is None
+    assert g.on_handshake(build_init(hk, 30, late[8:40], bytes(16)[:-1] + b"\1"), 0, a, 1.0) == "cookie_required"
+    wrong = build_init(hk, 32, X25519PrivateKey.generate().public_key().public_bytes_raw(), cookie)
+    assert g.on_handshake(wrong, 0, a, 1.0) == "cookie_required"       # a cookie is bound to its INIT
+    # The cookie outlives one rotation, not two.
+    assert g._cookie_ok(g.peer(3), late, cookie, 1.0 + hs.COOKIE_ROTATE_S)
+    assert not g._cookie_ok(g.peer(3), late, cookie, 1.0 + 2 * hs.COOKIE_ROTATE_S + 0.1)
+    # A key holder flooding with valid cookies is limited too.
+    g2 = hs.GroundSessions(MASTER, {3}, 1)
+    for k in range(COOKIELESS_BURST):
+        g2.on_handshake(_fresh_init(hk, 40 + k), 0, a, 5.0)
+    results = []
+    for k in range(hs.KEYED_BURST + 2):
+        i = _fresh_init(hk, 60 + k)
+        g2.outbox.clear()
+        g2.on_handshake(i, 0, a, 5.0)
+        c = g2._cookie(g2.peer(3), i, g2._secrets(5.0)[0])
+        results.append(g2.on_handshake(build_init(hk, 60 + k, i[8:40], c), 0, a, 5.0))
+    assert results.count(None) == hs.KEYED_BURST and results[-1] == "handshake_limited"
+
+
+def test_hints_go_where_the_datagram_came_from_at_a_bounded_rate():
+    g = hs.GroundSessions(MASTER, {3}, 2)
+    g.on_unknown_session(3, 77, 5, 0, ("d", 0), 0.0)
+    g.on_unknown_session(3, 77, 6, 0, ("d", 0), 0.05)                 # the same place, too soon
+    g.on_unknown_session(3, 77, 7, 1, ("d", 1), 0.05)                 # the other link
+    g.on_unknown_session(3, 77, 8, 0, ("d", 0), 0.0 + hs.REPLY_INTERVAL_S)
+    g.on_unknown_session(9, 77, 8, 0, ("d", 0), 1.0)                   # not a drone of this fleet
+    g.on_unknown_session(3, 77, 8, 0, None, 1.0)                       # nowhere to send it
+    assert [(dg[1], link, to, int.from_bytes(dg[8:16], "big")) for dg, link, to in g.outbox] == [
+        (TYPE_HINT, 0, ("d", 0), 5), (TYPE_HINT, 1, ("d", 1), 7), (TYPE_HINT, 0, ("d", 0), 8)]
+    assert all(hs._verify(handshake_keys(MASTER.derive(3)).mac_key, dg) for dg, _, _ in g.outbox)
+
+
+def test_rate_limiters():
+    b = hs.TokenBucket(2, 1.0)
+    assert [b.take(0.0), b.take(0.0), b.take(0.0), b.take(0.5), b.take(1.0), b.take(10.0), b.take(10.0),
+            b.take(10.0)] == [True, True, False, False, True, True, True, False]
+    lim = hs.AddressLimiter(0.1, 3)
+    assert [lim.allow(k, 0.0) for k in "abca"] == [True, True, True, False]
+    assert lim.allow("d", 0.01) and len(lim.last) <= 3               # full: the oldest forgotten, never stricter
+    assert lim.allow("a", 0.1)
