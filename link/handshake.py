@@ -80,7 +80,7 @@ REKEY_AFTER_MESSAGES = 1 << 60
 PREVIOUS_TTL_S = 2.0
 """After a new session takes over, datagrams still in flight on the old one are accepted this long."""
 PENDING_TTL_S = 5.0
-"""The ground forgets an answered handshake not confirmed within this time."""
+"""An answered handshake not confirmed within this time is forgotten when the drone's next INIT comes."""
 MAX_PENDING = 8
 """Answered handshakes awaiting confirmation kept per drone (replays cannot push the real one out: see
 COOKIELESS_BURST)."""
@@ -541,13 +541,9 @@ class GroundSessions:
             self._forget(ch)
             p.previous = None
             return None
-        if not ch.confirmed and ch is not p.current:
-            for pend in p.pending:
-                if pend.channel is ch:
-                    if now - pend.created_at > PENDING_TTL_S:
-                        self._drop_pending(p, pend)
-                        return None
-                    break
+        # A pending session is found however late its confirmation comes (a ground stalled for seconds must
+        # not lock the drone out: only the drone can seal under its keys); pendings are swept, for memory,
+        # when the next INIT comes.
         return ch
 
     def _forget(self, ch: SecureChannel | None) -> None:

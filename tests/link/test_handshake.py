@@ -441,19 +441,29 @@ def test_handshake_messages_golden_layout():
     assert sid == hashlib.sha256(init + resp).hexdigest()[:8] and up.key != down.key
 
 
-def test_an_answer_never_confirmed_is_forgotten():
+def test_a_late_confirmation_is_taken_and_stale_answers_are_swept():
     f = Fleet()
-    f.air.drop = lambda r: r.data[1] == TYPE_DATA and r.src[0].startswith("drone")     # confirmations lost
+    f.air.drop = lambda r: r.data[1] == TYPE_DATA and r.src[0].startswith("drone")     # confirmations held up
     f.start_drone()
     f.air.deliver()
     held = [r for r in f.air.log if r.data[1] == TYPE_DATA and r.src[0].startswith("drone")][-1]
     assert len(f.ground.sessions.peer(3).pending) == 1
-    f.air.clock.advance(hs.PENDING_TTL_S + 0.1)
+    f.air.clock.advance(hs.PENDING_TTL_S + 1.0)               # a ground stalled for seconds...
     f.air.drop = None
-    f.air.inject(held.data, ("ground", 0), src=held.src)        # the confirmation, too late
+    f.air.inject(held.data, ("ground", 0), src=held.src)
     f.air.deliver()
-    assert f.ground.receiver.stats[0].rejected.get("unknown_session") == 1
-    assert not f.ground.sessions.peer(3).pending
+    assert f.ground.session_of(3) == f.drone.session_id      # ...still takes the drone's confirmation
+    # An answer never confirmed (its drone went away) is swept when the next INIT comes.
+    f.air.drop = lambda r: r.data[1] == TYPE_DATA and r.src[0].startswith("drone")
+    f.start_drone()
+    f.air.deliver()
+    stale = f.ground.sessions.peer(3).pending[0].channel.local_index
+    f.air.clock.advance(hs.PENDING_TTL_S + 1.0)
+    f.start_drone()
+    f.air.deliver()
+    pending = f.ground.sessions.peer(3).pending
+    assert len(pending) == 1 and pending[0].channel.local_index != stale
+    assert f.ground.sessions.lookup(stale, f.air.clock.now()) is None
 
 
 def test_a_slow_cookie_round_trip_is_not_cut_short_by_the_retry():
