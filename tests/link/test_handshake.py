@@ -604,3 +604,110 @@ def test_rate_limiters():
     assert [lim.allow(k, 0.0) for k in "abca"] == [True, True, True, False]
     assert lim.allow("d", 0.01) and len(lim.last) <= 3               # full: the oldest forgotten, never stricter
     assert lim.allow("a", 0.1)
+    # When full, only what is past its interval, then the least recently used, is forgotten.
+    lim = hs.AddressLimiter(0.1, 3)
+    for k in "abc":
+        assert lim.allow(k, 1.00)
+    assert lim.allow("a", 1.20)                                      # a is used again: now the newest
+    assert lim.allow("d", 1.21)                                      # full: b and c are past, they go
+    assert not lim.allow("a", 1.22) and not lim.allow("d", 1.22)     # the recent ones are still limited
+
+
+def _beat():
+    return d.MAVLink_heartbeat_message(d.MAV_TYPE_GCS, d.MAV_AUTOPILOT_INVALID, 0, 0, d.MAV_STATE_ACTIVE, 3)
+
+
+def test_a_quiet_healthy_link_keeps_one_session():
+    f = Fleet()
+    f.air.clock.advance(400.0)                               # not at time 0: created_at must be subtracted
+    f.start_drone()
+    f.air.deliver()
+    started = f.drone.sessions.handshakes_started
+    for k in range(300):                                      # 30 s, heartbeats at 1 Hz, status at 10 Hz
+        if k % 10 == 0:
+            f.ground.send(3, [_beat()])
+        f.drone.send([_status(k)])
+        f.air.step(0.1)
+    assert f.drone.sessions.handshakes_started == started == 1
+    assert len(f.drone.sessions.established) == 1
+    f.drone.sessions.current.counter.value = hs.REKEY_AFTER_MESSAGES     # the counter limit alone rekeys
+    f.drone.poll()
+    assert f.drone.sessions.outstanding is not None
+
+
+def test_an_unanswered_drone_tries_again_every_half_second_with_a_new_handshake():
+    f = Fleet()
+    f.air.drop = lambda r: r.data[1] == TYPE_INIT             # the ground hears nothing of it
+    f.start_drone()
+    mine = {a for a, (ep, _) in f.air._where.items() if ep is f.drone}
+    for _ in range(16):                                       # 2 s in 1/8 s steps (exact in binary)
+        f.air.step(0.125)
+    inits = {r.data[4:8] for r in f.air.log if r.data[1] == TYPE_INIT and r.src in mine}
+    assert f.drone.sessions.handshakes_started == 5 and len(inits) == 5   # at 0, 0.5, 1.0, 1.5, 2.0 s
+    # A hint makes it start at once, and the retries go on from there.
+    f = Fleet()
+    f.air.drop = lambda r: r.data[1] == TYPE_INIT
+    f.start_ground()
+    f.drone.send([_status(1)])
+    f.air.deliver()
+    assert f.drone.sessions.handshakes_started == 2
+    f.air.step(HANDSHAKE_RETRY_S)
+    assert f.drone.sessions.handshakes_started == 3
+
+
+def test_sessions_replaced_twice_are_gone_for_good():
+    f = Fleet()
+    first = f.drone.sessions.current
+    undelivered = first.seal(_cmd(1).pack(f.drone.codec._tx))  # sealed, held back by an attacker
+    for _ in range(2):
+        f.drone.sessions._initiate(f.air.clock.now())          # two rekeys in this run
+        f.drone._flush()
+        f.air.deliver()
+    f.air.clock.advance(0.5)                                    # within the previous one's grace, even
+    f.air.inject(undelivered, ("ground", 0), src=("attacker", 0))
+    f.air.deliver()
+    assert f.ground.receiver.stats[0].rejected.get("unknown_session") == 1
+    assert f.ground.session_of(3) == f.drone.session_id != first.session_id
+    assert len(f.ground.sessions._by_index) == 2                # current and previous, nothing older
+    # The drone's own previous session: taken until its grace ends, then forgotten (and stays so).
+    d_ = f.drone.sessions
+    prev = d_.previous
+    assert d_.lookup(prev.local_index, d_.previous_until) is prev
+    assert d_.lookup(prev.local_index, d_.previous_until + 0.01) is None
+    assert d_.lookup(prev.local_index, d_.previous_until + 0.02) is None and d_.previous is None
+
+
+def test_the_cookie_secret_turns_over_once_a_period():
+    g = hs.GroundSessions(MASTER, {3}, 1)
+    hk = handshake_keys(MASTER.derive(3))
+    p = g.peer(3)
+    init = _fresh_init(hk, 0x01000005)
+    g._secrets(20.0)                                            # the first secret is born at 20 s
+    cookie = g._cookie(p, init, g._secrets(20.0)[0])
+    for t in (25.0, 25.0, 49.9, 50.0, 50.0, 79.9):             # many checks, one turnover at 50 s
+        assert g._cookie_ok(p, init, cookie, t), t
+    assert not g._cookie_ok(p, init, cookie, 80.0)              # two turnovers: gone
+    # A cookie is bound to the whole INIT index, not only its low bytes.
+    other = build_init(hk, 0x02000005, init[8:40])
+    assert not g._cookie_ok(p, other, g._cookie(p, init, g._secrets(80.0)[0]), 80.0)
+
+
+def test_the_drone_checks_every_response():
+    g = hs.GroundSessions(MASTER, {3}, 1)
+    ds = hs.DroneSessions(MASTER.derive(3), 1)
+    ds.start(0.0)
+    init = ds.outbox.pop()[0]
+    assert g.on_handshake(init, 0, ("d", 0), 0.0) is None
+    good = g.outbox.pop()[0]
+    flipped = good[:-1] + bytes([good[-1] ^ 1])
+    other_index = good[:8] + (int.from_bytes(good[8:12], "big") ^ 1).to_bytes(4, "big") + good[12:]
+    low_order = hs.build_response(ds.hk, 5, init, bytes(32), b"RUN!")      # MAC fine, a point of order 1
+    for dg, reason in ((good[:-1], "bad_handshake"), (flipped, "bad_handshake"), (other_index, "stale_handshake"),
+                       (low_order, "bad_handshake")):
+        assert ds.on_handshake(dg, 0, None, 0.0) == reason
+        assert ds.current is None and ds.outstanding is not None
+    assert ds.on_handshake(good, 0, None, 0.0) is None and ds.current is not None
+    assert ds.current.peer_run == g.run_id.hex() and ds.outbox[-1][0][1] == TYPE_DATA   # the confirmation
+    assert ds.on_handshake(good, 1, None, 0.0) is None        # its copy from the other link: benign
+    assert ds.on_handshake(flipped, 1, None, 0.0) == "stale_handshake"
+    assert ds.established == [ds.current.session_id]
