@@ -154,7 +154,7 @@ class SecureChannel:
     """
 
     __slots__ = ("sender_id", "peer", "local_index", "peer_index", "session_id", "_send", "_recv",
-                 "counter", "window", "link_highest", "created_at", "confirmed", "peer_run", "_header")
+                 "counter", "window", "link_highest", "created_at", "peer_run", "_header")
 
     def __init__(self, sender_id: int, peer: int, key_id: int, local_index: int, peer_index: int,
                  send_key: DirectionKey, recv_key: DirectionKey, session_id: str, n_links: int, created_at: float):
@@ -170,8 +170,6 @@ class SecureChannel:
         self.link_highest = [0] * n_links
         """Per link, the highest counter authenticated on it (for loss counting)."""
         self.created_at = created_at
-        self.confirmed = False
-        """True once the peer is known to hold the session (it sent on it, or it answered our handshake)."""
         self.peer_run = ""
         """The ground process's run id (hex) on a drone's sessions; sessions with one process share it."""
         self._header = PREFIX.pack(VERSION, TYPE_DATA, key_id, sender_id) + struct.pack(">I", peer_index)

@@ -409,7 +409,6 @@ class DroneSessions:
         up, down, sid = session_keys(self.hk, out.init, data, shared)
         ch = SecureChannel(self.keys.drone, GROUND_ID, self.keys.key_id, out.index, _u32(data, 4), up, down, sid,
                            self.n_links, now)
-        ch.confirmed = True                                 # the ground holds it (it answered)
         ch.peer_run = data[44:48].hex()
         if self.current is not None:
             self.previous, self.previous_until = self.current, now + PREVIOUS_TTL_S
@@ -565,7 +564,6 @@ class GroundSessions:
                     p.pending.remove(pend)
                 elif pend.created_at <= channel.created_at:
                     self._drop_pending(p, pend)             # older answers the drone will never use
-            channel.confirmed = True
             if p.current is not None:
                 self._forget(p.previous)
                 p.previous, p.previous_until = p.current, now + PREVIOUS_TTL_S

@@ -711,3 +711,108 @@ def test_the_drone_checks_every_response():
     assert ds.on_handshake(good, 1, None, 0.0) is None        # its copy from the other link: benign
     assert ds.on_handshake(flipped, 1, None, 0.0) == "stale_handshake"
     assert ds.established == [ds.current.session_id]
+
+
+def test_session_keys_are_pinned_and_derived_as_documented():
+    from cryptography.hazmat.primitives import hashes
+    from cryptography.hazmat.primitives.kdf.hkdf import HKDF
+
+    hk = handshake_keys(MASTER.derive(7))
+    init = build_init(hk, 1, bytes(range(32)))
+    resp = hs.build_response(hk, 2, init, bytes(range(32, 64)), b"RUN!")
+    shared = bytes(range(64, 96))
+    up, down, sid = hs.session_keys(hk, init, resp, shared)
+    # docs/link-protocol.md: HKDF-SHA256, salt = kdf_key, info = "nightshow session v2" || INIT || RESPONSE.
+    out = HKDF(hashes.SHA256(), 40, hk.kdf_key, b"nightshow session v2" + init + resp).derive(shared)
+    assert (up.key, up.salt, down.key, down.salt) == (out[:16], out[16:20], out[20:36], out[36:40])
+    assert (up.key.hex(), up.salt.hex(), down.key.hex(), down.salt.hex(), sid) == (
+        "04a8dd373b8f2865a63f785917cf8697", "3d2a3c64", "553dd11ec884890326734bf0efd1471d", "1d79a766", "9c36f65a")
+
+
+def test_a_fleet_with_another_key_id_shakes_hands():
+    master = hs.MasterKey(7, bytes(range(32)))
+    air = Air()
+    g = air.start_ground(master=master, drones=[3])
+    dr = air.start_drone(3, master=master)
+    air.deliver()
+    assert dr.session_id is not None and g.session_of(3) == dr.session_id
+    assert {r.data[2] for r in air.log} == {7}
+
+
+def test_new_indices_are_never_zero_nor_taken(monkeypatch):
+    draws = iter([0, 5, 5, 9])
+    monkeypatch.setattr(hs.secrets, "randbits", lambda n: next(draws))
+    assert hs._new_index({5}) == 9
+
+
+def test_keyed_handshakes_refill_and_cookies_from_the_ground_expire():
+    g = hs.GroundSessions(MASTER, {3}, 1)
+    hk = handshake_keys(MASTER.derive(3))
+    a = ("d", 0)
+    for k in range(COOKIELESS_BURST):
+        assert g.on_handshake(_fresh_init(hk, 100 + k), 0, a, 0.0) is None
+    assert g.handshakes_answered == COOKIELESS_BURST
+
+    def keyed(index, t):
+        i = _fresh_init(hk, index)
+        g.outbox.clear()
+        where = ("d", index)                                  # cookies to one address are spaced 0.1 s apart
+        assert g.on_handshake(i, 0, where, t) == "cookie_required"
+        cookie = g.outbox[-1][0][8:24]
+        return i, cookie, g.on_handshake(build_init(hk, index, i[8:40], cookie), 0, where, t)
+
+    results = [keyed(200 + k, 0.0)[2] for k in range(hs.KEYED_BURST)]
+    assert results == [None] * hs.KEYED_BURST and keyed(300, 0.0)[2] == "handshake_limited"
+    assert keyed(301, 1.0 / hs.KEYED_PER_S + 0.01)[2] is None         # the keyed allowance refills
+    i, cookie, answer = keyed(302, 0.5)
+    assert answer is None
+    late = build_init(hk, 302, i[8:40], cookie)
+    assert g._cookie_ok(g.peer(3), late, cookie, 0.5 + hs.COOKIE_ROTATE_S)
+    assert not g._cookie_ok(g.peer(3), late, cookie, 0.5 + 2 * hs.COOKIE_ROTATE_S + 0.1)
+    assert g.handshakes_answered == COOKIELESS_BURST + hs.KEYED_BURST + 2
+
+
+def test_the_grounds_memory_of_handshakes_is_bounded():
+    g = hs.GroundSessions(MASTER, {3}, 1)
+    hk = handshake_keys(MASTER.derive(3))
+    a = ("d", 0)
+    t = 0.0
+    indices = []
+    for k in range(hs.MAX_PENDING + 2):                              # unconfirmed answers, 0.01 s apart
+        i = _fresh_init(hk, 500 + k)
+        g.outbox.clear()
+        if g.on_handshake(i, 0, ("d", k), t) == "cookie_required":
+            c = g.outbox[-1][0][8:24]
+            assert g.on_handshake(build_init(hk, 500 + k, i[8:40], c), 0, ("d", k), t) is None
+        indices.append(g.peer(3).pending[-1].channel.local_index)
+        t += 0.01
+    pending = [pd.channel.local_index for pd in g.peer(3).pending]
+    assert pending == indices[-hs.MAX_PENDING:]                      # the oldest answers were dropped...
+    assert all(g.lookup(ix, t) is None for ix in indices[:2])        # ...and forgotten
+    for k in range(hs.SEEN_INITS + 10):                               # many handshakes over a long night
+        t += 2.0
+        assert g.on_handshake(_fresh_init(hk, 1000 + k), 0, a, t) is None
+    assert len(g.peer(3).seen) == hs.SEEN_INITS and len(g._by_index) <= hs.MAX_PENDING
+
+
+def test_stragglers_of_the_old_session_reach_the_ground_for_a_while():
+    f = Fleet()
+    old = f.drone.sessions.current
+    in_flight = [old.seal(_status(k).pack(f.drone.codec._tx)) for k in range(2)]
+    f.drone.sessions._initiate(f.air.clock.now())                    # a rekey completes...
+    f.drone._flush()
+    f.air.deliver()
+    assert f.ground.session_of(3) != old.session_id
+    f.air.clock.advance(PREVIOUS_TTL_S - 0.1)                        # ...and old datagrams still arrive
+    f.air.inject(in_flight[0], ("ground", 0), src=("drone 3.1", 0))
+    f.air.deliver()
+    assert len(f.ground_got) == 1
+    f.air.clock.advance(0.2)                                          # past the grace: gone
+    f.air.inject(in_flight[1], ("ground", 0), src=("drone 3.1", 0))
+    f.air.deliver()
+    assert len(f.ground_got) == 1 and f.ground.receiver.stats[0].rejected.get("unknown_session") == 1
+
+
+def test_the_bucket_refills_at_its_rate():
+    b = hs.TokenBucket(1, 4.0)
+    assert [b.take(0.0), b.take(0.1), b.take(0.26), b.take(0.3)] == [True, False, True, False]
