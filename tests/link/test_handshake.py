@@ -24,6 +24,7 @@ SLOW = settings(max_examples=25, deadline=None, suppress_health_check=[HealthChe
 def test_a_session_is_up_after_one_round_trip_and_carries_both_ways():
     f = Fleet()
     assert f.drone.session_id is not None and f.drone.session_id == f.ground.session_of(3)
+    assert all(not st.rejected for st in f.ground.receiver.stats + f.drone.receiver.stats)   # a clean start
     assert f.ground.send(3, [_cmd(1)]) == 2
     assert f.drone.send([_status(1)]) == 2
     f.air.deliver()
@@ -611,6 +612,13 @@ def test_rate_limiters():
     assert lim.allow("a", 1.20)                                      # a is used again: now the newest
     assert lim.allow("d", 1.21)                                      # full: b and c are past, they go
     assert not lim.allow("a", 1.22) and not lim.allow("d", 1.22)     # the recent ones are still limited
+    # All recent: the one used longest ago goes, whatever order they first came in.
+    lim = hs.AddressLimiter(0.1, 4)
+    assert lim.allow("a", 100.00) and lim.allow("b", 100.05) and lim.allow("c", 100.08)
+    assert lim.allow("a", 100.11)                                    # a again: now the most recent
+    assert lim.allow("d", 100.12)                                    # four: full
+    assert lim.allow("e", 100.13)                                    # nothing past its interval: b, the oldest, goes
+    assert not lim.allow("a", 100.14) and not lim.allow("c", 100.14) and lim.allow("b", 100.14)
 
 
 def _beat():
@@ -811,8 +819,35 @@ def test_stragglers_of_the_old_session_reach_the_ground_for_a_while():
     f.air.inject(in_flight[1], ("ground", 0), src=("drone 3.1", 0))
     f.air.deliver()
     assert len(f.ground_got) == 1 and f.ground.receiver.stats[0].rejected.get("unknown_session") == 1
+    current = f.ground.session_of(3)
+    late = old.seal(_status(9).pack(f.drone.codec._tx))               # and stays gone
+    f.air.inject(late, ("ground", 0), src=("drone 3.1", 0))
+    f.air.deliver()
+    assert f.ground.receiver.stats[0].rejected.get("unknown_session") == 2 and f.ground.session_of(3) == current
+    f.drone.sessions._initiate(f.air.clock.now())                    # and the next rekey is clean
+    f.drone._flush()
+    f.air.deliver()
+    assert f.ground.session_of(3) == f.drone.session_id != current
 
 
 def test_the_bucket_refills_at_its_rate():
     b = hs.TokenBucket(1, 4.0)
     assert [b.take(0.0), b.take(0.1), b.take(0.26), b.take(0.3)] == [True, False, True, False]
+
+
+def test_replays_between_the_answer_and_the_confirmation_displace_nothing():
+    f = Fleet()
+    f.air.clock.advance(100.0)
+    f.air.drop = lambda r: r.data[1] == TYPE_DATA and r.src[0].startswith("drone")     # the confirmation waits
+    f.start_drone()
+    f.air.deliver()
+    held = [r for r in f.air.log if r.data[1] == TYPE_DATA and r.src[0].startswith("drone")][-1]
+    f.air.clock.advance(0.1)
+    for init in _recorded_inits(2):                           # replays answered meanwhile (cookieless allowance)
+        f.air.inject(init, ("ground", 0), src=("attacker", 0))
+    f.air.deliver()
+    f.air.drop = None
+    f.air.clock.advance(0.1)
+    f.air.inject(held.data, ("ground", 0), src=held.src)      # then the real drone's confirmation
+    f.air.deliver()
+    assert f.ground.session_of(3) == f.drone.session_id and f.drone.sessions.handshakes_started == 1
