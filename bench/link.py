@@ -12,8 +12,12 @@ and how long a handshake plus the first command take on loopback.
    the version-1 datagram.
 2. A ground endpoint's receive pipeline (`Receiver.handle`: header, session
    lookup, replay window, AES-GCM open, MAVLink parse, per-link stats) fed 254
-   drones' datagrams: the time per datagram times 2540 per second is its CPU
-   share of one core. Then the same over real loopback sockets for 3 s.
+   drones' datagrams, against the version-1 pipeline rebuilt here (header
+   dataclass, channel by sender, window, open, the duplicate-by-link map,
+   stats, parse) on the same datagrams' contents: the time per datagram
+   times 2540 per second is its CPU share of one core. Then ours over real
+   loopback sockets for 3 s (the drones' timers stopped once their sessions
+   are up, so that the CPU measured is the receiving side's, as before).
 3. The handshake's CPU on each side (X25519, HKDF, HMAC), and over real
    loopback sockets the wall time from a drone endpoint's start to the
    ground's receipt of the acknowledgement of its first command (INIT,
@@ -28,6 +32,7 @@ import statistics
 import struct
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -39,7 +44,7 @@ from link.clock import ManualClock, SystemClock  # noqa: E402
 from link.handshake import DroneSessions, GroundSessions  # noqa: E402
 from link.keys import MasterKey  # noqa: E402
 from link.mavlink import MavCodec  # noqa: E402
-from link.udp import DroneEndpoint, GroundEndpoint, Receiver  # noqa: E402
+from link.udp import Delivery, DroneEndpoint, GroundEndpoint, LinkStats, Receiver  # noqa: E402
 from tests.link.wire import Fleet  # noqa: E402
 
 MASTER = MasterKey(1, bytes(range(32)))
@@ -83,49 +88,114 @@ class V1Channel:
         return plain
 
 
+@dataclass(frozen=True)
+class _V1Header:
+    version: int
+    key_id: int
+    sender: int
+    counter: int
+
+
+class V1Receiver:
+    """The version-1 receive pipeline, as it was (one static-key channel per sender)."""
+
+    def __init__(self, channels: dict, n_links: int):
+        self.channels = channels
+        self.stats = [LinkStats() for _ in range(n_links)]
+        self._codec = MavCodec(255)
+        self.clock = SystemClock()
+        self._accepted_on: dict = {}
+        self._highest: dict = {}
+        self.last_heard_from: dict = {}
+
+    def handle(self, datagram: bytes, link: int):
+        st = self.stats[link]
+        if len(datagram) > 1400 or len(datagram) < 27:
+            st.reject("truncated")
+            return None
+        header = _V1Header(*V1Channel.HEADER.unpack_from(datagram))
+        if header.version != 1:
+            st.reject("bad_version")
+            return None
+        channel = self.channels.get(header.sender)
+        if channel is None or header.key_id != 1:
+            st.reject("unknown_sender")
+            return None
+        key = (header.sender, header.counter)
+        try:
+            plain = channel.open(datagram)
+        except ValueError:
+            st.reject("replayed")
+            return None
+        st.packets += 1
+        now = self.clock.now()
+        st.last_heard = now
+        self.last_heard_from[header.sender] = now
+        self._accepted_on[key] = link
+        if len(self._accepted_on) > 4 * 1024 * max(1, len(self.last_heard_from)):
+            self._accepted_on = dict(list(self._accepted_on.items())[-1024:])
+        k = (link, header.sender)
+        prev = self._highest.get(k)
+        if prev is not None and header.counter >> 32 == prev >> 32 and header.counter > prev + 1:
+            st.lost += header.counter - prev - 1
+        if prev is None or header.counter > prev:
+            self._highest[k] = header.counter
+        result = self._codec.parse(plain)
+        for reason, n in result.rejected.items():
+            st.reject(reason, n)
+        return Delivery("accepted", header.sender, result.messages)
+
+
 def bench_codec(n: int) -> None:
     keys = MASTER.derive(7)
     v1_tx, v1_rx = V1Channel(7, keys.up, keys.down), V1Channel(0, keys.down, keys.up)
     f = Fleet(n_links=1)
     tx_ch, rx_ch = f.drone.sessions.current, f.ground.sessions.sending(3)
     codec = MavCodec(7)
-    msgs = [status(k) for k in range(n)]
-
     plain_tx = d.MAVLink(None, srcSystem=7, srcComponent=1)
-    t0 = time.perf_counter()
-    for m in msgs:
-        plain_rx = d.MAVLink(None)
-        plain_rx.parse_buffer(m.pack(plain_tx))
-    plain = time.perf_counter() - t0
 
-    t0 = time.perf_counter()
-    for m in msgs:
-        codec.parse(v1_rx.open(v1_tx.seal(codec.pack(m))))
-    v1 = time.perf_counter() - t0
+    def run_plain(msgs):
+        for m in msgs:
+            d.MAVLink(None).parse_buffer(m.pack(plain_tx))
 
-    t0 = time.perf_counter()
-    for m in msgs:
-        _, _, frames = rx_ch.open(tx_ch.seal(codec.pack(m)))
-        codec.parse(frames)
-    ours = time.perf_counter() - t0
+    def run_v1(msgs):
+        for m in msgs:
+            codec.parse(v1_rx.open(v1_tx.seal(codec.pack(m))))
 
+    def run_ours(msgs):
+        for m in msgs:
+            codec.parse(rx_ch.open(tx_ch.seal(codec.pack(m)))[2])
+
+    def seal_open_v1(blobs):
+        for b in blobs:
+            v1_rx.open(v1_tx.seal(b))
+
+    def seal_open_ours(blobs):
+        for b in blobs:
+            rx_ch.open(tx_ch.seal(b))
+
+    msgs = [status(k) for k in range(n // 10)]
     blobs = [codec.pack(m) for m in msgs]
-    t0 = time.perf_counter()
-    for b in blobs:
-        v1_rx.open(v1_tx.seal(b))
-    crypto_v1 = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    for b in blobs:
-        rx_ch.open(tx_ch.seal(b))
-    crypto = time.perf_counter() - t0
-    print(f"status message, {n} times:")
-    print(f"  plain pymavlink pack+parse           {n / plain:9.0f} msg/s ({plain / n * 1e6:.1f} us each)")
-    print(f"  version-1 datagram (static keys)     {n / v1:9.0f} msg/s ({v1 / n * 1e6:.1f} us each), "
+    runs = {"plain": (run_plain, msgs), "v1": (run_v1, msgs), "ours": (run_ours, msgs),
+            "crypto_v1": (seal_open_v1, blobs), "crypto": (seal_open_ours, blobs)}
+    took: dict[str, list[float]] = {k: [] for k in runs}
+    for r in range(10):                      # ten rounds of n/10 each, the order rotating: the machine is shared
+        order = list(runs)[r % 5:] + list(runs)[:r % 5]
+        for k in order:
+            fn, arg = runs[k]
+            t0 = time.process_time()
+            fn(arg)
+            took[k].append((time.process_time() - t0) / len(arg))
+    med = {k: statistics.median(v) for k, v in took.items()}
+    plain, v1, ours = med["plain"], med["v1"], med["ours"]
+    print(f"status message, {n} times (median of 10 rounds, CPU time):")
+    print(f"  plain pymavlink pack+parse           {1 / plain:9.0f} msg/s ({plain * 1e6:.1f} us each)")
+    print(f"  version-1 datagram (static keys)     {1 / v1:9.0f} msg/s ({v1 * 1e6:.1f} us each), "
           f"{v1 / plain:.2f}x plain")
-    print(f"  session datagram (ours)              {n / ours:9.0f} msg/s ({ours / n * 1e6:.1f} us each), "
+    print(f"  session datagram (ours)              {1 / ours:9.0f} msg/s ({ours * 1e6:.1f} us each), "
           f"{ours / plain:.2f}x plain; {ours / v1:.3f}x the version-1 datagram")
-    print(f"  of which seal+open: {crypto / n * 1e6:.2f} us (version 1: {crypto_v1 / n * 1e6:.2f} us), "
-          f"{100 * crypto / plain:.0f}% of the plain MAVLink cost")
+    print(f"  of which seal+open: {med['crypto'] * 1e6:.2f} us (version 1: {med['crypto_v1'] * 1e6:.2f} us), "
+          f"{100 * med['crypto'] / plain:.0f}% of the plain MAVLink cost")
 
 
 def bench_ground(seconds: float = 3.0) -> None:
@@ -143,14 +213,32 @@ def bench_ground(seconds: float = 3.0) -> None:
         drones[i] = ds
     rx.stats[0].packets = 0
     codecs = {i: MavCodec(i) for i in drones}
-    dgs = [(drones[i].current.seal(codecs[i].pack(status(k))), i) for k in range(10) for i in drones]
-    t0 = time.perf_counter()
-    for dg, i in dgs:
-        rx.handle(dg, 0, ("drone", i))
-    per = (time.perf_counter() - t0) / len(dgs)
-    assert rx.stats[0].packets == len(dgs), rx.stats[0]
+    frames = [(codecs[i].pack(status(k)), i) for k in range(2) for i in drones]
+    v1_tx = {i: V1Channel(i, MASTER.derive(i).up, MASTER.derive(i).down) for i in drones}
+    v1_rx = V1Receiver({i: V1Channel(0, MASTER.derive(i).down, MASTER.derive(i).up) for i in drones}, 2)
+    ours, v1, ratios = [], [], []
+    rounds = 40
+    for r in range(rounds):                  # short interleaved rounds, alternating which goes first: the
+        dgs = [(drones[i].current.seal(f), i) for f, i in frames]              # machine is shared
+        v1_dgs = [v1_tx[i].seal(f) for f, i in frames]
+        times = {}
+        for which in (("v1", "ours") if r % 2 else ("ours", "v1")):
+            t0 = time.process_time()         # CPU time: another process's turn on the core is not counted
+            if which == "v1":
+                for dg in v1_dgs:
+                    v1_rx.handle(dg, 0)
+            else:
+                for dg, i in dgs:
+                    rx.handle(dg, 0, ("drone", i))
+            times[which] = time.process_time() - t0
+        v1.append(times["v1"] / len(dgs))
+        ours.append(times["ours"] / len(dgs))
+        ratios.append(times["ours"] / times["v1"])
+    assert rx.stats[0].packets == rounds * len(frames) == v1_rx.stats[0].packets
+    per, per_v1 = statistics.median(ours), statistics.median(v1)
     print(f"ground receive pipeline: {per * 1e6:.1f} us per datagram -> {100 * per * 2540:.1f}% of one core "
-          f"for 254 drones x 10 Hz")
+          f"for 254 drones x 10 Hz; the version-1 pipeline {per_v1 * 1e6:.1f} us; median ratio of {rounds} "
+          f"interleaved rounds {statistics.median(ratios):.3f}x (CPU time)")
 
     async def sockets():
         clock = SystemClock()
@@ -161,6 +249,8 @@ def bench_ground(seconds: float = 3.0) -> None:
             await dr.start()
         while sum(ground.session_of(i) is not None for i in range(1, n_drones + 1)) < n_drones:
             await asyncio.sleep(0.01)
+        for dr in eps:                       # from here on the drones only send what was sealed up front
+            dr._poller.cancel()
         packed = [[dr.codec.pack(status(k)) for k in range(int(seconds * 10))] for dr in eps]
         # Senders' sealing is done up front so the measured CPU is the receiving side's.
         sealed = [[dr.sessions.current.seal(p) for p in ps] for dr, ps in zip(eps, packed)]
@@ -174,8 +264,7 @@ def bench_ground(seconds: float = 3.0) -> None:
         cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
         got = ground.receiver.stats[0].packets - before
         print(f"over loopback sockets: {got} of {n_drones * int(seconds * 10)} datagrams in {wall:.1f} s, "
-              f"process CPU {100 * cpu / wall:.1f}% of one core (includes the senders' sendto calls and "
-              f"the drones' handshake timers)")
+              f"process CPU {100 * cpu / wall:.1f}% of one core (includes the senders' sendto calls)")
         ground.close()
         for dr in eps:
             dr.close()

@@ -30,6 +30,7 @@ duplicate only once its own tag has verified.
 
 from __future__ import annotations
 
+import math
 import struct
 
 from ._aead import TAG_BYTES, Aead
@@ -52,7 +53,6 @@ WINDOW = 1024
 """Counters below the highest one seen that the replay window remembers."""
 GROUND_ID = 0
 MAX_COUNTER = (1 << 64) - 1
-_MASK = (1 << WINDOW) - 1
 _MAX_FRAMES = MAX_DATAGRAM - DATA_HEADER_BYTES - TAG_BYTES
 
 FRESH, DUPLICATE = 0, 1
@@ -83,19 +83,24 @@ class SendCounter:
 class ReplayWindow:
     """Counters one receiver accepted in one session, per link.
 
-    Bit k of `seen[l]` says counter `highest - k` was accepted on link l. Each
-    bitmap is `WINDOW` bits, whatever the jumps: a counter `WINDOW` or more
-    beyond the highest clears them instead of shifting.
+    One integer holds every link's bits, interleaved: bit `n_links * k + l`
+    says counter `highest - k` was accepted on link l, for k below `WINDOW`.
+    So a new counter costs one shift whatever the number of links, and the
+    window stays `WINDOW * n_links` bits whatever the jumps: a counter
+    `WINDOW` or more beyond the highest clears it instead of shifting.
 
     Args:
         n_links: links the datagrams may arrive on.
     """
 
-    __slots__ = ("highest", "seen")
+    __slots__ = ("highest", "bits", "_n", "_mask", "_any")
 
     def __init__(self, n_links: int):
         self.highest = 0
-        self.seen = [0] * n_links
+        self.bits = 0
+        self._n = n_links
+        self._mask = (1 << (WINDOW * n_links)) - 1
+        self._any = (1 << n_links) - 1
 
     def classify(self, counter: int, link: int) -> int:
         """FRESH, DUPLICATE (accepted on another link only), or raise; changes nothing.
@@ -112,29 +117,20 @@ class ReplayWindow:
         age = self.highest - counter
         if age >= WINDOW or counter <= 0:
             raise ReplayError(f"counter {counter} is too old for the window (highest {self.highest})")
-        bit = 1 << age
-        if self.seen[link] & bit:
+        here = self.bits >> (age * self._n)
+        if (here >> link) & 1:
             raise ReplayError(f"counter {counter} already seen on link {link}")
-        for bits in self.seen:
-            if bits & bit:
-                return DUPLICATE
-        return FRESH
+        return DUPLICATE if here & self._any else FRESH
 
     def commit(self, counter: int, link: int) -> None:
         """Record `counter` as accepted on `link` (call only after its tag verified)."""
         shift = counter - self.highest
-        seen = self.seen
         if shift > 0:
-            if shift >= WINDOW:
-                for i in range(len(seen)):
-                    seen[i] = 0
-            else:
-                for i in range(len(seen)):
-                    seen[i] = (seen[i] << shift) & _MASK
+            self.bits = 0 if shift >= WINDOW else (self.bits << (shift * self._n)) & self._mask
             self.highest = counter
-            seen[link] |= 1
+            self.bits |= 1 << link
         else:
-            seen[link] |= 1 << -shift
+            self.bits |= 1 << (-shift * self._n + link)
 
 
 class SecureChannel:
@@ -154,7 +150,8 @@ class SecureChannel:
     """
 
     __slots__ = ("sender_id", "peer", "local_index", "peer_index", "session_id", "_send", "_recv",
-                 "counter", "window", "link_highest", "created_at", "peer_run", "_header")
+                 "counter", "window", "link_highest", "created_at", "peer_run", "last_rx", "addrs", "pending",
+                 "expires", "_header")
 
     def __init__(self, sender_id: int, peer: int, key_id: int, local_index: int, peer_index: int,
                  send_key: DirectionKey, recv_key: DirectionKey, session_id: str, n_links: int, created_at: float):
@@ -172,6 +169,14 @@ class SecureChannel:
         self.created_at = created_at
         self.peer_run = ""
         """The ground process's run id (hex) on a drone's sessions; sessions with one process share it."""
+        self.last_rx: float | None = None
+        """Clock time of the last datagram authenticated under this session."""
+        self.addrs: list = [None] * n_links
+        """Per link, where the last datagram authenticated under this session came from (None: not yet)."""
+        self.pending = False
+        """True while the ground waits for the drone's first datagram under it (then it takes over)."""
+        self.expires = math.inf
+        """Clock time after which it is no longer accepted (set when a newer session replaces it)."""
         self._header = PREFIX.pack(VERSION, TYPE_DATA, key_id, sender_id) + struct.pack(">I", peer_index)
 
     def __repr__(self) -> str:

@@ -313,11 +313,13 @@ class DroneSessions:
         self.current: SecureChannel | None = None
         """The session we send on."""
         self.previous: SecureChannel | None = None
-        """The session replaced last, accepted until `previous_until`."""
-        self.previous_until = 0.0
+        """The session replaced last, accepted until its `expires`."""
+        self.by_index: dict[int, SecureChannel] = {}
+        """Our index -> session, for the receive path (current and previous)."""
+        self.senders = frozenset({GROUND_ID})
+        """Who may talk to a drone: the ground station only."""
         self.outstanding: _Outstanding | None = None
-        self.last_heard: float | None = None
-        """Clock time of the last authenticated datagram from the ground."""
+        self._answered_at: float | None = None
         self.handshakes_started = 0
         self.established: list[str] = []
         """Session ids in the order they were established."""
@@ -328,21 +330,23 @@ class DroneSessions:
     def __repr__(self) -> str:
         return f"DroneSessions(drone={self.keys.drone}, session={self.current and self.current.session_id})"
 
-    def knows(self, sender: int) -> bool:
-        """Only the ground station talks to a drone."""
-        return sender == GROUND_ID
+    @property
+    def last_heard(self) -> float | None:
+        """Clock time of the last authenticated word from the ground (a datagram, or the handshake's answer)."""
+        times = [t for t in (self._answered_at, self.current and self.current.last_rx,
+                             self.previous and self.previous.last_rx) if t is not None]
+        return max(times) if times else None
 
     def lookup(self, index: int, now: float) -> SecureChannel | None:
-        """The session a datagram addressed to `index` belongs to."""
-        cur = self.current
-        if cur is not None and cur.local_index == index:
-            return cur
-        prev = self.previous
-        if prev is not None and prev.local_index == index:
-            if now <= self.previous_until:
-                return prev
+        """The session a datagram addressed to `index` belongs to (the receive path inlines this)."""
+        ch = self.by_index.get(index)
+        return ch if ch is None or now <= ch.expires else self.expire(ch)
+
+    def expire(self, ch: SecureChannel) -> None:
+        """Forget a replaced session whose grace is over; returns None (no session)."""
+        self.by_index.pop(ch.local_index, None)
+        if ch is self.previous:
             self.previous = None
-        return None
 
     def sending(self) -> SecureChannel | None:
         """The session to seal with (None before the first handshake completes)."""
@@ -366,18 +370,22 @@ class DroneSessions:
         elif now - cur.created_at >= REKEY_AFTER_S or cur.counter.value >= REKEY_AFTER_MESSAGES:
             self._initiate(now)
 
+    def next_due(self) -> float:
+        """Clock time of the next moment `poll` might act (a retry, silence, age); it may act later."""
+        out, cur = self.outstanding, self.current
+        if out is not None:
+            return out.started_at + HANDSHAKE_RETRY_S
+        if cur is None or self.last_heard is None:
+            return float("-inf")
+        return min(self.last_heard + SILENCE_REKEY_S, cur.created_at + REKEY_AFTER_S)
+
     def _initiate(self, now: float) -> None:
         private = X25519PrivateKey.generate()
-        taken = {s.local_index for s in (self.current, self.previous) if s is not None}
-        index = _new_index(taken)
+        index = _new_index(self.by_index)
         init = build_init(self.hk, index, _public(private))
         self.outstanding = _Outstanding(index, private, init, now)
         self.handshakes_started += 1
         self.outbox.append((init, None, None))
-
-    def on_authenticated(self, channel: SecureChannel, link: int, addr, now: float, fresh: bool) -> None:
-        """A data datagram verified under `channel`."""
-        self.last_heard = now
 
     def on_unknown_session(self, sender: int, index: int, counter: int, link: int, addr, now: float) -> None:
         """A data datagram for no session we hold: nothing to do (a drone initiates by itself)."""
@@ -411,10 +419,14 @@ class DroneSessions:
                            self.n_links, now)
         ch.peer_run = data[44:48].hex()
         if self.current is not None:
-            self.previous, self.previous_until = self.current, now + PREVIOUS_TTL_S
+            if self.previous is not None:
+                self.by_index.pop(self.previous.local_index, None)
+            self.previous = self.current
+            self.previous.expires = now + PREVIOUS_TTL_S
         self.current = ch
+        self.by_index[ch.local_index] = ch
         self.outstanding = None
-        self.last_heard = now
+        self._answered_at = now
         self._last_response = data
         self.established.append(sid)
         # An empty datagram at once: it confirms the session to the ground, which then sends on it.
@@ -471,11 +483,9 @@ class _Peer:
     hk: HandshakeKeys
     current: SecureChannel | None = None
     previous: SecureChannel | None = None
-    previous_until: float = 0.0
+    """The session replaced last, accepted until its `expires`."""
     pending: list[_Pending] = field(default_factory=list)
     seen: dict[bytes, float] = field(default_factory=dict)
-    addrs: list = field(default_factory=list)
-    """Per link, the address the drone's current session was last authenticated from (None: not heard)."""
     cookieless: TokenBucket = field(default_factory=lambda: TokenBucket(COOKIELESS_BURST, COOKIELESS_PER_S))
     keyed: TokenBucket = field(default_factory=lambda: TokenBucket(KEYED_BURST, KEYED_PER_S))
 
@@ -493,9 +503,11 @@ class GroundSessions:
         self._master = master
         self.key_id = master.key_id
         self.allowed = allowed
+        self.senders = allowed
+        """Who may talk to the ground: the drones allowed."""
         self.n_links = n_links
         self._peers: dict[int, _Peer] = {}
-        self._by_index: dict[int, SecureChannel] = {}
+        self.by_index: dict[int, SecureChannel] = {}
         self._replies = AddressLimiter(REPLY_INTERVAL_S, REPLY_TABLE)
         self._cookie_secret = (secrets.token_bytes(32), secrets.token_bytes(32))
         self._cookie_born: float | None = None
@@ -507,17 +519,13 @@ class GroundSessions:
         """Datagrams to send: (bytes, link, address)."""
 
     def __repr__(self) -> str:
-        return f"GroundSessions(drones={len(self.allowed)}, sessions={len(self._by_index)}, <keys hidden>)"
-
-    def knows(self, sender: int) -> bool:
-        """Whether `sender` is a drone allowed to talk."""
-        return sender in self.allowed
+        return f"GroundSessions(drones={len(self.allowed)}, sessions={len(self.by_index)}, <keys hidden>)"
 
     def peer(self, drone: int) -> _Peer | None:
         """The session state of one drone (None when not allowed)."""
         p = self._peers.get(drone)
         if p is None and drone in self.allowed:
-            p = self._peers[drone] = _Peer(handshake_keys(self._master.derive(drone)), addrs=[None] * self.n_links)
+            p = self._peers[drone] = _Peer(handshake_keys(self._master.derive(drone)))
         return p
 
     def sending(self, drone: int) -> SecureChannel | None:
@@ -527,49 +535,46 @@ class GroundSessions:
 
     def addresses(self, drone: int) -> list:
         """Per link, where the drone's current session was heard from (None: not heard on that link)."""
-        p = self._peers.get(drone)
-        return list(p.addrs) if p is not None else [None] * self.n_links
+        ch = self.sending(drone)
+        return list(ch.addrs) if ch is not None else [None] * self.n_links
 
     def lookup(self, index: int, now: float) -> SecureChannel | None:
         """The session a datagram addressed to `index` belongs to (current, recent previous or pending)."""
-        ch = self._by_index.get(index)
-        if ch is None:
-            return None
-        p = self._peers[ch.peer]
-        if ch is p.previous and now > p.previous_until:
-            self._forget(ch)
-            p.previous = None
-            return None
         # A pending session is found however late its confirmation comes (a ground stalled for seconds must
         # not lock the drone out: only the drone can seal under its keys); pendings are swept, for memory,
-        # when the next INIT comes.
-        return ch
+        # when the next INIT comes. Only a replaced session expires. (The receive path inlines this.)
+        ch = self.by_index.get(index)
+        return ch if ch is None or now <= ch.expires else self.expire(ch)
+
+    def expire(self, ch: SecureChannel) -> None:
+        """Forget a replaced session whose grace is over; returns None (no session)."""
+        self._forget(ch)
+        p = self._peers[ch.peer]
+        if ch is p.previous:
+            p.previous = None
 
     def _forget(self, ch: SecureChannel | None) -> None:
         if ch is not None:
-            self._by_index.pop(ch.local_index, None)
+            self.by_index.pop(ch.local_index, None)
 
     def _drop_pending(self, p: _Peer, pend: _Pending) -> None:
         p.pending.remove(pend)
         self._forget(pend.channel)
 
-    def on_authenticated(self, channel: SecureChannel, link: int, addr, now: float, fresh: bool) -> None:
-        """A data datagram verified under `channel`: confirm a pending session, learn the drone's address."""
+    def confirm(self, channel: SecureChannel, now: float) -> None:
+        """The drone's first datagram under a pending session verified: it takes over from the current one."""
         p = self._peers[channel.peer]
-        if channel is p.previous:
-            return                                          # stragglers teach nothing
-        if channel is not p.current:                        # the drone's first datagram under a new session
-            for pend in list(p.pending):
-                if pend.channel is channel:
-                    p.pending.remove(pend)
-                elif pend.created_at <= channel.created_at:
-                    self._drop_pending(p, pend)             # older answers the drone will never use
-            if p.current is not None:
-                self._forget(p.previous)
-                p.previous, p.previous_until = p.current, now + PREVIOUS_TTL_S
-            p.current = channel
-        if addr is not None:
-            p.addrs[link] = addr
+        for pend in list(p.pending):
+            if pend.channel is channel:
+                p.pending.remove(pend)
+            elif pend.created_at <= channel.created_at:
+                self._drop_pending(p, pend)             # older answers the drone will never use
+        channel.pending = False
+        if p.current is not None:
+            self._forget(p.previous)
+            p.previous = p.current
+            p.previous.expires = now + PREVIOUS_TTL_S
+        p.current = channel
 
     def on_unknown_session(self, sender: int, index: int, counter: int, link: int, addr, now: float) -> None:
         """A drone's datagram for a session we do not hold (we restarted): hint it to start a new one."""
@@ -613,17 +618,18 @@ class GroundSessions:
             shared = private.exchange(X25519PublicKey.from_public_bytes(data[8:40]))
         except ValueError:
             return "bad_handshake"
-        index = _new_index(self._by_index)
+        index = _new_index(self.by_index)
         response = build_response(p.hk, index, data, _public(private), self.run_id)
         up, down, sid = session_keys(p.hk, data, response, shared)
         ch = SecureChannel(GROUND_ID, p.hk.drone, self.key_id, index, _u32(data, 4), down, up, sid, self.n_links, now)
+        ch.pending = True
         for pend in list(p.pending):
             if now - pend.created_at > PENDING_TTL_S:
                 self._drop_pending(p, pend)
         if len(p.pending) >= MAX_PENDING:
             self._drop_pending(p, p.pending[0])
         p.pending.append(_Pending(ch, mac, response, now, {link: now}))
-        self._by_index[index] = ch
+        self.by_index[index] = ch
         p.seen[mac] = now
         if len(p.seen) > SEEN_INITS:
             del p.seen[next(iter(p.seen))]

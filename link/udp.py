@@ -33,7 +33,7 @@ from typing import Callable, Iterable
 
 from ._aead import TAG_BYTES
 from .channel import (DATA_HEADER_BYTES, DUPLICATE, MAX_DATAGRAM, PREFIX_BYTES, TYPE_COOKIE, TYPE_DATA,
-                      TYPE_HINT, TYPE_INIT, TYPE_RESPONSE, VERSION, SecureChannel)
+                      TYPE_HINT, TYPE_INIT, TYPE_RESPONSE, VERSION)
 from .clock import Clock
 from .errors import AuthenticationError, LinkError, ReplayError
 from .handshake import DroneSessions, GroundSessions
@@ -47,8 +47,9 @@ GCS_SYSTEM_ID = 255
 """MAVLink system id the ground station uses inside frames."""
 
 _HANDSHAKE_TYPES = (TYPE_INIT, TYPE_RESPONSE, TYPE_COOKIE, TYPE_HINT)
-POLL_S = 0.05
-"""Wall seconds between a drone endpoint's checks of its handshake timers."""
+POLL_MIN_S, POLL_MAX_S = 0.01, 1.0
+"""A drone endpoint sleeps until its next handshake timer is due, within these wall seconds (a datagram
+that moves the timer later only makes a wake-up find nothing to do)."""
 
 
 @dataclass
@@ -159,14 +160,16 @@ class Receiver:
         if key_id != self.key_id:
             return self._reject(st, "wrong_key", sender)
         sessions = self.sessions
-        if not sessions.knows(sender):
+        if sender not in sessions.senders:
             return self._reject(st, "unknown_sender", sender)
         now = self.clock.now()
         if kind == TYPE_DATA:
             if n < DATA_HEADER_BYTES + TAG_BYTES:
                 return self._reject(st, "truncated", sender)
             index = int.from_bytes(datagram[4:8], "big")
-            ch = sessions.lookup(index, now)
+            ch = sessions.by_index.get(index)                   # sessions.lookup, inlined: the hot path
+            if ch is not None and now > ch.expires:
+                ch = sessions.expire(ch)
             if ch is None or ch.peer != sender:
                 sessions.on_unknown_session(sender, index, int.from_bytes(datagram[8:16], "big"), link, addr, now)
                 return self._reject(st, "unknown_session", sender)
@@ -176,15 +179,28 @@ class Receiver:
                 return self._reject(st, "replayed", sender)
             except AuthenticationError:
                 return self._reject(st, "bad_tag", sender)
-            st.last_heard = now
+            # Authenticated (a duplicate too): it may teach where the peer is on this link.
+            st.last_heard = ch.last_rx = now
+            if addr is not None:
+                ch.addrs[link] = addr
             st.lost += ch.note_link(counter, link)
-            sessions.on_authenticated(ch, link, addr, now, status != DUPLICATE)
+            if ch.pending:
+                sessions.confirm(ch, now)
             if status == DUPLICATE:
                 st.duplicates += 1
                 return Delivery("duplicate", sender, [])
             st.packets += 1
             self.last_heard_from[sender] = now
-            return self._deliver(st, ch, sender, plain, link)
+            if not plain:
+                return Delivery("accepted", sender, [])        # a keep-alive
+            result = self._codec.parse(plain)
+            for reason, n in result.rejected.items():
+                st.reject(reason, n)
+            if self.on_message is not None:
+                self.session_id, self.peer_run = ch.session_id, ch.peer_run
+                for m in result.messages:
+                    self.on_message(sender, m, link)
+            return Delivery("accepted", sender, result.messages)
         if kind in _HANDSHAKE_TYPES:
             reason = sessions.on_handshake(datagram, link, addr, now)
             if reason is not None:
@@ -192,18 +208,6 @@ class Receiver:
             st.handshakes += 1
             return Delivery("handshake", sender, [])
         return self._reject(st, "unknown_type", sender)
-
-    def _deliver(self, st: LinkStats, ch: SecureChannel, sender: int, plain: bytes, link: int) -> Delivery:
-        if not plain:
-            return Delivery("accepted", sender, [])            # a keep-alive
-        result = self._codec.parse(plain)
-        for reason, n in result.rejected.items():
-            st.reject(reason, n)
-        if self.on_message is not None:
-            self.session_id, self.peer_run = ch.session_id, ch.peer_run
-            for m in result.messages:
-                self.on_message(sender, m, link)
-        return Delivery("accepted", sender, result.messages)
 
 
 class _Protocol(asyncio.DatagramProtocol):
@@ -472,8 +476,10 @@ class DroneEndpoint(_Endpoint):
         self._flush()
 
     async def _poll_forever(self) -> None:
+        speed = float(getattr(self.clock, "speed", 1.0))            # a scaled clock runs its timers faster
         while True:
-            await asyncio.sleep(POLL_S)
+            wait = (self.sessions.next_due() - self.clock.now()) / speed
+            await asyncio.sleep(min(max(wait, POLL_MIN_S), POLL_MAX_S))
             self.poll()
 
     def poll(self) -> None:

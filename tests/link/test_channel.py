@@ -161,7 +161,7 @@ def test_any_jump_costs_the_window_not_the_jump(counters):
             except ReplayError:
                 continue
             w.commit(c, 0)
-            assert all(bits.bit_length() <= WINDOW for bits in w.seen)
+            assert w.bits.bit_length() <= 2 * WINDOW
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()

@@ -230,7 +230,7 @@ def test_a_command_in_flight_during_a_rekey_still_arrives():
 def _snapshot(f: Fleet):
     g = f.ground.sessions
     p = g.peer(3)
-    return (f.drone.session_id, f.ground.session_of(3), len(p.pending), dict(g._by_index).keys(),
+    return (f.drone.session_id, f.ground.session_of(3), len(p.pending), dict(g.by_index).keys(),
             f.drone.sessions.outstanding, f.drone.sessions.handshakes_started, g.handshakes_answered)
 
 
@@ -394,7 +394,7 @@ def test_a_huge_counter_jump_from_the_peer_costs_nothing():
     f.drone.send([_status(1)])
     f.air.deliver()
     w = f.ground.sessions.sending(3).window
-    assert w.highest == 1 << 63 and all(b.bit_length() <= WINDOW for b in w.seen)
+    assert w.highest == 1 << 63 and w.bits.bit_length() <= 2 * WINDOW
     assert len(f.ground_got) == 1
 
 
@@ -676,13 +676,14 @@ def test_sessions_replaced_twice_are_gone_for_good():
     f.air.deliver()
     assert f.ground.receiver.stats[0].rejected.get("unknown_session") == 1
     assert f.ground.session_of(3) == f.drone.session_id != first.session_id
-    assert len(f.ground.sessions._by_index) == 2                # current and previous, nothing older
+    assert len(f.ground.sessions.by_index) == 2                # current and previous, nothing older
     # The drone's own previous session: taken until its grace ends, then forgotten (and stays so).
     d_ = f.drone.sessions
     prev = d_.previous
-    assert d_.lookup(prev.local_index, d_.previous_until) is prev
-    assert d_.lookup(prev.local_index, d_.previous_until + 0.01) is None
-    assert d_.lookup(prev.local_index, d_.previous_until + 0.02) is None and d_.previous is None
+    assert d_.lookup(prev.local_index, prev.expires) is prev
+    assert d_.lookup(prev.local_index, prev.expires + 0.01) is None
+    assert d_.lookup(prev.local_index, prev.expires + 0.02) is None and d_.previous is None
+    assert set(d_.by_index) == {d_.current.local_index}
 
 
 def test_the_cookie_secret_turns_over_once_a_period():
@@ -800,7 +801,7 @@ def test_the_grounds_memory_of_handshakes_is_bounded():
     for k in range(hs.SEEN_INITS + 10):                               # many handshakes over a long night
         t += 2.0
         assert g.on_handshake(_fresh_init(hk, 1000 + k), 0, a, t) is None
-    assert len(g.peer(3).seen) == hs.SEEN_INITS and len(g._by_index) <= hs.MAX_PENDING
+    assert len(g.peer(3).seen) == hs.SEEN_INITS and len(g.by_index) <= hs.MAX_PENDING
 
 
 def test_stragglers_of_the_old_session_reach_the_ground_for_a_while():
@@ -851,3 +852,16 @@ def test_replays_between_the_answer_and_the_confirmation_displace_nothing():
     f.air.inject(held.data, ("ground", 0), src=held.src)      # then the real drone's confirmation
     f.air.deliver()
     assert f.ground.session_of(3) == f.drone.session_id and f.drone.sessions.handshakes_started == 1
+
+
+def test_the_next_timer_is_where_poll_acts():
+    f = Fleet()
+    ds = f.drone.sessions
+    due = ds.next_due()
+    assert due == ds.last_heard + SILENCE_REKEY_S
+    f.air.clock.advance(due - f.air.clock.now() - 0.01)
+    f.drone.poll()
+    assert ds.outstanding is None                             # not yet
+    f.air.clock.advance(0.01)
+    f.drone.poll()
+    assert ds.outstanding is not None and ds.next_due() == ds.outstanding.started_at + HANDSHAKE_RETRY_S
