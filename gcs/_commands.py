@@ -265,6 +265,13 @@ def cmd_rehearse(args: argparse.Namespace) -> int:
     return status
 
 
+def _note_open_preview(host: str, port: int) -> None:
+    from .access import is_loopback
+
+    if not is_loopback(host):
+        print(_PREVIEW_NOTE.format(host=host, port=port), file=sys.stderr)
+
+
 def cmd_preview(args: argparse.Namespace) -> int:
     """`nightshow preview FILE`."""
     import asyncio
@@ -274,10 +281,7 @@ def cmd_preview(args: argparse.Namespace) -> int:
     from .preview import Preview
 
     show = read_show(args.show)
-    from .access import is_loopback
-
-    if not is_loopback(args.host):
-        print(_PREVIEW_NOTE.format(host=args.host, port=args.port), file=sys.stderr)
+    _note_open_preview(args.host, args.port)
     pv = Preview(show, args.host, args.port)
     print(f"preview on http://{args.host}:{args.port}", flush=True)
     asyncio.run(pv.run(asyncio.Event()))

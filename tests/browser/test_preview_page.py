@@ -1,4 +1,4 @@
-"""`nightshow preview` in headless Chromium: timeline, play control, validation summary; the GCS host warning."""
+"""`nightshow preview` in headless Chromium: timeline, play control, validation summary; the open-preview note."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import time
 
 from choreography.compile import compile_show
 from choreography.source import parse_show
-from gcs._commands import _check_host
+from gcs._commands import _note_open_preview
 from gcs.preview import Preview
 from tests.browser.conftest import free_port, serving
 from tests.conftest import ROOT
@@ -35,8 +35,9 @@ def test_preview_plays_the_show(browser, artifacts):
         page.close()
 
 
-def test_binding_beyond_loopback_warns(capsys):
-    _check_host("127.0.0.1", 8080)
+def test_a_preview_beyond_loopback_says_it_is_open(capsys):
+    # The preview has no commands and no token; the dashboard's gate is tested in tests/gcs/test_access.py.
+    _note_open_preview("127.0.0.1", 8080)
     assert capsys.readouterr().err == ""
-    _check_host("0.0.0.0", 8080)
-    assert "anyone who can reach 0.0.0.0:8080 can command the fleet" in capsys.readouterr().err
+    _note_open_preview("0.0.0.0", 8080)
+    assert "anyone who can reach 0.0.0.0:8080 can watch it (it has no commands)" in capsys.readouterr().err
