@@ -159,6 +159,41 @@ def test_a_websocket_client_with_a_foreign_origin_gets_nothing(dashboard):
         assert _receive_some(ws) >= 1
 
 
+def test_every_command_asks_the_clients_own_handshake(dashboard):
+    """The panels' `may_command(client)` re-checks the handshake of that client's own connection."""
+    from types import SimpleNamespace
+
+    import viser
+
+    gs, port = dashboard
+    assert gs.may_command == gs.access.may_command and gs.h_commands.allowed == gs.access.may_command
+    with connect(f"ws://127.0.0.1:{port}/", origin=f"http://127.0.0.1:{port}",
+                 additional_headers={"Cookie": f"{COOKIE_PREFIX}{port}={TOKEN}"},
+                 subprotocols=[f"viser-v{viser.__version__}"], open_timeout=10) as ws:
+        assert _receive_some(ws) >= 1
+        # viser lists a client once its page reports a camera; the handle needs only its id and server.
+        infra = gs.server._websock_server
+        (cid,) = infra._live_connections
+        client = SimpleNamespace(client_id=cid, _viser_server=gs.server)
+        assert gs.access.may_command(client)
+        # The same client seen through a connection without the token, or without its own Origin: refused.
+        real = infra._live_connections[client.client_id]
+        for headers in ({"Host": f"127.0.0.1:{port}", "Origin": f"http://127.0.0.1:{port}", "Upgrade": "websocket"},
+                        {"Host": f"127.0.0.1:{port}", "Origin": "http://evil.example", "Upgrade": "websocket",
+                         "Cookie": f"{COOKIE_PREFIX}{port}={TOKEN}"}):
+            fake = SimpleNamespace(request=SimpleNamespace(path="/", headers=headers))
+            infra._live_connections[client.client_id] = fake
+            try:
+                assert not gs.access.may_command(client)
+            finally:
+                infra._live_connections[client.client_id] = real
+        assert gs.access.may_command(client)
+    # A closed client, or anything that is not a viser client, may not command.
+    wait(lambda: not infra._live_connections, "the connection gone")
+    assert not gs.access.may_command(client)
+    assert not gs.access.may_command(object())
+
+
 def test_the_page_itself_is_refused_without_the_token(dashboard):
     gs, port = dashboard
     with pytest.raises(urllib.error.HTTPError) as exc:
