@@ -88,6 +88,8 @@ class GroundStation:
         self.gui = gui
         self.link_addrs: list[tuple[str, int]] = []
         self._redraws = 0
+        self._sent: dict[int, object] = {}
+        """Sequence number -> the command's messages for one drone (drone -> list), to repeat them."""
         self.audio: AudioPanel | None = None
 
     @property
@@ -120,8 +122,9 @@ class GroundStation:
         code = getattr(d, f"NS_CMD_{name.upper()}")
         targets = tuple(n for n in (drones or sorted(self.registry.drones)) if n <= NETWORK_SIZE)
         pending = self.registry.new_command(name, targets)
+        self._remember(pending.seq, lambda n: [d.MAVLink_ns_fleet_command_message(pending.seq, n, code)])
         for n in targets:
-            self.endpoint.send(n, [d.MAVLink_ns_fleet_command_message(pending.seq, n, code)])
+            self.endpoint.send(n, self._sent[pending.seq](n))
 
     def send_takeoff(self, t1: float, t2: float, path_id: int = 1) -> None:
         """takeoff(h, t1, n, t2) to every drone heard; h is the compiled take-off altitude.
@@ -133,6 +136,7 @@ class GroundStation:
                                             effect_after=self.clock.now() + (t1 - self.clock.utc()))
         msg = d.MAVLink_ns_takeoff_message(int(t1 * 1000), int(t2 * 1000), pending.seq,
                                            int(round(self.show.takeoff_altitude_m * 100)), 0, path_id)
+        self._remember(pending.seq, lambda n: [msg])
         for n in targets:
             self.endpoint.send(n, [msg])
 
@@ -148,8 +152,28 @@ class GroundStation:
         o = self.show.origin
         msg = d.MAVLink_ns_origin_sync_message(int(o.lat_deg * 1e7), int(o.lon_deg * 1e7), int(o.amsl_m * 1000),
                                                pending.seq, int(round(self.show.heading_deg * 100)) % 36000, 0)
+        self._remember(pending.seq, lambda n: [msg])
         for n in targets:
             self.endpoint.send(n, [msg])
+
+    def _remember(self, seq: int, messages) -> None:
+        self._sent[seq] = messages
+        for old in [s for s in self._sent if s not in self.registry.commands]:
+            del self._sent[old]                          # the registry forgot it: nothing to repeat
+
+    def repeat_unanswered(self, seq: int) -> tuple[int, ...]:
+        """Send command `seq` again, under the same sequence number, to its drones that have not answered.
+
+        A datagram or its answer lost on every radio leaves a command unanswered; a drone answers a repeat
+        again and obeys it once (`onboard.live`). Returns the drones it went to again.
+        """
+        cmd, messages = self.registry.commands.get(seq), self._sent.get(seq)
+        if cmd is None or messages is None:
+            return ()
+        again = tuple(n for n in cmd.drones if n not in cmd.acks)
+        for n in again:
+            self.endpoint.send(n, messages(n))
+        return again
 
     @property
     def url(self) -> str | None:

@@ -254,6 +254,7 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
         await _wait(signals, lambda: all(v.flags & d.NS_LL_PREFLIGHT_OK for v in gs.registry.drones.values()),
                     60.0, "the pre-flight checks", procs)
         gs.send_origin_sync()
+        origin = max(gs.registry.commands)
         if cfg.start_utc is None:
             t1 = math.ceil((clock.utc() + cfg.start_in_s) / 0.02) * 0.02
         else:
@@ -267,8 +268,11 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
         print(f"rehearsal: {n} drones, take-off at simulated UTC {t1:.3f}, path at {t2:.3f} "
               f"(speed {cfg.speed:g}x)", flush=True)
         take = max(gs.registry.commands)
+        # A command or its answer lost on both radios is sent again (same sequence number: obeyed once).
         await _wait(signals, lambda: len(gs.registry.commands[take].acks) == n, 30.0, "takeoff acknowledgements",
-                    procs)
+                    procs, missing=lambda: "none from drone(s) " + ", ".join(
+                        str(k) for k in range(1, n + 1) if k not in gs.registry.commands[take].acks),
+                    repeat=lambda: (gs.repeat_unanswered(origin), gs.repeat_unanswered(take)))
         refused = {k: why for k, (r, why) in gs.registry.commands[take].acks.items() if r != "accepted"}
         if refused:
             raise RehearsalError(f"takeoff refused by drone(s) {', '.join(f'{k} ({w})' for k, w in refused.items())}")
@@ -377,9 +381,15 @@ async def _land_all(gs: GroundStation, clock, cfg: RehearsalConfig, procs, signa
         print(f"rehearsal: stopping without waiting for the landing ({exc})", flush=True)
 
 
-async def _wait(signals: _Signals, cond, wall_timeout: float, what: str, procs) -> None:
+async def _wait(signals: _Signals, cond, wall_timeout: float, what: str, procs, missing=None, repeat=None,
+                every_s: float = 0.5) -> None:
+    """Wait until `cond()`; `missing()` says what is still missing on a timeout; `repeat()` runs every `every_s`."""
     end = time.monotonic() + wall_timeout
+    again = time.monotonic() + every_s
     while not cond():
+        if repeat is not None and time.monotonic() >= again:
+            repeat()
+            again = time.monotonic() + every_s
         if (name := signals.take()) is not None:
             raise _Interrupted(name)
         dead = [k + 1 for k, p in enumerate(procs) if p.poll() is not None]
@@ -388,7 +398,7 @@ async def _wait(signals: _Signals, cond, wall_timeout: float, what: str, procs) 
             raise RehearsalError(f"drone {dead[0]}'s process exited ({err[-1] if err else 'no message'}) "
                                  f"while waiting for {what}")
         if time.monotonic() > end:
-            raise RehearsalError(f"timed out waiting for {what}")
+            raise RehearsalError(f"timed out waiting for {what}" + (f" ({missing()})" if missing is not None else ""))
         await asyncio.sleep(0.05)
 
 

@@ -362,9 +362,10 @@ class Air:
             cap = self._captured[r]
             data, to = self.rng.choice(cap) if cap else (None, None)
             datagram = forge(kind, data, self.rng)
-            # Alternate targets: the ground station, then the drone a captured downlink datagram went to.
+            # Alternate targets: the ground station, then the drone a captured downlink datagram went to;
+            # shifted by one each round of the kinds, so that each kind reaches both sides whatever their count.
             drones = list(self._upstream[r])
-            if k % 2 == 0 or not drones:
+            if (k + k // len(FORGERIES)) % 2 == 0 or not drones:
                 sock = next(iter(self._upstream[r].values()), None) or self._front[r]
                 target = self.ground[r]
             else:

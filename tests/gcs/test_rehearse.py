@@ -31,6 +31,7 @@ def _rehearse(source, tmp_path, *extra, start=("--start-in", "4s")):
     res = subprocess.run([sys.executable, "-m", "choreography.cli", "rehearse", str(source), *start,
                           "--speed", "4", "--headless", "--report", str(report), *extra],
                          capture_output=True, text=True, timeout=400, cwd=ROOT)
+    assert report.exists(), res.stdout + res.stderr
     return res, json.loads(report.read_text())
 
 
@@ -158,7 +159,9 @@ from = 5
 def test_link_faults_from_a_file_and_a_utc_start_time(short_source, tmp_path):
     faults = tmp_path / "faults.toml"
     faults.write_text(FAULTS)
-    target = math.floor(time.time()) + 40                  # simulated UTC equals UTC at launch
+    # Simulated UTC equals UTC at launch and runs 4x: 100 s is 25 s of wall time for four drone processes to
+    # start, be heard and pass their checks on a loaded machine (40 s, 10 s of wall time, was not always enough).
+    target = math.floor(time.time()) + 100
     hhmmss = time.strftime("%H:%M:%S", time.gmtime(target))
     res, rep = _rehearse(short_source, tmp_path, "--faults", str(faults), "--link-fault", "loss:percent=5",
                          start=("--start-at", hhmmss))
@@ -176,7 +179,7 @@ def test_link_faults_from_a_file_and_a_utc_start_time(short_source, tmp_path):
     for link, air in zip(rep["link"], rep["air"]):
         forged = sum(air["forged"].values())
         assert forged > 300 and set(air["forged"]) == {"random", "bit_flip", "replay", "moved_counter",
-                                                       "unknown_sender", "wrong_key", "oversized"}
+                                                       "unknown_sender", "wrong_key", "oversized", "forged_handshake"}
         caught = sum(link["rejected"].values()) + sum(link["downlink"]["rejected"].values())
         assert caught >= 0.8 * forged      # replays of copies first taken on the other radio count as duplicates
         assert {"bad_tag", "unknown_sender", "wrong_key", "oversized"} <= set(link["rejected"])
