@@ -23,6 +23,8 @@ class Override:
     flags: int = 0
     """Extra status bits."""
     offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    near: int | None = None
+    """Fly at this drone's planned position (plus `offset_m`) instead of its own."""
     silent: bool = False
     battery_mv: int | None = None
 
@@ -74,7 +76,7 @@ class ScriptedFleet:
             mode = o.mode if o.mode is not None else mode
             airborne = mode not in (d.NS_MODE_STANDBY, d.NS_MODE_LANDED)
             flags = d.NS_LL_PREFLIGHT_OK | (d.NS_LL_ARMED if airborne else 0) | o.flags
-            q = p[k] + np.array(o.offset_m)
+            q = p[o.near - 1 if o.near is not None else k] + np.array(o.offset_m)
             gs.registry.on_status(n, d.MAVLink_ns_fleet_status_message(
                 int(utc * 1000), int(q[0] * 1000), int(q[1] * 1000), int(q[2] * 1000), 0, 0xABCDEF01, flags, 0,
                 o.battery_mv or 24200 - 3 * n, 30, mode, 18, d.GPS_FIX_TYPE_RTK_FIXED, 0, self._hash, 0, 0, 0))

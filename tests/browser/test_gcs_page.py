@@ -11,7 +11,6 @@ import asyncio
 import json
 import time
 
-import numpy as np
 import pytest
 
 from choreography.compile import compile_show
@@ -214,13 +213,13 @@ def test_board_32_tiles_at_1280x800_during_alarms_separation_and_a_dead_station(
         fleet.override[3] = Override(mode=d.NS_MODE_SAFETY_DESCENDING,
                                      flags=d.NS_LL_GPS_BAD | d.NS_LL_RTK_LOST | d.NS_LL_FAILSAFE)
         fleet.override[7] = Override(flags=d.NS_LL_RTK_LOST | d.NS_LL_BATTERY_LOW)
-        snap = gs.monitor.last
-        k4, k9 = (int(np.nonzero(snap.drone == n)[0][0]) for n in (4, 9))
-        fleet.override[9] = Override(offset_m=tuple(snap.p[k4] + np.array([0.0, 1.0, 0.0]) - snap.p[k9]))
+        # Drone 9 flies 1 m from drone 4's plan whatever the time (an offset taken from one snapshot drifts
+        # away as the plan moves on, and a loaded machine makes the gap long).
+        fleet.override[9] = Override(near=4, offset_m=(0.0, 1.0, 0.0))
         alarms = page.locator("#ns-alarms")
-        alarms.get_by_text("drone 3: GPS lost: safety descending").wait_for(timeout=10000)
-        alarms.get_by_text("drones 4 and 9", exact=False).wait_for(timeout=10000)
-        page.locator("[class*='Notification']", has_text="GPS lost: safety descending").first.wait_for(timeout=10000)
+        alarms.get_by_text("drone 3: GPS lost: safety descending").wait_for(timeout=30000)
+        alarms.get_by_text("drones 4 and 9", exact=False).wait_for(timeout=30000)
+        page.locator("[class*='Notification']", has_text="GPS lost: safety descending").first.wait_for(timeout=30000)
         # Every tile readable without scrolling, none covered (by a toast or anything else).
         boxes = page.evaluate("""() => Array.from(document.querySelectorAll('.ns-tile')).map(t => {
             const r = t.getBoundingClientRect();
