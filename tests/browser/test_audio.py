@@ -56,9 +56,10 @@ def test_preview_music_follows_the_timeline(audio_browser, write_show, tmp_path)
         # The page converges on the timeline (its drift taken up within the resync bound), at about 2x.
         wait(lambda: (s := _state(page)) is not None and abs(s["audio"] - s["want"]) < 0.1,
              "audio on the page's show time")
-        s = _state(page)
-        assert 1.9 <= s["rate"] <= 2.1
-        assert abs(s["want"] - (float(pv.h_time.value) - 2.0)) < 1.0     # the page's time is the server's
+        assert 1.9 <= _state(page)["rate"] <= 2.1
+        # The page's time is the server's (a page started from its own zero would be 10 s off); a loaded
+        # machine delays the page's clock by a few frames, so the check waits for it rather than reading once.
+        wait(lambda: abs(_state(page)["want"] - (float(pv.h_time.value) - 2.0)) < 1.0, "page time on the server's")
         # Scrub: the music jumps with the slider.
         pv.h_play.value = False
         pv.h_time.value = 40.0
