@@ -153,6 +153,8 @@ def test_the_relay_carries_both_ways_drops_a_pulled_radio_and_rejects_forgeries(
         await _until(lambda: len(got) == 10)
         assert sorted(u for u, _ in got) == list(range(10))
         assert all(link == 0 for u, link in got if u >= 5)
+        # Radio 1's copies can arrive before radio 2's reach the relay: wait for those to be counted.
+        await _until(lambda: air.stats[1].dropped_up >= 5)
         assert air.stats[1].dropped_up == 5 and air.stats[0].dropped_up == 0
         for _ in range(40):                                                 # let the forgers run
             sim["t"] += 0.01
