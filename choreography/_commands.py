@@ -7,6 +7,7 @@ command runs.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import shutil
 import sys
@@ -101,7 +102,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     show = read_show(args.show)
     report = analyse_show(show)
     for c in report.checks:
-        mark = "ok  " if c.passed else ("FAIL" if c.hard else "warn")
+        mark = "info" if c.info else ("ok  " if c.passed else ("FAIL" if c.hard else "warn"))
         print(f"{mark} {c.name}: {c.summary}")
     if not show.validation.passed:
         print("FAIL compiled with --force: the file is marked invalid")
@@ -153,6 +154,18 @@ def summary_lines(show) -> list[str]:
                  f"(zone {list(show.geofence.performance_m)})")
     lines.append(f"flight time {v.flight_time_s:.1f} s of {lim.endurance_s:g} s endurance "
                  f"({100 * v.flight_time_s / lim.endurance_s:.0f}%)")
+    plan = show.contingency
+    if plan is not None:
+        res = {r.scenario: r for r in plan.results}
+        closest = ", ".join(f"{name} {res[name].distance_m:.2f} m" for name in res if math.isfinite(res[name].distance_m))
+        lines.append(f"contingency plan: {len(plan.return_windows)} return-home and {len(plan.landing_windows)} "
+                     f"safety-landing windows, {len(plan.shapes)} route shapes, proven to "
+                     f"{plan.separation_m:g} m (closest: {closest or 'no pair within reach'}); longest wait "
+                     f"{plan.max_delay_s('return'):.1f} s / {plan.max_delay_s('landing'):.1f} s")
+        drones = len({r.drone for r in plan.descent_risk})
+        lines.append(f"safety descending: {len(plan.descent_risk)} stretch(es) over {drones} drone(s) not proven clear "
+                     f"(residual risk; drift {plan.descent_drift_mps:g} m/s assumed)" if plan.descent_risk else
+                     "safety descending: every column proven clear")
     return lines
 
 

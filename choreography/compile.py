@@ -21,6 +21,7 @@ compile fail, naming the transition, the two drones, the time and the distance.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from contextlib import contextmanager
@@ -32,7 +33,7 @@ from scipy.spatial import cKDTree
 
 from .assignment import CAPT_FACTOR, assign_slots, assign_with_parking, capt_condition
 from .effects import compile_lights
-from .errors import InfeasibleShowError, SeparationError
+from .errors import ContingencyError, InfeasibleShowError, SeparationError
 from .formations import closest_pair, shape_points
 from .motions import MotionError, plan_motion
 from .separation import Approach, PhaseCheck, check_lines, check_sampled, check_static
@@ -194,7 +195,7 @@ def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None,
         first = validation.failures[0]
         more = len(validation.failures) - 1
         raise InfeasibleShowError(f"{src.path}: {first}" + (f" (and {more} more)" if more else ""))
-    return Show(
+    show = Show(
         name=src.show.name,
         source_sha256=src.sha256,
         origin=Origin(src.show.origin.lat_deg, src.show.origin.lon_deg, src.show.origin.amsl_m),
@@ -216,6 +217,22 @@ def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None,
         cues=tuple(sorted(src.cues, key=lambda c: c.t_s)),
         music=src.music,
     )
+    with times.stage("contingency"):
+        plan = _contingency(src, show, report)
+    return dataclasses.replace(show, contingency=plan)
+
+
+def _contingency(src: ShowSource, show: Show, report: ProgressCallback):
+    """The show's contingency plan (`choreography.contingency`), its errors naming the source."""
+    from .contingency.plan import PlanOptions, plan_contingency
+
+    sf = src.safety
+    options = PlanOptions(sf.contingency_separation, sf.contingency_window, sf.contingency_delay, sf.descent_speed,
+                          sf.descent_drift)
+    try:
+        return plan_contingency(show, options, lambda frac: report("contingency plan", frac))
+    except ContingencyError as exc:
+        raise ContingencyError(f"{src.path}: {exc}") from exc
 
 
 def _formation_label(f: Formation) -> str:

@@ -42,3 +42,7 @@ class SeparationError(InfeasibleShowError):
 
 class ShowFileError(ShowError, ValueError):
     """A compiled `.nshow` file is unreadable, of an unknown version or tampered."""
+
+
+class ContingencyError(SeparationError):
+    """Some abort instant has no contingency route that is proven clear (or the plan cannot be built)."""

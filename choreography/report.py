@@ -7,8 +7,9 @@ checks are reported but do not fail it.
 
 Hard: separation (re-proved on the stored polynomials, below), dynamics
 against the vehicle limits, the performance zone, the minimum altitude, the
-geofence margins and the energy estimate. Advisory: contingency return-home
-routes.
+geofence margins, the energy estimate and the contingency plan (every
+scenario re-proved from the file by `choreography.contingency.proof`).
+Informational: the safety-descending residual risk (`contingency.descent`).
 
 **Separation from the file.** Frames every `dt`; on each, every pair within
 reach (a k-d tree query) gets a margin from its drones' speed bounds over the
@@ -33,10 +34,13 @@ paper's 170 x 170 x 80 m).
 flight, climbing and manoeuvring cost more. Its integral over the flight, in
 hover-seconds, must stay within `vehicle.endurance` (the hover endurance).
 
-**Contingency** (paper 7.2.2). At sampled times, a drone that starts its
-return home there flies its own route: climb or descend to its own altitude
-layer, fly over its pad, descend; the route is checked against every other
-drone's nominal path.
+**Contingency** (paper 7.2.2). The plan stored in the file is proven again:
+for every window, each drone's return-home and safety-landing route against
+every other drone flying the show (single departure), and every drone's route
+against every other's (the whole fleet aborting together), in continuous
+time; the routes against the vehicle limits and the zone; the windows tiling
+the show. The columns below each drone (a descent without GPS) are checked
+again and the stretches not proven clear listed.
 """
 
 from __future__ import annotations
@@ -67,6 +71,8 @@ class Check:
     """A failed hard check fails the show."""
     summary: str
     """One line: what was measured against what."""
+    info: bool = False
+    """Informational (a residual risk listed, not a pass or a fail)."""
 
 
 @dataclass(frozen=True)
@@ -133,22 +139,6 @@ class DroneDynamics:
 
 
 @dataclass(frozen=True)
-class Contingency:
-    """Return-home routes tried at sampled times."""
-
-    times_s: np.ndarray
-    """(S,) start times tried, s."""
-    worst_distance_m: np.ndarray
-    """(S,) closest approach of any returning drone to any other drone's path, m."""
-    worst_pair: np.ndarray
-    """(S, 2) drone numbers (returning, other) of that approach."""
-    drones_tried: int
-    """Returning drones tried at each time."""
-    layers_unique: bool
-    """Whether every drone had an altitude layer of its own."""
-
-
-@dataclass(frozen=True)
 class ShowReport:
     """Everything `nightshow report` shows."""
 
@@ -167,7 +157,10 @@ class ShowReport:
     """(N,) airborne time per drone, s."""
     energy_s: np.ndarray
     """(N,) energy estimate per drone, hover-seconds."""
-    contingency: Contingency
+    contingency: "PlanProof"
+    """The contingency plan proven again (`contingency.proof.PlanProof`)."""
+    descent_risk: tuple
+    """The safety-descending stretches not proven clear (`showfile.DescentRisk`), recomputed."""
     positions: np.ndarray
     """(T, N, 3) positions at the frames, m (for the plots)."""
     colors: np.ndarray
@@ -197,16 +190,12 @@ def sample_fleet(show: Show, times: np.ndarray, derivative: int = 0) -> np.ndarr
     return np.stack([tr.evaluate(times, derivative) for tr in show.trajectories], axis=1)
 
 
-def analyse_show(show: Show, *, dt: float = 0.1, contingency_every_s: float = 10.0,
-                 contingency_drones: int = 32) -> ShowReport:
+def analyse_show(show: Show, *, dt: float = 0.1) -> ShowReport:
     """Run every check on a compiled show.
 
     Args:
         show: the show.
         dt: frame step for the separation proof and the plots, s.
-        contingency_every_s: spacing of the return-home start times, s.
-        contingency_drones: at most this many returning drones per start time
-            (all of them for small fleets; evenly spread over the fleet otherwise).
 
     Returns:
         The report.
@@ -281,17 +270,11 @@ def analyse_show(show: Show, *, dt: float = 0.1, contingency_every_s: float = 10
                         f"drone {worst + 1} uses {energy[worst]:.0f} hover-s of energy in {flight[worst]:.0f} s of "
                         f"flight ({100 * energy[worst] / lim.endurance_s:.0f}% of {lim.endurance_s:g} s)"))
 
-    stride = max(1, int(round(0.5 / dt)))  # routes sampled every 0.5 s: an advisory check, not a proof
-    cont = _contingency(show, times[::stride], pos[::stride], contingency_every_s, contingency_drones)
-    if len(cont.times_s):
-        w = int(np.argmin(cont.worst_distance_m))
-        checks.append(Check("contingency return home", bool(cont.worst_distance_m[w] >= show.min_separation_m),
-                            False, f"worst: drone {cont.worst_pair[w][0]} returning at t={cont.times_s[w]:.0f} s "
-                            f"passes {cont.worst_distance_m[w]:.2f} m from drone {cont.worst_pair[w][1]} "
-                            f"({cont.drones_tried} drones x {len(cont.times_s)} times"
-                            f"{'' if cont.layers_unique else ', layers shared'})"))
+    proof, risk = _contingency(show)
+    checks += contingency_checks(show, proof, risk)
     colors = np.stack([lt.evaluate(times) for lt in show.lights], axis=1)
-    return ShowReport(tuple(checks), times, series, sep_min, sep_at, dyn, m, flight, energy, cont, pos, colors)
+    return ShowReport(tuple(checks), times, series, sep_min, sep_at, dyn, m, flight, energy, proof, tuple(risk),
+                      pos, colors)
 
 
 def _separation(show: Show, times, pos, vel, dt) -> tuple[float, tuple[int, int, float], np.ndarray]:
@@ -395,50 +378,64 @@ def _endurance(show: Show, times, pos, vel, dt) -> tuple[np.ndarray, np.ndarray]
     return flight, energy
 
 
-def _contingency(show: Show, times, pos, every_s: float, max_drones: int) -> Contingency:
-    """Return-home routes from sampled times, each checked against the other drones' nominal paths."""
-    n = show.n_drones
-    seg = show.segments
-    lim = show.limits
-    layers_unique = show.return_layers_unique
-    layer_z = np.array([show.return_layer_m(i) for i in range(n)])
-    starts = np.arange(seg.show_start_s, seg.show_end_s, every_s)
-    tried = np.arange(n) if n <= max_drones else np.linspace(0, n - 1, max_drones).round().astype(int)
-    dt = times[1] - times[0] if len(times) > 1 else 0.1
-    worst_d = np.full(len(starts), np.inf)
-    worst_pair = np.zeros((len(starts), 2), dtype=int)
-    v_h, v_up, v_dn = lim.max_speed_xy_mps, lim.max_speed_up_mps, lim.max_speed_down_mps
-    for s_idx, t0 in enumerate(starts):
-        k0 = int(round(t0 / dt))
-        for i in tried:
-            route = _route(pos[k0, i], layer_z[i], show.home[i], v_h, v_up, v_dn, dt)
-            k1 = min(k0 + len(route), len(times))
-            route = route[:k1 - k0]
-            others = pos[k0:k1]                                     # (R, N, 3) nominal paths
-            d = np.linalg.norm(others - route[:, None, :], axis=-1)
-            d[:, i] = np.inf
-            # Only airborne drones count: those standing on their pads are not in the way.
-            d[others[..., 2] - show.home[None, :, 2] < 0.01] = np.inf
-            r, j = np.unravel_index(int(np.argmin(d)), d.shape)
-            if d[r, j] < worst_d[s_idx]:
-                worst_d[s_idx] = d[r, j]
-                worst_pair[s_idx] = (i + 1, j + 1)
-    return Contingency(starts, worst_d, worst_pair, len(tried), layers_unique)
+def _contingency(show: Show):
+    """The plan proven again from the file, and the descent columns checked again."""
+    from .contingency.descent import descent_risk
+    from .contingency.proof import Nominal, prove_plan
+
+    proof = prove_plan(show)
+    plan = show.contingency
+    if plan is None:
+        return proof, []
+    risk = descent_risk(show, Nominal(show), plan.separation_m, plan.descent_speed_mps, plan.descent_drift_mps,
+                        plan.descent_resolution_s)
+    return proof, risk
 
 
-def _route(p0: np.ndarray, z_layer: float, pad: np.ndarray, v_h: float, v_up: float, v_dn: float,
-           dt: float) -> np.ndarray:
-    """Own unique route home, sampled every dt: to the layer, over the pad, down (constant speeds)."""
-    legs = [np.array([p0[0], p0[1], z_layer]), np.array([pad[0], pad[1], z_layer]), pad.astype(float)]
-    pts = [p0.astype(float)]
-    cur = p0.astype(float)
-    for target in legs:
-        d = target - cur
-        if abs(d[2]) > 0 and not np.any(d[:2]):
-            speed = v_up if d[2] > 0 else v_dn
+def contingency_checks(show: Show, proof, risk) -> list[Check]:
+    """The report's contingency lines: one hard check per proof scenario, and the residual risk.
+
+    Args:
+        show: the show.
+        proof: `contingency.proof.PlanProof` of its plan.
+        risk: the safety-descending stretches not proven clear.
+
+    Returns:
+        The checks.
+    """
+    plan = show.contingency
+    if plan is None:
+        return [Check("contingency plan", False, True, "the file carries no contingency plan; compile the show again")]
+    out = []
+    bad = proof.failure_lines(plan, limit=1)
+    n_bad = proof.count_failures()
+    out.append(Check("contingency plan", proof.passed, True,
+                     (f"{len(plan.return_windows)} return-home and {len(plan.landing_windows)} safety-landing windows "
+                      f"tile {plan.span_s[0]:.1f}-{plan.span_s[1]:.1f} s; longest wait before a departure "
+                      f"{plan.max_delay_s('return'):.1f} s (return home), {plan.max_delay_s('landing'):.1f} s "
+                      "(safety landing)") if proof.passed else
+                     f"{n_bad} problem(s): {bad[0]}" + (" ..." if n_bad > 1 else "")))
+    for name, r in proof.closest.items():
+        failed = [f for ws in proof.windows.values() for w in ws for f in w.failures if f.scenario == name]
+        if failed:
+            f = min(failed, key=lambda x: x.distance_m)
+            summary = (f"{len(failed)} route(s) refuted; worst: drone {f.drone + 1} ({f.where}) within "
+                       f"{f.distance_m:.2f} m of drone {f.other + 1} at t={f.t_s:.2f} s, required {plan.separation_m:g} m")
+        elif math.isfinite(r.distance_m):
+            summary = (f"closest {r.distance_m:.2f} m (drone {r.drone_a} on its route ({r.where}), drone {r.drone_b}, "
+                       f"t={r.t_s:.2f} s, window {r.window}), required {plan.separation_m:g} m")
         else:
-            speed = v_h
-        n = max(1, int(math.ceil(np.linalg.norm(d) / speed / dt)))
-        pts.extend(cur + d * (k / n) for k in range(1, n + 1))
-        cur = target
-    return np.array(pts)
+            summary = f"no pair ever within reach, required {plan.separation_m:g} m"
+        out.append(Check(f"contingency: {name}", not failed, True, summary))
+    if risk:
+        drones = sorted({r.drone for r in risk})
+        span = sum(r.to_s - r.from_s for r in risk)
+        out.append(Check("safety descending (no GPS)", True, False,
+                         f"residual risk: {len(risk)} stretch(es) over {len(drones)} drone(s), {span:.0f} drone-s in "
+                         f"all, where a descent at {plan.descent_speed_mps:g} m/s drifting up to "
+                         f"{plan.descent_drift_mps:g} m/s is not proven clear of the others", info=True))
+    else:
+        out.append(Check("safety descending (no GPS)", True, False,
+                         f"every column below every drone proven clear (descent {plan.descent_speed_mps:g} m/s, "
+                         f"drift {plan.descent_drift_mps:g} m/s)", info=True))
+    return out

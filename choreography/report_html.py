@@ -9,6 +9,7 @@ from __future__ import annotations
 import base64
 import html
 import io
+import math
 
 import numpy as np
 
@@ -21,7 +22,7 @@ h1 { margin-bottom: 0; } .sub { color: #666; margin-top: .2em; }
 h2 { border-bottom: 1px solid #ddd; padding-bottom: .2em; margin-top: 2em; }
 table { border-collapse: collapse; margin: .5em 0; } td, th { padding: .25em .7em; border-bottom: 1px solid #eee; text-align: left; }
 th { background: #f5f5f7; } .pass { color: #0a7d32; font-weight: 600; } .fail { color: #c4121a; font-weight: 600; }
-.warn { color: #b26a00; font-weight: 600; } img { max-width: 100%; } .verdict { font-size: 1.3em; padding: .5em 1em; display: inline-block; border-radius: 6px; }
+.warn { color: #b26a00; font-weight: 600; } .info { color: #555; font-weight: 600; } img { max-width: 100%; } .verdict { font-size: 1.3em; padding: .5em 1em; display: inline-block; border-radius: 6px; }
 .verdict.pass { background: #e3f6e8; } .verdict.fail { background: #fde8e8; }
 """
 
@@ -53,9 +54,10 @@ def render_html(show: Show, report: ShowReport) -> str:
         parts.append("<p class='fail'>This file was written with --force and is marked invalid.</p>")
     parts.append("<table><tr><th>check</th><th>result</th><th>kind</th><th>measured</th></tr>")
     for c in report.checks:
-        cls = "pass" if c.passed else ("fail" if c.hard else "warn")
-        word = "pass" if c.passed else ("FAIL" if c.hard else "warning")
-        parts.append(f"<tr><td>{_e(c.name)}</td><td class='{cls}'>{word}</td><td>{'hard' if c.hard else 'advisory'}"
+        cls = "info" if c.info else ("pass" if c.passed else ("fail" if c.hard else "warn"))
+        word = "listed" if c.info else ("pass" if c.passed else ("FAIL" if c.hard else "warning"))
+        kind = "residual risk" if c.info else ("hard" if c.hard else "advisory")
+        parts.append(f"<tr><td>{_e(c.name)}</td><td class='{cls}'>{word}</td><td>{kind}"
                      f"</td><td>{_e(c.summary)}</td></tr>")
     parts.append("</table>")
 
@@ -149,17 +151,7 @@ def render_html(show: Show, report: ShowReport) -> str:
                    "+ 0.1 |a| / A, integrated over the flight (hover-seconds).</p>")
 
     # 6. Contingency.
-    c = report.contingency
-    if len(c.times_s):
-        fig, ax = plt.subplots(figsize=(11, 2.8))
-        ax.plot(c.times_s, c.worst_distance_m, "o-", ms=3, color="#1f5fbf")
-        ax.axhline(show.min_separation_m, color="#c4121a", ls="--")
-        ax.set_xlabel("return home starts at show time (s)")
-        ax.set_ylabel("closest approach (m)")
-        parts.append("<h2>Contingency: return home on an own route</h2>" + _img(fig)
-                     + f"<p>{c.drones_tried} drones tried at each time; "
-                       f"{'each on an altitude layer of its own' if c.layers_unique else 'layers shared (too many drones for one each)'}."
-                       "</p>")
+    parts += _contingency_section(show, report, plt)
 
     # 7. Lights.
     fig, ax = plt.subplots(figsize=(11, max(1.5, 0.12 * show.n_drones + 0.8)))
@@ -174,6 +166,74 @@ def render_html(show: Show, report: ShowReport) -> str:
     parts.append("<h2>Lights</h2>" + _img(fig))
     parts.append("</body></html>")
     return "\n".join(parts)
+
+
+_SCENARIO_COLOURS = {"single return": "#1f5fbf", "fleet return": "#7b2cbf", "single landing": "#0a7d32",
+                     "fleet landing": "#b26a00"}
+
+
+def _contingency_section(show: Show, report: ShowReport, plt) -> list[str]:
+    """Per scenario the closest approach and where; clearance over show time; the residual risk."""
+    plan = show.contingency
+    proof = report.contingency
+    out = ["<h2>Contingency plan (paper 7.2.2)</h2>"]
+    if plan is None:
+        return out + ["<p class='fail'>The file carries no contingency plan.</p>"]
+    out.append(f"<p>A drone that aborts keeps flying the show until its window's departure, then flies the stored "
+               f"route: home to its pad, or down to the ground. Proven in continuous time to "
+               f"{plan.separation_m:g} m for one drone leaving while the others fly on (single) and for every drone "
+               f"leaving at once (fleet). {len(plan.return_windows)} return-home and {len(plan.landing_windows)} "
+               f"safety-landing windows; longest wait {plan.max_delay_s('return'):.1f} s and "
+               f"{plan.max_delay_s('landing'):.1f} s.</p>")
+    fig, ax = plt.subplots(figsize=(11, 3.4))
+    top = 0.0
+    for kind in ("return", "landing"):
+        ws = plan.windows(kind)
+        for scen in (f"single {kind}", f"fleet {kind}"):
+            xs, ys = [], []
+            for w, pr in zip(ws, proof.windows.get(kind, [])):
+                r = pr.closest.get(scen)
+                if r is None or not math.isfinite(r.distance_m):
+                    continue
+                xs += [w.abort_from_s, w.abort_to_s]
+                ys += [r.distance_m, r.distance_m]
+            if xs:
+                ax.plot(xs, ys, lw=1.2, color=_SCENARIO_COLOURS[scen], label=scen)
+                top = max(top, float(np.percentile(ys, 90)))
+    ax.axhline(plan.separation_m, color="#c4121a", ls="--", lw=1, label=f"required {plan.separation_m:g} m")
+    _shade_phases(ax, show)
+    ax.set_ylim(0, max(3 * plan.separation_m, 1.2 * top))
+    ax.set_xlabel("abort instant, show time (s)")
+    ax.set_ylabel("closest approach (m)")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title("Contingency clearance: per window, the closest approach of any route (steps at the windows)")
+    out.append(_img(fig))
+    out.append("<table><tr><th>scenario</th><th>closest (m)</th><th>drone on its route</th><th>other drone</th>"
+               "<th>t (s)</th><th>window</th><th>part of the route</th><th>result</th></tr>")
+    for name, r in proof.closest.items():
+        failed = [f for ws in proof.windows.values() for w in ws for f in w.failures if f.scenario == name]
+        dist = f"{r.distance_m:.3f}" if math.isfinite(r.distance_m) else "none within reach"
+        res = (f"<span class='fail'>{len(failed)} refuted</span>" if failed else "<span class='pass'>proven</span>")
+        out.append(f"<tr><td>{_e(name)}</td><td>{dist}</td><td>{r.drone_a or '-'}</td><td>{r.drone_b or '-'}</td>"
+                   f"<td>{r.t_s:.2f}</td><td>{r.window}</td><td>{_e(r.where)}</td><td>{res}</td></tr>")
+    out.append("</table>")
+    lines = proof.failure_lines(plan, limit=20)
+    if lines:
+        out.append("<ul>" + "".join(f"<li class='fail'>{_e(x)}</li>" for x in lines) + "</ul>")
+    risk = report.descent_risk
+    out.append(f"<h3>Safety descending without GPS: residual risk</h3><p>A drone with no GPS at all brakes on its "
+               f"IMU and descends where it is at {plan.descent_speed_mps:g} m/s; its position is assumed to drift "
+               f"by up to {plan.descent_drift_mps:g} m/s. Abort instants checked every {plan.descent_resolution_s:g} s. "
+               + (f"{len(risk)} stretch(es) where its column is not proven clear of the others:</p>" if risk else
+                  "Every column is proven clear.</p>"))
+    if risk:
+        out.append("<table><tr><th>drone</th><th>abort instants (s)</th><th>closest drone</th>"
+                   "<th>margin (m)</th></tr>")
+        for r in risk[:200]:
+            out.append(f"<tr><td>{r.drone}</td><td>{r.from_s:.1f} - {r.to_s:.1f}</td><td>{r.other}</td>"
+                       f"<td>{r.closest_m:.2f}</td></tr>")
+        out.append("</table>" + (f"<p>... and {len(risk) - 200} more.</p>" if len(risk) > 200 else ""))
+    return out
 
 
 def _e(text: str) -> str:

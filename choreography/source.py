@@ -94,6 +94,16 @@ class SafetyConfig:
     """Centre-to-centre distance any two airborne drones keep, m."""
     min_altitude: float
     """Lowest altitude allowed outside take-off and landing, m."""
+    contingency_separation: float
+    """Clearance every contingency route is proven to keep, m (default: min_separation)."""
+    contingency_window: float
+    """Longest window of abort instants sharing a departure, s."""
+    contingency_delay: float
+    """Longest wait between an abort and its route's departure, s."""
+    descent_speed: float
+    """Descent rate of a safety descent without GPS, m/s."""
+    descent_drift: float
+    """Horizontal drift speed assumed for a safety descent without GPS, m/s."""
 
 
 @dataclass(frozen=True)
@@ -720,8 +730,16 @@ def parse_show_data(data: dict, *, file: str = "<show>", text: str = "", sha256:
     v.finish()
 
     sf = top.table("safety", {})
-    safety = SafetyConfig(sf.number("min_separation", 1.5, gt=0, unit="m"),
-                          sf.number("min_altitude", 2.5, ge=0, unit="m"))
+    min_sep = sf.number("min_separation", 1.5, gt=0, unit="m")
+    safety = SafetyConfig(min_sep, sf.number("min_altitude", 2.5, ge=0, unit="m"),
+                          sf.number("contingency_separation", min_sep, gt=0, unit="m"),
+                          sf.number("contingency_window", 5.0, gt=0, le=60.0, unit="s"),
+                          sf.number("contingency_delay", 60.0, gt=0, unit="s"),
+                          sf.number("descent_speed", 1.0, gt=0, unit="m/s"),
+                          sf.number("descent_drift", 0.2, ge=0, unit="m/s"))
+    if safety.contingency_delay < safety.contingency_window:
+        sf.fail("contingency_delay", f"expected at least safety.contingency_window = {safety.contingency_window:g} s, "
+                f"got {safety.contingency_delay:g}")
     sf.finish()
 
     g = top.table("geofence", {})

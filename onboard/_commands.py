@@ -132,6 +132,12 @@ def cmd_emulate(args: argparse.Namespace) -> int:
         print(f"{k:>5} {fmt(v['rms_error_m'], 7)} {fmt(v['max_error_m'], 7)} {fmt(v['max_velocity_error_mps'], 9)}"
               f"  {v['final_state']}{' (' + causes[0] + ')' if causes else ''}"
               f"{'' if v['landed_on_pad'] or v['final_state'] != 'landed' else ' OFF PAD'}")
+    if report["min_separation_flown_m"] is not None:
+        a, b = report["min_separation_pair"]
+        planned = report["min_separation_planned_m"]
+        print(f"flown separation: {report['min_separation_flown_m']:.2f} m between drones {a} and {b} at "
+              f"t={report['min_separation_t']:.2f} s (true positions; the show's planned minimum "
+              f"{planned:.2f} m, required {show.min_separation_m:g} m)" if planned is not None else "")
     if args.report:
         print(f"report: {args.report}")
     return 0

@@ -27,8 +27,10 @@ def run_batch(show: Show, drones: list[int], config: FleetConfig, *, end_margin_
         progress: optional callback(fraction).
 
     Returns:
-        The report dict: {"drones": {"3": {"rms_error_m", "max_error_m", "max_velocity_error_mps",
-        "events", "final_state", "landed_on_pad"}}, "config": ..., "timing": ...}.
+        The report dict: {"min_separation_flown_m", "min_separation_pair", "min_separation_t" (the
+        closest two airborne drones came, on true positions, with the pair and the show time),
+        "drones": {"3": {"rms_error_m", "max_error_m", "max_velocity_error_mps", "events",
+        "final_state", "landed_on_pad"}}, "config": ..., "timing": ...}.
     """
     t1 = T1_UTC
     t2 = t1 + show.segments.takeoff_end_s
@@ -61,11 +63,10 @@ def run_batch(show: Show, drones: list[int], config: FleetConfig, *, end_margin_
             "final_position_m": [round(float(v), 3) for v in fleet.x[k, 0:3]],
             "battery_v": round(float(fleet.voltage[k]), 2),
         }
-    md = fleet.min_distance
     return {
         "show": show.name,
-        "min_separation_flown_m": md[0] if math.isfinite(md[0]) else None,
-        "min_separation_flown_at": {"drones": [md[1], md[2]], "t": round(md[3], 2)} if math.isfinite(md[0]) else None,
+        **fleet.flown.report(),
+        "min_separation_planned_m": show.validation.closest[0].distance_m if show.validation.closest else None,
         "source_sha256": show.source_sha256,
         "drones": out,
         "config": {"wind_mps": config.wind_mps, "seed": config.seed,

@@ -85,3 +85,73 @@ class FleetReference:
         if not b[0] <= t <= b[-1]:
             val[3:9] = [0.0] * 6
         return np.array([val[0:3]]), np.array([val[3:6]]), np.array([val[6:9]])
+
+
+class RouteTable:
+    """Each drone's stored contingency route (if it has one), evaluated for all drones at once.
+
+    A route is a piecewise polynomial in show time (`choreography.showfile.route_trajectory`); rows hold
+    its pieces with their first two derivatives, padded to the longest route loaded so far.
+
+    Args:
+        n: number of drones (rows).
+    """
+
+    def __init__(self, n: int):
+        self.n = n
+        self.breaks = np.full((n, 2), np.inf)
+        """(N, K+1) breaks per drone, s of show time; inf pads."""
+        self.coeffs = np.zeros((n, 1, 6, 9))
+        """(N, K, C, 9) per piece: position, velocity, acceleration coefficients, highest power first."""
+
+    def load(self, row: int, breaks: np.ndarray, coeffs: np.ndarray) -> None:
+        """Store a route for one drone.
+
+        Args:
+            row: the drone's row.
+            breaks: (K+1,) s.
+            coeffs: (C, K, 3) position coefficients, highest power first (C <= 6).
+        """
+        k = coeffs.shape[1]
+        if k > self.coeffs.shape[1]:
+            grow = k - self.coeffs.shape[1]
+            self.coeffs = np.concatenate([self.coeffs, np.zeros((self.n, grow, 6, 9))], axis=1)
+            self.breaks = np.concatenate([self.breaks, np.full((self.n, grow), np.inf)], axis=1)
+        c = np.zeros((6, k, 3))
+        c[6 - coeffs.shape[0]:] = coeffs
+        stack = [c]
+        for _ in range(2):
+            prev = stack[-1]
+            powers = np.arange(prev.shape[0] - 1, 0, -1).reshape(-1, 1, 1)
+            stack.append(prev[:-1] * powers)
+        full = np.concatenate([np.concatenate([np.zeros((6 - len(s),) + s.shape[1:]), s]) for s in stack], axis=2)
+        self.coeffs[row] = 0.0
+        self.coeffs[row, :k] = full.transpose(1, 0, 2)
+        self.breaks[row] = np.inf
+        self.breaks[row, :k + 1] = breaks
+
+    def evaluate(self, rows: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position, velocity, acceleration of some drones' routes at their own show times.
+
+        Before a route starts the first piece is extrapolated (callers fly the show there); after its
+        end the drone holds the end position at rest.
+
+        Args:
+            rows: (M,) drone rows with a route.
+            t: (M,) show times, s.
+
+        Returns:
+            (p, v, a), each (M, 3).
+        """
+        b = self.breaks[rows]
+        pieces = np.isfinite(b).sum(axis=1) - 1
+        end = b[np.arange(len(rows)), pieces]
+        tt = np.minimum(t, end)
+        k = np.clip((tt[:, None] >= b[:, 1:]).sum(axis=1), 0, pieces - 1)
+        tau = tt - b[np.arange(len(rows)), k]
+        cc = self.coeffs[rows, k]                                       # (M, C, 9)
+        val = cc[:, 0]
+        for m in range(1, cc.shape[1]):
+            val = val * tau[:, None] + cc[:, m]
+        after = (t > end)[:, None]
+        return val[:, 0:3], np.where(after, 0.0, val[:, 3:6]), np.where(after, 0.0, val[:, 6:9])

@@ -22,11 +22,24 @@ Safety matrix: precautions are not recoverable and the higher one wins
 |---|---|
 | RC lost; battery low or critical; attitude beyond 45 deg; tracking error over the limit; high-level crash; IMU reading stuck | safety landing |
 | all GPS lost (RTK and backup) | safety descending (IMU + barometer) |
-| GCS link silent over 10 s; soft geofence; RTK lost (backup GPS takes over) | return home on the own route |
+| GCS link silent over 10 s; soft geofence; RTK lost (backup GPS takes over) | return home on the stored route |
 | both IMUs failed; hard geofence | terminated |
 | primary IMU failed | the secondary takes over, the show goes on |
 
 (battery low is taken as a safety landing, as in paper Table 2.)
+
+Routes (paper 7.2.2): return home and safety landing fly the show's compiled
+contingency plan (`choreography.showfile.plan`): from the abort the drone
+keeps flying the show until its window's departure, then the stored route
+(a piecewise polynomial, the same the compiler proved), on a route clock
+that starts at the abort's show time and runs with true time (so an abort
+during the rendezvous hold, where the show clock stands still, still moves).
+A return home enters `land` when its route's final descent starts. A safety
+landing taken before the drone has left the show takes the landing route of
+the instant; one taken after it left on a return route keeps that route (the
+only path proven from there) and only the mode changes. After the landing
+has started the show's own landing is the way down. Safety descending (no
+GPS) cannot navigate: it brakes on its IMU and descends where it is.
 """
 
 from __future__ import annotations
@@ -36,16 +49,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from choreography.showfile import Show
+from choreography.showfile import Show, route_trajectory
 
 from .battery import step_battery
 from .dynamics import integrate, rotation, specific_force_body
 from .ekf import R_DIAG, kf_init, kf_predict, kf_update
 from .faults import Fault
+from .flown import FlownSeparation
 from .geofence import CONFIRM_SAMPLES, outside, update_counts
 from .params import G, BatteryParams, ControlParams, SensorParams, VehicleParams
 from .preflight import HORIZON_SAMPLES, STUCK_SAMPLES, preflight_check
-from .reference import FleetReference
+from .reference import FleetReference, RouteTable
 from .rpt import invert, rpt_control
 
 MODES = ("standby", "takeoff", "rendezvous", "hold", "path", "return_home", "land", "landed",
@@ -59,6 +73,8 @@ _AIRBORNE = {M["takeoff"], M["rendezvous"], M["hold"], M["path"], M["return_home
 _GUST_AXES = np.array([1.0, 1.0, 0.3])
 _NORM_BLOCKS = np.array([0, 3, 6])
 """Column blocks of the (N, 9) tracking difference: true position, true velocity, estimated position."""
+_BRAKE_GAIN = 1.0
+"""1/s: the horizontal velocity damping of a safety descent (no GPS: the IMU's velocity estimate)."""
 _FLAG_WEIGHTS = 2.0 ** np.arange(16)
 """Bit values of the status word's 16 flags (a float matmul with booleans is exact here)."""
 
@@ -150,8 +166,8 @@ class Fleet:
                            else config.wind_mps * np.array([math.cos(wind_dir), math.sin(wind_dir), 0.0]))
         self.gust_sigma = config.gust_fraction * float(np.linalg.norm(self.wind_const))
         """Standard deviation of the gusts, m/s (a fraction of the constant wind's speed)."""
-        self.min_distance = (math.inf, 0, 0, 0.0)
-        """Closest approach of two airborne drones as flown: (m, drone, drone, show time s)."""
+        self.flown = FlownSeparation()
+        """Closest approach of two airborne drones as flown (true positions, 10 Hz)."""
         self.gust = np.zeros((n, 3))
         self.gust_fault_until = np.full(n, -np.inf)
         self.gust_fault = np.zeros((n, 3))
@@ -188,8 +204,19 @@ class Fleet:
         self.leg_p1 = np.zeros((n, 3))
         self.leg_t0 = np.zeros(n)
         self.leg_T = np.ones(n)
-        self.route = np.zeros((n, 3, 3))
-        self.route_leg = np.full(n, -1)
+        # Contingency routes (module docstring): kind -1 none, 0 return, 1 landing, 2 the show's own landing.
+        self.routes = RouteTable(n)
+        self.route_kind = np.full(n, -1)
+        self.route_abort_show = np.zeros(n)
+        """Show time of the abort: the route clock's origin, s."""
+        self.route_abort_true = np.zeros(n)
+        """True time of the abort, s."""
+        self.route_depart = np.full(n, np.inf)
+        """Route clock at which the route leaves the show, s."""
+        self.route_land = np.full(n, np.inf)
+        """Route clock at which its final descent starts, s."""
+        self.route_end = np.full(n, np.inf)
+        """Route clock at which it ends (on the ground), s."""
         self.landed_final = np.zeros(n, dtype=bool)
         self.events = [[] for _ in range(n)]
         # Tracking statistics over the path phase.
@@ -234,15 +261,16 @@ class Fleet:
         return None
 
     def command_land(self, mask: np.ndarray) -> str | None:
-        """The operator's land command: descend where it is (not a failsafe); returns why not, or None."""
+        """The operator's land command: down by the plan's landing route (not a failsafe); why not, or None.
+
+        A drone already on its way down (a route it left the show on, or a descent) keeps it.
+        """
         flying = mask & _T_FLYING[self.mode] & ~self.landed_final
         if not flying.any():
             return "not flying"
         self.rank[flying] = np.maximum(self.rank[flying], 1)     # leave the compiled path for good
-        ground = self.kf_x[:, 0:3].copy()
-        ground[:, 2] = 0.0
-        self._leg(flying, self.kf_x[:, 0:3], ground, 1.875 * self.cfg.control.landing_speed_mps)
-        self._set_mode(flying, "land", "operator command")
+        self._take_route(flying & ~self._departed() & (self.mode != M["safety_descending"]), "landing")
+        self._set_mode(flying & (self.mode != M["safety_descending"]), "land", "operator command")
         return None
 
     def command_hold(self, mask: np.ndarray) -> str | None:
@@ -290,45 +318,63 @@ class Fleet:
         if not mask.any():
             return
         self.rank[mask] = RANK[kind]
-        p = self.kf_x[:, 0:3]
         if kind == "return_home":
-            k = np.nonzero(mask)[0]
-            layer = np.array([self.show.return_layer_m(int(i)) for i in self.idx[k]])
-            self.route[k, 0] = np.column_stack([p[k, :2], layer])
-            self.route[k, 1] = np.column_stack([self.pads[k, :2], layer])
-            self.route[k, 2] = self.pads[k]
-            self.route_leg[k] = -1
-            self._start_leg(mask, self.route_leg_next(mask))
-        elif kind in ("safety_landing", "safety_descending"):
+            self._take_route(mask & (self.route_kind < 0), "return")
+        elif kind == "safety_landing":
+            # Not yet left the show: the landing route of the instant. Already on a route: keep it.
+            self._take_route(mask & ~self._departed(), "landing")
+        elif kind == "safety_descending":
+            self.route_kind[mask] = -1                            # no position: no route to fly
+            p = self.kf_x[:, 0:3]
             ground = p.copy()
             ground[:, 2] = 0.0
-            # The leg's average speed is the landing speed (its quintic peak is 1.875 times that).
-            self._leg(mask, p, ground, 1.875 * self.cfg.control.landing_speed_mps)
+            # The leg's average speed is the plan's descent speed (its quintic peak is 1.875 times that).
+            self._leg(mask, p, ground, 1.875 * self._descent_speed())
         self._set_mode(mask, kind, cause)
 
-    def route_leg_next(self, mask: np.ndarray) -> np.ndarray:
-        """Advance the return-home route of drones in mask; returns their next targets."""
-        self.route_leg[mask] += 1
-        k = np.nonzero(mask)[0]
-        return self.route[k, np.clip(self.route_leg[k], 0, 2)]
+    def _descent_speed(self) -> float:
+        plan = self.show.contingency
+        return plan.descent_speed_mps if plan is not None else self.cfg.control.landing_speed_mps
 
-    def _start_leg(self, mask: np.ndarray, target: np.ndarray) -> None:
-        lim = self.show.limits
-        k = np.nonzero(mask)[0]
-        p0 = self.kf_x[k, 0:3] if self.route_leg[k].min() == 0 else self.leg_p1[k]
-        d = target - p0
-        speed = np.where(np.abs(d[:, 2]) > np.hypot(d[:, 0], d[:, 1]),
-                         np.where(d[:, 2] > 0, lim.max_speed_up_mps, lim.max_speed_down_mps), lim.max_speed_xy_mps)
-        full = np.zeros((self.n, 3))
-        full[k] = target
-        start = np.zeros((self.n, 3))
-        start[k] = p0
-        sp = np.ones(self.n)
-        sp[k] = 0.7 * speed
-        self._leg(mask, start, full, sp)
+    def route_clock(self) -> np.ndarray:
+        """(N,) each drone's route clock: the abort's show time plus the true time since, s."""
+        return self.route_abort_show + (self.t - self.route_abort_true)
+
+    def _departed(self) -> np.ndarray:
+        """(N,) drones flying a stored route (past its departure)."""
+        return (self.route_kind >= 0) & (self.route_clock() >= self.route_depart)
+
+    def _take_route(self, mask: np.ndarray, kind: str) -> None:
+        """Load the plan's `kind` route for the drones in mask, aborting at their route clock (or show time)."""
+        if not mask.any():
+            return
+        plan = self.show.contingency
+        if plan is None:
+            raise ValueError(f"{self.show.name!r} has no contingency plan: compile the show again")
+        now = np.where(self.route_kind >= 0, self.route_clock(), self.show_time(self.utc()))
+        seg = self.seg
+        for k in np.nonzero(mask)[0]:
+            t_abort = float(now[k])
+            self.route_abort_show[k] = t_abort
+            self.route_abort_true[k] = self.t
+            if not plan.covers(t_abort):
+                # The landing has started: the show's own landing is the way home and down.
+                self.route_kind[k] = 2
+                self.route_depart[k] = np.inf
+                self.route_land[k] = seg.landing_start_s
+                self.route_end[k] = seg.end_s
+                continue
+            window, tr = route_trajectory(self.show, kind, int(self.idx[k]), t_abort)
+            shape = plan.shapes[window.shape]
+            self.routes.load(int(k), tr.breaks, tr.coeffs)
+            self.route_kind[k] = 0 if kind == "return" else 1
+            self.route_depart[k] = window.depart_s
+            self.route_end[k] = float(tr.breaks[-1])
+            self.route_land[k] = (window.depart_s + shape.legs[shape.land_leg].t0_s if shape.land_leg >= 0
+                                  else self.route_end[k])
 
     def _leg(self, mask, p0, p1, speed) -> None:
-        """Quintic rest-to-rest legs: duration 1.875 |d| / speed (its peak speed is `speed`)."""
+        """Quintic rest-to-rest legs (safety descending): duration 1.875 |d| / speed (its peak speed is `speed`)."""
         dist = np.linalg.norm(p1 - p0, axis=1)
         self.leg_p0[mask] = p0[mask]
         self.leg_p1[mask] = p1[mask]
@@ -458,17 +504,7 @@ class Fleet:
         self.t += self.dt_ctrl
 
     def _track_separation(self) -> None:
-        from scipy.spatial import cKDTree
-
-        up = ~self.on_ground & (self.x[:, 2] > 0.5)
-        if up.sum() < 2:
-            return
-        k = np.nonzero(up)[0]
-        dist, idx = cKDTree(self.x[k, 0:3]).query(self.x[k, 0:3], k=2)
-        j = int(np.argmin(dist[:, 1]))
-        if dist[j, 1] < self.min_distance[0]:
-            a, b = int(self.ids[k[j]]), int(self.ids[k[idx[j, 1]]])
-            self.min_distance = (float(dist[j, 1]), min(a, b), max(a, b), self.show_time_of(self.t))
+        self.flown.update(self.x[:, 0:3], self.ids, self.show_time_of(self.t), ~self.on_ground & (self.x[:, 2] > 0.5))
 
     def _wind(self) -> np.ndarray:
         # First-order gusts (2 s correlation) around the constant wind, plus any injected gust.
@@ -520,21 +556,15 @@ class Fleet:
     def _mission_home(self, st: np.ndarray) -> None:
         home = (self.mode == M["return_home"]) & (self.rank == 0)
         self._set_mode(home & (st >= self.seg.landing_start_s), "land", "over the pad")
-        # Fault return home: walk the own route, then land.
-        rth = (self.mode == M["return_home"]) & (self.rank > 0)
-        leg_done = rth & (self.t >= self.leg_t0 + self.leg_T)
-        if leg_done.any():
-            last = leg_done & (self.route_leg >= 1)
-            more = leg_done & ~last
-            if more.any():
-                self._start_leg(more, self.route_leg_next(more))
-            if last.any():
-                self.route_leg_next(last)
-                self._start_leg(last, self.route[last, 2])
-                self.mode[last] = M["land"]
-                for k in np.nonzero(last)[0]:
-                    self.events[k].append({"t": round(self.show_time_of(self.t), 3), "mode": "land",
-                                           "cause": "over the pad (own route)"})
+        # A return home on a route: its final descent is the landing.
+        routed = (self.mode == M["return_home"]) & (self.route_kind >= 0)
+        if routed.any():
+            down = routed & (self.route_clock() >= self.route_land)
+            for k in np.nonzero(down)[0]:
+                self.events[k].append({"t": round(self.show_time_of(self.t), 3), "mode": "land",
+                                       "cause": "over the pad (own route)" if self.route_kind[k] == 0
+                                       else "over the pad (the show's landing)"})
+            self.mode[down] = M["land"]
 
     def _safety(self, utc: np.ndarray, no_imu: np.ndarray) -> None:
         cfg = self.cfg.control
@@ -578,20 +608,42 @@ class Fleet:
         mode = self.mode
         present = set(mode.tolist())
         hold = M["hold"] in present
-        p_ref, v_ref, a_ref = self.ref.evaluate(np.where(mode == M["hold"], self.seg.takeoff_end_s, st) if hold else st)
+        ref_t = np.where(mode == M["hold"], self.seg.takeoff_end_s, st) if hold else st
+        routed = self.route_kind >= 0
+        any_route = bool(routed.any())
+        if any_route:
+            clock = self.route_clock()
+            ref_t = np.where(routed, clock, ref_t)       # before its departure a routed drone flies the show
+        p_ref, v_ref, a_ref = self.ref.evaluate(ref_t)
         # Take-off: blend the drone's actual start into its pad position (offset adjustment, 6.1.1).
         to = mode == M["takeoff"]
-        if M["takeoff"] in present:
+        blend = to | (routed & (ref_t < self.seg.takeoff_end_s)) if any_route else to
+        if blend.any():
             s = np.clip((utc - self.t1) / max(self.seg.takeoff_end_s, 1e-6), 0.0, 1.0)
+            if any_route:
+                s = np.where(routed, np.clip(ref_t / max(self.seg.takeoff_end_s, 1e-6), 0.0, 1.0), s)
             off = self.start - self.pads
             sig = s ** 3 * (10 - 15 * s + 6 * s * s)
-            p_ref = np.where(to[:, None], p_ref + (1 - sig)[:, None] * off, p_ref)
-        legs = ~(_T_COMPILED[mode] | (_T_HOMEWARD[mode] & (self.rank == 0))) & _T_LEGS[mode]
+            p_ref = np.where(blend[:, None], p_ref + (1 - sig)[:, None] * off, p_ref)
+        if any_route:
+            on = np.nonzero(routed & (self.route_kind < 2) & (clock >= self.route_depart))[0]
+            if len(on):
+                rp, rv, ra = self.routes.evaluate(on, clock[on])
+                p_ref[on], v_ref[on], a_ref[on] = rp, rv, ra
+            # A route that ended in the air (the estimate on backup GPS, or none, can be metres off in
+            # height) goes on down at half the landing speed until the drone touches, as an
+            # autopilot's land detector would have it.
+            late = np.nonzero(routed & _T_LANDING[mode] & (clock > self.route_end))[0]
+            if len(late):
+                rate = cfg.control.landing_speed_mps / 2
+                p_ref[late, 2] = -rate * (clock[late] - self.route_end[late])
+                v_ref[late] = 0.0
+                v_ref[late, 2] = -rate
+                a_ref[late] = 0.0
+        legs = _T_LEGS[mode] & ~routed & ~(_T_HOMEWARD[mode] & (self.rank == 0))
         if not present.isdisjoint(_LEG_MODES) and legs.any():
             lp, lv, la = self._leg_ref()
-            # A landing leg that ended in the air (its target is the estimated ground, and an estimate on
-            # backup GPS or none can be metres off in height) goes on down at half the landing speed
-            # until the drone touches the ground, as an autopilot's land detector would have it.
+            # A descent leg that ended in the air goes on down the same way.
             late = legs & _T_LANDING[mode] & (self.t > self.leg_t0 + self.leg_T)
             if late.any():
                 rate = cfg.control.landing_speed_mps / 2
@@ -617,7 +669,11 @@ class Fleet:
         u_v, self.integral = rpt_control(p_ref, v_ref, a_ref, p_est, v_est, self.integral, self.dt_ctrl,
                                          cfg.control)
         if M["safety_descending"] in present:
-            u_v[mode == M["safety_descending"], 0:2] = 0.0     # no GPS: hold the attitude level, drift with the wind
+            # No GPS: brake on the IMU-propagated velocity estimate and hold level (dead reckoning); the
+            # position then drifts as that estimate does (the plan's descent check assumes a drift speed).
+            sd = mode == M["safety_descending"]
+            u_v[sd, 0:2] = np.clip(-_BRAKE_GAIN * v_est[sd, 0:2], -cfg.vehicle.max_thrust_g * G * 0.3,
+                                   cfg.vehicle.max_thrust_g * G * 0.3)
         u = invert(u_v, cfg.vehicle)
         off = _T_MOTORS_OFF[mode] | self.landed_final | self.on_ground & ~to
         u[off] = 0.0

@@ -1,4 +1,4 @@
-"""The compiled show file (`.nshow`): its typed model, reader and writer.
+"""The compiled show file (`.nshow`): its typed model (the show and its contingency plan), reader and writer.
 
 This subpackage imports only numpy, scipy and the standard library, so the
 emulator and the ground station can read shows without the compiler.
@@ -25,3 +25,12 @@ from .model import Segments as Segments
 from .model import Show as Show
 from .model import Trajectory as Trajectory
 from .model import Validation as Validation
+from .plan import ROUTE_KINDS as ROUTE_KINDS
+from .plan import ContingencyPlan as ContingencyPlan
+from .plan import DescentRisk as DescentRisk
+from .plan import PlanWindow as PlanWindow
+from .plan import RouteLeg as RouteLeg
+from .plan import RouteShape as RouteShape
+from .plan import ScenarioResult as ScenarioResult
+from .plan import route_trajectory as route_trajectory
+from .plan import shape_pieces as shape_pieces

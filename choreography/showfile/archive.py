@@ -9,6 +9,10 @@ Members, in this order:
   drones' pieces concatenated; drone i owns pieces
   ``traj_index[i][0] : traj_index[i][0] + traj_index[i][1]``.
 - `lights.npz`: `t`, `rgb`, `fade` concatenated the same way (`light_index`).
+- `contingency.npz`: the contingency plan's arrays (`showfile.plan`): `leg_breaks`
+  and `leg_coeffs` (4, sum P) of every route leg's shared progress, and
+  `waypoints` (sum N x (L+1), 3) of every shape, each concatenated in the
+  order of `show.json`'s `contingency.shapes` (each shape's legs in order).
 - `music` (only when the show has a soundtrack): the audio file's bytes;
   its name, offset and type are in `show.json`.
 - `MANIFEST`: one line ``<sha256>  <member>`` per member above.
@@ -28,6 +32,7 @@ import dataclasses
 import hashlib
 import io
 import json
+import math
 import os
 import tempfile
 import zipfile
@@ -39,8 +44,9 @@ import numpy as np
 from ..errors import ShowFileError
 from .model import (FORMAT_VERSION, POLY_ORDER, Cue, Encounter, Environment, FormationTiming, Geofence, LightTrack,
                     Limits, Music, Origin, Segments, Show, Trajectory, Validation)
+from .plan import ContingencyPlan, DescentRisk, PlanWindow, RouteLeg, RouteShape, ScenarioResult
 
-_MEMBERS = ("show.json", "trajectories.npz", "lights.npz")
+_MEMBERS = ("show.json", "trajectories.npz", "lights.npz", "contingency.npz")
 _EPOCH = (1980, 1, 1, 0, 0, 0)
 
 
@@ -94,6 +100,8 @@ def encode_show(show: Show) -> bytes:
         "light_index": light_index,
         "validation": _validation_to_json(show.validation),
     }
+    plan_meta, plan_arrays = _plan_to_json(show.contingency)
+    meta["contingency"] = plan_meta
     if show.cues:
         meta["cues"] = [dataclasses.asdict(c) for c in show.cues]
     if show.music is not None:
@@ -110,6 +118,7 @@ def encode_show(show: Show) -> bytes:
             "rgb": np.concatenate(lrgb).astype(np.uint8) if lrgb else np.zeros((0, 3), np.uint8),
             "fade": np.concatenate(lfade).astype(float) if lfade else np.zeros(0),
         }),
+        "contingency.npz": _npz(plan_arrays),
     }
     if show.music is not None:
         members["music"] = show.music.data
@@ -159,6 +168,10 @@ def decode_show(data: bytes, name: str = "<show>") -> Show:
     try:
         meta = json.loads(contents["show.json"])
         version = meta.get("format_version")
+        if version == 1:
+            raise ShowFileError(f"{name}: format version 1 is not supported: it was compiled before shows carried "
+                                f"their contingency plan (this nightshow reads version {FORMAT_VERSION}); compile "
+                                "the show again")
         if version != FORMAT_VERSION:
             raise ShowFileError(f"{name}: format version {version!r} is not supported "
                                 f"(this nightshow reads version {FORMAT_VERSION})")
@@ -174,6 +187,8 @@ def decode_show(data: bytes, name: str = "<show>") -> Show:
             b_off += k + 1
         lights = tuple(LightTrack(l_t[o:o + m].copy(), l_rgb[o:o + m].copy(), l_fade[o:o + m].copy())
                        for o, m in meta["light_index"])
+        with np.load(io.BytesIO(contents["contingency.npz"]), allow_pickle=False) as cz:
+            plan = _plan_from_json(meta["contingency"], {k: cz[k] for k in cz.files}, len(trajectories))
         return Show(
             name=meta["name"],
             source_sha256=meta["source_sha256"],
@@ -192,6 +207,7 @@ def decode_show(data: bytes, name: str = "<show>") -> Show:
             trajectories=tuple(trajectories),
             lights=lights,
             validation=_validation_from_json(meta["validation"]),
+            contingency=plan,
             format_version=version,
             cues=tuple(Cue(**c) for c in meta.get("cues", ())),
             music=_music_from_json(meta, contents, name),
@@ -314,3 +330,90 @@ def _validation_from_json(d: dict) -> Validation:
     d["failures"] = tuple(d["failures"])
     d["notes"] = tuple(d["notes"])
     return Validation(**d)
+
+
+def _plan_to_json(plan: ContingencyPlan | None) -> tuple[dict | None, dict[str, np.ndarray]]:
+    """The plan as show.json's `contingency` entry and the arrays of contingency.npz."""
+    if plan is None:
+        return None, {"leg_breaks": np.zeros(0), "leg_coeffs": np.zeros((4, 0)), "waypoints": np.zeros((0, 3))}
+    breaks, coeffs, points, shapes = [], [], [], []
+    for sh in plan.shapes:
+        legs = []
+        for leg in sh.legs:
+            legs.append({"name": leg.name, "t0_s": leg.t0_s, "pieces": int(leg.coeffs.shape[1])})
+            breaks.append(leg.breaks)
+            coeffs.append(leg.coeffs)
+        points.append(sh.waypoints.reshape(-1, 3))
+        shapes.append({"kind": sh.kind, "join_s": sh.join_s, "land_leg": sh.land_leg, "legs": legs,
+                       "waypoints": int(sh.waypoints.shape[1])})
+    meta = {
+        "separation_m": plan.separation_m,
+        "window_s": plan.window_s,
+        "descent_speed_mps": plan.descent_speed_mps,
+        "descent_drift_mps": plan.descent_drift_mps,
+        "descent_resolution_s": plan.descent_resolution_s,
+        "return_windows": [[w.abort_from_s, w.abort_to_s, w.depart_s, w.shape] for w in plan.return_windows],
+        "landing_windows": [[w.abort_from_s, w.abort_to_s, w.depart_s, w.shape] for w in plan.landing_windows],
+        "shapes": shapes,
+        # JSON has no infinity: a scenario in which no pair ever came near stores null.
+        "results": [{**dataclasses.asdict(r), "distance_m": r.distance_m if math.isfinite(r.distance_m) else None}
+                    for r in plan.results],
+        "descent_risk": [[r.drone, r.from_s, r.to_s, r.closest_m, r.other] for r in plan.descent_risk],
+    }
+    arrays = {
+        "leg_breaks": np.concatenate(breaks).astype(float) if breaks else np.zeros(0),
+        "leg_coeffs": np.concatenate(coeffs, axis=1).astype(float) if coeffs else np.zeros((4, 0)),
+        "waypoints": np.concatenate(points).astype(float) if points else np.zeros((0, 3)),
+    }
+    return meta, arrays
+
+
+def _plan_from_json(meta: dict | None, arrays: dict[str, np.ndarray], n_drones: int) -> ContingencyPlan | None:
+    if meta is None:
+        return None
+    b_all, c_all, w_all = arrays["leg_breaks"], arrays["leg_coeffs"], arrays["waypoints"]
+    shapes = []
+    b_off = c_off = w_off = 0
+    for sh in meta["shapes"]:
+        legs = []
+        for leg in sh["legs"]:
+            p = int(leg["pieces"])
+            if p < 1:
+                raise ValueError(f"a route leg has {p} pieces")
+            legs.append(RouteLeg(str(leg["name"]), float(leg["t0_s"]), b_all[b_off:b_off + p + 1].copy(),
+                                 c_all[:, c_off:c_off + p].copy()))
+            b_off += p + 1
+            c_off += p
+        m = int(sh["waypoints"])
+        if m != len(legs) + 1:
+            raise ValueError(f"a route shape has {m} waypoints per drone for {len(legs)} legs")
+        wp = w_all[w_off:w_off + n_drones * m]
+        if len(wp) != n_drones * m:
+            raise ValueError("contingency waypoints are missing")
+        w_off += n_drones * m
+        shapes.append(RouteShape(str(sh["kind"]), float(sh["join_s"]), tuple(legs), wp.reshape(n_drones, m, 3).copy(),
+                                 int(sh["land_leg"])))
+    if b_off != len(b_all) or c_off != c_all.shape[1] or w_off != len(w_all):
+        raise ValueError("contingency arrays do not match their index")
+    tables = {}
+    for kind in ("return", "landing"):
+        windows = tuple(PlanWindow(float(a), float(b), float(d), int(s)) for a, b, d, s in meta[f"{kind}_windows"])
+        if not windows:
+            raise ValueError(f"the contingency plan has no {kind} windows")
+        if any(not 0 <= w.shape < len(shapes) for w in windows):
+            raise ValueError("a contingency window names a route shape that is not there")
+        tables[kind] = windows
+    return ContingencyPlan(
+        separation_m=float(meta["separation_m"]),
+        window_s=float(meta["window_s"]),
+        descent_speed_mps=float(meta["descent_speed_mps"]),
+        descent_drift_mps=float(meta["descent_drift_mps"]),
+        return_windows=tables["return"],
+        landing_windows=tables["landing"],
+        shapes=tuple(shapes),
+        results=tuple(ScenarioResult(**{**r, "distance_m": math.inf if r["distance_m"] is None else r["distance_m"]})
+                      for r in meta["results"]),
+        descent_risk=tuple(DescentRisk(int(d), float(a), float(b), float(c), int(o))
+                           for d, a, b, c, o in meta["descent_risk"]),
+        descent_resolution_s=float(meta["descent_resolution_s"]),
+    )

@@ -10,12 +10,16 @@ t = 0 is the instant the fleet leaves its pads.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.interpolate import PPoly
 
-FORMAT_VERSION = 1
-"""Version of the `.nshow` layout this code reads and writes."""
+if TYPE_CHECKING:
+    from .plan import ContingencyPlan
+
+FORMAT_VERSION = 2
+"""Version of the `.nshow` layout this code reads and writes (2: with the contingency plan)."""
 
 POLY_ORDER = 6
 """Coefficients per piece the compiler writes (degree 5): enough for quintic splines, cubics pad with zeros.
@@ -287,6 +291,8 @@ class Show:
     lights: tuple[LightTrack, ...]
     """One per drone."""
     validation: Validation
+    contingency: "ContingencyPlan | None" = None
+    """The compiled contingency plan (`showfile.plan`); None only while the compiler builds the show."""
     format_version: int = FORMAT_VERSION
     cues: tuple[Cue, ...] = ()
     """Named instants, in time order."""
@@ -302,29 +308,6 @@ class Show:
     def duration_s(self) -> float:
         """Show time from leaving the pads to the last landing, s."""
         return self.segments.end_s
-
-    def return_layer_m(self, drone_index: int) -> float:
-        """Altitude of a drone's own return-home layer (paper 7.2.2), m.
-
-        Layers are 1.05 x min_separation apart from one step above the
-        minimum altitude to the top of the performance zone; drone i (from 0)
-        takes layer i modulo their number, so every drone has its own layer
-        while they fit.
-
-        Args:
-            drone_index: drone number minus one.
-        """
-        step = 1.05 * self.min_separation_m
-        lo = self.min_altitude_m + step
-        n_layers = max(1, int((self.geofence.performance_m[2] - lo) // step) + 1)
-        return lo + (drone_index % n_layers) * step
-
-    @property
-    def return_layers_unique(self) -> bool:
-        """Whether every drone has a return-home layer of its own."""
-        step = 1.05 * self.min_separation_m
-        lo = self.min_altitude_m + step
-        return int((self.geofence.performance_m[2] - lo) // step) + 1 >= self.n_drones
 
     def positions_at(self, t: float) -> np.ndarray:
         """Every drone's position at one show time.

@@ -1,0 +1,353 @@
+"""The plan's proof: four scenarios per window, in continuous time, from the compiled file alone.
+
+For a window with departure d (every abort instant of the window flies the
+show until d, which the show's own proof covers):
+
+- *single return* / *single landing*: each drone on its route from d while
+  every other drone keeps flying the show, then its landing;
+- *fleet return*: every drone on its return-home route from d at once;
+- *fleet landing*: every drone on its safety-landing route from d at once
+  (so that any number of drones landing in the same window stay clear).
+
+Each is a `clearance.check_clearance` over the routes' span: polynomial
+bounds, no sampling gaps. The routes are rebuilt from the plan's data with
+`showfile.plan.shape_pieces`, exactly as the autopilot flies them, and also
+checked against the vehicle limits and the performance zone.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..showfile.model import Show
+from ..showfile.plan import ROUTE_KINDS, ContingencyPlan, PlanWindow, RouteShape, ScenarioResult, shape_pieces
+from ..validation import measure_dynamics
+from .clearance import Clearance, PathSet, check_clearance, expand_pieces, make_grid
+
+SCENARIOS = ("single return", "single landing", "fleet return", "fleet landing")
+"""The proof scenarios, in report order."""
+MAX_STEP_S = 1.0
+"""Longest grid step of a proof, s (steps are halved further where paths move fast)."""
+_DYN_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class Failure:
+    """One drone's route that a scenario refutes."""
+
+    scenario: str
+    drone: int
+    """Drone index on its route, from 0."""
+    other: int
+    """The other drone, from 0."""
+    t_s: float
+    distance_m: float
+    where: str
+    """Part of the route: `join`, a leg name."""
+
+
+@dataclass
+class WindowProof:
+    """The outcome of proving one window."""
+
+    window: int
+    closest: dict[str, ScenarioResult] = field(default_factory=dict)
+    failures: list[Failure] = field(default_factory=list)
+    limit_failures: list[str] = field(default_factory=list)
+    """Vehicle-limit or zone problems of the routes, one line each."""
+    shape: int = -1
+    """Index of the shape proven (set by the planner)."""
+
+    @property
+    def passed(self) -> bool:
+        """No scenario refuted and every route within the limits."""
+        return not self.failures and not self.limit_failures
+
+
+class Nominal:
+    """The show's trajectories as one fleet: vectorised state and re-expansion on proof grids.
+
+    Args:
+        show: the compiled show.
+    """
+
+    def __init__(self, show: Show):
+        self.show = show
+        trs = show.trajectories
+        b0 = trs[0].breaks
+        self.shared = all(t.breaks.shape == b0.shape and np.array_equal(t.breaks, b0) for t in trs)
+        if self.shared:
+            self.breaks = b0
+            self.coeffs = np.stack([t.coeffs for t in trs], axis=2)      # (C, P, N, 3)
+        else:
+            self.breaks = np.unique(np.concatenate([t.breaks for t in trs]))
+
+    def state(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(p, v, a), each (N, 3), of every drone at show time t_s.
+
+        Args:
+            t_s: show time, s.
+        """
+        if not self.shared:
+            return tuple(np.array([tr.evaluate(t_s, k) for tr in self.show.trajectories]) for k in range(3))
+        b = self.breaks
+        tt = min(max(t_s, b[0]), b[-1])
+        k = min(max(int(np.searchsorted(b, tt, side="right")) - 1, 0), len(b) - 2)
+        tau = tt - b[k]
+        c = self.coeffs[:, k]                                              # (C, N, 3)
+        out = [_horner_derivative(c, tau, der) for der in range(3)]
+        inside = b[0] <= t_s <= b[-1]
+        return out[0], out[1] if inside else np.zeros_like(out[1]), out[2] if inside else np.zeros_like(out[2])
+
+    def expand(self, grid: np.ndarray) -> PathSet:
+        """Every drone's show path on a proof grid.
+
+        Args:
+            grid: (K+1,) s.
+        """
+        if self.shared:
+            return expand_pieces(self.breaks, self.coeffs, grid)
+        from .clearance import expand_trajectories
+
+        return expand_trajectories(self.show.trajectories, grid)
+
+
+def _horner_derivative(c: np.ndarray, tau: float, der: int) -> np.ndarray:
+    """The der-th derivative at tau of pieces c (C, N, 3), highest power first."""
+    n_c = c.shape[0]
+    val = np.zeros(c.shape[1:])
+    for m in range(n_c - der):
+        power = n_c - 1 - m
+        coef = math.factorial(power) / math.factorial(power - der)
+        val = val * tau + c[m] * coef
+    return val
+
+
+def route_set(shape: RouteShape, depart_s: float, state) -> tuple[np.ndarray, np.ndarray]:
+    """A shape's routes as shared pieces from its departure (see `showfile.plan.shape_pieces`).
+
+    Args:
+        shape: the shape.
+        depart_s: departure, s.
+        state: (p, v, a) of the fleet at the departure.
+    """
+    return shape_pieces(shape, depart_s, *state)
+
+
+def prove_window(nominal: Nominal, kind: str, index: int, window: PlanWindow, shape: RouteShape,
+                 separation_m: float, *, fleet: bool = True, limits: bool = True) -> WindowProof:
+    """Prove one window of one kind in its two scenarios (single and fleet).
+
+    Args:
+        nominal: the show as a fleet.
+        kind: `return` or `landing`.
+        index: the window's index in its table.
+        window: the window.
+        shape: its route shape.
+        separation_m: the clearance required, m.
+        fleet: also prove the fleet scenario (skipped when the caller has proven this shape from the
+            same departure state already: it does not depend on the show).
+        limits: also check the routes against the vehicle limits and the zone (likewise).
+
+    Returns:
+        The proof.
+    """
+    proof = WindowProof(index)
+    d = window.depart_s
+    breaks, coeffs = route_set(shape, d, nominal.state(d))
+    end = float(breaks[-1])
+    if end <= d + 1e-9:
+        return proof
+    grid = make_grid(d, end, [breaks, nominal.breaks], MAX_STEP_S)
+    routes = expand_pieces(breaks, coeffs, grid)
+    single = check_clearance(routes, nominal.expand(grid), separation_m, exclude_same=True)
+    _record(proof, f"single {kind}", single, shape, d, index)
+    if fleet:
+        together = check_clearance(routes, None, separation_m)
+        _record(proof, f"fleet {kind}", together, shape, d, index)
+    if limits:
+        proof.limit_failures += _limit_failures(nominal.show, kind, breaks, coeffs, index)
+    return proof
+
+
+def _record(proof: WindowProof, scenario: str, cl: Clearance, shape: RouteShape, depart_s: float,
+            index: int) -> None:
+    a, b, t = cl.closest
+    where = route_part(shape, t - depart_s) if a >= 0 else ""
+    proof.closest[scenario] = ScenarioResult(scenario, cl.closest_m, a + 1, b + 1, t, index, where)
+    for i, j, tv, dist, _ in cl.violations:
+        proof.failures.append(Failure(scenario, i, j, tv, dist, route_part(shape, tv - depart_s)))
+
+
+def route_part(shape: RouteShape, t_rel: float) -> str:
+    """Name of the part of a shape's route at t_rel s after its departure (`join` or a leg's name).
+
+    Args:
+        shape: the shape.
+        t_rel: time after the departure, s.
+    """
+    name = "join"
+    for leg in shape.legs:
+        if t_rel >= leg.t0_s - 1e-9:
+            name = leg.name
+    return name
+
+
+def _limit_failures(show: Show, kind: str, breaks: np.ndarray, coeffs: np.ndarray, index: int) -> list[str]:
+    lim = show.limits
+    dyn = measure_dynamics(breaks, coeffs, airborne=(breaks[0], breaks[0]), samples_per_piece=33)
+    out = []
+    for label, value, limit, (drone, t) in (
+            ("horizontal speed", dyn.speed_xy, lim.max_speed_xy_mps, dyn.where_speed_xy),
+            ("climb rate", dyn.speed_up, lim.max_speed_up_mps, dyn.where_speed_up),
+            ("descent rate", dyn.speed_down, lim.max_speed_down_mps, dyn.where_speed_down),
+            ("acceleration", dyn.accel, lim.max_accel_mps2, dyn.where_accel),
+            ("jerk", dyn.jerk, lim.max_jerk_mps3, dyn.where_jerk)):
+        if value > limit * (1 + _DYN_TOL) + 1e-9:
+            out.append(f"window {index}: drone {drone + 1}'s {kind} route: {label} {value:.3f} at t={t:.2f} s "
+                       f"exceeds the limit {limit:g}")
+    half = np.asarray(show.geofence.performance_m) / 2
+    lo, hi = np.asarray(dyn.bounds_min), np.asarray(dyn.bounds_max)
+    if np.any(np.abs(lo[:2]) > half[:2] + 1e-6) or np.any(np.abs(hi[:2]) > half[:2] + 1e-6) or \
+            hi[2] > show.geofence.performance_m[2] + 1e-6:
+        out.append(f"window {index}: {kind} routes reach ({lo[0]:.1f}, {lo[1]:.1f}, {lo[2]:.1f}) .. "
+                   f"({hi[0]:.1f}, {hi[1]:.1f}, {hi[2]:.1f}) m, outside the performance zone "
+                   f"{list(show.geofence.performance_m)} m")
+    return out
+
+
+@dataclass
+class PlanProof:
+    """The whole plan proven again from a file."""
+
+    windows: dict[str, list[WindowProof]]
+    """Per kind, one proof per window."""
+    closest: dict[str, ScenarioResult]
+    """Per scenario, the closest approach over every window."""
+    problems: list[str]
+    """Structural problems (windows that do not tile the show, departures before their window ends, ...)."""
+
+    @property
+    def passed(self) -> bool:
+        """Every window proven and the plan well formed."""
+        return not self.problems and all(w.passed for ws in self.windows.values() for w in ws)
+
+    def failure_lines(self, plan: ContingencyPlan | None = None, limit: int = 3) -> list[str]:
+        """Up to `limit` failures as one-line messages.
+
+        Args:
+            plan: the plan (for the windows' abort instants in the messages).
+            limit: most lines.
+        """
+        lines = list(self.problems)
+        for kind, ws in self.windows.items():
+            for w in ws:
+                pw = plan.windows(kind)[w.window] if plan is not None else None
+                lines += [failure_message(f, w.window, pw) for f in w.failures]
+                lines += w.limit_failures
+        return lines[:limit]
+
+    def count_failures(self) -> int:
+        """How many refuted routes and limit problems in all."""
+        return len(self.problems) + sum(len(w.failures) + len(w.limit_failures)
+                                        for ws in self.windows.values() for w in ws)
+
+
+def failure_message(f: Failure, window: int, plan_window: PlanWindow | None) -> str:
+    """One line for a refuted route.
+
+    Args:
+        f: the failure.
+        window: window index.
+        plan_window: the window (for its abort instants), if known.
+    """
+    span = (f" (abort instants {plan_window.abort_from_s:.1f}-{plan_window.abort_to_s:.1f} s, departure "
+            f"{plan_window.depart_s:.1f} s)" if plan_window is not None else "")
+    return (f"{f.scenario}: window {window}{span}: drone {f.drone + 1} on its route ({f.where}) comes within "
+            f"{f.distance_m:.2f} m of drone {f.other + 1} at t={f.t_s:.2f} s")
+
+
+def prove_plan(show: Show, plan: ContingencyPlan | None = None) -> PlanProof:
+    """Prove a show's contingency plan again from its data (what `nightshow validate` runs).
+
+    Args:
+        show: the compiled show.
+        plan: the plan (default: the show's own).
+
+    Returns:
+        The proof.
+    """
+    plan = plan or show.contingency
+    if plan is None:
+        return PlanProof({}, merge_closest([]), ["the file carries no contingency plan"])
+    problems = plan_structure_problems(show, plan)
+    nominal = Nominal(show)
+    tables: dict[str, list[WindowProof]] = {}
+    for kind in ROUTE_KINDS:
+        proofs = []
+        seen: set[tuple] = set()
+        for k, w in enumerate(plan.windows(kind)):
+            key = (w.shape, np.round(np.concatenate(nominal.state(w.depart_s)), 9).tobytes())
+            fresh = key not in seen                             # a hold's windows share shape and state
+            seen.add(key)
+            proofs.append(prove_window(nominal, kind, k, w, plan.shapes[w.shape], plan.separation_m,
+                                       fleet=fresh, limits=fresh))
+        tables[kind] = proofs
+    return PlanProof(tables, merge_closest([p for ps in tables.values() for p in ps]), problems)
+
+
+def merge_closest(proofs: list[WindowProof]) -> dict[str, ScenarioResult]:
+    """Per scenario, the closest result over the windows.
+
+    Args:
+        proofs: window proofs.
+    """
+    out: dict[str, ScenarioResult] = {}
+    for pr in proofs:
+        for name, r in pr.closest.items():
+            if name not in out or r.distance_m < out[name].distance_m:
+                out[name] = r
+    return {name: out.get(name, ScenarioResult(name, math.inf, 0, 0, 0.0, 0, "")) for name in SCENARIOS}
+
+
+def plan_structure_problems(show: Show, plan: ContingencyPlan) -> list[str]:
+    """What is wrong with the plan's layout, one line each (empty when it tiles the show correctly).
+
+    Args:
+        show: the compiled show.
+        plan: its plan.
+    """
+    out = []
+    seg = show.segments
+    for kind in ROUTE_KINDS:
+        ws = plan.windows(kind)
+        if ws[0].abort_from_s > seg.takeoff_end_s + 1e-6:
+            out.append(f"{kind} windows: the plan starts at {ws[0].abort_from_s:.2f} s, after the take-off ends at "
+                       f"{seg.takeoff_end_s:.2f} s")
+        if ws[-1].abort_to_s < seg.landing_start_s - 1e-6:
+            out.append(f"{kind} windows: the plan ends at {ws[-1].abort_to_s:.2f} s, before the landing starts at "
+                       f"{seg.landing_start_s:.2f} s")
+        for k, w in enumerate(ws):
+            if w.depart_s < w.abort_to_s - 1e-9:
+                out.append(f"{kind} window {k}: departs at {w.depart_s:.2f} s, before its last abort instant "
+                           f"{w.abort_to_s:.2f} s")
+            if k and abs(w.abort_from_s - ws[k - 1].abort_to_s) > 1e-9:
+                out.append(f"{kind} window {k} opens at {w.abort_from_s:.2f} s, not where window {k - 1} closes "
+                           f"({ws[k - 1].abort_to_s:.2f} s)")
+            sh = plan.shapes[w.shape]
+            if sh.kind != kind:
+                out.append(f"{kind} window {k}: its routes are of kind {sh.kind!r}")
+            if len(sh.waypoints) != show.n_drones:
+                out.append(f"{kind} window {k}: its routes are for {len(sh.waypoints)} drones, not {show.n_drones}")
+                continue
+            end = sh.waypoints[:, -1]
+            if kind == "return" and np.any(np.abs(end - show.home) > 1e-6):
+                i = int(np.argmax(np.abs(end - show.home).max(axis=1)))
+                out.append(f"{kind} window {k}: drone {i + 1}'s route ends off its pad")
+            if np.any(np.abs(end[:, 2]) > 1e-6):
+                i = int(np.argmax(np.abs(end[:, 2])))
+                out.append(f"{kind} window {k}: drone {i + 1}'s route ends {end[i, 2]:.2f} m above the ground")
+    return out

@@ -1,0 +1,72 @@
+"""Flown separation: the closest two airborne drones come, measured on true positions.
+
+One function for one instant (`closest_airborne_pair`) and one accumulator over
+a run (`FlownSeparation`): the batch emulator samples the fleet's true state
+with them at 10 Hz, and anything else that has true positions (a rehearsal,
+a Monte Carlo case, a check that fails a run flown too close) can do the same.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+AIRBORNE_Z_M = 0.5
+"""A drone counts as airborne above this height (one on or near the ground is not in the way), m."""
+
+
+def closest_airborne_pair(positions: np.ndarray, airborne: np.ndarray) -> tuple[float, int, int] | None:
+    """The closest pair among the airborne drones at one instant.
+
+    Args:
+        positions: (N, 3) float64 true positions, m, show frame.
+        airborne: (N,) bool: drones that count.
+
+    Returns:
+        (distance m, row, row) with the first row smaller, or None when fewer than two count.
+    """
+    rows = np.nonzero(airborne)[0]
+    if len(rows) < 2:
+        return None
+    dist, idx = cKDTree(positions[rows]).query(positions[rows], k=2)
+    j = int(np.argmin(dist[:, 1]))
+    a, b = int(rows[j]), int(rows[idx[j, 1]])
+    return float(dist[j, 1]), min(a, b), max(a, b)
+
+
+@dataclass
+class FlownSeparation:
+    """The closest approach of a run so far."""
+
+    distance_m: float = math.inf
+    """Smallest distance seen, m (inf: never two airborne at once)."""
+    pair: tuple[int, int] = (0, 0)
+    """The two drones (numbers from 1, smaller first)."""
+    t_s: float = 0.0
+    """Show time it was seen at, s."""
+
+    def update(self, positions: np.ndarray, ids: np.ndarray, t_s: float, airborne: np.ndarray | None = None) -> None:
+        """Take one instant into account.
+
+        Args:
+            positions: (N, 3) true positions, m.
+            ids: (N,) drone numbers of the rows.
+            t_s: show time of the instant, s.
+            airborne: (N,) bool, default: above `AIRBORNE_Z_M`.
+        """
+        up = positions[:, 2] > AIRBORNE_Z_M if airborne is None else airborne
+        got = closest_airborne_pair(positions, up)
+        if got is not None and got[0] < self.distance_m:
+            a, b = int(ids[got[1]]), int(ids[got[2]])
+            self.distance_m, self.pair, self.t_s = got[0], (min(a, b), max(a, b)), float(t_s)
+
+    def report(self) -> dict:
+        """The three report fields: `min_separation_flown_m`, `min_separation_pair`, `min_separation_t` (None when
+        never measured)."""
+        if not math.isfinite(self.distance_m):
+            return {"min_separation_flown_m": None, "min_separation_pair": None, "min_separation_t": None}
+        return {"min_separation_flown_m": round(self.distance_m, 4), "min_separation_pair": list(self.pair),
+                "min_separation_t": round(self.t_s, 2)}
