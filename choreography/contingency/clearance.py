@@ -76,6 +76,22 @@ class PathSet:
         h = np.diff(self.t)[:, None]
         return np.linalg.norm(ctrl, axis=-1).max(axis=2) / h
 
+    def restrict(self, grid: np.ndarray) -> "PathSet":
+        """The same paths on a grid inside this one whose every step lies within one step of it (exact).
+
+        Args:
+            grid: (K'+1,) s, within [t[0], t[-1]].
+
+        Returns:
+            The path set on `grid`.
+        """
+        lo, hi = grid[:-1], grid[1:]
+        k = np.clip(np.searchsorted(self.t, 0.5 * (lo + hi), side="right") - 1, 0, len(self.t) - 2)
+        h = self.t[k + 1] - self.t[k]
+        shift = _shift_matrices((lo - self.t[k]) / h, (hi - lo) / h, self.coef.shape[2])      # (K', C, C)
+        coef = np.einsum("kjm,knmx->knjx", shift, self.coef[k])
+        return PathSet(np.asarray(grid, dtype=float), coef)
+
     def evaluate(self, k: np.ndarray, n: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Positions of paths n in steps k at local u: (M, 3), m.
 
@@ -111,8 +127,10 @@ def make_grid(t0: float, t1: float, breaks: list[np.ndarray], max_step_s: float)
     if g[-1] < t1:
         g[-1] = t1
     steps = np.maximum(1, np.ceil(np.diff(g) / max_step_s - 1e-9).astype(int))
-    out = [np.linspace(a, b, m + 1)[:-1] for a, b, m in zip(g[:-1], g[1:], steps)]
-    return np.concatenate(out + [g[-1:]])
+    start = np.repeat(g[:-1], steps)
+    width = np.repeat(np.diff(g) / steps, steps)
+    within = np.arange(int(steps.sum())) - np.repeat(np.cumsum(steps) - steps, steps)
+    return np.concatenate([start + within * width, g[-1:]])
 
 
 def expand_pieces(breaks: np.ndarray, coeffs: np.ndarray, grid: np.ndarray) -> PathSet:
@@ -242,8 +260,15 @@ def bernstein_matrix(degree: int) -> np.ndarray:
 
 
 @lru_cache(maxsize=None)
-def _split_matrices(degree: int) -> tuple[np.ndarray, np.ndarray]:
-    """De Casteljau at u = 1/2: Bernstein coefficients of the left and right halves (each (n+1, n+1))."""
+def split_matrices(degree: int) -> tuple[np.ndarray, np.ndarray]:
+    """De Casteljau at u = 1/2: matrices giving the Bernstein coefficients of the left and right halves.
+
+    Args:
+        degree: polynomial degree n.
+
+    Returns:
+        (left, right), each (n+1, n+1), read-only.
+    """
     n = degree
     left = np.zeros((n + 1, n + 1))
     right = np.zeros((n + 1, n + 1))
@@ -258,8 +283,15 @@ def _split_matrices(degree: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 @lru_cache(maxsize=None)
-def _square_tensor(n_coef: int) -> np.ndarray:
-    """T[(a, b), m] = 1 where a + b = m: the product of two polynomials' coefficients, flattened."""
+def square_tensor(n_coef: int) -> np.ndarray:
+    """T[(a, b), m] = 1 where a + b = m: multiplies two polynomials' coefficients (outer product, flattened).
+
+    Args:
+        n_coef: coefficients per factor.
+
+    Returns:
+        (n_coef^2, 2 n_coef - 1).
+    """
     out = np.zeros((n_coef, n_coef, 2 * n_coef - 1))
     for a in range(n_coef):
         for b in range(n_coef):
@@ -299,7 +331,7 @@ def bound_pairs(rel: np.ndarray, radius: np.ndarray, *, tol_m: float = 1e-3, max
     """
     m_pairs, n_coef, _ = rel.shape
     deg = 2 * n_coef - 2
-    sq_t = _square_tensor(n_coef)
+    sq_t = square_tensor(n_coef)
     outer = np.einsum("max,mbx->mab", rel, rel).reshape(m_pairs, -1)
     g = outer @ sq_t                                            # (M, 2C-1) |r|^2
     rad = np.zeros((m_pairs, n_coef))
@@ -308,7 +340,7 @@ def bound_pairs(rel: np.ndarray, radius: np.ndarray, *, tol_m: float = 1e-3, max
     bm = bernstein_matrix(deg)
     bg = g @ bm.T                                               # Bernstein of |r|^2
     bf = bg - r2 @ bm.T                                         # Bernstein of |r|^2 - radius^2
-    left, right = _split_matrices(deg)
+    left, right = split_matrices(deg)
     eps = 2.0 * np.maximum(np.abs(rad[:, 0]), 1.0) * EPS_M      # on squares: 2 R dR
     best = np.full(m_pairs, np.inf)                             # smallest |r|^2 at an end point
     best_u = np.zeros(m_pairs)
@@ -380,7 +412,8 @@ class Clearance:
 
 def check_clearance(a: PathSet, b: PathSet | None, radius_m: float, *, radius_a: np.ndarray | None = None,
                     exclude_same: bool = True, tol_m: float = 1e-3, width_cap_m: float = 1.0,
-                    airborne_a: np.ndarray | None = None, first_only: bool = False) -> Clearance:
+                    airborne_a: np.ndarray | None = None, first_only: bool = False,
+                    max_depth: int = 48) -> Clearance:
     """Prove that every A path keeps `radius_m` (plus any per-path growth) from every B path.
 
     Args:
@@ -392,10 +425,12 @@ def check_clearance(a: PathSet, b: PathSet | None, radius_m: float, *, radius_a:
         exclude_same: against B, skip the pair (n, n) (a route and the same drone's show path).
         tol_m: the closest approach is located to within this, m.
         width_cap_m: steps where a box's half-width exceeds this are halved first (keeps the broad
-            phase tight), m.
+            phase tight), m; inf: the caller's grid is used as it is.
         airborne_a: optional (N_a,) bool: A paths to check at all (default all).
         first_only: settle only whether each A path is clear (stop at its first refutation; no search
             for the closest approach): the distances reported are then only upper bounds.
+        max_depth: most halvings of a step; a pair still undecided there counts as refuted (a coarser,
+            still conservative, answer).
 
     Returns:
         The clearance.
@@ -424,7 +459,8 @@ def check_clearance(a: PathSet, b: PathSet | None, radius_m: float, *, radius_a:
     rad = np.zeros((len(cand_k), 2))
     rad[:, 0] = radius_m + extra[cand_k, cand_i, 0]
     rad[:, 1] = extra[cand_k, cand_i, 1]
-    res = bound_pairs(rel, rad, tol_m=math.inf if first_only else tol_m, groups=cand_i if first_only else None)
+    res = bound_pairs(rel, rad, tol_m=math.inf if first_only else tol_m, groups=cand_i if first_only else None,
+                      max_depth=max_depth)
     t_at = a.t[cand_k] + res.u * np.diff(a.t)[cand_k]
     order = np.lexsort((res.distance_m, cand_i))
     first = np.ones(len(order), dtype=bool)
@@ -459,9 +495,28 @@ def check_clearance(a: PathSet, b: PathSet | None, radius_m: float, *, radius_a:
     return Clearance(float(res.distance_m[k]), closest, per_m, per_o, per_t, tuple(violations))
 
 
+def narrow(ps: PathSet, cap_m: float, rounds: int = 6) -> PathSet:
+    """Halve the steps in which some path's box is wider than 2 cap_m, a few rounds at most.
+
+    Args:
+        ps: the path set.
+        cap_m: the half-width wanted, m.
+        rounds: most halvings.
+    """
+    for _ in range(rounds):
+        lo, hi = ps.boxes()
+        wide = (hi - lo).max(axis=(1, 2)) > 2 * cap_m
+        if not wide.any():
+            break
+        ps = _halve(ps, wide)
+    return ps
+
+
 def _refine_widths(a: PathSet, b: PathSet | None, radius_a: np.ndarray | None,
                    cap: float) -> tuple[PathSet, PathSet | None, np.ndarray | None]:
     """Halve steps in which some box is wider than 2 cap (both sets, same grid), a few times at most."""
+    if not math.isfinite(cap):
+        return a, b, radius_a
     for _ in range(6):
         lo, hi = a.boxes()
         w = (hi - lo).max(axis=(1, 2))
@@ -481,19 +536,9 @@ def _refine_widths(a: PathSet, b: PathSet | None, radius_a: np.ndarray | None,
 
 def _halve(ps: PathSet, wide: np.ndarray) -> PathSet:
     """Split the marked steps at their middle (exact re-expansion)."""
-    n_coef = ps.coef.shape[2]
-    left = _shift_matrices(np.zeros(1), np.array([0.5]), n_coef)[0]
-    right = _shift_matrices(np.array([0.5]), np.array([0.5]), n_coef)[0]
-    t_new, c_new = [], []
-    for k in range(len(ps.t) - 1):
-        if wide[k]:
-            t_new += [ps.t[k], 0.5 * (ps.t[k] + ps.t[k + 1])]
-            c_new += [np.einsum("jm,nmx->njx", left, ps.coef[k]), np.einsum("jm,nmx->njx", right, ps.coef[k])]
-        else:
-            t_new.append(ps.t[k])
-            c_new.append(ps.coef[k])
-    t_new.append(ps.t[-1])
-    return PathSet(np.asarray(t_new), np.stack(c_new))
+    t = ps.t
+    mids = 0.5 * (t[:-1] + t[1:])[wide]
+    return ps.restrict(np.sort(np.concatenate([t, mids])))
 
 
 def _halve_linear(extra: np.ndarray, wide: np.ndarray) -> np.ndarray:

@@ -6,12 +6,13 @@ With no GPS at all the drone cannot navigate: it brakes on its IMU
 speed is that, as the autopilot flies it). Its horizontal position is then
 only known to grow in uncertainty: the column it may occupy at time tau after
 the abort is a disc of radius `_SLACK_M + drift * tau` around its braking
-point. The check asks, for abort instants every `resolution` seconds, whether
-every other drone's show path stays `separation` outside that growing column
-at the descending drone's height (the clearance machinery of `clearance`
-with a radius that grows linearly in time). Each instant covers half the
-resolution either side: the radius also grows by how far either drone can
-move in that half.
+point, at its height (known to the barometer's `_BARO_M`). The check asks,
+for abort instants every `resolution` seconds, whether every other drone's
+show path stays either `separation` (plus the barometer's error) above or
+below the descending drone, or `separation` outside that growing disc: each
+a polynomial inequality, bounded in the Bernstein basis as in `clearance`.
+Each instant covers half the resolution either side: both clearances also
+grow by how far either drone can move in that half.
 
 Instants where that is not proven are listed per drone as stretches: the
 show's residual risk. A vertical formation always has some (a drone above
@@ -20,15 +21,21 @@ another cannot descend through it without GPS).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..showfile.model import POLY_ORDER, Show
 from ..showfile.plan import DescentRisk
 from ..showfile.plan import quintic_join
-from .clearance import check_clearance, expand_per_path, make_grid
+from .clearance import GROUND_Z_M, PathSet, bernstein_matrix, expand_per_path, split_matrices, square_tensor
 
 _SLACK_M = 0.5
 """Initial uncertainty of the descending drone's horizontal position (braking on the IMU), m."""
+_BARO_M = 0.5
+"""Height uncertainty of the descending drone (barometer), added to the vertical clearance, m."""
+_DEPTH = 6
+"""Halvings per step the descent check spends before it lists a column as not proven (conservative)."""
 _QUANTUM_S = 0.25
 """The brake's and the descent's durations are rounded up to multiples of this, s."""
 
@@ -105,35 +112,115 @@ def descent_risk(show: Show, nominal, separation_m: float, speed_mps: float, dri
     """
     seg = show.segments
     accel = show.limits.max_accel_mps2
-    n_samples = max(1, int(np.ceil((seg.landing_start_s - seg.takeoff_end_s) / resolution_s)) + 1)
+    n_samples = max(1, int(np.ceil((seg.landing_start_s - seg.takeoff_end_s) / resolution_s - 1e-9)) + 1)
     samples = np.linspace(seg.takeoff_end_s, seg.landing_start_s, n_samples)
     half = (samples[1] - samples[0]) / 2 if n_samples > 1 else 0.0
     flagged: dict[int, list[tuple[float, float, int]]] = {}
     for t_a in samples:
-        p, v, a = nominal.state(float(t_a))
+        t_a = float(t_a)
+        p, v, a = nominal.state(t_a)
         rel_breaks, coeffs = descent_pieces(p, v, a, speed_mps, accel)
         breaks = t_a + rel_breaks
-        grid = make_grid(float(t_a), float(breaks.max()), [np.unique(breaks), nominal.breaks], 1.0)
+        others = nominal.on_grid(t_a, float(breaks.max()), [np.unique(breaks)])
+        grid = others.t
         desc = expand_per_path(breaks, coeffs, grid)
-        others = nominal.expand(grid)
         h = np.diff(grid)
         tau0 = grid[:-1] - t_a
-        # Radius growth per step (linear in u): drift, plus how far either drone moves in half a resolution.
-        move = (np.linalg.norm(v, axis=1) + accel * half) * half             # (N,) the descender's start
-        others_speed = others.speed_bound().max(axis=1) * half               # (K,) any other drone
-        extra = np.zeros((len(h), len(p), 2))
-        extra[..., 0] = _SLACK_M + drift_mps * tau0[:, None] + move[None] + others_speed[:, None]
-        extra[..., 1] = drift_mps * h[:, None]
-        cl = check_clearance(desc, others, separation_m, radius_a=extra, exclude_same=True, first_only=True)
-        for i, j, _, _, margin in cl.violations:
-            flagged.setdefault(i, []).append((float(t_a), margin, j))
+        # Horizontal radius per step (linear in u): drift, plus how far either drone moves in half a
+        # resolution (each instant stands for its neighbours): the descent starts up to that far off,
+        # and every other drone is up to that far from where it is at the same time.
+        move = nominal.speed_within(np.array([t_a - half]), np.array([t_a + half]))[0] * half     # (N,)
+        others_speed = nominal.speed_within(grid[:-1] - half, grid[1:] + half).max(axis=1) * half  # (K,)
+        grow0 = _SLACK_M + drift_mps * tau0[:, None] + move[None] + others_speed[:, None]
+        grow1 = np.broadcast_to((drift_mps * h)[:, None], grow0.shape)
+        vert = separation_m + _BARO_M + move[None] + others_speed[:, None]
+        for i, j, margin in _columns(desc, others, separation_m, grow0, grow1, vert):
+            flagged.setdefault(i, []).append((t_a, margin, j))
     out = []
     for i in sorted(flagged):
-        runs = _runs(flagged[i], samples, half)
-        for t0, t1, margin, other in runs:
-            out.append(DescentRisk(i + 1, max(seg.takeoff_end_s, t0), min(seg.landing_start_s, t1), margin,
-                                   other + 1))
+        for t0, t1, margin, other in _runs(flagged[i], samples, half):
+            out.append(DescentRisk(i + 1, float(max(seg.takeoff_end_s, t0)), float(min(seg.landing_start_s, t1)),
+                                   float(margin), other + 1))
     return out
+
+
+def _columns(desc: PathSet, others: PathSet, sep: float, grow0: np.ndarray, grow1: np.ndarray,
+             vert: np.ndarray) -> list[tuple[int, int, float]]:
+    """Descending drones whose column some other drone may enter: (drone, other, margin) once per drone.
+
+    A pair is clear over a step where the other stays `vert` above or below the descending drone, or
+    `sep + grow` outside its column horizontally (grow = grow0 + grow1 u). Each is a polynomial
+    inequality bounded in the Bernstein basis; undecided steps are halved up to `_DEPTH` times and
+    then count as not proven.
+    """
+    lo_a, hi_a = desc.boxes()
+    lo_b, hi_b = others.boxes()
+    n_k, n_a, _ = lo_a.shape
+    air_b = hi_b[..., 2] > GROUND_Z_M
+    # Broad phase, all pairs per step (a descent's reach is wide; fleets are checked in chunks).
+    ks, iis, jjs = [], [], []
+    chunk = max(1, int(2e6 // max(n_a * n_a, 1)))
+    for k0 in range(0, n_k, chunk):
+        sl = slice(k0, min(n_k, k0 + chunk))
+        gz = np.maximum(0.0, np.maximum(lo_b[sl, None, :, 2] - hi_a[sl, :, None, 2],
+                                        lo_a[sl, :, None, 2] - hi_b[sl, None, :, 2]))
+        gxy = np.maximum(0.0, np.maximum(lo_b[sl, None, :, :2] - hi_a[sl, :, None, :2],
+                                         lo_a[sl, :, None, :2] - hi_b[sl, None, :, :2]))
+        reach = sep + np.maximum(grow0[sl], grow0[sl] + grow1[sl])
+        near = (gz < vert[sl][..., None]) & (np.hypot(gxy[..., 0], gxy[..., 1]) < reach[..., None])
+        near &= air_b[sl, None, :]
+        near[:, np.arange(n_a), np.arange(n_a)] = False
+        k, i, j = np.nonzero(near)
+        ks.append(k + k0)
+        iis.append(i)
+        jjs.append(j)
+    k, i, j = (np.concatenate(x) for x in (ks, iis, jjs))
+    if not len(k):
+        return []
+    rel = desc.coef[k, i] - others.coef[k, j]                               # (M, C, 3)
+    n_coef = rel.shape[1]
+    deg = 2 * n_coef - 2
+    sq = square_tensor(n_coef)
+    bm = bernstein_matrix(deg)
+    z2 = (rel[:, :, 2, None] * rel[:, None, :, 2]).reshape(len(k), -1) @ sq
+    xy2 = np.einsum("max,mbx->mab", rel[..., :2], rel[..., :2]).reshape(len(k), -1) @ sq
+    rad = np.zeros((len(k), n_coef))
+    rad[:, 0] = sep + grow0[k, i]
+    rad[:, 1] = grow1[k, i]
+    r2 = np.einsum("ma,mb->mab", rad, rad).reshape(len(k), -1) @ sq
+    fz = (z2 - np.pad(vert[k, i][:, None] ** 2, ((0, 0), (0, deg)))) @ bm.T   # Bernstein of dz^2 - V^2
+    fh = (xy2 - r2) @ bm.T                                                  # of h^2 - R^2
+    left, right = split_matrices(deg)
+    ids = np.arange(len(k))
+    worst = np.full(n_a, np.inf)                                            # per drone: margin, other
+    other = np.full(n_a, -1)
+    for depth in range(_DEPTH + 1):
+        clear = (fz.min(axis=1) >= 0) | (fh.min(axis=1) >= 0)
+        # Refuted where both fail at an end of the interval (an instant inside the column).
+        hit = ((fz[:, 0] < 0) & (fh[:, 0] < 0)) | ((fz[:, -1] < 0) & (fh[:, -1] < 0))
+        undecided = ~clear & ~hit
+        if depth == _DEPTH:
+            hit |= undecided
+        q = np.nonzero(hit)[0]
+        if len(q):
+            margin = -np.sqrt(np.maximum(-np.maximum(fh[q, 0], fh[q, -1]), 0.0))
+            drones = i[ids[q]]
+            order = np.lexsort((margin, drones))
+            first = np.ones(len(order), dtype=bool)
+            first[1:] = drones[order][1:] != drones[order][:-1]
+            sel = order[first]
+            better = margin[sel] < worst[drones[sel]]
+            worst[drones[sel][better]] = margin[sel][better]
+            other[drones[sel][better]] = j[ids[q][sel][better]]
+        keep = undecided & ~np.isfinite(worst[i[ids]])
+        if not keep.any() or depth == _DEPTH:
+            break
+        ids, fz, fh = ids[keep], fz[keep], fh[keep]
+        ids = np.concatenate([ids, ids])
+        fz = np.concatenate([fz @ left.T, fz @ right.T])
+        fh = np.concatenate([fh @ left.T, fh @ right.T])
+    bad = np.nonzero(np.isfinite(worst))[0]
+    return [(int(d), int(other[d]), float(worst[d])) for d in bad]
 
 
 def _runs(hits: list[tuple[float, float, int]], samples: np.ndarray, half: float) -> list[tuple[float, float, float, int]]:

@@ -51,7 +51,7 @@ class PlanOptions:
     """`safety.descent_speed`: descent rate of a safety descent without GPS, m/s."""
     descent_drift_mps: float = 0.5
     """`safety.descent_drift`: horizontal drift speed assumed for it, m/s."""
-    descent_resolution_s: float = 1.0
+    descent_resolution_s: float = 2.5
     """Spacing of the abort instants the descent check covers, s."""
 
 
@@ -210,6 +210,8 @@ def _depart(nominal: Nominal, show: Show, opt: RouteOptions, kind: str, window: 
             last = pr.limit_failures[0]
         if pr.failures:
             last = failure_message(pr.failures[0], index, window)
+        if len({f.drone for f in pr.failures}) > max(3, n // 4):
+            break                                               # not a few drones to repair: the next instant
         for f in pr.failures:
             if kind == "landing" or f.where == "join":
                 extra[f.drone] += 1

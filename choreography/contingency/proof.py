@@ -25,12 +25,16 @@ import numpy as np
 from ..showfile.model import Show
 from ..showfile.plan import ROUTE_KINDS, ContingencyPlan, PlanWindow, RouteShape, ScenarioResult, shape_pieces
 from ..validation import measure_dynamics
-from .clearance import Clearance, PathSet, check_clearance, expand_pieces, make_grid
+from .clearance import Clearance, PathSet, check_clearance, expand_pieces, make_grid, narrow
 
 SCENARIOS = ("single return", "single landing", "fleet return", "fleet landing")
 """The proof scenarios, in report order."""
 MAX_STEP_S = 1.0
 """Longest grid step of a proof, s (steps are halved further where paths move fast)."""
+WIDTH_CAP_M = 1.0
+"""Steps are halved until no path's box over a step is more than twice this wide, m (large fleets)."""
+DENSE_FLEET = 64
+"""Up to this many drones the proofs test all pairs per step (no step narrowing)."""
 _DYN_TOL = 1e-6
 
 
@@ -84,6 +88,8 @@ class Nominal:
             self.coeffs = np.stack([t.coeffs for t in trs], axis=2)      # (C, P, N, 3)
         else:
             self.breaks = np.unique(np.concatenate([t.breaks for t in trs]))
+        self._global: PathSet | None = None
+        self._speeds: np.ndarray | None = None
 
     def state(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(p, v, a), each (N, 3), of every drone at show time t_s.
@@ -113,6 +119,54 @@ class Nominal:
         from .clearance import expand_trajectories
 
         return expand_trajectories(self.show.trajectories, grid)
+
+    @property
+    def width_cap_m(self) -> float:
+        """Half-width the proofs' steps are narrowed to, m: a large fleet's broad phase needs tight boxes;
+        a small one tests all pairs and is faster on long steps (inf)."""
+        return WIDTH_CAP_M if self.show.n_drones > DENSE_FLEET else math.inf
+
+    @property
+    def global_set(self) -> PathSet:
+        """The whole show on one grid (its breaks, steps of at most `MAX_STEP_S`, narrowed where the fleet
+        moves fast for a large fleet), built once."""
+        if self._global is None:
+            grid = make_grid(0.0, self.show.segments.end_s + 1.0, [self.breaks], MAX_STEP_S)
+            self._global = narrow(self.expand(grid), self.width_cap_m)
+        return self._global
+
+    def speed_within(self, t0: np.ndarray, t1: np.ndarray) -> np.ndarray:
+        """A bound on each drone's speed over each interval [t0[m], t1[m]] (from the global grid's hulls).
+
+        Args:
+            t0, t1: (M,) interval ends, s.
+
+        Returns:
+            (M, N) m/s.
+        """
+        if self._speeds is None:
+            self._speeds = self.global_set.speed_bound()                # (Kg, N)
+        g = self.global_set.t
+        k0 = np.clip(np.searchsorted(g, t0, side="right") - 1, 0, len(g) - 2)
+        k1 = np.clip(np.searchsorted(g, t1, side="left"), k0 + 1, len(g) - 1)
+        out = np.empty((len(t0), self._speeds.shape[1]))
+        for m, (a, b) in enumerate(zip(k0, k1)):
+            out[m] = self._speeds[a:b].max(axis=0)
+        return out
+
+    def on_grid(self, t0: float, t1: float, extra: list[np.ndarray]) -> PathSet:
+        """The show on the global grid cut to [t0, t1], with the `extra` break times added (exact).
+
+        Args:
+            t0, t1: the span, s.
+            extra: more times to split at, s.
+        """
+        g = self.global_set.t
+        inside = g[(g > t0) & (g < t1)]
+        grid = make_grid(t0, t1, [inside] + extra, MAX_STEP_S)
+        if t1 > g[-1]:                                      # past the show's end everyone stands on the pads
+            return self.expand(grid)
+        return self.global_set.restrict(grid)
 
 
 def _horner_derivative(c: np.ndarray, tau: float, der: int) -> np.ndarray:
@@ -161,12 +215,14 @@ def prove_window(nominal: Nominal, kind: str, index: int, window: PlanWindow, sh
     end = float(breaks[-1])
     if end <= d + 1e-9:
         return proof
-    grid = make_grid(d, end, [breaks, nominal.breaks], MAX_STEP_S)
-    routes = expand_pieces(breaks, coeffs, grid)
-    single = check_clearance(routes, nominal.expand(grid), separation_m, exclude_same=True)
+    others = nominal.on_grid(d, end, [breaks])
+    routes = narrow(expand_pieces(breaks, coeffs, others.t), nominal.width_cap_m)
+    if len(routes.t) != len(others.t):
+        others = others.restrict(routes.t)
+    single = check_clearance(routes, others, separation_m, exclude_same=True, width_cap_m=math.inf)
     _record(proof, f"single {kind}", single, shape, d, index)
     if fleet:
-        together = check_clearance(routes, None, separation_m)
+        together = check_clearance(routes, None, separation_m, width_cap_m=math.inf)
         _record(proof, f"fleet {kind}", together, shape, d, index)
     if limits:
         proof.limit_failures += _limit_failures(nominal.show, kind, breaks, coeffs, index)

@@ -186,12 +186,17 @@ def join_duration(dep: Departure, w0: np.ndarray, limits: VehicleLimits, *, marg
     """
     if dep.at_rest and not np.any(np.abs(w0 - dep.p) > 1e-12):
         return 0.0
-    t = max(step_s, math.ceil(shortest_s / step_s - 1e-9) * step_s)
-    while t <= longest_s + 1e-9:
-        if _join_within_limits(dep, w0, t, limits, margin):
-            return t
-        t += step_s
-    raise ShapeError(f"no join within the vehicle limits in {longest_s:g} s", -1)
+    lo = max(step_s, math.ceil(shortest_s / step_s - 1e-9) * step_s)
+    # Whole seconds first, then back down in steps: the limits ease as the join lengthens.
+    t = lo
+    coarse = 4 * step_s
+    while t <= longest_s + 1e-9 and not _join_within_limits(dep, w0, t, limits, margin):
+        t += coarse
+    if t > longest_s + 1e-9:
+        raise ShapeError(f"no join within the vehicle limits in {longest_s:g} s", -1)
+    while t - step_s >= lo - 1e-9 and _join_within_limits(dep, w0, t - step_s, limits, margin):
+        t -= step_s
+    return t
 
 
 def stop_points(dep: Departure, duration_s: float) -> np.ndarray:
@@ -513,73 +518,105 @@ def _vertical_intervals(w0: np.ndarray, x: np.ndarray, clear: float) -> np.ndarr
 def _ground_slots(x: np.ndarray, u: np.ndarray, base: np.ndarray, opt: RouteOptions) -> np.ndarray:
     """Step-out offset per drone (N, 3): ground slots `ground_gap` apart, columns clear where possible.
 
-    Drones are placed lowest first. Candidates lie along the drone's step-out direction, the
-    opposite one and eight compass directions, `ground_gap` apart; a candidate must be inside the zone
-    and far enough from every slot taken. Among those, one whose column down is clear of the
-    formation and whose step does not pass through it wins, the nearest first; failing that, the
-    nearest (the proof decides).
+    Drones are placed lowest first. Candidates lie along the drone's step-out direction and back (or
+    where the drone is, without one), then the eight compass directions, `ground_gap` apart; a
+    candidate must be inside the zone and far enough from every slot taken. Among those, one whose
+    column down is clear of the formation and whose step does not pass through it wins, the nearest
+    first; failing that, the nearest (the proof decides).
     """
     n = len(x)
     sep = opt.separation_m
     gap = opt.ground_factor * sep
     clear = opt.clear_m
-    tree_x = cKDTree(x[:, :2])
-    grid: dict[tuple[int, int], list[int]] = {}
-    slots = np.zeros((n, 2))
-    out = np.zeros((n, 3))
     half = np.asarray(opt.zone_m[:2]) / 2 - 0.5 * sep
     compass = np.array([[math.cos(a), math.sin(a)] for a in np.arange(8) * math.pi / 4])
+    tree_x = cKDTree(x[:, :2]) if n > 256 else None
+    taken = np.zeros((n, 2))
+    n_taken = 0
+    tree_taken: cKDTree | None = None
+    n_tree = 0
+    out = np.zeros((n, 3))
     for v in np.lexsort((np.arange(n), x[:, 2])):
-        own = np.any(u[v, :2])
-        # (direction, distance along it) candidates, nearest first: along the step-out (and back), or
-        # where the drone is when it has none; then the compass directions.
-        dirs = np.array(([u[v, :2], -u[v, :2]] if own else [np.zeros(2)]) + list(compass))
-        n_own = 2 if own else 1
-        best = None
-        for k in range(120):
-            for q, dv in enumerate(dirs):
-                if q < n_own:
-                    dist = base[v] + k * gap if own else (base[v] + k * gap if k == 0 else -1.0)
-                    if dist < 0:
-                        continue
-                else:
-                    dist = max(base[v], gap) + k * gap
-                g = x[v, :2] + dv * dist
-                if np.any(np.abs(g) > half):
-                    continue
-                ci, cj = int(math.floor(g[0] / gap)), int(math.floor(g[1] / gap))
-                if any(np.hypot(*(slots[w] - g)) < gap
-                       for a in (ci - 1, ci, ci + 1) for b in (cj - 1, cj, cj + 1) for w in grid.get((a, b), ())):
-                    continue
-                below = [j for j in tree_x.query_ball_point(g, clear) if j != v and x[j, 2] < x[v, 2] + clear]
-                good = not below and not (dist > 0 and _crosses(x, v, g, clear))
-                cost = dist + (0.0 if q < n_own else 0.5 * gap)
-                if best is None or (good, -cost) > (best[0], -best[1]):
-                    best = (good, cost, g, dv * dist)
-            if best is not None and best[0]:
+        own = bool(np.any(u[v, :2]))
+        chosen = None
+        fallback = None
+        for levels in (np.arange(0, 6), np.arange(6, _SLOT_LEVELS)):   # near candidates first
+            if own:
+                d_own = np.concatenate([base[v] + levels * gap, base[v] + levels * gap])
+                u_own = np.concatenate([np.tile(u[v, :2], (len(levels), 1)),
+                                        np.tile(-u[v, :2], (len(levels), 1))])
+            elif levels[0] == 0:
+                d_own, u_own = np.array([base[v]]), np.zeros((1, 2))
+            else:
+                d_own, u_own = np.zeros(0), np.zeros((0, 2))
+            d_cmp = np.repeat(max(base[v], gap) + levels * gap, 8)
+            u_cmp = np.tile(compass, (len(levels), 1))
+            dist = np.concatenate([d_own, d_cmp])
+            dirs = np.concatenate([u_own, u_cmp])
+            cost = dist + np.concatenate([np.zeros(len(d_own)), np.full(len(d_cmp), 0.5 * gap)])
+            g = x[v, :2] + dirs * dist[:, None]
+            ok = np.all(np.abs(g) <= half, axis=1)
+            if n_taken:
+                # Slots taken: a tree over most of them, rebuilt now and then, and the latest by hand.
+                if n_taken - n_tree > 64:
+                    tree_taken, n_tree = cKDTree(taken[:n_taken]), n_taken
+                recent = taken[n_tree:n_taken]
+                if len(recent):
+                    d = np.linalg.norm(g[:, None] - recent[None], axis=-1).min(axis=1)
+                    ok &= d >= gap
+                if tree_taken is not None:
+                    d, _ = tree_taken.query(g, distance_upper_bound=gap)
+                    ok &= ~np.isfinite(d)
+            if not ok.any():
+                continue
+            cand = np.nonzero(ok)[0]
+            cand = cand[np.argsort(cost[cand], kind="stable")]
+            if fallback is None:
+                fallback = (g[cand[0]], dirs[cand[0]] * dist[cand[0]])
+            good = _column_clear(x, v, g[cand], clear, tree_x) & ~_crosses_many(x, v, g[cand], dist[cand], clear)
+            if good.any():
+                c = cand[np.argmax(good)]
+                chosen = (g[c], dirs[c] * dist[c])
                 break
-        if best is None:
-            raise ShapeError(f"drone {v + 1} finds no ground slot inside the zone", int(v))
-        g = best[2]
-        slots[v] = g
-        out[v, :2] = best[3]
-        grid.setdefault((int(math.floor(g[0] / gap)), int(math.floor(g[1] / gap))), []).append(int(v))
+        if chosen is None:
+            if fallback is None:
+                raise ShapeError(f"drone {v + 1} finds no ground slot inside the zone", int(v))
+            chosen = fallback
+        out[v, :2] = chosen[1]
+        taken[n_taken] = chosen[0]
+        n_taken += 1
     return out
 
 
-def _crosses(x: np.ndarray, v: int, g: np.ndarray, clear: float) -> bool:
-    """Whether drone v's horizontal step from its point to g passes within `clear` of another drone."""
+_SLOT_LEVELS = 60
+"""Ground-slot candidates per direction (each a ground gap further out)."""
+
+
+def _column_clear(x: np.ndarray, v: int, g: np.ndarray, clear: float, tree: cKDTree | None) -> np.ndarray:
+    """(M,) whether the column down from drone v's height at each ground point g (M, 2) is clear of the others."""
+    if tree is None:
+        h = np.linalg.norm(x[None, :, :2] - g[:, None], axis=-1)           # (M, N)
+        hit = (h < clear) & (x[None, :, 2] < x[v, 2] + clear)
+        hit[:, v] = False
+        return ~hit.any(axis=1)
+    out = np.ones(len(g), dtype=bool)
+    for m, nb in enumerate(tree.query_ball_point(g, clear)):
+        out[m] = not any(j != v and x[j, 2] < x[v, 2] + clear for j in nb)
+    return out
+
+
+def _crosses_many(x: np.ndarray, v: int, g: np.ndarray, dist: np.ndarray, clear: float) -> np.ndarray:
+    """(M,) whether drone v's horizontal step to each ground point comes within `clear` of another drone
+    (closer than that drone is to the start: neighbours beside it are the join's business)."""
     a = x[v]
-    d = np.array([g[0] - a[0], g[1] - a[1], 0.0])
-    dd = float(d @ d)
-    if dd == 0:
-        return False
-    rel = x - a
-    s = np.clip(rel @ d / dd, 0.0, 1.0)
-    dist = np.linalg.norm(rel - s[:, None] * d, axis=1)
-    dist[v] = np.inf
-    # Neighbours beside the start point (the formation's own spacing) are the join's business: only
-    # count those the step comes closer to than they are at the start.
+    d = np.column_stack([g - a[:2], np.zeros(len(g))])                      # (M, 3)
+    dd = np.einsum("mx,mx->m", d, d)
+    rel = x - a                                                             # (N, 3)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = np.clip((d @ rel.T) / dd[:, None], 0.0, 1.0)                     # (M, N)
+    s = np.where(dd[:, None] > 0, s, 0.0)
+    gap = np.linalg.norm(rel[None] - s[..., None] * d[:, None], axis=-1)
     start = np.linalg.norm(rel, axis=1)
+    gap[:, v] = np.inf
     start[v] = np.inf
-    return bool(np.any((dist < clear) & (dist < start - 1e-9)))
+    return ((gap < clear) & (gap < start[None] - 1e-9)).any(axis=1) & (dist > 0)
