@@ -449,7 +449,7 @@ def check_clearance(a: PathSet, b: PathSet | None, radius_m: float, *, radius_a:
     extra = radius_a if radius_a is not None else np.zeros((len(a.t) - 1, n_a, 2))
     grow = np.maximum(extra[..., 0], extra[..., 0] + extra[..., 1])   # (K, N_a) the most a radius grows to
     use_a = np.ones(n_a, dtype=bool) if airborne_a is None else np.asarray(airborne_a, dtype=bool)
-    cand_k, cand_i, cand_j = _candidates(lo_a, hi_a, lo_b, hi_b, radius_m, grow, self_check, exclude_same, use_a)
+    cand_k, cand_i, cand_j = box_candidates(lo_a, hi_a, lo_b, hi_b, radius_m, grow, self_check, exclude_same, use_a)
     per_m = np.full(n_a, np.inf)
     per_o = np.full(n_a, -1)
     per_t = np.zeros(n_a)
@@ -552,10 +552,25 @@ def _halve_linear(extra: np.ndarray, wide: np.ndarray) -> np.ndarray:
     return np.stack(out)
 
 
-def _candidates(lo_a, hi_a, lo_b, hi_b, radius, grow, self_check, exclude_same, use_a):
+def box_candidates(lo_a: np.ndarray, hi_a: np.ndarray, lo_b: np.ndarray, hi_b: np.ndarray, radius: float,
+                   grow: np.ndarray, self_check: bool, exclude_same: bool,
+                   use_a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(step, A path, B path) triples whose boxes come within the required radius of each other.
 
     Small sets are tested all against all, many steps at once; large ones with a k-d tree per step.
+    Paths on the ground over a step (box top below `GROUND_Z_M`) are left out.
+
+    Args:
+        lo_a, hi_a: (K, N_a, 3) boxes of the A paths per step, m.
+        lo_b, hi_b: (K, N_b, 3) boxes of the B paths, m.
+        radius: required distance, m.
+        grow: (K, N_a) extra radius per A path and step, m.
+        self_check: A against itself (each pair once, i < j).
+        exclude_same: against B, leave out the pairs (n, n).
+        use_a: (N_a,) bool: A paths to consider.
+
+    Returns:
+        (steps, A paths, B paths), each (M,) int.
     """
     c_a = (lo_a + hi_a) / 2
     w_a = (hi_a - lo_a) / 2
@@ -566,7 +581,7 @@ def _candidates(lo_a, hi_a, lo_b, hi_b, radius, grow, self_check, exclude_same, 
     n_k, n_a = air_a.shape
     n_b = air_b.shape[1]
     if n_a * n_b <= _DENSE_PAIRS:
-        return _candidates_dense(c_a, w_a, c_b, w_b, air_a, air_b, radius, grow, self_check, exclude_same)
+        return _box_candidates_dense(c_a, w_a, c_b, w_b, air_a, air_b, radius, grow, self_check, exclude_same)
     ks, iis, jjs = [], [], []
     for k in range(n_k):
         ia = np.nonzero(air_a[k])[0]
@@ -610,7 +625,7 @@ _DENSE_PAIRS = 64 * 64
 """Up to this many (A, B) path pairs the broad phase tests all pairs at once instead of building trees."""
 
 
-def _candidates_dense(c_a, w_a, c_b, w_b, air_a, air_b, radius, grow, self_check, exclude_same):
+def _box_candidates_dense(c_a, w_a, c_b, w_b, air_a, air_b, radius, grow, self_check, exclude_same):
     n_k, n_a = air_a.shape
     n_b = air_b.shape[1]
     chunk = max(1, int(4e6 // max(n_a * n_b, 1)))

@@ -28,12 +28,14 @@ import numpy as np
 from ..showfile.model import POLY_ORDER, Show
 from ..showfile.plan import DescentRisk
 from ..showfile.plan import quintic_join
-from .clearance import GROUND_Z_M, PathSet, bernstein_matrix, expand_per_path, split_matrices, square_tensor
+from .clearance import PathSet, box_candidates, bernstein_matrix, expand_per_path, split_matrices, square_tensor
 
 _SLACK_M = 0.5
 """Initial uncertainty of the descending drone's horizontal position (braking on the IMU), m."""
 _BARO_M = 0.5
 """Height uncertainty of the descending drone (barometer), added to the vertical clearance, m."""
+_FAST_M = 3.0
+"""Above this much motion within half a resolution (either drone), a column is not tried: listed unproven, m."""
 _DEPTH = 6
 """Halvings per step the descent check spends before it lists a column as not proven (conservative)."""
 _QUANTUM_S = 0.25
@@ -131,6 +133,12 @@ def descent_risk(show: Show, nominal, separation_m: float, speed_mps: float, dri
         # and every other drone is up to that far from where it is at the same time.
         move = nominal.speed_within(np.array([t_a - half]), np.array([t_a + half]))[0] * half     # (N,)
         others_speed = nominal.speed_within(grid[:-1] - half, grid[1:] + half).max(axis=1) * half  # (K,)
+        if float(move.max() + others_speed.max()) > _FAST_M:
+            # The fleet moves too fast around this instant to prove any column at this resolution
+            # (a transition): every drone's descent from it is listed as not proven.
+            for i in range(len(p)):
+                flagged.setdefault(i, []).append((t_a, -float(move[i] + others_speed.max()), -1))
+            continue
         grow0 = _SLACK_M + drift_mps * tau0[:, None] + move[None] + others_speed[:, None]
         grow1 = np.broadcast_to((drift_mps * h)[:, None], grow0.shape)
         vert = separation_m + _BARO_M + move[None] + others_speed[:, None]
@@ -156,25 +164,17 @@ def _columns(desc: PathSet, others: PathSet, sep: float, grow0: np.ndarray, grow
     lo_a, hi_a = desc.boxes()
     lo_b, hi_b = others.boxes()
     n_k, n_a, _ = lo_a.shape
-    air_b = hi_b[..., 2] > GROUND_Z_M
-    # Broad phase, all pairs per step (a descent's reach is wide; fleets are checked in chunks).
-    ks, iis, jjs = [], [], []
-    chunk = max(1, int(2e6 // max(n_a * n_a, 1)))
-    for k0 in range(0, n_k, chunk):
-        sl = slice(k0, min(n_k, k0 + chunk))
-        gz = np.maximum(0.0, np.maximum(lo_b[sl, None, :, 2] - hi_a[sl, :, None, 2],
-                                        lo_a[sl, :, None, 2] - hi_b[sl, None, :, 2]))
-        gxy = np.maximum(0.0, np.maximum(lo_b[sl, None, :, :2] - hi_a[sl, :, None, :2],
-                                         lo_a[sl, :, None, :2] - hi_b[sl, None, :, :2]))
-        reach = sep + np.maximum(grow0[sl], grow0[sl] + grow1[sl])
-        near = (gz < vert[sl][..., None]) & (np.hypot(gxy[..., 0], gxy[..., 1]) < reach[..., None])
-        near &= air_b[sl, None, :]
-        near[:, np.arange(n_a), np.arange(n_a)] = False
-        k, i, j = np.nonzero(near)
-        ks.append(k + k0)
-        iis.append(i)
-        jjs.append(j)
-    k, i, j = (np.concatenate(x) for x in (ks, iis, jjs))
+    reach = sep + np.maximum(grow0, grow0 + grow1)                           # (K, N) horizontal
+    # Broad phase: pairs whose boxes come within the larger of the two clearances (a superset), then
+    # the cylinder: within `vert` vertically and `reach` horizontally.
+    wide = np.maximum(reach, vert)
+    k, i, j = box_candidates(lo_a, hi_a, lo_b, hi_b, 0.0, wide, False, True, np.ones(n_a, dtype=bool))
+    if not len(k):
+        return []
+    gz = np.maximum(0.0, np.maximum(lo_b[k, j, 2] - hi_a[k, i, 2], lo_a[k, i, 2] - hi_b[k, j, 2]))
+    gxy = np.maximum(0.0, np.maximum(lo_b[k, j, :2] - hi_a[k, i, :2], lo_a[k, i, :2] - hi_b[k, j, :2]))
+    near = (gz < vert[k, i]) & (np.hypot(gxy[:, 0], gxy[:, 1]) < reach[k, i])
+    k, i, j = k[near], i[near], j[near]
     if not len(k):
         return []
     rel = desc.coef[k, i] - others.coef[k, j]                               # (M, C, 3)

@@ -173,7 +173,7 @@ def _depart(nominal: Nominal, show: Show, opt: RouteOptions, kind: str, window: 
     """Find a proven shape of one kind for one departure; the proof (its `shape` set), or why not."""
     d = window.depart_s
     p, v, a = nominal.state(d)
-    dep = Departure(d, p, v, a)
+    dep = Departure(d, p, v, a, lambda t: nominal.state(t, 4))
     key = np.round(np.concatenate([p, v, a]), 9).tobytes()
     last = "no route shape could be built"
     for s_i in cache.get(key, []):                              # the same formation at rest: its shapes
@@ -185,20 +185,14 @@ def _depart(nominal: Nominal, show: Show, opt: RouteOptions, kind: str, window: 
     n = show.n_drones
     extra = np.zeros(n)
     bias = np.zeros(n, dtype=int)
-    step = None
+    step = None                                                 # the default layer spacing
     what = "return home" if kind == "return" else "safety landing"
     for attempt in range(_REPAIRS + 1):
         try:
             shape = _build(kind, dep, show.home, opt, extra, bias, step)
         except ShapeError as exc:
-            if kind == "return" and step is None:
-                step = 1.05 * opt.separation_m                  # closer layers, more of them
-                try:
-                    shape = _build(kind, dep, show.home, opt, extra, bias, step)
-                except ShapeError as exc2:
-                    return f"window {index} (departure {d:.1f} s): {what}: {exc2}"
-            else:
-                return f"window {index} (departure {d:.1f} s): {what}: {exc}"
+            last = f"window {index} (departure {d:.1f} s): {what}: {exc}"
+            break
         pr = prove_window(nominal, kind, index, window, shape, opt.separation_m)
         if pr.passed:
             shapes.append(shape)
@@ -211,7 +205,7 @@ def _depart(nominal: Nominal, show: Show, opt: RouteOptions, kind: str, window: 
         if pr.failures:
             last = failure_message(pr.failures[0], index, window)
         if len({f.drone for f in pr.failures}) > max(3, n // 4):
-            break                                               # not a few drones to repair: the next instant
+            break                                               # not a few drones to repair: a high route
         for f in pr.failures:
             if kind == "landing" or f.where == "join":
                 extra[f.drone] += 1
@@ -222,7 +216,44 @@ def _depart(nominal: Nominal, show: Show, opt: RouteOptions, kind: str, window: 
             else:
                 bias[f.drone] += 2 if attempt % 2 == 0 else -2
                 extra[f.drone] += 0.5
+    if kind == "return":
+        # Slower variants, clear of the show's traffic by construction: above everything the show flies
+        # from here to its end, holding over the pad until every other drone has landed; or out on the
+        # far side from the pads, waiting at a layer until the show has landed, then home.
+        for variant in ("high", "wait"):
+            got = _late_route(nominal, show, opt, dep, index, window, shapes, variant)
+            if isinstance(got, WindowProof):
+                return got
+            last = got or last
     return last
+
+
+def _late_route(nominal: Nominal, show: Show, opt: RouteOptions, dep: Departure, index: int, window: PlanWindow,
+                shapes: list[RouteShape], variant: str) -> WindowProof | str | None:
+    """A slow return-home variant (`high` or `wait`) that keeps out of the show's way, or why not."""
+    seg = show.segments
+    try:
+        if variant == "high":
+            g = nominal.global_set
+            _, hi = g.boxes()
+            busy = (g.t[1:] > dep.t_s) & (g.t[:-1] < seg.end_s)
+            floor = float(hi[busy][..., 2].max()) + opt.clear_m if busy.any() else opt.min_altitude_m
+            if floor > opt.zone_m[2] - 0.5 * opt.separation_m:
+                return None
+            shape = return_shape(dep, show.home, opt, floor_m=floor, descend_at_s=seg.end_s,
+                                 layer_step_m=1.05 * opt.separation_m)
+        else:
+            shape = return_shape(dep, show.home, opt, away=True, cross_at_s=seg.end_s,
+                                 layer_step_m=1.05 * opt.separation_m)
+    except ShapeError as exc:
+        return f"window {index} (departure {dep.t_s:.1f} s): return home ({variant} route): {exc}"
+    pr = prove_window(nominal, "return", index, window, shape, opt.separation_m)
+    if not pr.passed:
+        return (failure_message(pr.failures[0], index, window) if pr.failures else
+                pr.limit_failures[0] if pr.limit_failures else None)
+    shapes.append(shape)
+    pr.shape = len(shapes) - 1
+    return pr
 
 
 def _build(kind: str, dep: Departure, pads: np.ndarray, opt: RouteOptions, extra: np.ndarray, bias: np.ndarray,

@@ -17,6 +17,7 @@ checked against the vehicle limits and the performance zone.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -91,22 +92,25 @@ class Nominal:
         self._global: PathSet | None = None
         self._speeds: np.ndarray | None = None
 
-    def state(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(p, v, a), each (N, 3), of every drone at show time t_s.
+    def state(self, t_s: float, derivatives: int = 3) -> tuple[np.ndarray, ...]:
+        """(p, v, a) (or as many derivatives as asked), each (N, 3), of every drone at show time t_s.
 
         Args:
             t_s: show time, s.
+            derivatives: how many: 3 gives (p, v, a), 4 adds the jerk.
         """
         if not self.shared:
-            return tuple(np.array([tr.evaluate(t_s, k) for tr in self.show.trajectories]) for k in range(3))
+            return tuple(np.array([tr.evaluate(t_s, k) for tr in self.show.trajectories])
+                         for k in range(derivatives))
         b = self.breaks
         tt = min(max(t_s, b[0]), b[-1])
         k = min(max(int(np.searchsorted(b, tt, side="right")) - 1, 0), len(b) - 2)
         tau = tt - b[k]
         c = self.coeffs[:, k]                                              # (C, N, 3)
-        out = [_horner_derivative(c, tau, der) for der in range(3)]
-        inside = b[0] <= t_s <= b[-1]
-        return out[0], out[1] if inside else np.zeros_like(out[1]), out[2] if inside else np.zeros_like(out[2])
+        out = [_horner_derivative(c, tau, der) for der in range(derivatives)]
+        if not b[0] <= t_s <= b[-1]:
+            out[1:] = [np.zeros_like(x) for x in out[1:]]
+        return tuple(out)
 
     def expand(self, grid: np.ndarray) -> PathSet:
         """Every drone's show path on a proof grid.
@@ -180,15 +184,43 @@ def _horner_derivative(c: np.ndarray, tau: float, der: int) -> np.ndarray:
     return val
 
 
-def route_set(shape: RouteShape, depart_s: float, state) -> tuple[np.ndarray, np.ndarray]:
+def route_set(nominal: Nominal, shape: RouteShape, depart_s: float) -> tuple[np.ndarray, np.ndarray]:
     """A shape's routes as shared pieces from its departure (see `showfile.plan.shape_pieces`).
 
     Args:
+        nominal: the show as a fleet.
         shape: the shape.
         depart_s: departure, s.
-        state: (p, v, a) of the fleet at the departure.
+
+    Returns:
+        (breaks (K+1,) s, coeffs (C, K, N, 3)).
     """
-    return shape_pieces(shape, depart_s, *state)
+    if nominal.shared:
+        return shape_pieces(shape, depart_s, nominal.breaks, nominal.coeffs)
+    # Drones with breaks of their own: each drone's glide copies its own pieces; put them on one grid.
+    parts = [shape_pieces(dataclasses.replace(shape, waypoints=shape.waypoints[i:i + 1],
+                                              offsets=shape.offsets[i:i + 1]),
+                          depart_s, tr.breaks, tr.coeffs[:, :, None, :])
+             for i, tr in enumerate(nominal.show.trajectories)]
+    breaks = np.unique(np.concatenate([b for b, _ in parts]))
+    coeffs = np.concatenate([cut_pieces_on(b, c, breaks) for b, c in parts], axis=2)
+    return breaks, coeffs
+
+
+def cut_pieces_on(breaks: np.ndarray, coeffs: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """Pieces (C, P, M, 3) re-expanded on a finer set of breaks `grid` containing `breaks`: (C, K, M, 3).
+
+    Args:
+        breaks: (P+1,) s.
+        coeffs: (C, P, M, 3) highest power first.
+        grid: (K+1,) s.
+    """
+    from ..showfile.plan import cut_pieces
+
+    out = []
+    for a, b in zip(grid[:-1], grid[1:]):
+        out.append(cut_pieces(breaks, coeffs, float(a), float(b))[1][:, :1])
+    return np.concatenate(out, axis=1)
 
 
 def prove_window(nominal: Nominal, kind: str, index: int, window: PlanWindow, shape: RouteShape,
@@ -211,7 +243,7 @@ def prove_window(nominal: Nominal, kind: str, index: int, window: PlanWindow, sh
     """
     proof = WindowProof(index)
     d = window.depart_s
-    breaks, coeffs = route_set(shape, d, nominal.state(d))
+    breaks, coeffs = route_set(nominal, shape, d)
     end = float(breaks[-1])
     if end <= d + 1e-9:
         return proof

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -44,6 +45,12 @@ from ..source import VehicleLimits
 from ..trajectories import plan_progress
 
 _U = np.linspace(0.0, 1.0, 41)
+_BAND_HORIZON_S = 15.0
+"""How far ahead the step-out looks at where the show goes, s."""
+_BAND_MAX_FACTOR = 5.0
+"""A step-out goes at most this many default step-outs far, however wide the show's band."""
+_GLIDE_MAX_S = 8.0
+"""Longest glide: riding the show longer than this is no longer leaving it, s."""
 
 
 @dataclass(frozen=True)
@@ -86,9 +93,9 @@ class ShapeError(Exception):
         """Drone index (from 0) that could not be placed."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Departure:
-    """The fleet's show state at a departure instant."""
+    """The fleet's show state at a departure instant, and its show paths from there."""
 
     t_s: float
     p: np.ndarray
@@ -97,11 +104,28 @@ class Departure:
     """(N, 3) velocities, m/s."""
     a: np.ndarray
     """(N, 3) accelerations, m/s^2."""
+    show: Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
+    """Show time (s) -> every drone's (p, v, a, jerk) on its show path, each (N, 3)."""
 
     @property
     def at_rest(self) -> bool:
         """Every drone still (a hold)."""
         return bool(np.abs(self.v).max(initial=0.0) < 1e-9 and np.abs(self.a).max(initial=0.0) < 1e-9)
+
+
+@dataclass(frozen=True)
+class Join:
+    """How the fleet leaves the show: a glide (stepping out on top of the show), then a brake to rest."""
+
+    glide_s: float
+    offsets: np.ndarray
+    """(N, 3) step-out per drone, m."""
+    join_s: float
+    """Duration of the brake, s."""
+    rest: np.ndarray
+    """(N, 3) where each drone comes to rest, m."""
+    base: np.ndarray
+    """(N, 3) where it would come to rest without the step-out, m (`rest` - `offsets`)."""
 
 
 def step_out_directions(x: np.ndarray, pads: np.ndarray) -> tuple[np.ndarray, str]:
@@ -149,100 +173,177 @@ def step_out_directions(x: np.ndarray, pads: np.ndarray) -> tuple[np.ndarray, st
     return out, "volume"
 
 
-def brake_duration(dep: Departure, limits: VehicleLimits) -> float:
-    """How long the fleet's brake takes: 1.5 |v| / (0.9 A) for the fastest drone, at least 1 s, in quarters.
-
-    The quintic stop from speed v over T peaks at 1.5 v / T of deceleration.
-
-    Args:
-        dep: the departure state.
-        limits: vehicle limits.
-    """
-    if dep.at_rest:
-        return 0.0
-    v = float(np.linalg.norm(dep.v, axis=1).max(initial=0.0))
-    t = max(1.0, 1.5 * v / (0.9 * limits.max_accel))
-    return math.ceil(t / 0.25) * 0.25
-
-
-def join_duration(dep: Departure, w0: np.ndarray, limits: VehicleLimits, *, margin: float = 0.97,
-                  step_s: float = 0.25, shortest_s: float = 0.0, longest_s: float = 60.0) -> float:
-    """Shortest join (a multiple of `step_s`) from the departure state to rest at w0 within the limits.
+def brake_duration(v: np.ndarray, limits: VehicleLimits) -> float:
+    """How long the fleet's brake from velocities v takes: 1.5 |v| / (0.9 A) for the fastest drone, at least
+    1 s, in quarter seconds (the quintic stop from speed v over T peaks at 1.5 v / T of deceleration); 0 at rest.
 
     Args:
-        dep: the departure state.
-        w0: (N, 3) the join's end points, m.
+        v: (N, 3) velocities, m/s.
         limits: vehicle limits.
-        margin: fraction of each limit the join may use (or the show's own value at the start, if higher).
-        step_s: duration resolution, s.
-        shortest_s: not shorter than this (the brake), s.
-        longest_s: give up beyond this, s.
-
-    Returns:
-        The duration, s (0 when no drone moves).
-
-    Raises:
-        ShapeError: no duration up to `longest_s` keeps the limits.
     """
-    if dep.at_rest and not np.any(np.abs(w0 - dep.p) > 1e-12):
+    speed = float(np.linalg.norm(v, axis=1).max(initial=0.0))
+    if speed < 1e-9:
         return 0.0
-    lo = max(step_s, math.ceil(shortest_s / step_s - 1e-9) * step_s)
-    # Whole seconds first, then back down in steps: the limits ease as the join lengthens.
-    t = lo
-    coarse = 4 * step_s
-    while t <= longest_s + 1e-9 and not _join_within_limits(dep, w0, t, limits, margin):
-        t += coarse
+    return math.ceil(max(1.0, 1.5 * speed / (0.9 * limits.max_accel)) / 0.25) * 0.25
+
+
+def stop_points(p: np.ndarray, v: np.ndarray, a: np.ndarray, duration_s: float) -> np.ndarray:
+    """Where each drone comes to rest braking over `duration_s`: p + v T / 2 + a T^2 / 12 (m).
+
+    With this end point the brake's acceleration is linear in u (a smooth stop).
+
+    Args:
+        p, v, a: (N, 3) state, m, m/s, m/s^2.
+        duration_s: the brake's duration, s.
+    """
+    return p + v * duration_s / 2 + a * duration_s ** 2 / 12
+
+
+def _search(ok: Callable[[float], bool], lo: float, step_s: float = 0.25, longest_s: float = 60.0) -> float:
+    """The shortest multiple of step_s >= lo for which ok holds (whole seconds up, then back in steps)."""
+    t = max(step_s, math.ceil(lo / step_s - 1e-9) * step_s)
+    first = t
+    while t <= longest_s + 1e-9 and not ok(t):
+        t += 4 * step_s
     if t > longest_s + 1e-9:
         raise ShapeError(f"no join within the vehicle limits in {longest_s:g} s", -1)
-    while t - step_s >= lo - 1e-9 and _join_within_limits(dep, w0, t - step_s, limits, margin):
+    while t - step_s >= first - 1e-9 and ok(t - step_s):
         t -= step_s
     return t
 
 
-def stop_points(dep: Departure, duration_s: float) -> np.ndarray:
-    """Where each drone comes to rest braking over `duration_s`: p + v T / 2 + a T^2 / 12 (m).
-
-    With this end point the join's acceleration is linear in u (a smooth brake) when there is no step-out.
-
-    Args:
-        dep: the departure state.
-        duration_s: the brake's duration, s.
-    """
-    return dep.p + dep.v * duration_s / 2 + dep.a * duration_s ** 2 / 12
+def _within(values: np.ndarray, own: np.ndarray, limit: float, margin: float) -> bool:
+    """values (S, N) within the limit, where the show's own values `own` (S, N) may use it all."""
+    bound = np.minimum(np.maximum(margin * limit, own + 1e-9), limit * (1 + 1e-9))
+    return bool((values <= bound).all())
 
 
-def _join_within_limits(dep: Departure, w0: np.ndarray, duration_s: float, limits: VehicleLimits,
-                        margin: float) -> bool:
-    c = quintic_join(dep.p, dep.v, dep.a, w0, duration_s)           # (6, N, 3) highest first
+def _glide_ok(dep: Departure, offsets: np.ndarray, duration_s: float, limits: VehicleLimits, margin: float) -> bool:
+    """Whether the show plus the step-out ramp over `duration_s` keeps the limits."""
+    u = np.linspace(0.0, 1.0, 21)
+    T = duration_s
+    h1 = (30 * u ** 2 - 60 * u ** 3 + 30 * u ** 4) / T
+    h2 = (60 * u - 180 * u ** 2 + 120 * u ** 3) / T ** 2
+    h3 = (60 - 360 * u + 360 * u ** 2) / T ** 3
+    states = [dep.show(dep.t_s + uu * T) for uu in u]
+    v_s = np.stack([s[1] for s in states])                                # (S, N, 3)
+    a_s = np.stack([s[2] for s in states])
+    j_s = np.stack([s[3] for s in states])
+    v = v_s + h1[:, None, None] * offsets[None]
+    a = a_s + h2[:, None, None] * offsets[None]
+    j = j_s + h3[:, None, None] * offsets[None]
+    return (_within(np.hypot(v[..., 0], v[..., 1]), np.hypot(v_s[..., 0], v_s[..., 1]), limits.max_speed_xy, margin)
+            and _within(v[..., 2], v_s[..., 2], limits.max_speed_up, margin)
+            and _within(-v[..., 2], -v_s[..., 2], limits.max_speed_down, margin)
+            and _within(np.linalg.norm(a, axis=-1), np.linalg.norm(a_s, axis=-1), limits.max_accel, margin)
+            and _within(np.linalg.norm(j, axis=-1), np.linalg.norm(j_s, axis=-1), limits.max_jerk, margin))
+
+
+def _brake_ok(p0, v0, a0, w0, duration_s: float, limits: VehicleLimits, margin: float) -> bool:
+    """Whether the quintic from (p0, v0, a0) to rest at w0 over `duration_s` keeps the limits."""
+    c = quintic_join(p0, v0, a0, w0, duration_s)                          # (6, N, 3) highest first
     t = _U * duration_s
     powers = np.arange(5, -1, -1)
     v = sum(c[m] * (powers[m] * t[:, None, None] ** max(powers[m] - 1, 0)) for m in range(5))
     a = sum(c[m] * (powers[m] * (powers[m] - 1) * t[:, None, None] ** max(powers[m] - 2, 0)) for m in range(4))
     j = sum(c[m] * (powers[m] * (powers[m] - 1) * (powers[m] - 2) * t[:, None, None] ** max(powers[m] - 3, 0))
             for m in range(3))
-    # The join starts in the show's state, which may sit at a limit: the bound is the larger of the
-    # margin and the start value (never above the limit itself).
-    def within(values: np.ndarray, limit: float) -> bool:
-        start = values[0]
-        bound = np.minimum(np.maximum(margin * limit, start + 1e-9), limit * (1 + 1e-9))
-        return bool((values <= bound[None]).all())
-
-    return (within(np.hypot(v[..., 0], v[..., 1]), limits.max_speed_xy)
-            and within(v[..., 2], limits.max_speed_up)
-            and within(-v[..., 2], limits.max_speed_down)
-            and within(np.linalg.norm(a, axis=-1), limits.max_accel)
-            and within(np.linalg.norm(j, axis=-1), limits.max_jerk))
+    # The start is the show's state, which may sit at a limit: the bound there is its own value.
+    first = lambda x: np.broadcast_to(x[:1], x.shape)                      # noqa: E731
+    sxy = np.hypot(v[..., 0], v[..., 1])
+    return (_within(sxy, first(sxy), limits.max_speed_xy, margin)
+            and _within(v[..., 2], first(v[..., 2]), limits.max_speed_up, margin)
+            and _within(-v[..., 2], first(-v[..., 2]), limits.max_speed_down, margin)
+            and _within(np.linalg.norm(a, axis=-1), first(np.linalg.norm(a, axis=-1)), limits.max_accel, margin)
+            and _within(np.linalg.norm(j, axis=-1), np.zeros(j.shape[:2]), limits.max_jerk, margin))
 
 
-def _legs(starts: list[np.ndarray], names: list[str], t0: float, limits: VehicleLimits
-          ) -> tuple[list[RouteLeg], list[np.ndarray]]:
-    """Synchronised legs through the waypoint lists (each (N, 3)); legs nobody moves on are dropped."""
+def plan_join(dep: Departure, offsets_for: Callable[[np.ndarray], np.ndarray], limits: VehicleLimits, *,
+              margin: float = 0.97) -> Join:
+    """The glide and the brake for step-out offsets that may depend on where the drones come to rest.
+
+    Args:
+        dep: the departure.
+        offsets_for: (N, 3) rest points without the step-out -> (N, 3) step-out offsets.
+        limits: vehicle limits.
+        margin: fraction of each limit the join may add to (the show's own values may use it all).
+
+    Returns:
+        The join.
+
+    Raises:
+        ShapeError: no glide or brake within the limits.
+    """
+    if dep.at_rest:
+        off = offsets_for(dep.p)
+        if not np.any(off):
+            return Join(0.0, off, 0.0, dep.p.copy(), dep.p.copy())
+        # Ride the show while stepping out: if the show starts moving meanwhile (a hold's last instant)
+        # the drone keeps its proven place among its neighbours as it leaves. Where the show's own
+        # motion leaves no room within the limits, step out from rest instead.
+        try:
+            g = _search(lambda t: _glide_ok(dep, off, t, limits, margin), 0.5, longest_s=_GLIDE_MAX_S)
+            p, v, a, _j = dep.show(dep.t_s + g)
+            if np.abs(v).max() < 1e-9 and np.abs(a).max() < 1e-9 and np.allclose(p, dep.p):
+                return Join(g, off, 0.0, p + off, p.copy())
+            return _moving_join(dep, offsets_for, limits, margin, g)
+        except ShapeError:
+            zero = np.zeros_like(dep.p)
+            brake = _search(lambda t: _brake_ok(dep.p, zero, zero, dep.p + off, t, limits, margin), 0.5)
+            return Join(0.0, np.zeros_like(off), brake, dep.p + off, dep.p.copy())
+    return _moving_join(dep, offsets_for, limits, margin, 2.0)
+
+
+def _moving_join(dep: Departure, offsets_for, limits: VehicleLimits, margin: float, g: float) -> Join:
+    """Glide then brake when the show moves during the glide: the offsets depend on where the drones
+    stop, which depends on the glide's length (a few rounds until it repeats)."""
+    for _ in range(4):
+        p, v, a, _j = dep.show(dep.t_s + g)
+        off = offsets_for(stop_points(p, v, a, brake_duration(v, limits)))
+        g_new = (_search(lambda t: _glide_ok(dep, off, t, limits, margin), 0.5, longest_s=_GLIDE_MAX_S)
+                 if np.any(off) else 0.0)
+        if abs(g_new - g) < 1e-9:
+            break
+        g = g_new
+    p, v, a, _j = dep.show(dep.t_s + g)
+    off = offsets_for(stop_points(p, v, a, brake_duration(v, limits)))
+    if np.any(off) and not _glide_ok(dep, off, g, limits, margin):
+        g = _search(lambda t: _glide_ok(dep, off, t, limits, margin), g, longest_s=_GLIDE_MAX_S)
+    return _brake_after(dep, off, g, limits, margin)
+
+
+def _brake_after(dep: Departure, off: np.ndarray, g: float, limits: VehicleLimits, margin: float) -> Join:
+    """The brake from the state at the glide's end (the show's plus the offset) to rest."""
+    p, v, a, _j = dep.show(dep.t_s + g)
+    t_b = brake_duration(v, limits)
+    base = stop_points(p, v, a, t_b)
+    rest = base + off
+    if t_b == 0:
+        return Join(g, off, 0.0, rest, base)
+    brake = _search(lambda t: _brake_ok(p + off, v, a, rest, t, limits, margin), t_b)
+    if brake > t_b + 1e-9:
+        # A longer brake comes to rest further on; keep the stop point of the brake actually flown.
+        base = stop_points(p, v, a, brake)
+        rest = base + off
+        if not _brake_ok(p + off, v, a, rest, brake, limits, 0.999):
+            raise ShapeError("the brake does not keep the vehicle limits", -1)
+    return Join(g, off, brake, rest, base)
+
+
+def _legs(starts: list[np.ndarray], names: list[str], t0: float, limits: VehicleLimits,
+          earliest: dict[str, float] | None = None) -> tuple[list[RouteLeg], list[np.ndarray]]:
+    """Synchronised legs through the waypoint lists (each (N, 3)); legs nobody moves on are dropped.
+
+    `earliest` holds a leg back (by name) until that many seconds after the departure.
+    """
     legs, points = [], [starts[0]]
     t = t0
     for k in range(1, len(starts)):
         delta = starts[k] - points[-1]
         if not np.any(np.abs(delta) > 1e-9):
             continue
+        if earliest and names[k - 1] in earliest:
+            t = max(t, earliest[names[k - 1]])
         prog = plan_progress(delta, limits, what=names[k - 1])
         legs.append(RouteLeg(names[k - 1], t, prog.breaks.copy(), prog.coeffs.copy()))
         points.append(starts[k])
@@ -256,7 +357,9 @@ def _fits_zone(p: np.ndarray, zone: tuple[float, float, float], slack: float) ->
 
 
 def return_shape(dep: Departure, pads: np.ndarray, opt: RouteOptions, *, extra_step: np.ndarray | None = None,
-                 layer_bias: np.ndarray | None = None, layer_step_m: float | None = None) -> RouteShape:
+                 layer_bias: np.ndarray | None = None, layer_step_m: float | None = None,
+                 floor_m: float | None = None, descend_at_s: float | None = None,
+                 away: bool = False, cross_at_s: float | None = None) -> RouteShape:
     """Return-home routes for every drone from one departure.
 
     Args:
@@ -266,38 +369,54 @@ def return_shape(dep: Departure, pads: np.ndarray, opt: RouteOptions, *, extra_s
         extra_step: optional (N,) extra step-out per drone, in step-outs (a repair after a failed proof).
         layer_bias: optional (N,) int: layers each drone's choice is pushed up (positive) or down.
         layer_step_m: layer spacing, m (default `opt.layer_factor` separations).
+        floor_m: optional lowest layer (a route kept above the show's traffic), m.
+        descend_at_s: optional show time before which the descent onto the pad does not start (it holds
+            over the pad at its layer until then), s.
+        away: step out away from the pads' side (to wait beside the show where it does not go).
+        cross_at_s: optional show time before which the crossing over to the pad does not start (it
+            holds at its layer beside the formation until then), s.
 
     Returns:
         The shape.
 
     Raises:
-        ShapeError: no layer assignment exists.
+        ShapeError: no layer assignment exists, or no join within the limits.
     """
     n = len(pads)
     lim = opt.limits
 
     def offsets_for(x: np.ndarray) -> np.ndarray:
         u, kind = step_out_directions(x, pads)
+        if away:
+            u = -u
         dist = np.full(n, opt.step_out_m if kind in ("plane", "volume") else 0.0)
         if kind == "flat" and not dep.at_rest:
             u, dist = _vertical_step(x, opt)                    # leave a moving flat formation's plane
+        if kind == "plane":
+            dist = np.maximum(dist, _band(dep, x, u[0], opt))   # clear of where the show goes next
         if extra_step is not None:
             dist = dist + extra_step * opt.step_out_m
             if kind == "flat":                                  # a flat formation steps out towards the pads
                 u = _towards_pads(x, pads, u, extra_step > 0)
         return _inside_zone(x, u, dist, opt)
 
-    t_join, x, offsets = _settle_join(dep, offsets_for, lim)
-    w0 = x + offsets
+    join = plan_join(dep, offsets_for, lim)
+    w0 = join.rest
     # A drone that stepped out vertically (down out of a moving flat formation) keeps going that way.
-    side = np.sign(np.round(offsets[:, 2], 9))
-    layer_z = _assign_layers(w0, x, pads, opt, layer_bias, layer_step_m, side)
+    side = np.sign(np.round(join.offsets[:, 2], 9))
+    layer_z = _assign_layers(w0, join.base, pads, opt, layer_bias, layer_step_m, side, floor_m)
     up = w0.copy()
     up[:, 2] = layer_z
     over = np.column_stack([pads[:, :2], layer_z])
-    legs, points = _legs([w0, up, over, pads.astype(float)], ["to layer", "over the pad", "descent"], t_join, lim)
+    hold = {}
+    if descend_at_s is not None:
+        hold["descent"] = descend_at_s - dep.t_s
+    if cross_at_s is not None:
+        hold["over the pad"] = cross_at_s - dep.t_s
+    legs, points = _legs([w0, up, over, pads.astype(float)], ["to layer", "over the pad", "descent"],
+                         join.glide_s + join.join_s, lim, hold)
     land = next((k for k, leg in enumerate(legs) if leg.name == "descent"), -1)
-    return RouteShape("return", t_join, tuple(legs), np.stack(points, axis=1), land)
+    return RouteShape("return", join.glide_s, join.offsets, join.join_s, tuple(legs), np.stack(points, axis=1), land)
 
 
 def landing_shape(dep: Departure, pads: np.ndarray, opt: RouteOptions, *,
@@ -314,7 +433,7 @@ def landing_shape(dep: Departure, pads: np.ndarray, opt: RouteOptions, *,
         The shape.
 
     Raises:
-        ShapeError: a drone finds no clear ground slot inside the zone.
+        ShapeError: a drone finds no ground slot inside the zone, or no join within the limits.
     """
     n = len(pads)
     lim = opt.limits
@@ -323,32 +442,42 @@ def landing_shape(dep: Departure, pads: np.ndarray, opt: RouteOptions, *,
         u, kind = step_out_directions(x, pads)
         if kind == "flat" and not dep.at_rest:
             u, dist = _vertical_step(x, opt)                    # leave a moving flat formation's plane
-            return u * dist[:, None] + _ground_slots(x + u * dist[:, None], np.zeros_like(u),
-                                                     np.zeros(n), opt)
+            down = u * dist[:, None]
+            return down + _ground_slots(x + down, np.zeros_like(u), np.zeros(n), opt)
         u = u.copy()
         u[:, 2] = 0.0
         norm = np.linalg.norm(u, axis=1)
         u = np.where((norm > 1e-6)[:, None], u / np.maximum(norm, 1e-9)[:, None], 0.0)
         u = _towards_pads(x, pads, u, norm <= 1e-6)
         base = np.full(n, opt.step_out_m if kind in ("plane", "volume") else 0.0)
+        if kind == "plane":
+            base = np.maximum(base, _band(dep, x, u[0], opt))   # clear of where the show goes next
         if extra_step is not None:
             base = base + extra_step * opt.step_out_m
         return _ground_slots(x, u, base, opt)
 
-    t_join, x, offsets = _settle_join(dep, offsets_for, lim)
-    w0 = x + offsets
+    join = plan_join(dep, offsets_for, lim)
+    w0 = join.rest
     ground = w0.copy()
     ground[:, 2] = 0.0
-    legs, points = _legs([w0, ground], ["descent"], t_join, lim)
-    return RouteShape("landing", t_join, tuple(legs), np.stack(points, axis=1), len(legs) - 1 if legs else -1)
+    legs, points = _legs([w0, ground], ["descent"], join.glide_s + join.join_s, lim)
+    return RouteShape("landing", join.glide_s, join.offsets, join.join_s, tuple(legs), np.stack(points, axis=1),
+                      len(legs) - 1 if legs else -1)
 
 
-def _settle_join(dep: Departure, offsets_for, lim: VehicleLimits) -> tuple[float, np.ndarray, np.ndarray]:
-    """Join duration, stop points (after the fleet's brake) and the step-out offsets from them."""
-    t_brake = brake_duration(dep, lim)
-    x = stop_points(dep, t_brake) if t_brake > 0 else dep.p.copy()
-    off = offsets_for(x)
-    return join_duration(dep, x + off, lim, shortest_s=t_brake), x, off
+def _band(dep: Departure, x: np.ndarray, u: np.ndarray, opt: RouteOptions) -> float:
+    """How far to step out along u (m) to be `clear` beyond everywhere the show's drones go over the next
+    `_BAND_HORIZON_S` (a transition that detours through depth layers sweeps the space beside the plane)."""
+    u = np.array([u[0], u[1], 0.0])
+    norm = np.linalg.norm(u)
+    if norm < 1e-9:
+        return 0.0
+    u = u / norm
+    plane = float((x @ u).max())
+    ahead = max(float((dep.show(dep.t_s + t)[0] @ u).max()) for t in np.arange(0.0, _BAND_HORIZON_S + 1e-9, 1.0))
+    reach = ahead - plane + opt.clear_m
+    # Not beyond what the zone allows (the zone check then shortens it per drone) nor absurdly far.
+    return float(min(max(reach, 0.0), _BAND_MAX_FACTOR * opt.step_out_m))
 
 
 def _vertical_step(x: np.ndarray, opt: RouteOptions) -> tuple[np.ndarray, np.ndarray]:
@@ -393,26 +522,33 @@ def _inside_zone(x: np.ndarray, u: np.ndarray, dist: np.ndarray, opt: RouteOptio
 
 
 def _assign_layers(w0: np.ndarray, x: np.ndarray, pads: np.ndarray, opt: RouteOptions,
-                   bias: np.ndarray | None, step_m: float | None, side: np.ndarray) -> np.ndarray:
+                   bias: np.ndarray | None, step_m: float | None, side: np.ndarray,
+                   floor_m: float | None = None) -> np.ndarray:
     """Each drone's crossing altitude (module docstring); drones already over their pads keep theirs.
 
     Layers nearest each drone's altitude first; when that runs out of layers, the lowest free ones
     (which always packs tightest).
     """
-    try:
-        return _assign_layers_once(w0, x, pads, opt, bias, step_m, side, lowest=False)
-    except ShapeError:
-        return _assign_layers_once(w0, x, pads, opt, bias, step_m, side, lowest=True)
+    tight = 1.05 * opt.separation_m
+    # Lowest layers first: the space below the formations is what a show uses least (only the take-off
+    # and the landing pass there), and a low crossing is a short descent.
+    tries = [(step_m, opt.clear_m, True), (tight, tight, True)]
+    for k, (step, clear, lowest) in enumerate(tries):
+        try:
+            return _assign_layers_once(w0, x, pads, opt, bias, step, side, floor_m, lowest=lowest, clear=clear)
+        except ShapeError:
+            if k == len(tries) - 1:
+                raise
+    raise AssertionError("unreachable")
 
 
 def _assign_layers_once(w0: np.ndarray, x: np.ndarray, pads: np.ndarray, opt: RouteOptions,
-                        bias: np.ndarray | None, step_m: float | None, side: np.ndarray, *,
-                        lowest: bool) -> np.ndarray:
+                        bias: np.ndarray | None, step_m: float | None, side: np.ndarray,
+                        floor_m: float | None, *, lowest: bool, clear: float) -> np.ndarray:
     n = len(w0)
     sep = opt.separation_m
-    clear = opt.clear_m
     step = step_m if step_m is not None else opt.layer_factor * sep
-    z_lo = opt.min_altitude_m + sep
+    z_lo = opt.min_altitude_m + sep if floor_m is None else max(opt.min_altitude_m + sep, floor_m)
     z_hi = opt.zone_m[2] - 0.5 * sep
     if z_hi < z_lo:
         raise ShapeError(f"no room for altitude layers between {z_lo:.1f} m and {z_hi:.1f} m", 0)
@@ -442,6 +578,7 @@ def _assign_layers_once(w0: np.ndarray, x: np.ndarray, pads: np.ndarray, opt: Ro
     for a, b in tree.query_pairs(clear, output_type="ndarray"):
         lo, hi = (a, b) if w0[a, 2] <= w0[b, 2] else (b, a)
         below[hi].append(lo)
+    crowded = _static_layer_blocks(w0, pads, x, layers, clear, over)          # (N, L) soft
     level = np.full(n, -1)
     bias = np.zeros(n, dtype=int) if bias is None else bias
     for v in moving[np.lexsort((moving, w0[moving, 2]))]:
@@ -459,9 +596,39 @@ def _assign_layers_once(w0: np.ndarray, x: np.ndarray, pads: np.ndarray, opt: Ro
         target = w0[v, 2] + bias[v] * step
         # A layer the drone's vertical line reaches clear of the formation first; then the nearest to
         # its altitude (or, packing, the lowest).
-        level[v] = min(free, key=lambda k: (not lo_z <= layers[k] <= hi_z,
+        level[v] = min(free, key=lambda k: (not lo_z <= layers[k] <= hi_z, bool(crowded[v, k]),
                                             k if lowest else abs(layers[k] - target), k))
     out[moving] = layers[level[moving]]
+    return out
+
+
+def _static_layer_blocks(w0: np.ndarray, pads: np.ndarray, x: np.ndarray, layers: np.ndarray, clear: float,
+                         over: np.ndarray) -> np.ndarray:
+    """(N, L) layers in which a drone's horizontal leg, or its descent from the layer onto its pad,
+    would pass within `clear` of another drone of the formation `x` (as it stands at the departure)."""
+    n = len(w0)
+    a = w0[:, :2]
+    d = pads[:, :2] - a                                                     # (N, 2) the horizontal legs
+    dd = np.einsum("nx,nx->n", d, d)
+    out = np.zeros((n, len(layers)), dtype=bool)
+    for r0 in range(0, n, 128):
+        r = slice(r0, min(n, r0 + 128))
+        rel = x[None, :, :2] - a[r, None]                                   # (R, N, 2)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            s = np.clip(np.einsum("rnx,rx->rn", rel, d[r]) / dd[r, None], 0.0, 1.0)
+        s = np.where(dd[r, None] > 0, s, 0.0)
+        h_leg = np.linalg.norm(rel - s[..., None] * d[r, None], axis=-1)   # (R, N)
+        h_pad = np.linalg.norm(x[None, :, :2] - pads[r, None, :2], axis=-1)
+        idx = np.arange(r0, min(n, r0 + 128))
+        h_leg[np.arange(len(idx)), idx] = np.inf
+        h_pad[np.arange(len(idx)), idx] = np.inf
+        band = np.sqrt(np.maximum(clear * clear - h_leg ** 2, 0.0))          # (R, N)
+        dz = np.abs(layers[None, None, :] - x[None, :, 2, None])           # (1, N, L)
+        out[r] |= ((h_leg < clear)[..., None] & (dz < band[..., None])).any(axis=1)
+        pad_band = np.sqrt(np.maximum(clear * clear - h_pad ** 2, 0.0))
+        out[r] |= ((h_pad < clear)[..., None] & (layers[None, None, :] > (x[None, :, 2] - pad_band)[..., None])
+                   ).any(axis=1)
+    out[over] = False
     return out
 
 

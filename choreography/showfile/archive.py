@@ -335,8 +335,9 @@ def _validation_from_json(d: dict) -> Validation:
 def _plan_to_json(plan: ContingencyPlan | None) -> tuple[dict | None, dict[str, np.ndarray]]:
     """The plan as show.json's `contingency` entry and the arrays of contingency.npz."""
     if plan is None:
-        return None, {"leg_breaks": np.zeros(0), "leg_coeffs": np.zeros((4, 0)), "waypoints": np.zeros((0, 3))}
-    breaks, coeffs, points, shapes = [], [], [], []
+        return None, {"leg_breaks": np.zeros(0), "leg_coeffs": np.zeros((4, 0)), "waypoints": np.zeros((0, 3)),
+                      "offsets": np.zeros((0, 3))}
+    breaks, coeffs, points, offsets, shapes = [], [], [], [], []
     for sh in plan.shapes:
         legs = []
         for leg in sh.legs:
@@ -344,8 +345,9 @@ def _plan_to_json(plan: ContingencyPlan | None) -> tuple[dict | None, dict[str, 
             breaks.append(leg.breaks)
             coeffs.append(leg.coeffs)
         points.append(sh.waypoints.reshape(-1, 3))
-        shapes.append({"kind": sh.kind, "join_s": sh.join_s, "land_leg": sh.land_leg, "legs": legs,
-                       "waypoints": int(sh.waypoints.shape[1])})
+        offsets.append(sh.offsets)
+        shapes.append({"kind": sh.kind, "glide_s": sh.glide_s, "join_s": sh.join_s, "land_leg": sh.land_leg,
+                       "legs": legs, "waypoints": int(sh.waypoints.shape[1])})
     meta = {
         "separation_m": plan.separation_m,
         "window_s": plan.window_s,
@@ -364,6 +366,7 @@ def _plan_to_json(plan: ContingencyPlan | None) -> tuple[dict | None, dict[str, 
         "leg_breaks": np.concatenate(breaks).astype(float) if breaks else np.zeros(0),
         "leg_coeffs": np.concatenate(coeffs, axis=1).astype(float) if coeffs else np.zeros((4, 0)),
         "waypoints": np.concatenate(points).astype(float) if points else np.zeros((0, 3)),
+        "offsets": np.concatenate(offsets).astype(float) if offsets else np.zeros((0, 3)),
     }
     return meta, arrays
 
@@ -371,9 +374,9 @@ def _plan_to_json(plan: ContingencyPlan | None) -> tuple[dict | None, dict[str, 
 def _plan_from_json(meta: dict | None, arrays: dict[str, np.ndarray], n_drones: int) -> ContingencyPlan | None:
     if meta is None:
         return None
-    b_all, c_all, w_all = arrays["leg_breaks"], arrays["leg_coeffs"], arrays["waypoints"]
+    b_all, c_all, w_all, o_all = arrays["leg_breaks"], arrays["leg_coeffs"], arrays["waypoints"], arrays["offsets"]
     shapes = []
-    b_off = c_off = w_off = 0
+    b_off = c_off = w_off = o_off = 0
     for sh in meta["shapes"]:
         legs = []
         for leg in sh["legs"]:
@@ -391,9 +394,13 @@ def _plan_from_json(meta: dict | None, arrays: dict[str, np.ndarray], n_drones: 
         if len(wp) != n_drones * m:
             raise ValueError("contingency waypoints are missing")
         w_off += n_drones * m
-        shapes.append(RouteShape(str(sh["kind"]), float(sh["join_s"]), tuple(legs), wp.reshape(n_drones, m, 3).copy(),
-                                 int(sh["land_leg"])))
-    if b_off != len(b_all) or c_off != c_all.shape[1] or w_off != len(w_all):
+        off = o_all[o_off:o_off + n_drones]
+        if len(off) != n_drones:
+            raise ValueError("contingency offsets are missing")
+        o_off += n_drones
+        shapes.append(RouteShape(str(sh["kind"]), float(sh["glide_s"]), off.copy(), float(sh["join_s"]), tuple(legs),
+                                 wp.reshape(n_drones, m, 3).copy(), int(sh["land_leg"])))
+    if b_off != len(b_all) or c_off != c_all.shape[1] or w_off != len(w_all) or o_off != len(o_all):
         raise ValueError("contingency arrays do not match their index")
     tables = {}
     for kind in ("return", "landing"):

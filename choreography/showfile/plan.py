@@ -13,18 +13,25 @@ after the last closes (the landing itself) flies the show's landing.
 
 A route *shape* is every drone's route of one kind from one departure
 configuration; windows whose fleet is at rest in the same place share one.
-A shape is, for each drone, one *join* and then legs:
+A shape is, for each drone, a *glide*, a *brake* and then legs:
 
-- the join, ``[depart_s, depart_s + join_s]``: the quintic from the drone's
-  show state at ``depart_s`` (position p0, velocity v0, acceleration a0, read
-  from its trajectory) to rest at ``waypoints[i, 0]``. In the quintic Hermite
-  basis of u = (t - depart_s) / join_s:
-  p(u) = p0 H0(u) + v0 T H1(u) + a0 T^2 H2(u) + w0 H3(u), with
+- the glide, ``[depart_s, depart_s + glide_s]``: the drone keeps flying its
+  show trajectory p_show(t) and steps out of the formation on top of it:
+  p(t) = p_show(t) + o H3(u), u = (t - depart_s) / glide_s, with the drone's
+  step-out ``offsets[i]`` = o and H3 = 10u^3 - 15u^4 + 6u^5 (which starts and
+  ends with zero slope and curvature). Position, velocity and acceleration are
+  those of the show where it begins (the C2 join); every drone of the fleet
+  stepping out by the same vector keeps the formation's proven spacing, and a
+  drone stepping out of its plane only moves away from its neighbours.
+  ``glide_s`` 0 means none;
+- the brake, ``[depart_s + glide_s, depart_s + glide_s + join_s]``: the
+  quintic from the drone's state at the glide's end (position p0, velocity
+  v0, acceleration a0: its show state plus the offset) to rest at
+  ``waypoints[i, 0]``. In the quintic Hermite basis of u = (t - t_b) / T,
+  T = join_s: p(u) = p0 H0(u) + v0 T H1(u) + a0 T^2 H2(u) + w0 H3(u), with
   H0 = 1 - 10u^3 + 15u^4 - 6u^5, H1 = u - 6u^3 + 8u^4 - 3u^5,
-  H2 = (u^2 - 3u^3 + 3u^4 - u^5) / 2, H3 = 10u^3 - 15u^4 + 6u^5, T = join_s.
-  Position, velocity and acceleration are continuous where it meets the
-  show (the C2 join) and it ends at rest. ``join_s`` 0 means no join (the
-  drone is already at rest on its first waypoint);
+  H2 = (u^2 - 3u^3 + 3u^4 - u^5) / 2. ``join_s`` 0 means none (the drone is at
+  rest on its first waypoint: a held formation);
 - legs, each ``[depart_s + t0_s, depart_s + t0_s + duration]``: every drone
   moves on its own straight line from the previous waypoint to the next on one
   shared progress s(t) from 0 to 1 (rest to rest, cubic pieces: `breaks`,
@@ -74,19 +81,24 @@ class RouteShape:
 
     kind: str
     """One of `ROUTE_KINDS`."""
+    glide_s: float
+    """Duration of the glide, s (0: none)."""
+    offsets: np.ndarray
+    """(N, 3) float64, m: each drone's step-out during the glide."""
     join_s: float
-    """Duration of the join, s (0: no join)."""
+    """Duration of the brake after it, s (0: none)."""
     legs: tuple[RouteLeg, ...]
     """The legs in time order; they do not overlap."""
     waypoints: np.ndarray
-    """(N, L+1, 3) float64, m, show frame: per drone the join's end, then each leg's end."""
+    """(N, L+1, 3) float64, m, show frame: per drone the brake's end (where it comes to rest), then each
+    leg's end."""
     land_leg: int
     """Index of the leg that descends to the ground (the route's last), or -1 when there is none."""
 
     @property
     def duration_s(self) -> float:
         """From the departure to the end of the last leg, s."""
-        return self.legs[-1].t0_s + self.legs[-1].duration_s if self.legs else self.join_s
+        return self.legs[-1].t0_s + self.legs[-1].duration_s if self.legs else self.glide_s + self.join_s
 
 
 @dataclass(frozen=True)
@@ -136,7 +148,8 @@ class DescentRisk:
     closest_m: float
     """Smallest clearance left below the required one over the stretch (negative: inside it), m."""
     other: int
-    """The drone that comes closest to the column, from 1."""
+    """The drone that comes closest to the column, from 1 (0: the fleet moved too fast around those
+    instants for the check to try: a transition)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -236,29 +249,39 @@ def quintic_join(p0: np.ndarray, v0: np.ndarray, a0: np.ndarray, w0: np.ndarray,
     return out
 
 
-def shape_pieces(shape: RouteShape, depart_s: float, p0: np.ndarray, v0: np.ndarray,
-                 a0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def shape_pieces(shape: RouteShape, depart_s: float, show_breaks: np.ndarray,
+                 show_coeffs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Every drone's route of one shape as pieces on shared breaks.
 
     Args:
         shape: the route shape.
         depart_s: the departure instant, s of show time.
-        p0, v0, a0: (N, 3) float64: each drone's show state at the departure (m, m/s, m/s^2).
+        show_breaks: (P+1,) breaks of the drones' show trajectories (shared), s.
+        show_coeffs: (POLY_ORDER, P, N, 3) their coefficients, highest power first, m.
 
     Returns:
         (breaks (K+1,) show time s, coeffs (POLY_ORDER, K, N, 3) highest power first, m).
     """
     n = len(shape.waypoints)
-    breaks = [depart_s]
+    d = depart_s
+    g = shape.glide_s
+    breaks = [d]
     blocks = []
-    t = depart_s
+    if g > 0:
+        b, c = cut_pieces(show_breaks, show_coeffs, d, d + g)
+        for k in range(len(b) - 1):                           # the step-out on top of the show
+            c[:, k] += _ramp(shape.offsets, g, b[k] - d)
+        blocks.append(c)
+        breaks.extend(b[1:].tolist())
+    t = d + g
     wp = shape.waypoints
     if shape.join_s > 0:
-        blocks.append(quintic_join(p0, v0, a0, wp[:, 0], shape.join_s)[:, None])
-        t = depart_s + shape.join_s
+        p0, v0, a0 = (eval_pieces(show_breaks, show_coeffs, t, der) for der in range(3))
+        blocks.append(quintic_join(p0 + shape.offsets, v0, a0, wp[:, 0], shape.join_s)[:, None])
+        t += shape.join_s
         breaks.append(t)
     for k, leg in enumerate(shape.legs):
-        t_leg = depart_s + leg.t0_s
+        t_leg = d + leg.t0_s
         if t_leg > t + 1e-9:                                   # hold still until the leg starts
             blocks.append(_hold(wp[:, k]))
             breaks.append(t_leg)
@@ -269,10 +292,85 @@ def shape_pieces(shape: RouteShape, depart_s: float, p0: np.ndarray, v0: np.ndar
         blocks.append(c)
         breaks.extend((t_leg + leg.breaks[1:]).tolist())
         t = t_leg + leg.duration_s
-    if not blocks:                                             # no join and no legs: stay where it is
+    if not blocks:                                             # nothing to fly: stay where it is
         blocks.append(_hold(wp[:, 0]))
-        breaks.append(depart_s + 1.0)
+        breaks.append(d + 1.0)
     return np.asarray(breaks), np.concatenate(blocks, axis=1)
+
+
+def _ramp(offsets: np.ndarray, duration: float, shift: float) -> np.ndarray:
+    """o H3((tau + shift) / T) as coefficients in tau, highest first: (POLY_ORDER, N, 3)."""
+    from math import comb
+
+    # H3(u) = 10u^3 - 15u^4 + 6u^5 with u = (tau + shift) / T: expand the powers of (tau + shift).
+    asc = np.zeros(POLY_ORDER)
+    for power, coef in ((3, 10.0), (4, -15.0), (5, 6.0)):
+        for j in range(power + 1):
+            asc[j] += coef * comb(power, j) * shift ** (power - j) / duration ** power
+    return asc[::-1][:, None, None] * offsets[None]
+
+
+def cut_pieces(breaks: np.ndarray, coeffs: np.ndarray, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
+    """The pieces covering [t0, t1], the first re-expanded to start at t0 (exact).
+
+    Args:
+        breaks: (P+1,) s.
+        coeffs: (POLY_ORDER, P, ...) highest power first.
+        t0, t1: the span, s (inside [breaks[0], breaks[-1]], or held at an end outside).
+
+    Returns:
+        (breaks (K+1,) from t0 to t1, coeffs (POLY_ORDER, K, ...)).
+    """
+    from math import comb
+
+    inner = breaks[(breaks > t0 + 1e-12) & (breaks < t1 - 1e-12)]
+    b = np.concatenate([[t0], inner, [t1]])
+    out = []
+    for k in range(len(b) - 1):
+        mid = 0.5 * (b[k] + b[k + 1])
+        p = int(np.clip(np.searchsorted(breaks, mid, side="right") - 1, 0, len(breaks) - 2))
+        shift = float(np.clip(b[k], breaks[p], breaks[p + 1]) - breaks[p])
+        if b[k] < breaks[0] or b[k] > breaks[-1]:               # outside: the end value, held
+            held = np.zeros_like(coeffs[:, 0])
+            held[-1] = eval_pieces(breaks, coeffs, b[k], 0)
+            out.append(held)
+            continue
+        asc = coeffs[::-1, p]
+        new = np.zeros_like(asc)
+        for m in range(asc.shape[0]):
+            for j in range(m + 1):
+                new[j] += asc[m] * comb(m, j) * shift ** (m - j)
+        out.append(new[::-1])
+    return b, np.stack(out, axis=1)
+
+
+def eval_pieces(breaks: np.ndarray, coeffs: np.ndarray, t: float, derivative: int = 0) -> np.ndarray:
+    """Value (or a derivative) at time t of pieces sharing breaks (held outside them, derivatives 0).
+
+    Args:
+        breaks: (P+1,) s.
+        coeffs: (POLY_ORDER, P, ...) highest power first.
+        t: time, s.
+        derivative: 0 position, 1 velocity, 2 acceleration.
+
+    Returns:
+        (...) the value.
+    """
+    from math import factorial
+
+    outside = t < breaks[0] or t > breaks[-1]
+    tt = min(max(t, breaks[0]), breaks[-1])
+    p = min(max(int(np.searchsorted(breaks, tt, side="right")) - 1, 0), len(breaks) - 2)
+    c = coeffs[:, p]
+    if outside and derivative:
+        return np.zeros(c.shape[1:])
+    tau = tt - breaks[p]
+    n_c = c.shape[0]
+    val = np.zeros(c.shape[1:])
+    for m in range(n_c - derivative):
+        power = n_c - 1 - m
+        val = val * tau + c[m] * (factorial(power) / factorial(power - derivative))
+    return val
 
 
 def _hold(p: np.ndarray) -> np.ndarray:
@@ -298,9 +396,9 @@ def route_trajectory(show, kind: str, drone_index: int, abort_s: float) -> tuple
     w = plan.windows(kind)[plan.window_index(kind, abort_s)]
     shape = plan.shapes[w.shape]
     tr = show.trajectories[drone_index]
-    state = [tr.evaluate(w.depart_s, k)[None] for k in range(3)]
-    one = dataclasses.replace(shape, waypoints=shape.waypoints[drone_index:drone_index + 1])
-    breaks, coeffs = shape_pieces(one, w.depart_s, *state)
+    one = dataclasses.replace(shape, waypoints=shape.waypoints[drone_index:drone_index + 1],
+                              offsets=shape.offsets[drone_index:drone_index + 1])
+    breaks, coeffs = shape_pieces(one, w.depart_s, tr.breaks, tr.coeffs[:, :, None, :])
     return w, Trajectory(breaks, np.ascontiguousarray(coeffs[:, :, 0, :]))
 
 
