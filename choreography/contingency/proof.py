@@ -1,13 +1,15 @@
 """The plan's proof: four scenarios per window, in continuous time, from the compiled file alone.
 
-For a window with departure d (every abort instant of the window flies the
-show until d, which the show's own proof covers):
+Every abort instant of a window flies the show until its drone's pick of a
+departure (which the show's own proof covers), then that departure's route:
 
-- *single return* / *single landing*: each drone on its route from d while
-  every other drone keeps flying the show, then its landing;
-- *fleet return*: every drone on its return-home route from d at once;
-- *fleet landing*: every drone on its safety-landing route from d at once
-  (so that any number of drones landing in the same window stay clear).
+- *single return* / *single landing*: each drone on its route while every
+  other drone keeps flying the show, then its landing (proven once per
+  departure, for every drone, by `prove_departure`; a window takes each
+  drone's result from its pick);
+- *fleet return* / *fleet landing*: every drone aborting in the window at
+  once, each flying the show until its own pick and then its route
+  (`prove_fleet`), so that any number of drones aborting together stay clear.
 
 Each is a `clearance.check_clearance` over the routes' span: polynomial
 bounds, no sampling gaps. The routes are rebuilt from the plan's data with
@@ -23,8 +25,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..showfile.model import Show
-from ..showfile.plan import ROUTE_KINDS, ContingencyPlan, PlanWindow, RouteShape, ScenarioResult, shape_pieces
+from ..showfile.model import POLY_ORDER, Show
+from ..showfile.plan import (ROUTE_KINDS, ContingencyPlan, PlanWindow, RouteShape, ScenarioResult, cut_pieces,
+                             shape_pieces)
 from ..validation import measure_dynamics
 from .clearance import Clearance, PathSet, check_clearance, expand_pieces, make_grid, narrow
 
@@ -63,8 +66,6 @@ class WindowProof:
     failures: list[Failure] = field(default_factory=list)
     limit_failures: list[str] = field(default_factory=list)
     """Vehicle-limit or zone problems of the routes, one line each."""
-    shape: int = -1
-    """Index of the shape proven (set by the planner)."""
 
     @property
     def passed(self) -> bool:
@@ -223,51 +224,145 @@ def cut_pieces_on(breaks: np.ndarray, coeffs: np.ndarray, grid: np.ndarray) -> n
     return np.concatenate(out, axis=1)
 
 
-def prove_window(nominal: Nominal, kind: str, index: int, window: PlanWindow, shape: RouteShape,
-                 separation_m: float, *, fleet: bool = True, limits: bool = True) -> WindowProof:
-    """Prove one window of one kind in its two scenarios (single and fleet).
+@dataclass
+class DepartureProof:
+    """A departure's routes proven one at a time against the show (the single scenario)."""
+
+    kind: str
+    depart_s: float
+    ok: np.ndarray
+    """(N,) bool: drone i's route is clear of every other drone flying the show."""
+    closest_m: np.ndarray
+    """(N,) each route's closest approach to another drone (inf: none within reach), m."""
+    other: np.ndarray
+    """(N,) the drone of it, from 0 (-1: none)."""
+    t_s: np.ndarray
+    """(N,) show time of it, s."""
+    where: list[str]
+    """(N,) the part of each route it happens on."""
+    failures: list[Failure]
+    limit_failures: list[str]
+
+
+def prove_departure(nominal: Nominal, kind: str, depart_s: float, shape: RouteShape, separation_m: float, *,
+                    limits: bool = True) -> DepartureProof:
+    """Each drone's route of one departure, alone among the others flying the show (single scenario).
+
+    Args:
+        nominal: the show as a fleet.
+        kind: `return` or `landing`.
+        depart_s: the departure, s.
+        shape: its route shape.
+        separation_m: the clearance required, m.
+        limits: also check the routes against the vehicle limits and the zone.
+
+    Returns:
+        The proof, per drone.
+    """
+    n = shape.waypoints.shape[0]
+    breaks, coeffs = route_set(nominal, shape, depart_s)
+    end = float(breaks[-1])
+    none = np.full(n, np.inf)
+    if end <= depart_s + 1e-9:
+        return DepartureProof(kind, depart_s, np.ones(n, dtype=bool), none, np.full(n, -1), np.zeros(n),
+                              [""] * n, [], [])
+    others = nominal.on_grid(depart_s, end, [breaks])
+    routes = narrow(expand_pieces(breaks, coeffs, others.t), nominal.width_cap_m)
+    if len(routes.t) != len(others.t):
+        others = others.restrict(routes.t)
+    cl = check_clearance(routes, others, separation_m, exclude_same=True, width_cap_m=math.inf)
+    scenario = f"single {kind}"
+    failures = [Failure(scenario, i, j, t, dist, route_part(shape, t - depart_s)) for i, j, t, dist, _ in cl.violations]
+    ok = np.ones(n, dtype=bool)
+    ok[[f.drone for f in failures]] = False
+    lim = _limit_failures(nominal.show, kind, breaks, coeffs, depart_s) if limits else []
+    if lim:
+        ok[:] = False
+    where = [route_part(shape, t - depart_s) if np.isfinite(m) else "" for m, t in zip(cl.per_path_m, cl.per_path_t)]
+    return DepartureProof(kind, depart_s, ok, cl.per_path_m, cl.per_path_other, cl.per_path_t, where, failures, lim)
+
+
+def composite_pieces(nominal: Nominal, drones: np.ndarray, t0: float, depart_s: float,
+                     shape: RouteShape) -> tuple[np.ndarray, np.ndarray]:
+    """Some drones' paths from t0: the show until `depart_s`, then their routes of `shape`.
+
+    Args:
+        nominal: the show as a fleet.
+        drones: (M,) drone indices (from 0).
+        t0: start, s (<= depart_s).
+        depart_s: their departure, s.
+        shape: the shape they fly (rows for every drone; `drones` are taken from it).
+
+    Returns:
+        (breaks (K+1,) s, coeffs (C, K, M, 3)).
+    """
+    sub = dataclasses.replace(shape, waypoints=shape.waypoints[drones], offsets=shape.offsets[drones])
+    if nominal.shared:
+        show_c = nominal.coeffs[:, :, drones]
+        rb, rc = shape_pieces(sub, depart_s, nominal.breaks, show_c)
+        if depart_s <= t0 + 1e-9:
+            return rb, rc
+        nb, nc = cut_pieces(nominal.breaks, show_c, t0, depart_s)
+        return np.concatenate([nb[:-1], rb]), np.concatenate([nc, rc], axis=1)
+    parts = []
+    for row, i in enumerate(drones):
+        tr = nominal.show.trajectories[i]
+        one = dataclasses.replace(sub, waypoints=sub.waypoints[row:row + 1], offsets=sub.offsets[row:row + 1])
+        rb, rc = shape_pieces(one, depart_s, tr.breaks, tr.coeffs[:, :, None, :])
+        if depart_s > t0 + 1e-9:
+            nb, nc = cut_pieces(tr.breaks, tr.coeffs[:, :, None, :], t0, depart_s)
+            rb, rc = np.concatenate([nb[:-1], rb]), np.concatenate([nc, rc], axis=1)
+        parts.append((rb, rc))
+    breaks = np.unique(np.concatenate([b for b, _ in parts]))
+    return breaks, np.concatenate([cut_pieces_on(b, c, breaks) for b, c in parts], axis=2)
+
+
+def prove_fleet(nominal: Nominal, kind: str, index: int, window: PlanWindow, departures, shapes,
+                separation_m: float) -> WindowProof:
+    """Every drone aborting in one window at once, each on its pick (the fleet scenario).
 
     Args:
         nominal: the show as a fleet.
         kind: `return` or `landing`.
         index: the window's index in its table.
-        window: the window.
-        shape: its route shape.
+        window: the window (its picks).
+        departures: the plan's departures (`RouteDeparture`).
+        shapes: the plan's shapes.
         separation_m: the clearance required, m.
-        fleet: also prove the fleet scenario (skipped when the caller has proven this shape from the
-            same departure state already: it does not depend on the show).
-        limits: also check the routes against the vehicle limits and the zone (likewise).
 
     Returns:
-        The proof.
+        The window's proof (its fleet scenario; the caller adds the single one).
     """
     proof = WindowProof(index)
-    d = window.depart_s
-    breaks, coeffs = route_set(nominal, shape, d)
-    end = float(breaks[-1])
-    if end <= d + 1e-9:
-        return proof
-    others = nominal.on_grid(d, end, [breaks])
-    routes = narrow(expand_pieces(breaks, coeffs, others.t), nominal.width_cap_m)
-    if len(routes.t) != len(others.t):
-        others = others.restrict(routes.t)
-    single = check_clearance(routes, others, separation_m, exclude_same=True, width_cap_m=math.inf)
-    _record(proof, f"single {kind}", single, shape, d, index)
-    if fleet:
-        together = check_clearance(routes, None, separation_m, width_cap_m=math.inf)
-        _record(proof, f"fleet {kind}", together, shape, d, index)
-    if limits:
-        proof.limit_failures += _limit_failures(nominal.show, kind, breaks, coeffs, index)
+    t0 = window.abort_to_s
+    groups = {}
+    for i, k in enumerate(window.picks.tolist()):
+        groups.setdefault(k, []).append(i)
+    parts = []
+    for k, drones in groups.items():
+        dep = departures[k]
+        parts.append((np.asarray(drones), *composite_pieces(nominal, np.asarray(drones), t0, dep.depart_s,
+                                                            shapes[dep.shape])))
+    end = max(float(b[-1]) for _, b, _ in parts)
+    grid = make_grid(t0, end, [b for _, b, _ in parts], MAX_STEP_S)
+    n = len(window.picks)
+    coef = np.zeros((len(grid) - 1, n, POLY_ORDER, 3))
+    for drones, b, c in parts:
+        coef[:, drones] = expand_pieces(b, c, grid).coef
+    paths = narrow(PathSet(grid, coef), nominal.width_cap_m)
+    cl = check_clearance(paths, None, separation_m, width_cap_m=math.inf)
+    scenario = f"fleet {kind}"
+    a, b, t = cl.closest
+    where = _where(window, departures, shapes, a, t) if a >= 0 else ""
+    proof.closest[scenario] = ScenarioResult(scenario, cl.closest_m, a + 1, b + 1, t, index, where)
+    for i, j, tv, dist, _ in cl.violations:
+        proof.failures.append(Failure(scenario, i, j, tv, dist, _where(window, departures, shapes, i, tv)))
     return proof
 
 
-def _record(proof: WindowProof, scenario: str, cl: Clearance, shape: RouteShape, depart_s: float,
-            index: int) -> None:
-    a, b, t = cl.closest
-    where = route_part(shape, t - depart_s) if a >= 0 else ""
-    proof.closest[scenario] = ScenarioResult(scenario, cl.closest_m, a + 1, b + 1, t, index, where)
-    for i, j, tv, dist, _ in cl.violations:
-        proof.failures.append(Failure(scenario, i, j, tv, dist, route_part(shape, tv - depart_s)))
+def _where(window: PlanWindow, departures, shapes, drone: int, t: float) -> str:
+    dep = departures[int(window.picks[drone])]
+    return "show" if t < dep.depart_s else route_part(shapes[dep.shape], t - dep.depart_s)
 
 
 def route_part(shape: RouteShape, t_rel: float) -> str:
@@ -284,7 +379,7 @@ def route_part(shape: RouteShape, t_rel: float) -> str:
     return name
 
 
-def _limit_failures(show: Show, kind: str, breaks: np.ndarray, coeffs: np.ndarray, index: int) -> list[str]:
+def _limit_failures(show: Show, kind: str, breaks: np.ndarray, coeffs: np.ndarray, depart_s: float) -> list[str]:
     lim = show.limits
     dyn = measure_dynamics(breaks, coeffs, airborne=(breaks[0], breaks[0]), samples_per_piece=33)
     out = []
@@ -295,16 +390,41 @@ def _limit_failures(show: Show, kind: str, breaks: np.ndarray, coeffs: np.ndarra
             ("acceleration", dyn.accel, lim.max_accel_mps2, dyn.where_accel),
             ("jerk", dyn.jerk, lim.max_jerk_mps3, dyn.where_jerk)):
         if value > limit * (1 + _DYN_TOL) + 1e-9:
-            out.append(f"window {index}: drone {drone + 1}'s {kind} route: {label} {value:.3f} at t={t:.2f} s "
-                       f"exceeds the limit {limit:g}")
+            out.append(f"departure {depart_s:.1f} s: drone {drone + 1}'s {kind} route: {label} {value:.3f} at "
+                       f"t={t:.2f} s exceeds the limit {limit:g}")
     half = np.asarray(show.geofence.performance_m) / 2
     lo, hi = np.asarray(dyn.bounds_min), np.asarray(dyn.bounds_max)
     if np.any(np.abs(lo[:2]) > half[:2] + 1e-6) or np.any(np.abs(hi[:2]) > half[:2] + 1e-6) or \
             hi[2] > show.geofence.performance_m[2] + 1e-6:
-        out.append(f"window {index}: {kind} routes reach ({lo[0]:.1f}, {lo[1]:.1f}, {lo[2]:.1f}) .. "
+        out.append(f"departure {depart_s:.1f} s: {kind} routes reach ({lo[0]:.1f}, {lo[1]:.1f}, {lo[2]:.1f}) .. "
                    f"({hi[0]:.1f}, {hi[1]:.1f}, {hi[2]:.1f}) m, outside the performance zone "
                    f"{list(show.geofence.performance_m)} m")
     return out
+
+
+def window_single(index: int, window: PlanWindow, departures, proofs: dict[int, DepartureProof],
+                  kind: str, proof: WindowProof) -> None:
+    """Add a window's single scenario to its proof from its picks' departure proofs.
+
+    Args:
+        index: window index.
+        window: the window.
+        departures: the plan's departures.
+        proofs: departure index -> its proof.
+        kind: `return` or `landing`.
+        proof: the window's proof to complete.
+    """
+    scenario = f"single {kind}"
+    best = ScenarioResult(scenario, math.inf, 0, 0, 0.0, index, "")
+    for i, k in enumerate(window.picks.tolist()):
+        dp = proofs[k]
+        if dp.closest_m[i] < best.distance_m:
+            best = ScenarioResult(scenario, float(dp.closest_m[i]), i + 1, int(dp.other[i]) + 1, float(dp.t_s[i]),
+                                  index, dp.where[i])
+        proof.failures += [f for f in dp.failures if f.drone == i]
+    if any(proofs[k].limit_failures for k in set(window.picks.tolist())):
+        proof.limit_failures += sorted({x for k in set(window.picks.tolist()) for x in proofs[k].limit_failures})
+    proof.closest[scenario] = best
 
 
 @dataclass
@@ -352,8 +472,8 @@ def failure_message(f: Failure, window: int, plan_window: PlanWindow | None) -> 
         window: window index.
         plan_window: the window (for its abort instants), if known.
     """
-    span = (f" (abort instants {plan_window.abort_from_s:.1f}-{plan_window.abort_to_s:.1f} s, departure "
-            f"{plan_window.depart_s:.1f} s)" if plan_window is not None else "")
+    span = (f" (abort instants {plan_window.abort_from_s:.1f}-{plan_window.abort_to_s:.1f} s)"
+            if plan_window is not None else "")
     return (f"{f.scenario}: window {window}{span}: drone {f.drone + 1} on its route ({f.where}) comes within "
             f"{f.distance_m:.2f} m of drone {f.other + 1} at t={f.t_s:.2f} s")
 
@@ -372,17 +492,21 @@ def prove_plan(show: Show, plan: ContingencyPlan | None = None) -> PlanProof:
     if plan is None:
         return PlanProof({}, merge_closest([]), ["the file carries no contingency plan"])
     problems = plan_structure_problems(show, plan)
+    if problems:
+        return PlanProof({}, merge_closest([]), problems)
     nominal = Nominal(show)
+    used = sorted({int(k) for kind in ROUTE_KINDS for w in plan.windows(kind) for k in w.picks})
+    single = {}
+    for k in used:
+        dep = plan.departures[k]
+        single[k] = prove_departure(nominal, dep.kind, dep.depart_s, plan.shapes[dep.shape], plan.separation_m)
     tables: dict[str, list[WindowProof]] = {}
     for kind in ROUTE_KINDS:
         proofs = []
-        seen: set[tuple] = set()
         for k, w in enumerate(plan.windows(kind)):
-            key = (w.shape, np.round(np.concatenate(nominal.state(w.depart_s)), 9).tobytes())
-            fresh = key not in seen                             # a hold's windows share shape and state
-            seen.add(key)
-            proofs.append(prove_window(nominal, kind, k, w, plan.shapes[w.shape], plan.separation_m,
-                                       fleet=fresh, limits=fresh))
+            pr = prove_fleet(nominal, kind, k, w, plan.departures, plan.shapes, plan.separation_m)
+            window_single(k, w, plan.departures, single, kind, pr)
+            proofs.append(pr)
         tables[kind] = proofs
     return PlanProof(tables, merge_closest([p for ps in tables.values() for p in ps]), problems)
 
@@ -410,6 +534,25 @@ def plan_structure_problems(show: Show, plan: ContingencyPlan) -> list[str]:
     """
     out = []
     seg = show.segments
+    for k, dep in enumerate(plan.departures):
+        if not 0 <= dep.shape < len(plan.shapes):
+            out.append(f"departure {k} names shape {dep.shape}, which is not there")
+            continue
+        sh = plan.shapes[dep.shape]
+        if sh.kind != dep.kind:
+            out.append(f"departure {k} ({dep.kind}) flies a shape of kind {sh.kind!r}")
+        if len(sh.waypoints) != show.n_drones or len(sh.offsets) != show.n_drones:
+            out.append(f"departure {k}'s routes are for {len(sh.waypoints)} drones, not {show.n_drones}")
+            continue
+        end = sh.waypoints[:, -1]
+        if dep.kind == "return" and np.any(np.abs(end - show.home) > 1e-6):
+            i = int(np.argmax(np.abs(end - show.home).max(axis=1)))
+            out.append(f"departure {k}: drone {i + 1}'s return route ends off its pad")
+        if np.any(np.abs(end[:, 2]) > 1e-6):
+            i = int(np.argmax(np.abs(end[:, 2])))
+            out.append(f"departure {k}: drone {i + 1}'s {dep.kind} route ends {end[i, 2]:.2f} m above the ground")
+    if out:
+        return out
     for kind in ROUTE_KINDS:
         ws = plan.windows(kind)
         if ws[0].abort_from_s > seg.takeoff_end_s + 1e-6:
@@ -419,23 +562,16 @@ def plan_structure_problems(show: Show, plan: ContingencyPlan) -> list[str]:
             out.append(f"{kind} windows: the plan ends at {ws[-1].abort_to_s:.2f} s, before the landing starts at "
                        f"{seg.landing_start_s:.2f} s")
         for k, w in enumerate(ws):
-            if w.depart_s < w.abort_to_s - 1e-9:
-                out.append(f"{kind} window {k}: departs at {w.depart_s:.2f} s, before its last abort instant "
-                           f"{w.abort_to_s:.2f} s")
             if k and abs(w.abort_from_s - ws[k - 1].abort_to_s) > 1e-9:
                 out.append(f"{kind} window {k} opens at {w.abort_from_s:.2f} s, not where window {k - 1} closes "
                            f"({ws[k - 1].abort_to_s:.2f} s)")
-            sh = plan.shapes[w.shape]
-            if sh.kind != kind:
-                out.append(f"{kind} window {k}: its routes are of kind {sh.kind!r}")
-            if len(sh.waypoints) != show.n_drones:
-                out.append(f"{kind} window {k}: its routes are for {len(sh.waypoints)} drones, not {show.n_drones}")
-                continue
-            end = sh.waypoints[:, -1]
-            if kind == "return" and np.any(np.abs(end - show.home) > 1e-6):
-                i = int(np.argmax(np.abs(end - show.home).max(axis=1)))
-                out.append(f"{kind} window {k}: drone {i + 1}'s route ends off its pad")
-            if np.any(np.abs(end[:, 2]) > 1e-6):
-                i = int(np.argmax(np.abs(end[:, 2])))
-                out.append(f"{kind} window {k}: drone {i + 1}'s route ends {end[i, 2]:.2f} m above the ground")
+            for i, p in enumerate(w.picks.tolist()):
+                dep = plan.departures[p]
+                if dep.kind != kind:
+                    out.append(f"{kind} window {k}: drone {i + 1} picks a {dep.kind} departure")
+                    break
+                if dep.depart_s < w.abort_to_s - 1e-9:
+                    out.append(f"{kind} window {k}: drone {i + 1} departs at {dep.depart_s:.2f} s, before the "
+                               f"window's last abort instant {w.abort_to_s:.2f} s")
+                    break
     return out

@@ -220,7 +220,7 @@ def _within(values: np.ndarray, own: np.ndarray, limit: float, margin: float) ->
 
 def _glide_ok(dep: Departure, offsets: np.ndarray, duration_s: float, limits: VehicleLimits, margin: float) -> bool:
     """Whether the show plus the step-out ramp over `duration_s` keeps the limits."""
-    u = np.linspace(0.0, 1.0, 21)
+    u = np.linspace(0.0, 1.0, 41)
     T = duration_s
     h1 = (30 * u ** 2 - 60 * u ** 3 + 30 * u ** 4) / T
     h2 = (60 * u - 180 * u ** 2 + 120 * u ** 3) / T ** 2

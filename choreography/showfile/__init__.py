@@ -29,6 +29,8 @@ from .plan import ROUTE_KINDS as ROUTE_KINDS
 from .plan import ContingencyPlan as ContingencyPlan
 from .plan import DescentRisk as DescentRisk
 from .plan import PlanWindow as PlanWindow
+from .plan import RouteDeparture as RouteDeparture
+from .plan import departure_trajectory as departure_trajectory
 from .plan import RouteLeg as RouteLeg
 from .plan import RouteShape as RouteShape
 from .plan import ScenarioResult as ScenarioResult

@@ -44,7 +44,7 @@ import numpy as np
 from ..errors import ShowFileError
 from .model import (FORMAT_VERSION, POLY_ORDER, Cue, Encounter, Environment, FormationTiming, Geofence, LightTrack,
                     Limits, Music, Origin, Segments, Show, Trajectory, Validation)
-from .plan import ContingencyPlan, DescentRisk, PlanWindow, RouteLeg, RouteShape, ScenarioResult
+from .plan import ContingencyPlan, DescentRisk, PlanWindow, RouteDeparture, RouteLeg, RouteShape, ScenarioResult
 
 _MEMBERS = ("show.json", "trajectories.npz", "lights.npz", "contingency.npz")
 _EPOCH = (1980, 1, 1, 0, 0, 0)
@@ -336,7 +336,8 @@ def _plan_to_json(plan: ContingencyPlan | None) -> tuple[dict | None, dict[str, 
     """The plan as show.json's `contingency` entry and the arrays of contingency.npz."""
     if plan is None:
         return None, {"leg_breaks": np.zeros(0), "leg_coeffs": np.zeros((4, 0)), "waypoints": np.zeros((0, 3)),
-                      "offsets": np.zeros((0, 3))}
+                      "offsets": np.zeros((0, 3)), "return_picks": np.zeros((0, 0), np.int32),
+                      "landing_picks": np.zeros((0, 0), np.int32)}
     breaks, coeffs, points, offsets, shapes = [], [], [], [], []
     for sh in plan.shapes:
         legs = []
@@ -354,8 +355,9 @@ def _plan_to_json(plan: ContingencyPlan | None) -> tuple[dict | None, dict[str, 
         "descent_speed_mps": plan.descent_speed_mps,
         "descent_drift_mps": plan.descent_drift_mps,
         "descent_resolution_s": plan.descent_resolution_s,
-        "return_windows": [[w.abort_from_s, w.abort_to_s, w.depart_s, w.shape] for w in plan.return_windows],
-        "landing_windows": [[w.abort_from_s, w.abort_to_s, w.depart_s, w.shape] for w in plan.landing_windows],
+        "departures": [[d.kind, d.depart_s, d.shape] for d in plan.departures],
+        "return_windows": [[w.abort_from_s, w.abort_to_s] for w in plan.return_windows],
+        "landing_windows": [[w.abort_from_s, w.abort_to_s] for w in plan.landing_windows],
         "shapes": shapes,
         # JSON has no infinity: a scenario in which no pair ever came near stores null.
         "results": [{**dataclasses.asdict(r), "distance_m": r.distance_m if math.isfinite(r.distance_m) else None}
@@ -367,6 +369,8 @@ def _plan_to_json(plan: ContingencyPlan | None) -> tuple[dict | None, dict[str, 
         "leg_coeffs": np.concatenate(coeffs, axis=1).astype(float) if coeffs else np.zeros((4, 0)),
         "waypoints": np.concatenate(points).astype(float) if points else np.zeros((0, 3)),
         "offsets": np.concatenate(offsets).astype(float) if offsets else np.zeros((0, 3)),
+        "return_picks": np.stack([w.picks for w in plan.return_windows]).astype(np.int32),
+        "landing_picks": np.stack([w.picks for w in plan.landing_windows]).astype(np.int32),
     }
     return meta, arrays
 
@@ -402,19 +406,25 @@ def _plan_from_json(meta: dict | None, arrays: dict[str, np.ndarray], n_drones: 
                                  wp.reshape(n_drones, m, 3).copy(), int(sh["land_leg"])))
     if b_off != len(b_all) or c_off != c_all.shape[1] or w_off != len(w_all) or o_off != len(o_all):
         raise ValueError("contingency arrays do not match their index")
+    departures = tuple(RouteDeparture(str(k), float(d), int(s)) for k, d, s in meta["departures"])
+    if any(not 0 <= d.shape < len(shapes) for d in departures):
+        raise ValueError("a contingency departure names a route shape that is not there")
     tables = {}
     for kind in ("return", "landing"):
-        windows = tuple(PlanWindow(float(a), float(b), float(d), int(s)) for a, b, d, s in meta[f"{kind}_windows"])
-        if not windows:
-            raise ValueError(f"the contingency plan has no {kind} windows")
-        if any(not 0 <= w.shape < len(shapes) for w in windows):
-            raise ValueError("a contingency window names a route shape that is not there")
-        tables[kind] = windows
+        picks = arrays[f"{kind}_picks"]
+        spans = meta[f"{kind}_windows"]
+        if not spans or picks.shape != (len(spans), n_drones):
+            raise ValueError(f"the contingency plan's {kind} windows and their picks do not match")
+        if picks.min() < 0 or picks.max() >= len(departures):
+            raise ValueError("a contingency window picks a departure that is not there")
+        tables[kind] = tuple(PlanWindow(float(a), float(b), picks[k].astype(int).copy())
+                             for k, (a, b) in enumerate(spans))
     return ContingencyPlan(
         separation_m=float(meta["separation_m"]),
         window_s=float(meta["window_s"]),
         descent_speed_mps=float(meta["descent_speed_mps"]),
         descent_drift_mps=float(meta["descent_drift_mps"]),
+        departures=departures,
         return_windows=tables["return"],
         landing_windows=tables["landing"],
         shapes=tuple(shapes),

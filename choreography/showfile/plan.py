@@ -2,14 +2,16 @@
 
 For each kind of route, *return* (home to the drone's own pad) and *landing*
 (to the ground as soon as it safely can), abort instants from the start of
-the show to the start of the landing are cut into *windows*. A drone that
-aborts (a precaution, or an operator command) at an instant of window w keeps
-flying the show until the window's *departure* instant ``depart_s`` (the
-show's own path: proven, and the join below is exact whatever the instant),
-then flies the window's stored route. Every drone of a window shares its
-departure, so a whole fleet aborting together departs together. An abort
-before the first window opens flies the show to the first departure; one
-after the last closes (the landing itself) flies the show's landing.
+the show to the start of the landing are cut into *windows*. A *departure*
+is a route shape flown from one instant of the show. For each drone, a
+window picks one departure at or after the window's end: a drone that aborts
+(a precaution, or an operator command) at an instant of the window keeps
+flying the show until its pick's ``depart_s`` (the show's own path: proven,
+and the glide below joins it exactly whatever the instant), then flies the
+stored route. Most drones of a window pick the window's own departure; one
+whose route from there could not be proven waits for a later one. An abort
+before the first window opens flies the show to its pick; one after the last
+closes (the landing itself) flies the show's landing.
 
 A route *shape* is every drone's route of one kind from one departure
 configuration; windows whose fleet is at rest in the same place share one.
@@ -102,17 +104,27 @@ class RouteShape:
 
 
 @dataclass(frozen=True)
+class RouteDeparture:
+    """A route shape flown from one instant of the show."""
+
+    kind: str
+    """`return` or `landing`."""
+    depart_s: float
+    """Show time the routes leave the show, s."""
+    shape: int
+    """Index into `ContingencyPlan.shapes`."""
+
+
+@dataclass(frozen=True, eq=False)
 class PlanWindow:
-    """Abort instants that share a departure and a route shape."""
+    """Abort instants that share their picks of departures."""
 
     abort_from_s: float
     """Show time the window opens, s (exclusive, except for the first window)."""
     abort_to_s: float
     """Show time the window closes, s (inclusive)."""
-    depart_s: float
-    """Show time the routes leave the show, s (>= abort_to_s)."""
-    shape: int
-    """Index into `ContingencyPlan.shapes` of the routes."""
+    picks: np.ndarray
+    """(N,) int: per drone, the index into `ContingencyPlan.departures` it flies (at or after abort_to_s)."""
 
 
 @dataclass(frozen=True)
@@ -164,6 +176,8 @@ class ContingencyPlan:
     """Descent rate of a safety descent without GPS, m/s (`safety.descent_speed`)."""
     descent_drift_mps: float
     """Horizontal drift speed assumed for a safety descent, m/s (`safety.descent_drift`)."""
+    departures: tuple[RouteDeparture, ...]
+    """Every departure any window picks, both kinds."""
     return_windows: tuple[PlanWindow, ...]
     """The return-home windows, in time order, tiling the plan's span."""
     landing_windows: tuple[PlanWindow, ...]
@@ -221,7 +235,19 @@ class ContingencyPlan:
         Args:
             kind: `return` or `landing`.
         """
-        return max(w.depart_s - w.abort_from_s for w in self.windows(kind))
+        return max(max(self.departures[k].depart_s for k in set(w.picks.tolist())) - w.abort_from_s
+                   for w in self.windows(kind))
+
+    def pick(self, kind: str, drone_index: int, abort_s: float) -> tuple[int, RouteDeparture]:
+        """The departure a drone flies after aborting at `abort_s`: (window index, departure).
+
+        Args:
+            kind: `return` or `landing`.
+            drone_index: drone number minus one.
+            abort_s: show time of the abort, s.
+        """
+        k = self.window_index(kind, abort_s)
+        return k, self.departures[int(self.windows(kind)[k].picks[drone_index])]
 
 
 def quintic_join(p0: np.ndarray, v0: np.ndarray, a0: np.ndarray, w0: np.ndarray,
@@ -379,7 +405,7 @@ def _hold(p: np.ndarray) -> np.ndarray:
     return c
 
 
-def route_trajectory(show, kind: str, drone_index: int, abort_s: float) -> tuple[PlanWindow, Trajectory]:
+def route_trajectory(show, kind: str, drone_index: int, abort_s: float) -> tuple[RouteDeparture, Trajectory]:
     """The route drone `drone_index` flies after aborting at show time `abort_s`.
 
     Args:
@@ -389,17 +415,27 @@ def route_trajectory(show, kind: str, drone_index: int, abort_s: float) -> tuple
         abort_s: show time of the abort, s.
 
     Returns:
-        (the window, the route from its departure as a trajectory in show time). Before the
-        departure the drone keeps flying its show trajectory.
+        (its departure, the route from there as a trajectory in show time). Before the departure the
+        drone keeps flying its show trajectory.
     """
-    plan = show.contingency
-    w = plan.windows(kind)[plan.window_index(kind, abort_s)]
-    shape = plan.shapes[w.shape]
+    _, dep = show.contingency.pick(kind, drone_index, abort_s)
+    return dep, departure_trajectory(show, dep, drone_index)
+
+
+def departure_trajectory(show, dep: RouteDeparture, drone_index: int) -> Trajectory:
+    """One drone's route of one departure as a trajectory in show time (from the departure).
+
+    Args:
+        show: the compiled show (`model.Show`) with its plan.
+        dep: the departure.
+        drone_index: drone number minus one.
+    """
+    shape = show.contingency.shapes[dep.shape]
     tr = show.trajectories[drone_index]
     one = dataclasses.replace(shape, waypoints=shape.waypoints[drone_index:drone_index + 1],
                               offsets=shape.offsets[drone_index:drone_index + 1])
-    breaks, coeffs = shape_pieces(one, w.depart_s, tr.breaks, tr.coeffs[:, :, None, :])
-    return w, Trajectory(breaks, np.ascontiguousarray(coeffs[:, :, 0, :]))
+    breaks, coeffs = shape_pieces(one, dep.depart_s, tr.breaks, tr.coeffs[:, :, None, :])
+    return Trajectory(breaks, np.ascontiguousarray(coeffs[:, :, 0, :]))
 
 
 def land_leg_start_s(shape: RouteShape) -> float:
