@@ -44,6 +44,34 @@ def show_text(formations: str, drones: int = 4, rows: int = 2, cols: int = 2) ->
     return BASE_SHOW.format(drones=drones, rows=rows, cols=cols) + "\n" + textwrap.dedent(formations)
 
 
+@pytest.fixture(scope="session")
+def singapore16():
+    """The bundled 16-drone show, compiled once for the whole session (with its contingency plan)."""
+    from choreography.compile import compile_show
+    from choreography.source import parse_show
+
+    return compile_show(parse_show(ROOT / "shows" / "singapore16.toml"))
+
+
+@pytest.fixture(scope="session")
+def walls_tight():
+    """`tests/data/walls_tight.toml` compiled once: 24 drones at exactly min_separation in walls and a ring."""
+    from choreography.compile import compile_show
+    from choreography.source import parse_show
+
+    return compile_show(parse_show(ROOT / "tests" / "data" / "walls_tight.toml"))
+
+
+@pytest.fixture(scope="session")
+def singapore16_file(singapore16, tmp_path_factory) -> Path:
+    """The compiled bundled show written to a `.nshow` file once for the session."""
+    from choreography.showfile import write_show
+
+    path = tmp_path_factory.mktemp("shows") / "singapore16.nshow"
+    write_show(singapore16, path)
+    return path
+
+
 @pytest.fixture
 def write_show(tmp_path):
     """Write a show source into tmp_path and return its path."""

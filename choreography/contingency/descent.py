@@ -133,16 +133,19 @@ def descent_risk(show: Show, nominal, separation_m: float, speed_mps: float, dri
         # and every other drone is up to that far from where it is at the same time.
         move = nominal.speed_within(np.array([t_a - half]), np.array([t_a + half]))[0] * half     # (N,)
         others_speed = nominal.speed_within(grid[:-1] - half, grid[1:] + half).max(axis=1) * half  # (K,)
-        if float(move.max() + others_speed.max()) > _FAST_M:
-            # The fleet moves too fast around this instant to prove any column at this resolution
-            # (a transition): every drone's descent from it is listed as not proven.
-            for i in range(len(p)):
-                flagged.setdefault(i, []).append((t_a, -float(move[i] + others_speed.max()), -1))
+        # Where the fleet moves too fast around an instant to prove a column at this resolution (a
+        # transition), that drone's descent from it is listed as not proven without trying.
+        ends = breaks.max(axis=1)                                            # (N,) each descent's end
+        during = grid[:-1][None, :] < ends[:, None]                          # (N, K) steps it is descending
+        fast = (move + np.where(during, others_speed[None, :], 0.0).max(axis=1)) > _FAST_M
+        for i in np.nonzero(fast)[0]:
+            flagged.setdefault(int(i), []).append((t_a, -float(move[i] + others_speed.max()), -1))
+        if fast.all():
             continue
         grow0 = _SLACK_M + drift_mps * tau0[:, None] + move[None] + others_speed[:, None]
         grow1 = np.broadcast_to((drift_mps * h)[:, None], grow0.shape)
         vert = separation_m + _BARO_M + move[None] + others_speed[:, None]
-        for i, j, margin in _columns(desc, others, separation_m, grow0, grow1, vert):
+        for i, j, margin in _columns(desc, others, separation_m, grow0, grow1, vert, ~fast):
             flagged.setdefault(i, []).append((t_a, margin, j))
     out = []
     for i in sorted(flagged):
@@ -153,11 +156,12 @@ def descent_risk(show: Show, nominal, separation_m: float, speed_mps: float, dri
 
 
 def _columns(desc: PathSet, others: PathSet, sep: float, grow0: np.ndarray, grow1: np.ndarray,
-             vert: np.ndarray) -> list[tuple[int, int, float]]:
+             vert: np.ndarray, use: np.ndarray) -> list[tuple[int, int, float]]:
     """Descending drones whose column some other drone may enter: (drone, other, margin) once per drone.
 
     A pair is clear over a step where the other stays `vert` above or below the descending drone, or
-    `sep + grow` outside its column horizontally (grow = grow0 + grow1 u). Each is a polynomial
+    `sep + grow` outside its column horizontally (grow = grow0 + grow1 u), for the drones in `use`. Each
+    is a polynomial
     inequality bounded in the Bernstein basis; undecided steps are halved up to `_DEPTH` times and
     then count as not proven.
     """
@@ -168,7 +172,7 @@ def _columns(desc: PathSet, others: PathSet, sep: float, grow0: np.ndarray, grow
     # Broad phase: pairs whose boxes come within the larger of the two clearances (a superset), then
     # the cylinder: within `vert` vertically and `reach` horizontally.
     wide = np.maximum(reach, vert)
-    k, i, j = box_candidates(lo_a, hi_a, lo_b, hi_b, 0.0, wide, False, True, np.ones(n_a, dtype=bool))
+    k, i, j = box_candidates(lo_a, hi_a, lo_b, hi_b, 0.0, wide, False, True, use)
     if not len(k):
         return []
     gz = np.maximum(0.0, np.maximum(lo_b[k, j, 2] - hi_a[k, i, 2], lo_a[k, i, 2] - hi_b[k, j, 2]))

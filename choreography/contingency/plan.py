@@ -218,7 +218,7 @@ def _options(nominal: Nominal, show: Show, opt: RouteOptions, kind: str, d: floa
              trace: list | None) -> list[_Option]:
     """The proven departures at one instant for one kind (possibly several shapes, each for some drones)."""
     p, v, a = nominal.state(d)
-    dep = Departure(d, p, v, a, lambda t: nominal.state(t, 4))
+    dep = Departure(d, p, v, a, lambda t: nominal.state(t, 4), lambda ts: nominal.states(ts, 4))
     n = show.n_drones
     out: list[_Option] = []
     covered = np.zeros(n, dtype=bool)
@@ -237,7 +237,7 @@ def _options(nominal: Nominal, show: Show, opt: RouteOptions, kind: str, d: floa
 
     key = np.round(np.concatenate([p, v, a]), 9).tobytes()
     for s in cache.get(key, []):                                # a held formation: its shapes again
-        add(s, limits=False)
+        add(s, limits=True)                                     # (a glide may now ride the next transition)
     if covered.all():
         note("proven")
         return out

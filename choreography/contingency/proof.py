@@ -93,6 +93,34 @@ class Nominal:
         self._global: PathSet | None = None
         self._speeds: np.ndarray | None = None
 
+    def states(self, times: np.ndarray, derivatives: int = 3) -> tuple[np.ndarray, ...]:
+        """(p, v, a) (or as many derivatives as asked), each (T, N, 3), of every drone at several show times.
+
+        Args:
+            times: (T,) show times, s.
+            derivatives: how many: 3 gives (p, v, a), 4 adds the jerk.
+        """
+        times = np.asarray(times, dtype=float)
+        if not self.shared:
+            return tuple(np.stack([self.state(float(t), derivatives)[k] for t in times]) for k in range(derivatives))
+        b = self.breaks
+        tt = np.clip(times, b[0], b[-1])
+        k = np.clip(np.searchsorted(b, tt, side="right") - 1, 0, len(b) - 2)
+        tau = (tt - b[k])[:, None, None]
+        c = self.coeffs[:, k]                                              # (C, T, N, 3)
+        n_c = c.shape[0]
+        out = []
+        for der in range(derivatives):
+            val = np.zeros(c.shape[1:])
+            for m in range(n_c - der):
+                power = n_c - 1 - m
+                val = val * tau + c[m] * (math.factorial(power) / math.factorial(power - der))
+            out.append(val)
+        outside = (times < b[0]) | (times > b[-1])
+        for der in range(1, derivatives):
+            out[der][outside] = 0.0
+        return tuple(out)
+
     def state(self, t_s: float, derivatives: int = 3) -> tuple[np.ndarray, ...]:
         """(p, v, a) (or as many derivatives as asked), each (N, 3), of every drone at show time t_s.
 

@@ -106,6 +106,19 @@ class Departure:
     """(N, 3) accelerations, m/s^2."""
     show: Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
     """Show time (s) -> every drone's (p, v, a, jerk) on its show path, each (N, 3)."""
+    shows: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] | None = None
+    """Show times (T,) -> the same at each, each (T, N, 3) (vectorised; default: `show` in a loop)."""
+
+    def at(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Every drone's (p, v, a, jerk) at several show times, each (T, N, 3).
+
+        Args:
+            times: (T,) s.
+        """
+        if self.shows is not None:
+            return self.shows(times)
+        states = [self.show(float(t)) for t in times]
+        return tuple(np.stack([st[k] for st in states]) for k in range(4))
 
     @property
     def at_rest(self) -> bool:
@@ -225,10 +238,7 @@ def _glide_ok(dep: Departure, offsets: np.ndarray, duration_s: float, limits: Ve
     h1 = (30 * u ** 2 - 60 * u ** 3 + 30 * u ** 4) / T
     h2 = (60 * u - 180 * u ** 2 + 120 * u ** 3) / T ** 2
     h3 = (60 - 360 * u + 360 * u ** 2) / T ** 3
-    states = [dep.show(dep.t_s + uu * T) for uu in u]
-    v_s = np.stack([s[1] for s in states])                                # (S, N, 3)
-    a_s = np.stack([s[2] for s in states])
-    j_s = np.stack([s[3] for s in states])
+    _p, v_s, a_s, j_s = dep.at(dep.t_s + u * T)                          # (S, N, 3)
     v = v_s + h1[:, None, None] * offsets[None]
     a = a_s + h2[:, None, None] * offsets[None]
     j = j_s + h3[:, None, None] * offsets[None]
@@ -474,7 +484,7 @@ def _band(dep: Departure, x: np.ndarray, u: np.ndarray, opt: RouteOptions) -> fl
         return 0.0
     u = u / norm
     plane = float((x @ u).max())
-    ahead = max(float((dep.show(dep.t_s + t)[0] @ u).max()) for t in np.arange(0.0, _BAND_HORIZON_S + 1e-9, 1.0))
+    ahead = float((dep.at(dep.t_s + np.arange(0.0, _BAND_HORIZON_S + 1e-9, 1.0))[0] @ u).max())
     reach = ahead - plane + opt.clear_m
     # Not beyond what the zone allows (the zone check then shortens it per drone) nor absurdly far.
     return float(min(max(reach, 0.0), _BAND_MAX_FACTOR * opt.step_out_m))

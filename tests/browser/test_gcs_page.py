@@ -45,8 +45,8 @@ def payload(page) -> dict:
 
 
 @pytest.fixture(scope="module")
-def show16():
-    return compile_show(parse_show(ROOT / "shows" / "singapore16.toml"))
+def show16(singapore16):
+    return singapore16
 
 
 def test_live_fleet_select_land_rejected_takeoff_and_two_step_terminate(browser, artifacts, tmp_path, show16):

@@ -4,16 +4,13 @@ from __future__ import annotations
 
 import time
 
-from choreography.compile import compile_show
-from choreography.source import parse_show
 from gcs._commands import _note_open_preview
 from gcs.preview import Preview
 from tests.browser.conftest import free_port, serving
-from tests.conftest import ROOT
 
 
-def test_preview_plays_the_show(browser, artifacts):
-    show = compile_show(parse_show(ROOT / "shows" / "singapore16.toml"))
+def test_preview_plays_the_show(browser, artifacts, singapore16):
+    show = singapore16
     port = free_port()
     pv = Preview(show, port=port)
     with serving(pv.run):

@@ -14,8 +14,8 @@ from tests.conftest import ROOT, SIMPLE_FORMATIONS
 
 
 @pytest.fixture(scope="module")
-def singapore():
-    return compile_show(parse_show(ROOT / "shows" / "singapore16.toml"))
+def singapore(singapore16):
+    return singapore16
 
 
 def _dense(show, rate=100.0):

@@ -17,7 +17,7 @@ from choreography.showfile import read_show
 from choreography.showfile import write_show as write_nshow
 from choreography.showfile.model import Trajectory
 from choreography.source import parse_show
-from tests.conftest import ROOT, SIMPLE_FORMATIONS
+from tests.conftest import SIMPLE_FORMATIONS
 
 
 def test_margins_reproduce_the_papers_numbers():
@@ -34,8 +34,8 @@ def test_margins_reproduce_the_papers_numbers():
 
 
 @pytest.fixture(scope="module")
-def singapore():
-    return compile_show(parse_show(ROOT / "shows" / "singapore16.toml"))
+def singapore(singapore16):
+    return singapore16
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +49,9 @@ def test_every_hard_check_passes_on_the_bundled_show(singapore_report):
     names = {c.name for c in r.checks}
     assert {"separation", "horizontal speed", "climb rate", "descent rate", "acceleration", "jerk",
             "performance zone", "minimum altitude", "soft -> hard geofence margin",
-            "hard -> safety boundary margin", "endurance", "contingency return home"} <= names
+            "hard -> safety boundary margin", "endurance", "contingency plan", "contingency: single return",
+            "contingency: fleet return", "contingency: single landing", "contingency: fleet landing",
+            "safety descending (no GPS)"} <= names
 
 
 def test_separation_proof_agrees_with_the_compiler(singapore, singapore_report):

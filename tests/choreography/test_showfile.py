@@ -145,3 +145,44 @@ def test_any_corruption_is_refused_cleanly(small_show, data):
         return
     # Only a change that altered nothing the manifest covers can load (e.g. a zip comment byte).
     assert encode_show(back) == encode_show(small_show)
+
+
+def test_a_version_1_file_is_refused_with_what_to_do(small_show):
+    old = dataclasses.replace(small_show, format_version=1)
+    with pytest.raises(ShowFileError, match=r"old\.nshow: format version 1 is not supported: .*contingency plan.*"
+                                            r"compile the show again"):
+        decode_show(encode_show(old), "old.nshow")
+
+
+def test_the_plan_round_trips_and_looks_up_windows(small_show):
+    plan = decode_show(encode_show(small_show)).contingency
+    assert plan is not None and plan.return_windows and plan.landing_windows
+    for kind in ("return", "landing"):
+        ws = plan.windows(kind)
+        assert plan.window_index(kind, -5.0) == 0                     # before the first: the first
+        assert plan.window_index(kind, 1e9) == len(ws) - 1
+        for k, w in enumerate(ws):
+            assert plan.window_index(kind, w.abort_to_s) == k           # a window holds its last instant
+            if k + 1 < len(ws):
+                assert plan.window_index(kind, w.abort_to_s + 1e-6) == k + 1
+    assert plan.covers(plan.span_s[1]) and not plan.covers(plan.span_s[1] + 0.01)
+    with pytest.raises(ValueError, match="route kind"):
+        plan.windows("home")
+
+
+def test_a_plan_whose_arrays_disagree_with_its_index_is_refused(small_show):
+    data = encode_show(small_show)
+
+    def edit(m):
+        import json as _json
+
+        meta = _json.loads(m["show.json"])
+        meta["contingency"]["shapes"][0]["waypoints"] += 1
+        m["show.json"] = (_json.dumps(meta, sort_keys=True, indent=1) + "\n").encode()
+        import hashlib as _h
+
+        m["MANIFEST"] = "".join(f"{_h.sha256(m[n]).hexdigest()}  {n}\n"
+                                for n in ("show.json", "trajectories.npz", "lights.npz", "contingency.npz")).encode()
+
+    with pytest.raises(ShowFileError, match="inconsistent contents"):
+        decode_show(_rezip(data, edit), "x.nshow")

@@ -10,11 +10,9 @@ import sys
 import numpy as np
 import pytest
 
-from choreography.compile import compile_show
-from choreography.source import parse_show
 from onboard.batch import run_batch
 from onboard.faults import parse_fault
-from onboard.vehicle import Fleet, FleetConfig
+from onboard.vehicle import M, Fleet, FleetConfig
 from tests.conftest import ROOT
 
 # (fault spec, expected final state, expected cause of the precaution, or None for "the show goes on").
@@ -37,8 +35,8 @@ PRECAUTION = {"safety_descending": "safety_descending", "terminated": "terminate
 
 
 @pytest.fixture(scope="module")
-def show():
-    return compile_show(parse_show(ROOT / "shows" / "singapore16.toml"))
+def show(singapore16):
+    return singapore16
 
 
 @pytest.fixture(scope="module")
@@ -232,3 +230,107 @@ def test_the_operators_hold_stops_the_drone_and_hovers_until_land_or_return_home
     assert f.command_hold(np.array([False, True, False])) is None
     assert f.command_land(np.array([False, True, False])) is None and f.mode[1] == M["land"]
     _fly_until(f, lambda: f.mode[1] == M["landed"], 120)
+
+
+def test_route_table_plays_back_the_stored_route_exactly(show):
+    from choreography.showfile import route_trajectory
+    from onboard.reference import RouteTable
+
+    table = RouteTable(3)
+    routes = []
+    for row, (kind, drone, t) in enumerate((("return", 2, 55.0), ("landing", 7, 150.0), ("return", 12, 230.0))):
+        dep, tr = route_trajectory(show, kind, drone, t)
+        table.load(row, tr.breaks, tr.coeffs)
+        routes.append(tr)
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        t = np.array([rng.uniform(tr.breaks[0], tr.breaks[-1] + 5) for tr in routes])
+        p, v, a = table.evaluate(np.arange(3), t)
+        for row, tr in enumerate(routes):
+            tt = min(t[row], tr.breaks[-1])
+            assert np.allclose(p[row], tr.evaluate(tt), atol=1e-9)
+            assert np.allclose(v[row], tr.evaluate(tt, 1) if t[row] <= tr.breaks[-1] else 0.0, atol=1e-9)
+            assert np.allclose(a[row], tr.evaluate(tt, 2) if t[row] <= tr.breaks[-1] else 0.0, atol=1e-9)
+
+
+def test_a_return_home_flies_the_stored_route_to_its_pad(show):
+    from choreography.showfile import route_trajectory
+
+    # The GCS link goes silent at 60 s: the precaution strikes 10 s later and the stored route takes it home.
+    fleet_rep = run_batch(show, [4], FleetConfig(wind_mps=0.0, seed=1, faults=(parse_fault("4:link_loss@60"),)))
+    d = fleet_rep["drones"]["4"]
+    assert d["final_state"] == "landed" and d["landed_on_pad"], d["events"]
+    causes = [e["cause"] for e in d["events"]]
+    assert "GCS link silent over 10 s" in causes and "over the pad (own route)" in causes
+    t_abort = next(e["t"] for e in d["events"] if e["cause"] == "GCS link silent over 10 s")
+    dep, tr = route_trajectory(show, "return", 3, t_abort)
+    land = next(e["t"] for e in d["events"] if e["cause"] == "over the pad (own route)")
+    shape = show.contingency.shapes[dep.shape]
+    assert land == pytest.approx(dep.depart_s + shape.legs[shape.land_leg].t0_s, abs=0.1)
+
+
+def test_a_second_fault_keeps_the_route_once_left_and_switches_before(show):
+    t1 = 1000.0
+    f = Fleet(show, [5, 6], FleetConfig(seed=2), t1, t1 + show.segments.takeoff_end_s)
+    while f.show_time_of(f.t) < 41.0:                             # the ferris wheel turning
+        f.step()
+    both = np.ones(2, dtype=bool)
+    f._precaution(both, "return_home", "test")
+    depart = f.route_depart.copy()
+    while f.route_clock()[0] < depart[0] + 1.0:                   # drone 5 has left the show on its route
+        f.step()
+    assert f._departed()[0]
+    before = f.routes.breaks[0].copy()
+    f._precaution(np.array([True, False]), "safety_landing", "battery critical")
+    assert f.mode[0] == M["safety_landing"] and f.route_kind[0] == 0           # the return route, kept
+    assert np.array_equal(f.routes.breaks[0], before)
+    # A drone still on the show when the second fault comes takes the landing route of the instant.
+    g = Fleet(show, [5], FleetConfig(seed=2), t1, t1 + show.segments.takeoff_end_s)
+    while g.show_time_of(g.t) < 16.0:                             # in the first transition: it waits
+        g.step()
+    g._precaution(np.ones(1, dtype=bool), "return_home", "test")
+    assert g.route_depart[0] > g.route_clock()[0] + 0.1
+    g._precaution(np.ones(1, dtype=bool), "safety_landing", "battery critical")
+    assert g.route_kind[0] == 1 and g.mode[0] == M["safety_landing"]
+
+
+def test_the_operators_land_flies_the_landing_route(show):
+    t1 = 1000.0
+    f = Fleet(show, [9], FleetConfig(seed=3), t1, t1 + show.segments.takeoff_end_s)
+    while f.show_time_of(f.t) < 75.0:
+        f.step()
+    assert f.command_land(np.ones(1, dtype=bool)) is None
+    assert f.mode[0] == M["land"] and f.route_kind[0] == 1
+    for _ in range(int(80 / f.dt_ctrl)):
+        f.step()
+        if f.landed_final[0]:
+            break
+    assert f.landed_final[0] and f.x[0, 2] == 0.0
+
+
+@pytest.mark.parametrize("scenario", ["fleet link loss in the wall", "link loss, then batteries in the tower"])
+def test_tight_show_in_4_mps_wind_keeps_three_quarters_of_the_separation(walls_tight, scenario):
+    # The issue's check, on a show at exactly min_separation: routes flown on the emulated twin keep more
+    # than 3/4 of it; faulted drones end on their pads (return home) or on the ground (safety landing).
+    n = walls_tight.n_drones
+    if scenario.startswith("fleet"):
+        faults = [f"{d}:link_loss@25" for d in range(1, n + 1)]
+        home = set(range(1, n + 1))
+        down = set()
+    else:
+        # One drone's link goes silent in the held wall (it leaves at 26 s); later four drones of the
+        # tower's columns hit a critical battery at the same instant. (An RTK loss here would put the drone
+        # on a backup GPS of metres of error inside a wall 1.5 m apart: no route can help that.)
+        faults = ["5:link_loss@16", "3:battery_critical@99", "9:battery_critical@99", "15:battery_critical@99",
+                  "21:battery_critical@99"]
+        home, down = {5}, {3, 9, 15, 21}
+    rep = run_batch(walls_tight, list(range(1, n + 1)),
+                    FleetConfig(wind_mps=4.0, seed=7, faults=tuple(parse_fault(f) for f in faults)))
+    assert rep["min_separation_flown_m"] > 0.75 * walls_tight.min_separation_m, rep["min_separation_pair"]
+    for k, v in rep["drones"].items():
+        if int(k) in down:
+            assert v["final_state"] == "safety_landing" and v["final_position_m"][2] == 0.0, (k, v["events"])
+        else:
+            assert v["final_state"] == "landed" and v["landed_on_pad"], (k, v["events"])
+        if int(k) in home:
+            assert any(e["mode"] == "return_home" for e in v["events"])

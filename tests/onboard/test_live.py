@@ -9,8 +9,6 @@ import time
 
 import pytest
 
-from choreography.compile import compile_show
-from choreography.source import parse_show
 from link import _dialect as d
 from link.clock import ScaledClock
 from link.errors import KeyFileError
@@ -18,12 +16,11 @@ from link.keys import init_master, load_master, provision_drone
 from link.udp import GroundEndpoint
 from onboard.live import LiveDrone
 from onboard.vehicle import FleetConfig
-from tests.conftest import ROOT
 
 
 @pytest.fixture(scope="module")
-def show():
-    return compile_show(parse_show(ROOT / "shows" / "singapore16.toml"))
+def show(singapore16):
+    return singapore16
 
 
 def test_live_drone_takes_off_on_command_and_lands_when_told(show, tmp_path):

@@ -1,0 +1,172 @@
+"""Bernstein-bounded clearance: exact re-expansion, sound bounds, rigid pairs proven, violations found."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.interpolate import PPoly
+
+from choreography.contingency.clearance import (bernstein_matrix, bound_pairs, check_clearance, expand_per_path,
+                                                expand_pieces, make_grid, narrow, split_matrices)
+
+
+def _pieces(rng, n_paths, n_pieces, scale=1.0, spread=6.0):
+    breaks = np.cumsum(np.r_[0.0, rng.uniform(0.5, 3.0, n_pieces)])
+    c = rng.normal(0, 1, (6, n_pieces, n_paths, 3)) * (np.array([0.002, 0.01, 0.05, 0.3, 1, 0])[:, None, None, None])
+    c *= scale
+    c[-1] = rng.normal(0, spread, (n_pieces, n_paths, 3)) + np.array([0, 0, 20.0])
+    # Make the pieces continuous (not needed for the bounds, but realistic).
+    for k in range(1, n_pieces):
+        h = breaks[k] - breaks[k - 1]
+        c[-1, k] = sum(c[m, k - 1] * h ** (5 - m) for m in range(6))
+    return breaks, c
+
+
+def _dense(breaks, c, t):
+    return np.stack([PPoly(c[:, :, i], breaks)(t) for i in range(c.shape[2])], axis=1)     # (T, N, 3)
+
+
+@given(st.integers(0, 10_000))
+@settings(max_examples=40, deadline=None)
+def test_expansion_on_a_grid_is_exact(seed):
+    rng = np.random.default_rng(seed)
+    breaks, c = _pieces(rng, 3, 4)
+    grid = make_grid(breaks[0], breaks[-1], [breaks], 0.7)
+    ps = expand_pieces(breaks, c, grid)
+    k = rng.integers(0, len(grid) - 1, 50)
+    n = rng.integers(0, 3, 50)
+    u = rng.uniform(0, 1, 50)
+    t = grid[k] + u * np.diff(grid)[k]
+    want = _dense(breaks, c, t)[np.arange(50), n]
+    assert np.allclose(ps.evaluate(k, n, u), want, atol=1e-9)
+    # Restricting to a finer grid and halving steps change nothing either.
+    finer = make_grid(grid[0], grid[-1], [grid], 0.3)
+    assert np.allclose(ps.restrict(finer).coef[:1].sum(), expand_pieces(breaks, c, finer).coef[:1].sum())
+    nar = narrow(ps, 0.05)
+    kk = rng.integers(0, len(nar.t) - 1, 20)
+    t2 = nar.t[kk] + 0.3 * np.diff(nar.t)[kk]
+    assert np.allclose(nar.evaluate(kk, np.zeros(20, int), np.full(20, 0.3)), _dense(breaks, c, t2)[:, 0], atol=1e-9)
+
+
+def test_grid_keeps_breaks_and_step_limit():
+    g = make_grid(0.0, 10.0, [np.array([-1.0, 2.5, 2.5, 7.25, 12.0])], 1.0)
+    assert g[0] == 0.0 and g[-1] == 10.0 and np.all(np.diff(g) > 0) and np.diff(g).max() <= 1.0 + 1e-12
+    assert 2.5 in g and 7.25 in g
+
+
+def test_per_path_breaks_expand_exactly():
+    rng = np.random.default_rng(3)
+    b = np.array([[0.0, 1.0, 3.0], [0.0, 2.0, 3.0]])
+    c = rng.normal(0, 1, (6, 2, 2, 3))
+    grid = make_grid(0.0, 3.0, [b.ravel()], 0.5)
+    ps = expand_per_path(b, c, grid)
+    for i in range(2):
+        t = np.linspace(0.01, 2.99, 17)
+        k = np.searchsorted(grid, t, side="right") - 1
+        u = (t - grid[k]) / np.diff(grid)[k]
+        assert np.allclose(ps.evaluate(k, np.full(len(t), i), u), PPoly(c[:, :, i], b[i])(t), atol=1e-9)
+
+
+@given(st.integers(0, 10_000))
+@settings(max_examples=60, deadline=None)
+def test_bernstein_coefficients_bound_the_polynomial(seed):
+    rng = np.random.default_rng(seed)
+    a = rng.normal(0, 1, 11)
+    b = bernstein_matrix(10) @ a
+    u = np.linspace(0, 1, 401)
+    vals = np.polynomial.polynomial.polyval(u, a)
+    assert vals.min() >= b.min() - 1e-9 and vals.max() <= b.max() + 1e-9
+    assert np.isclose(b[0], vals[0]) and np.isclose(b[-1], vals[-1])
+    left, right = split_matrices(10)
+    # The halves' coefficients describe the same polynomial on [0, 1/2] and [1/2, 1].
+    bl, br = left @ b, right @ b
+    assert np.isclose(bl[-1], np.polynomial.polynomial.polyval(0.5, a)) and np.isclose(br[0], bl[-1])
+
+
+@given(st.integers(0, 10_000), st.floats(0.5, 4.0))
+@settings(max_examples=60, deadline=None)
+def test_clearance_is_sound_and_locates_the_minimum(seed, radius):
+    rng = np.random.default_rng(seed)
+    breaks, c = _pieces(rng, 2, 3, spread=3.0)
+    grid = make_grid(breaks[0], breaks[-1], [breaks], 1.0)
+    cl = check_clearance(expand_pieces(breaks, c, grid), None, radius, tol_m=1e-4)
+    t = np.linspace(breaks[0], breaks[-1], 40001)
+    p = _dense(breaks, c, t)
+    d = np.linalg.norm(p[:, 0] - p[:, 1], axis=1)
+    violated = d.min() < radius - 1e-6
+    # Never a false proof; a refutation is always real (its distance was attained).
+    if violated:
+        assert cl.violations and cl.violations[0][3] < radius
+    if cl.violations:
+        assert cl.violations[0][3] >= d.min() - 1e-6
+        assert cl.violations[0][3] < radius + 1e-6
+    if d.min() < radius:
+        assert cl.closest_m == pytest.approx(d.min(), abs=2e-3)
+
+
+def test_a_rigid_pair_at_exactly_the_radius_is_proven():
+    # Two drones moving together 1.5 m apart along a curve: the distance never changes.
+    breaks = np.array([0.0, 4.0])
+    c = np.zeros((6, 1, 2, 3))
+    c[:, 0, 0] = c[:, 0, 1] = np.array([[0.01, 0.02, -0.03], [0.0, -0.1, 0.2], [0.3, 0.0, 0.1],
+                                        [-0.5, 1.0, 0.0], [2.0, -1.0, 0.5], [0.0, 0.0, 20.0]])
+    c[-1, 0, 1] += [1.5, 0.0, 0.0]
+    grid = make_grid(0.0, 4.0, [breaks], 1.0)
+    cl = check_clearance(expand_pieces(breaks, c, grid), None, 1.5)
+    assert not cl.violations and cl.closest_m == pytest.approx(1.5, abs=1e-9)
+    # A Lipschitz margin could never prove it; nudged 1 mm closer it is refuted.
+    c[-1, 0, 1, 0] -= 1e-3
+    cl = check_clearance(expand_pieces(breaks, c, grid), None, 1.5)
+    assert cl.violations and cl.violations[0][3] == pytest.approx(1.499, abs=1e-6)
+
+
+def test_a_crossing_is_refuted_at_its_closest_point():
+    breaks = np.array([0.0, 10.0])
+    c = np.zeros((6, 1, 2, 3))
+    c[-1, 0, 0] = [0.0, 0.0, 10.0]
+    c[-1, 0, 1] = [-5.0, 1.2, 10.0]
+    c[-2, 0, 1] = [1.0, 0.0, 0.0]                  # 1 m/s along x, passing 1.2 m from the other at t = 5 s
+    grid = make_grid(0.0, 10.0, [breaks], 1.0)
+    cl = check_clearance(expand_pieces(breaks, c, grid), None, 1.5)
+    (i, j, t, dist, margin), = cl.violations
+    assert {i, j} == {0, 1} and t == pytest.approx(5.0, abs=1e-3) and dist == pytest.approx(1.2, abs=1e-6)
+    assert margin == pytest.approx(-0.3, abs=1e-6)
+    assert not check_clearance(expand_pieces(breaks, c, grid), None, 1.1).violations
+
+
+def test_against_another_set_skips_the_same_drone_and_the_ground():
+    breaks = np.array([0.0, 5.0])
+    a = np.zeros((6, 1, 2, 3))
+    a[-1, 0, 0] = [0.0, 0.0, 10.0]
+    a[-1, 0, 1] = [30.0, 0.0, 10.0]
+    b = a.copy()                                   # drone 0's own show path is where it is: not an obstacle
+    b[-1, 0, 1] = [0.5, 0.0, 0.0]                  # drone 1 stands on the ground under drone 0 (0.5 m aside)
+    grid = make_grid(0.0, 5.0, [breaks], 1.0)
+    cl = check_clearance(expand_pieces(breaks, a, grid), expand_pieces(breaks, b, grid), 1.5)
+    assert not cl.violations
+
+
+def test_a_growing_radius_catches_what_a_fixed_one_does_not():
+    breaks = np.array([0.0, 10.0])
+    c = np.zeros((6, 1, 2, 3))
+    c[-1, 0, 0] = [0.0, 0.0, 10.0]
+    c[-1, 0, 1] = [3.0, 0.0, 10.0]
+    grid = make_grid(0.0, 10.0, [breaks], 1.0)
+    ps = expand_pieces(breaks, c, grid)
+    assert not check_clearance(ps, None, 1.5).violations
+    h = np.diff(grid)
+    grow = np.zeros((len(h), 2, 2))
+    grow[:, :, 0] = 0.2 * (grid[:-1, None] - 0.0)
+    grow[:, :, 1] = 0.2 * h[:, None]               # the radius grows 0.2 m/s: 1.5 + 2 = 3.5 > 3 by the end
+    cl = check_clearance(ps, None, 1.5, radius_a=grow, first_only=True)
+    assert cl.violations
+
+
+def test_bound_pairs_never_proves_a_pair_that_dips_inside():
+    # Relative position r(u) = (u - 0.5, 0, 0) * 4: distance 2 at the ends, 0 in the middle.
+    rel = np.zeros((1, 6, 3))
+    rel[0, 0, 0], rel[0, 1, 0] = -2.0, 4.0
+    res = bound_pairs(rel, np.array([[1.0]]))
+    assert res.violated[0] and res.distance_m[0] == pytest.approx(0.0, abs=2e-3)

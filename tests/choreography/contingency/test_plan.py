@@ -1,0 +1,110 @@
+"""The plan on shows at tight spacing: every window proven, waits bounded, failures named."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from choreography.compile import compile_show
+from choreography.contingency.plan import PlanOptions, departure_instants, plan_contingency
+from choreography.contingency.proof import Nominal, prove_plan
+from choreography.errors import ContingencyError
+from choreography.showfile import ROUTE_KINDS, route_trajectory
+from choreography.source import parse_show
+from tests.conftest import show_text
+
+
+def test_tight_walls_and_a_ring_get_a_proven_plan(walls_tight):
+    plan = walls_tight.contingency
+    seg = walls_tight.segments
+    assert plan is not None and plan.separation_m == walls_tight.min_separation_m == 1.5
+    for kind in ROUTE_KINDS:
+        ws = plan.windows(kind)
+        assert ws[0].abort_from_s == 0.0 and ws[-1].abort_to_s == pytest.approx(seg.landing_start_s)
+        assert all(a.abort_to_s == b.abort_from_s for a, b in zip(ws, ws[1:]))
+        assert plan.max_delay_s(kind) <= 60.0
+        for w in ws:
+            for p in set(w.picks.tolist()):
+                assert plan.departures[p].kind == kind and plan.departures[p].depart_s >= w.abort_to_s - 1e-9
+    for r in plan.results:
+        assert r.distance_m >= plan.separation_m - 1e-6, r
+    proof = prove_plan(walls_tight)
+    assert proof.passed, proof.failure_lines(plan)
+
+
+def test_every_route_joins_the_show_exactly_and_ends_down(walls_tight):
+    plan = walls_tight.contingency
+    for kind in ROUTE_KINDS:
+        for t in (3.0, 26.0, 50.0, 79.0, 101.0):
+            for i in (0, 11, 23):
+                dep, tr = route_trajectory(walls_tight, kind, i, t)
+                show = walls_tight.trajectories[i]
+                d = dep.depart_s
+                for der in range(3):                           # the C2 join: position, velocity, acceleration
+                    assert np.allclose(tr.evaluate(d, der), show.evaluate(d, der), atol=1e-9), (kind, t, i, der)
+                end = tr.evaluate(tr.breaks[-1])
+                assert end[2] == pytest.approx(0.0, abs=1e-9)
+                if kind == "return":
+                    assert np.allclose(end, walls_tight.home[i], atol=1e-9)
+                assert np.allclose(tr.evaluate(tr.breaks[-1], 1), 0.0, atol=1e-9)
+
+
+def test_windows_are_short_where_the_fleet_can_leave(walls_tight):
+    plan = walls_tight.contingency
+    # In the held wall (20-32 s) every drone leaves within one window of its abort.
+    for kind in ROUTE_KINDS:
+        k = plan.window_index(kind, 26.0)
+        w = plan.windows(kind)[k]
+        deps = {plan.departures[p].depart_s for p in w.picks.tolist()}
+        assert max(deps) - w.abort_from_s <= 2 * plan.window_s + 1e-9
+
+
+def test_departure_instants_include_rests_and_cut_long_stretches(walls_tight):
+    seg = walls_tight.segments
+    inst = departure_instants(Nominal(walls_tight), seg.takeoff_end_s, seg.landing_start_s, 5.0)
+    assert inst[0] == pytest.approx(seg.takeoff_end_s) and inst[-1] == pytest.approx(seg.landing_start_s)
+    assert max(np.diff(inst)) <= 5.0 + 1e-9
+    for f in walls_tight.formations:                          # every formation's arrival is an instant
+        assert min(abs(np.array(inst) - f.at_s)) < 1e-6
+
+
+def test_pads_closer_than_the_contingency_separation_are_refused(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text(show_text('''
+        [[formation]]
+        at = 20.0
+        hold = 4.0
+        shape = { kind = "grid", rows = 2, cols = 2, spacing = 4.0, center = [0, 0, 15], plane = "xz" }
+        ''').replace("min_altitude = 2.5", "min_altitude = 2.5\ncontingency_separation = 3.5"))
+    with pytest.raises(ContingencyError, match=r"pads 1 and 2 are 3\.00 m apart.*contingency_separation = 3\.5"):
+        compile_show(parse_show(path))
+
+
+def test_a_plan_that_cannot_be_proven_fails_naming_drone_window_and_pair(tmp_path):
+    # Formations 4 m apart but routes required to keep 5 m: the fleet leaving together (rigidly) can
+    # never be proven, so every window fails; the compile names a drone, its window and the pair.
+    path = tmp_path / "s.toml"
+    path.write_text(show_text('''
+        [[formation]]
+        at = 20.0
+        hold = 4.0
+        shape = { kind = "grid", rows = 2, cols = 2, spacing = 4.0, center = [0, 0, 15], plane = "xz" }
+        ''').replace("spacing = 3.0, center = [0, -20, 0]", "spacing = 6.0, center = [0, -20, 0]")
+        .replace("min_altitude = 2.5", "min_altitude = 2.5\ncontingency_separation = 5.0\ncontingency_delay = 10"))
+    with pytest.raises(ContingencyError, match=r"window \d+ \(abort instants .*drone \d+.*within .* of drone \d+"):
+        compile_show(parse_show(path))
+
+
+def test_trace_tells_which_instants_were_dropped(walls_tight):
+    trace: list = []
+    opts = PlanOptions(1.5, window_s=5.0, descent_resolution_s=60.0)
+    short = dataclasses.replace(walls_tight, segments=dataclasses.replace(walls_tight.segments,
+                                                                          landing_start_s=44.0))
+    plan = plan_contingency(short, opts, trace=trace)
+    assert plan.return_windows[-1].abort_to_s == pytest.approx(44.0)
+    kinds = {k for k, _, _ in trace}
+    assert kinds == {"return", "landing"}
+    # Mid-transition instants are where drones cannot leave at once (they fly the show on).
+    assert any("can leave here" in what for _, _, what in trace)

@@ -1,0 +1,111 @@
+"""Route shapes: where drones step out, how they brake, layers and ground slots."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from choreography.contingency.proof import Nominal
+from choreography.contingency.routes import (Departure, RouteOptions, landing_shape, return_shape, stop_points,
+                                             step_out_directions)
+from choreography.showfile.plan import quintic_join, shape_pieces
+from choreography.source import VehicleLimits
+
+LIM = VehicleLimits(6.0, 2.5, 2.0, 3.0, 10.0, 1500.0)
+PADS = np.column_stack([np.repeat([-3.0, 0.0, 3.0], 3), np.tile([-24.0, -21.0, -18.0], 3), np.zeros(9)])
+
+
+def _opt(sep=1.5):
+    return RouteOptions(sep, 2.5, (80.0, 80.0, 60.0), LIM)
+
+
+def _wall(spacing=1.5, y=0.0):
+    x, z = np.meshgrid([-spacing, 0.0, spacing], [10.0, 10.0 + spacing, 10.0 + 2 * spacing])
+    return np.column_stack([x.ravel(), np.full(9, y), z.ravel()])
+
+
+def _static(p):
+    zero = np.zeros_like(p)
+    return Departure(0.0, p, zero, zero, lambda t: (p, zero, zero, zero))
+
+
+def test_a_wall_steps_out_along_its_normal_towards_the_pads():
+    u, kind = step_out_directions(_wall(), PADS)
+    assert kind == "plane" and np.allclose(u, [0.0, -1.0, 0.0])
+    flat = _wall()[:, [0, 2, 1]]                                             # the same grid lying flat
+    u, kind = step_out_directions(flat, PADS)                                # flat: no step-out needed
+    assert kind == "flat" and not u.any()
+    ball = np.array([[np.cos(a) * 5, np.sin(a) * 5, 20 + z] for a in np.linspace(0, 6, 9) for z in (-2, 2)])
+    u, kind = step_out_directions(ball, PADS[:2].repeat(9, 0))
+    assert kind == "volume" and np.allclose(np.linalg.norm(u, axis=1), 1.0) and np.allclose(u[:, 2], 0.0)
+
+
+def test_return_routes_from_a_tight_wall_keep_column_order_and_end_on_the_pads():
+    p = _wall()
+    sh = return_shape(_static(p), PADS, _opt())
+    wp = sh.waypoints                                                # (N, L+1, 3)
+    assert np.allclose(wp[:, -1], PADS)
+    # At rest the glide is the step-out itself, no brake: the whole wall moves by one vector, out of its
+    # plane towards the pads, two separations.
+    assert sh.glide_s > 0 and sh.join_s == 0
+    assert np.allclose(sh.offsets, sh.offsets[0]) and np.allclose(wp[:, 0], p + sh.offsets)
+    assert sh.offsets[0, 1] <= -2 * 1.5 + 1e-9 and sh.offsets[0, 0] == 0 == sh.offsets[0, 2]
+    layer = wp[:, 1, 2]
+    for i in range(9):
+        for j in range(9):
+            same_column = abs(p[i, 0] - p[j, 0]) < 1e-9
+            if same_column and p[i, 2] < p[j, 2]:
+                assert layer[i] < layer[j]                          # vertical moves never cross
+    assert len({round(z, 6) for z in layer}) >= 3
+
+
+def test_landing_slots_are_apart_and_below_each_drone():
+    p = _wall()
+    sh = landing_shape(_static(p), PADS, _opt())
+    ground = sh.waypoints[:, -1]
+    assert np.allclose(ground[:, 2], 0.0)
+    gap = np.linalg.norm(ground[:, None, :2] - ground[None, :, :2], axis=-1) + np.eye(9) * 99
+    assert gap.min() >= 1.25 * 1.5 - 1e-9
+    # Straight down from where the join left it.
+    assert np.allclose(sh.waypoints[:, 0, :2], ground[:, :2])
+
+
+@given(st.integers(0, 10_000))
+@settings(max_examples=40, deadline=None)
+def test_the_join_starts_in_the_show_state_and_ends_at_rest(seed):
+    rng = np.random.default_rng(seed)
+    p0, v0, a0, w0 = rng.normal(0, 3, (4, 5, 3))
+    T = rng.uniform(0.5, 8.0)
+    c = quintic_join(p0, v0, a0, w0, T)
+    for der, want0, want1 in ((0, p0, w0), (1, v0, 0.0), (2, a0, 0.0)):
+        cc = c
+        for _ in range(der):
+            cc = cc[:-1] * np.arange(cc.shape[0] - 1, 0, -1)[:, None, None]
+        at = lambda t: sum(cc[m] * t ** (cc.shape[0] - 1 - m) for m in range(cc.shape[0]))  # noqa: E731
+        assert np.allclose(at(0.0), want0) and np.allclose(at(T), want1, atol=1e-9)
+
+
+def test_a_moving_ring_glides_out_on_top_of_the_show(walls_tight):
+    nom = Nominal(walls_tight)
+    t = 50.0                                                         # the ring turning
+    p, v, a = nom.state(t)
+    assert np.abs(v).max() > 0.1
+    dep = Departure(t, p, v, a, lambda s: nom.state(s, 4), lambda ts: nom.states(ts, 4))
+    sh = return_shape(dep, walls_tight.home, _opt())
+    assert sh.glide_s > 0 and np.allclose(sh.offsets, sh.offsets[0])  # one vector: the ring keeps its spacing
+    b, c = shape_pieces(sh, t, nom.breaks, nom.coeffs)
+    # During the glide every drone is its show position plus the same growing offset.
+    mid = t + sh.glide_s / 2
+    k = np.searchsorted(b, mid, side="right") - 1
+    route = sum(c[m, k] * (mid - b[k]) ** (5 - m) for m in range(6))
+    assert np.allclose(route - nom.state(mid)[0], (route - nom.state(mid)[0])[0], atol=1e-9)
+    gap = np.linalg.norm(route[:, None] - route[None], axis=-1) + np.eye(len(route)) * 99
+    assert gap.min() >= 1.5 - 1e-6
+
+
+def test_stop_points_are_the_quintic_brakes_rest():
+    p, v, a = np.zeros((1, 3)), np.array([[4.0, 0, 0]]), np.array([[1.0, 0, 0]])
+    assert np.allclose(stop_points(p, v, a, 2.0), [[4.0 + 1.0 / 3.0, 0, 0]])
+    assert pytest.approx(0.0) == stop_points(p, np.zeros((1, 3)), np.zeros((1, 3)), 5.0).sum()
