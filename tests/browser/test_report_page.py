@@ -8,13 +8,11 @@ import sys
 from tests.conftest import ROOT
 
 
-def test_report_renders_with_no_missing_images(browser, artifacts, tmp_path):
-    show = tmp_path / "s.nshow"
+def test_report_renders_with_no_missing_images(browser, artifacts, tmp_path, singapore16_file):
     page_path = tmp_path / "report.html"
-    for cmd in (["compile", "shows/singapore16.toml", "-o", str(show)], ["report", str(show), "-o", str(page_path)]):
-        res = subprocess.run([sys.executable, "-m", "choreography.cli", *cmd], cwd=ROOT, capture_output=True,
-                             text=True, timeout=300)
-        assert res.returncode == 0, res.stderr
+    res = subprocess.run([sys.executable, "-m", "choreography.cli", "report", str(singapore16_file), "-o",
+                          str(page_path)], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
     page = browser.new_page(viewport={"width": 1200, "height": 900})
     page.goto(page_path.as_uri())
     page.wait_for_load_state("load")

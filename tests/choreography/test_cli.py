@@ -31,6 +31,46 @@ def test_compile_prints_the_validation_summary(compiled):
     assert out.exists()
     assert "16 drones" in stdout and "min separation" in stdout and "validation: PASSED" in stdout
     assert "peak speed xy 6.00/6 m/s" in stdout
+    plan = next(line for line in stdout.splitlines() if "contingency plan:" in line)
+    assert "return-home" in plan and "safety-landing" in plan and "proven to 3 m" in plan and "longest wait" in plan
+    assert "safety descending:" in stdout
+
+
+def test_validate_proves_the_plan_again_and_lists_the_residual_risk(compiled):
+    res = run("validate", str(compiled[0]))
+    assert res.returncode == 0, res.stdout + res.stderr
+    for name in ("contingency plan", "contingency: single return", "contingency: fleet return",
+                 "contingency: single landing", "contingency: fleet landing"):
+        assert f"ok   {name}: " in res.stdout
+    assert "info safety descending (no GPS): " in res.stdout
+    assert "warn" not in res.stdout                                   # no contingency warning left
+
+
+def test_a_file_from_before_the_plan_is_refused_in_one_line(compiled, tmp_path):
+    import io
+    import json
+    import zipfile
+
+    zin = zipfile.ZipFile(compiled[0])
+    members = {i.filename: zin.read(i) for i in zin.infolist()}
+    meta = json.loads(members["show.json"])
+    meta["format_version"] = 1
+    members["show.json"] = (json.dumps(meta, sort_keys=True, indent=1) + "\n").encode()
+    import hashlib
+
+    members["MANIFEST"] = "".join(f"{hashlib.sha256(members[n]).hexdigest()}  {n}\n"
+                                  for n in ("show.json", "trajectories.npz", "lights.npz", "contingency.npz")).encode()
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zout:
+        for name, data in members.items():
+            zout.writestr(name, data)
+    old = tmp_path / "old.nshow"
+    old.write_bytes(buf.getvalue())
+    for cmd in ("validate", "inspect"):
+        res = run(cmd, str(old))
+        assert res.returncode == 2 and "Traceback" not in res.stderr
+        assert res.stderr.strip().count("\n") == 0 and "format version 1 is not supported" in res.stderr
+        assert "compile the show again" in res.stderr
 
 
 def test_inspect_summary_table(compiled):

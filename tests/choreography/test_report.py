@@ -147,7 +147,11 @@ def test_report_html_is_self_contained(tmp_path, singapore):
     text = html_path.read_text()
     assert text.count("data:image/png;base64,") >= 6        # separation, dynamics, space, endurance, contingency, lights
     assert "src='http" not in text and 'src="http' not in text
-    for heading in ("Separation", "Dynamics", "Space", "Geofence margins", "Endurance", "Contingency", "Lights"):
+    for heading in ("Separation", "Dynamics", "Space", "Geofence margins", "Endurance", "Contingency plan", "Lights"):
         assert f"<h2>{heading}" in text
+    # Per scenario the closest approach and where, the clearance plot, the residual risk.
+    for scenario in ("single return", "fleet return", "single landing", "fleet landing"):
+        assert f"<td>{scenario}</td>" in text
+    assert "<h3>Safety descending without GPS: residual risk</h3>" in text
     assert "170 x 170 x 80 m" in text
     assert read_show(out).validation.passed

@@ -1,10 +1,15 @@
-"""The ground station without its page: a command repeated to the drones that did not answer, same sequence number."""
+"""The ground station without its page: a command repeated to the drones that did not answer, same sequence number;
+the abort routes drawn for a selected drone."""
 
 from __future__ import annotations
 
+import numpy as np
+import pytest
+
 from choreography.compile import compile_show
+from choreography.showfile import route_trajectory
 from choreography.source import parse_show
-from gcs.app import GroundStation
+from gcs.app import GroundStation, abort_route
 from link import _dialect as d
 from link.clock import ManualClock
 from link.keys import MasterKey
@@ -34,3 +39,23 @@ def test_repeat_unanswered_resends_the_same_command_to_the_silent_drones_only():
         gs.send_command("land", (1,))
     assert land.seq not in gs.registry.commands and gs.repeat_unanswered(land.seq) == ()
     assert len(gs._sent) <= len(gs.registry.commands)
+
+
+@pytest.mark.parametrize("kind", ["return", "landing"])
+def test_abort_route_runs_from_the_drone_to_the_ground(singapore16, kind):
+    show = singapore16
+    for t in (5.0, 60.0, 200.0):
+        pts, depart, end = abort_route(show, 7, t, kind)
+        assert pts.shape[1:] == (3,) and len(pts) >= 2
+        assert np.allclose(pts[0], show.trajectories[6].evaluate(t), atol=1e-9)           # from where it is now
+        assert pts[-1, 2] == pytest.approx(0.0, abs=1e-9)                                 # down on the ground
+        if kind == "return":
+            assert np.allclose(pts[-1], show.home[6], atol=1e-9)
+        dep, tr = route_trajectory(show, kind, 6, t)
+        assert depart == dep.depart_s >= t - 1e-9 and end == pytest.approx(tr.breaks[-1])
+        # After the departure the points are the stored route's, not the show's.
+        after = np.arange(depart, end, 0.5)
+        assert np.allclose(pts[-len(after) - 1:-1], tr.evaluate(after), atol=1e-9)
+    # Once the landing has started there is no route: the show's own landing is the way down.
+    assert abort_route(show, 7, show.segments.landing_start_s + 1.0, kind) is None
+    assert abort_route(show, 17, 60.0, kind) is None
