@@ -3,11 +3,14 @@
 
     python bench/compile.py [--sizes 16,100,1000] [--minutes 10] [--formations 20]
 
-Prints, per size: parse and compile wall time with each stage's share; then,
-on the same show's transitions, the centroid-shifted assignment against the
-raw-cost one, and the exact closed-form separation check against the naive
-check (all pairs at every frame of `show.rate`), both run here. Targets: 16
-drones under 1 s, 1000 drones under 30 s on 2 cores.
+Prints, per size: parse and compile wall time with each stage's share, the
+show alone and its contingency plan side by side; then, on the same show's
+transitions, the centroid-shifted assignment against the raw-cost one, and
+the exact closed-form separation check against the naive check (all pairs at
+every frame of `show.rate`); and, on some of the plan's departures, its
+Bernstein-bounded route proof against the naive one (every route against
+every drone at every frame of `show.rate`), all run here. Targets: 16 drones
+under 1 s, 1000 drones under 30 s on 2 cores, and the plan under 30 s more.
 """
 
 from __future__ import annotations
@@ -72,6 +75,12 @@ def bench_size(n: int, minutes: float, n_form: int, workdir: Path) -> None:
     other = t_compile - sum(stages.values())
     for name, sec in list(stages.items()) + [("other", other)]:
         print(f"  {name:<12} {sec:7.3f} s  {100 * sec / t_compile:5.1f}% of compile")
+    plan_s = times.seconds.get("contingency", 0.0)
+    plan = show.contingency
+    print(f"  show alone {t_compile - plan_s:.2f} s, contingency plan {plan_s:.2f} s more "
+          f"({len(plan.return_windows)} + {len(plan.landing_windows)} windows, {len(plan.departures)} departures, "
+          f"{len(plan.shapes)} route shapes, {len(plan.descent_risk)} descent-risk stretches)")
+    _bench_plan_proof(show)
 
     # Assignment, both ways of building the costs: the take-off transition (pad grid off to one
     # side -> first formation: centroids far apart) and the formation-to-formation transitions
@@ -122,6 +131,37 @@ def bench_size(n: int, minutes: float, n_form: int, workdir: Path) -> None:
         note = " (naive timed on up to 40 frames per transition, scaled)" if n > 200 else ""
         print(f"  separation over {len(pairs)} transitions: exact {exact:.3f} s, naive all-pairs at "
               f"{src.show.rate_hz:g} Hz ({frames_total} frames) {naive:.2f} s, ratio {naive / exact:.0f}x{note}")
+
+
+def _bench_plan_proof(show, n_departures: int = 3) -> None:
+    """The plan's route proof against naive sampling, on a few of its departures."""
+    from choreography.contingency.proof import Nominal, prove_departure, route_set
+
+    nominal = Nominal(show)
+    plan = show.contingency
+    picked = plan.departures[:: max(1, len(plan.departures) // n_departures)][:n_departures]
+    fast = naive = 0.0
+    for dep in picked:
+        shape = plan.shapes[dep.shape]
+        t0 = time.perf_counter()
+        prove_departure(nominal, dep.kind, dep.depart_s, shape, plan.separation_m)
+        fast += time.perf_counter() - t0
+        breaks, coeffs = route_set(nominal, shape, dep.depart_s)
+        t = np.arange(breaks[0], breaks[-1], 1.0 / show.rate_hz)
+        t0 = time.perf_counter()
+        k = np.clip(np.searchsorted(breaks, t, side="right") - 1, 0, len(breaks) - 2)
+        timed = t[: min(len(t), 200)]
+        for tk, kk in zip(timed, k):
+            tau = tk - breaks[kk]
+            r = sum(coeffs[m, kk] * tau ** (5 - m) for m in range(6))                     # (N, 3) routes
+            p = nominal.state(float(tk), 1)[0]                                             # (N, 3) the show
+            d = np.linalg.norm(r[:, None] - p[None], axis=-1)
+            np.fill_diagonal(d, np.inf)
+            d.min()
+        naive += (time.perf_counter() - t0) * len(t) / max(len(timed), 1)
+    print(f"  plan proof on {len(picked)} departures: Bernstein-bounded {fast:.2f} s (continuous time), naive "
+          f"every route against every drone at {show.rate_hz:g} Hz {naive:.2f} s (frames only, proves nothing "
+          f"between them), ratio {naive / fast:.1f}x")
 
 
 def main() -> int:

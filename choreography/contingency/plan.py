@@ -400,6 +400,8 @@ def _delay_pairs(failures: list[Failure], picks: np.ndarray, choices, slot: list
 def _why(i: int, at: list[list[_Option]], k0: int, instants: list[float], reach: float, kind: str) -> str:
     """Why drone i has no option in reach: its closest failure at the first instant tried."""
     for k in range(k0, len(instants)):
+        if instants[k] > reach + 1e-9 and k > k0:
+            break
         for o in at[k]:
             fails = [f for f in o.proof.failures if f.drone == i]
             if fails:
