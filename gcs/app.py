@@ -12,7 +12,8 @@ Layout (dark, for a night show; fits 1280x800 without scrolling the board):
 - left, the selected drone (`panels.drone`: details, its commands) and tabs for the fleet
   commands in tiers (`panels.commands`), the plots and the radios and event log;
 - centre, the 3-D view (`scene`): the fleet in its lights, halos on precautions, the selected
-  drone's path; a click selects.
+  drone's path and the route it would fly if it aborted now (`abort_route`: the show on to its
+  window's departure, then the compiled plan's return-home route, in orange); a click selects.
 
 The dashboard is served through `access.DashboardAccess`: only a browser given this run's token,
 on the dashboard's own page, gets anything (refusals go to the event log), and every command
@@ -29,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from choreography.showfile import Show
+from choreography.showfile import Show, route_trajectory
 from link import _dialect as d
 from link.clock import Clock
 from link.keys import MasterKey
@@ -47,6 +48,8 @@ YELLOW_TOAST_S = 12.0
 """How long toasts stay (the alarm list keeps every alarm; a toast only draws the eye to it)."""
 PLOT_EVERY = 5
 """Redraws between plot updates (2 Hz: the plots are for trends)."""
+ROUTE_STEP_S = 0.5
+"""Sampling step of the drawn abort route, s."""
 
 
 class GroundStation:
@@ -271,6 +274,7 @@ class GroundStation:
         # The music follows the show clock once the take-off is scheduled (rehearsals: the simulated clock).
         self.audio = AudioPanel(gui, self.show.music) if self.show.music is not None else None
         self._selected_drawn: int | None = None
+        self._route_key: tuple[int, int] | None = None
 
     def redraw(self) -> None:
         """One update: the monitor, every panel, the toasts and the event log (the monitor headless too)."""
@@ -286,6 +290,8 @@ class GroundStation:
         if sel != self._selected_drawn:
             self.scene.select(sel)
             self._selected_drawn = sel
+        sched = self.registry.schedule
+        self._draw_route(sel, float(self.show.segments.show_time(self.clock.utc(), *sched)) if sched else None)
         self.h_board.update(board_payload(self.show, snap, self.monitor.alarms, self.registry.schedule, sel))
         self.h_commands.update(self.clock.now())
         self.h_drone.update(self.registry, snap, plots=self._redraws % PLOT_EVERY == 0)
@@ -295,6 +301,16 @@ class GroundStation:
         self._notify_and_log(snap.raised)
         if self.audio is not None:
             self._play_music()
+
+    def _draw_route(self, sel: int | None, t_show: float | None) -> None:
+        """The selected drone's return-home route if it aborted now (redrawn when it changes, at most once a
+        second: the stretch of show before the departure shortens as time runs)."""
+        key = None if sel is None or t_show is None else (sel, int(t_show))
+        if key == self._route_key:
+            return
+        self._route_key = key
+        got = abort_route(self.show, sel, t_show, "return") if key is not None else None
+        self.scene.set_route(None if got is None else got[0])
 
     def _play_music(self) -> None:
         sched, utc = self.registry.schedule, self.clock.utc()
@@ -366,3 +382,30 @@ class GroundStation:
             for client in self.server.get_clients().values():
                 client.add_notification(title, body, color=_TOAST_COLOUR.get(sev, "yellow"),
                                         auto_close_seconds=RED_TOAST_S if sev >= RED else YELLOW_TOAST_S)
+
+
+def abort_route(show: Show, drone: int, t_show: float, kind: str,
+                step_s: float = ROUTE_STEP_S) -> tuple[np.ndarray, float, float] | None:
+    """The points of the route a drone would fly if it aborted at `t_show`, for the 3-D view: the show
+    on to its window's departure, then the plan's stored route to the ground.
+
+    Args:
+        show: the compiled show (with its plan).
+        drone: drone number, from 1.
+        t_show: show time of the abort, s.
+        kind: `return` or `landing`.
+        step_s: sampling step, s.
+
+    Returns:
+        (points (M, 3) m in the show frame, departure s, end s), or None when there is no such drone or
+        the plan has no route there (once the landing has started, the show's own landing is the way down).
+    """
+    plan = show.contingency
+    if plan is None or not 1 <= drone <= show.n_drones or not plan.covers(t_show):
+        return None
+    window, tr = route_trajectory(show, kind, drone - 1, t_show)
+    before = np.arange(max(t_show, 0.0), window.depart_s, step_s)
+    after = np.arange(window.depart_s, tr.breaks[-1], step_s)
+    pts = np.vstack([show.trajectories[drone - 1].evaluate(np.append(before, window.depart_s)),
+                     tr.evaluate(np.append(after, tr.breaks[-1]))])
+    return pts, window.depart_s, float(tr.breaks[-1])

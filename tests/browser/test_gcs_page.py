@@ -89,7 +89,10 @@ def test_live_fleet_select_land_rejected_takeoff_and_two_step_terminate(browser,
         page.locator(".ns-tile[data-drone='5']").click()
         wait(lambda: gs.selected() == 5, "drone 5 selected from its tile")
         page.get_by_text("drone 5", exact=True).first.wait_for(timeout=10000)
-        assert "sel" in page.locator(".ns-tile[data-drone='5']").get_attribute("class")
+        page.locator(".ns-tile.sel[data-drone='5']").wait_for(timeout=10000)     # the board's next redraw
+        # The 3-D view draws where drone 5 would go if it aborted now: the compiled return route to its pad.
+        wait(lambda: gs.scene.h_route.visible, "the abort route of drone 5")
+        assert np.allclose(gs.scene.h_route.points[-1], show.home[4], atol=1e-3)
 
         # A flight command on one drone: a confirmation naming it, then the drone's own answer.
         page.get_by_role("button", name="land this drone", exact=True).click()
