@@ -49,7 +49,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from choreography.showfile import Show, route_trajectory
+from choreography.showfile import POLY_ORDER, Show, route_trajectory
 
 from .battery import step_battery
 from .dynamics import integrate, rotation, specific_force_body
@@ -357,6 +357,9 @@ class Fleet:
             t_abort = float(now[k])
             self.route_abort_show[k] = t_abort
             self.route_abort_true[k] = self.t
+            if self.mode[k] == M["position_hold"]:
+                self._route_from_hold(int(k), kind, t_abort)
+                continue
             if not plan.covers(t_abort):
                 # The landing has started: the show's own landing is the way home and down.
                 self.route_kind[k] = 2
@@ -372,6 +375,61 @@ class Fleet:
             self.route_end[k] = float(tr.breaks[-1])
             self.route_land[k] = (window.depart_s + shape.legs[shape.land_leg].t0_s if shape.land_leg >= 0
                                   else self.route_end[k])
+
+    def _route_from_hold(self, k: int, kind: str, t_abort: float) -> None:
+        """Drone k leaves the operator's hold: the show went on without it, so no stored route starts where
+        it hovers. Return home: to its altitude layer of the plan's return route of the instant (clamped to
+        the show's lowest altitude), over its pad, down; landing: straight down. Rest-to-rest quintics
+        within the show's limits from the hold's stop point (after the rest of the brake into it, if it
+        is still braking), starting now; unproven (the hold itself was the operator's call).
+        """
+        p = self.leg_p1[k].copy()                                  # the hold's stop point
+        lim = self.show.limits
+        if kind == "return":
+            plan, i = self.show.contingency, int(self.idx[k])
+            layer = self.show.takeoff_altitude_m
+            if plan.covers(t_abort):
+                dep = plan.pick("return", i, t_abort)[1]
+                shape = plan.shapes[dep.shape]
+                if shape.land_leg >= 0:
+                    layer = float(shape.waypoints[i, shape.land_leg, 2])
+            layer = max(layer, self.show.min_altitude_m)
+            pad = self.pads[k]
+            points = [p, np.array([p[0], p[1], layer]), np.array([pad[0], pad[1], layer]), pad.copy()]
+        else:
+            points = [p, np.array([p[0], p[1], 0.0])]
+        breaks, coeffs = [t_abort], []
+        left = float(self.leg_t0[k] + self.leg_T[k] - self.t)
+        if left > 1e-6:
+            # Still braking into the hold: the rest of that quintic first, shifted to start now.
+            T, gone = float(self.leg_T[k]), float(self.t - self.leg_t0[k])
+            sig = np.poly1d([6.0, -15.0, 10.0, 0.0, 0.0, 0.0])(np.poly1d([1.0 / T, gone / T])).coeffs
+            c = np.outer(np.concatenate([np.zeros(POLY_ORDER - len(sig)), sig]), self.leg_p1[k] - self.leg_p0[k])
+            c[-1] += self.leg_p0[k]
+            coeffs.append(c)
+            breaks.append(t_abort + left)
+        for a, b in zip(points[:-1], points[1:]):
+            d = b - a
+            dz, dxy = d[2], float(np.hypot(d[0], d[1]))
+            if dxy < 1e-6 and abs(dz) < 1e-6:
+                continue
+            v = lim.max_speed_up_mps if dz > 0 else lim.max_speed_down_mps
+            # A rest-to-rest quintic over T peaks at 1.875 |d| / T in speed and 5.774 |d| / T^2 in acceleration.
+            T = max(1.875 * max(dxy / lim.max_speed_xy_mps, abs(dz) / v),
+                    math.sqrt(5.774 * float(np.linalg.norm(d)) / lim.max_accel_mps2), 0.5)
+            c = np.zeros((POLY_ORDER, 3))
+            c[0], c[1], c[2], c[-1] = 6 * d / T ** 5, -15 * d / T ** 4, 10 * d / T ** 3, a
+            coeffs.append(c)
+            breaks.append(breaks[-1] + T)
+        if not coeffs:                                            # already on the ground point: hold it
+            coeffs.append(np.zeros((POLY_ORDER, 3)))
+            coeffs[-1][-1] = points[-1]
+            breaks.append(t_abort + 0.5)
+        self.routes.load(k, np.array(breaks), np.stack(coeffs, axis=1))
+        self.route_kind[k] = 0 if kind == "return" else 1
+        self.route_depart[k] = t_abort
+        self.route_end[k] = breaks[-1]
+        self.route_land[k] = breaks[-2]
 
     def _leg(self, mask, p0, p1, speed) -> None:
         """Quintic rest-to-rest legs (safety descending): duration 1.875 |d| / speed (its peak speed is `speed`)."""

@@ -232,6 +232,39 @@ def test_the_operators_hold_stops_the_drone_and_hovers_until_land_or_return_home
     _fly_until(f, lambda: f.mode[1] == M["landed"], 120)
 
 
+@pytest.mark.parametrize("kind", ["return_home", "land"])
+def test_leaving_a_hold_flies_from_where_it_hovers_not_back_into_the_show(show, kind):
+    # The show went on without the held drone: its way home (or down) starts at the hold, not at its show
+    # reference, and it is continuous even while it is still braking into the hold.
+    t1 = 1000.0
+    f = Fleet(show, [1], FleetConfig(seed=3), t1, t1 + show.segments.takeoff_end_s + 2)
+    _fly_until(f, lambda: f.mode[0] == M["path"] and f.t > t1 + show.segments.takeoff_end_s + 12, 60)
+    one = np.ones(1, dtype=bool)
+    assert f.command_hold(one) is None
+    f.step()
+    lp, lv, _ = f._leg_ref()                                     # the hold's reference, mid-brake
+    if kind == "land":
+        assert f.command_land(one) is None
+    else:
+        f._precaution(one, "return_home", "GCS link silent over 10 s")
+    assert f.route_kind[0] == (0 if kind == "return_home" else 1)
+    rp, rv, _ = f.routes.evaluate(np.arange(1), f.route_clock())
+    assert np.allclose(rp[0], lp[0], atol=1e-6) and np.allclose(rv[0], lv[0], atol=1e-6)
+    stop = f.leg_p1[0].copy()
+    far = 0.0
+    for _ in range(int(150 * f.cfg.control.control_hz)):
+        f.step()
+        if kind == "land":
+            far = max(far, float(np.hypot(*(f.x[0, 0:2] - stop[0:2]))))
+        if f.landed_final[0] or (f.x[0, 2] == 0.0 and f.on_ground[0]):
+            break
+    assert f.x[0, 2] == pytest.approx(0.0, abs=1e-9)
+    if kind == "land":
+        assert far < 0.5                                        # straight down from the hold
+    else:
+        assert np.linalg.norm(f.x[0, 0:2] - show.home[0, 0:2]) < 0.5     # on its pad
+
+
 def test_route_table_plays_back_the_stored_route_exactly(show):
     from choreography.showfile import route_trajectory
     from onboard.reference import RouteTable
