@@ -88,6 +88,13 @@ class Nominal:
         if self.shared:
             self.breaks = b0
             self.coeffs = np.stack([t.coeffs for t in trs], axis=2)      # (C, P, N, 3)
+        elif all(t.breaks[0] == b0[0] and t.breaks[-1] == b0[-1] for t in trs):
+            # Breaks of their own over one span (an imported show): every drone re-expanded exactly on the
+            # union of the breaks, so the fleet is evaluated vectorised like a compiled one.
+            self.breaks = np.unique(np.concatenate([t.breaks for t in trs]))
+            self.coeffs = np.concatenate([cut_pieces_on(t.breaks, t.coeffs[:, :, None, :], self.breaks)
+                                          for t in trs], axis=2)
+            self.shared = True
         else:
             self.breaks = np.unique(np.concatenate([t.breaks for t in trs]))
         self._global: PathSet | None = None

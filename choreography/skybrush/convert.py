@@ -22,14 +22,16 @@ rounding to what the file stores (1 mm in `.skyc`; the block's scale in
 `.skyb`); the bound is reported and must stay within `EXPORT_TOLERANCE_M`.
 Lights become bytecode on the 20 ms grid. A `.skyb` gets the trajectory, the
 light program and a return-home plan: per drone, every
-`RTH_STEP_S` seconds of the show, "go to the pad at the drone's own return
-layer" (the layer model of `Show.return_layer_m`, the routes the
-contingency check of `report` flies), with the climb to that layer as the
-pre-neck.
+`RTH_STEP_S` seconds of the show, "go to the pad at the altitude of the
+compiled plan's return route of that instant" (the layer its route flies
+over to the pad, `choreography.contingency`), with the climb to that layer
+as the pre-neck. Skybrush's player flies its own straight lines there, so
+this plan is not the proven one.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -37,8 +39,8 @@ import numpy as np
 from matplotlib.path import Path as _PolygonPath
 
 from ..errors import InfeasibleShowError
-from ..showfile.model import (Cue, Encounter, Environment, Geofence, Limits, LightTrack, Music, Origin, Segments, Show,
-                              Trajectory, Validation)
+from ..showfile.model import (POLY_ORDER, Cue, Encounter, Environment, Geofence, Limits, LightTrack, Music, Origin,
+                              Segments, Show, Trajectory, Validation)
 from .bezier import MAX_DEGREE, bezier_to_ppoly_coeffs, deviation_bound, fit_cubic
 from .bytecode import encode_track, run_program
 from .errors import SkybrushExportError, SkybrushFormatError
@@ -256,6 +258,10 @@ def import_skyc(sky: SkycShow, path: str, sha256: str, *, force: bool = False) -
             breaks = np.append(breaks, end)
             coeffs = np.concatenate([coeffs, hold], axis=1)
         out_trajs.append(Trajectory(breaks, coeffs))
+    if all(not tr.coeffs[:_ORDER - POLY_ORDER].any() for tr in out_trajs):
+        # Quintic or lower everywhere (a cubic Bezier show): stored as a compiled show's pieces, which changes
+        # no value and lets the contingency plan, planned on quintics, fly from them.
+        out_trajs = [Trajectory(tr.breaks, tr.coeffs[_ORDER - POLY_ORDER:].copy()) for tr in out_trajs]
     home = np.stack([d.home_m for d in sky.drones])
     landed = np.stack([tr.evaluate(end) for tr in out_trajs])
     off_pad = np.linalg.norm(landed[:, :2] - home[:, :2], axis=1)
@@ -328,8 +334,14 @@ def import_skyc(sky: SkycShow, path: str, sha256: str, *, force: bool = False) -
                 min_altitude_m=min_alt, takeoff_altitude_m=min_alt, home=home, segments=segments, formations=(),
                 trajectories=tuple(out_trajs), lights=tuple(lights), validation=placeholder, cues=cues, music=music)
 
+    plan, plan_failure = _plan(show)
+    show = dataclasses.replace(show, contingency=plan)
     report = analyse_show(show)
     failures = list(report.failures())
+    if plan_failure is not None:
+        # The show's own failures first (a plan cannot be proven around a show that is not), then why
+        # there is no plan, in place of the check's "no plan".
+        failures = [f for f in failures if not f.startswith("contingency plan:")] + [plan_failure]
     failures += _polygon_failures(sky.geofence, out_trajs)
     # Corners (velocity jumps at segment joins) are legal in a .skyc and Skybrush flies them; they are
     # reported, and the emulation shows how closely the controller follows them.
@@ -353,6 +365,22 @@ def import_skyc(sky: SkycShow, path: str, sha256: str, *, force: bool = False) -
         more = len(failures) - 1
         raise InfeasibleShowError(f"{path}: {failures[0]}" + (f" (and {more} more)" if more else ""))
     return ImportResult(show, tuple(notes), tuple(failures))
+
+
+def _plan(show: Show) -> tuple:
+    """The imported show's contingency plan (`choreography.contingency`), at the defaults of a show source's
+    `[safety]` contingency keys with the show's own separation: (plan, None), or (None, why not)."""
+    from ..contingency.plan import PlanOptions, plan_contingency
+    from ..errors import ContingencyError
+
+    for i, tr in enumerate(show.trajectories):
+        if tr.coeffs[:-POLY_ORDER].any():
+            return None, (f"contingency plan: drone {i + 1}'s trajectory has Bezier segments of degree above 5, and "
+                          "the plan is planned on quintic pieces: export the show with cubic segments")
+    try:
+        return plan_contingency(show, PlanOptions(show.min_separation_m), lambda frac: None), None
+    except ContingencyError as exc:
+        return None, f"contingency plan: {exc}"
 
 
 def _ceil5(x: float) -> float:
@@ -587,8 +615,9 @@ def _scale_for(max_abs_mm: float) -> int:
 def rth_entries(show: Show, i: int) -> tuple[np.ndarray, list[RthEntry]]:
     """Drone i's return-home plan: (points (1, 3) m, entries), one entry every `RTH_STEP_S` of the show.
 
-    Each entry says: climb (or descend) to the drone's own return layer, fly
-    above the pad at that altitude, land. Durations are whole seconds at the
+    Each entry says: climb (or descend) to the layer the plan's return route
+    of that instant flies over the pad at, fly above the pad at that altitude,
+    land. Durations are whole seconds at the
     vehicle's speed limits.
 
     Args:
@@ -598,14 +627,22 @@ def rth_entries(show: Show, i: int) -> tuple[np.ndarray, list[RthEntry]]:
     Returns:
         The pad as the plan's one point, and the entries.
     """
+    from ..showfile.plan import route_trajectory
+
     lim = show.limits
     pad = show.home[i]
-    layer = show.return_layer_m(i)
+    plan = show.contingency
     tr = show.trajectories[i]
     entries = []
     seg = show.segments
     for t in range(int(math.ceil(seg.takeoff_end_s)), int(seg.landing_start_s) + 1, RTH_STEP_S):
         p = tr.evaluate(float(t))
+        layer = show.takeoff_altitude_m
+        if plan is not None and plan.covers(float(t)):
+            dep, _ = route_trajectory(show, "return", i, float(t))
+            shape = plan.shapes[dep.shape]
+            if shape.land_leg >= 0:
+                layer = float(shape.waypoints[i, shape.land_leg, 2])
         neck = layer - p[2]
         neck_s = abs(neck) / (lim.max_speed_up_mps if neck > 0 else lim.max_speed_down_mps)
         dist = float(np.hypot(*(pad[:2] - p[:2])))
