@@ -60,10 +60,11 @@ def bench_size(n: int, minutes: float, n_form: int, workdir: Path) -> None:
     t0 = time.perf_counter()
     src = parse_show(src_path)
     t_parse = time.perf_counter() - t0
-    times = StageTimes()
-    t0 = time.perf_counter()
+    # Stages in CPU seconds of this process: on a shared machine its wall time mostly measures the others.
+    times = StageTimes(clock=time.process_time)
+    t0, c0 = time.perf_counter(), time.process_time()
     show = compile_show(src, times=times)
-    t_compile = time.perf_counter() - t0
+    t_compile, c_compile = time.perf_counter() - t0, time.process_time() - c0
     t0 = time.perf_counter()
     data = encode_show(show)
     t_write = time.perf_counter() - t0
@@ -72,12 +73,13 @@ def bench_size(n: int, minutes: float, n_form: int, workdir: Path) -> None:
           f"{total:.2f} s total (parse {t_parse:.2f} s, compile {t_compile:.2f} s, "
           f"encode {t_write:.2f} s, {len(data) / 1e6:.1f} MB)")
     stages = dict(sorted(times.seconds.items(), key=lambda kv: -kv[1]))
-    other = t_compile - sum(stages.values())
+    other = c_compile - sum(stages.values())
+    print(f"  compile: {c_compile:.2f} s of CPU")
     for name, sec in list(stages.items()) + [("other", other)]:
-        print(f"  {name:<12} {sec:7.3f} s  {100 * sec / t_compile:5.1f}% of compile")
+        print(f"  {name:<12} {sec:7.3f} s  {100 * sec / c_compile:5.1f}% of compile CPU")
     plan_s = times.seconds.get("contingency", 0.0)
     plan = show.contingency
-    print(f"  show alone {t_compile - plan_s:.2f} s, contingency plan {plan_s:.2f} s more "
+    print(f"  CPU: show alone {c_compile - plan_s:.2f} s, contingency plan {plan_s:.2f} s more "
           f"({len(plan.return_windows)} + {len(plan.landing_windows)} windows, {len(plan.departures)} departures, "
           f"{len(plan.shapes)} route shapes, {len(plan.descent_risk)} descent-risk stretches)")
     _bench_plan_proof(show)
