@@ -95,15 +95,20 @@ def test_clearance_is_sound_and_locates_the_minimum(seed, radius):
     t = np.linspace(breaks[0], breaks[-1], 40001)
     p = _dense(breaks, c, t)
     d = np.linalg.norm(p[:, 0] - p[:, 1], axis=1)
-    violated = d.min() < radius - 1e-6
+    # Samples miss the true minimum by up to ~1e-6 m: sample again finely around the closest one.
+    k = int(d.argmin())
+    near = np.linspace(t[max(k - 1, 0)], t[min(k + 1, len(t) - 1)], 20001)
+    pn = _dense(breaks, c, near)
+    d_min = min(float(d.min()), float(np.linalg.norm(pn[:, 0] - pn[:, 1], axis=1).min()))
+    violated = d_min < radius - 1e-6
     # Never a false proof; a refutation is always real (its distance was attained).
     if violated:
         assert cl.violations and cl.violations[0][3] < radius
     if cl.violations:
-        assert cl.violations[0][3] >= d.min() - 1e-6
+        assert cl.violations[0][3] >= d_min - 1e-6
         assert cl.violations[0][3] < radius + 1e-6
-    if d.min() < radius:
-        assert cl.closest_m == pytest.approx(d.min(), abs=2e-3)
+    if d_min < radius:
+        assert cl.closest_m == pytest.approx(d_min, abs=2e-3)
 
 
 def test_a_rigid_pair_at_exactly_the_radius_is_proven():
