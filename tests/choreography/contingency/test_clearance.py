@@ -175,3 +175,40 @@ def test_bound_pairs_never_proves_a_pair_that_dips_inside():
     rel[0, 0, 0], rel[0, 1, 0] = -2.0, 4.0
     res = bound_pairs(rel, np.array([[1.0]]))
     assert res.violated[0] and res.distance_m[0] == pytest.approx(0.0, abs=2e-3)
+
+
+def _narrow_dip(radius: float, at: float, depth_m: float, curvature: float) -> np.ndarray:
+    """Relative position r(u) = (radius - depth + curvature (u - at)^2, 0, 0): inside the radius only on a
+    narrow stretch around `at`, far outside everywhere else (ascending coefficients, (1, 6, 3))."""
+    rel = np.zeros((1, 6, 3))
+    rel[0, 0, 0] = radius - depth_m + curvature * at * at
+    rel[0, 1, 0] = -2.0 * curvature * at
+    rel[0, 2, 0] = curvature
+    return rel
+
+
+def test_settling_the_sign_alone_still_finds_a_narrow_dip():
+    # Inside the radius only for |u - 0.3| < 0.005: the ends and the average say clear, the smallest
+    # Bernstein coefficient does not; the halving must go on until it finds the dip.
+    res = bound_pairs(_narrow_dip(1.5, 0.3, 0.01, 400.0), np.array([[1.5]]), tol_m=np.inf)
+    assert res.violated[0] and res.distance_m[0] < 1.5
+
+
+def test_a_pair_undecided_at_the_finest_step_counts_as_violated():
+    # Two halvings cannot reach the dip: not proven, so violated (never a proof by running out of depth).
+    res = bound_pairs(_narrow_dip(1.5, 0.3, 0.01, 400.0), np.array([[1.5]]), tol_m=np.inf, max_depth=2)
+    assert res.violated[0]
+
+
+def test_a_large_fleet_broad_phase_keeps_every_pair_within_the_radius():
+    # 90 drones in a row 2.5 m apart (over 64 x 64 pairs: the k-d tree path): every neighbour pair is
+    # inside 3 m, none beyond the next neighbour.
+    breaks = np.array([0.0, 4.0])
+    c = np.zeros((6, 1, 90, 3))
+    c[-1, 0, :, 0] = 2.5 * np.arange(90)
+    c[-1, 0, :, 2] = 20.0
+    c[-2, 0, :, 1] = 0.5                          # all drifting together at 0.5 m/s
+    grid = make_grid(0.0, 4.0, [breaks], 1.0)
+    cl = check_clearance(expand_pieces(breaks, c, grid), None, 3.0)
+    pairs = {(min(i, j), max(i, j)) for i, j, _t, _d, _ in cl.violations}
+    assert pairs == {(i, i + 1) for i in range(89)}

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from choreography.compile import compile_show
-from choreography.contingency.proof import prove_plan
+from choreography.contingency.proof import Nominal, prove_departure, prove_plan
 from choreography.showfile import write_show
 from choreography.source import parse_show
 from tests.conftest import ROOT, SIMPLE_FORMATIONS, show_text
@@ -49,6 +49,22 @@ def test_a_route_moved_onto_another_drone_is_refuted(small):
     assert any("fleet return" in x and "drone 1" in x and "drone 2" in x for x in lines), lines
 
 
+def test_a_route_onto_a_drone_flying_the_show_fails_that_drone_alone(small):
+    # Single departure: drone 2's first leg ends where drone 1 (flying the show) is at that instant; drone 2
+    # is refuted, the others not.
+    plan = small.contingency
+    dep = plan.departures[int(plan.return_windows[1].picks[0])]
+    shape = plan.shapes[dep.shape]
+    leg = shape.legs[0]
+    wp = shape.waypoints.copy()
+    wp[1, 1:] = small.positions_at(dep.depart_s + leg.t0_s + leg.duration_s)[0]
+    bad = _with_shape(small, dep.shape, waypoints=wp)
+    single = prove_departure(Nominal(bad), dep.kind, dep.depart_s, bad.contingency.shapes[dep.shape],
+                             plan.separation_m, limits=False)
+    assert {f.drone for f in single.failures} == {1}
+    assert not single.ok[1] and single.ok[[0, 2, 3]].all()
+
+
 def test_a_departure_before_its_window_closes_is_refused(small):
     plan = small.contingency
     deps = list(plan.departures)
@@ -58,13 +74,14 @@ def test_a_departure_before_its_window_closes_is_refused(small):
     assert not proof.passed and any("before the window's last abort instant" in x for x in proof.problems)
 
 
-def test_a_leg_too_fast_for_the_vehicle_is_refused(small):
+@pytest.mark.parametrize("faster", [3.0, 1.25])
+def test_a_leg_too_fast_for_the_vehicle_is_refused(small, faster):
     plan = small.contingency
     dep = plan.departures[int(plan.return_windows[0].picks[0])]
     shape = plan.shapes[dep.shape]
     legs = list(shape.legs)
-    legs[0] = dataclasses.replace(legs[0], breaks=legs[0].breaks / 3.0, coeffs=legs[0].coeffs *
-                                  (3.0 ** np.arange(3, -1, -1))[:, None])          # the same leg, three times faster
+    legs[0] = dataclasses.replace(legs[0], breaks=legs[0].breaks / faster, coeffs=legs[0].coeffs *
+                                  (faster ** np.arange(3, -1, -1))[:, None])          # the same leg, faster
     proof = prove_plan(_with_shape(small, dep.shape, legs=tuple(legs)))
     assert not proof.passed and any("exceeds the limit" in x for x in proof.failure_lines(limit=50))
 
