@@ -11,6 +11,7 @@ import asyncio
 import json
 import time
 
+import numpy as np
 import pytest
 
 from choreography.compile import compile_show
