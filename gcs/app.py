@@ -12,7 +12,13 @@ Layout (dark, for a night show; fits 1280x800 without scrolling the board):
 - left, the selected drone (`panels.drone`: details, its commands) and tabs for the fleet
   commands in tiers (`panels.commands`), the plots and the radios and event log;
 - centre, the 3-D view (`scene`): the fleet in its lights, halos on precautions, the selected
-  drone's path; a click selects.
+  drone's path and the route it would fly if it aborted now (`abort_route`: the show on to its
+  window's departure, then the compiled plan's return-home route, in orange); a click selects.
+
+The dashboard is served through `access.DashboardAccess`: only a browser given this run's token,
+on the dashboard's own page, gets anything (refusals go to the event log), and every command
+control asks `may_command(client)`, which by default re-checks that client's own WebSocket
+handshake against the same gate.
 """
 
 from __future__ import annotations
@@ -24,12 +30,13 @@ from pathlib import Path
 
 import numpy as np
 
-from choreography.showfile import Show
+from choreography.showfile import Show, route_trajectory
 from link import _dialect as d
 from link.clock import Clock
 from link.keys import MasterKey
 from link.udp import GroundEndpoint
 
+from .access import DashboardAccess, new_token
 from .alarms import toasts
 from .audio import AudioPanel
 from .fleet import COLOURS, COMMAND_NAMES, NETWORK_SIZE, RED, Event, FleetRegistry, HealthConfig
@@ -41,6 +48,8 @@ YELLOW_TOAST_S = 12.0
 """How long toasts stay (the alarm list keeps every alarm; a toast only draws the eye to it)."""
 PLOT_EVERY = 5
 """Redraws between plot updates (2 Hz: the plots are for trends)."""
+ROUTE_STEP_S = 0.5
+"""Sampling step of the drawn abort route, s."""
 
 
 class GroundStation:
@@ -56,12 +65,15 @@ class GroundStation:
         log_path: event log file.
         gui: serve the dashboard (False: headless, the link and registry only).
         config: the health monitor's thresholds.
-        may_command: whether a dashboard client may command the fleet (asked on every command).
+        access: who may use the dashboard (default: a fresh token on `http_host`).
+        may_command: whether a dashboard client may command the fleet (asked on every command and on
+            acknowledging alarms; default `access.may_command`: the client's handshake passed the gate).
     """
 
     def __init__(self, show: Show, master: MasterKey, clock: Clock, links: list[tuple[str, int]],
                  http_host: str = "127.0.0.1", http_port: int = 8080, log_path: str | Path | None = None,
-                 gui: bool = True, config: HealthConfig = HealthConfig(), may_command=lambda client: True):
+                 gui: bool = True, config: HealthConfig = HealthConfig(), access: DashboardAccess | None = None,
+                 may_command=None):
         self.show = show
         self.clock = clock
         self.registry = FleetRegistry(clock, bytes.fromhex(show.source_sha256)[:8], show.n_drones, config)
@@ -70,13 +82,17 @@ class GroundStation:
                                        on_message=self._on_message)
         self.http_host, self.http_port = http_host, http_port
         self.log_path = Path(log_path) if log_path else None
-        self.may_command = may_command
+        self.access = access or DashboardAccess(http_host, new_token())
+        self.may_command = may_command or self.access.may_command
+        self._refusals_logged = (0, -1e18)
         self._logged = 0
         self._loop: asyncio.AbstractEventLoop | None = None
         self.server = None
         self.gui = gui
         self.link_addrs: list[tuple[str, int]] = []
         self._redraws = 0
+        self._sent: dict[int, object] = {}
+        """Sequence number -> the command's messages for one drone (drone -> list), to repeat them."""
         self.audio: AudioPanel | None = None
 
     @property
@@ -109,8 +125,9 @@ class GroundStation:
         code = getattr(d, f"NS_CMD_{name.upper()}")
         targets = tuple(n for n in (drones or sorted(self.registry.drones)) if n <= NETWORK_SIZE)
         pending = self.registry.new_command(name, targets)
+        self._remember(pending.seq, lambda n: [d.MAVLink_ns_fleet_command_message(pending.seq, n, code)])
         for n in targets:
-            self.endpoint.send(n, [d.MAVLink_ns_fleet_command_message(pending.seq, n, code)])
+            self.endpoint.send(n, self._sent[pending.seq](n))
 
     def send_takeoff(self, t1: float, t2: float, path_id: int = 1) -> None:
         """takeoff(h, t1, n, t2) to every drone heard; h is the compiled take-off altitude.
@@ -122,6 +139,7 @@ class GroundStation:
                                             effect_after=self.clock.now() + (t1 - self.clock.utc()))
         msg = d.MAVLink_ns_takeoff_message(int(t1 * 1000), int(t2 * 1000), pending.seq,
                                            int(round(self.show.takeoff_altitude_m * 100)), 0, path_id)
+        self._remember(pending.seq, lambda n: [msg])
         for n in targets:
             self.endpoint.send(n, [msg])
 
@@ -137,8 +155,35 @@ class GroundStation:
         o = self.show.origin
         msg = d.MAVLink_ns_origin_sync_message(int(o.lat_deg * 1e7), int(o.lon_deg * 1e7), int(o.amsl_m * 1000),
                                                pending.seq, int(round(self.show.heading_deg * 100)) % 36000, 0)
+        self._remember(pending.seq, lambda n: [msg])
         for n in targets:
             self.endpoint.send(n, [msg])
+
+    def _remember(self, seq: int, messages) -> None:
+        self._sent[seq] = messages
+        for old in [s for s in self._sent if s not in self.registry.commands]:
+            del self._sent[old]                          # the registry forgot it: nothing to repeat
+
+    def repeat_unanswered(self, seq: int) -> tuple[int, ...]:
+        """Send command `seq` again, under the same sequence number, to its drones that have not answered.
+
+        A datagram or its answer lost on every radio leaves a command unanswered; a drone answers a repeat
+        again and obeys it once (`onboard.live`). Returns the drones it went to again.
+        """
+        cmd, messages = self.registry.commands.get(seq), self._sent.get(seq)
+        if cmd is None or messages is None:
+            return ()
+        again = tuple(n for n in cmd.drones if n not in cmd.acks)
+        for n in again:
+            self.endpoint.send(n, messages(n))
+        return again
+
+    @property
+    def url(self) -> str | None:
+        """The dashboard's address with its token (None before `start`, or headless)."""
+        if self.server is None:
+            return None
+        return self.access.url(self.server.get_port())
 
     def in_loop(self, fn, *args) -> None:
         """Run fn on the link's loop (GUI callbacks come from viser's thread)."""
@@ -192,14 +237,12 @@ class GroundStation:
     # ------------------------------------------------------------------ dashboard (viser)
 
     def _build_gui(self) -> None:
-        import viser
-
         from .panels.board import BoardPanel
         from .panels.commands import CommandsPanel
         from .panels.drone import DronePanel
         from .scene import FleetScene
 
-        self.server = server = viser.ViserServer(host=self.http_host, port=self.http_port, verbose=False)
+        self.server = server = self.access.serve(self.http_port, verbose=False)
         gui = server.gui
         gui.configure_theme(dark_mode=True, show_logo=False, show_share_button=False, control_width="large",
                             titlebar_content=None)
@@ -209,7 +252,7 @@ class GroundStation:
         main.set_width(430)
         self.h_board = BoardPanel(gui, server)
         ack = gui.add_button("acknowledge alarms", color="gray")
-        ack.on_click(lambda _: self.monitor.alarms.acknowledge())
+        ack.on_click(lambda e: self.monitor.alarms.acknowledge() if self.may_command(e.client) else None)
         self.h_commands = CommandsPanel(gui, self, self.may_command)
         self.h_commands.add_acks(gui)
         left = gui.add_panel()
@@ -231,6 +274,7 @@ class GroundStation:
         # The music follows the show clock once the take-off is scheduled (rehearsals: the simulated clock).
         self.audio = AudioPanel(gui, self.show.music) if self.show.music is not None else None
         self._selected_drawn: int | None = None
+        self._route_key: tuple[int, int] | None = None
 
     def redraw(self) -> None:
         """One update: the monitor, every panel, the toasts and the event log (the monitor headless too)."""
@@ -246,6 +290,8 @@ class GroundStation:
         if sel != self._selected_drawn:
             self.scene.select(sel)
             self._selected_drawn = sel
+        sched = self.registry.schedule
+        self._draw_route(sel, float(self.show.segments.show_time(self.clock.utc(), *sched)) if sched else None)
         self.h_board.update(board_payload(self.show, snap, self.monitor.alarms, self.registry.schedule, sel))
         self.h_commands.update(self.clock.now())
         self.h_drone.update(self.registry, snap, plots=self._redraws % PLOT_EVERY == 0)
@@ -255,6 +301,16 @@ class GroundStation:
         self._notify_and_log(snap.raised)
         if self.audio is not None:
             self._play_music()
+
+    def _draw_route(self, sel: int | None, t_show: float | None) -> None:
+        """The selected drone's return-home route if it aborted now (redrawn when it changes, at most once a
+        second: the stretch of show before the departure shortens as time runs)."""
+        key = None if sel is None or t_show is None else (sel, int(t_show))
+        if key == self._route_key:
+            return
+        self._route_key = key
+        got = abort_route(self.show, sel, t_show, "return") if key is not None else None
+        self.scene.set_route(None if got is None else got[0])
 
     def _play_music(self) -> None:
         sched, utc = self.registry.schedule, self.clock.utc()
@@ -282,10 +338,15 @@ class GroundStation:
     def _draw_links(self, snap: Snapshot) -> None:
         now = self.clock.now()
         lines = []
-        for st, rs in zip(self.endpoint.receiver.stats, snap.radios):
+        sends = self.endpoint.send_report()
+        for i, (st, rs) in enumerate(zip(self.endpoint.receiver.stats, snap.radios)):
             heard = f"{now - st.last_heard:.1f} s ago" if st.last_heard is not None else "never"
+            why = ", ".join(f"{html.escape(r)} {n}" for r, n in sorted(st.rejected.items(), key=lambda kv: -kv[1])[:4])
+            errors = (f"; **{sends[i]['errors']} send errors** ({html.escape(sends[i]['last_error'] or '')})"
+                      if sends[i]["errors"] else "")
             lines.append(f"- radio {rs.radio}: **{rs.state}**, {rs.loss:.0%} lost (last seconds); {st.packets} packets, "
-                         f"{st.duplicates} duplicates, {st.lost} lost, {st.rejected_total} rejected; last heard {heard}")
+                         f"{st.duplicates} duplicates, {st.lost} lost, {st.rejected_total} rejected"
+                         + (f" ({why})" if why else "") + f"; last heard {heard}{errors}")
         text = "**Radios**\n\n" + "\n".join(lines)
         if text != self.h_links.content:
             self.h_links.content = text
@@ -297,7 +358,17 @@ class GroundStation:
         for a in snap.raised:
             self.registry.events.append(Event(a.raised_utc, a.drone, "alarm", f"{COLOURS[a.severity]} alarm: {a.text}"))
 
+    def _note_refusals(self) -> None:
+        """Refused dashboard connections go to the event log (at most one line every 10 s)."""
+        count, at = self._refusals_logged
+        now = self.clock.now()
+        if self.access.refused > count and now - at >= 10.0:
+            self.registry.note("rejected", f"dashboard refused {self.access.refused - count} request(s): "
+                                           f"{self.access.last_refusal}")
+            self._refusals_logged = (self.access.refused, now)
+
     def _notify_and_log(self, raised) -> None:
+        self._note_refusals()
         new = self.registry.events[self._logged:]
         self._logged = len(self.registry.events)
         if new and self.log_path is not None:
@@ -311,3 +382,30 @@ class GroundStation:
             for client in self.server.get_clients().values():
                 client.add_notification(title, body, color=_TOAST_COLOUR.get(sev, "yellow"),
                                         auto_close_seconds=RED_TOAST_S if sev >= RED else YELLOW_TOAST_S)
+
+
+def abort_route(show: Show, drone: int, t_show: float, kind: str,
+                step_s: float = ROUTE_STEP_S) -> tuple[np.ndarray, float, float] | None:
+    """The points of the route a drone would fly if it aborted at `t_show`, for the 3-D view: the show
+    on to its window's departure, then the plan's stored route to the ground.
+
+    Args:
+        show: the compiled show (with its plan).
+        drone: drone number, from 1.
+        t_show: show time of the abort, s.
+        kind: `return` or `landing`.
+        step_s: sampling step, s.
+
+    Returns:
+        (points (M, 3) m in the show frame, departure s, end s), or None when there is no such drone or
+        the plan has no route there (once the landing has started, the show's own landing is the way down).
+    """
+    plan = show.contingency
+    if plan is None or not 1 <= drone <= show.n_drones or not plan.covers(t_show):
+        return None
+    window, tr = route_trajectory(show, kind, drone - 1, t_show)
+    before = np.arange(max(t_show, 0.0), window.depart_s, step_s)
+    after = np.arange(window.depart_s, tr.breaks[-1], step_s)
+    pts = np.vstack([show.trajectories[drone - 1].evaluate(np.append(before, window.depart_s)),
+                     tr.evaluate(np.append(after, tr.breaks[-1]))])
+    return pts, window.depart_s, float(tr.breaks[-1])

@@ -40,7 +40,7 @@ from link.air import LINK_FAULT_KINDS, Air, LinkFault, LinkFaultError, check_rad
 from link.clock import ScaledClock
 from link.errors import LinkError
 from link.keys import init_master, load_master, provision_drone
-from onboard.batch import separation_failure
+from onboard.flown import FlownSeparation, separation_failure
 
 from .app import GroundStation
 from .fleet import COLOURS
@@ -237,6 +237,8 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
     gs = GroundStation(show, master, clock, [("127.0.0.1", 0)] * RADIOS, http_port=cfg.http_port,
                        log_path=tmp / "events.log", gui=not cfg.headless)
     await gs.start()
+    if gs.url is not None:
+        print(f"dashboard on {gs.url}", flush=True)
     schedule: dict[str, float] = {}
     report_extra: dict = {}
     air = None
@@ -255,7 +257,8 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
     procs = []
     for k in range(1, n + 1):
         argv = [sys.executable, "-m", "choreography.cli", "emulate", str(nshow), "--live", "--drone", str(k),
-                "--keys", str(keys[k - 1]), "--gcs", gcs, "--speed", str(cfg.speed), "--anchor", f"{now}:{now}",
+                "--keys", str(keys[k - 1]), "--gcs", gcs, "--bind", "127.0.0.1", "--speed", str(cfg.speed),
+                "--anchor", f"{now}:{now}",
                 "--clock-offset-ms", f"{offsets[k - 1]:.4f}", "--state-dir", str(tmp / f"d{k}"),
                 "--report-file", str(tmp / f"d{k}.json"), "--seed", str(cfg.seed + k),
                 "--wind", ",".join(f"{w:.6f}" for w in wind)]
@@ -274,6 +277,7 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
         await _wait(signals, lambda: all(v.flags & d.NS_LL_PREFLIGHT_OK for v in gs.registry.drones.values()),
                     60.0, "the pre-flight checks", procs)
         gs.send_origin_sync()
+        origin = max(gs.registry.commands)
         if cfg.start_utc is None:
             t1 = math.ceil((clock.utc() + cfg.start_in_s) / 0.02) * 0.02
         else:
@@ -287,8 +291,11 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
         print(f"rehearsal: {n} drones, take-off at simulated UTC {t1:.3f}, path at {t2:.3f} "
               f"(speed {cfg.speed:g}x)", flush=True)
         take = max(gs.registry.commands)
+        # A command or its answer lost on both radios is sent again (same sequence number: obeyed once).
         await _wait(signals, lambda: len(gs.registry.commands[take].acks) == n, 30.0, "takeoff acknowledgements",
-                    procs)
+                    procs, missing=lambda: "none from drone(s) " + ", ".join(
+                        str(k) for k in range(1, n + 1) if k not in gs.registry.commands[take].acks),
+                    repeat=lambda: (gs.repeat_unanswered(origin), gs.repeat_unanswered(take)))
         refused = {k: why for k, (r, why) in gs.registry.commands[take].acks.items() if r != "accepted"}
         if refused:
             raise RehearsalError(f"takeoff refused by drone(s) {', '.join(f'{k} ({w})' for k, w in refused.items())}")
@@ -347,9 +354,9 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
         failures.append(f"the emulation fell {report['max_lag_ms'] / 1000:.1f} s (simulated) behind the shared clock")
     if report["min_separation_flown_m"] is not None and schedule:
         t_show = float(show.segments.show_time(report["min_separation_flown_true_utc"], schedule["t1"], schedule["t2"]))
-        report["min_separation_flown_t"] = round(t_show, 2)
+        report["min_separation_t"] = round(t_show, 2)
         unsafe = separation_failure(show.min_separation_m, report["min_separation_flown_m"],
-                                    tuple(report["min_separation_flown_pair"]), t_show)
+                                    tuple(report["min_separation_pair"]), t_show)
         if unsafe:
             failures.append(unsafe)
     report["failures"] = failures
@@ -416,9 +423,15 @@ async def _land_all(gs: GroundStation, clock, cfg: RehearsalConfig, procs, signa
         print(f"rehearsal: stopping without waiting for the landing ({exc})", flush=True)
 
 
-async def _wait(signals: _Signals, cond, wall_timeout: float, what: str, procs) -> None:
+async def _wait(signals: _Signals, cond, wall_timeout: float, what: str, procs, missing=None, repeat=None,
+                every_s: float = 0.5) -> None:
+    """Wait until `cond()`; `missing()` says what is still missing on a timeout; `repeat()` runs every `every_s`."""
     end = time.monotonic() + wall_timeout
+    again = time.monotonic() + every_s
     while not cond():
+        if repeat is not None and time.monotonic() >= again:
+            repeat()
+            again = time.monotonic() + every_s
         if (name := signals.take()) is not None:
             raise _Interrupted(name)
         dead = [k + 1 for k, p in enumerate(procs) if p.poll() is not None]
@@ -427,7 +440,7 @@ async def _wait(signals: _Signals, cond, wall_timeout: float, what: str, procs) 
             raise RehearsalError(f"drone {dead[0]}'s process exited ({err[-1] if err else 'no message'}) "
                                  f"while waiting for {what}")
         if time.monotonic() > end:
-            raise RehearsalError(f"timed out waiting for {what}")
+            raise RehearsalError(f"timed out waiting for {what}" + (f" ({missing()})" if missing is not None else ""))
         await asyncio.sleep(0.05)
 
 
@@ -444,15 +457,11 @@ def _report(show, tmp: Path, gs: GroundStation) -> dict:
     for k, v in drones.items():
         for t, p in v.get("track", {}).items():
             grid.setdefault(t, []).append((int(k), p))
-    flown, flown_pair, flown_t = math.inf, (0, 0), None
+    flown = FlownSeparation()                                   # timed in true UTC here, show time below
     for t, pts in grid.items():
         if len(pts) >= 2:
-            a = np.array([p for _, p in pts])
-            dist = np.linalg.norm(a[:, None] - a[None], axis=-1) + np.eye(len(a)) * 1e9
-            i, j = np.unravel_index(int(np.argmin(dist)), dist.shape)
-            if dist[i, j] < flown:
-                pair = sorted((pts[i][0], pts[j][0]))
-                flown, flown_pair, flown_t = float(dist[i, j]), (pair[0], pair[1]), float(t)
+            flown.update(np.array([p for _, p in pts]), np.array([k for k, _ in pts]), float(t),
+                         np.ones(len(pts), bool))          # a drone's track holds only its airborne samples
     links = []
     for i, st in enumerate(gs.endpoint.receiver.stats):
         # Drone -> ground as the ground station counted it, and ground -> drone as the drones counted it.
@@ -481,9 +490,8 @@ def _report(show, tmp: Path, gs: GroundStation) -> dict:
         "max_lag_ms": max((v.get("max_lag_ms", 0.0) for v in drones.values()), default=None),
         "step_cpu_ms": (round(float(np.mean(cpu)), 4)
                         if (cpu := [v["step_cpu_ms"] for v in drones.values() if v.get("step_cpu_ms")]) else None),
-        "min_separation_flown_m": flown if math.isfinite(flown) else None,
-        "min_separation_flown_pair": list(flown_pair) if math.isfinite(flown) else None,
-        "min_separation_flown_true_utc": flown_t,
+        **flown.report(),
+        "min_separation_flown_true_utc": flown.t_s if math.isfinite(flown.distance_m) else None,
         "min_separation_required_m": show.min_separation_m,
         "min_separation_planned_m": show.validation.closest[0].distance_m if show.validation.closest else None,
         "link": links,

@@ -46,7 +46,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--drone", type=int, help="live: this drone's number")
     p.add_argument("--keys", help="live: this drone's key file")
     p.add_argument("--speed", type=float, default=1.0, help="live: simulated seconds per wall second")
-    p.add_argument("--state-dir", help="live: where the link counter epoch and the flight log go")
+    p.add_argument("--state-dir", help="live: where the flight log goes (a private directory, created 0700)")
+    p.add_argument("--bind", metavar="HOST", help="live: local address of the drone's sockets (default: all "
+                   "interfaces, so a ground station on another machine is reachable)")
     p.add_argument("--anchor", help="live: WALL:UTC seconds shared by a rehearsal's processes (with --speed)")
     p.add_argument("--clock-offset-ms", type=float, default=0.0, help="live: this drone's clock error")
     p.add_argument("--report-file", help="live: JSON report written on exit")
@@ -130,11 +132,12 @@ def cmd_emulate(args: argparse.Namespace) -> int:
         print(f"{k:>5} {fmt(v['rms_error_m'], 7)} {fmt(v['max_error_m'], 7)} {fmt(v['max_velocity_error_mps'], 9)}"
               f"  {v['final_state']}{' (' + causes[-1] + ')' if causes else ''}"
               f"{'' if v['landed_on_pad'] or v['final_state'] != 'landed' else ' OFF PAD'}")
-    flown = report["min_separation_flown_m"]
-    if flown is not None:
-        at = report["min_separation_flown_at"]
-        print(f"closest approach flown: {flown:.2f} m (drones {at['drones'][0]} and {at['drones'][1]} at "
-              f"t={at['t']:.1f} s; safety.min_separation {show.min_separation_m:g} m)")
+    if report["min_separation_flown_m"] is not None:
+        a, b = report["min_separation_pair"]
+        planned = report["min_separation_planned_m"]
+        print(f"flown separation: {report['min_separation_flown_m']:.2f} m between drones {a} and {b} at "
+              f"t={report['min_separation_t']:.2f} s (true positions; the show's planned minimum "
+              f"{planned:.2f} m, required {show.min_separation_m:g} m)" if planned is not None else "")
     if args.report:
         print(f"report: {args.report}")
     for line in report["failures"]:
@@ -192,6 +195,7 @@ def _live(args: argparse.Namespace, show, cfg) -> int:
             raise OnboardError(f"--anchor {args.anchor!r}: expected WALL:UTC seconds") from None
         anchor = (wall, utc)
     asyncio.run(run_live(show, args.drone, args.keys, addrs, cfg, speed=args.speed, state_dir=args.state_dir,
-                         anchor=anchor, clock_offset_ms=args.clock_offset_ms, report_file=args.report_file))
+                         anchor=anchor, clock_offset_ms=args.clock_offset_ms, report_file=args.report_file,
+                         bind_host=args.bind))
     return 0
 

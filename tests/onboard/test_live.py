@@ -6,24 +6,24 @@ to it: the outcome does not depend on how fast this machine is or how loaded."""
 from __future__ import annotations
 
 import asyncio
+import json
+import stat
 import time
 
 import pytest
 
-from choreography.compile import compile_show
-from choreography.source import parse_show
 from link import _dialect as d
 from link.clock import ManualClock
+from link.errors import KeyFileError
 from link.keys import init_master, load_master, provision_drone
 from link.udp import GroundEndpoint
 from onboard.live import LiveDrone
 from onboard.vehicle import FleetConfig
-from tests.conftest import ROOT
 
 
 @pytest.fixture(scope="module")
-def show():
-    return compile_show(parse_show(ROOT / "shows" / "singapore16.toml"))
+def show(singapore16):
+    return singapore16
 
 
 def test_live_drone_takes_off_on_command_and_lands_when_told(show, tmp_path):
@@ -44,12 +44,22 @@ def test_live_drone_takes_off_on_command_and_lands_when_told(show, tmp_path):
 
         ground = GroundEndpoint(master, clock, [("127.0.0.1", 0), ("127.0.0.1", 0)], drones=[3], on_message=on_msg)
         addrs = await ground.start()
-        live = LiveDrone(show, 3, key_file, addrs, FleetConfig(seed=1), clock, state_dir=tmp_path / "state")
+        live = LiveDrone(show, 3, key_file, addrs, FleetConfig(seed=1), clock, state_dir=tmp_path / "state",
+                         bind_host="127.0.0.1")
+        with pytest.raises(KeyFileError, match="in use by another running process"):
+            LiveDrone(show, 3, key_file, addrs, FleetConfig(seed=1), clock, bind_host="127.0.0.1")
         stop = asyncio.Event()
         task = asyncio.create_task(live.run(stop))
 
+        beat = d.MAVLink_heartbeat_message(d.MAV_TYPE_GCS, d.MAV_AUTOPILOT_INVALID, 0, 0, d.MAV_STATE_ACTIVE, 3)
+        next_beat = [clock.utc()]
+
         async def settle():
-            # Let the drone step to the clock and the datagrams of both sides arrive.
+            # As a ground station does, a heartbeat each (simulated) second; then let the drone step to the
+            # clock and the datagrams of both sides arrive.
+            if clock.utc() >= next_beat[0]:
+                ground.send(3, [beat])
+                next_beat[0] = clock.utc() + 1.0
             while live.fleet.t + live.fleet.dt_ctrl <= clock.utc() and not task.done():
                 await asyncio.sleep(0.001)
             for _ in range(3):
@@ -83,6 +93,9 @@ def test_live_drone_takes_off_on_command_and_lands_when_told(show, tmp_path):
             ground.send(3, [d.MAVLink_ns_fleet_command_message(8, 3, d.NS_CMD_LAND)])
             await until(lambda: any(a.seq == 8 for a in acks), "the land ack")
             assert [a for a in acks if a.seq == 8][0].result == d.NS_RESULT_ACCEPTED
+            # A retransmission (its ack was lost, say) is answered again but obeyed once.
+            ground.send(3, [d.MAVLink_ns_fleet_command_message(8, 3, d.NS_CMD_LAND)])
+            await until(lambda: sum(a.seq == 8 for a in acks) == 2, "the second land ack")
             await until(lambda: status[-1].mode == d.NS_MODE_LANDED, "touch-down", sim_s=60.0)
             # A takeoff for someone else is ignored; one that is too early for the take-off is refused.
             ground.send(3, [d.MAVLink_ns_takeoff_message(0, 0, 9, 2500, 5, 1)])
@@ -90,11 +103,31 @@ def test_live_drone_takes_off_on_command_and_lands_when_told(show, tmp_path):
             await until(lambda: any(a.seq == 10 for a in acks), "the abort ack")
             assert not any(a.seq == 9 for a in acks)
             assert ground.receiver.stats[0].packets > 10 and ground.receiver.stats[1].duplicates > 10
+            session = ground.session_of(3)
         finally:
             stop.set()
             await task
             ground.close()
+        return live, session
 
-    asyncio.run(main())
-    log = (tmp_path / "state" / "drone_003.log").read_text()
+    live, session = asyncio.run(main())
+    audit = live.report()["commands_accepted"]
+    assert [(c["command"], c["seq"]) for c in audit] == [("takeoff", 7), ("land", 8)]
+    refused = live.report()["commands_refused"]
+    assert [(c["command"], c["seq"], c["reason"]) for c in refused] == [("abort", 10, "already flying")]
+    # Each command names the session it came in, one the drone established; the ground's last is the drone's
+    # last. (The heartbeat keeps one session; the count is not asserted.)
+    sessions = live.report()["sessions"]
+    assert sessions[-1] == session and all(c["session"] in sessions for c in audit)
+    assert all(abs(c["utc"] - time.time()) < 3600 * 20 for c in audit)
+    assert live.report()["send"][0]["errors"] == 0
+    log_file = tmp_path / "state" / "drone_003.log"
+    log = log_file.read_text()
     assert '"mode":"takeoff"' in log and '"operator command"' in log
+    logged = [json.loads(line) for line in log.splitlines() if '"command"' in line]
+    assert [(e["command"], e["seq"], e["result"]) for e in logged] == [
+        ("takeoff", 7, "accepted"), ("land", 8, "accepted"), ("abort", 10, "refused")]
+    assert stat.S_IMODE(log_file.stat().st_mode) == 0o600 and stat.S_IMODE(log_file.parent.stat().st_mode) == 0o700
+    # The lock went with the drone: the key can be used again.
+    LiveDrone(show, 3, key_file, [("127.0.0.1", 9)], FleetConfig(seed=1), ManualClock(0.0, time.time()),
+              bind_host="127.0.0.1")._key_lock.release()

@@ -1,0 +1,61 @@
+"""The ground station without its page: a command repeated to the drones that did not answer, same sequence number;
+the abort routes drawn for a selected drone."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from choreography.compile import compile_show
+from choreography.showfile import route_trajectory
+from choreography.source import parse_show
+from gcs.app import GroundStation, abort_route
+from link import _dialect as d
+from link.clock import ManualClock
+from link.keys import MasterKey
+from tests.conftest import ROOT
+
+
+def test_repeat_unanswered_resends_the_same_command_to_the_silent_drones_only():
+    show = compile_show(parse_show(ROOT / "shows" / "singapore16.toml"))
+    gs = GroundStation(show, MasterKey(1, bytes(32)), ManualClock(), [("127.0.0.1", 0)], gui=False)
+    sent: list[tuple[int, list]] = []
+    gs.endpoint.send = lambda n, msgs: sent.append((n, msgs)) or 1
+    gs.send_command("land", (1, 2, 3))
+    land = next(c for c in gs.registry.commands.values() if c.command == "land")
+    assert [n for n, _ in sent] == [1, 2, 3]
+    sent.clear()
+    gs.registry.on_ack(2, d.MAVLink_ns_command_ack_message(land.seq, d.NS_CMD_LAND, d.NS_RESULT_ACCEPTED, b""))
+    assert gs.repeat_unanswered(land.seq) == (1, 3)
+    assert [(n, m.seq, m.target_system, m.command) for n, (m,) in sent] == [
+        (1, land.seq, 1, d.NS_CMD_LAND), (3, land.seq, 3, d.NS_CMD_LAND)]
+    sent.clear()
+    gs.registry.on_ack(1, d.MAVLink_ns_command_ack_message(land.seq, d.NS_CMD_LAND, d.NS_RESULT_REJECTED, b"no"))
+    gs.registry.on_ack(3, d.MAVLink_ns_command_ack_message(land.seq, d.NS_CMD_LAND, d.NS_RESULT_ACCEPTED, b""))
+    assert gs.repeat_unanswered(land.seq) == () and not sent      # a refusal is an answer too
+    assert gs.repeat_unanswered(9999) == ()                         # never sent
+    # The registry keeps the recent commands only: what it forgot is not repeated either.
+    for _ in range(300):
+        gs.send_command("land", (1,))
+    assert land.seq not in gs.registry.commands and gs.repeat_unanswered(land.seq) == ()
+    assert len(gs._sent) <= len(gs.registry.commands)
+
+
+@pytest.mark.parametrize("kind", ["return", "landing"])
+def test_abort_route_runs_from_the_drone_to_the_ground(singapore16, kind):
+    show = singapore16
+    for t in (5.0, 60.0, 200.0):
+        pts, depart, end = abort_route(show, 7, t, kind)
+        assert pts.shape[1:] == (3,) and len(pts) >= 2
+        assert np.allclose(pts[0], show.trajectories[6].evaluate(t), atol=1e-9)           # from where it is now
+        assert pts[-1, 2] == pytest.approx(0.0, abs=1e-9)                                 # down on the ground
+        if kind == "return":
+            assert np.allclose(pts[-1], show.home[6], atol=1e-9)
+        dep, tr = route_trajectory(show, kind, 6, t)
+        assert depart == dep.depart_s >= t - 1e-9 and end == pytest.approx(tr.breaks[-1])
+        # After the departure the points are the stored route's, not the show's.
+        after = np.arange(depart, end, 0.5)
+        assert np.allclose(pts[-len(after) - 1:-1], tr.evaluate(after), atol=1e-9)
+    # Once the landing has started there is no route: the show's own landing is the way down.
+    assert abort_route(show, 7, show.segments.landing_start_s + 1.0, kind) is None
+    assert abort_route(show, 17, 60.0, kind) is None
