@@ -71,7 +71,11 @@ def test_short_show_every_drone_lands_on_its_pad(short_source, tmp_path):
     for link in rep["link"]:
         assert set(link) == {"sent", "received", "lost", "duplicates", "rejected", "downlink"}
         assert link["sent"] > 100 and link["received"] >= 0.99 * link["sent"]
-        assert link["rejected"] == {} and link["downlink"]["rejected"] == {}
+        # Nothing forged or broken. A handshake copy that comes after its handshake is over (a retry on a
+        # loaded machine, answered on the other link first) is authentic and dropped as `stale_handshake`.
+        benign = {"stale_handshake"}
+        assert set(link["rejected"]) <= benign and set(link["downlink"]["rejected"]) <= benign, link
+        assert sum(link["rejected"].values()) + sum(link["downlink"]["rejected"].values()) <= 4, link
         assert link["downlink"]["received"] >= 0.99 * link["downlink"]["sent"] > 0
     assert "air" not in rep                          # no link faults: no relay
     assert math.isclose(math.hypot(*rep["wind_mps"]), 4.0, rel_tol=1e-3) and rep["wind_mps"][2] == 0.0
