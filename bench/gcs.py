@@ -65,10 +65,15 @@ def _port() -> int:
         return s.getsockname()[1]
 
 
-def _status(n: int, t: float, p) -> object:
+def _status(n: int, t: float, p, show_hash=(0,) * 8, flags: int = 0) -> object:
     return d.MAVLink_ns_fleet_status_message(int(t * 1000), int(p[0] * 1000), int(p[1] * 1000), int(p[2] * 1000),
-                                             0, 0xABCDEF01, d.NS_LL_ARMED | d.NS_LL_PREFLIGHT_OK, 0, 24000, 30,
-                                             d.NS_MODE_PATH, 18, 6, 0, [0] * 8)
+                                             0, 0xABCDEF01, d.NS_LL_ARMED | d.NS_LL_PREFLIGHT_OK | flags, 0, 24000,
+                                             30, d.NS_MODE_PATH, 18, 6, 0, list(show_hash))
+
+
+def _hash(show) -> list[int]:
+    """The first 8 bytes of the show's hash, as the drones flying it report them."""
+    return list(bytes.fromhex(show.source_sha256)[:8])
 
 
 BASELINE = "a156263"
@@ -100,22 +105,52 @@ def _flying(show, rng, t_show: float = 40.0) -> np.ndarray:
     return show._bench_plan.positions(np.full(show.n_drones, t_show)) + rng.normal(0.0, 0.05, (show.n_drones, 3))
 
 
-def _timed(gs, n: int, rng, repeats: int = 20) -> tuple[float, float]:
-    """(median ms of ingest + redraw, median ms of the redraw alone) over `repeats` updates."""
-    full, redraw = [], []
+def _show_time(gs) -> float:
+    """The show time now by the schedule the station accepted (40 s when there is none)."""
+    if hasattr(gs.registry, "schedule"):
+        sched = gs.registry.schedule
+    else:                                                   # the dashboard before issue 16
+        sched = (gs.schedule.t1, gs.schedule.t2) if gs.schedule.t1 is not None else None
+    return float(gs.show.segments.show_time(time.time(), *sched)) if sched else 40.0
+
+
+def _schedule(gs, mod=None) -> None:
+    """A take-off accepted 40 s (and the path's start 38 s) ago: the fleet is flying its show."""
+    t1 = time.time() - 40.0
+    t2 = t1 + gs.show.segments.takeoff_end_s + 2.0
+    if mod is None:
+        gs.registry.schedule = (t1, t2)
+    else:
+        gs.schedule = mod.Schedule(t1, t2)
+
+
+def _timed(gs, n: int, rng, repeats: int = 20, flags: int = 0) -> tuple[float, float, float]:
+    """(median ms of ingest + redraw, median ms of the redraw alone, median ms of this thread's CPU for both)
+    over `repeats` updates."""
+    full, redraw, cpu = [], [], []
+    h = _hash(gs.show)
     for r in range(repeats):
         # The statuses are built first: making pymavlink messages is the drones' work, not the station's.
-        pos = _flying(gs.show, rng, 40.0 + 0.1 * r)
-        msgs = [_status(k, time.time(), pos[k - 1]) for k in range(1, n + 1)]
-        t0 = time.perf_counter()
+        pos = _flying(gs.show, rng, _show_time(gs))
+        msgs = [_status(k, time.time(), pos[k - 1], h, flags) for k in range(1, n + 1)]
+        c0, t0 = time.thread_time(), time.perf_counter()
         for k, m in enumerate(msgs, 1):
             gs.registry.on_status(k, m)
         t1 = time.perf_counter()
         gs.redraw()
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.thread_time()
         full.append(t2 - t0)
         redraw.append(t2 - t1)
-    return float(np.median(full)) * 1e3, float(np.median(redraw)) * 1e3
+        cpu.append(c2 - c0)
+    return float(np.median(full)) * 1e3, float(np.median(redraw)) * 1e3, float(np.median(cpu)) * 1e3
+
+
+def _ack_half(gs, n: int) -> None:
+    """A pre-flight check sent to every drone, half of them answered: a command line to keep up to date."""
+    pending = gs.registry.new_command("preflight_check", tuple(range(1, n + 1)))
+    for k in range(1, n + 1, 2):
+        gs.registry.on_ack(k, d.MAVLink_ns_command_ack_message(pending.seq, d.NS_CMD_PREFLIGHT_CHECK,
+                                                               d.NS_RESULT_ACCEPTED, b""))
 
 
 def update_cost(n: int, show, before) -> None:
@@ -123,12 +158,17 @@ def update_cost(n: int, show, before) -> None:
         gs = GroundStation(show, MASTER, SystemClock(), [("127.0.0.1", 0)], http_port=_port())
         await gs.start()
         rng = np.random.default_rng(0)
-        pos = _flying(show, rng)
+        _schedule(gs)
+        pos = _flying(show, rng, _show_time(gs))
+        h = _hash(show)
         for k in range(1, n + 1):
-            gs.registry.on_status(k, _status(k, time.time(), pos[k - 1]))
+            gs.registry.on_status(k, _status(k, time.time(), pos[k - 1], h))
         gs.h_drone.h_select.value = "1"                   # a selected drone: its details and plots are drawn
+        _ack_half(gs, n)
         gs.redraw()
-        ours, ours_redraw = _timed(gs, n, rng)
+        ours, ours_redraw, ours_cpu = _timed(gs, n, rng)
+        alarm, _, alarm_cpu = _timed(gs, n, rng, flags=d.NS_LL_RTK_LOST)     # every drone warns: N alarms
+        _timed(gs, n, rng, repeats=3)                                       # and the alarms clear
         # Naive scene: one node per drone, each moved on every update.
         nodes = [gs.server.scene.add_icosphere(f"naive/{k}", radius=0.3, position=(0.0, 0.0, 0.0))
                  for k in range(n)]
@@ -147,14 +187,16 @@ def update_cost(n: int, show, before) -> None:
         if before is not None:
             og = before.GroundStation(show, MASTER, SystemClock(), [("127.0.0.1", 0)], http_port=_port())
             await og.start()
+            _schedule(og, before)
             for k in range(1, n + 1):
-                og.registry.on_status(k, _status(k, time.time(), pos[k - 1]))
+                og.registry.on_status(k, _status(k, time.time(), pos[k - 1], h))
             og.redraw()
-            then, then_redraw = _timed(og, n, rng)
+            then, then_redraw, then_cpu = _timed(og, n, rng)
             og.close()
-            old = f"; before: {then:.1f} ms ({then_redraw:.1f} ms redraw), {then / ours:.1f}x ours"
+            old = f"; before: {then:.1f} ms ({then_redraw:.1f} ms redraw, CPU {then_cpu:.1f} ms), {then / ours:.1f}x ours"
         print(f"{n} drones: one full dashboard update {ours:.1f} ms ({ours_redraw:.1f} ms redraw, "
-              f"{ours - ours_redraw:.1f} ms taking in {n} statuses){old}; fleet scene alone {batched * 1e3:.2f} ms "
+              f"{ours - ours_redraw:.1f} ms taking in {n} statuses; CPU {ours_cpu:.1f} ms){old}; every drone in "
+              f"alarm {alarm:.1f} ms (CPU {alarm_cpu:.1f} ms); fleet scene alone {batched * 1e3:.2f} ms "
               f"as one batched node vs {naive * 1e3:.1f} ms as {n} nodes ({naive / batched:.0f}x)", flush=True)
 
     asyncio.run(main())
@@ -187,7 +229,7 @@ def latency(show) -> None:
             await asyncio.sleep(0.01)
         for step in range(50):                       # 5 s at 10 Hz
             for k, dr in enumerate(drones, 1):
-                dr.send([_status(k, time.time(), (k, 0.0, 20.0))])
+                dr.send([_status(k, time.time(), (k, 0.0, 20.0), _hash(show))])
             await asyncio.sleep(0.1)
         stop.set()
         await task
@@ -233,19 +275,15 @@ def page(show, before) -> None:
             cls = GroundStation if mod is None else mod.GroundStation
             gs = cls(show, MASTER, SystemClock(), [("127.0.0.1", 0)], http_port=port)
             await gs.start()
-            t1 = time.time() - 40.0
-            t2 = t1 + show.segments.takeoff_end_s + 2.0
-            if mod is None:
-                gs.registry.schedule = (t1, t2)
-            else:
-                gs.schedule = mod.Schedule(t1, t2)
+            _schedule(gs, mod)
+            t1, t2 = gs.registry.schedule if mod is None else (gs.schedule.t1, gs.schedule.t2)
             nums = np.arange(1, show.n_drones + 1)
             state["gs"] = gs
             while not done.is_set():
                 st = np.full(show.n_drones, float(show.segments.show_time(time.time(), t1, t2)))
                 pos = plan.positions(st, nums)
                 for k in range(show.n_drones):
-                    gs.registry.on_status(k + 1, _status(k + 1, time.time(), pos[k]))
+                    gs.registry.on_status(k + 1, _status(k + 1, time.time(), pos[k], _hash(show)))
                 gs.redraw()
                 await asyncio.sleep(0.1)
             gs.close()

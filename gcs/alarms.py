@@ -84,6 +84,9 @@ class AlarmBook:
         self.clock = clock
         self._alarms: dict[tuple, Alarm] = {}
         self._cleared: deque[Alarm] = deque()
+        self.version = 0
+        """Counts the changes to the list (raised, worse, reworded, cleared, acknowledged): the board
+        redraws the list only when it moved."""
 
     def update(self, found: dict[tuple, Condition]) -> list[Alarm]:
         """Take the conditions found now; returns the alarms newly raised (or made more severe).
@@ -98,12 +101,16 @@ class AlarmBook:
             if a is None:
                 a = self._alarms[key] = Alarm(key, c.severity, c.drone, c.cause, utc, group=c.group or c.cause)
                 raised.append(a)
+                self.version += 1
                 continue
             a.absent_since = None
-            a.cause = c.cause                             # a measured value may have grown worse
+            if a.cause != c.cause:
+                a.cause = c.cause                         # a measured value may have grown worse
+                self.version += 1
             if c.severity > a.severity:
                 a.severity, a.acknowledged = c.severity, False
                 raised.append(a)
+                self.version += 1
         for key, a in list(self._alarms.items()):
             if key in found:
                 continue
@@ -113,6 +120,7 @@ class AlarmBook:
                 a.cleared_utc = utc
                 del self._alarms[key]
                 self._cleared.append(a)
+                self.version += 1
         while len(self._alarms) + len(self._cleared) > KEEP and self._cleared:
             self._cleared.popleft()
         return raised
@@ -131,6 +139,7 @@ class AlarmBook:
         for a in self._alarms.values():
             n += not a.acknowledged
             a.acknowledged = True
+        self.version += n > 0
         return n
 
 
@@ -174,16 +183,37 @@ def close_pairs(p: np.ndarray, r_m: float) -> list[tuple[int, int, float]]:
     Returns:
         (i, j, distance m) with i < j, indices into p, closest first.
     """
+    return nearest_and_close_pairs(p, r_m)[0]
+
+
+def nearest_and_close_pairs(p: np.ndarray, r_m: float) -> tuple[list[tuple[int, int, float]], tuple | None]:
+    """Every pair of points closer than r_m, and the closest pair, from one k-d tree.
+
+    Args:
+        p: (M, 3) float64 positions, m.
+        r_m: distance, m.
+
+    Returns:
+        ((i, j, distance m) with i < j, indices into p, closest first; the closest pair (i, j, distance m),
+        None for fewer than two points).
+    """
     if len(p) < 2:
-        return []
+        return [], None
     from scipy.spatial import cKDTree
 
-    pairs = cKDTree(p).query_pairs(r_m, output_type="ndarray")
+    tree = cKDTree(p)
+    dd, ii = tree.query(p, k=2)
+    k = int(np.argmin(dd[:, 1]))
+    other = int(ii[k, 1]) if int(ii[k, 1]) != k else int(ii[k, 0])       # two points in one place
+    nearest = (min(k, other), max(k, other), float(dd[k, 1]))
+    if nearest[2] >= r_m:
+        return [], nearest                                   # the usual case: no pair to list
+    pairs = tree.query_pairs(r_m, output_type="ndarray")
     if len(pairs) == 0:
-        return []
+        return [], nearest
     dist = np.linalg.norm(p[pairs[:, 0]] - p[pairs[:, 1]], axis=1)
     order = np.argsort(dist)
-    return [(int(pairs[k, 0]), int(pairs[k, 1]), float(dist[k])) for k in order]
+    return [(int(pairs[k, 0]), int(pairs[k, 1]), float(dist[k])) for k in order], nearest
 
 
 @dataclass(frozen=True)

@@ -283,22 +283,23 @@ class GroundStation:
         if self.server is None:
             self._notify_and_log([])
             return
-        from .panels.board import board_payload
-
         self._redraws += 1
-        sel = self.selected()
-        if sel != self._selected_drawn:
-            self.scene.select(sel)
-            self._selected_drawn = sel
-        sched = self.registry.schedule
-        self._draw_route(sel, float(self.show.segments.show_time(self.clock.utc(), *sched)) if sched else None)
-        self.h_board.update(board_payload(self.show, snap, self.monitor.alarms, self.registry.schedule, sel))
-        self.h_commands.update(self.clock.now())
-        self.h_drone.update(self.registry, snap, plots=self._redraws % PLOT_EVERY == 0)
-        if self._redraws % PLOT_EVERY == 0:
-            self._draw_links(snap)
-        self._draw_fleet(snap)
-        self._notify_and_log(snap.raised)
+        # One update, one hand-over to viser's thread: its messages are queued together and sent as one
+        # window (each property write outside `atomic` wakes viser's loop on its own).
+        with self.server.atomic():
+            sel = self.selected()
+            if sel != self._selected_drawn:
+                self.scene.select(sel)
+                self._selected_drawn = sel
+            sched = self.registry.schedule
+            self._draw_route(sel, float(self.show.segments.show_time(self.clock.utc(), *sched)) if sched else None)
+            self.h_board.update(self.show, snap, self.monitor.alarms, self.registry.schedule, sel)
+            self.h_commands.update(self.clock.now())
+            self.h_drone.update(self.registry, snap, plots=self._redraws % PLOT_EVERY == 0)
+            if self._redraws % PLOT_EVERY == 0:
+                self._draw_links(snap)
+            self._draw_fleet(snap)
+            self._notify_and_log(snap.raised)
         if self.audio is not None:
             self._play_music()
 

@@ -24,6 +24,7 @@ conditions) so a fleet of 1000 costs one `np.unique` per update, not 1000 Python
 from __future__ import annotations
 
 from collections import deque
+from itertools import chain
 from dataclasses import dataclass, field
 from operator import attrgetter
 
@@ -110,6 +111,16 @@ FW_DIRTY = 1 << 35
 _M = {name: code for code, name in MODE_NAMES.items()}
 _AIRBORNE_MODES = {_M[n] for n in ("takeoff", "rendezvous", "hold", "path", "return_home", "land", "safety_landing",
                                    "safety_descending", "position_hold")}
+
+
+def mode_table(modes) -> np.ndarray:
+    """(256,) bool, True at the given mode codes: `table[mode_array]` is `np.isin` in one lookup."""
+    table = np.zeros(256, dtype=bool)
+    table[list(modes)] = True
+    return table
+
+
+_IS_AIRBORNE = mode_table(_AIRBORNE_MODES)
 _PLAN_MODES = {_M[n] for n in ("takeoff", "rendezvous", "hold", "path")}
 """Modes in which a drone flies its compiled plan (the off-plan check applies)."""
 
@@ -323,6 +334,20 @@ class FleetRegistry:
         self._fw_or_show_changed = True
         self._fleet_fw: int | None = None
         self._health_cache: dict[int, Health] = {}
+        # Per drone (index drone - 1), kept as statuses and events arrive so that an update's arrays
+        # and health keys are built without a Python loop over the fleet's views.
+        self._rows: list[tuple | None] = [None] * expected
+        """The last status's fields (`_STATUS_FIELDS`)."""
+        self._heard_at = np.zeros(expected)
+        self._first_at = np.zeros(expected)
+        self._clock_off = np.zeros(expected, dtype=bool)
+        """The drone's clock surely beyond `clock_limit_s` (from its best time-sync exchange)."""
+        self._show_bad = np.zeros(expected, dtype=bool)
+        self._ordered: set[int] = set()
+        """Drones with an operator's order (`DroneView.ordered` not empty)."""
+        self._nums: np.ndarray = np.zeros(0, dtype=int)
+        self.mode_changes = 0
+        """Counts the mode changes heard (what a command's line shows may have moved)."""
 
     def _event(self, drone: int | None, kind: str, text: str) -> None:
         self.events.append(Event(self.clock.utc(), drone, kind, text))
@@ -341,6 +366,8 @@ class FleetRegistry:
         offset, rtt = sync_offset(t1, t2, t4)
         view.sync.append((rtt, offset))
         del view.sync[:-SYNC_SAMPLES]
+        best_rtt, best = min(view.sync)
+        self._clock_off[drone - 1] = abs(best) - best_rtt / 2 > self.config.clock_limit_s
 
     def on_status(self, drone: int, msg) -> None:
         """Take an NS_FLEET_STATUS (cheap: it runs for every drone at 10 Hz)."""
@@ -351,6 +378,8 @@ class FleetRegistry:
                 return                                   # not a drone of this show
             view = self.drones[drone] = DroneView(drone, now, now, msg)
             self._fw_or_show_changed = True
+            self._first_at[drone - 1] = now
+            self._nums = np.array(sorted(self.drones), dtype=int)
             self._event(drone, "link", f"drone {drone} heard")
         elif (msg.firmware_commit != view.status.firmware_commit or msg.firmware_dirty != view.status.firmware_dirty
               or msg.show_hash != view.status.show_hash):
@@ -367,13 +396,23 @@ class FleetRegistry:
                     self._event(drone, "geofence", f"drone {drone}: {FLAG_NAMES[bit].replace('_', ' ')} breached")
         view.last_heard, view.status, view.flags = now, msg, msg.ll_flags
         view.history.append(msg)
+        self._rows[drone - 1] = _STATUS_FIELDS(msg)
+        self._heard_at[drone - 1] = now
         if view.awaiting:
             self._check_effects(view, msg, now)
 
+    def _set_ordered(self, view: DroneView, modes: frozenset) -> None:
+        view.ordered = modes
+        if modes:
+            self._ordered.add(view.drone)
+        else:
+            self._ordered.discard(view.drone)
+
     def _mode_changed(self, view: DroneView, msg) -> None:
+        self.mode_changes += 1
         mode = MODE_NAMES.get(msg.mode, f"mode {msg.mode}")
         if view.ordered and msg.mode not in view.ordered:
-            view.ordered = frozenset()
+            self._set_ordered(view, frozenset())
         if mode != view.mode:
             # Return home is a failsafe only as a precaution (the failsafe bit); after the show it is the plan.
             kind = ("failsafe" if msg.mode in (_M["terminated"], _M["safety_landing"], _M["safety_descending"])
@@ -413,7 +452,7 @@ class FleetRegistry:
         spec = pending.spec
         if result != "accepted":
             if view is not None and spec.ordered and view.ordered == spec.modes and view.status.mode not in spec.modes:
-                view.ordered = frozenset()                # the order did not happen: nothing changes here
+                self._set_ordered(view, frozenset())      # the order did not happen: nothing changes here
             return
         now = self.clock.now()
         pending.accepted_at[drone] = now
@@ -423,7 +462,7 @@ class FleetRegistry:
         if view is None:
             return
         if spec.ordered:
-            view.ordered = spec.modes
+            self._set_ordered(view, spec.modes)
         if pending.observable:
             if (spec.modes and view.status.mode in spec.modes and pending.command != "takeoff") or (
                     spec.flag and view.status.ll_flags & spec.flag):
@@ -451,7 +490,7 @@ class FleetRegistry:
             # before its acknowledgement arrives, and that must not look like a precaution.
             for n in drones:
                 if n in self.drones:
-                    self.drones[n].ordered = cmd.spec.modes
+                    self._set_ordered(self.drones[n], cmd.spec.modes)
         if len(self.commands) > 256:                       # keep the recent ones (sequence numbers wrap)
             for seq in sorted(self.commands, key=lambda s: self.commands[s].sent_at)[:-256]:
                 del self.commands[seq]
@@ -485,15 +524,14 @@ class FleetRegistry:
             `drone` (M,) int; `mode`, `flags` (M,) int64; `p` (M, 3) m; `battery_v`, `utc_s`, `error_m`,
             `age_s` (time since heard) (M,) float64; `fw` (M,) int64; `dirty` (M,) bool.
         """
-        nums = sorted(self.drones)
-        views = [self.drones[n] for n in nums]
-        rows = np.array([_STATUS_FIELDS(v.status) for v in views], dtype=np.float64).reshape(-1, 10)
+        nums = self._nums
+        rows = self._rows
+        flat = np.fromiter(chain.from_iterable(rows[i] for i in (nums - 1).tolist()), dtype=np.int64,
+                           count=10 * len(nums)).reshape(-1, 10)
         now = self.clock.now()
-        return {"drone": np.array(nums, dtype=int), "mode": rows[:, 0].astype(np.int64),
-                "flags": rows[:, 1].astype(np.int64), "p": rows[:, 2:5] / 1000.0, "battery_v": rows[:, 5] / 1000.0,
-                "utc_s": rows[:, 6] / 1000.0, "error_m": rows[:, 7] / 1000.0,
-                "age_s": now - np.array([v.last_heard for v in views]), "fw": rows[:, 8].astype(np.int64),
-                "dirty": rows[:, 9] > 0}
+        return {"drone": nums, "mode": flat[:, 0], "flags": flat[:, 1], "p": flat[:, 2:5] / 1000.0,
+                "battery_v": flat[:, 5] / 1000.0, "utc_s": flat[:, 6] / 1000.0, "error_m": flat[:, 7] / 1000.0,
+                "age_s": now - self._heard_at[nums - 1], "fw": flat[:, 8], "dirty": flat[:, 9] > 0}
 
     def health_keys(self, a: dict[str, np.ndarray], ground_bits: np.ndarray) -> np.ndarray:
         """Each drone's health key: status word | mode << 16 | ground-side bits (see `classify`).
@@ -506,30 +544,30 @@ class FleetRegistry:
         key = a["flags"] | (a["mode"] << _SHIFT_MODE) | ground_bits
         silent = a["age_s"] > cfg.lost_after_s
         key |= np.where(silent, SILENT, 0)
-        key |= np.where(silent & np.isin(a["mode"], list(_AIRBORNE_MODES)), AIRBORNE, 0)
+        key |= np.where(silent & _IS_AIRBORNE[a["mode"] & 0xFF], AIRBORNE, 0)
         key |= np.where(a["dirty"], FW_DIRTY, 0)
         fw = self.fleet_firmware()
         if fw is not None:
             key |= np.where(a["fw"] != fw, FW_DIFFERS, 0)
-        views = [self.drones[n] for n in a["drone"]]
+        idx = a["drone"] - 1
         if self._fw_or_show_changed:
-            self._show_bad = {v.drone for v in views if list(v.status.show_hash) != self._show_hash_list}
+            self._show_bad[:] = False
+            for v in self.drones.values():
+                self._show_bad[v.drone - 1] = list(v.status.show_hash) != self._show_hash_list
             self._fw_or_show_changed = False
-        extra = np.zeros(len(views), dtype=np.int64)
-        now = self.clock.now()
-        for i, v in enumerate(views):
-            # Per-drone state the arrays do not hold; most drones have none of it.
-            if v.ordered and v.status.mode in v.ordered:
-                extra[i] |= ORDERED
-            if v.drone in self._show_bad:
-                extra[i] |= SHOW_DIFFERS
-            if v.sync:
-                rtt, off = min(v.sync)
-                if abs(off) - rtt / 2 > cfg.clock_limit_s:
-                    extra[i] |= CLOCK_OFF
-            if v.mode == "standby" and not v.flags & d.NS_LL_PREFLIGHT_OK and now - v.first_heard > cfg.preflight_grace_s:
-                extra[i] |= PREFLIGHT_LATE
-        return key | extra
+        key |= np.where(self._show_bad[idx], SHOW_DIFFERS, 0)
+        key |= np.where(self._clock_off[idx], CLOCK_OFF, 0)
+        late = ((a["mode"] == _M["standby"]) & ~(a["flags"] & d.NS_LL_PREFLIGHT_OK).astype(bool)
+                & (self.clock.now() - self._first_at[idx] > cfg.preflight_grace_s))
+        key |= np.where(late, PREFLIGHT_LATE, 0)
+        if self._ordered:
+            # The operator's orders: a few drones, or the whole fleet after a fleet command.
+            pos = {n: i for i, n in enumerate(a["drone"].tolist())}
+            for n in self._ordered:
+                v, i = self.drones[n], pos.get(n)
+                if i is not None and v.status.mode in v.ordered:
+                    key[i] |= ORDERED
+        return key
 
     def health(self, keys: np.ndarray) -> tuple[np.ndarray, list[Health]]:
         """Classify every key once per distinct value.
@@ -537,7 +575,17 @@ class FleetRegistry:
         Returns:
             ((M,) int colour codes, [Health] per drone).
         """
+        colours, states, inv = self.health_states(keys)
+        return colours, [states[i] for i in inv.tolist()]
+
+    def health_states(self, keys: np.ndarray) -> tuple[np.ndarray, list[Health], np.ndarray]:
+        """Classify every key once per distinct value, without a per-drone list.
+
+        Returns:
+            ((M,) int colour codes, [Health] per distinct key, (M,) int index of each drone's into it).
+        """
         uniq, inv = np.unique(keys, return_inverse=True)
+        inv = inv.reshape(-1)
         states = []
         for k in uniq.tolist():
             h = self._health_cache.get(k)
@@ -546,5 +594,5 @@ class FleetRegistry:
                 if len(self._health_cache) > 4096:
                     self._health_cache.clear()
             states.append(h)
-        colours = np.array([h.colour for h in states], dtype=np.int64)[inv.reshape(-1)]
-        return colours, [states[i] for i in inv.reshape(-1).tolist()]
+        colours = np.array([h.colour for h in states], dtype=np.int64)[inv]
+        return colours, states, inv

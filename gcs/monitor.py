@@ -16,15 +16,18 @@ import numpy as np
 from choreography.showfile import Show
 from link import _dialect as d
 
-from .alarms import AlarmBook, Condition, RadioMonitor, RadioState, close_pairs, radio_conditions
-from .fleet import FLAG_NAMES, LANDING_UNPLANNED, MODE_NAMES, OFF_PAD, OFF_PLAN, RED, SEPARATION, YELLOW, FleetRegistry, Health
+from .alarms import AlarmBook, Condition, RadioMonitor, RadioState, nearest_and_close_pairs, radio_conditions
+from .fleet import (FLAG_NAMES, LANDING_UNPLANNED, MODE_NAMES, OFF_PAD, OFF_PLAN, RED, SEPARATION, YELLOW, FleetRegistry,
+                    Health, mode_table)
 from .plan import FleetPlan
 
 _M = {name: code for code, name in MODE_NAMES.items()}
-_PLAN = np.array([_M[n] for n in ("takeoff", "rendezvous", "hold", "path")])
-_LANDING = np.array([_M["land"], _M["landed"]])
-_GROUND = np.array([_M["standby"], _M["landed"]])
+_PLAN = mode_table(_M[n] for n in ("takeoff", "rendezvous", "hold", "path"))
+_LANDING = mode_table((_M["land"], _M["landed"]))
+_GROUND = mode_table((_M["standby"], _M["landed"]))
 _FLAG_KINDS = set(FLAG_NAMES.values())
+_VALUED = {"off_plan", "silent", "clock", "off_pad"}
+"""Conditions whose cause carries the drone's own measured value."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -57,6 +60,10 @@ class Snapshot:
     """(distance m, drone, drone) of the closest airborne pair, or None."""
     raised: list
     """Alarms newly raised at this update."""
+    states: list[Health]
+    """The distinct states of this update (a fleet of 1000 has a handful)."""
+    state_index: np.ndarray
+    """(M,) int each drone's state in `states` (`health[k] is states[state_index[k]]`)."""
 
 
 class FleetMonitor:
@@ -80,6 +87,8 @@ class FleetMonitor:
         self._sep_active: set[tuple[int, int]] = set()
         self._sep_worst: dict[tuple[int, int], float] = {}
         self.last: Snapshot | None = None
+        self._fixed: dict[int, tuple] = {}
+        """id(state) -> (state, its drones' numbers as bytes, their conditions) from the last update."""
 
     def update(self, link_stats) -> Snapshot:
         """One update: states, alarms, radios.
@@ -96,7 +105,7 @@ class FleetMonitor:
             raised = self.alarms.update(found)
             self.last = Snapshot(utc, np.zeros(0, int), np.zeros((0, 3)), np.zeros(0, int), np.zeros(0, int), [],
                                  np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), None, radios, None,
-                                 raised)
+                                 raised, [], np.zeros(0, int))
             return self.last
         a = reg.arrays()
         drone, mode, p = a["drone"], a["mode"], a["p"]
@@ -107,7 +116,7 @@ class FleetMonitor:
         if reg.schedule is not None:
             t1, t2 = reg.schedule
             st = np.asarray(show.segments.show_time(a["utc_s"], t1, t2), dtype=float)
-            on_plan = np.isin(mode, _PLAN) & heard
+            on_plan = _PLAN[mode & 0xFF] & heard
             if on_plan.any():
                 deviation[on_plan] = np.linalg.norm(p[on_plan] - self.plan.positions(st[on_plan], drone[on_plan]), axis=1)
             off = on_plan & (deviation > cfg.off_plan_m)
@@ -123,16 +132,16 @@ class FleetMonitor:
         if landed.any():
             home = show.home[drone - 1]
             bits |= np.where(landed & (np.linalg.norm(p[:, :2] - home[:, :2], axis=1) > cfg.pad_tolerance_m), OFF_PAD, 0)
-        unplanned = np.isin(mode, _LANDING) & ~(a["flags"] & d.NS_LL_FAILSAFE).astype(bool) & early
+        unplanned = _LANDING[mode & 0xFF] & ~(a["flags"] & d.NS_LL_FAILSAFE).astype(bool) & early
         bits |= np.where(unplanned, LANDING_UNPLANNED, 0)
         # Separation, from the telemetry: airborne drones heard now.
         closest = None
-        air = (a["age_s"] <= cfg.fresh_s) & ~np.isin(mode, _GROUND) & (p[:, 2] > 0.5)
+        air = (a["age_s"] <= cfg.fresh_s) & ~_GROUND[mode & 0xFF] & (p[:, 2] > 0.5)
         sep_now: set[tuple[int, int]] = set()
         if air.sum() >= 2:
             ia = np.nonzero(air)[0]
             need = show.min_separation_m
-            pairs = close_pairs(p[ia], need)
+            pairs, nearest = nearest_and_close_pairs(p[ia], need)
             for i, j, dist in pairs:
                 pair = (int(drone[ia[i]]), int(drone[ia[j]]))
                 if dist < need - cfg.separation_allowance_m or pair in self._sep_active:
@@ -143,42 +152,58 @@ class FleetMonitor:
                                       f"(closest {worst:.2f} m)")
                     bits[ia[i]] |= SEPARATION
                     bits[ia[j]] |= SEPARATION
-            if pairs:
-                i, j, dist = pairs[0]
-                closest = (dist, int(drone[ia[i]]), int(drone[ia[j]]))
-            else:
-                from scipy.spatial import cKDTree
-
-                dd, ii = cKDTree(p[ia]).query(p[ia], k=2)
-                k = int(np.argmin(dd[:, 1]))
-                closest = (float(dd[k, 1]), int(drone[ia[k]]), int(drone[ia[int(ii[k, 1])]]))
+            i, j, dist = nearest
+            closest = (dist, int(drone[ia[i]]), int(drone[ia[j]]))
         for pair in self._sep_active - sep_now:
             self._sep_worst.pop(pair, None)
         self._sep_active = sep_now
         keys = reg.health_keys(a, bits)
-        colour, health = reg.health(keys)
-        # One alarm per drone and condition for every warning or worse (the pair alarm covers separation).
-        for k in np.nonzero(colour >= YELLOW)[0]:
-            n = int(drone[k])
+        colour, states, index = reg.health_states(keys)
+        fresh: dict[int, tuple] = {}
+        # One alarm per drone and condition for every warning or worse (the pair alarm covers separation),
+        # worked out once per distinct state: a fleet of 1000 has a handful.
+        for u, h in enumerate(states):
+            if h.colour < YELLOW:
+                continue
             # A precaution names its cause; the status bits behind it are details, not alarms of their own.
-            named = any(r.kind == "precaution" for r in health[k].reasons)
-            for r in health[k].reasons:
-                if r.severity < YELLOW or r.kind == "separation" or named and r.kind in _FLAG_KINDS:
+            named = any(r.kind == "precaution" for r in h.reasons)
+            kept = [r for r in h.reasons
+                    if not (r.severity < YELLOW or r.kind == "separation" or named and r.kind in _FLAG_KINDS)]
+            if not kept:
+                continue
+            ks = np.nonzero(index == u)[0]
+            fixed = [r for r in kept if r.kind not in _VALUED]
+            if fixed:
+                # The same drones in the same state as last time: the same conditions (the common case
+                # when a whole fleet shares a warning).
+                who = drone[ks].tobytes()
+                got = self._fixed.get(id(h))
+                if got is None or got[0] is not h or got[1] != who:
+                    got = self._fixed[id(h)] = (h, who, {("drone", n, r.kind): Condition(r.severity, n, r.text, r.text)
+                                                          for r in fixed for n in drone[ks].tolist()})
+                found.update(got[2])
+                fresh[id(h)] = got
+            for r in kept:
+                if r.kind not in _VALUED:
                     continue
-                cause = r.text
-                if r.kind == "off_plan":
-                    cause = f"{deviation[k]:.1f} m off its planned position"
-                elif r.kind == "silent":
-                    cause = f"silent for {a['age_s'][k]:.0f} s ({r.text.split('(', 1)[1]}"
-                elif r.kind == "clock":
-                    off = reg.drones[n].clock_offset()
-                    cause = f"clock {off[0] * 1000:+.1f} ms off (measured to +/-{off[1] * 500:.1f} ms)" if off else r.text
-                elif r.kind == "off_pad":
-                    cause = f"landed {np.linalg.norm(p[k, :2] - show.home[n - 1, :2]):.1f} m off its pad"
-                found[("drone", n, r.kind)] = Condition(r.severity, n, cause, r.text)
+                for k in ks.tolist():
+                    n = int(drone[k])
+                    if r.kind == "off_plan":
+                        cause = f"{deviation[k]:.1f} m off its planned position"
+                    elif r.kind == "silent":
+                        cause = f"silent for {a['age_s'][k]:.0f} s ({r.text.split('(', 1)[1]}"
+                    elif r.kind == "clock":
+                        off = reg.drones[n].clock_offset()
+                        cause = (f"clock {off[0] * 1000:+.1f} ms off (measured to +/-{off[1] * 500:.1f} ms)"
+                                 if off else r.text)
+                    else:                                                   # off_pad
+                        cause = f"landed {np.linalg.norm(p[k, :2] - show.home[n - 1, :2]):.1f} m off its pad"
+                    found[("drone", n, r.kind)] = Condition(r.severity, n, cause, r.text)
+        self._fixed = fresh
+        health = [states[i] for i in index.tolist()]
         raised = self.alarms.update(found)
         span = cfg.battery_full_v - cfg.battery_empty_v
         battery = np.clip((a["battery_v"] - cfg.battery_empty_v) / span, 0.0, 1.0)
         self.last = Snapshot(utc, drone, p, mode, colour, health, battery, a["battery_v"], a["error_m"], deviation,
-                             a["age_s"], st, radios, closest, raised)
+                             a["age_s"], st, radios, closest, raised, states, index)
         return self.last

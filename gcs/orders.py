@@ -86,6 +86,16 @@ class PendingCommand:
             return "done"
         return "timed out" if now - self.sent_at > COMMAND_TIMEOUT_S else "waiting"
 
+    def next_change(self, now: float, execute_timeout_s: float) -> float:
+        """The clock time after which `outcome` changes with time alone (an answer or an effect overdue),
+        inf when nothing more is due: until then, and with no new answer, effect or mode change, its
+        line stays as it was."""
+        times = [self.sent_at + COMMAND_TIMEOUT_S] if len(self.acks) < len(self.drones) else []
+        if self.observable:
+            due = max(self.effect_after, 0.0)
+            times += [max(due, t) + execute_timeout_s for n, t in self.accepted_at.items() if n not in self.executed]
+        return min((t for t in times if t >= now), default=float("inf"))
+
     def outcome(self, now: float, views: dict, execute_timeout_s: float) -> dict:
         """Accepted, rejected (with reasons), executed and not executed, counted apart.
 

@@ -51,6 +51,9 @@ class FleetPlan:
             self._coeffs[i, :k] = np.moveaxis(tr.coeffs, 0, 1)          # (K, order, 3)
             self._first[i], self._last[i] = tr.breaks[0], tr.breaks[-1]
         self._rows = np.arange(n)
+        self._pieces = np.array([len(tr.breaks) - 1 for tr in show.trajectories])
+        self._piece = np.zeros(n, dtype=int)
+        """Per drone, the piece the last evaluation found (a cache: the next one usually falls in it)."""
         # Lights sampled at LIGHT_RATE_HZ for the 3-D view (a linear fade looks the same at 10 Hz).
         t = np.arange(0.0, show.duration_s + 1.0 / LIGHT_RATE_HZ, 1.0 / LIGHT_RATE_HZ)
         self._lights = np.stack([lt.evaluate(t) for lt in show.lights], axis=0).clip(0, 255).astype(np.uint8)
@@ -68,9 +71,15 @@ class FleetPlan:
         rows = self._rows if drones is None else np.asarray(drones, dtype=int) - 1
         t = np.clip(np.asarray(t_show, dtype=float), self._first[rows], self._last[rows])
         # The piece holding t: the last break at or before it (the final break closes the last piece).
-        k = (self._breaks[rows] <= t[:, None]).sum(axis=1) - 1
-        k = np.clip(k, 0, self._coeffs.shape[1] - 1)
-        dt = t - self._breaks[rows, k]
+        # Show time moves on slowly between updates: the piece found last time usually still holds it.
+        b = self._breaks
+        k = self._piece[rows]
+        moved = ~((b[rows, k] <= t) & (t < b[rows, k + 1]))
+        if moved.any():
+            k[moved] = (b[rows[moved]] <= t[moved, None]).sum(axis=1) - 1
+            k = np.clip(k, 0, self._pieces[rows] - 1)
+            self._piece[rows] = k
+        dt = t - b[rows, k]
         c = self._coeffs[rows, k]                                         # (M, order, 3), highest power first
         out = c[:, 0].copy()
         for j in range(1, c.shape[1]):

@@ -65,6 +65,49 @@ def _span(s: float) -> str:
     return f"{int(m)}:{sec:04.1f}" if m else f"{sec:.1f} s"
 
 
+def fleet_payload(show, snap: Snapshot) -> dict:
+    """The fleet part of the board: string tables and base64 per-drone arrays (see docs/ground-station.md).
+
+    Built from the snapshot's distinct states, so its cost grows with the fleet only through numpy.
+
+    Args:
+        show: the compiled show.
+        snap: the monitor's snapshot.
+    """
+    words: dict[str, int] = {}
+    causes: dict[str, int] = {}
+    w_of = np.empty(len(snap.states), dtype=np.uint8)
+    c_of = np.empty(len(snap.states), dtype=np.uint16)
+    for u, h in enumerate(snap.states):
+        w_of[u] = words.setdefault(h.word, len(words))
+        c_of[u] = causes.setdefault("; ".join(r.text for r in h.reasons) or "nominal", len(causes))
+    index = snap.state_index
+    return {"expected": show.n_drones, "table": show.n_drones > TILES_MAX,
+            "num": _b64(snap.drone, "<u2"), "col": _b64(snap.colour, "u1"), "word": _b64(w_of[index], "u1"),
+            "bat": _b64(np.round(snap.battery * 100), "u1"), "cause": _b64(c_of[index], "<u2"),
+            # Decimetres: the table reads to 0.1 m, and a value that changes every update would send
+            # every drone's arrays every update.
+            "err": _b64(np.clip(np.round(snap.error_m * 10), 0, 65535), "<u2"),
+            "net": _b64((snap.drone - 1) // NETWORK_SIZE + 1, "u1"),
+            "words": list(words), "causes": list(causes)}
+
+
+def alarms_payload(alarms: AlarmBook) -> dict:
+    """The alarm list's part of the board: counts and the first ALARMS_SHOWN alarms."""
+    listing = alarms.listing()
+    active = [a for a in listing if a.active]
+    return {"active": len(active), "unacked": sum(not a.acknowledged for a in active),
+            "list": [{"s": a.severity, "t": a.raised_utc if a.active else a.cleared_utc, "x": a.text,
+                      "d": a.drone, "on": a.active} for a in listing[:ALARMS_SHOWN]]}
+
+
+def fleet_counts(show, snap: Snapshot) -> str:
+    """`1000 of 1000 heard: 990 green 10 red`."""
+    counts = np.bincount(snap.colour, minlength=5) if len(snap.colour) else np.zeros(5, int)
+    summary = " ".join(f"{c} {name}" for c, name in zip(counts, ("green", "blue", "yellow", "red", "grey")) if c)
+    return f"{len(snap.drone)} of {show.n_drones} heard" + (f": {summary}" if summary else "")
+
+
 def board_payload(show, snap: Snapshot, alarms: AlarmBook, schedule, selected: int | None) -> dict:
     """Everything the board draws, for one update.
 
@@ -75,43 +118,17 @@ def board_payload(show, snap: Snapshot, alarms: AlarmBook, schedule, selected: i
         schedule: (t1, t2) UTC the fleet accepted, or None.
         selected: the selected drone.
     """
-    words: dict[str, int] = {}
-    causes: dict[str, int] = {}
-    wi = np.empty(len(snap.drone), dtype=np.uint8)
-    ci = np.empty(len(snap.drone), dtype=np.uint16)
-    cache: dict[int, tuple[int, int]] = {}
-    for k, h in enumerate(snap.health):
-        got = cache.get(id(h))
-        if got is None:
-            w = words.setdefault(h.word, len(words))
-            text = "; ".join(r.text for r in h.reasons) or "nominal"
-            got = cache[id(h)] = (w, causes.setdefault(text, len(causes)))
-        wi[k], ci[k] = got
-    counts = np.bincount(snap.colour, minlength=5) if len(snap.colour) else np.zeros(5, int)
-    summary = " ".join(f"{c} {name}" for c, name in zip(counts, ("green", "blue", "yellow", "red", "grey")) if c)
     clock = clock_payload(show, snap.utc_s, schedule)
-    clock["fleet"] = f"{len(snap.drone)} of {show.n_drones} heard" + (f": {summary}" if summary else "")
-    listing = alarms.listing()
-    active = [a for a in listing if a.active]
-    return {
-        "clock": clock,
-        "fleet": {"expected": show.n_drones, "table": show.n_drones > TILES_MAX,
-                  "num": _b64(snap.drone, "<u2"), "col": _b64(snap.colour, "u1"), "word": _b64(wi, "u1"),
-                  "bat": _b64(np.round(snap.battery * 100), "u1"), "cause": _b64(ci, "<u2"),
-                  # Decimetres: the table reads to 0.1 m, and a value that changes every update would send
-                  # every drone's arrays every update.
-                  "err": _b64(np.clip(np.round(snap.error_m * 10), 0, 65535), "<u2"),
-                  "net": _b64((snap.drone - 1) // NETWORK_SIZE + 1, "u1"),
-                  "words": list(words), "causes": list(causes)},
-        "alarms": {"active": len(active), "unacked": sum(not a.acknowledged for a in active),
-                   "list": [{"s": a.severity, "t": a.raised_utc if a.active else a.cleared_utc, "x": a.text,
-                             "d": a.drone, "on": a.active} for a in listing[:ALARMS_SHOWN]]},
-        "sel": selected,
-    }
+    clock["fleet"] = fleet_counts(show, snap)
+    return {"clock": clock, "fleet": fleet_payload(show, snap), "alarms": alarms_payload(alarms), "sel": selected}
+
+
+def _json(obj) -> str:
+    return json.dumps(obj, separators=(",", ":")).replace("</", "<\\/")
 
 
 class BoardPanel:
-    """The board's viser elements: the clock, the fleet and the alarm containers, and the data element.
+    """The board's viser elements: the clock, the fleet and the alarm containers, and the data elements.
 
     Args:
         gui: the viser GUI API to add to (the main panel's).
@@ -126,23 +143,31 @@ class BoardPanel:
         server.gui._websock_interface.queue_message(_messages.RunJavascriptMessage(source=script()))
         gui.add_html("<div class='ns-board'><div id='ns-clock' class='ns-clock'></div><div id='ns-fleet'></div>"
                      "<div id='ns-alarms'></div></div>")
-        # Two elements: the fleet's arrays change only when a drone's state does (most updates change the
-        # clock alone), so a 1000-drone update usually sends well under a kilobyte.
+        # Three data elements, each sent only when it changed: the clock every update, the fleet's
+        # arrays when a drone's state does, the alarm list when an alarm moves. Each carries the whole
+        # of its part (never a difference): viser keeps only an element's latest content for a page
+        # that lags or connects later, so a difference could be lost.
         self.h_fleet = gui.add_html("")
+        self.h_alarms = gui.add_html("")
         self.h_data = gui.add_html("")
         self._last = self._last_fleet = ""
-        self._version = 0
+        self._fleet_version = 0
+        self._alarm_version: int | None = None
 
-    def update(self, payload: dict) -> None:
-        """Send one payload: the fleet part only when it changed."""
-        fleet = json.dumps(payload["fleet"], separators=(",", ":")).replace("</", "<\\/")
+    def update(self, show, snap: Snapshot, alarms: AlarmBook, schedule, selected: int | None) -> None:
+        """Send one update (`board_payload`'s parts): each part only when it changed."""
+        fleet = _json(fleet_payload(show, snap))
         if fleet != self._last_fleet:
             self._last_fleet = fleet
-            self._version += 1
+            self._fleet_version += 1
             self.h_fleet.content = f"<script type='application/json' id='ns-fleet-data'>{fleet}</script>"
-        rest = {k: v for k, v in payload.items() if k != "fleet"}
-        rest["fv"] = self._version
-        text = json.dumps(rest, separators=(",", ":")).replace("</", "<\\/")
+        if alarms.version != self._alarm_version:
+            self._alarm_version = alarms.version
+            self.h_alarms.content = ("<script type='application/json' id='ns-alarm-data'>"
+                                     f"{_json(alarms_payload(alarms))}</script>")
+        clock = clock_payload(show, snap.utc_s, schedule)
+        clock["fleet"] = fleet_counts(show, snap)
+        text = _json({"clock": clock, "sel": selected, "fv": self._fleet_version, "av": self._alarm_version})
         if text != self._last:
             self._last = text
             self.h_data.content = f"<script type='application/json' id='ns-data'>{text}</script>"

@@ -51,6 +51,8 @@ class CommandsPanel:
     def __init__(self, gui, station: Station, allowed: Callable[[object], bool] = lambda client: True):
         self.gui, self.station, self.allowed = gui, station, allowed
         self.h_acks = None
+        self._lines: dict[int, tuple] = {}
+        """seq -> (answers, effects and mode changes seen, the command, valid until, its line)."""
 
     # ------------------------------------------------------------------ building
 
@@ -184,7 +186,23 @@ class CommandsPanel:
             return
         reg = self.station.registry
         cmds = sorted(reg.commands.values(), key=lambda c: -c.sent_at)[:SHOWN]
-        lines = [f"- {c.summary(now, reg.drones, reg.config.execute_timeout_s)}" for c in cmds]
+        lines = [f"- {self._summary(c, now)}" for c in cmds]
         text = "**Commands**\n\n" + ("\n".join(lines) if lines else "none sent yet")
         if text != self.h_acks.content:
             self.h_acks.content = text
+
+    def _summary(self, c, now: float) -> str:
+        """A command's line, worked out again only when an answer, an effect or a mode change came in or
+        a deadline passed (a 1000-drone command's outcome is a walk over 1000 drones)."""
+        reg = self.station.registry
+        key = (len(c.acks), len(c.executed), reg.mode_changes)
+        got = self._lines.get(c.seq)
+        if got is not None and got[0] == key and got[1] is c and now <= got[2]:
+            return got[3]
+        timeout = reg.config.execute_timeout_s
+        text = c.summary(now, reg.drones, timeout)
+        self._lines[c.seq] = (key, c, c.next_change(now, timeout), text)
+        if len(self._lines) > 4 * SHOWN:
+            shown = {x.seq for x in sorted(reg.commands.values(), key=lambda x: -x.sent_at)[:SHOWN]}
+            self._lines = {seq: v for seq, v in self._lines.items() if seq in shown}
+        return text

@@ -200,13 +200,17 @@
       (rows.length ? rows.join("") : '<div class="ns-noalarm">no alarms</div>') + "</div>";
   }
 
-  let fleetText = "";
+  // Three elements, each redrawn only when its text changed: the clock (every update), the fleet
+  // (when a drone's state does), the alarm list (when an alarm moves).
+  let fleetText = "", alarmText = "", alarms = null;
   function take() {
     const src = document.getElementById("ns-data"), fsrc = document.getElementById("ns-fleet-data");
-    if (!src || !fsrc) return;
-    const text = src.textContent, ftext = fsrc.textContent;
-    if (text === lastText && ftext === fleetText) return;
+    const asrc = document.getElementById("ns-alarm-data");
+    if (!src || !fsrc || !asrc) return;
+    const text = src.textContent, ftext = fsrc.textContent, atext = asrc.textContent;
+    if (text === lastText && ftext === fleetText && atext === alarmText) return;
     const p = JSON.parse(text);
+    const fleetMoved = ftext !== fleetText || !last || p.sel !== last.sel;
     if (ftext !== fleetText || !last) {
       const f = JSON.parse(ftext);
       f.num = Array.from(b64(f.num, Uint16Array));
@@ -217,13 +221,18 @@
     } else {
       p.fleet = last.fleet;
     }
-    lastText = text;
     if (p.clock.utc !== lastUtc) { lastUtc = p.clock.utc; lastAt = Date.now(); }
+    const clockMoved = text !== lastText;
+    lastText = text;
     last = p;
     document.body.classList.remove("ns-stale");
-    drawClock(p.clock);
-    drawFleet();
-    drawAlarms(p.alarms);
+    if (clockMoved) drawClock(p.clock);
+    if (fleetMoved) drawFleet();
+    if (atext !== alarmText) {
+      alarmText = atext;
+      alarms = JSON.parse(atext);
+      drawAlarms(alarms);
+    }
   }
   new MutationObserver(take).observe(document.body, { childList: true, subtree: true, characterData: true });
   setInterval(() => {
