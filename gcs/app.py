@@ -299,7 +299,7 @@ class GroundStation:
             if self._redraws % PLOT_EVERY == 0:
                 self._draw_links(snap)
             self._draw_fleet(snap)
-            self._notify_and_log(snap.raised)
+        self._notify_and_log(snap.raised)
         if self.audio is not None:
             self._play_music()
 

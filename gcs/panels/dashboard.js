@@ -201,37 +201,41 @@
   }
 
   // Three elements, each redrawn only when its text changed: the clock (every update), the fleet
-  // (when a drone's state does), the alarm list (when an alarm moves).
-  let fleetText = "", alarmText = "", alarms = null;
+  // (when a drone's state does), the alarm list (when an alarm moves). Each container remembers what
+  // it shows (`__ns`): one the page rebuilt (an empty new element) is drawn again at once.
+  let fleetText = "", alarms = null;
+  function stale(id, text) { const el = document.getElementById(id); return el !== null && el.__ns !== text; }
+  function mark(id, text) { const el = document.getElementById(id); if (el) el.__ns = text; }
   function take() {
     const src = document.getElementById("ns-data"), fsrc = document.getElementById("ns-fleet-data");
     const asrc = document.getElementById("ns-alarm-data");
     if (!src || !fsrc || !asrc) return;
     const text = src.textContent, ftext = fsrc.textContent, atext = asrc.textContent;
-    if (text === lastText && ftext === fleetText && atext === alarmText) return;
-    const p = JSON.parse(text);
-    const fleetMoved = ftext !== fleetText || !last || p.sel !== last.sel;
-    if (ftext !== fleetText || !last) {
+    if (text !== lastText || !last) {
+      const p = JSON.parse(text);
+      p.fleet = last ? last.fleet : null;
+      if (p.clock.utc !== lastUtc) {
+        lastUtc = p.clock.utc; lastAt = Date.now();
+        document.body.classList.remove("ns-stale");
+      }
+      lastText = text;
+      last = p;
+    }
+    if (ftext !== fleetText) {
       const f = JSON.parse(ftext);
       f.num = Array.from(b64(f.num, Uint16Array));
       f.col = b64(f.col, Uint8Array); f.word = b64(f.word, Uint8Array); f.bat = b64(f.bat, Uint8Array);
       f.cause = b64(f.cause, Uint16Array); f.err = b64(f.err, Uint16Array); f.net = b64(f.net, Uint8Array);
-      p.fleet = f;
+      last.fleet = f;
       fleetText = ftext;
-    } else {
-      p.fleet = last.fleet;
     }
-    if (p.clock.utc !== lastUtc) { lastUtc = p.clock.utc; lastAt = Date.now(); }
-    const clockMoved = text !== lastText;
-    lastText = text;
-    last = p;
-    document.body.classList.remove("ns-stale");
-    if (clockMoved) drawClock(p.clock);
-    if (fleetMoved) drawFleet();
-    if (atext !== alarmText) {
-      alarmText = atext;
+    if (stale("ns-clock", text)) { drawClock(last.clock); mark("ns-clock", text); }
+    const shown = ftext + "|" + last.sel;
+    if (stale("ns-fleet", shown) && last.fleet) { drawFleet(); mark("ns-fleet", shown); }
+    if (stale("ns-alarms", atext)) {
       alarms = JSON.parse(atext);
       drawAlarms(alarms);
+      mark("ns-alarms", atext);
     }
   }
   new MutationObserver(take).observe(document.body, { childList: true, subtree: true, characterData: true });
