@@ -9,7 +9,7 @@ drone, colour-coded) and one short word:
 | colour | means | words |
 |---|---|---|
 | grey | silent: not heard for `HealthConfig.lost_after_s` | silent |
-| red | a precaution (or a condition that forces one) | RTH, S-LAND, DESCEND, KILLED, GPS, BATT, RC, ... |
+| red | a precaution (or a condition that forces one) | RTH, S-LAND, S-DESC, KILLED, GPS, BATT, RC, ... |
 | yellow | a warning: the drone flies on, someone should look | RTK, fence, batt, clock, off-plan, sep, fw, show?, ... |
 | blue | a planned phase or an operator's order | check, takeoff, wait, home, land, hold |
 | green | nominal | ready, show, landed |
@@ -125,7 +125,7 @@ _PLAN_MODES = {_M[n] for n in ("takeoff", "rendezvous", "hold", "path")}
 """Modes in which a drone flies its compiled plan (the off-plan check applies)."""
 
 # Red: the precaution the mode is, and the words for its cause found in the status word (first match).
-_PRECAUTION_WORD = {_M["terminated"]: "KILLED", _M["safety_landing"]: "S-LAND", _M["safety_descending"]: "DESCEND",
+_PRECAUTION_WORD = {_M["terminated"]: "KILLED", _M["safety_landing"]: "S-LAND", _M["safety_descending"]: "S-DESC",
                     _M["return_home"]: "RTH", _M["land"]: "RTH"}
 _PRECAUTION_TEXT = {_M["terminated"]: "motors cut", _M["safety_landing"]: "safety landing",
                     _M["safety_descending"]: "safety descending", _M["return_home"]: "return home",
@@ -148,7 +148,7 @@ _YELLOW_FLAGS = ((d.NS_LL_GEOFENCE_SOFT, "fence", "soft geofence breached"), (d.
 _MODE_WORD = {_M["standby"]: (GREEN, "ready"), _M["takeoff"]: (BLUE, "takeoff"), _M["rendezvous"]: (BLUE, "wait"),
               _M["hold"]: (BLUE, "wait"), _M["path"]: (GREEN, "show"), _M["return_home"]: (BLUE, "home"),
               _M["land"]: (BLUE, "land"), _M["landed"]: (GREEN, "landed"), _M["position_hold"]: (BLUE, "hold"),
-              _M["safety_landing"]: (RED, "S-LAND"), _M["safety_descending"]: (RED, "DESCEND"),
+              _M["safety_landing"]: (RED, "S-LAND"), _M["safety_descending"]: (RED, "S-DESC"),
               _M["terminated"]: (RED, "KILLED")}
 
 
@@ -193,7 +193,7 @@ def classify(key: int) -> Health:
         reasons.append(Reason("silent", RED if key & AIRBORNE else YELLOW, "silent", f"silent ({where} when last heard)"))
     ordered = bool(key & ORDERED)
     failsafe = bool(flags & d.NS_LL_FAILSAFE)
-    base, word = _MODE_WORD.get(mode, (YELLOW, f"mode {mode}"))
+    base, word = _MODE_WORD.get(mode, (YELLOW, f"m{mode}"))          # a mode this station does not know
     precaution = mode in (_M["terminated"], _M["safety_landing"], _M["safety_descending"]) or (
         mode in (_M["return_home"], _M["land"]) and failsafe)
     if precaution:
@@ -237,6 +237,20 @@ def classify(key: int) -> Health:
     if worst is not None and worst.severity > base:
         return Health(worst.severity, worst.word, tuple(reasons))
     return Health(base, word, tuple(reasons))
+
+
+def tile_words() -> list[str]:
+    """Every word a tile can show (the page must fit each in a tile's fixed width): the classification
+    of every known mode and an unknown one at its widest, alone, as a precaution, ordered or silent, and
+    of every status and ground-side bit on its own."""
+    modes = sorted(MODE_NAMES) + [255]
+    bits = [1 << b for b in range(16)] + [SILENT, CLOCK_OFF, FW_DIFFERS, SHOW_DIFFERS, OFF_PLAN, SEPARATION, OFF_PAD,
+                                          LANDING_UNPLANNED, PREFLIGHT_LATE, FW_DIRTY]
+    keys = [m << _SHIFT_MODE | extra for m in modes
+            for extra in (0, d.NS_LL_FAILSAFE, ORDERED, ORDERED | d.NS_LL_FAILSAFE, SILENT, SILENT | AIRBORNE,
+                          d.NS_LL_FAILSAFE | d.NS_LL_PREFLIGHT_OK, d.NS_LL_PREFLIGHT_OK)]
+    keys += [m << _SHIFT_MODE | d.NS_LL_PREFLIGHT_OK | bit for m in (_M["standby"], _M["path"]) for bit in bits]
+    return sorted({classify(k).word for k in keys})
 
 
 def decode_flags(flags: int) -> list[str]:

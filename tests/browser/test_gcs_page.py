@@ -174,6 +174,27 @@ def test_fleet_wide_commands_name_the_drones_and_cancel_sends_nothing(browser, t
         page.close()
 
 
+def test_every_tile_word_fits_its_tile(browser, artifacts):
+    """Each word the health rules can give, in a tile as the board draws it (the page's stylesheet,
+    1280x800): none wider than the tile."""
+    from gcs.fleet import tile_words
+    from gcs.panels.board import script
+
+    words = tile_words()
+    assert "S-DESC" in words and "m255" in words
+    css = json.loads(script().split("css.textContent = ", 1)[1].split(";\n", 1)[0])
+    tiles = "".join(f"<div class='ns-tile ns-c{k % 5}'><span class='n'>{k + 1}</span><span class='w'>{w}</span>"
+                    "<span class='b'><i style='width:60%'></i></span></div>" for k, w in enumerate(words))
+    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    page.set_content(f"<style>{css}</style><div class='ns-board'><div class='ns-tiles'>{tiles}</div></div>")
+    shown = page.evaluate("() => Array.from(document.querySelectorAll('.ns-tile .w')).map("
+                          "e => [e.textContent, e.scrollWidth, e.clientWidth])")
+    page.screenshot(path=str(artifacts / "gcs-tile-words.png"))
+    page.close()
+    assert [w for w, _, _ in shown] == words
+    assert not [(w, sw, cw) for w, sw, cw in shown if sw > cw]
+
+
 def _board_show(tmp_path):
     src = tmp_path / "thirty_two.toml"
     src.write_text(show_text(THIRTY_TWO, drones=32, rows=4, cols=8))
@@ -233,7 +254,9 @@ def test_board_32_tiles_at_1280x800_during_alarms_separation_and_a_dead_station(
         for x, y, w, h, on_top in boxes:
             assert 0 <= x and x + w <= 1280 and 0 <= y and y + h <= 800 and w >= 44 and h >= 36 and on_top
         assert page.locator(".ns-tile[data-drone='3']").get_attribute("data-health") == "red"
-        assert page.locator(".ns-tile[data-drone='3'] .w").text_content() == "DESCEND"
+        assert page.locator(".ns-tile[data-drone='3'] .w").text_content() == "S-DESC"
+        assert page.evaluate("() => Array.from(document.querySelectorAll('.ns-tile .w')).every("
+                             "e => e.scrollWidth <= e.clientWidth)")          # no word cut off
         assert page.locator(".ns-tile[data-drone='7']").get_attribute("data-health") == "yellow"
         widths = {round(b[2]) for b in boxes}
         assert len(widths) == 1                              # fixed columns, whatever the words
