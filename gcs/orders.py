@@ -14,7 +14,9 @@ from dataclasses import dataclass, field
 from link import _dialect as d
 
 COMMAND_TIMEOUT_S = 3.0
-"""A drone that has not acknowledged a command this long after it was sent has timed out."""
+"""A drone that has not acknowledged a command this long after it was sent has timed out: its line says
+`no answer in 3 s from ...`. Commands are not retransmitted (each goes out once on every radio the
+drone was heard on); an answer that comes later still counts."""
 
 _MODE = {getattr(d, n): n[len("NS_MODE_"):].lower() for n in dir(d) if n.startswith("NS_MODE_")
          and n != "NS_MODE_ENUM_END" and isinstance(getattr(d, n), int)}
@@ -142,7 +144,7 @@ class PendingCommand:
                 by.setdefault(why, []).append(n)
             line += f"; {len(o['rejected'])} rejected " + "; ".join(f"({w}: {_drones_text(ns)})" for w, ns in by.items())
         if o["unanswered"]:
-            line += f"; {len(o['unanswered'])} did not answer ({_drones_text(o['unanswered'])})"
+            line += f"; no answer in {COMMAND_TIMEOUT_S:g} s from {len(o['unanswered'])} ({_drones_text(o['unanswered'])})"
         elif o["waiting"]:
             line += f"; waiting for {len(o['waiting'])}"
         return line

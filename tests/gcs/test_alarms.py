@@ -113,3 +113,38 @@ def test_close_pairs_are_every_pair_within_the_distance(p, r):
                                    if abs(np.linalg.norm(p[i] - p[j]) - r) < 1e-9}
     dists = [dd for _, _, dd in close_pairs(p, r)]
     assert dists == sorted(dists)
+
+
+@settings(max_examples=100, deadline=None)
+@given(arrays(np.float64, st.tuples(st.integers(2, 30), st.just(3)), elements=st.floats(-10, 10)), st.floats(0.1, 5.0))
+def test_the_nearest_pair_is_the_closest_of_all(p, r):
+    from gcs.alarms import nearest_and_close_pairs
+
+    pairs, (i, j, dist) = nearest_and_close_pairs(p, r)
+    every = [np.linalg.norm(p[a] - p[b]) for a in range(len(p)) for b in range(a + 1, len(p))]
+    assert i < j and abs(dist - min(every)) < 1e-9 and abs(np.linalg.norm(p[i] - p[j]) - dist) < 1e-9
+    assert pairs == close_pairs(p, r)
+
+
+def test_the_list_version_moves_only_when_the_list_does():
+    clock = ManualClock()
+    book = AlarmBook(clock)
+    v = book.version
+    found = {("drone", 1, "rtk_lost"): Condition(YELLOW, 1, "RTK lost")}
+    book.update(found)
+    assert book.version > v
+    v = book.version
+    book.update(found)                                       # the same conditions: nothing to redraw
+    assert book.version == v
+    book.update({("drone", 1, "rtk_lost"): Condition(YELLOW, 1, "RTK lost, again")})
+    assert book.version > v                                  # reworded
+    v = book.version
+    book.acknowledge()
+    assert book.version > v
+    v = book.version
+    book.acknowledge()                                       # nothing new to acknowledge
+    assert book.version == v
+    book.update({})
+    clock.advance(CLEAR_AFTER_S + 0.1)
+    book.update({})
+    assert book.version > v and not book.active()            # cleared

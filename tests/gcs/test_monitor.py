@@ -200,3 +200,25 @@ def test_config_defaults_are_documented():
 
     for f in dataclasses.fields(HealthConfig):
         assert f.default is not dataclasses.MISSING
+
+
+def test_a_fleet_wide_warning_follows_each_drone(show):
+    """Every drone warns at once (one distinct state: its conditions are reused while its drones stay the
+    same); one recovers and warns again, and the list follows each drone."""
+    rig = Rig(show)
+    rig.step(3)
+    for n in range(1, 17):
+        rig.fleet.override[n] = Override(flags=d.NS_LL_RTK_LOST)
+    rig.step(3)
+    assert sorted(rig.alarms()) == sorted(f"drone {n}: RTK lost" for n in range(1, 17))
+    del rig.fleet.override[5]
+    rig.step(15)                                           # past the clearing delay
+    assert "drone 5: RTK lost" not in rig.alarms() and len(rig.alarms()) == 15
+    rig.fleet.override[5] = Override(flags=d.NS_LL_RTK_LOST)
+    snap = rig.step()
+    assert "drone 5: RTK lost" in rig.alarms() and [a.drone for a in snap.raised] == [5]
+    for n in (1, 2):
+        rig.fleet.override[n] = Override(flags=d.NS_LL_RTK_LOST | d.NS_LL_BATTERY_LOW)
+    rig.step(15)
+    assert len([t for t in rig.alarms() if t.endswith("RTK lost")]) == 16
+    assert sorted(t for t in rig.alarms() if t.endswith("battery low")) == ["drone 1: battery low", "drone 2: battery low"]

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from gcs.fleet import ORDERED, FleetRegistry, classify
-from gcs.orders import COMMANDS
+from gcs.orders import COMMAND_TIMEOUT_S, COMMANDS
 from link import _dialect as d
 from link.clock import ManualClock
 from tests.gcs.test_fleet import HASH, status
@@ -65,7 +65,7 @@ def test_rejections_are_reported_with_their_reasons_and_silence_times_out():
     assert o["rejected"] == [(2, "not flying")] and o["waiting"] == [3] and o["executed"] == [1]
     clock.advance(3.5)
     line = cmd.summary(clock.now(), reg.drones, 3.0)
-    assert line == "land to drones 1-3: 1 accepted, 1 executed; 1 rejected (not flying: drone 2); 1 did not answer (drone 3)"
+    assert line == "land to drones 1-3: 1 accepted, 1 executed; 1 rejected (not flying: drone 2); no answer in 3 s from 1 (drone 3)"
 
 
 def test_a_rejected_takeoff_changes_nothing_on_the_station():
@@ -140,3 +140,60 @@ def test_commands_with_no_visible_effect_stop_at_accepted():
     ack(reg, 2, cmd.seq)
     clock.advance(10)
     assert cmd.summary(clock.now(), reg.drones, 3.0) == "abort take-off to drones 1, 2: 2 accepted"
+
+
+def test_no_answer_is_said_past_the_stated_time_and_a_late_answer_still_counts():
+    clock, reg = fleet(3)
+    cmd = reg.new_command("land", (1, 2, 3))
+    ack(reg, 1, cmd.seq)
+    clock.advance(COMMAND_TIMEOUT_S)                         # at the limit: still waiting
+    o = cmd.outcome(clock.now(), reg.drones, 3.0)
+    assert o["waiting"] == [2, 3] and o["unanswered"] == [] and cmd.state(clock.now()) == "waiting"
+    assert "waiting for 2" in cmd.summary(clock.now(), reg.drones, 3.0)
+    clock.advance(0.01)
+    o = cmd.outcome(clock.now(), reg.drones, 3.0)
+    assert o["unanswered"] == [2, 3] and o["waiting"] == [] and cmd.state(clock.now()) == "timed out"
+    assert cmd.summary(clock.now(), reg.drones, 3.0).endswith("; no answer in 3 s from 2 (drones 2, 3)")
+    ack(reg, 3, cmd.seq, d.NS_RESULT_REJECTED, b"not flying")      # late, but an answer
+    o = cmd.outcome(clock.now(), reg.drones, 3.0)
+    assert o["unanswered"] == [2] and o["rejected"] == [(3, "not flying")]
+
+
+def test_next_change_is_the_first_deadline_to_come():
+    clock, reg = fleet(2, mode=d.NS_MODE_PATH)
+    cmd = reg.new_command("land", (1, 2))
+    t0 = clock.now()
+    assert cmd.next_change(t0, 3.0) == t0 + COMMAND_TIMEOUT_S           # the answers' deadline
+    clock.advance(1.0)
+    ack(reg, 1, cmd.seq)
+    ack(reg, 2, cmd.seq)
+    # Both answered: what is left is each effect's deadline, from its acceptance.
+    assert cmd.next_change(clock.now(), 3.0) == clock.now() + 3.0
+    reg.on_status(1, status(mode=d.NS_MODE_LAND))
+    reg.on_status(2, status(mode=d.NS_MODE_LAND))
+    assert cmd.next_change(clock.now(), 3.0) == float("inf")            # nothing more is due
+
+
+def test_the_panel_line_moves_when_a_deadline_passes_with_nothing_heard():
+    from gcs.panels.commands import CommandsPanel
+
+    clock, reg = fleet(3)
+
+    class Station:
+        registry = reg
+
+    class Md:
+        content = ""
+
+    panel = CommandsPanel(None, Station())
+    panel.h_acks = Md()
+    cmd = reg.new_command("land", (1, 2, 3))
+    ack(reg, 1, cmd.seq)
+    panel.update(clock.now())
+    assert "waiting for 2" in panel.h_acks.content
+    clock.advance(COMMAND_TIMEOUT_S + 0.5)                   # no answer, no status: only time passed
+    panel.update(clock.now())
+    assert "no answer in 3 s from 2 (drones 2, 3)" in panel.h_acks.content
+    ack(reg, 2, cmd.seq)                                     # an answer redraws it at once
+    panel.update(clock.now())
+    assert "no answer in 3 s from 1 (drone 3)" in panel.h_acks.content and "2 accepted" in panel.h_acks.content

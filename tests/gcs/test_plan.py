@@ -1,0 +1,41 @@
+"""The fleet's plan evaluated at once: the same positions as each drone's own trajectory, whatever the
+order of the times asked (the piece found last time is only a guess)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from choreography.compile import compile_show
+from choreography.source import parse_show
+from gcs.plan import FleetPlan
+from tests.conftest import ROOT
+
+
+@pytest.fixture(scope="module")
+def plan():
+    return FleetPlan(compile_show(parse_show(ROOT / "shows" / "singapore16.toml")))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.floats(-20.0, 400.0), st.integers(1, 16)), min_size=1, max_size=12))
+def test_positions_match_each_trajectory_in_any_order(plan, asks):
+    show = plan.show
+    for t, first in asks:                     # times jump back and forth; subsets of the fleet too
+        drones = np.arange(first, show.n_drones + 1)
+        times = np.full(len(drones), t) + np.linspace(0.0, 3.0, len(drones))
+        got = plan.positions(times, drones)
+        for k, n in enumerate(drones):
+            tr = show.trajectories[n - 1]
+            want = tr.evaluate(np.clip(times[k:k + 1], tr.breaks[0], tr.breaks[-1]))[0]
+            assert np.allclose(got[k], want, atol=1e-9), (n, times[k])
+
+
+def test_the_whole_fleet_at_the_end_and_before_the_start(plan):
+    show = plan.show
+    for t in (show.duration_s + 50.0, -5.0, show.duration_s + 50.0):
+        got = plan.positions(np.full(show.n_drones, t))
+        want = [tr.evaluate(np.array([np.clip(t, tr.breaks[0], tr.breaks[-1])]))[0] for tr in show.trajectories]
+        assert np.allclose(got, want, atol=1e-9)
