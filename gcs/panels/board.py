@@ -1,10 +1,12 @@
 """The board: show clock, every drone at a glance (tiles, or a table past 32), the alarm list.
 
-The server builds one compact payload per update (`board_payload`, a pure function the tests read)
-and puts it in a hidden element of the panel; `dashboard.js`, sent once to every page, draws it.
-Per-drone fields travel as base64 arrays (a 1000-drone update is about 20 kB and costs the server
-a fraction of a millisecond), so the page, not the server, builds the 1000 rows, and only those
-in view exist (the table is virtualised). The script also turns the page red when updates stop
+The server builds one compact payload per update (`board_payload`, pure functions the tests read)
+in three parts, each in a hidden element of the panel sent only when it changed: the clock (every
+update), the fleet (when a drone's state does), the alarm list (when an alarm moves);
+`dashboard.js`, sent once to every page, draws each part when it changed. Per-drone fields travel
+as base64 arrays (a 1000-drone fleet is about 20 kB, built from the distinct states with numpy),
+so the page, not the server, builds the 1000 rows, and only those in view exist (the table is
+virtualised). The script also turns the page red when updates stop
 arriving: a frozen clock over green tiles is what a dead station looked like before.
 """
 
