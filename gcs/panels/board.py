@@ -104,7 +104,12 @@ def alarms_payload(alarms: AlarmBook) -> dict:
 
 
 def fleet_counts(show, snap: Snapshot) -> str:
-    """`1000 of 1000 heard: 990 green 10 red`."""
+    """`1000 of 1000 heard: 990 green 10 red`.
+
+    Args:
+        show: the compiled show.
+        snap: the monitor's snapshot.
+    """
     counts = np.bincount(snap.colour, minlength=5) if len(snap.colour) else np.zeros(5, int)
     summary = " ".join(f"{c} {name}" for c, name in zip(counts, ("green", "blue", "yellow", "red", "grey")) if c)
     return f"{len(snap.drone)} of {show.n_drones} heard" + (f": {summary}" if summary else "")

@@ -47,7 +47,7 @@ def test_history_keeps_position_and_estimated_velocity():
     (d.NS_MODE_STANDBY, (GREEN, "ready")), (d.NS_MODE_TAKEOFF, (BLUE, "takeoff")), (d.NS_MODE_HOLD, (BLUE, "wait")),
     (d.NS_MODE_PATH, (GREEN, "show")), (d.NS_MODE_RETURN_HOME, (BLUE, "home")), (d.NS_MODE_LAND, (BLUE, "land")),
     (d.NS_MODE_LANDED, (GREEN, "landed")), (d.NS_MODE_POSITION_HOLD, (BLUE, "hold")),
-    (d.NS_MODE_SAFETY_LANDING, (RED, "S-LAND")), (d.NS_MODE_SAFETY_DESCENDING, (RED, "DESCEND")),
+    (d.NS_MODE_SAFETY_LANDING, (RED, "S-LAND")), (d.NS_MODE_SAFETY_DESCENDING, (RED, "S-DESC")),
     (d.NS_MODE_TERMINATED, (RED, "KILLED"))])
 def test_each_mode_has_one_colour_and_one_word(mode, expected):
     assert state(mode) == expected
