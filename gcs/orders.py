@@ -15,8 +15,8 @@ from link import _dialect as d
 
 COMMAND_TIMEOUT_S = 3.0
 """A drone that has not acknowledged a command this long after it was sent has timed out: its line says
-`no answer in 3 s from ...`. Commands are not retransmitted (each goes out once on every radio the
-drone was heard on); an answer that comes later still counts."""
+`no answer in 3 s from ...`. The dashboard does not repeat a command on its own
+(`GroundStation.repeat_unanswered` does, on request); an answer that comes later still counts."""
 
 _MODE = {getattr(d, n): n[len("NS_MODE_"):].lower() for n in dir(d) if n.startswith("NS_MODE_")
          and n != "NS_MODE_ENUM_END" and isinstance(getattr(d, n), int)}
