@@ -21,12 +21,10 @@ from the compiled polynomials is certified (`bezier.deviation_bound`) after
 rounding to what the file stores (1 mm in `.skyc`; the block's scale in
 `.skyb`); the bound is reported and must stay within `EXPORT_TOLERANCE_M`.
 Lights become bytecode on the 20 ms grid. A `.skyb` gets the trajectory, the
-light program and a return-home plan: per drone, every
-`RTH_STEP_S` seconds of the show, "go to the pad at the altitude of the
-compiled plan's return route of that instant" (the layer its route flies
-over to the pad, `choreography.contingency`), with the climb to that layer
-as the pre-neck. Skybrush's player flies its own straight lines there, so
-this plan is not the proven one.
+light program and a return-home plan with one entry per return window of
+the compiled contingency plan (`rth`): go to the pad at the layer of the
+drone's pick, timed as its route. Skybrush's player flies its own straight
+lines there, so this plan is not the proven one.
 """
 
 from __future__ import annotations
@@ -44,8 +42,9 @@ from ..showfile.model import (POLY_ORDER, Cue, Encounter, Environment, Geofence,
 from .bezier import MAX_DEGREE, bezier_to_ppoly_coeffs, deviation_bound, fit_cubic
 from .bytecode import encode_track, run_program
 from .errors import SkybrushExportError, SkybrushFormatError
-from .skyb import (BLOCK_COMMENT, BLOCK_LIGHTS, BLOCK_RTH, BLOCK_TRAJECTORY, RTH_GO_TO, RthEntry, Segments as SkybSegments,
-                   decode_skyb, encode_rth_block, encode_skyb, encode_trajectory_block)
+from .rth import rth_entries
+from .skyb import (BLOCK_COMMENT, BLOCK_LIGHTS, BLOCK_RTH, BLOCK_TRAJECTORY, Segments as SkybSegments, decode_skyb,
+                   encode_rth_block, encode_skyb, encode_trajectory_block)
 from .skyc import SkycAudio, SkycCue, SkycDrone, SkycPolygon, SkycShow, SkycTrajectory
 
 EXPORT_TOLERANCE_M = 0.01
@@ -56,8 +55,6 @@ SKYC_MERGE_TOLERANCE_M = 1e-6
 """A `.skyc` segment spans several compiled pieces only where it reproduces them to this, m."""
 MAX_SEGMENT_S = 60.0
 """Longest exported segment, s (a `.skyb` segment holds at most 65.535 s)."""
-RTH_STEP_S = 5
-"""Spacing of the return-home plan's entries, s."""
 
 DEFAULT_LIMITS = Limits(6.0, 2.5, 2.0, 3.0, 10.0, 1500.0)
 """Vehicle limits of an imported show where the `.skyc` names none (the show format's defaults)."""
@@ -612,46 +609,6 @@ def _scale_for(max_abs_mm: float) -> int:
     return scale
 
 
-def rth_entries(show: Show, i: int) -> tuple[np.ndarray, list[RthEntry]]:
-    """Drone i's return-home plan: (points (1, 3) m, entries), one entry every `RTH_STEP_S` of the show.
-
-    Each entry says: climb (or descend) to the layer the plan's return route
-    of that instant flies over the pad at, fly above the pad at that altitude,
-    land. Durations are whole seconds at the
-    vehicle's speed limits.
-
-    Args:
-        show: the compiled show.
-        i: drone index from 0.
-
-    Returns:
-        The pad as the plan's one point, and the entries.
-    """
-    from ..showfile.plan import route_trajectory
-
-    lim = show.limits
-    pad = show.home[i]
-    plan = show.contingency
-    tr = show.trajectories[i]
-    entries = []
-    seg = show.segments
-    for t in range(int(math.ceil(seg.takeoff_end_s)), int(seg.landing_start_s) + 1, RTH_STEP_S):
-        p = tr.evaluate(float(t))
-        layer = show.takeoff_altitude_m
-        if plan is not None and plan.covers(float(t)):
-            dep, _ = route_trajectory(show, "return", i, float(t))
-            shape = plan.shapes[dep.shape]
-            if shape.land_leg >= 0:
-                layer = float(shape.waypoints[i, shape.land_leg, 2])
-        neck = layer - p[2]
-        neck_s = abs(neck) / (lim.max_speed_up_mps if neck > 0 else lim.max_speed_down_mps)
-        dist = float(np.hypot(*(pad[:2] - p[:2])))
-        entries.append(RthEntry(time_s=t, action=RTH_GO_TO, target=0, duration_s=int(math.ceil(dist / lim.max_speed_xy_mps)),
-                                arrival_altitude_mm=layer * 1000.0, pre_neck_mm=neck * 1000.0,
-                                pre_neck_s=int(math.ceil(neck_s))))
-    return pad[None, :].copy(), entries
-
-
 def export_skyb(show: Show) -> tuple[list[bytes], ExportReport]:
     """One `.skyb` (version 2, with CRC) per drone: trajectory, light program, return-home plan, a comment.
 
@@ -683,11 +640,13 @@ def export_skyb(show: Show) -> tuple[list[bytes], ExportReport]:
         try:
             traj = encode_trajectory_block(pts[0, 0] * 1000.0, segs, scale)
             lights = encode_track(show.lights[i])
-            points, entries = rth_entries(show, i)
-            rth = encode_rth_block(points * 1000.0, entries, scale, show.limits.max_accel_mps2 * 1000.0)
+            blocks = [(BLOCK_TRAJECTORY, traj), (BLOCK_LIGHTS, lights)]
+            if show.contingency is not None:
+                points, entries = rth_entries(show, i, scale)
+                blocks.append((BLOCK_RTH, encode_rth_block(points * 1000.0, entries, scale,
+                                                           show.limits.max_accel_mps2 * 1000.0)))
             comment = f"nightshow: {show.name}, drone {i + 1} of {show.n_drones}".encode()
-            data = encode_skyb([(BLOCK_TRAJECTORY, traj), (BLOCK_LIGHTS, lights), (BLOCK_RTH, rth),
-                                (BLOCK_COMMENT, comment)])
+            data = encode_skyb(blocks + [(BLOCK_COMMENT, comment)])
         except ValueError as exc:
             raise SkybrushExportError(f"drone {i + 1}: {exc}") from exc
         back = decode_skyb(data, f"drone {i + 1}")
