@@ -136,3 +136,16 @@ def test_encoded_entries_read_back_exactly(entries, scale):
     body = skyb.encode_rth_block(np.array([[1.0, -2.0, 0.0]]) * scale, entries, scale, 3000.0)
     data = skyb.encode_skyb([(skyb.BLOCK_RTH, body)])
     assert skyb.decode_skyb(data).rth_plan.entries == tuple(entries)
+
+
+def test_of_windows_ending_within_one_second_the_last_ones_entry(singapore16):
+    plan = singapore16.contingency
+    k = next(k for k, w in enumerate(plan.return_windows) if w.abort_to_s == 45.0)
+    w, later = plan.return_windows[k], plan.return_windows[k + 1]
+    split = (dataclasses.replace(w, abort_to_s=44.6, picks=later.picks.copy()), dataclasses.replace(w, abort_from_s=44.6))
+    windows = plan.return_windows[:k] + split + plan.return_windows[k + 1:]
+    show = dataclasses.replace(singapore16, contingency=dataclasses.replace(plan, return_windows=windows))
+    got = {we.entry.time_s: we for we in window_entries(show, 0, SCALE)}
+    assert len(got) == len(window_entries(singapore16, 0, SCALE))
+    assert got[45].window == k + 1 and got[45].departure == plan.departures[int(w.picks[0])]
+    assert got[45].entry == next(we.entry for we in window_entries(singapore16, 0, SCALE) if we.entry.time_s == 45)
