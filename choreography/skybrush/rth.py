@@ -87,7 +87,7 @@ def window_entries(show: Show, i: int, scale: int) -> list[WindowEntry]:
     for w, win in enumerate(plan.return_windows):
         dep = plan.departures[int(win.picks[i])]
         shape = plan.shapes[dep.shape]
-        layer = float(shape.waypoints[i, shape.land_leg, 2]) if shape.land_leg >= 0 else float(shape.waypoints[i, -1, 2])
+        layer = float(shape.waypoints[i, shape.land_leg if shape.land_leg >= 0 else -1, 2])
         at = int(math.ceil(win.abort_to_s - 1e-6))
         p = tr.evaluate(float(win.abort_to_s))
         arrival_mm = round(layer * 1000.0 / scale) * scale

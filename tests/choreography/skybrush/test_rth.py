@@ -142,7 +142,8 @@ def test_of_windows_ending_within_one_second_the_last_ones_entry(singapore16):
     plan = singapore16.contingency
     k = next(k for k, w in enumerate(plan.return_windows) if w.abort_to_s == 45.0)
     w, later = plan.return_windows[k], plan.return_windows[k + 1]
-    split = (dataclasses.replace(w, abort_to_s=44.6, picks=later.picks.copy()), dataclasses.replace(w, abort_from_s=44.6))
+    split = (dataclasses.replace(w, abort_to_s=44.6, picks=later.picks.copy()),
+             dataclasses.replace(w, abort_from_s=44.6))
     windows = plan.return_windows[:k] + split + plan.return_windows[k + 1:]
     show = dataclasses.replace(singapore16, contingency=dataclasses.replace(plan, return_windows=windows))
     got = {we.entry.time_s: we for we in window_entries(show, 0, SCALE)}
