@@ -9,7 +9,7 @@ drone, colour-coded) and one short word:
 | colour | means | words |
 |---|---|---|
 | grey | silent: not heard for `HealthConfig.lost_after_s` | silent |
-| red | a precaution (or a condition that forces one) | RTH, S-LAND, DESCEND, KILLED, GPS, BATT, RC, ... |
+| red | a precaution (or a condition that forces one) | RTH, S-LAND, S-DESC, KILLED, GPS, BATT, RC, ... |
 | yellow | a warning: the drone flies on, someone should look | RTK, fence, batt, clock, off-plan, sep, fw, show?, ... |
 | blue | a planned phase or an operator's order | check, takeoff, wait, home, land, hold |
 | green | nominal | ready, show, landed |
@@ -24,6 +24,7 @@ conditions) so a fleet of 1000 costs one `np.unique` per update, not 1000 Python
 from __future__ import annotations
 
 from collections import deque
+from itertools import chain
 from dataclasses import dataclass, field
 from operator import attrgetter
 
@@ -112,11 +113,21 @@ FW_DIRTY = 1 << 35
 _M = {name: code for code, name in MODE_NAMES.items()}
 _AIRBORNE_MODES = {_M[n] for n in ("takeoff", "rendezvous", "hold", "path", "return_home", "land", "safety_landing",
                                    "safety_descending", "position_hold")}
+
+
+def mode_table(modes) -> np.ndarray:
+    """(256,) bool, True at the given mode codes: `table[mode_array]` is `np.isin` in one lookup."""
+    table = np.zeros(256, dtype=bool)
+    table[list(modes)] = True
+    return table
+
+
+_IS_AIRBORNE = mode_table(_AIRBORNE_MODES)
 _PLAN_MODES = {_M[n] for n in ("takeoff", "rendezvous", "hold", "path")}
 """Modes in which a drone flies its compiled plan (the off-plan check applies)."""
 
 # Red: the precaution the mode is, and the words for its cause found in the status word (first match).
-_PRECAUTION_WORD = {_M["terminated"]: "KILLED", _M["safety_landing"]: "S-LAND", _M["safety_descending"]: "DESCEND",
+_PRECAUTION_WORD = {_M["terminated"]: "KILLED", _M["safety_landing"]: "S-LAND", _M["safety_descending"]: "S-DESC",
                     _M["return_home"]: "RTH", _M["land"]: "RTH"}
 _PRECAUTION_TEXT = {_M["terminated"]: "motors cut", _M["safety_landing"]: "safety landing",
                     _M["safety_descending"]: "safety descending", _M["return_home"]: "return home",
@@ -139,7 +150,7 @@ _YELLOW_FLAGS = ((d.NS_LL_GEOFENCE_SOFT, "fence", "soft geofence breached"), (d.
 _MODE_WORD = {_M["standby"]: (GREEN, "ready"), _M["takeoff"]: (BLUE, "takeoff"), _M["rendezvous"]: (BLUE, "wait"),
               _M["hold"]: (BLUE, "wait"), _M["path"]: (GREEN, "show"), _M["return_home"]: (BLUE, "home"),
               _M["land"]: (BLUE, "land"), _M["landed"]: (GREEN, "landed"), _M["position_hold"]: (BLUE, "hold"),
-              _M["safety_landing"]: (RED, "S-LAND"), _M["safety_descending"]: (RED, "DESCEND"),
+              _M["safety_landing"]: (RED, "S-LAND"), _M["safety_descending"]: (RED, "S-DESC"),
               _M["terminated"]: (RED, "KILLED")}
 
 
@@ -184,7 +195,7 @@ def classify(key: int) -> Health:
         reasons.append(Reason("silent", RED if key & AIRBORNE else YELLOW, "silent", f"silent ({where} when last heard)"))
     ordered = bool(key & ORDERED)
     failsafe = bool(flags & d.NS_LL_FAILSAFE)
-    base, word = _MODE_WORD.get(mode, (YELLOW, f"mode {mode}"))
+    base, word = _MODE_WORD.get(mode, (YELLOW, f"m{mode}"))          # a mode this station does not know
     precaution = mode in (_M["terminated"], _M["safety_landing"], _M["safety_descending"]) or (
         mode in (_M["return_home"], _M["land"]) and failsafe)
     if precaution:
@@ -228,6 +239,20 @@ def classify(key: int) -> Health:
     if worst is not None and worst.severity > base:
         return Health(worst.severity, worst.word, tuple(reasons))
     return Health(base, word, tuple(reasons))
+
+
+def tile_words() -> list[str]:
+    """Every word a tile can show (the page must fit each in a tile's fixed width): the classification
+    of every known mode and an unknown one at its widest, alone, as a precaution, ordered or silent, and
+    of every status and ground-side bit on its own."""
+    modes = sorted(MODE_NAMES) + [255]
+    bits = [1 << b for b in range(16)] + [SILENT, CLOCK_OFF, FW_DIFFERS, SHOW_DIFFERS, OFF_PLAN, SEPARATION, OFF_PAD,
+                                          LANDING_UNPLANNED, PREFLIGHT_LATE, FW_DIRTY]
+    keys = [m << _SHIFT_MODE | extra for m in modes
+            for extra in (0, d.NS_LL_FAILSAFE, ORDERED, ORDERED | d.NS_LL_FAILSAFE, SILENT, SILENT | AIRBORNE,
+                          d.NS_LL_FAILSAFE | d.NS_LL_PREFLIGHT_OK, d.NS_LL_PREFLIGHT_OK)]
+    keys += [m << _SHIFT_MODE | d.NS_LL_PREFLIGHT_OK | bit for m in (_M["standby"], _M["path"]) for bit in bits]
+    return sorted({classify(k).word for k in keys})
 
 
 def decode_flags(flags: int) -> list[str]:
@@ -325,6 +350,20 @@ class FleetRegistry:
         self._fw_or_show_changed = True
         self._fleet_fw: int | None = None
         self._health_cache: dict[int, Health] = {}
+        # Per drone (index drone - 1), kept as statuses and events arrive so that an update's arrays
+        # and health keys are built without a Python loop over the fleet's views.
+        self._rows: list[tuple | None] = [None] * expected
+        """The last status's fields (`_STATUS_FIELDS`)."""
+        self._heard_at = np.zeros(expected)
+        self._first_at = np.zeros(expected)
+        self._clock_off = np.zeros(expected, dtype=bool)
+        """The drone's clock surely beyond `clock_limit_s` (from its best time-sync exchange)."""
+        self._show_bad = np.zeros(expected, dtype=bool)
+        self._ordered: set[int] = set()
+        """Drones with an operator's order (`DroneView.ordered` not empty)."""
+        self._nums: np.ndarray = np.zeros(0, dtype=int)
+        self.mode_changes = 0
+        """Counts the mode changes heard (what a command's line shows may have moved)."""
 
     def _event(self, drone: int | None, kind: str, text: str) -> None:
         self.events.append(Event(self.clock.utc(), drone, kind, text))
@@ -343,6 +382,8 @@ class FleetRegistry:
         offset, rtt = sync_offset(t1, t2, t4)
         view.sync.append((rtt, offset))
         del view.sync[:-SYNC_SAMPLES]
+        best_rtt, best = min(view.sync)
+        self._clock_off[drone - 1] = abs(best) - best_rtt / 2 > self.config.clock_limit_s
 
     def on_status(self, drone: int, msg) -> None:
         """Take an NS_FLEET_STATUS (cheap: it runs for every drone at 10 Hz)."""
@@ -353,6 +394,8 @@ class FleetRegistry:
                 return                                   # not a drone of this show
             view = self.drones[drone] = DroneView(drone, now, now, msg)
             self._fw_or_show_changed = True
+            self._first_at[drone - 1] = now
+            self._nums = np.array(sorted(self.drones), dtype=int)
             self._event(drone, "link", f"drone {drone} heard")
         elif (msg.firmware_commit != view.status.firmware_commit or msg.firmware_dirty != view.status.firmware_dirty
               or msg.show_hash != view.status.show_hash):
@@ -369,13 +412,23 @@ class FleetRegistry:
                     self._event(drone, "geofence", f"drone {drone}: {FLAG_NAMES[bit].replace('_', ' ')} breached")
         view.last_heard, view.status, view.flags = now, msg, msg.ll_flags
         view.history.append(msg)
+        self._rows[drone - 1] = _STATUS_FIELDS(msg)
+        self._heard_at[drone - 1] = now
         if view.awaiting:
             self._check_effects(view, msg, now)
 
+    def _set_ordered(self, view: DroneView, modes: frozenset) -> None:
+        view.ordered = modes
+        if modes:
+            self._ordered.add(view.drone)
+        else:
+            self._ordered.discard(view.drone)
+
     def _mode_changed(self, view: DroneView, msg) -> None:
+        self.mode_changes += 1
         mode = MODE_NAMES.get(msg.mode, f"mode {msg.mode}")
         if view.ordered and msg.mode not in view.ordered:
-            view.ordered = frozenset()
+            self._set_ordered(view, frozenset())
         if mode != view.mode:
             # Return home is a failsafe only as a precaution (the failsafe bit); after the show it is the plan.
             kind = ("failsafe" if msg.mode in (_M["terminated"], _M["safety_landing"], _M["safety_descending"])
@@ -415,7 +468,7 @@ class FleetRegistry:
         spec = pending.spec
         if result != "accepted":
             if view is not None and spec.ordered and view.ordered == spec.modes and view.status.mode not in spec.modes:
-                view.ordered = frozenset()                # the order did not happen: nothing changes here
+                self._set_ordered(view, frozenset())      # the order did not happen: nothing changes here
             return
         now = self.clock.now()
         pending.accepted_at[drone] = now
@@ -425,7 +478,7 @@ class FleetRegistry:
         if view is None:
             return
         if spec.ordered:
-            view.ordered = spec.modes
+            self._set_ordered(view, spec.modes)
         if pending.observable:
             if (spec.modes and view.status.mode in spec.modes and pending.command != "takeoff") or (
                     spec.flag and view.status.ll_flags & spec.flag):
@@ -453,7 +506,7 @@ class FleetRegistry:
             # before its acknowledgement arrives, and that must not look like a precaution.
             for n in drones:
                 if n in self.drones:
-                    self.drones[n].ordered = cmd.spec.modes
+                    self._set_ordered(self.drones[n], cmd.spec.modes)
         if len(self.commands) > 256:                       # keep the recent ones (sequence numbers wrap)
             for seq in sorted(self.commands, key=lambda s: self.commands[s].sent_at)[:-256]:
                 del self.commands[seq]
@@ -487,15 +540,14 @@ class FleetRegistry:
             `drone` (M,) int; `mode`, `flags` (M,) int64; `p` (M, 3) m; `battery_v`, `utc_s`, `error_m`,
             `age_s` (time since heard) (M,) float64; `fw` (M,) int64; `dirty` (M,) bool.
         """
-        nums = sorted(self.drones)
-        views = [self.drones[n] for n in nums]
-        rows = np.array([_STATUS_FIELDS(v.status) for v in views], dtype=np.float64).reshape(-1, 10)
+        nums = self._nums
+        rows = self._rows
+        flat = np.fromiter(chain.from_iterable(rows[i] for i in (nums - 1).tolist()), dtype=np.int64,
+                           count=10 * len(nums)).reshape(-1, 10)
         now = self.clock.now()
-        return {"drone": np.array(nums, dtype=int), "mode": rows[:, 0].astype(np.int64),
-                "flags": rows[:, 1].astype(np.int64), "p": rows[:, 2:5] / 1000.0, "battery_v": rows[:, 5] / 1000.0,
-                "utc_s": rows[:, 6] / 1000.0, "error_m": rows[:, 7] / 1000.0,
-                "age_s": now - np.array([v.last_heard for v in views]), "fw": rows[:, 8].astype(np.int64),
-                "dirty": rows[:, 9] > 0}
+        return {"drone": nums, "mode": flat[:, 0], "flags": flat[:, 1], "p": flat[:, 2:5] / 1000.0,
+                "battery_v": flat[:, 5] / 1000.0, "utc_s": flat[:, 6] / 1000.0, "error_m": flat[:, 7] / 1000.0,
+                "age_s": now - self._heard_at[nums - 1], "fw": flat[:, 8], "dirty": flat[:, 9] > 0}
 
     def health_keys(self, a: dict[str, np.ndarray], ground_bits: np.ndarray) -> np.ndarray:
         """Each drone's health key: status word | mode << 16 | ground-side bits (see `classify`).
@@ -508,30 +560,30 @@ class FleetRegistry:
         key = a["flags"] | (a["mode"] << _SHIFT_MODE) | ground_bits
         silent = a["age_s"] > cfg.lost_after_s
         key |= np.where(silent, SILENT, 0)
-        key |= np.where(silent & np.isin(a["mode"], list(_AIRBORNE_MODES)), AIRBORNE, 0)
+        key |= np.where(silent & _IS_AIRBORNE[a["mode"] & 0xFF], AIRBORNE, 0)
         key |= np.where(a["dirty"], FW_DIRTY, 0)
         fw = self.fleet_firmware()
         if fw is not None:
             key |= np.where(a["fw"] != fw, FW_DIFFERS, 0)
-        views = [self.drones[n] for n in a["drone"]]
+        idx = a["drone"] - 1
         if self._fw_or_show_changed:
-            self._show_bad = {v.drone for v in views if list(v.status.show_hash) != self._show_hash_list}
+            self._show_bad[:] = False
+            for v in self.drones.values():
+                self._show_bad[v.drone - 1] = list(v.status.show_hash) != self._show_hash_list
             self._fw_or_show_changed = False
-        extra = np.zeros(len(views), dtype=np.int64)
-        now = self.clock.now()
-        for i, v in enumerate(views):
-            # Per-drone state the arrays do not hold; most drones have none of it.
-            if v.ordered and v.status.mode in v.ordered:
-                extra[i] |= ORDERED
-            if v.drone in self._show_bad:
-                extra[i] |= SHOW_DIFFERS
-            if v.sync:
-                rtt, off = min(v.sync)
-                if abs(off) - rtt / 2 > cfg.clock_limit_s:
-                    extra[i] |= CLOCK_OFF
-            if v.mode == "standby" and not v.flags & d.NS_LL_PREFLIGHT_OK and now - v.first_heard > cfg.preflight_grace_s:
-                extra[i] |= PREFLIGHT_LATE
-        return key | extra
+        key |= np.where(self._show_bad[idx], SHOW_DIFFERS, 0)
+        key |= np.where(self._clock_off[idx], CLOCK_OFF, 0)
+        late = ((a["mode"] == _M["standby"]) & ~(a["flags"] & d.NS_LL_PREFLIGHT_OK).astype(bool)
+                & (self.clock.now() - self._first_at[idx] > cfg.preflight_grace_s))
+        key |= np.where(late, PREFLIGHT_LATE, 0)
+        if self._ordered:
+            # The operator's orders: a few drones, or the whole fleet after a fleet command.
+            pos = {n: i for i, n in enumerate(a["drone"].tolist())}
+            for n in self._ordered:
+                v, i = self.drones[n], pos.get(n)
+                if i is not None and v.status.mode in v.ordered:
+                    key[i] |= ORDERED
+        return key
 
     def health(self, keys: np.ndarray) -> tuple[np.ndarray, list[Health]]:
         """Classify every key once per distinct value.
@@ -539,7 +591,17 @@ class FleetRegistry:
         Returns:
             ((M,) int colour codes, [Health] per drone).
         """
+        colours, states, inv = self.health_states(keys)
+        return colours, [states[i] for i in inv.tolist()]
+
+    def health_states(self, keys: np.ndarray) -> tuple[np.ndarray, list[Health], np.ndarray]:
+        """Classify every key once per distinct value, without a per-drone list.
+
+        Returns:
+            ((M,) int colour codes, [Health] per distinct key, (M,) int index of each drone's into it).
+        """
         uniq, inv = np.unique(keys, return_inverse=True)
+        inv = inv.reshape(-1)
         states = []
         for k in uniq.tolist():
             h = self._health_cache.get(k)
@@ -548,5 +610,5 @@ class FleetRegistry:
                 if len(self._health_cache) > 4096:
                     self._health_cache.clear()
             states.append(h)
-        colours = np.array([h.colour for h in states], dtype=np.int64)[inv.reshape(-1)]
-        return colours, [states[i] for i in inv.reshape(-1).tolist()]
+        colours = np.array([h.colour for h in states], dtype=np.int64)[inv]
+        return colours, states, inv

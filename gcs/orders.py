@@ -14,7 +14,9 @@ from dataclasses import dataclass, field
 from link import _dialect as d
 
 COMMAND_TIMEOUT_S = 3.0
-"""A drone that has not acknowledged a command this long after it was sent has timed out."""
+"""A drone that has not acknowledged a command this long after it was sent has timed out: its line says
+`no answer in 3 s from ...`. The dashboard does not repeat a command on its own
+(`GroundStation.repeat_unanswered` does, on request); an answer that comes later still counts."""
 
 _MODE = {getattr(d, n): n[len("NS_MODE_"):].lower() for n in dir(d) if n.startswith("NS_MODE_")
          and n != "NS_MODE_ENUM_END" and isinstance(getattr(d, n), int)}
@@ -86,6 +88,16 @@ class PendingCommand:
             return "done"
         return "timed out" if now - self.sent_at > COMMAND_TIMEOUT_S else "waiting"
 
+    def next_change(self, now: float, execute_timeout_s: float) -> float:
+        """The clock time after which `outcome` changes with time alone (an answer or an effect overdue),
+        inf when nothing more is due: until then, and with no new answer, effect or mode change, its
+        line stays as it was."""
+        times = [self.sent_at + COMMAND_TIMEOUT_S] if len(self.acks) < len(self.drones) else []
+        if self.observable:
+            due = max(self.effect_after, 0.0)
+            times += [max(due, t) + execute_timeout_s for n, t in self.accepted_at.items() if n not in self.executed]
+        return min((t for t in times if t >= now), default=float("inf"))
+
     def outcome(self, now: float, views: dict, execute_timeout_s: float) -> dict:
         """Accepted, rejected (with reasons), executed and not executed, counted apart.
 
@@ -132,7 +144,7 @@ class PendingCommand:
                 by.setdefault(why, []).append(n)
             line += f"; {len(o['rejected'])} rejected " + "; ".join(f"({w}: {_drones_text(ns)})" for w, ns in by.items())
         if o["unanswered"]:
-            line += f"; {len(o['unanswered'])} did not answer ({_drones_text(o['unanswered'])})"
+            line += f"; no answer in {COMMAND_TIMEOUT_S:g} s from {len(o['unanswered'])} ({_drones_text(o['unanswered'])})"
         elif o["waiting"]:
             line += f"; waiting for {len(o['waiting'])}"
         return line
