@@ -65,6 +65,23 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--report", help="JSON file for the results")
     p.set_defaults(handler=cmd_montecarlo)
 
+    p = sub.add_parser("study", help="reproduce a paper's study (nmpc: the NMPC collision-avoidance paper)")
+    studies = p.add_subparsers(dest="study", metavar="STUDY", required=True)
+    p = studies.add_parser("nmpc", help="the three NMPC avoidance strategies: waypoints, intersecting paths, Monte Carlo")
+    p.add_argument("--cases", type=int, default=50, help="Monte Carlo cases (default 50)")
+    p.add_argument("--workers", type=int, default=2, help="local processes (default 2)")
+    p.add_argument("--scheduler", help="Dask scheduler, e.g. tcp://HOST:8786 (needs nightshow[cluster])")
+    p.add_argument("--seed", type=int, default=0, help="draws the Monte Carlo cases (default 0)")
+    p.add_argument("--max-wind", type=float, default=4.0, help="largest horizontal wind of a case, m/s")
+    p.add_argument("--horizon", type=int, default=20, help="prediction steps of 0.1 s (default 20)")
+    p.add_argument("--mean-speed", type=float, default=0.5, help="mean speed of the scenarios' legs, m/s")
+    p.add_argument("--strategies", default="constraint,cost,corridor",
+                   help="comma-separated, from constraint, cost, corridor")
+    p.add_argument("--nominal-model", action="store_true",
+                   help="predict with the nominal model only (no disturbance estimate)")
+    p.add_argument("--report", required=True, metavar="DIR", help="directory for report.html and study.json")
+    p.set_defaults(handler=cmd_study_nmpc)
+
 
 def parse_drones(text: str | None, n: int) -> list[int]:
     """Drone numbers from `1-16`, `1,3,5` or None (all of 1..n).
@@ -171,6 +188,67 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
           + (f", failsafes {', '.join(bad['failsafes'])}" if bad["failsafes"] else ""))
     if args.report:
         write_atomic(Path(args.report), (json.dumps({"cases": results, "worst": bad["case"]}, indent=1) + "\n").encode())
+    return 0
+
+
+def cmd_study_nmpc(args: argparse.Namespace) -> int:
+    """`nightshow study nmpc [--cases N] [--workers W] [--scheduler tcp://HOST:PORT] --report DIR`."""
+    import sys
+    import time
+    from dataclasses import replace
+
+    from .nmpc import AVOIDING, NmpcParams
+    from .nmpc.report import write_report
+    from .nmpc.study import StudyConfig, run_study
+
+    if args.cases < 0:
+        raise OnboardError(f"--cases must be 0 or more, got {args.cases}")
+    if args.workers < 1:
+        raise OnboardError(f"--workers must be at least 1, got {args.workers}")
+    if args.horizon < 2:
+        raise OnboardError(f"--horizon must be at least 2 steps, got {args.horizon}")
+    if not (args.mean_speed > 0 and math.isfinite(args.mean_speed)):
+        raise OnboardError(f"--mean-speed must be a speed > 0 in m/s, got {args.mean_speed}")
+    if not (args.max_wind >= 0 and math.isfinite(args.max_wind)):
+        raise OnboardError(f"--max-wind must be a speed >= 0 in m/s, got {args.max_wind}")
+    strategies = tuple(s.strip() for s in args.strategies.split(",") if s.strip())
+    bad = [s for s in strategies if s not in AVOIDING]
+    if bad or not strategies:
+        raise OnboardError(f"--strategies {args.strategies!r}: expected some of {', '.join(AVOIDING)}")
+    out = Path(args.report)
+    if out.exists() and not out.is_dir():
+        raise OnboardError(f"--report {args.report}: exists and is not a directory")
+    params = replace(NmpcParams(), horizon=args.horizon, **({"disturbance_gain": 0.0} if args.nominal_model else {}))
+    cfg = StudyConfig(params=params, cases=args.cases, seed=args.seed, max_wind_mps=args.max_wind,
+                      mean_speed_mps=args.mean_speed, strategies=strategies)
+    tty = sys.stderr.isatty()
+    t0 = time.perf_counter()
+
+    def progress(done: int, total: int) -> None:
+        if tty:
+            sys.stderr.write(f"\rrun {done} of {total} ({time.perf_counter() - t0:.0f} s)")
+            sys.stderr.flush()
+
+    summary = run_study(cfg, workers=args.workers, scheduler=args.scheduler, progress=progress)
+    if tty:
+        sys.stderr.write("\r" + " " * 40 + "\r")
+    page, data = write_report(summary, out)
+    runs = len(summary["runs"])
+    print(f"study nmpc: {args.cases} Monte Carlo cases (seed {args.seed}) + waypoints + intersecting, "
+          f"{len(strategies)} strategies: {runs} runs in {summary['wall_s']:.0f} s "
+          f"({'Dask ' + args.scheduler if args.scheduler else f'{args.workers} worker(s)'})")
+    print(f"{'strategy':<11}{'min dist m':>11}{'inside d_s':>11}{'rmse m':>9}{'max dev m':>10}{'cpu ms':>8}"
+          f"{'max ms':>8}{'crossing m':>11}  worst case")
+    for s, t in summary["strategies"].items():
+        w = t["worst_case"]
+        fmt = (lambda v, spec: format(v, spec) if v is not None else "-")
+        print(f"{s:<11}{fmt(t['min_distance_m'], '11.3f')}{t['violations']:>6} of {t['cases']:<3}"
+              f"{fmt(t['rmse_m'], '9.4f')}{fmt(t['max_axis_deviation_m'], '10.3f')}{t['cpu_mean_ms']:8.2f}"
+              f"{t['cpu_max_ms']:8.1f}{fmt(t['intersecting_min_distance_m'], '11.3f')}"
+              f"  {'case ' + str(w['case']) + ' (' + format(w['min_distance_m'], '.3f') + ' m)' if w else '-'}")
+    for c in summary["conclusions"]:
+        print(f"{'reproduced    ' if c['reproduced'] else 'NOT reproduced'}  {c['claim']}: {c['evidence']}")
+    print(f"report: {page}, {data}")
     return 0
 
 

@@ -99,9 +99,32 @@ def run_montecarlo(show_path: str, cases: list[Case], *, workers: int = 2, sched
     Raises:
         OnboardError: Dask is asked for but not installed, or its scheduler cannot be reached.
     """
+    n = len(cases)
+    return map_cases(run_case, list(zip([show_path] * n, cases, [drones] * n)), workers=workers, scheduler=scheduler,
+                     star=True)
+
+
+def map_cases(fn, items: list, *, workers: int = 2, scheduler: str | None = None, progress=None,
+              star: bool = False) -> list:
+    """`fn` over items on a local process pool or a Dask cluster; results in item order.
+
+    Args:
+        fn: a top-level function (picklable).
+        items: its arguments, one per call (argument tuples with `star`).
+        workers: local processes; 1 runs in this process (ignored with a scheduler).
+        scheduler: Dask scheduler address such as tcp://127.0.0.1:8786, or None.
+        progress: optional callback(done, total) as results come in.
+        star: each item is a tuple of arguments.
+
+    Raises:
+        OnboardError: Dask is asked for but not installed, or its scheduler cannot be reached.
+    """
+    args = [tuple(it) if star else (it,) for it in items]
+    total = len(args)
+    tick = progress or (lambda done, total: None)
     if scheduler is not None:
         try:
-            from distributed import Client
+            from distributed import Client, as_completed
         except ImportError:
             raise OnboardError("--scheduler needs Dask distributed: pip install 'nightshow[cluster]'") from None
         try:
@@ -109,14 +132,25 @@ def run_montecarlo(show_path: str, cases: list[Case], *, workers: int = 2, sched
         except OSError as exc:
             raise OnboardError(f"--scheduler {scheduler}: cannot reach the Dask scheduler ({exc})") from None
         try:
-            futures = client.map(run_case, [show_path] * len(cases), cases, [drones] * len(cases), pure=False)
+            futures = client.map(fn, *zip(*args), pure=False) if args else []
+            for done, _ in enumerate(as_completed(futures), 1):
+                tick(done, total)
             return client.gather(futures)
         finally:
             client.close()
     if workers <= 1:
-        return [run_case(show_path, c, drones) for c in cases]
+        out = []
+        for a in args:
+            out.append(fn(*a))
+            tick(len(out), total)
+        return out
+    from concurrent.futures import as_completed as completed
+
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        return list(pool.map(run_case, [show_path] * len(cases), cases, [drones] * len(cases)))
+        futures = [pool.submit(fn, *a) for a in args]
+        for done, _ in enumerate(completed(futures), 1):
+            tick(done, total)
+        return [f.result() for f in futures]
 
 
 def worst(results: list[dict]) -> dict:
