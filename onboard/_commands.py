@@ -42,6 +42,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fault", action="append", default=[], metavar="DRONE:NAME@T",
                    help="inject a fault at show time T s, e.g. 3:gps_loss@120 (repeatable)")
     p.add_argument("--report", help="JSON report to write (batch)")
+    p.add_argument("--avoid", choices=("none", "nmpc"), default="none",
+                   help="online avoidance: nmpc, drones give way to a drone off its plan (prioritised NMPC)")
     p.add_argument("--gcs", help="live: ground station HOST:PORT[,HOST:PORT] (one per link)")
     p.add_argument("--drone", type=int, help="live: this drone's number")
     p.add_argument("--keys", help="live: this drone's key file")
@@ -125,7 +127,7 @@ def cmd_emulate(args: argparse.Namespace) -> int:
             raise OnboardError(f"--fault {f.drone}:{f.name}@{f.t_s:g}: drone {f.drone} is not in the show")
     vector = isinstance(args.wind, tuple)
     cfg = FleetConfig(wind_mps=math.hypot(*args.wind) if vector else args.wind,
-                      wind_vector=args.wind if vector else None, seed=args.seed, faults=faults)
+                      wind_vector=args.wind if vector else None, seed=args.seed, faults=faults, avoid=args.avoid)
     if args.live:
         return _live(args, show, cfg)
     from .batch import run_batch
@@ -155,6 +157,12 @@ def cmd_emulate(args: argparse.Namespace) -> int:
         print(f"flown separation: {report['min_separation_flown_m']:.2f} m between drones {a} and {b} at "
               f"t={report['min_separation_t']:.2f} s (true positions; the show's planned minimum "
               f"{planned:.2f} m, required {show.min_separation_m:g} m)" if planned is not None else "")
+    av = report.get("avoidance")
+    if av is not None:
+        gave = ", ".join(f"{k} ({v:.1f} s)" for k, v in av["engaged_s"].items()) or "none"
+        cpu = f", {av['cpu_per_solve_ms']:.1f} ms CPU each" if av["solves"] else ""
+        print(f"avoidance (nmpc, {av['constraint_distance_m']:.2f} m): drones that gave way: {gave}; "
+              f"{av['solves']} solves{cpu}, {av['solver_failures']} failed")
     if args.report:
         print(f"report: {args.report}")
     for line in report["failures"]:

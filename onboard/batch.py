@@ -67,6 +67,7 @@ def run_batch(show: Show, drones: list[int], config: FleetConfig, *, end_margin_
             "active_imu": int(fleet.active_imu[k]) + 1,
         }
     unsafe = fleet.flown.failure(show.min_separation_m)
+    extra = {} if fleet.avoidance is None else {"avoidance": fleet.avoidance.report()}
     return {
         "show": show.name,
         **fleet.flown.report(),
@@ -76,7 +77,8 @@ def run_batch(show: Show, drones: list[int], config: FleetConfig, *, end_margin_
         "source_sha256": show.source_sha256,
         "drones": out,
         "config": {"wind_mps": config.wind_mps, "seed": config.seed,
-                   "faults": [f"{f.drone}:{f.name}@{f.t_s:g}" for f in config.faults]},
+                   "faults": [f"{f.drone}:{f.name}@{f.t_s:g}" for f in config.faults], "avoid": config.avoid},
+        **extra,
         "timing": {"simulated_s": round(sim_s, 2), "wall_s": round(wall, 3), "cpu_s": round(cpu, 3),
                    "realtime_factor": round(sim_s / wall, 1) if wall > 0 else None,
                    "cpu_per_control_step_us": round(1e6 * cpu / max(steps, 1), 1)},

@@ -21,6 +21,7 @@ autopilot finds out from its own data (`detection`), as a real one would.
 | gust=[vx,vy,vz] | extra wind for 5 s (default [3,0,0]) | (the drone is pushed) |
 | thrust_loss=ALPHA | thrust efficiency from then on (default 0.7) | (the drone sags) |
 | clock_offset=MS | MS added to the drone's UTC (default 50) | (its clock is off) |
+| stuck=S | the mission stalls: the drone stops where it is and holds S s (default 20), then flies on along its show | (it is off its plan) |
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from .errors import FaultSpecError
 
 FAULT_NAMES = ("gps_loss", "rtk_loss", "rtk_jump", "imu1_fail", "imu1_bias", "imu_both_fail", "imu_stuck",
                "battery_low", "battery_critical", "link_loss", "rc_loss", "highlevel_crash", "hl_sensor_stuck",
-               "lowlevel_lockup", "gust", "thrust_loss", "clock_offset")
+               "lowlevel_lockup", "gust", "thrust_loss", "clock_offset", "stuck")
 
 
 @dataclass(frozen=True)
@@ -69,7 +70,8 @@ def parse_fault(text: str) -> Fault:
     except ValueError:
         raise FaultSpecError(f"--fault {text!r}: time {t!r} is not a number") from None
     defaults = {"gust": (3.0, 0.0, 0.0), "thrust_loss": (0.7,), "clock_offset": (50.0,), "rtk_jump": (3.0, 0.0, 0.0),
-                "imu1_bias": (3.0,)}
+                "imu1_bias": (3.0,),
+                "stuck": (20.0,)}
     if value is None:
         vals = defaults.get(name, ())
     elif name not in defaults:
@@ -86,4 +88,6 @@ def parse_fault(text: str) -> Fault:
             raise FaultSpecError(f"--fault {text!r}: {name} takes one number")
         if name == "thrust_loss" and not 0.0 < vals[0] <= 1.0:
             raise FaultSpecError(f"--fault {text!r}: thrust_loss takes an efficiency in (0, 1]")
+        if name == "stuck" and not 0.0 < vals[0] < 1e6:
+            raise FaultSpecError(f"--fault {text!r}: stuck takes a duration in seconds > 0")
     return Fault(drone, name, t_s, vals)

@@ -221,3 +221,50 @@ class ControlParams:
     landing_speed_mps: float = 1.0
     """Descent rate of safety landing and safety descending."""
     control_hz: float = 50.0
+
+
+@dataclass(frozen=True)
+class AvoidanceParams:
+    """`--avoid nmpc`: when drones give way and how (`onboard.nmpc.fleet`; reasons per field)."""
+
+    horizon: int = 20
+    """NMPC steps: 2 s, enough to stop from the show's 6 m/s at 3 m/s^2 (6 m) within the horizon."""
+    dt_s: float = 0.1
+    """NMPC sampling time: every fifth 50 Hz control step, on a UTC grid shared by the fleet."""
+    margin_m: float = 0.3
+    """Added to `safety.min_separation` for the constraint: the cascade follows a plan to about 0.1 m
+    in 4 m/s wind, the rest is for gusts and the one-tick-old neighbour plans."""
+    sampling_margin_m: float = 0.05
+    """The chord between samples: (v dt)^2 / (8 d) is 0.015 m at 6 m/s closing speed and d = 3 m."""
+    activation_m: float = 2.0
+    """A drone considers a neighbour whose predicted path comes within the constraint distance plus
+    this; further ones take no neighbour slot."""
+    off_plan_m: float = 0.5
+    """A drone further than this from its reference is off its plan (it broadcasts, and keeps clear of
+    the others' compiled paths): five times the emulator's worst tracking error in 4 m/s wind."""
+    tracking_time_s: float = 0.44
+    """How fast an on-plan drone's tracking error fades in the predictions: 1 / (zeta w) of the
+    RPT loop (zeta 0.9, w 2.5 rad/s)."""
+    slots: int = 4
+    """Neighbours one NMPC avoids at once (the nearest); more cost solve time, rarely matter."""
+    release_s: float = 1.0
+    """An engaged drone with nobody near for this long and back on its path disengages."""
+    rejoin_m: float = 0.05
+    """Back on its path: plan within this of the reference, in m and m/s."""
+    replan_m: float = 0.5
+    """A plan restarts from the estimate when the drone is further than this from it."""
+    floor_m: float = 0.0
+    """Lowest predicted height."""
+    solver: str = "ipopt"
+    """NMPC solver ("ipopt" or "sqpmethod"). SQP with CasADi's qrqp solves the study's steps in 2.4-3.5 ms
+    against IPOPT's 4.5-7, but failed on 27 of the crossing's steps and let the UAVs collide (qrqp is
+    an active-set method for convex QPs; the distance constraint is not convex): IPOPT it is."""
+    max_iter: int = 150
+    """IPOPT iterations per solve: a cold start far from the solution (a drone rejoining its path
+    after a stall) can need 30-80; a warm-started tick 1-5."""
+    penalty: float = 100.0
+    """Exact penalty of the soft constraint, per m^2 per step (the constraint's multiplier is about
+    20 per step when a drone is held 3 m off its reference)."""
+    always: bool = False
+    """Every drone on its path flies its NMPC plan all the time, not only near a drone off its plan
+    (the paper's architecture; costs one solve per drone per tick)."""

@@ -58,7 +58,7 @@ from .ekf import CHI2_GATE, ZUPT_STD_MPS, filter_noise, kf_init, kf_predict, kf_
 from .faults import Fault
 from .flown import FlownSeparation
 from .geofence import CONFIRM_SAMPLES, outside, update_counts
-from .params import G, AirframeSpread, BatteryParams, ControlParams, SensorParams, VehicleParams, draw_airframes
+from .params import G, AirframeSpread, AvoidanceParams, BatteryParams, ControlParams, SensorParams, VehicleParams, draw_airframes
 from .preflight import HORIZON_SAMPLES, preflight_check
 from .reference import FleetReference, RouteTable
 from .rpt import invert, rpt_control
@@ -141,6 +141,9 @@ class FleetConfig:
     the estimate); None: the show's `takeoff.placement_error`."""
     clock_error_ms: float = 1.0
     """Standard deviation of each drone's disciplined UTC error."""
+    avoid: str = "none"
+    """Online avoidance: "none", or "nmpc" (drones give way to a drone off its plan, `onboard.nmpc.fleet`)."""
+    avoidance: AvoidanceParams = AvoidanceParams()
 
 
 class Fleet:
@@ -301,10 +304,21 @@ class Fleet:
         self.err_max = np.zeros(n)
         self.verr_max = np.zeros(n)
         self.track_err = np.zeros(n)
+        self.stuck_until = np.full(n, -np.inf)
+        """True time until which a stuck drone holds where it was (the `stuck` fault), s."""
+        self.stuck_at = np.zeros((n, 3))
         self._faults = sorted(config.faults, key=lambda f: f.t_s)
         self._next_fault = 0
         self._gusts = False
         self._step = 0
+        self.avoidance = None
+        """The online avoidance (`onboard.nmpc.fleet.FleetAvoidance`) when `config.avoid` is "nmpc"."""
+        if config.avoid == "nmpc":
+            from .nmpc.fleet import FleetAvoidance
+
+            self.avoidance = FleetAvoidance(self.ids, show.min_separation_m, config.avoidance, config.vehicle)
+        elif config.avoid != "none":
+            raise ValueError(f"avoid {config.avoid!r}: expected 'none' or 'nmpc'")
 
     @property
     def gcs_heard(self) -> np.ndarray:
@@ -458,9 +472,9 @@ class Fleet:
         plan = self.show.contingency
         return plan.descent_speed_mps if plan is not None else self.cfg.control.landing_speed_mps
 
-    def route_clock(self) -> np.ndarray:
-        """(N,) each drone's route clock: the abort's show time plus the true time since, s."""
-        return self.route_abort_show + (self.t - self.route_abort_true)
+    def route_clock(self, t: float | None = None) -> np.ndarray:
+        """(N,) each drone's route clock at true time t (default now): the abort's show time plus the true time since, s."""
+        return self.route_abort_show + ((self.t if t is None else t) - self.route_abort_true)
 
     def _departed(self) -> np.ndarray:
         """(N,) drones flying a stored route (past its departure)."""
@@ -561,8 +575,8 @@ class Fleet:
         self.leg_t0[mask] = self.t
         self.leg_T[mask] = np.maximum(1.875 * dist / np.broadcast_to(speed, dist.shape), 0.5)[mask]
 
-    def _leg_ref(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        s = np.clip((self.t - self.leg_t0) / self.leg_T, 0.0, 1.0)
+    def _leg_ref(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        s = np.clip((t - self.leg_t0) / self.leg_T, 0.0, 1.0)
         d = self.leg_p1 - self.leg_p0
         sig = s ** 3 * (10 - 15 * s + 6 * s * s)
         sig1 = 30 * s * s * (1 - s) ** 2 / self.leg_T
@@ -623,6 +637,9 @@ class Fleet:
                 self.alpha[k] = f.value[0] * self.airframe.mass_ratio[k]
             elif f.name == "clock_offset":
                 self.clock_off[k] += f.value[0] / 1000.0
+            elif f.name == "stuck":
+                self.stuck_at[k] = self.kf_x[k, 0:3]
+                self.stuck_until[k] = self.t + f.value[0]
             self.events[k].append({"t": round(f.t_s, 3), "mode": MODES[self.mode[k]], "cause": f"fault {f.name}"})
 
     # ------------------------------------------------------------------ one control period
@@ -879,16 +896,21 @@ class Fleet:
                 w = self.cfg.control.escalation_window_s
                 self._precaution(together, "terminated", f"several faults together: {cause} within {w:g} s of another")
 
-    def _control(self, utc: np.ndarray, st: np.ndarray) -> None:
+    def _reference(self, t: float, utc: np.ndarray, st: np.ndarray, present: set[int]
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every drone's reference at true time t (utc, st: its clock and show time then), in its mode now.
+
+        The compiled trajectory (held at the rendezvous point in hold), with the take-off blend, or
+        its precaution's leg. Returns (p, v, a), each (N, 3), show frame.
+        """
         cfg = self.cfg
         mode = self.mode
-        present = set(mode.tolist())
         hold = M["hold"] in present
         ref_t = np.where(mode == M["hold"], self.seg.takeoff_end_s, st) if hold else st
         routed = self.route_kind >= 0
         any_route = bool(routed.any())
         if any_route:
-            clock = self.route_clock()
+            clock = self.route_clock(t)
             ref_t = np.where(routed, clock, ref_t)       # before its departure a routed drone flies the show
         p_ref, v_ref, a_ref = self.ref.evaluate(ref_t)
         # Take-off: blend the drone's actual start into its pad position (offset adjustment, 6.1.1).
@@ -918,12 +940,12 @@ class Fleet:
                 a_ref[late] = 0.0
         legs = _T_LEGS[mode] & ~routed & ~(_T_HOMEWARD[mode] & (self.rank == 0))
         if not present.isdisjoint(_LEG_MODES) and legs.any():
-            lp, lv, la = self._leg_ref()
+            lp, lv, la = self._leg_ref(t)
             # A descent leg that ended in the air goes on down the same way.
-            late = legs & _T_LANDING[mode] & (self.t > self.leg_t0 + self.leg_T)
+            late = legs & _T_LANDING[mode] & (t > self.leg_t0 + self.leg_T)
             if late.any():
                 rate = cfg.control.landing_speed_mps / 2
-                lp[late, 2] = self.leg_p1[late, 2] - rate * (self.t - self.leg_t0 - self.leg_T)[late]
+                lp[late, 2] = self.leg_p1[late, 2] - rate * (t - self.leg_t0 - self.leg_T)[late]
                 lv[late, 2] = -rate
             p_ref = np.where(legs[:, None], lp, p_ref)
             v_ref = np.where(legs[:, None], lv, v_ref)
@@ -938,6 +960,23 @@ class Fleet:
                 v_ref = v_ref.copy()
                 p_ref[over, 2] -= rate * (st[over] - self.seg.end_s)
                 v_ref[over, 2] = -rate
+        return p_ref, v_ref, a_ref
+
+    def _hold_stuck(self, t: float, p_ref: np.ndarray, v_ref: np.ndarray, a_ref: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A stuck drone's reference at true time t: where it stopped, at rest (the others as given)."""
+        stuck = self.stuck_until > t
+        if not stuck.any():
+            return p_ref, v_ref, a_ref
+        m = stuck[:, None]
+        return np.where(m, self.stuck_at, p_ref), np.where(m, 0.0, v_ref), np.where(m, 0.0, a_ref)
+
+    def _control(self, utc: np.ndarray, st: np.ndarray) -> None:
+        cfg = self.cfg
+        mode = self.mode
+        present = set(mode.tolist())
+        to = mode == M["takeoff"]
+        p_ref, v_ref, a_ref = self._reference(self.t, utc, st, present)
         p_est, v_est = self.kf_x[:, 0:3], self.kf_x[:, 3:6]
         if M["path"] in present:
             path = mode == M["path"]
@@ -952,6 +991,14 @@ class Fleet:
             self.track_err = err[:, 2]
             np.maximum(self.err_max, err[:, 0], out=self.err_max)
             np.maximum(self.verr_max, err[:, 1], out=self.verr_max)
+        # What the drone flies: a stuck drone holds (its errors above are against the show), and under
+        # `--avoid nmpc` an engaged drone its plan (its tracking error for the safety check against that).
+        p_ref, v_ref, a_ref = self._hold_stuck(self.t, p_ref, v_ref, a_ref)
+        if self.avoidance is not None:
+            p_ref, v_ref, a_ref = self._avoid(utc, st, present, p_ref, v_ref, a_ref)
+            engaged = self.avoidance.engaged
+            if engaged.any():
+                self.track_err = np.where(engaged, np.linalg.norm(p_est - p_ref, axis=1), self.track_err)
         u_v, self.integral = rpt_control(p_ref, v_ref, a_ref, p_est, v_est, self.integral, self.dt_ctrl,
                                          cfg.control)
         if M["safety_descending"] in present:
@@ -966,6 +1013,32 @@ class Fleet:
         off = _T_MOTORS_OFF[mode] | self.landed_final
         u[off] = 0.0
         self.u = u
+
+    def _avoid(self, utc: np.ndarray, st: np.ndarray, present: set[int], p_ref: np.ndarray, v_ref: np.ndarray,
+               a_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`--avoid nmpc`: the avoidance's tick on its 0.1 s UTC grid, then the references it sets."""
+        av = self.avoidance
+        per = int(round(av.params.dt_s / self.dt_ctrl))
+        if int(round(self.t / self.dt_ctrl)) % per == 0:
+            stuck = self.stuck_until > self.t
+            airborne = _T_AIRBORNE[self.mode] & ~self.landed_final & ~self.on_ground
+            eligible = (_T_COMPILED[self.mode] | _T_HOMEWARD[self.mode]) & (self.rank == 0) & ~stuck
+
+            def ahead() -> np.ndarray:
+                # Each drone's own reference over the horizon, in its mode now (a stuck one holds while it is).
+                tau = av.params.dt_s * np.arange(1, av.params.horizon + 1)
+                out = np.empty((self.n, len(tau), 6))
+                for i, dt in enumerate(tau):
+                    t_i, u_i = self.t + dt, utc + dt
+                    p, v, a = self._hold_stuck(t_i, *self._reference(t_i, u_i, self.show_time(u_i), present))
+                    out[:, i, 0:3], out[:, i, 3:6] = p, v
+                return out
+
+            att = self.u[:, 1:3] * np.asarray(self.cfg.vehicle.attitude_gain)
+            av.tick(self.t, self.kf_x[:, 0:3], self.kf_x[:, 3:6], att, ahead, (p_ref, v_ref, a_ref), eligible,
+                    stuck | (self.rank > 0), airborne, show_time_s=float(st[0]))
+            av.end_tick()
+        return av.reference(self.t, p_ref, v_ref, a_ref)
 
     def _physics(self, wind: np.ndarray) -> None:
         # The world: every drone whose motors may run moves; the ground stops what reaches it.

@@ -45,7 +45,7 @@ STRATEGIES = ("classical", "constraint", "cost", "corridor")
 """classical: tracking only (the UAV with the right of way); then the paper's three strategies."""
 AVOIDING = STRATEGIES[1:]
 FAR_M = 1.0e3
-"""Where an unused neighbour slot is put (inactive constraint, zero collision weight)."""
+"""Where an unused neighbour slot is put (its constraint is also switched off; zero collision weight)."""
 _STAGE = N_STATES + N_INPUTS
 
 
@@ -97,15 +97,16 @@ class Nmpc:
         n_neighbours: neighbour slots (UAVs this one gives way to); unused slots are put far away.
         soft: the constraint strategy as an exact penalty (see the module docstring).
         solver: "ipopt" (the paper's reproduction) or "sqpmethod" (SQP with CasADi's qrqp).
-        penalty: the exact penalty's weight per m^2 of violation per step (must exceed the
-            multiplier of the hard constraint; 1e4 is two orders above the largest seen).
+        penalty: the exact penalty's weight per m^2 of violation per step. It must exceed the hard
+            constraint's multiplier (about 2 per step where the study's constraint binds); much more
+            makes IPOPT fail to converge from inside d_s (1e3 did not within 200 iterations).
 
     Raises:
         ValueError: an unknown strategy or solver, or neighbour slots for the classical NMPC.
     """
 
     def __init__(self, strategy: str, vehicle: VehicleParams, params: NmpcParams, n_neighbours: int = 1,
-                 *, soft: bool = False, solver: str = "ipopt", penalty: float = 1.0e4):
+                 *, soft: bool = False, solver: str = "ipopt", penalty: float = 100.0):
         if strategy not in STRATEGIES:
             raise ValueError(f"strategy {strategy!r}: expected one of {', '.join(STRATEGIES)}")
         if solver not in ("ipopt", "sqpmethod"):
@@ -137,6 +138,7 @@ class Nmpc:
         y_ref = ca.SX.sym("y_ref", 6, n)
         others = [ca.SX.sym(f"q{j}", 3, n) for j in range(m)]
         weights = ca.SX.sym("A", m)         # A_ij from the current distances (cost strategy, "current")
+        active = ca.SX.sym("on", m)         # 1 for a neighbour in the slot, 0 for an empty slot
         q = ca.diag(ca.vertcat(*([p.q_position] * 3 + [p.q_velocity] * 3)))
         r = ca.diag(ca.vertcat(p.r_thrust, p.r_attitude, p.r_attitude))
         cost = 0
@@ -153,8 +155,9 @@ class Nmpc:
                 d = xs[k + 1][0:3] - others[j][:, k]
                 dd = ca.dot(d, d)
                 if self.strategy == "constraint":
-                    g.append(dd + (slacks[k][j] if self.soft else 0))
-                    lbg.append(d2s)
+                    # on_j (||d||^2 - d_s^2) >= 0: an empty slot (on_j = 0) constrains nothing.
+                    g.append(active[j] * (dd - d2s) + (slacks[k][j] if self.soft else 0))
+                    lbg.append(0.0)
                     ubg.append(ca.inf)
                 elif self.strategy == "cost":
                     if p.avoidance_weight == "predicted":
@@ -169,14 +172,14 @@ class Nmpc:
             blocks += [xs[k], us[k]]
         blocks.append(xs[n])
         w = ca.vertcat(*blocks, *slacks)
-        par = ca.vertcat(u_prev, dist, alpha, ca.vec(y_ref), *[ca.vec(o) for o in others], weights)
+        par = ca.vertcat(u_prev, dist, alpha, ca.vec(y_ref), *[ca.vec(o) for o in others], weights, active)
         nlp = {"x": w, "f": cost, "g": ca.vertcat(*g), "p": par}
         if solver == "ipopt":
             opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
                     "ipopt.max_iter": p.max_iter, "ipopt.tol": p.tol, "ipopt.acceptable_tol": 1e-3,
                     "ipopt.acceptable_iter": 3, "ipopt.warm_start_init_point": "yes",
                     "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6,
-                    "ipopt.mu_init": 1e-3, "ipopt.bound_relax_factor": 0.0}
+                    "ipopt.mu_init": 1e-3, "ipopt.bound_relax_factor": 0.0, "ipopt.mu_strategy": p.mu_strategy}
         else:
             opts = {"print_time": False, "print_header": False, "print_iteration": False, "print_status": False,
                     "qpsol": "qrqp", "qpsol_options": {"print_iter": False, "print_header": False,
@@ -279,11 +282,14 @@ class Nmpc:
                 raise ValueError(f"neighbours must have shape (<= {self.n_neighbours}, {n}, 3); got {nb.shape}")
             slots[:len(nb)] = nb
         a_w = np.zeros(self.n_neighbours)
+        on = np.zeros(self.n_neighbours)
+        if neighbours is not None and len(neighbours):
+            on[:len(neighbours)] = 1.0
         if self.strategy == "cost" and neighbours is not None and len(neighbours):
             now = np.asarray(neighbours_now if neighbours_now is not None else slots[:len(neighbours), 0])
             a_w[:len(now)] = avoidance_weight(np.linalg.norm(now - x0[0:3], axis=1), p)
         par = np.concatenate([np.asarray(u_prev, dtype=float), np.zeros(3) if disturbance is None else disturbance,
-                              [alpha], y_ref.ravel(), *[s.ravel() for s in slots], a_w])
+                              [alpha], y_ref.ravel(), *[s.ravel() for s in slots], a_w, on])
         lbx, ubx = self._lbx.copy(), self._ubx.copy()
         lbx[0:N_STATES] = ubx[0:N_STATES] = x0
         if self.strategy == "corridor":

@@ -97,6 +97,11 @@ class NmpcParams:
     """IPOPT iterations per solve; a warm-started step needs 3-10."""
     tol: float = 1e-5
     """IPOPT's convergence tolerance (scaled NLP error)."""
+    mu_strategy: str = "monotone"
+    """IPOPT's barrier update. "monotone" from mu = 1e-3 suits warm starts (the study: 2.9 iterations a
+    solve on the corridor, 3.2 on the cost, 4.7 on the constraint strategy); "adaptive" converges from
+    cold starts far from the solution that monotone does not within 60 iterations (a drone rejoining
+    its path 12 m away: 28 iterations), the show's case (`AvoidanceParams`)."""
 
     @property
     def d_min_m(self) -> float:

@@ -88,7 +88,7 @@ def scenario_named(name: str, config: StudyConfig) -> Scenario:
 
 
 def simulate(scenario: Scenario, strategy: str, config: StudyConfig, wind: tuple[float, float, float] = (0, 0, 0),
-             alpha: float = 1.0) -> dict:
+             alpha: float = 1.0, make_nmpc=Nmpc) -> dict:
     """Fly one scenario closed loop with every UAV's NMPC; metrics and a trace for the plots.
 
     Args:
@@ -97,6 +97,8 @@ def simulate(scenario: Scenario, strategy: str, config: StudyConfig, wind: tuple
         config: NMPC and vehicle parameters.
         wind: constant wind of the plant, m/s, show frame (W = A w).
         alpha: the plant's thrust efficiency.
+        make_nmpc: builds each UAV's controller, `Nmpc`'s signature (a seam for `bench/nmpc.py`'s
+            naive variants).
 
     Returns:
         {"min_distance_m", "min_distance_t_s", "rmse_m" (the avoiding UAVs), "rmse_priority_m",
@@ -107,7 +109,7 @@ def simulate(scenario: Scenario, strategy: str, config: StudyConfig, wind: tuple
     n_uav, n, dt = scenario.n_uav, p.horizon, p.dt_s
     way = gives_way(np.asarray(scenario.priority))
     avoiding = way.any(axis=1)
-    ctrls = [Nmpc(strategy if avoiding[i] else "classical", veh, p, int(way[i].sum())) for i in range(n_uav)]
+    ctrls = [make_nmpc(strategy if avoiding[i] else "classical", veh, p, int(way[i].sum())) for i in range(n_uav)]
     x = np.zeros((n_uav, 8))
     x[:, 0:3] = scenario.waypoints[:, 0]
     u = np.tile([G, 0.0, 0.0], (n_uav, 1))
