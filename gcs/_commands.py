@@ -69,6 +69,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--wind", type=float, default=0.0, metavar="SPEED",
                    help="constant wind over the whole fleet, m/s (direction from the seed; plus gusts)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--avoid", choices=("none", "nmpc"), default="none",
+                   help="online avoidance in every drone: nmpc, drones give way to a drone off its plan")
     p.add_argument("--report", help="JSON report to write")
     p.add_argument("--max-lag-ms", type=float, default=1000.0, metavar="MS",
                    help="largest lag (simulated ms) of a drone behind the shared clock for the run to count "
@@ -224,7 +226,7 @@ def cmd_rehearse(args: argparse.Namespace) -> int:
     cfg = RehearsalConfig(speed=args.speed, start_in_s=_start_in(args), start_utc=start_utc,
                           headless=args.headless, http_port=args.port,
                           faults=drone_faults, link_faults=link_faults, seed=args.seed, wind_mps=args.wind,
-                          max_lag_ms=args.max_lag_ms)
+                          max_lag_ms=args.max_lag_ms, avoid=args.avoid)
     status, report = rehearse(args.source, cfg, args.report)
     print(f"{'drone':>5} {'rms m':>7} {'max m':>7}  {'final state':<18} pad")
     for k, v in report["drones"].items():

@@ -110,6 +110,10 @@ class GroundStation:
             self.registry.on_ack(sender, msg)
         elif kind == "TIMESYNC" and msg.tc1 != 0:                 # a drone's reply to our request
             self.registry.on_timesync(sender, msg.ts1 / 1e9, msg.tc1 / 1e9, self.clock.utc())
+        elif kind == "NS_PLAN" and msg.drone == sender:          # a drone's own prediction, never another's
+            # The NMPC's information exchange: forwarded to the drones that could meet it, each under its key.
+            for n in self.registry.near(sender, (msg.x_mm / 1000.0, msg.y_mm / 1000.0, msg.z_mm / 1000.0)):
+                self.endpoint.send(n, [msg])
 
     def send_command(self, command: int | str, drones: tuple[int, ...] | None = None) -> None:
         """Send a fleet command to some drones (default: all heard), each under its own key.

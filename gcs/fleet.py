@@ -54,6 +54,9 @@ SYNC_SAMPLES = 5
 """Time-sync exchanges kept per drone (5 s at the 1 Hz heartbeat); the one with the shortest round trip
 gives the offset. Few enough that a clock that jumps shows within 5 s; enough that one quick exchange
 among them bounds the error by half its round trip even when most are delayed by load."""
+PLAN_RELAY_M = 40.0
+"""An NS_PLAN goes to the drones last reported within this of its first point: two drones at the show's
+6 m/s close 24 m in the NMPC's 2 s horizon, plus the avoidance's reach (min_separation + margins)."""
 
 
 @dataclass(frozen=True)
@@ -450,6 +453,27 @@ class FleetRegistry:
             else:
                 keep.append(seq)
         view.awaiting = keep
+
+    def near(self, sender: int, point: tuple[float, float, float], radius_m: float = PLAN_RELAY_M) -> list[int]:
+        """The drones an NS_PLAN from `sender` starting at `point` is relayed to.
+
+        Args:
+            sender: the drone whose prediction it is (not sent back to it).
+            point: the prediction's first point, m, show frame.
+            radius_m: drones last reported further away than this do not get it.
+
+        Returns:
+            Drone numbers, sorted.
+        """
+        p = np.asarray(point, dtype=float)
+        out = []
+        for n, view in self.drones.items():
+            if n == sender:
+                continue
+            q = np.array([view.status.x_mm, view.status.y_mm, view.status.z_mm], dtype=float) / 1000.0
+            if float(np.linalg.norm(q - p)) <= radius_m:
+                out.append(n)
+        return sorted(out)
 
     def on_ack(self, drone: int, msg) -> None:
         """Take an NS_COMMAND_ACK: adopt what an accepted command changes, and nothing for a rejected one."""

@@ -85,6 +85,8 @@ class RehearsalConfig:
     clock_error_ms: float = 1.0
     """Standard deviation of each drone's UTC error."""
     seed: int = 0
+    avoid: str = "none"
+    """Online avoidance of every drone process (`emulate --live --avoid`): "none" or "nmpc"."""
     timeout_s: float = 3600.0
     """Simulated seconds after t1 before giving up."""
     max_lag_ms: float = MAX_LAG_MS
@@ -261,7 +263,7 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
                 "--anchor", f"{now}:{now}",
                 "--clock-offset-ms", f"{offsets[k - 1]:.4f}", "--state-dir", str(tmp / f"d{k}"),
                 "--report-file", str(tmp / f"d{k}.json"), "--seed", str(cfg.seed + k),
-                "--wind", ",".join(f"{w:.6f}" for w in wind)]
+                "--wind=" + ",".join(f"{w:.6f}" for w in wind), "--avoid", cfg.avoid]   # "=": a value may start with "-"
         for f in cfg.faults:
             if f.split(":", 1)[0] == str(k):
                 argv += ["--fault", f]

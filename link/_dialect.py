@@ -6425,6 +6425,7 @@ MAVLINK_MSG_ID_NS_TAKEOFF = 53001
 MAVLINK_MSG_ID_NS_ORIGIN_SYNC = 53002
 MAVLINK_MSG_ID_NS_FLEET_COMMAND = 53003
 MAVLINK_MSG_ID_NS_COMMAND_ACK = 53004
+MAVLINK_MSG_ID_NS_PLAN = 53005
 MAVLINK_MSG_ID_SYS_STATUS = 1
 MAVLINK_MSG_ID_SYSTEM_TIME = 2
 MAVLINK_MSG_ID_PING = 4
@@ -6861,6 +6862,55 @@ class MAVLink_ns_command_ack_message(MAVLink_message):
 # Define name on the class for backwards compatibility (it is now msgname).
 # Done with setattr to hide the class variable from mypy.
 setattr(MAVLink_ns_command_ack_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_ns_plan_message(MAVLink_message):
+    """
+    A drone's predicted trajectory, for the others' collision
+    avoidance (the NMPC paper's information exchange): sent at 10 Hz
+    while the drone is off its compiled path or giving way; the ground
+    station relays it to the drones near it.
+    """
+
+    id = MAVLINK_MSG_ID_NS_PLAN
+    msgname = "NS_PLAN"
+    fieldnames = ["t0_utc_ms", "x_mm", "y_mm", "z_mm", "deltas_cm", "drone", "points", "dt_cs", "flags"]
+    ordered_fieldnames = ["t0_utc_ms", "x_mm", "y_mm", "z_mm", "deltas_cm", "drone", "points", "dt_cs", "flags"]
+    fieldtypes = ["uint64_t", "int32_t", "int32_t", "int32_t", "int16_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {}
+    fieldunits_by_name: Dict[str, str] = {"t0_utc_ms": "ms", "x_mm": "mm", "y_mm": "mm", "z_mm": "mm", "deltas_cm": "cm", "dt_cs": "cs"}
+    native_format = bytearray(b"<QiiihBBBB")
+    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8]
+    lengths = [1, 1, 1, 1, 57, 1, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0, 57, 0, 0, 0, 0]
+    crc_extra = 108
+    unpacker = struct.Struct("<Qiii57hBBBB")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, t0_utc_ms: int, x_mm: int, y_mm: int, z_mm: int, deltas_cm: Sequence[int], drone: int, points: int, dt_cs: int, flags: int):
+        MAVLink_message.__init__(self, MAVLink_ns_plan_message.id, MAVLink_ns_plan_message.msgname)
+        self._fieldnames = MAVLink_ns_plan_message.fieldnames
+        self._instance_field = MAVLink_ns_plan_message.instance_field
+        self._instance_offset = MAVLink_ns_plan_message.instance_offset
+        self.t0_utc_ms = t0_utc_ms
+        self.x_mm = x_mm
+        self.y_mm = y_mm
+        self.z_mm = z_mm
+        self.deltas_cm = deltas_cm
+        self.drone = drone
+        self.points = points
+        self.dt_cs = dt_cs
+        self.flags = flags
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.t0_utc_ms, self.x_mm, self.y_mm, self.z_mm, self.deltas_cm[0], self.deltas_cm[1], self.deltas_cm[2], self.deltas_cm[3], self.deltas_cm[4], self.deltas_cm[5], self.deltas_cm[6], self.deltas_cm[7], self.deltas_cm[8], self.deltas_cm[9], self.deltas_cm[10], self.deltas_cm[11], self.deltas_cm[12], self.deltas_cm[13], self.deltas_cm[14], self.deltas_cm[15], self.deltas_cm[16], self.deltas_cm[17], self.deltas_cm[18], self.deltas_cm[19], self.deltas_cm[20], self.deltas_cm[21], self.deltas_cm[22], self.deltas_cm[23], self.deltas_cm[24], self.deltas_cm[25], self.deltas_cm[26], self.deltas_cm[27], self.deltas_cm[28], self.deltas_cm[29], self.deltas_cm[30], self.deltas_cm[31], self.deltas_cm[32], self.deltas_cm[33], self.deltas_cm[34], self.deltas_cm[35], self.deltas_cm[36], self.deltas_cm[37], self.deltas_cm[38], self.deltas_cm[39], self.deltas_cm[40], self.deltas_cm[41], self.deltas_cm[42], self.deltas_cm[43], self.deltas_cm[44], self.deltas_cm[45], self.deltas_cm[46], self.deltas_cm[47], self.deltas_cm[48], self.deltas_cm[49], self.deltas_cm[50], self.deltas_cm[51], self.deltas_cm[52], self.deltas_cm[53], self.deltas_cm[54], self.deltas_cm[55], self.deltas_cm[56], self.drone, self.points, self.dt_cs, self.flags), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_ns_plan_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_sys_status_message(MAVLink_message):
@@ -16941,6 +16991,7 @@ mavlink_map: Dict[int, Type[MAVLink_message]] = {
     MAVLINK_MSG_ID_NS_ORIGIN_SYNC: MAVLink_ns_origin_sync_message,
     MAVLINK_MSG_ID_NS_FLEET_COMMAND: MAVLink_ns_fleet_command_message,
     MAVLINK_MSG_ID_NS_COMMAND_ACK: MAVLink_ns_command_ack_message,
+    MAVLINK_MSG_ID_NS_PLAN: MAVLink_ns_plan_message,
     MAVLINK_MSG_ID_SYS_STATUS: MAVLink_sys_status_message,
     MAVLINK_MSG_ID_SYSTEM_TIME: MAVLink_system_time_message,
     MAVLINK_MSG_ID_PING: MAVLink_ping_message,
@@ -17704,6 +17755,46 @@ class MAVLink(object):
 
         """
         self.send(self.ns_command_ack_encode(seq, command, result, reason), force_mavlink1=force_mavlink1)
+
+    def ns_plan_encode(self, t0_utc_ms: int, x_mm: int, y_mm: int, z_mm: int, deltas_cm: Sequence[int], drone: int, points: int, dt_cs: int, flags: int) -> MAVLink_ns_plan_message:
+        """
+        A drone's predicted trajectory, for the others' collision avoidance
+        (the NMPC paper's information exchange): sent at 10 Hz while
+        the drone is off its compiled path or giving way; the ground
+        station relays it to the drones near it.
+
+        t0_utc_ms                 : UTC of the prediction; the first point is one interval later. [ms] (type:uint64_t)
+        x_mm                      : First point, show-frame x. [mm] (type:int32_t)
+        y_mm                      : First point, show-frame y. [mm] (type:int32_t)
+        z_mm                      : First point, show-frame z (up). [mm] (type:int32_t)
+        deltas_cm                 : Points 2..20 as x, y, z from the first point. [cm] (type:int16_t)
+        drone                     : The drone whose prediction this is. (type:uint8_t)
+        points                    : Points in the prediction, 1..20. (type:uint8_t)
+        dt_cs                     : Interval between points. [cs] (type:uint8_t)
+        flags                     : Bit 0: it has the right of way (in a precaution, or stuck); bit 1: it is off its compiled path. (type:uint8_t)
+
+        """
+        return MAVLink_ns_plan_message(t0_utc_ms, x_mm, y_mm, z_mm, deltas_cm, drone, points, dt_cs, flags)
+
+    def ns_plan_send(self, t0_utc_ms: int, x_mm: int, y_mm: int, z_mm: int, deltas_cm: Sequence[int], drone: int, points: int, dt_cs: int, flags: int, force_mavlink1: bool = False) -> None:
+        """
+        A drone's predicted trajectory, for the others' collision avoidance
+        (the NMPC paper's information exchange): sent at 10 Hz while
+        the drone is off its compiled path or giving way; the ground
+        station relays it to the drones near it.
+
+        t0_utc_ms                 : UTC of the prediction; the first point is one interval later. [ms] (type:uint64_t)
+        x_mm                      : First point, show-frame x. [mm] (type:int32_t)
+        y_mm                      : First point, show-frame y. [mm] (type:int32_t)
+        z_mm                      : First point, show-frame z (up). [mm] (type:int32_t)
+        deltas_cm                 : Points 2..20 as x, y, z from the first point. [cm] (type:int16_t)
+        drone                     : The drone whose prediction this is. (type:uint8_t)
+        points                    : Points in the prediction, 1..20. (type:uint8_t)
+        dt_cs                     : Interval between points. [cs] (type:uint8_t)
+        flags                     : Bit 0: it has the right of way (in a precaution, or stuck); bit 1: it is off its compiled path. (type:uint8_t)
+
+        """
+        self.send(self.ns_plan_encode(t0_utc_ms, x_mm, y_mm, z_mm, deltas_cm, drone, points, dt_cs, flags), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """

@@ -112,5 +112,17 @@
       <field type="uint8_t" name="result" enum="NS_RESULT">Outcome.</field>
       <field type="char[24]" name="reason">Why, when refused or failed.</field>
     </message>
+    <message id="53005" name="NS_PLAN">
+      <description>A drone's predicted trajectory, for the others' collision avoidance (the NMPC paper's information exchange): sent at 10 Hz while the drone is off its compiled path or giving way; the ground station relays it to the drones near it.</description>
+      <field type="uint64_t" name="t0_utc_ms" units="ms">UTC of the prediction; the first point is one interval later.</field>
+      <field type="int32_t" name="x_mm" units="mm">First point, show-frame x.</field>
+      <field type="int32_t" name="y_mm" units="mm">First point, show-frame y.</field>
+      <field type="int32_t" name="z_mm" units="mm">First point, show-frame z (up).</field>
+      <field type="int16_t[57]" name="deltas_cm" units="cm">Points 2..20 as x, y, z from the first point.</field>
+      <field type="uint8_t" name="drone">The drone whose prediction this is.</field>
+      <field type="uint8_t" name="points">Points in the prediction, 1..20.</field>
+      <field type="uint8_t" name="dt_cs" units="cs">Interval between points.</field>
+      <field type="uint8_t" name="flags">Bit 0: it has the right of way (in a precaution, or stuck); bit 1: it is off its compiled path.</field>
+    </message>
   </messages>
 </mavlink>

@@ -40,6 +40,9 @@ from link.udp import DroneEndpoint
 from .flightlog import FlightLog
 from .vehicle import MODES, Fleet, FleetConfig
 
+PLAN_POINTS = 20
+"""Points of an NS_PLAN (its first as millimetres, the rest as centimetre offsets from it)."""
+
 WAKE_S = 0.06
 """Wall time between wakes of the live loop on a fast clock (12 control steps a wake at 4x).
 
@@ -70,6 +73,46 @@ def firmware_version() -> tuple[int, bool]:
         return int(head[:8], 16), dirty
     except (OSError, subprocess.SubprocessError, ValueError):
         return 0, True
+
+
+def plan_message(b, dt_s: float):
+    """The NS_PLAN carrying a broadcast (`onboard.nmpc.fleet.Broadcast`) over the link.
+
+    Args:
+        b: the broadcast: its drone, UTC, (N, 3) positions from t0 + dt and its flags.
+        dt_s: the interval between its points, s.
+
+    Returns:
+        An NS_PLAN message (at most PLAN_POINTS points).
+    """
+    q = np.asarray(b.positions, dtype=float)[:PLAN_POINTS]
+    first = np.round(q[0] * 1000).astype(np.int64)
+    deltas = np.clip(np.round((q[1:] - q[0]) * 100), -32767, 32767).astype(int).ravel().tolist()
+    deltas += [0] * (3 * (PLAN_POINTS - 1) - len(deltas))
+    flags = (1 if b.right_of_way else 0) | (2 if b.off_plan else 0)
+    return d.MAVLink_ns_plan_message(int(round(b.t0_utc * 1000)), int(first[0]), int(first[1]), int(first[2]), deltas,
+                                     b.drone, len(q), int(round(dt_s * 100)), flags)
+
+
+def plan_broadcast(msg, horizon: int, dt_s: float):
+    """A received NS_PLAN as a `Broadcast` of `horizon` points (extended at its last velocity), or None.
+
+    Args:
+        msg: the NS_PLAN.
+        horizon: points the receiver's avoidance works with.
+        dt_s: its sampling time; a plan sampled otherwise is not used (None).
+    """
+    from .nmpc.fleet import Broadcast
+
+    if msg.dt_cs != int(round(dt_s * 100)) or not 1 <= msg.points <= PLAN_POINTS:
+        return None
+    first = np.array([msg.x_mm, msg.y_mm, msg.z_mm], dtype=float) / 1000.0
+    rest = np.asarray(msg.deltas_cm, dtype=float).reshape(-1, 3)[:msg.points - 1] / 100.0
+    q = np.vstack([first, first + rest])
+    if len(q) < horizon:
+        step = q[-1] - q[-2] if len(q) > 1 else np.zeros(3)
+        q = np.vstack([q, q[-1] + np.arange(1, horizon - len(q) + 1)[:, None] * step])
+    return Broadcast(int(msg.drone), msg.t0_utc_ms / 1000.0, q[:horizon], bool(msg.flags & 1), bool(msg.flags & 2))
 
 
 class LiveDrone:
@@ -104,6 +147,13 @@ class LiveDrone:
         self.fleet.clock_off[:] = 0.0          # this process's clock is the drone's clock
         self.fleet.link_ok[:] = False           # the GCS is heard only through the link (`_on_message`)
         self.fleet.gcs_heard[:] = self.fleet.t
+        if self.fleet.avoidance is not None:
+            # The others' compiled paths (every drone has the show), for when this drone is off its own.
+            from .nmpc.fleet import show_paths
+
+            self.fleet.avoidance.remote = show_paths(show, [k for k in range(1, show.n_drones + 1) if k != drone])
+            self.fleet.avoidance.prepare()       # its NMPC built now, not when it must first give way
+        self._plan_sent = -math.inf
         keys = load_drone(keys_file)
         self._key_lock = lock_key(keys_file)
         self.endpoint = DroneEndpoint(keys, clock, ground, on_message=self._on_message, bind_host=bind_host)
@@ -160,6 +210,12 @@ class LiveDrone:
             self._ack(msg.seq, d.NS_CMD_TAKEOFF, why)
         elif kind == "TIMESYNC" and msg.tc1 == 0:          # the ground's request: answer on receipt
             self.endpoint.send([d.MAVLink_timesync_message(int(self.drone_utc() * 1e9), msg.ts1)])
+        elif kind == "NS_PLAN":                              # a neighbour's prediction, relayed by the ground
+            av = f.avoidance
+            if av is not None and msg.drone != self.drone:
+                b = plan_broadcast(msg, av.params.horizon, av.params.dt_s)
+                if b is not None:
+                    av.receive(b)
         elif kind == "NS_ORIGIN_SYNC":
             why = f.origin_sync(msg.lat_e7 / 1e7, msg.lon_e7 / 1e7, msg.amsl_mm / 1000.0, msg.heading_cdeg / 100.0)
             self._ack(msg.seq, d.NS_CMD_ORIGIN_SYNC, why)
@@ -187,6 +243,14 @@ class LiveDrone:
             else:
                 why = "unknown command"
             self._ack(msg.seq, cmd, why)
+
+    def _send_plan(self) -> None:
+        """Send this tick's prediction, if the avoidance made one (off its plan or giving way)."""
+        av = self.fleet.avoidance
+        for b in av.outbox:
+            if b.t0_utc > self._plan_sent:
+                self._plan_sent = b.t0_utc
+                self.endpoint.send([plan_message(b, av.params.dt_s)])
 
     def _ack(self, seq: int, command: int, why: str | None) -> None:
         result = d.NS_RESULT_ACCEPTED if why is None else d.NS_RESULT_REJECTED
@@ -257,6 +321,8 @@ class LiveDrone:
                 while f.t + f.dt_ctrl <= now and steps < CATCH_UP_STEPS:
                     f.step()
                     steps += 1
+                    if f.avoidance is not None:
+                        self._send_plan()
                     true_t = f.t - self.true_offset_s
                     if self.path_start_true is None and f.mode[0] == 4:      # path
                         self.path_start_true = true_t
@@ -320,6 +386,7 @@ class LiveDrone:
             "step_cpu_ms": round(1000 * self.step_cpu_s / self.steps, 4) if self.steps else None,
             "control_hz": f.cfg.control.control_hz,
             "max_lag_ms": round(max(self.max_lag_s, 0.0) * 1000, 1), "max_lag_at_utc": self.max_lag_at,
+            **({} if f.avoidance is None else {"avoidance": f.avoidance.report()}),
         }
 
     def _write_log(self) -> None:

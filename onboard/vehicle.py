@@ -115,6 +115,7 @@ _T_LEGS = _table("return_home", "land", "safety_landing", "safety_descending", "
 _T_LANDING = _table("land", "safety_landing", "safety_descending")
 _T_TO_HOLD = _table("takeoff", "hold")
 _T_COMPILED_FLIGHT = _table("takeoff", "rendezvous", "hold", "path")
+_T_WATCHED = _table("hold", "path", "return_home")
 _T_MOTORS_OFF = ~_T_AIRBORNE | _table("terminated")
 _LEG_MODES = set(np.nonzero(_T_LEGS)[0].tolist())
 
@@ -1035,8 +1036,11 @@ class Fleet:
                 return out
 
             att = self.u[:, 1:3] * np.asarray(self.cfg.vehicle.attitude_gain)
+            # Off its plan by its tracking error only in formation flight: a take-off climbs in its own
+            # column from the ground, a landing descends in its own onto the pad.
+            watch = eligible & _T_WATCHED[self.mode]
             av.tick(self.t, self.kf_x[:, 0:3], self.kf_x[:, 3:6], att, ahead, (p_ref, v_ref, a_ref), eligible,
-                    stuck | (self.rank > 0), airborne, show_time_s=float(st[0]))
+                    stuck | (self.rank > 0), airborne, watch, show_time_s=float(st[0]))
             av.end_tick()
         return av.reference(self.t, p_ref, v_ref, a_ref)
 

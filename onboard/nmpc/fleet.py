@@ -60,16 +60,21 @@ class Broadcast:
 def advance(positions: np.ndarray, steps: int) -> np.ndarray:
     """A prediction moved `steps` sampling intervals on, its tail extended at its last velocity.
 
+    A negative `steps` is a prediction from a clock ahead of ours (a live neighbour whose emulation
+    runs ahead): its first point is held for the instants before it starts.
+
     Args:
         positions: (N, 3) positions at t0 + dt .. t0 + N dt.
-        steps: how many intervals later it is used (0 <= steps < N).
+        steps: how many intervals later it is used (-N < steps < N).
 
     Returns:
         (N, 3) positions at t0 + (steps + 1) dt .. t0 + (steps + N) dt.
     """
     n = len(positions)
-    if steps <= 0:
+    if steps == 0:
         return positions
+    if steps < 0:
+        return np.concatenate([np.repeat(positions[:1], -steps, axis=0), positions])[:n]
     last_v = positions[-1] - positions[-2] if n > 1 else np.zeros(3)
     tail = positions[-1] + np.arange(1, steps + 1)[:, None] * last_v
     return np.concatenate([positions[steps:], tail])[:n]
@@ -92,6 +97,27 @@ def hermite(p0, v0, p1, v1, s: float, h: float) -> tuple[np.ndarray, np.ndarray,
     v = ((6 * s2 - 6 * s) * p0 + (3 * s2 - 4 * s + 1) * h * v0 + (-6 * s2 + 6 * s) * p1 + (3 * s2 - 2 * s) * h * v1) / h
     a = ((12 * s - 6) * p0 + (6 * s - 4) * h * v0 + (-12 * s + 6) * p1 + (6 * s - 2) * h * v1) / (h * h)
     return p, v, a
+
+
+def show_paths(show, numbers: list[int]) -> Callable[[np.ndarray], dict[int, np.ndarray]]:
+    """The compiled paths of some drones, for a live drone's `FleetAvoidance.remote`.
+
+    Args:
+        show: the compiled show (a `choreography.showfile.Show`).
+        numbers: drone numbers, from 1.
+
+    Returns:
+        A function of show times (H,) giving {number: (H, 3) positions, m, show frame}.
+    """
+    from ..reference import FleetReference
+
+    ref = FleetReference(show, np.asarray(numbers, dtype=int) - 1)
+
+    def at(times: np.ndarray) -> dict[int, np.ndarray]:
+        out = np.stack([ref.evaluate(np.full(len(numbers), t))[0] for t in np.asarray(times, dtype=float)], axis=1)
+        return {num: out[k] for k, num in enumerate(numbers)}
+
+    return at
 
 
 class FleetAvoidance:
@@ -154,7 +180,7 @@ class FleetAvoidance:
         dt, out = self.params.dt_s, {}
         for num, b in list(self.seen.items()):
             steps = int(round((t - b.t0_utc) / dt))
-            if 0 <= steps < self.params.horizon:
+            if -self.params.horizon < steps < self.params.horizon:
                 out[num] = advance(b.positions, steps)
             elif steps >= self.params.horizon:
                 del self.seen[num]
@@ -164,7 +190,7 @@ class FleetAvoidance:
 
     def tick(self, t: float, p_est: np.ndarray, v_est: np.ndarray, att: np.ndarray, ahead: Callable[[], np.ndarray],
              ref_now: tuple[np.ndarray, np.ndarray, np.ndarray], eligible: np.ndarray, right_of_way: np.ndarray,
-             airborne: np.ndarray, show_time_s: float | None = None) -> None:
+             airborne: np.ndarray, watch: np.ndarray | None = None, show_time_s: float | None = None) -> None:
         """Decide who gives way, solve their NMPCs, and prepare the broadcasts.
 
         Args:
@@ -178,16 +204,18 @@ class FleetAvoidance:
             eligible: (n,) bool, may give way (flying its compiled path, not in a precaution, not stuck).
             right_of_way: (n,) bool, in a precaution or stuck.
             airborne: (n,) bool, in the air (only airborne drones are avoided).
+            watch: (n,) bool, its tracking error can make it off its plan (formation flight; default all).
             show_time_s: the local show time (for the remote drones' compiled paths).
         """
         pr, dt, n = self.params, self.params.dt_s, len(self.numbers)
         h = pr.horizon
         tau = dt * np.arange(1, h + 1)
         err = p_est - ref_now[0]
+        watch = np.ones(n, dtype=bool) if watch is None else watch
+        strayed = watch & (np.linalg.norm(err, axis=1) > pr.off_plan_m)
         visible = self._visible(t)
         loose = [o for o, b in visible.items() if self.seen[o].off_plan]
-        if not (pr.always or loose or self.engaged.any() or (airborne & right_of_way).any()
-                or (airborne & (np.linalg.norm(err, axis=1) > pr.off_plan_m)).any()):
+        if not (pr.always or loose or self.engaged.any() or (airborne & (right_of_way | strayed)).any()):
             self.outbox = []                     # everyone on the plan the show proved: nothing to do
             return
         ahead = ahead()
@@ -197,7 +225,7 @@ class FleetAvoidance:
         for k in np.nonzero(self.engaged)[0]:
             pred[k] = advance(self.plan_x[k, 1:, 0:3], 1)
         dev = np.linalg.norm(pred - ahead[:, :, 0:3], axis=2).max(axis=1)
-        off = airborne & (right_of_way | (dev > pr.off_plan_m) | (np.linalg.norm(err, axis=1) > pr.off_plan_m))
+        off = airborne & (right_of_way | strayed | (self.engaged & (dev > pr.off_plan_m)))
         compiled: dict[int, np.ndarray] | None = None
         reach = self.distance_m + pr.activation_m
         for k in range(n):
@@ -252,6 +280,11 @@ class FleetAvoidance:
         self.seen = {k: v for k, v in self.seen.items() if k not in local}
         for b in self.outbox:
             self.seen[b.drone] = b
+
+    def prepare(self) -> None:
+        """Build every local drone's NMPC now (a live drone: not in the tick it first has to give way)."""
+        for k in range(len(self.numbers)):
+            self._ctrl(k)
 
     def _ctrl(self, k: int) -> Nmpc:
         if k not in self._ctrls:

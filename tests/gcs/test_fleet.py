@@ -216,3 +216,38 @@ def test_health_is_classified_once_per_distinct_state():
     colours, health = reg.health(reg.health_keys(a, np.zeros(1000, np.int64)))
     assert len(reg._health_cache) == 2 and (colours == YELLOW).sum() == 10
     assert health[99].word == "RTK" and health[0].word == "show"
+
+
+def test_plans_are_relayed_to_the_drones_near_the_sender_only():
+    reg = FleetRegistry(ManualClock(), HASH, 4)
+    for n, x_mm in ((1, 0), (2, 30_000), (3, 65_000)):
+        msg = status()
+        msg.x_mm = x_mm
+        reg.on_status(n, msg)
+    assert reg.near(1, (0.0, 2.0, 30.0)) == [2]           # 3 is 65 m away; never back to the sender
+    assert reg.near(2, (30.0, 2.0, 30.0)) == [1, 3]
+    assert reg.near(4, (0.0, 2.0, 30.0), radius_m=1.0) == [1]
+
+
+def test_the_ground_station_relays_a_drones_own_plan_and_nothing_else(tmp_path):
+    from choreography.compile import compile_show
+    from choreography.source import parse_show
+    from gcs.app import GroundStation
+    from link.keys import init_master, load_master
+    from tests.conftest import SIMPLE_FORMATIONS, show_text
+
+    src = tmp_path / "s.toml"
+    src.write_text(show_text(SIMPLE_FORMATIONS))
+    init_master(tmp_path / "keys")
+    gs = GroundStation(compile_show(parse_show(src)), load_master(tmp_path / "keys"), ManualClock(),
+                       [("127.0.0.1", 0)], gui=False)
+    sent = []
+    gs.endpoint.send = lambda n, msgs: sent.append((n, [m.get_type() for m in msgs]))
+    for n in (1, 2, 3):
+        gs._on_message(n, status(), 1)
+    plan = d.MAVLink_ns_plan_message(1000, 1000, 2000, 30000, [0] * 57, 2, 20, 10, 3)
+    gs._on_message(2, plan, 1)
+    assert sent == [(1, ["NS_PLAN"]), (3, ["NS_PLAN"])]
+    sent.clear()
+    gs._on_message(3, plan, 1)                             # drone 3 sending drone 2's plan: dropped
+    assert sent == []

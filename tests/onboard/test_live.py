@@ -10,6 +10,7 @@ import json
 import stat
 import time
 
+import numpy as np
 import pytest
 
 from link import _dialect as d
@@ -131,3 +132,127 @@ def test_live_drone_takes_off_on_command_and_lands_when_told(show, tmp_path):
     # The lock went with the drone: the key can be used again.
     LiveDrone(show, 3, key_file, [("127.0.0.1", 9)], FleetConfig(seed=1), ManualClock(0.0, time.time()),
               bind_host="127.0.0.1")._key_lock.release()
+
+
+def test_plans_cross_the_link_to_the_centimetre():
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from link.mavlink import MavCodec
+    from onboard.live import plan_broadcast, plan_message
+    from onboard.nmpc.fleet import Broadcast
+
+    codec = MavCodec(0)
+
+    @settings(max_examples=30, deadline=None)
+    @given(start=st.tuples(*[st.floats(-200, 200)] * 3), v=st.tuples(*[st.floats(-8, 8)] * 3),
+           flags=st.tuples(st.booleans(), st.booleans()), n=st.integers(2, 20))
+    def check(start, v, flags, n):
+        q = np.asarray(start) + 0.1 * np.arange(1, n + 1)[:, None] * np.asarray(v)
+        b = Broadcast(7, 1_800_000_123.4, q, *flags)
+        wire = codec.parse(codec.pack(plan_message(b, 0.1))).messages[0]
+        got = plan_broadcast(wire, 20, 0.1)
+        assert got.drone == 7 and got.t0_utc == pytest.approx(b.t0_utc, abs=1e-3)
+        assert (got.right_of_way, got.off_plan) == flags
+        assert got.positions.shape == (20, 3)
+        assert np.abs(got.positions[:n] - q).max() <= 0.0055 + 1e-9      # mm first point, cm offsets
+        if n < 20:                                          # a shorter plan goes on at its last velocity
+            assert np.allclose(got.positions[-1] - got.positions[-2], q[-1] - q[-2], atol=0.011)
+        assert plan_broadcast(wire, 20, 0.2) is None          # sampled otherwise: not used
+
+    check()
+
+
+def test_a_live_drone_takes_relayed_plans_and_sends_its_own(show, tmp_path):
+    import math
+
+    from link.clock import ManualClock
+    from onboard.faults import parse_fault
+    from onboard.live import plan_message
+    from onboard.nmpc.fleet import Broadcast
+
+    init_master(tmp_path / "keys")
+    key_file = provision_drone(tmp_path / "keys", 3)
+    clock = ManualClock(utc_start=1_800_000_000.0)
+    cfg = FleetConfig(seed=1, avoid="nmpc", faults=(parse_fault("3:stuck=5@12"),))
+    live = LiveDrone(show, 3, key_file, [("127.0.0.1", 9)], cfg, clock)
+    sent = []
+    live.endpoint.send = lambda msgs: sent.extend(msgs)
+    av = live.fleet.avoidance
+    assert av is not None and av.remote is not None and 3 not in av.remote([20.0])
+    q = np.tile([1.0, 2.0, 30.0], (20, 1))
+    live._on_message(0, plan_message(Broadcast(5, 1_800_000_000.0, q, True, True), 0.1), 1)
+    live._on_message(0, plan_message(Broadcast(3, 1_800_000_000.0, q, True, True), 0.1), 1)   # its own: ignored
+    assert set(av.seen) == {5} and av.seen[5].right_of_way
+    # Fly it: scheduled, then stuck at 12 s of show time, it tells the others where it holds (and not before:
+    # on its plan it sends nothing).
+    f = live.fleet
+    while not f.preflight_ok.all():
+        f.step()
+    assert f.schedule(f.t + 1.0, f.t + 1.0 + show.segments.takeoff_end_s) is None
+    while not any(m.get_type() == "NS_PLAN" for m in sent):
+        f.gcs_heard[:] = f.t                                  # the ground's heartbeats
+        f.step()
+        live._send_plan()
+        assert f.show_time_of(f.t) < 14.0, "no plan sent while stuck"
+    plan = next(m for m in sent if m.get_type() == "NS_PLAN")
+    assert plan.drone == 3 and plan.flags == 3 and plan.points == 20
+    assert math.dist((plan.x_mm / 1000, plan.y_mm / 1000, plan.z_mm / 1000), f.stuck_at[0]) < 0.2
+
+
+@pytest.fixture(scope="module")
+def line6():
+    return compile_show(parse_show(ROOT / "shows" / "line6-shift.toml"))
+
+
+def _fly_live(show, avoid, tmp_path, numbers=(1, 4, 5), until_s=None):
+    """Live drones in lockstep on one ManualClock; their NS_PLANs go through the ground station's relay.
+
+    Drone 5 stops where drone 1 is going; drone 4 follows drone 1. Returns the smallest distance between
+    any two of them (true positions, every control step) and the drones.
+    """
+    from gcs.app import GroundStation
+    from link.clock import ManualClock
+    from onboard.faults import parse_fault
+
+    init_master(tmp_path / "keys")
+    clock = ManualClock(utc_start=1_800_000_000.0)
+    cfg = FleetConfig(seed=2, avoid=avoid, faults=(parse_fault("5:stuck=15@19"),))
+    drones = {n: LiveDrone(show, n, provision_drone(tmp_path / "keys", n), [("127.0.0.1", 9)], cfg, clock)
+              for n in numbers}
+    gs = GroundStation(show, load_master(tmp_path / "keys"), clock, [("127.0.0.1", 0)], gui=False)
+    gs.endpoint.send = lambda n, msgs: [drones[n]._on_message(0, m, 1) for m in msgs]   # relayed to drone n
+    for n, live in drones.items():
+        live.endpoint.send = (lambda n: lambda msgs: [gs._on_message(n, m, 1) for m in msgs])(n)
+    fleets = [live.fleet for live in drones.values()]
+    for _ in range(200):                                      # pre-flight samples
+        for f in fleets:
+            f.step()
+    t1 = fleets[0].t + 1.0
+    for f in fleets:
+        assert f.schedule(t1, t1 + show.segments.takeoff_end_s + 1.0) is None
+    closest = np.inf
+    while fleets[0].t < t1 + (show.segments.end_s + 8.0 if until_s is None else until_s):
+        for n, live in drones.items():
+            live.fleet.gcs_heard[:] = live.fleet.t            # the ground's heartbeats
+            gs.registry.on_status(n, live.status())
+            live.fleet.step()
+            if live.fleet.avoidance is not None:
+                live._send_plan()
+        up = [f.x[0, 0:3] for f in fleets if f.x[0, 2] > 0.5]
+        for i in range(len(up)):
+            for j in range(i + 1, len(up)):
+                closest = min(closest, float(np.linalg.norm(up[i] - up[j])))
+        clock.advance(fleets[0].dt_ctrl)
+    return closest, drones
+
+
+def test_live_drones_give_way_through_the_ground_stations_relay(line6, tmp_path):
+    closest, drones = _fly_live(line6, "nmpc", tmp_path / "a")
+    assert closest >= line6.min_separation_m
+    assert all(live.fleet.final_state()[0] == "landed" for live in drones.values())
+    av = drones[1].fleet.avoidance.report()
+    assert av["engaged_s"].get("1", 0) > 3.0 and av["solver_failures"] == 0
+    assert any("gives way to drone(s) 5" in e["what"] for e in av["events"])
+    without, _ = _fly_live(line6, "none", tmp_path / "b", until_s=30.0)
+    assert without < 0.5
