@@ -93,24 +93,23 @@ def fleet_always(seconds: float) -> None:
     cfg = FleetConfig(wind_mps=4.0, seed=1, avoid="nmpc", avoidance=AvoidanceParams(always=True))
     rows = {}
     for name, config in (("RPT only", FleetConfig(wind_mps=4.0, seed=1)), ("every drone on its NMPC", cfg)):
-        fleet = Fleet(show, list(range(1, 17)), config, t1, t1 + show.segments.takeoff_end_s,
-                      start_utc=t1 + 60.0)        # in the path phase, formations flying
-        for _ in range(int(2.0 / fleet.dt_ctrl)):
-            fleet.step()                          # the first solves start cold
+        fleet = Fleet(show, list(range(1, 17)), config, t1, t1 + show.segments.takeoff_end_s)
+        while fleet.show_time_of(fleet.t) < 20.0:      # take-off, then on the way to the first formation
+            fleet.step()
         cpu0 = time.process_time()
         steps = int(seconds / fleet.dt_ctrl)
-        av0 = (fleet.avoidance.solves, fleet.avoidance.cpu_s) if fleet.avoidance else (0, 0.0)
+        av0 = (fleet.avoidance.solves, fleet.avoidance.cpu_s, fleet.avoidance.failures) if fleet.avoidance else None
         for _ in range(steps):
             fleet.step()
         cpu = time.process_time() - cpu0
         rows[name] = cpu
-        line = f"singapore16, 16 drones, {name}: {seconds / cpu:.1f}x real time on one core"
+        line = f"singapore16, 16 drones, {name}, show time 20-{20 + seconds:.0f} s: {seconds / cpu:.1f}x real time"
         if fleet.avoidance:
             solves = fleet.avoidance.solves - av0[0]
             per = (fleet.avoidance.cpu_s - av0[1]) / solves
             per_drone = cpu / seconds / 16
-            line += (f"; {solves} solves at {per * 1e3:.2f} ms; {per_drone * 100:.1f}% of a core per drone: "
-                     f"{1 / per_drone:.0f} drones per core at real time ({fleet.avoidance.failures} failed)")
+            line += (f"; {solves} solves at {per * 1e3:.2f} ms ({fleet.avoidance.failures - av0[2]} failed); "
+                     f"{per_drone * 100:.1f}% of a core per drone: {1 / per_drone:.0f} drones per core at real time")
         print(line)
     print(f"  every drone on its NMPC costs {rows['every drone on its NMPC'] / rows['RPT only']:.1f}x the RPT-only fleet")
 

@@ -11,10 +11,12 @@ checks (`preflight`), injectable hardware and world faults (`faults`), the fligh
 fleet of autopilots with its mission state machine and safety matrix
 (`vehicle`), batch runs (`batch`), Monte Carlo robustness runs
 (`montecarlo`), the live drone process (`live`: one drone on the link, its
-status with the estimated velocity, TIMESYNC answers, the audit of every
-command it obeys) and the `emulate` and
-`montecarlo` commands. It reads shows through `choreography.showfile` and talks
-through `link`; it never imports the compiler.
+status with the estimated velocity, TIMESYNC answers, NS_PLAN predictions,
+the audit of every command it obeys), the NMPC paper's distributed NMPC, its
+study and the fleet's online avoidance (`nmpc`), and the `emulate`,
+`montecarlo` and `study nmpc` commands. It reads shows through
+`choreography.showfile` and talks through `link`; it never imports the
+compiler.
 """
 
 from .batch import run_batch as run_batch

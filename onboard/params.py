@@ -267,4 +267,7 @@ class AvoidanceParams:
     20 per step when a drone is held 3 m off its reference)."""
     always: bool = False
     """Every drone on its path flies its NMPC plan all the time, not only near a drone off its plan
-    (the paper's architecture; costs one solve per drone per tick)."""
+    (the paper's architecture; costs one solve per drone per tick). Whom it avoids is the same: drones
+    on their plans keep to the compiled separation, which is below the constraint's distance (3.15 m
+    against 3.35 m in the bundled show), so holding them to it fought every formation: 34 ms a solve
+    and 39 of 1600 solves failed when tried."""

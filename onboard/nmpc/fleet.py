@@ -234,7 +234,7 @@ class FleetAvoidance:
                 if self.engaged[k]:
                     self._release(k, t, "left the show path")
                 continue
-            wide = bool(off[k] or pr.always)
+            wide = bool(off[k])
             cands = {o: visible[o] for o in (visible if wide else loose) if o != num}
             if wide:
                 # Off its plan: clear of the others' compiled paths too (they broadcast nothing).

@@ -25,6 +25,8 @@ def test_advance_moves_a_prediction_on_and_extends_it():
     assert np.array_equal(advance(q, 0), q)
     a = advance(q, 3)
     assert np.allclose(a[:, 0], np.arange(4.0, N + 4))
+    early = advance(q, -2)                                    # from a clock ahead: its first point held
+    assert np.allclose(early[:, 0], [1.0, 1.0] + list(np.arange(1.0, N - 1)))
 
 
 @settings(max_examples=40, deadline=None)
