@@ -310,8 +310,9 @@ class FleetAvoidance:
             x0 = np.concatenate([pos, vel, attitude])
             ctrl.reset()
             if not self.engaged[k]:
-                others = ", ".join(str(o) for _, o, _ in near) or "-"
-                self.events.append((t, int(self.numbers[k]), f"gives way to drone(s) {others}"))
+                others = ", ".join(str(o) for _, o, _ in near)
+                self.events.append((t, int(self.numbers[k]),
+                                    f"gives way to drone(s) {others}" if near else "flies its NMPC plan"))
             self.engaged[k] = True
             self.quiet[k] = 0
         nb = np.stack([q for _, _, q in near]) if near else None
@@ -329,7 +330,7 @@ class FleetAvoidance:
         self.quiet[k] += 1
         back = (np.linalg.norm(plan.x[0, 0:3] - p_ref) < pr.rejoin_m
                 and np.linalg.norm(plan.x[0, 3:6] - v_ref) < pr.rejoin_m)
-        if self.quiet[k] * dt >= pr.release_s and back:
+        if self.quiet[k] * dt >= pr.release_s and back and not pr.always:
             self._release(k, t, "back on its path")
 
     def _release(self, k: int, t: float, why: str) -> None:

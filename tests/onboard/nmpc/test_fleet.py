@@ -87,11 +87,12 @@ def test_nothing_happens_while_every_drone_is_on_its_plan():
 
 def test_a_drone_gives_way_to_a_stuck_one_then_rejoins_its_path():
     pair = Pair()
-    dist, engaged = [], []
+    dist, engaged, busy = [], [], []
     for _ in range(150):
         pair.step()
         dist.append(np.linalg.norm(pair.p[0] - pair.where))
         engaged.append(bool(pair.av.engaged[0]))
+        busy.append(bool(pair.av.neighbours[0]))
     assert pair.av.failures == 0 and pair.av.solves > 0
     assert min(dist) >= 2.0 + PR.margin_m - 0.02               # kept clear by the constraint's distance
     assert any(engaged) and not pair.av.engaged[1]            # the stuck drone never gives way
@@ -99,7 +100,23 @@ def test_a_drone_gives_way_to_a_stuck_one_then_rejoins_its_path():
     assert pair.p[0][0] > pair.where[0] + 3.0                 # and it went on
     assert [e[2] for e in pair.av.events][0] == "gives way to drone(s) 2"
     assert "back on its path" in [e[2] for e in pair.av.events]
+    # Released only after release_s with nobody near (and its plan back on the path).
+    last_busy = max(i for i, b in enumerate(busy) if b)
+    released = engaged.index(False, last_busy)
+    assert (released - last_busy) * DT >= PR.release_s - 1e-9
 
+
+def test_a_drone_on_its_plan_ignores_one_that_flies_its_plan_too():
+    # Drone 1 engaged but on its path broadcasts (not off its plan): drone 2, on its own plan 3 m away, does not
+    # engage, though it would give way to drone 1 if drone 1 were off its plan.
+    pair = Pair(where=(0.0, 3.0, 10.0), stuck=False, params=AvoidanceParams(horizon=N, always=True))
+    for _ in range(10):
+        pair.step()
+    assert pair.av.engaged[0] and pair.av.neighbours[1] == []
+    b = {x.drone: x for x in pair.av.outbox}
+    assert 1 in b and not b[1].off_plan
+    assert pair.av.solves == 2 * 10                          # both fly their NMPC plans, neither gives way
+    assert [e[2] for e in pair.av.events][:2] == ["flies its NMPC plan"] * 2
 
 def test_the_broadcasts_say_who_is_off_its_plan():
     pair = Pair()
@@ -131,6 +148,10 @@ def test_received_broadcasts_newer_wins_and_stale_ones_expire():
     assert set(av._visible(10.5)) == {7}
     assert np.allclose(av._visible(10.5)[7], 1.0)
     assert av._visible(10.0 + DT * N) == {} and 7 not in av.seen
+    # From a clock ahead of ours (a neighbour whose emulation runs ahead): used, its first point held.
+    av.receive(Broadcast(8, 20.0, np.tile([0.0, 0.0, 5.0], (N, 1)) + np.arange(N)[:, None] * [1.0, 0, 0], False))
+    early = av._visible(19.8)[8]
+    assert np.allclose(early[:3, 0], [0.0, 0.0, 0.0]) and np.allclose(early[3:, 0], np.arange(1.0, N - 2))
 
 
 @pytest.fixture(scope="module")
@@ -163,3 +184,23 @@ def test_a_stuck_drone_in_the_path_of_a_transition(line6, tmp_path, avoid):
         assert "avoidance (nmpc" in res.stdout and "drones that gave way: 1 (" in res.stdout
         first = next(e for e in av["events"] if e["drone"] == 1)
         assert "gives way to drone(s) 5" in first["what"]
+
+
+def test_a_stuck_drone_never_gives_way_even_to_a_drone_in_a_precaution(line6):
+    # Drone 1 loses RTK next to stuck drone 5 and flies home (a precaution: it outranks 5); 5 cannot move.
+    from choreography.showfile import read_show
+    from onboard.batch import T1_UTC
+    from onboard.faults import parse_fault
+    from onboard.vehicle import Fleet, FleetConfig
+
+    show = read_show(line6)
+    cfg = FleetConfig(faults=(parse_fault("5:stuck=15@19"), parse_fault("1:rtk_loss@19.5")), avoid="nmpc")
+    fleet = Fleet(show, [1, 5], cfg, T1_UTC, T1_UTC + show.segments.takeoff_end_s)
+    moved, near = 0.0, np.inf
+    while fleet.show_time_of(fleet.t) < 30.0:
+        fleet.step()
+        if fleet.stuck_until[1] > fleet.t:
+            moved = max(moved, float(np.linalg.norm(fleet.x[1, 0:3] - fleet.stuck_at[1])))
+            near = min(near, float(np.linalg.norm(fleet.x[0, 0:3] - fleet.x[1, 0:3])))
+    assert fleet.rank[0] > 0 and near < fleet.avoidance.distance_m + fleet.avoidance.params.activation_m
+    assert fleet.avoidance.engaged_ticks[1] == 0 and moved < 0.3
