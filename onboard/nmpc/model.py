@@ -46,8 +46,9 @@ class NmpcParams:
     """N_p prediction steps: 2 s, long enough to brake from 2 m/s closing speed with margin (the
     stopping distance at 3 m/s^2 is 0.67 m) and to see a conflict before it binds."""
     substeps: int = 2
-    """RK4 steps per sampling interval (h = 0.05 s, h / tau = 0.6): the predicted position after 2 s
-    agrees with the emulator's 200 Hz integration to about 1 mm (tests hold it)."""
+    """RK4 steps per sampling interval (h = 0.05 s, h / tau = 0.6). Against the emulator's 200 Hz
+    integration over 2 s of random tilting inputs, the predicted position is 40 mm off with one step,
+    1.6 mm with two (the tests hold it under 2 mm) and 0.08 mm with four, at twice the model's cost."""
     q_position: float = 20.0
     """Q on each position axis, 1/m^2: the tracking error dominates the cost (the paper's priority)."""
     q_velocity: float = 2.0
@@ -55,7 +56,7 @@ class NmpcParams:
     r_thrust: float = 0.02
     """R on the thrust rate, per (m/s^2)^2 per step: a 1 m/s^2 step costs as much as 3 cm of error."""
     r_attitude: float = 2.0
-    """R on each attitude-reference rate, per rad^2 per step (a 5 deg step costs as much as 4 cm)."""
+    """R on each attitude-reference rate, per rad^2 per step (a 5 deg step costs as much as 3 cm)."""
     thrust_range_g: tuple[float, float] = (0.3, 2.0)
     """Bounds of T in g: never below 0.3 g (motors keep spinning), at most the vehicle's 2 g."""
     max_tilt_deg: float = 35.0
