@@ -1039,8 +1039,11 @@ class Fleet:
             # Off its plan by its tracking error only in formation flight: a take-off climbs in its own
             # column from the ground, a landing descends in its own onto the pad.
             watch = eligible & _T_WATCHED[self.mode]
+            # The right of way: a precaution or a stuck drone, and a drone the operator ordered to hold
+            # (it has left the show and hovers where it stopped, like a stuck one).
+            way = stuck | (self.rank > 0) | (self.mode == M["position_hold"])
             av.tick(self.t, self.kf_x[:, 0:3], self.kf_x[:, 3:6], att, ahead, (p_ref, v_ref, a_ref), eligible,
-                    stuck | (self.rank > 0), airborne, watch, show_time_s=float(st[0]))
+                    way, airborne, watch, show_time_s=float(st[0]))
             av.end_tick()
         return av.reference(self.t, p_ref, v_ref, a_ref)
 

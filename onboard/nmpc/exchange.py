@@ -2,8 +2,8 @@
 
 Priorities: a predetermined hierarchy. The UAV with the higher passing
 priority runs the classical NMPC and keeps its path; the lower one avoids it.
-In a show the hierarchy is: a drone off its plan (in a precaution, or stuck)
-has the right of way, then the show's drone order (drone 1 first).
+In a show the hierarchy is: a drone off its plan (in a precaution, stuck, or
+held by the operator) has the right of way, then the show's drone order (drone 1 first).
 
 Exchange: every UAV solves at the same instant, so what UAV i knows of UAV j
 at step k is j's trajectory predicted at step k - 1, one sampling interval

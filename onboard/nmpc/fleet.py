@@ -1,10 +1,10 @@
 """The NMPC put to work in the show: drones give way to a drone that has left its plan (`--avoid nmpc`).
 
 The compiled show is proven separated, so two drones on their plans need no
-avoidance. When a drone leaves its plan (a precaution, a stuck drone, a gust
-that pushed it far off), it broadcasts its predicted trajectory; every drone
-that ranks below it (`exchange.passing_rank`: a precaution or a stuck drone
-first, then the show's drone order) and whose path comes near that
+avoidance. When a drone leaves its plan (a precaution, a stuck drone, the
+operator's hold, a gust that pushed it far off), it broadcasts its predicted trajectory; every drone
+that ranks below it (`exchange.passing_rank`: a precaution, a stuck or a held
+drone first, then the show's drone order) and whose path comes near that
 prediction within the horizon engages its NMPC with the constraint strategy
 (soft, so an answer exists even inside the distance) at `min_separation +
 margin`. A drone that is itself off its plan also keeps clear of the others'

@@ -204,3 +204,22 @@ def test_a_stuck_drone_never_gives_way_even_to_a_drone_in_a_precaution(line6):
             near = min(near, float(np.linalg.norm(fleet.x[0, 0:3] - fleet.x[1, 0:3])))
     assert fleet.rank[0] > 0 and near < fleet.avoidance.distance_m + fleet.avoidance.params.activation_m
     assert fleet.avoidance.engaged_ticks[1] == 0 and moved < 0.3
+
+
+def test_a_drone_ordered_to_hold_in_the_path_of_another_has_the_right_of_way(line6):
+    # The operator holds drone 5 as the line steps on: it brakes and hovers at x = -4, where drone 1 flies to.
+    from choreography.showfile import read_show
+    from onboard.batch import T1_UTC
+    from onboard.vehicle import M, Fleet, FleetConfig
+
+    show = read_show(line6)
+    fleet = Fleet(show, [1, 5], FleetConfig(avoid="nmpc"), T1_UTC, T1_UTC + show.segments.takeoff_end_s)
+    near = np.inf
+    while fleet.show_time_of(fleet.t) < 28.0:
+        fleet.step()
+        if fleet.show_time_of(fleet.t) >= 19.0 and fleet.mode[1] != M["position_hold"]:
+            assert fleet.command_hold(np.array([False, True])) is None
+        near = min(near, float(np.linalg.norm(fleet.x[0, 0:3] - fleet.x[1, 0:3])))
+    assert fleet.mode[1] == M["position_hold"]
+    assert near >= show.min_separation_m
+    assert fleet.avoidance.engaged_ticks[0] > 0 and fleet.avoidance.engaged_ticks[1] == 0
