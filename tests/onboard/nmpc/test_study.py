@@ -170,3 +170,18 @@ def test_a_report_path_that_is_a_file_is_refused(tmp_path, capsys):
     f.write_text("x")
     assert main(["study", "nmpc", "--cases", "0", "--report", str(f)]) == 2
     assert "exists and is not a directory" in capsys.readouterr().err
+
+
+def test_the_study_on_a_dask_scheduler_is_the_local_study():
+    distributed = pytest.importorskip("distributed")
+    from onboard.nmpc.study import run_study
+
+    cfg = StudyConfig(params=NmpcParams(horizon=4), cases=0, seed=3, mean_speed_mps=3.0, strategies=("corridor",))
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None,
+                                  protocol="tcp://", host="127.0.0.1") as cluster:
+        there = run_study(cfg, scheduler=cluster.scheduler_address)
+        assert "run_one" in cluster.scheduler.task_prefixes              # the runs went through the scheduler
+    here = run_study(cfg, workers=1)
+    assert [(r["scenario"], r["min_distance_m"], r["rmse_m"]) for r in there["runs"]] == [
+        (r["scenario"], r["min_distance_m"], r["rmse_m"]) for r in here["runs"]]
+    assert [r["scenario"] for r in here["runs"]] == ["waypoints", "intersecting"]
