@@ -30,7 +30,7 @@ DIALECT = sorted((mid, cls) for mid, cls in d.mavlink_map.items() if 53000 <= mi
 
 def test_dialect_has_the_fleet_messages():
     names = {cls.msgname for _, cls in DIALECT}
-    assert names == {"NS_FLEET_STATUS", "NS_TAKEOFF", "NS_ORIGIN_SYNC", "NS_FLEET_COMMAND", "NS_COMMAND_ACK"}
+    assert names == {"NS_FLEET_STATUS", "NS_TAKEOFF", "NS_ORIGIN_SYNC", "NS_FLEET_COMMAND", "NS_COMMAND_ACK", "NS_PLAN"}
     assert d.NS_LL_ARMED == 1 and d.NS_LL_ATTITUDE_LIMIT == 1 << 15     # 16-bit flag word
     assert d.NS_MODE_TERMINATED == 10
 
