@@ -434,7 +434,7 @@ def test_leaving_a_hold_flies_from_where_it_hovers_not_back_into_the_show(show, 
     one = np.ones(1, dtype=bool)
     assert f.command_hold(one) is None
     f.step()
-    lp, lv, _ = f._leg_ref()                                     # the hold's reference, mid-brake
+    lp, lv, _ = f._leg_ref(f.t)                                     # the hold's reference, mid-brake
     if kind == "land":
         assert f.command_land(one) is None
     else:

@@ -202,7 +202,12 @@ def test_a_live_drone_takes_relayed_plans_and_sends_its_own(show, tmp_path):
 
 @pytest.fixture(scope="module")
 def line6():
-    return compile_show(parse_show(ROOT / "shows" / "line6-shift.toml"))
+    from pathlib import Path
+
+    from choreography.compile import compile_show
+    from choreography.source import parse_show
+
+    return compile_show(parse_show(Path(__file__).resolve().parents[2] / "shows" / "line6-shift.toml"))
 
 
 def _fly_live(show, avoid, tmp_path, numbers=(1, 4, 5), until_s=None):

@@ -172,10 +172,10 @@ def test_a_stuck_drone_in_the_path_of_a_transition(line6, tmp_path, avoid):
                          text=True, timeout=600)
     assert res.returncode == 0, res.stderr
     r = json.loads(rep.read_text())
-    assert "flown minimum separation" in res.stdout
+    assert "flown separation: " in res.stdout
     assert all(d["final_state"] == "landed" for d in r["drones"].values())
     if avoid == "none":
-        assert r["min_separation_flown_m"] < 0.5 and r["min_separation_flown_at"]["drones"] == [1, 5]
+        assert r["min_separation_flown_m"] < 0.5 and r["min_separation_pair"] == [1, 5]
         assert "avoidance" not in r
     else:
         assert r["min_separation_flown_m"] >= 2.0
