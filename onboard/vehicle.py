@@ -58,7 +58,8 @@ from .ekf import CHI2_GATE, ZUPT_STD_MPS, filter_noise, kf_init, kf_predict, kf_
 from .faults import Fault
 from .flown import FlownSeparation
 from .geofence import CONFIRM_SAMPLES, outside, update_counts
-from .params import G, AirframeSpread, AvoidanceParams, BatteryParams, ControlParams, SensorParams, VehicleParams, draw_airframes
+from .params import (G, AirframeSpread, AvoidanceParams, BatteryParams, ControlParams, SensorParams, VehicleParams,
+                     draw_airframes)
 from .preflight import HORIZON_SAMPLES, preflight_check
 from .reference import FleetReference, RouteTable
 from .rpt import invert, rpt_control
@@ -474,7 +475,7 @@ class Fleet:
         return plan.descent_speed_mps if plan is not None else self.cfg.control.landing_speed_mps
 
     def route_clock(self, t: float | None = None) -> np.ndarray:
-        """(N,) each drone's route clock at true time t (default now): the abort's show time plus the true time since, s."""
+        """(N,) each drone's route clock at true time t (default now): the abort's show time plus the time since, s."""
         return self.route_abort_show + ((self.t if t is None else t) - self.route_abort_true)
 
     def _departed(self) -> np.ndarray:
