@@ -170,9 +170,11 @@ def test_a_stuck_drone_in_the_path_of_a_transition(line6, tmp_path, avoid):
     res = subprocess.run([sys.executable, "-m", "choreography.cli", "emulate", str(line6), "--batch", "--fault",
                           "5:stuck=15@19", "--avoid", avoid, "--report", str(rep)], cwd=ROOT, capture_output=True,
                          text=True, timeout=600)
-    assert res.returncode == 0, res.stderr
+    # Without avoidance the run is unsafe and says so (exit 1); with it the run passes.
+    assert res.returncode == (1 if avoid == "none" else 0), res.stderr
     r = json.loads(rep.read_text())
     assert "flown separation: " in res.stdout
+    assert ("UNSAFE: drones 1 and 5" in res.stdout) == (avoid == "none")
     assert all(d["final_state"] == "landed" for d in r["drones"].values())
     if avoid == "none":
         assert r["min_separation_flown_m"] < 0.5 and r["min_separation_pair"] == [1, 5]
