@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 NS     := $(VENV)/bin/nightshow
-SPEED  ?= 4
+SPEED  ?= 2
 # rehearsal clock speed for `make demo`; `make demo SPEED=1` on a machine whose browser renders in software
 
 .PHONY: demo test bench clean dialect
@@ -24,7 +24,8 @@ $(CHROMIUM):
 
 # The paper's show rehearsed on this machine: 16 drone processes, the dashboard on
 # http://127.0.0.1:8080, take-off 30 s (simulated) after every drone is up, the clock at $(SPEED)x;
-# then the report. At 4x the drone processes take about 0.9 of a 2-core machine's cores.
+# then the report. At 2x the drone processes take about 0.7 of a 2-core machine's cores (1.3-1.6 at 4x,
+# which keeps up only on an otherwise idle machine: `make demo SPEED=4`).
 demo: $(VENV)/.installed
 	$(NS) compile shows/singapore16.toml -o build/singapore16.nshow
 	$(NS) report build/singapore16.nshow -o build/singapore16-report.html
