@@ -31,7 +31,7 @@ required distance; the closest approach is located to within `tol_m`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
@@ -55,6 +55,8 @@ class PathSet:
     """(K+1,) float64 grid, s, strictly increasing."""
     coef: np.ndarray
     """(K, N, C, 3) float64 ascending power coefficients in u, m."""
+    _boxes: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
+    """The boxes, when already known (computed once; the set is immutable)."""
 
     @property
     def n_paths(self) -> int:
@@ -62,9 +64,13 @@ class PathSet:
         return self.coef.shape[1]
 
     def boxes(self) -> tuple[np.ndarray, np.ndarray]:
-        """Axis-aligned boxes holding each path over each step: (lo, hi), each (K, N, 3), m."""
-        ctrl = np.matmul(bernstein_matrix(self.coef.shape[2] - 1), self.coef)      # (K, N, C, 3)
-        return ctrl.min(axis=2), ctrl.max(axis=2)
+        """Axis-aligned boxes holding each path over each step: (lo, hi), each (K, N, 3), m (read-only)."""
+        if self._boxes is None:
+            lo, hi = _control_boxes(self.coef)
+            lo.setflags(write=False)
+            hi.setflags(write=False)
+            object.__setattr__(self, "_boxes", (lo, hi))
+        return self._boxes
 
     def speed_bound(self) -> np.ndarray:
         """(K, N) an upper bound on each path's speed over each step, m/s (hull of the derivative)."""
@@ -105,6 +111,12 @@ class PathSet:
         for j in range(c.shape[1] - 2, -1, -1):
             out = out * u[:, None] + c[:, j]
         return out
+
+
+def _control_boxes(coef: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) (K, N, 3) of the Bernstein control points of ascending coefficients (K, N, C, 3)."""
+    ctrl = np.matmul(bernstein_matrix(coef.shape[2] - 1), coef)                 # (K, N, C, 3)
+    return ctrl.min(axis=2), ctrl.max(axis=2)
 
 
 def make_grid(t0: float, t1: float, breaks: list[np.ndarray], max_step_s: float) -> np.ndarray:
@@ -498,18 +510,56 @@ def check_clearance(a: PathSet, b: PathSet | None, radius_m: float, *, radius_a:
 def narrow(ps: PathSet, cap_m: float, rounds: int = 6) -> PathSet:
     """Halve the steps in which some path's box is wider than 2 cap_m, a few rounds at most.
 
+    Only the halves of a split step have their boxes computed again; the result carries its boxes.
+
     Args:
         ps: the path set.
         cap_m: the half-width wanted, m.
         rounds: most halvings.
     """
+    if not math.isfinite(cap_m):
+        return ps
+    t, coef = ps.t, ps.coef
+    lo, hi = ps.boxes()
     for _ in range(rounds):
-        lo, hi = ps.boxes()
         wide = (hi - lo).max(axis=(1, 2)) > 2 * cap_m
         if not wide.any():
             break
-        ps = _halve(ps, wide)
-    return ps
+        t, coef, (lo, hi) = _split_steps(t, coef, wide, (lo, hi))
+    if len(t) == len(ps.t):
+        return ps
+    lo.setflags(write=False)
+    hi.setflags(write=False)
+    return PathSet(t, coef, (lo, hi))
+
+
+def _split_steps(t: np.ndarray, coef: np.ndarray, wide: np.ndarray,
+                 boxes: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """Split the marked steps at u = 1/2 (exact re-expansion); the halves' boxes computed, the others kept."""
+    idx = np.nonzero(wide)[0]
+    n_c = coef.shape[2]
+    half = np.full(1, 0.5)
+    left = _shift_matrices(np.zeros(1), half, n_c)[0]                # (C, C): u -> u/2
+    right = _shift_matrices(half, half, n_c)[0]                      # u -> (1 + u)/2
+    sub = coef[idx]
+    halves = np.stack([np.einsum("jm,knmx->knjx", left, sub), np.einsum("jm,knmx->knjx", right, sub)], axis=1)
+    halves = halves.reshape(2 * len(idx), *coef.shape[1:])          # left, right of each split step in turn
+    h_lo, h_hi = _control_boxes(halves)
+    reps = np.where(wide, 2, 1)
+    dest = np.cumsum(reps) - reps                                    # new index of each old step's first part
+    n_new = int(reps.sum())
+    split_pos = np.concatenate([dest[idx], dest[idx] + 1]).reshape(2, -1).T.ravel()
+    keep_pos = dest[~wide]
+    out_coef = np.empty((n_new, *coef.shape[1:]))
+    out_coef[keep_pos] = coef[~wide]
+    out_coef[split_pos] = halves
+    lo, hi = boxes
+    out_lo = np.empty((n_new, *lo.shape[1:]))
+    out_hi = np.empty_like(out_lo)
+    out_lo[keep_pos], out_hi[keep_pos] = lo[~wide], hi[~wide]
+    out_lo[split_pos], out_hi[split_pos] = h_lo, h_hi
+    mids = 0.5 * (t[:-1] + t[1:])[wide]
+    return np.sort(np.concatenate([t, mids])), out_coef, (out_lo, out_hi)
 
 
 def _refine_widths(a: PathSet, b: PathSet | None, radius_a: np.ndarray | None,
@@ -582,43 +632,56 @@ def box_candidates(lo_a: np.ndarray, hi_a: np.ndarray, lo_b: np.ndarray, hi_b: n
     n_b = air_b.shape[1]
     if n_a * n_b <= _DENSE_PAIRS:
         return _box_candidates_dense(c_a, w_a, c_b, w_b, air_a, air_b, radius, grow, self_check, exclude_same)
-    ks, iis, jjs = [], [], []
-    for k in range(n_k):
-        ia = np.nonzero(air_a[k])[0]
-        jb = np.nonzero(air_b[k])[0]
-        if not len(ia) or not len(jb):
-            continue
-        r = radius + float(grow[k, ia].max()) + float(w_a[k, ia].max()) + float(w_b[k, jb].max())
-        tree = cKDTree(c_b[k, jb])
-        kq = min(len(jb), 8)
-        rows = np.arange(len(ia))
-        pairs_i, pairs_j = [], []
-        while len(rows):
-            d, idx = tree.query(c_a[k, ia[rows]], k=kq, distance_upper_bound=r, p=np.inf)
-            d = d.reshape(len(rows), -1)
-            idx = idx.reshape(len(rows), -1)
-            hit = np.isfinite(d)
-            full = hit[:, -1] if kq < len(jb) else np.zeros(len(rows), dtype=bool)
-            ri, ci = np.nonzero(hit & ~full[:, None])            # saturated rows: ask again for more
-            pairs_i.append(ia[rows[ri]])
-            pairs_j.append(jb[idx[ri, ci]])
-            rows = rows[full]
-            kq = min(len(jb), kq * 4)
-        pi = np.concatenate(pairs_i)
-        pj = np.concatenate(pairs_j)
-        keep = (pi < pj) if self_check else ((pi != pj) if exclude_same else np.ones(len(pi), dtype=bool))
-        pi, pj = pi[keep], pj[keep]
-        # Exact box test: the gap between the boxes (L2) must be below the radius.
-        gap = np.maximum(0.0, np.abs(c_a[k, pi] - c_b[k, pj]) - w_a[k, pi] - w_b[k, pj])
-        near = np.einsum("mx,mx->m", gap, gap) < (radius + grow[k, pi]) ** 2
-        if near.any():
-            ks.append(np.full(int(near.sum()), k))
-            iis.append(pi[near])
-            jjs.append(pj[near])
-    if not ks:
+    # One k-d tree (L-infinity) over every step's boxes at once: a step's centres sit at time coordinate
+    # k * spacing, more than the search radius apart, so only pairs of the same step can be found. The
+    # search radius bounds centre-to-centre distance of any pair whose boxes come within the required
+    # radius; steps are grouped by it (powers of two of the smallest) so one wide step does not widen
+    # every other's search.
+    inf = -np.inf
+    r_k = radius + np.where(air_a, grow, inf).max(axis=1) + np.where(air_a, w_a.max(axis=2), inf).max(axis=1) \
+        + np.where(air_b, w_b.max(axis=2), inf).max(axis=1)                 # (K,) -inf: nothing airborne
+    live = np.isfinite(r_k)
+    if not live.any():
         z = np.zeros(0, dtype=int)
         return z, z, z
-    return np.concatenate(ks), np.concatenate(iis), np.concatenate(jjs)
+    base = max(float(r_k[live].min()), 1e-9)
+    level = np.where(live, np.ceil(np.log2(np.maximum(r_k, base) / base) - 1e-12), -1).astype(int)
+    z = np.zeros(0, dtype=int)
+    ks, iis, jjs = [z], [z], [z]
+    for lv in np.unique(level[live]):
+        steps = np.nonzero(level == lv)[0]
+        r = base * 2.0 ** lv * (1 + 1e-9) + 1e-9
+        spacing = 4.0 * r + 1.0
+        ka, ia = np.nonzero(air_a[steps])
+        kb, jb = np.nonzero(air_b[steps])
+        if not len(ka) or not len(kb):
+            continue
+        ka, kb = steps[ka], steps[kb]
+        pts_a = np.column_stack([ka * spacing, c_a[ka, ia]])
+        if self_check and use_a.all():
+            tree = cKDTree(pts_a)
+            pairs = tree.query_pairs(r, p=np.inf, output_type="ndarray")
+            qa, qb = pairs[:, 0], pairs[:, 1]
+            pk, pi, pj = ka[qa], ia[qa], ia[qb]
+            pi, pj = np.minimum(pi, pj), np.maximum(pi, pj)
+            keep = pi < pj
+        else:
+            pts_b = np.column_stack([kb * spacing, c_b[kb, jb]])
+            found = cKDTree(pts_a).sparse_distance_matrix(cKDTree(pts_b), r, p=np.inf, output_type="ndarray")
+            qa, qb = found["i"].astype(int), found["j"].astype(int)
+            pk, pi, pj = ka[qa], ia[qa], jb[qb]
+            keep = (pi < pj) if self_check else ((pi != pj) if exclude_same else np.ones(len(pi), dtype=bool))
+            keep &= kb[qb] == pk
+        pk, pi, pj = pk[keep], pi[keep], pj[keep]
+        # Exact box test: the gap between the boxes (L2) must be below the radius.
+        gap = np.maximum(0.0, np.abs(c_a[pk, pi] - c_b[pk, pj]) - w_a[pk, pi] - w_b[pk, pj])
+        near = np.einsum("mx,mx->m", gap, gap) < (radius + grow[pk, pi]) ** 2
+        ks.append(pk[near])
+        iis.append(pi[near])
+        jjs.append(pj[near])
+    k, i, j = np.concatenate(ks), np.concatenate(iis), np.concatenate(jjs)
+    order = np.lexsort((j, i, k))                                  # step by step, like the dense test
+    return k[order], i[order], j[order]
 
 
 _DENSE_PAIRS = 64 * 64
