@@ -632,56 +632,43 @@ def box_candidates(lo_a: np.ndarray, hi_a: np.ndarray, lo_b: np.ndarray, hi_b: n
     n_b = air_b.shape[1]
     if n_a * n_b <= _DENSE_PAIRS:
         return _box_candidates_dense(c_a, w_a, c_b, w_b, air_a, air_b, radius, grow, self_check, exclude_same)
-    # One k-d tree (L-infinity) over every step's boxes at once: a step's centres sit at time coordinate
-    # k * spacing, more than the search radius apart, so only pairs of the same step can be found. The
-    # search radius bounds centre-to-centre distance of any pair whose boxes come within the required
-    # radius; steps are grouped by it (powers of two of the smallest) so one wide step does not widen
-    # every other's search.
-    inf = -np.inf
-    r_k = radius + np.where(air_a, grow, inf).max(axis=1) + np.where(air_a, w_a.max(axis=2), inf).max(axis=1) \
-        + np.where(air_b, w_b.max(axis=2), inf).max(axis=1)                 # (K,) -inf: nothing airborne
-    live = np.isfinite(r_k)
-    if not live.any():
+    ks, iis, jjs = [], [], []
+    for k in range(n_k):
+        ia = np.nonzero(air_a[k])[0]
+        jb = np.nonzero(air_b[k])[0]
+        if not len(ia) or not len(jb):
+            continue
+        r = radius + float(grow[k, ia].max()) + float(w_a[k, ia].max()) + float(w_b[k, jb].max())
+        tree = cKDTree(c_b[k, jb])
+        kq = min(len(jb), 8)
+        rows = np.arange(len(ia))
+        pairs_i, pairs_j = [], []
+        while len(rows):
+            d, idx = tree.query(c_a[k, ia[rows]], k=kq, distance_upper_bound=r, p=np.inf)
+            d = d.reshape(len(rows), -1)
+            idx = idx.reshape(len(rows), -1)
+            hit = np.isfinite(d)
+            full = hit[:, -1] if kq < len(jb) else np.zeros(len(rows), dtype=bool)
+            ri, ci = np.nonzero(hit & ~full[:, None])            # saturated rows: ask again for more
+            pairs_i.append(ia[rows[ri]])
+            pairs_j.append(jb[idx[ri, ci]])
+            rows = rows[full]
+            kq = min(len(jb), kq * 4)
+        pi = np.concatenate(pairs_i)
+        pj = np.concatenate(pairs_j)
+        keep = (pi < pj) if self_check else ((pi != pj) if exclude_same else np.ones(len(pi), dtype=bool))
+        pi, pj = pi[keep], pj[keep]
+        # Exact box test: the gap between the boxes (L2) must be below the radius.
+        gap = np.maximum(0.0, np.abs(c_a[k, pi] - c_b[k, pj]) - w_a[k, pi] - w_b[k, pj])
+        near = np.einsum("mx,mx->m", gap, gap) < (radius + grow[k, pi]) ** 2
+        if near.any():
+            ks.append(np.full(int(near.sum()), k))
+            iis.append(pi[near])
+            jjs.append(pj[near])
+    if not ks:
         z = np.zeros(0, dtype=int)
         return z, z, z
-    base = max(float(r_k[live].min()), 1e-9)
-    level = np.where(live, np.ceil(np.log2(np.maximum(r_k, base) / base) - 1e-12), -1).astype(int)
-    z = np.zeros(0, dtype=int)
-    ks, iis, jjs = [z], [z], [z]
-    for lv in np.unique(level[live]):
-        steps = np.nonzero(level == lv)[0]
-        r = base * 2.0 ** lv * (1 + 1e-9) + 1e-9
-        spacing = 4.0 * r + 1.0
-        ka, ia = np.nonzero(air_a[steps])
-        kb, jb = np.nonzero(air_b[steps])
-        if not len(ka) or not len(kb):
-            continue
-        ka, kb = steps[ka], steps[kb]
-        pts_a = np.column_stack([ka * spacing, c_a[ka, ia]])
-        if self_check and use_a.all():
-            tree = cKDTree(pts_a)
-            pairs = tree.query_pairs(r, p=np.inf, output_type="ndarray")
-            qa, qb = pairs[:, 0], pairs[:, 1]
-            pk, pi, pj = ka[qa], ia[qa], ia[qb]
-            pi, pj = np.minimum(pi, pj), np.maximum(pi, pj)
-            keep = pi < pj
-        else:
-            pts_b = np.column_stack([kb * spacing, c_b[kb, jb]])
-            found = cKDTree(pts_a).sparse_distance_matrix(cKDTree(pts_b), r, p=np.inf, output_type="ndarray")
-            qa, qb = found["i"].astype(int), found["j"].astype(int)
-            pk, pi, pj = ka[qa], ia[qa], jb[qb]
-            keep = (pi < pj) if self_check else ((pi != pj) if exclude_same else np.ones(len(pi), dtype=bool))
-            keep &= kb[qb] == pk
-        pk, pi, pj = pk[keep], pi[keep], pj[keep]
-        # Exact box test: the gap between the boxes (L2) must be below the radius.
-        gap = np.maximum(0.0, np.abs(c_a[pk, pi] - c_b[pk, pj]) - w_a[pk, pi] - w_b[pk, pj])
-        near = np.einsum("mx,mx->m", gap, gap) < (radius + grow[pk, pi]) ** 2
-        ks.append(pk[near])
-        iis.append(pi[near])
-        jjs.append(pj[near])
-    k, i, j = np.concatenate(ks), np.concatenate(iis), np.concatenate(jjs)
-    order = np.lexsort((j, i, k))                                  # step by step, like the dense test
-    return k[order], i[order], j[order]
+    return np.concatenate(ks), np.concatenate(iis), np.concatenate(jjs)
 
 
 _DENSE_PAIRS = 64 * 64
