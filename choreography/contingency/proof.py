@@ -35,7 +35,7 @@ SCENARIOS = ("single return", "single landing", "fleet return", "fleet landing")
 """The proof scenarios, in report order."""
 MAX_STEP_S = 1.0
 """Longest grid step of a proof, s (steps are halved further where paths move fast)."""
-WIDTH_CAP_M = 1.0
+WIDTH_CAP_M = 2.0
 """Steps are halved until no path's box over a step is more than twice this wide, m (large fleets)."""
 DENSE_FLEET = 64
 """Up to this many drones the proofs test all pairs per step (no step narrowing)."""
