@@ -32,6 +32,7 @@ hard problem has none. The show's fleet uses it; the paper's study keeps the har
 
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass
 
@@ -40,6 +41,11 @@ import numpy as np
 
 from ..params import G, VehicleParams
 from .model import N_INPUTS, N_STATES, NmpcParams, discrete_dynamics, input_bounds
+
+_BUILD_LOCK = threading.Lock()
+"""CasADi's solver construction (`nlpsol`: plugin loading and code setup) is not thread-safe: two threads
+building at once abort the process, as in a Dask worker running several threads. Solving is per instance."""
+
 
 STRATEGIES = ("classical", "constraint", "cost", "corridor")
 """classical: tracking only (the UAV with the right of way); then the paper's three strategies."""
@@ -186,7 +192,8 @@ class Nmpc:
                                                        "print_info": False, "error_on_fail": False},
                     "max_iter": p.max_iter, "tol_pr": 1e-6, "tol_du": 1e-4, "error_on_fail": False,
                     "hessian_approximation": "exact", "convexify_strategy": "regularize"}
-        self._solver = ca.nlpsol(f"nmpc_{self.strategy}", solver, nlp, opts)
+        with _BUILD_LOCK:
+            self._solver = ca.nlpsol(f"nmpc_{self.strategy}", solver, nlp, opts)
         self._solver_name = solver
         self.n_w = int(w.shape[0])
         self.n_g = int(sum(int(gi.shape[0]) for gi in g))

@@ -177,7 +177,7 @@ def test_the_study_on_a_dask_scheduler_is_the_local_study():
     from onboard.nmpc.study import run_study
 
     cfg = StudyConfig(params=NmpcParams(horizon=4), cases=0, seed=3, mean_speed_mps=3.0, strategies=("corridor",))
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None,
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None,
                                   protocol="tcp://", host="127.0.0.1") as cluster:
         there = run_study(cfg, scheduler=cluster.scheduler_address)
         assert "run_one" in cluster.scheduler.task_prefixes              # the runs went through the scheduler
