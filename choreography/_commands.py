@@ -173,7 +173,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     """`nightshow inspect FILE`."""
     import numpy as np
 
-    from .showfile import read_show
+    from .showfile import read_show, shared_breaks
     from .skybrush._commands import inspect_skyb, is_skyb
     from .validation import measure_dynamics
 
@@ -201,11 +201,10 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     for e in show.validation.closest:
         print(f"{e.drone_a:>4}-{e.drone_b:<4} {e.t_s:9.2f} {e.distance_m:8.2f}  {e.phase}")
     print()
-    tr0 = show.trajectories[0]
-    dyn = measure_dynamics(tr0.breaks, np.stack([t.coeffs for t in show.trajectories], axis=2),
+    breaks = shared_breaks(show.trajectories)
+    dyn = measure_dynamics(breaks, np.stack([t.coeffs for t in show.trajectories], axis=2),
                            airborne=(show.segments.takeoff_end_s, show.segments.landing_start_s)) \
-        if all(t.breaks.shape == tr0.breaks.shape and np.array_equal(t.breaks, tr0.breaks)
-               for t in show.trajectories) else None
+        if breaks is not None else None
     flight = [_airborne_time(t, show.home[i]) for i, t in enumerate(show.trajectories)]
     order = list(range(show.n_drones))
     if dyn is not None:

@@ -42,7 +42,7 @@ from .showfile.model import (POLY_ORDER, Encounter, Environment, FormationTiming
 from .source import Formation, ShowSource
 from .splines import SplineError
 from .trajectories import Progress, TransitionTooShort, line_pieces, plan_progress
-from .validation import measure_dynamics
+from .validation import limit_excesses, measure_dynamics
 
 ProgressCallback = Callable[[str, float], None]
 """Called as (stage description, fraction done in [0, 1])."""
@@ -615,15 +615,9 @@ def _validate(ctx: _Context, breaks: np.ndarray, coeffs: np.ndarray, seg: Segmen
     src = ctx.src
     lim = src.vehicle
     dyn = measure_dynamics(breaks, coeffs, airborne=(seg.takeoff_end_s, seg.landing_start_s))
-    failures = []
-    for label, value, limit, (drone, t) in (
-            ("horizontal speed", dyn.speed_xy, lim.max_speed_xy, dyn.where_speed_xy),
-            ("climb rate", dyn.speed_up, lim.max_speed_up, dyn.where_speed_up),
-            ("descent rate", dyn.speed_down, lim.max_speed_down, dyn.where_speed_down),
-            ("acceleration", dyn.accel, lim.max_accel, dyn.where_accel),
-            ("jerk", dyn.jerk, lim.max_jerk, dyn.where_jerk)):
-        if value > limit * (1 + 1e-6) + 1e-9:
-            failures.append(f"drone {drone + 1}: {label} {value:.3f} at t={t:.2f} s exceeds the limit {limit:g}")
+    failures = [f"drone {drone + 1}: {label} {value:.3f} at t={t:.2f} s exceeds the limit {limit:g}"
+                for label, value, limit, drone, t in limit_excesses(
+                    dyn, (lim.max_speed_xy, lim.max_speed_up, lim.max_speed_down, lim.max_accel, lim.max_jerk), 1e-6)]
     if dyn.min_altitude < src.safety.min_altitude - 1e-6:
         drone, t = dyn.where_min_altitude
         failures.append(f"drone {drone + 1}: altitude {dyn.min_altitude:.2f} m at t={t:.2f} s is below "

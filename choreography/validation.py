@@ -103,3 +103,22 @@ def measure_dynamics(breaks: np.ndarray, coeffs: np.ndarray, airborne: tuple[flo
         bounds_min=tuple(float(x) for x in lo), bounds_max=tuple(float(x) for x in hi),
         per_drone_speed_xy=per_xy, per_drone_accel=per_acc,
     )
+
+
+def limit_excesses(dyn: Dynamics, limits: tuple[float, float, float, float, float], rel_tol: float
+                   ) -> list[tuple[str, float, float, int, float]]:
+    """The peaks of `dyn` over their limits.
+
+    Args:
+        dyn: measured peaks.
+        limits: (horizontal speed, climb rate, descent rate, acceleration, jerk) limits, SI units.
+        rel_tol: relative allowance over a limit before it counts (rounding of the fit).
+
+    Returns:
+        (label, peak, limit, drone index from 0, show time s) per exceeded limit, in that order.
+    """
+    peaks = (("horizontal speed", dyn.speed_xy, dyn.where_speed_xy), ("climb rate", dyn.speed_up, dyn.where_speed_up),
+             ("descent rate", dyn.speed_down, dyn.where_speed_down), ("acceleration", dyn.accel, dyn.where_accel),
+             ("jerk", dyn.jerk, dyn.where_jerk))
+    return [(label, value, limit, drone, t) for (label, value, (drone, t)), limit in zip(peaks, limits)
+            if value > limit * (1 + rel_tol) + 1e-9]

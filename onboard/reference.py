@@ -6,7 +6,7 @@ import bisect
 
 import numpy as np
 
-from choreography.showfile import Show
+from choreography.showfile import Show, shared_breaks
 
 
 class FleetReference:
@@ -21,8 +21,8 @@ class FleetReference:
         self.show = show
         self.drones = np.asarray(drones, dtype=int)
         trs = [show.trajectories[i] for i in self.drones]
-        b0 = trs[0].breaks
-        self.shared = all(t.breaks.shape == b0.shape and np.array_equal(t.breaks, b0) for t in trs)
+        b0 = shared_breaks(trs)
+        self.shared = b0 is not None
         if self.shared:
             self.breaks = b0
             # (C, K, N, 3) and its two derivatives, padded with leading zeros to C rows and

@@ -37,6 +37,8 @@ from functools import lru_cache
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..showfile.model import shared_breaks
+
 EPS_M = 1e-6
 """Rounding allowance of the proof, m: a clearance proven to within this of the requirement counts as met."""
 GROUND_Z_M = 0.01
@@ -221,8 +223,8 @@ def expand_trajectories(trajectories, grid: np.ndarray) -> PathSet:
         The path set (paths in the order given).
     """
     trs = list(trajectories)
-    b0 = trs[0].breaks
-    if all(t.breaks.shape == b0.shape and np.array_equal(t.breaks, b0) for t in trs):
+    b0 = shared_breaks(trs)
+    if b0 is not None:
         return expand_pieces(b0, np.stack([t.coeffs for t in trs], axis=2), grid)
     parts = [expand_pieces(t.breaks, t.coeffs[:, :, None, :], grid).coef for t in trs]
     return PathSet(np.asarray(grid, dtype=float), np.concatenate(parts, axis=1))

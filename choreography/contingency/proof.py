@@ -25,10 +25,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..showfile.model import POLY_ORDER, Show
+from ..showfile.model import POLY_ORDER, Show, shared_breaks
 from ..showfile.plan import (ROUTE_KINDS, ContingencyPlan, PlanWindow, RouteShape, ScenarioResult, cut_pieces,
                              shape_pieces)
-from ..validation import measure_dynamics
+from ..validation import limit_excesses, measure_dynamics
 from .clearance import Clearance, PathSet, check_clearance, expand_pieces, make_grid, narrow
 
 SCENARIOS = ("single return", "single landing", "fleet return", "fleet landing")
@@ -84,7 +84,7 @@ class Nominal:
         self.show = show
         trs = show.trajectories
         b0 = trs[0].breaks
-        self.shared = all(t.breaks.shape == b0.shape and np.array_equal(t.breaks, b0) for t in trs)
+        self.shared = shared_breaks(trs) is not None
         if self.shared:
             self.breaks = b0
             self.coeffs = np.stack([t.coeffs for t in trs], axis=2)      # (C, P, N, 3)
@@ -417,16 +417,11 @@ def route_part(shape: RouteShape, t_rel: float) -> str:
 def _limit_failures(show: Show, kind: str, breaks: np.ndarray, coeffs: np.ndarray, depart_s: float) -> list[str]:
     lim = show.limits
     dyn = measure_dynamics(breaks, coeffs, airborne=(breaks[0], breaks[0]), samples_per_piece=33)
-    out = []
-    for label, value, limit, (drone, t) in (
-            ("horizontal speed", dyn.speed_xy, lim.max_speed_xy_mps, dyn.where_speed_xy),
-            ("climb rate", dyn.speed_up, lim.max_speed_up_mps, dyn.where_speed_up),
-            ("descent rate", dyn.speed_down, lim.max_speed_down_mps, dyn.where_speed_down),
-            ("acceleration", dyn.accel, lim.max_accel_mps2, dyn.where_accel),
-            ("jerk", dyn.jerk, lim.max_jerk_mps3, dyn.where_jerk)):
-        if value > limit * (1 + _DYN_TOL) + 1e-9:
-            out.append(f"departure {depart_s:.1f} s: drone {drone + 1}'s {kind} route: {label} {value:.3f} at "
-                       f"t={t:.2f} s exceeds the limit {limit:g}")
+    out = [f"departure {depart_s:.1f} s: drone {drone + 1}'s {kind} route: {label} {value:.3f} at "
+           f"t={t:.2f} s exceeds the limit {limit:g}"
+           for label, value, limit, drone, t in limit_excesses(
+               dyn, (lim.max_speed_xy_mps, lim.max_speed_up_mps, lim.max_speed_down_mps, lim.max_accel_mps2,
+                     lim.max_jerk_mps3), _DYN_TOL)]
     half = np.asarray(show.geofence.performance_m) / 2
     lo, hi = np.asarray(dyn.bounds_min), np.asarray(dyn.bounds_max)
     if np.any(np.abs(lo[:2]) > half[:2] + 1e-6) or np.any(np.abs(hi[:2]) > half[:2] + 1e-6) or \

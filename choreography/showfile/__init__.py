@@ -24,6 +24,7 @@ from .model import Origin as Origin
 from .model import Segments as Segments
 from .model import Show as Show
 from .model import Trajectory as Trajectory
+from .model import shared_breaks as shared_breaks
 from .model import Validation as Validation
 from .plan import ROUTE_KINDS as ROUTE_KINDS
 from .plan import ContingencyPlan as ContingencyPlan

@@ -66,6 +66,23 @@ class Trajectory:
         return float(self.breaks[-1] - self.breaks[0])
 
 
+def shared_breaks(trajectories) -> np.ndarray | None:
+    """The breaks every trajectory has, or None when any has breaks of its own.
+
+    A compiled show's drones share one set of breaks, so the fleet's pieces stack into one
+    (C, K, N, 3) array; an imported show's drones may not.
+
+    Args:
+        trajectories: non-empty sequence of `Trajectory`.
+
+    Returns:
+        The shared (K+1,) breaks, or None.
+    """
+    trs = list(trajectories)
+    b0 = trs[0].breaks
+    return b0 if all(t.breaks.shape == b0.shape and np.array_equal(t.breaks, b0) for t in trs) else None
+
+
 @dataclass(frozen=True, eq=False)
 class LightTrack:
     """One drone's colour over the show: keys with linear fades.
