@@ -217,6 +217,7 @@ def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None,
         validation=validation,
         cues=tuple(sorted(src.cues, key=lambda c: c.t_s)),
         music=src.music,
+        networks=src.networks,
     )
     with times.stage("contingency"):
         plan = _contingency(src, show, report)

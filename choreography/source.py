@@ -278,6 +278,8 @@ class ShowSource:
     """The soundtrack (`showfile.Music`), or None (`choreography.music`)."""
     cues: tuple = ()
     """Named instants (`showfile.Cue`), in file order."""
+    networks: Any = None
+    """Which link network each drone is on (`showfile.Networks`); None: the default blocks of 254."""
 
     def error(self, key: str, message: str) -> ShowSourceError:
         """An error about `key` of this source, with its line when it can be found."""
@@ -722,6 +724,7 @@ def parse_show_data(data: dict, *, file: str = "<show>", text: str = "", sha256:
     o.finish()
     meta = ShowMeta(name, n_drones, origin, s.number("heading", 0.0, unit="deg"),
                     s.number("rate", 50.0, gt=0.0, le=1000.0, unit="Hz"))
+    networks = _read_networks(top, s, n_drones)
     s.finish()
 
     v = top.table("vehicle", {})
@@ -803,4 +806,52 @@ def parse_show_data(data: dict, *, file: str = "<show>", text: str = "", sha256:
         last_end = at + hold
     top.finish()
     return ShowSource(file, sha256, meta, vehicle, safety, geofence, environment, takeoff, tuple(formations),
-                      str(base_dir), text, music, cue_sheet.cues)
+                      str(base_dir), text, music, cue_sheet.cues, networks)
+
+
+def _read_networks(top: _Reader, s: _Reader, n_drones: int):
+    """`show.network_size` or `[[network]]` tables (`drones = "1-254"`): the fleet's link networks, checked.
+
+    Every drone must be on exactly one network and no network may hold more than 254 (MAVLink system ids);
+    without either key the drones fill networks in consecutive blocks of 254 (`showfile.networks`).
+    """
+    from .showfile.networks import (MAX_SYSTEM_IDS, Networks, check_networks, default_networks, format_ranges,
+                                    parse_ranges)
+
+    size = s.integer("network_size", None) if s.has("network_size") else None
+    raw = top.raw("network", None)
+    if size is not None and raw is not None:
+        s.fail("network_size", "give either show.network_size or [[network]] tables, not both")
+    if size is not None:
+        if not 1 <= size <= MAX_SYSTEM_IDS:
+            s.fail("network_size", f"one network holds 1..{MAX_SYSTEM_IDS} drones (MAVLink system ids), got {size}; "
+                   f"use network_size = {MAX_SYSTEM_IDS} (or less) and the fleet spreads over more networks")
+        return default_networks(n_drones, size)
+    if raw is None:
+        return default_networks(n_drones)
+    if not isinstance(raw, list) or not raw:
+        top.fail("network", "expected one or more [[network]] tables, each with drones = \"FIRST-LAST\"")
+    members = []
+    for i, nd in enumerate(raw):
+        r = _Reader(nd, f"network[{i}]", top.file, top.locator)
+        text = r.raw("drones")
+        if isinstance(text, list) and all(isinstance(v, int) and not isinstance(v, bool) for v in text):
+            text = format_ranges(text) if len(set(text)) == len(text) else ",".join(map(str, text))
+        try:
+            drones = parse_ranges(text)
+        except ValueError as exc:
+            r.fail("drones", str(exc))
+        r.finish()
+        if len(drones) > MAX_SYSTEM_IDS:
+            keep, rest = format_ranges(drones[:MAX_SYSTEM_IDS]), format_ranges(drones[MAX_SYSTEM_IDS:])
+            r.fail("drones", f"{len(drones)} drones, but one network holds at most {MAX_SYSTEM_IDS} (MAVLink "
+                   f"system ids 1..{MAX_SYSTEM_IDS}); write drones = \"{keep}\" here and put \"{rest}\" in "
+                   "another [[network]]")
+        members.append(drones)
+    problems = check_networks(members, n_drones)
+    if problems:
+        # Point at the network a problem names, else at the first one.
+        m = re.match(r"(?:network (\d+))?", problems[0])
+        k = int(m.group(1)) - 1 if m and m.group(1) else 0
+        _Reader(raw[k], f"network[{k}]", top.file, top.locator).fail("drones", "; ".join(problems))
+    return Networks(tuple(members))

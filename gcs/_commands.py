@@ -115,6 +115,8 @@ def cmd_gcs(args: argparse.Namespace) -> int:
     async def main():
         await gs.start()
         print(f"dashboard on {gs.url}\nlinks on " + ", ".join(f"{h}:{p}" for h, p in gs.link_addrs), flush=True)
+        for k, addrs in enumerate(gs.network_addrs[1:], 2):        # a fleet over 254 drones: its other networks
+            print(f"network {k} links on " + ", ".join(f"{h}:{p}" for h, p in addrs), flush=True)
         await gs.run(asyncio.Event())
 
     try:
@@ -156,7 +158,8 @@ def cmd_command(args: argparse.Namespace) -> int:
     with lock_key(master_path(args.keys)):
         answers = asyncio.run(send_command(master, SystemClock(), links, drones, args.action, show=show,
                                            takeoff_in_s=args.takeoff_in, hold_s=args.hold,
-                                           timeout_s=args.timeout))
+                                           timeout_s=args.timeout,
+                                           networks=show.networks if show is not None else None))
     lines, ok = summary(args.action, answers)
     print("\n".join(lines), flush=True)
     return 0 if ok else 1

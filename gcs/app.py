@@ -34,12 +34,12 @@ from choreography.showfile import Show, route_trajectory
 from link import _dialect as d
 from link.clock import Clock
 from link.keys import MasterKey
-from link.udp import GroundEndpoint
+from link.networks import FleetGround, network_binds
 
 from .access import DashboardAccess, new_token
 from .alarms import toasts
 from .audio import AudioPanel
-from .fleet import COLOURS, COMMAND_NAMES, NETWORK_SIZE, RED, Event, FleetRegistry, HealthConfig
+from .fleet import COLOURS, COMMAND_NAMES, RED, Event, FleetRegistry, HealthConfig
 from .monitor import FleetMonitor, Snapshot
 
 _TOAST_COLOUR = {RED: "red"}
@@ -59,7 +59,8 @@ class GroundStation:
         show: the compiled show the fleet flies.
         master: fleet master key.
         clock: UTC clock (real or scaled).
-        links: (host, port) per radio link to bind.
+        links: (host, port) per radio link to bind, for network 1; a fleet on several networks binds one
+            socket per radio per network (`link.networks.network_binds`: port 0 stays any port).
         http_host: address the dashboard binds (loopback by default).
         http_port: its port.
         log_path: event log file.
@@ -78,8 +79,8 @@ class GroundStation:
         self.clock = clock
         self.registry = FleetRegistry(clock, bytes.fromhex(show.source_sha256)[:8], show.n_drones, config)
         self.monitor = FleetMonitor(self.registry, show, len(links))
-        self.endpoint = GroundEndpoint(master, clock, links, drones=range(1, show.n_drones + 1),
-                                       on_message=self._on_message)
+        self.endpoint = FleetGround(master, clock, network_binds(links, show.networks.count),
+                                    show.networks.members, on_message=self._on_message)
         self.http_host, self.http_port = http_host, http_port
         self.log_path = Path(log_path) if log_path else None
         self.access = access or DashboardAccess(http_host, new_token())
@@ -90,6 +91,9 @@ class GroundStation:
         self.server = None
         self.gui = gui
         self.link_addrs: list[tuple[str, int]] = []
+        """Network 1's bound (host, port) per radio."""
+        self.network_addrs: list[list[tuple[str, int]]] = []
+        """Per network, the bound (host, port) per radio."""
         self._redraws = 0
         self._sent: dict[int, object] = {}
         """Sequence number -> the command's messages for one drone (drone -> list), to repeat them."""
@@ -110,16 +114,20 @@ class GroundStation:
             self.registry.on_ack(sender, msg)
         elif kind == "TIMESYNC" and msg.tc1 != 0:                 # a drone's reply to our request
             self.registry.on_timesync(sender, msg.ts1 / 1e9, msg.tc1 / 1e9, self.clock.utc())
-        elif kind == "NS_PLAN" and msg.drone == sender:          # a drone's own prediction, never another's
+        elif kind == "NS_PLAN" and msg.drone == self.endpoint.system_id(sender):   # its own prediction only
             # The NMPC's information exchange: forwarded to the drones that could meet it, each under its key.
+            # Its `drone` field is a system id, which names the drone only on its own network: it is relayed
+            # to the neighbours on that network (the others still have its compiled path).
+            net = self.endpoint.address(sender)[0]
             for n in self.registry.near(sender, (msg.x_mm / 1000.0, msg.y_mm / 1000.0, msg.z_mm / 1000.0)):
-                self.endpoint.send(n, [msg])
+                if self.endpoint.address(n)[0] == net:
+                    self.endpoint.send(n, [msg])
 
     def send_command(self, command: int | str, drones: tuple[int, ...] | None = None) -> None:
         """Send a fleet command to some drones (default: all heard), each under its own key.
 
-        The endpoint speaks to one network (drones 1..NETWORK_SIZE): the board shows a larger fleet,
-        but commands reach only the first network.
+        Each drone gets it on its own network (`link.networks.FleetGround`), addressed by its system id
+        there: a command to every drone reaches every network.
 
         Args:
             command: an NS_CMD_* code or its name (`land`, `return_home`, `hold`, ...).
@@ -127,9 +135,10 @@ class GroundStation:
         """
         name = COMMAND_NAMES.get(command, str(command)) if isinstance(command, int) else command
         code = getattr(d, f"NS_CMD_{name.upper()}")
-        targets = tuple(n for n in (drones or sorted(self.registry.drones)) if n <= NETWORK_SIZE)
+        targets = tuple(n for n in (drones or sorted(self.registry.drones)) if self.endpoint.address(n) is not None)
         pending = self.registry.new_command(name, targets)
-        self._remember(pending.seq, lambda n: [d.MAVLink_ns_fleet_command_message(pending.seq, n, code)])
+        sysid = self.endpoint.system_id
+        self._remember(pending.seq, lambda n: [d.MAVLink_ns_fleet_command_message(pending.seq, sysid(n), code)])
         for n in targets:
             self.endpoint.send(n, self._sent[pending.seq](n))
 
@@ -138,7 +147,7 @@ class GroundStation:
 
         The station's clock adopts (t1, t2) only when a drone accepts it.
         """
-        targets = tuple(n for n in sorted(self.registry.drones) if n <= NETWORK_SIZE)
+        targets = tuple(sorted(self.registry.drones))
         pending = self.registry.new_command("takeoff", targets, schedule=(t1, t2),
                                             effect_after=self.clock.now() + (t1 - self.clock.utc()))
         msg = d.MAVLink_ns_takeoff_message(int(t1 * 1000), int(t2 * 1000), pending.seq,
@@ -154,7 +163,7 @@ class GroundStation:
 
     def send_origin_sync(self) -> None:
         """Broadcast the leader's position and heading: the show origin (paper 6.1.1)."""
-        targets = tuple(n for n in sorted(self.registry.drones) if n <= NETWORK_SIZE)
+        targets = tuple(sorted(self.registry.drones))
         pending = self.registry.new_command("origin_sync", targets)
         o = self.show.origin
         msg = d.MAVLink_ns_origin_sync_message(int(o.lat_deg * 1e7), int(o.lon_deg * 1e7), int(o.amsl_m * 1000),
@@ -206,7 +215,8 @@ class GroundStation:
     async def start(self) -> None:
         """Open the link sockets and the dashboard."""
         self._loop = asyncio.get_running_loop()
-        self.link_addrs = await self.endpoint.start()
+        self.network_addrs = await self.endpoint.start()
+        self.link_addrs = self.network_addrs[0]
         if self.gui:
             self._build_gui()
 
@@ -222,8 +232,7 @@ class GroundStation:
                 if self.clock.now() >= next_beat:
                     # With the heartbeat, a time-sync request (MAVLink TIMESYNC, tc1 = 0) stamped per drone.
                     for n in sorted(self.registry.drones):
-                        if n <= NETWORK_SIZE:
-                            self.endpoint.send(n, [beat, d.MAVLink_timesync_message(0, int(self.clock.utc() * 1e9))])
+                        self.endpoint.send(n, [beat, d.MAVLink_timesync_message(0, int(self.clock.utc() * 1e9))])
                     next_beat = self.clock.now() + 1.0
                 self.registry.tick(sum(s.rejected_total for s in self.endpoint.receiver.stats))
                 self.redraw()

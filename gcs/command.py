@@ -25,6 +25,7 @@ from typing import Callable
 from link import _dialect as d
 from link.clock import Clock
 from link.keys import MasterKey
+from link.networks import FleetGround, network_binds
 from link.udp import GroundEndpoint
 
 from .errors import GcsError
@@ -93,9 +94,12 @@ def parse_drones(text: str, keys_dir: str | Path, show_drones: int | None) -> tu
             out.update(range(int(a), int(b) + 1) if dash else (int(a),))
     except ValueError:
         raise GcsError(f"--drone {text!r}: expected N, a list such as 1-4,7, or all") from None
-    bad = sorted(n for n in out if not 1 <= n <= 254)
+    top = show_drones if show_drones is not None else 254
+    bad = sorted(n for n in out if not 1 <= n <= top)
     if bad or not out:
-        raise GcsError(f"--drone {text!r}: drone numbers are MAVLink system ids 1..254")
+        raise GcsError(f"--drone {text!r}: drone numbers are 1..{top}" + (
+            " (the show's drones)" if show_drones is not None else
+            " (MAVLink system ids of one network; give --show FILE.nshow to address a fleet on several networks)"))
     return tuple(sorted(out))
 
 
@@ -127,7 +131,8 @@ def build_message(action: str, drone: int, seq: int, *, utc_now: float, show=Non
 async def send_command(master: MasterKey, clock: Clock, links: list[tuple[str, int]], drones: tuple[int, ...],
                        action: str, *, show=None, takeoff_in_s: float = 30.0, hold_s: float = 10.0,
                        timeout_s: float = 10.0, seq: int = 1,
-                       on_ready: Callable[[list[tuple[str, int]]], None] | None = None) -> dict[int, Answer]:
+                       on_ready: Callable[[list], None] | None = None,
+                       networks=None) -> dict[int, Answer]:
     """Listen on the links, reach each drone, send `action`, collect the answers.
 
     Args:
@@ -141,7 +146,10 @@ async def send_command(master: MasterKey, clock: Clock, links: list[tuple[str, i
         hold_s: takeoff: the hover before the path, s.
         timeout_s: give up on a drone after this long (clock seconds).
         seq: the command's sequence number.
-        on_ready: called with the bound addresses once listening.
+        on_ready: called with the bound addresses once listening (with `networks`: per network, per link).
+        networks: the show's networks (`Show.networks.members`): `drones` are then show drone numbers, each
+            reached on its own network (`link.networks.FleetGround`, `links` are network 1's); None: one
+            network, `drones` are system ids.
 
     Returns:
         Drone -> its answer.
@@ -149,8 +157,7 @@ async def send_command(master: MasterKey, clock: Clock, links: list[tuple[str, i
     answers = {n: Answer(n) for n in drones}
     command = ACTIONS[action]
     start = clock.now()
-    message = {n: build_message(action, n, seq, utc_now=clock.utc(), show=show, takeoff_in_s=takeoff_in_s,
-                                hold_s=hold_s) for n in drones}
+    message: dict = {}
 
     def on_message(sender: int, msg, link: int) -> None:
         a = answers.get(sender)
@@ -164,7 +171,15 @@ async def send_command(master: MasterKey, clock: Clock, links: list[tuple[str, i
         a.session = endpoint.receiver.session_id
         a.after_s = clock.now() - start
 
-    endpoint = GroundEndpoint(master, clock, links, drones=drones, on_message=on_message)
+    if networks is None:
+        endpoint = GroundEndpoint(master, clock, links, drones=drones, on_message=on_message)
+        sysid = int
+    else:
+        members = getattr(networks, "members", networks)           # a `Networks`, or its members
+        endpoint = FleetGround(master, clock, network_binds(links, len(members)), members, on_message=on_message)
+        sysid = endpoint.system_id
+    message.update({n: build_message(action, sysid(n), seq, utc_now=clock.utc(), show=show,
+                                     takeoff_in_s=takeoff_in_s, hold_s=hold_s) for n in drones})
     bound = await endpoint.start()
     if on_ready is not None:
         on_ready(bound)

@@ -232,7 +232,9 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
     init_master(keys_dir)
     master = load_master(keys_dir)
     n = show.n_drones
-    keys = [provision_drone(keys_dir, k) for k in range(1, n + 1)]
+    # One key per (network, system id): a fleet over 254 drones flies on several networks (showfile.networks).
+    where = [show.networks.address(k) for k in range(1, n + 1)]
+    keys = [provision_drone(keys_dir, a.system_id, a.network) for a in where]
     now = time.time()
     clock = ScaledClock(cfg.speed, now, now)
     signals = _Signals(asyncio.get_running_loop())
@@ -243,23 +245,28 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
         print(f"dashboard on {gs.url}", flush=True)
     schedule: dict[str, float] = {}
     report_extra: dict = {}
-    air = None
-    radio_addrs = gs.link_addrs
+    airs: list[Air] = []
+    radio_addrs = gs.network_addrs                      # per network, the ground's address per radio
     if cfg.link_faults:
-        air = Air(gs.link_addrs, cfg.link_faults, speed=cfg.speed, seed=cfg.seed, sim_now=clock.now,
-                  show_time=lambda: (float(show.segments.show_time(clock.utc(), schedule["t1"], schedule["t2"]))
-                                     if schedule else None))
-        radio_addrs = await air.start()
+        # The air of each network's radios, with the same faults (radio N is radio N of every network).
+        radio_addrs = []
+        for k, addrs in enumerate(gs.network_addrs):
+            airs.append(Air(addrs, cfg.link_faults, speed=cfg.speed, seed=cfg.seed + 1000 * k, sim_now=clock.now,
+                            show_time=lambda: (float(show.segments.show_time(clock.utc(), schedule["t1"],
+                                                                             schedule["t2"])) if schedule else None)))
+            radio_addrs.append(await airs[-1].start())
+    air = airs[0] if airs else None
     rng = np.random.default_rng(cfg.seed)
     offsets = rng.normal(0.0, cfg.clock_error_ms, n)
     heading = rng.uniform(0.0, 2 * math.pi)
     wind = (cfg.wind_mps * math.cos(heading), cfg.wind_mps * math.sin(heading), 0.0)
     report_extra["wind_mps"] = [round(w, 3) for w in wind]
-    gcs = ",".join(f"{h}:{p}" for h, p in radio_addrs)
+    gcs = [",".join(f"{h}:{p}" for h, p in addrs) for addrs in radio_addrs]
     procs = []
     for k in range(1, n + 1):
         argv = [sys.executable, "-m", "choreography.cli", "emulate", str(nshow), "--live", "--drone", str(k),
-                "--keys", str(keys[k - 1]), "--gcs", gcs, "--bind", "127.0.0.1", "--speed", str(cfg.speed),
+                "--keys", str(keys[k - 1]), "--gcs", gcs[where[k - 1].network - 1], "--bind", "127.0.0.1",
+                "--speed", str(cfg.speed),
                 "--anchor", f"{now}:{now}",
                 "--clock-offset-ms", f"{offsets[k - 1]:.4f}", "--state-dir", str(tmp / f"d{k}"),
                 "--report-file", str(tmp / f"d{k}.json"), "--seed", str(cfg.seed + k),
@@ -323,8 +330,8 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
         _reap(procs)
         stop.set()
         await gs_task
-        if air is not None:
-            air.close()
+        for a in airs:
+            a.close()
     report = _report(show, tmp, gs)
     report["t1_utc"], report["t2_utc"] = schedule.get("t1"), schedule.get("t2")
     report.update(report_extra)
@@ -338,10 +345,13 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
         report["drone_cores"] = round(report["step_cpu_ms"] / 1000 * hz * cfg.speed * len(report["drones"]), 3)
     if air is not None:
         report["air"] = [st.as_dict() for st in air.stats]
+        if len(airs) > 1:
+            report["air_by_network"] = [[st.as_dict() for st in a.stats] for a in airs]
     # A drone process that cannot keep up with the shared clock still tracks its own reference, but the
     # fleet is no longer synchronous in real time: the run did not rehearse the show.
     report["kept_up"] = (report["max_lag_ms"] or 0.0) <= cfg.max_lag_ms
     report["drone_pids"] = [p.pid for p in procs]
+    report["networks"] = list(show.networks.spec())
     failures = [f"interrupted ({report['interrupted']})"] if "interrupted" in report else []
     for k, v in report["drones"].items():
         why = [f"ended in {v['final_state']}"] if v["final_state"] != "landed" else []

@@ -21,6 +21,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     q = ks.add_parser("provision", help="write a drone's key file from the master key")
     q.add_argument("directory")
     q.add_argument("--drone", required=True, help="system id, or a range such as 1-16")
+    q.add_argument("--network", type=int, default=1,
+                   help="the drones' network (fleets over 254 drones fly on several; default 1)")
     q.set_defaults(handler=cmd_provision)
 
 
@@ -46,9 +48,9 @@ def cmd_init(args: argparse.Namespace) -> int:
 
 
 def cmd_provision(args: argparse.Namespace) -> int:
-    """`nightshow keys provision DIR --drone N`."""
+    """`nightshow keys provision DIR --drone N [--network K]`."""
     from .keys import provision_drone
 
     for n in _drones(args.drone):
-        print(f"wrote {provision_drone(args.directory, n)} (mode 0600)")
+        print(f"wrote {provision_drone(args.directory, n, args.network)} (mode 0600)")
     return 0

@@ -125,8 +125,9 @@ def handshake_keys(keys: DroneKeys) -> HandshakeKeys:
         Its handshake keys; the same on the ground (derived from the master) and on the drone.
     """
     ikm = keys.up.key + keys.up.salt + keys.down.key + keys.down.salt
+    scope = "" if keys.network == 1 else f" network {keys.network}"     # network 1: as a one-network fleet
     out = HKDF(algorithm=hashes.SHA256(), length=64, salt=b"nightshow-session-v2",
-               info=f"handshake drone {keys.drone} key {keys.key_id}".encode()).derive(ikm)
+               info=f"handshake drone {keys.drone} key {keys.key_id}{scope}".encode()).derive(ikm)
     return HandshakeKeys(keys.drone, keys.key_id, out[:32], out[32:])
 
 
@@ -495,12 +496,15 @@ class GroundSessions:
 
     Args:
         master: the fleet master key.
-        allowed: drone ids that may talk.
+        allowed: drone system ids that may talk.
         n_links: radio links.
+        network: the network these drones are on (from 1): their keys are derived for it, so a drone of
+            another network with the same system id fails every MAC here.
     """
 
-    def __init__(self, master: MasterKey, allowed: set[int], n_links: int):
+    def __init__(self, master: MasterKey, allowed: set[int], n_links: int, network: int = 1):
         self._master = master
+        self.network = network
         self.key_id = master.key_id
         self.allowed = allowed
         self.senders = allowed
@@ -525,7 +529,7 @@ class GroundSessions:
         """The session state of one drone (None when not allowed)."""
         p = self._peers.get(drone)
         if p is None and drone in self.allowed:
-            p = self._peers[drone] = _Peer(handshake_keys(self._master.derive(drone)))
+            p = self._peers[drone] = _Peer(handshake_keys(self._master.derive(drone, self.network)))
         return p
 
     def sending(self, drone: int) -> SecureChannel | None:

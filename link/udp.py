@@ -374,19 +374,23 @@ class GroundEndpoint(_Endpoint):
         binds: one (host, port) per link; port 0 picks a free one.
         drones: system ids allowed to talk (default 1..254).
         on_message: called for every accepted message.
+        network: the network this endpoint serves (from 1; keys are per network and system id).
     """
 
     def __init__(self, master: MasterKey, clock: Clock, binds: list[tuple[str, int]],
-                 drones: Iterable[int] | None = None, on_message: MessageHandler | None = None):
+                 drones: Iterable[int] | None = None, on_message: MessageHandler | None = None,
+                 network: int = 1):
         super().__init__(clock, len(binds))
         self._binds = binds
+        self.network = network
         allowed = set(drones) if drones is not None else set(range(1, 255))
-        self.sessions = GroundSessions(master, allowed, len(binds))
+        self.sessions = GroundSessions(master, allowed, len(binds), network)
         self.codec = MavCodec(GCS_SYSTEM_ID)
         self.receiver = Receiver(self.sessions, master.key_id, clock, len(binds), on_message)
 
     def __repr__(self) -> str:
-        return f"GroundEndpoint(links={len(self._binds)}, drones={len(self.sessions.allowed)}, <keys hidden>)"
+        return (f"GroundEndpoint(network={self.network}, links={len(self._binds)}, drones={len(self.sessions.allowed)}, "
+                "<keys hidden>)")
 
     async def start(self) -> list[tuple[str, int]]:
         """Open the sockets; returns the bound (host, port) per link.
@@ -402,7 +406,8 @@ class GroundEndpoint(_Endpoint):
             except OSError as exc:
                 for p in protocols:
                     p.transport.close()
-                raise LinkError(f"link {i + 1}: cannot listen on {bind[0]}:{bind[1]} ({exc.strerror or exc}); "
+                net = f"network {self.network} " if self.network != 1 else ""
+                raise LinkError(f"{net}link {i + 1}: cannot listen on {bind[0]}:{bind[1]} ({exc.strerror or exc}); "
                                 "is another ground station using it?") from None
             _large_receive_buffer(proto.transport)
             protocols.append(proto)
@@ -479,7 +484,8 @@ class DroneEndpoint(_Endpoint):
         self._poller: asyncio.Task | None = None
 
     def __repr__(self) -> str:
-        return f"DroneEndpoint(drone={self.keys.drone}, links={len(self._ground)}, <keys hidden>)"
+        return (f"DroneEndpoint(network={self.keys.network}, drone={self.keys.drone}, links={len(self._ground)}, "
+                "<keys hidden>)")
 
     def _bind_for(self, ground: tuple[str, int]) -> str:
         if self._bind_host is not None:

@@ -34,6 +34,7 @@ import numpy as np
 from choreography.showfile import Show
 from link import _dialect as d
 from link.clock import Clock, ScaledClock, SystemClock
+from link.errors import KeyFileError
 from link.keys import load_drone, lock_key
 from link.udp import DroneEndpoint
 
@@ -75,12 +76,14 @@ def firmware_version() -> tuple[int, bool]:
         return 0, True
 
 
-def plan_message(b, dt_s: float):
+def plan_message(b, dt_s: float, system_id: int | None = None):
     """The NS_PLAN carrying a broadcast (`onboard.nmpc.fleet.Broadcast`) over the link.
 
     Args:
         b: the broadcast: its drone, UTC, (N, 3) positions from t0 + dt and its flags.
         dt_s: the interval between its points, s.
+        system_id: the drone's MAVLink system id on its network, carried as `drone` (default: `b.drone`,
+            the same on network 1).
 
     Returns:
         An NS_PLAN message (at most PLAN_POINTS points).
@@ -91,16 +94,18 @@ def plan_message(b, dt_s: float):
     deltas += [0] * (3 * (PLAN_POINTS - 1) - len(deltas))
     flags = (1 if b.right_of_way else 0) | (2 if b.off_plan else 0)
     return d.MAVLink_ns_plan_message(int(round(b.t0_utc * 1000)), int(first[0]), int(first[1]), int(first[2]), deltas,
-                                     b.drone, len(q), int(round(dt_s * 100)), flags)
+                                     b.drone if system_id is None else system_id, len(q), int(round(dt_s * 100)),
+                                     flags)
 
 
-def plan_broadcast(msg, horizon: int, dt_s: float):
+def plan_broadcast(msg, horizon: int, dt_s: float, drone: int | None = None):
     """A received NS_PLAN as a `Broadcast` of `horizon` points (extended at its last velocity), or None.
 
     Args:
         msg: the NS_PLAN.
         horizon: points the receiver's avoidance works with.
         dt_s: its sampling time; a plan sampled otherwise is not used (None).
+        drone: the sender's show drone number (default `msg.drone`, a system id: the same on network 1).
     """
     from .nmpc.fleet import Broadcast
 
@@ -112,7 +117,7 @@ def plan_broadcast(msg, horizon: int, dt_s: float):
     if len(q) < horizon:
         step = q[-1] - q[-2] if len(q) > 1 else np.zeros(3)
         q = np.vstack([q, q[-1] + np.arange(1, horizon - len(q) + 1)[:, None] * step])
-    return Broadcast(int(msg.drone), msg.t0_utc_ms / 1000.0, q[:horizon], bool(msg.flags & 1), bool(msg.flags & 2))
+    return Broadcast(int(msg.drone if drone is None else drone), msg.t0_utc_ms / 1000.0, q[:horizon], bool(msg.flags & 1), bool(msg.flags & 2))
 
 
 class LiveDrone:
@@ -155,6 +160,15 @@ class LiveDrone:
             self.fleet.avoidance.prepare()       # its NMPC built now, not when it must first give way
         self._plan_sent = -math.inf
         keys = load_drone(keys_file)
+        where = show.networks.address(drone)
+        if (keys.network, keys.drone) != (where.network, where.system_id):
+            from link.keys import drone_key_name
+
+            raise KeyFileError(f"{keys_file}: the key of network {keys.network} system id {keys.drone}, but drone "
+                               f"{drone} of this show is system id {where.system_id} on network {where.network}; "
+                               f"give it {drone_key_name(where.system_id, where.network)}")
+        self.network, self.system_id = where.network, where.system_id
+        """This drone's network and MAVLink system id there (`showfile.networks`)."""
         self._key_lock = lock_key(keys_file)
         self.endpoint = DroneEndpoint(keys, clock, ground, on_message=self._on_message, bind_host=bind_host)
         self.firmware, self.dirty = firmware_version()
@@ -194,8 +208,8 @@ class LiveDrone:
         f.gcs_heard[:] = f.t
         kind = msg.get_type()
         target = getattr(msg, "target_system", None)
-        if target is not None and target not in (0, self.drone):
-            return                                          # addressed to another drone
+        if target is not None and target not in (0, self.system_id):
+            return                                          # addressed to another drone (system ids per network)
         if kind in ("NS_TAKEOFF", "NS_ORIGIN_SYNC", "NS_FLEET_COMMAND"):
             key = (self.endpoint.receiver.peer_run, msg.seq, kind, getattr(msg, "command", None))
             done = self._answered.get(key)
@@ -212,8 +226,10 @@ class LiveDrone:
             self.endpoint.send([d.MAVLink_timesync_message(int(self.drone_utc() * 1e9), msg.ts1)])
         elif kind == "NS_PLAN":                              # a neighbour's prediction, relayed by the ground
             av = f.avoidance
-            if av is not None and msg.drone != self.drone:
-                b = plan_broadcast(msg, av.params.horizon, av.params.dt_s)
+            # Its `drone` is a system id of this drone's network (the ground relays plans within a network).
+            other = self.show.networks.drone_at(self.network, msg.drone)
+            if av is not None and other is not None and other != self.drone:
+                b = plan_broadcast(msg, av.params.horizon, av.params.dt_s, other)
                 if b is not None:
                     av.receive(b)
         elif kind == "NS_ORIGIN_SYNC":
@@ -250,7 +266,7 @@ class LiveDrone:
         for b in av.outbox:
             if b.t0_utc > self._plan_sent:
                 self._plan_sent = b.t0_utc
-                self.endpoint.send([plan_message(b, av.params.dt_s)])
+                self.endpoint.send([plan_message(b, av.params.dt_s, self.system_id)])
 
     def _ack(self, seq: int, command: int, why: str | None) -> None:
         result = d.NS_RESULT_ACCEPTED if why is None else d.NS_RESULT_REJECTED

@@ -26,6 +26,11 @@ from .model import Show as Show
 from .model import Trajectory as Trajectory
 from .model import shared_breaks as shared_breaks
 from .model import Validation as Validation
+from .networks import MAX_SYSTEM_IDS as MAX_SYSTEM_IDS
+from .networks import Address as Address
+from .networks import Networks as Networks
+from .networks import address as address
+from .networks import default_networks as default_networks
 from .plan import ROUTE_KINDS as ROUTE_KINDS
 from .plan import ContingencyPlan as ContingencyPlan
 from .plan import DescentRisk as DescentRisk

@@ -4,7 +4,9 @@ Members, in this order:
 
 - `show.json`: everything but the arrays, keys sorted (format version, name,
   source hash, origin, limits, geofence, segments, formations, per-drone index
-  into the arrays, validation summary).
+  into the arrays, validation summary, `networks`: one range list of drones per
+  link network, e.g. ["1-254", "255-300"]; a file without it reads as the
+  default blocks of 254, `showfile.networks`).
 - `trajectories.npz`: `breaks` (sum K_i + 1,) and `coeffs` (6, sum K_i, 3), the
   drones' pieces concatenated; drone i owns pieces
   ``traj_index[i][0] : traj_index[i][0] + traj_index[i][1]``.
@@ -44,6 +46,7 @@ import numpy as np
 from ..errors import ShowFileError
 from .model import (FORMAT_VERSION, POLY_ORDER, Cue, Encounter, Environment, FormationTiming, Geofence, LightTrack,
                     Limits, Music, Origin, Segments, Show, Trajectory, Validation)
+from .networks import networks_from_spec
 from .plan import ContingencyPlan, DescentRisk, PlanWindow, RouteDeparture, RouteLeg, RouteShape, ScenarioResult
 
 _MEMBERS = ("show.json", "trajectories.npz", "lights.npz", "contingency.npz")
@@ -100,6 +103,7 @@ def encode_show(show: Show) -> bytes:
         "traj_index": traj_index,
         "light_index": light_index,
         "validation": _validation_to_json(show.validation),
+        "networks": list(show.networks.spec()),
     }
     plan_meta, plan_arrays = _plan_to_json(show.contingency)
     meta["contingency"] = plan_meta
@@ -213,6 +217,7 @@ def decode_show(data: bytes, name: str = "<show>") -> Show:
             cues=tuple(Cue(**c) for c in meta.get("cues", ())),
             music=_music_from_json(meta, contents, name),
             placement_error_m=float(meta.get("placement_error_m", 0.3)),
+            networks=_networks_from_json(meta, len(trajectories), name),
         )
     except ShowFileError:
         raise
@@ -301,6 +306,15 @@ def deterministic_zip(members: dict[str, bytes]) -> bytes:
             info.create_system = 3
             zf.writestr(info, payload, compresslevel=6)
     return buf.getvalue()
+
+
+def _networks_from_json(meta: dict, n_drones: int, name: str):
+    """The stored network mapping; a file written before shows carried one gets the default blocks of 254."""
+    try:
+        return networks_from_spec(meta.get("networks"), n_drones)
+    except (TypeError, ValueError) as exc:
+        raise ShowFileError(f"{name}: refused: networks in show.json are inconsistent ({exc}); compile the show "
+                            "again") from None
 
 
 def _music_from_json(meta: dict, contents: dict[str, bytes], name: str) -> Music | None:

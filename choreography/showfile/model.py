@@ -15,6 +15,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.interpolate import PPoly
 
+from .networks import Networks, default_networks
+
 if TYPE_CHECKING:
     from .plan import ContingencyPlan
 
@@ -317,6 +319,12 @@ class Show:
     """The soundtrack, or None."""
     placement_error_m: float = 0.3
     """Standard deviation of where a drone is put down around its pad, m (`takeoff.placement_error`)."""
+    networks: Networks | None = None
+    """Which link network each drone is on (`showfile.networks`); None given means the default blocks of 254."""
+
+    def __post_init__(self) -> None:
+        if self.networks is None:
+            object.__setattr__(self, "networks", default_networks(len(self.trajectories)))
 
     @property
     def n_drones(self) -> int:

@@ -20,7 +20,6 @@ from importlib import resources
 import numpy as np
 
 from ..alarms import AlarmBook
-from ..fleet import NETWORK_SIZE
 from ..monitor import Snapshot
 from ..plan import show_phase
 
@@ -90,8 +89,16 @@ def fleet_payload(show, snap: Snapshot) -> dict:
             # Decimetres: the table reads to 0.1 m, and a value that changes every update would send
             # every drone's arrays every update.
             "err": _b64(np.clip(np.round(snap.error_m * 10), 0, 65535), "<u2"),
-            "net": _b64((snap.drone - 1) // NETWORK_SIZE + 1, "u1"),
+            "net": _b64(_networks_of(show, snap.drone), "u1"),
             "words": list(words), "causes": list(causes)}
+
+
+def _networks_of(show, drones: np.ndarray) -> np.ndarray:
+    """Each drone's network number (`showfile.networks`: the show's own mapping)."""
+    net = np.zeros(show.n_drones + 1, np.uint8)
+    for k, members in enumerate(show.networks.members, 1):
+        net[list(members)] = k
+    return net[np.asarray(drones, dtype=np.int64)]
 
 
 def alarms_payload(alarms: AlarmBook) -> dict:

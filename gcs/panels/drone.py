@@ -95,7 +95,9 @@ class DronePanel:
         reasons = "".join(f"<li style='color:{_DOT[COLOURS[r.severity]]}'>{html.escape(r.text)}</li>" for r in h.reasons)
         off = view.clock_offset()
         dev = snap.deviation_m[k]
+        a = self.show.networks.address(n)
         rows = [
+            ("network", f"network {a.network}, system id {a.system_id}"),
             ("mode", view.mode.replace("_", " ")),
             ("position", f"x {s.x_mm / 1000:.1f}  y {s.y_mm / 1000:.1f}  z {s.z_mm / 1000:.1f} m, hdg {s.heading_cdeg / 100:.0f}"),
             ("battery", f"{s.battery_mv / 1000:.2f} V ({snap.battery[k]:.0%})"),

@@ -1,0 +1,150 @@
+"""The ground station and `nightshow command` on a fleet of two networks: every drone heard under its show
+number, commands to "all" reaching every network, per-drone commands only the drone's, over loopback."""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+
+from choreography.showfile import Networks
+from gcs.app import GroundStation
+from gcs.command import send_command
+from gcs.panels.board import _networks_of
+from link import _dialect as d
+from link.clock import ManualClock
+from link.keys import MasterKey
+from link.udp import DroneEndpoint
+from tests.link.wire import status
+
+MASTER = MasterKey(1, bytes(range(32)))
+TWO = Networks((tuple(range(1, 9)), tuple(range(9, 17))))
+"""Drones 1-8 on network 1, 9-16 on network 2 (system ids 1-8 on each)."""
+
+
+async def _until(cond, timeout=10.0):
+    loop = asyncio.get_running_loop()
+    end = loop.time() + timeout
+    while not cond():
+        if loop.time() > end:
+            raise AssertionError("timed out waiting for the link")
+        await asyncio.sleep(0.005)
+
+
+async def _drones(addrs, heard):
+    out = {}
+    for k, members in enumerate(TWO.members, 1):
+        for sysid, n in enumerate(members, 1):
+            heard[n] = []
+            ep = DroneEndpoint(MASTER.derive(sysid, k), ManualClock(), addrs[k - 1], bind_host="127.0.0.1",
+                               on_message=lambda s, m, link, n=n: heard[n].append(m))
+            await ep.start()
+            out[n] = ep
+    return out
+
+
+def test_commands_fan_out_to_every_network_and_per_drone_to_its_own(singapore16):
+    show = dataclasses.replace(singapore16, networks=TWO)
+
+    async def main():
+        gs = GroundStation(show, MASTER, ManualClock(), [("127.0.0.1", 0)] * 2, gui=False)
+        await gs.start()
+        assert len(gs.network_addrs) == 2 and gs.link_addrs == gs.network_addrs[0]
+        heard: dict[int, list] = {}
+        drones = await _drones(gs.network_addrs, heard)
+        await _until(lambda: all(gs.endpoint.session_of(n) is not None for n in drones))
+        for n, ep in drones.items():
+            ep.send([status(n)])
+        await _until(lambda: len(gs.registry.drones) == 16)
+        assert sorted(gs.registry.drones) == list(range(1, 17))            # show numbers, both networks
+        gs.send_command("land")                                              # every drone heard
+        await _until(lambda: all(any(m.get_type() == "NS_FLEET_COMMAND" for m in heard[n]) for n in drones))
+        for n in drones:
+            (m,) = [m for m in heard[n] if m.get_type() == "NS_FLEET_COMMAND"]
+            assert m.target_system == TWO.address(n).system_id and m.command == d.NS_CMD_LAND
+        land = max(gs.registry.commands)
+        assert set(gs.registry.commands[land].drones) == set(range(1, 17))
+        for h in heard.values():
+            h.clear()
+        gs.send_command("hold", (12,))                                      # network 2, system id 4
+        await _until(lambda: heard[12])
+        await asyncio.sleep(0.05)
+        assert [n for n, h in heard.items() if h] == [12] and heard[12][0].target_system == 4
+        # An answer from network 2's system id 4 is drone 12's.
+        drones[12].send([d.MAVLink_ns_command_ack_message(max(gs.registry.commands), d.NS_CMD_HOLD,
+                                                          d.NS_RESULT_ACCEPTED, b"")])
+        await _until(lambda: 12 in gs.registry.commands[max(gs.registry.commands)].acks)
+        gs.send_takeoff_in(60.0, 2.0)
+        await _until(lambda: all(any(m.get_type() == "NS_TAKEOFF" for m in heard[n]) for n in drones))
+        # The board's network column is the show's mapping.
+        assert _networks_of(show, [1, 8, 9, 16]).tolist() == [1, 1, 2, 2]
+        for ep in drones.values():
+            ep.close()
+        gs.close()
+
+    asyncio.run(main())
+
+
+def test_nightshow_command_reaches_drones_on_both_networks(singapore16):
+    show = dataclasses.replace(singapore16, networks=TWO)
+
+    async def main():
+        ready = asyncio.get_running_loop().create_future()
+        heard: dict[int, list] = {}
+        drones: dict[int, DroneEndpoint] = {}
+
+        async def fleet():
+            addrs = await ready
+            drones.update(await _drones(addrs, heard))
+            await _until(lambda: all(any(m.get_type() == "NS_FLEET_COMMAND" for m in heard[n])
+                                     for n in (3, 11)))
+            for n in (3, 11):
+                m = next(m for m in heard[n] if m.get_type() == "NS_FLEET_COMMAND")
+                drones[n].send([d.MAVLink_ns_command_ack_message(m.seq, m.command, d.NS_RESULT_ACCEPTED, b"")])
+
+        task = asyncio.create_task(fleet())
+        answers = await send_command(MASTER, ManualClock(), [("127.0.0.1", 0)], (3, 11), "land", timeout_s=1e9,
+                                     on_ready=ready.set_result, networks=show.networks)
+        await task
+        assert {n: a.state for n, a in answers.items()} == {3: "accepted", 11: "accepted"}
+        assert next(m for m in heard[11] if m.get_type() == "NS_FLEET_COMMAND").target_system == 3
+        for ep in drones.values():
+            ep.close()
+
+    asyncio.run(main())
+
+
+REHEARSED = """\
+[[formation]]
+name = "wall"
+at = 20.0
+hold = 4.0
+shape = { kind = "grid", rows = 4, cols = 4, spacing = 4.0, center = [0, 0, 15], plane = "xz" }
+lights = { color = "#ff0000" }
+
+[[network]]
+drones = "1-8"
+
+[[network]]
+drones = "9-16"
+"""
+
+
+def test_a_16_drone_show_on_two_networks_of_8_is_rehearsed_end_to_end(tmp_path):
+    """Real drone processes, each on its network's ports with its (network, system id) key."""
+    from tests.conftest import show_text
+    from tests.gcs.test_rehearse import _rehearse
+
+    source = tmp_path / "two.toml"
+    source.write_text(show_text(REHEARSED, drones=16, rows=4, cols=4))
+    res, rep = _rehearse(source, tmp_path)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert rep["networks"] == ["1-8", "9-16"]
+    assert set(rep["drones"]) == {str(n) for n in range(1, 17)}
+    for k, v in rep["drones"].items():
+        assert v["final_state"] == "landed" and v["landed_on_pad"], k
+        assert any(e["cause"] == "show complete" for e in v["events"]), k
+        assert v["commands_accepted"], k                      # origin sync and take-off reached it
+    assert rep["failures"] == []
+    for link in rep["link"]:
+        assert link["sent"] > 100 and link["received"] >= 0.99 * link["sent"]
+        assert link["downlink"]["received"] >= 0.99 * link["downlink"]["sent"] > 0
