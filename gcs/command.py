@@ -76,7 +76,7 @@ def parse_drones(text: str, keys_dir: str | Path, show_drones: int | None) -> tu
         show_drones: drones in the show given with --show, if any.
 
     Raises:
-        GcsError: malformed, out of 1..254, or `all` with nothing to enumerate.
+        GcsError: malformed, out of 1..254 without a show (below 1 with one), or `all` with nothing to enumerate.
     """
     if text == "all":
         if show_drones is not None:
@@ -94,12 +94,13 @@ def parse_drones(text: str, keys_dir: str | Path, show_drones: int | None) -> tu
             out.update(range(int(a), int(b) + 1) if dash else (int(a),))
     except ValueError:
         raise GcsError(f"--drone {text!r}: expected N, a list such as 1-4,7, or all") from None
-    top = show_drones if show_drones is not None else 254
-    bad = sorted(n for n in out if not 1 <= n <= top)
+    # With a show, drones are its numbers (the caller names one beyond the show); without, system ids.
+    bad = sorted(n for n in out if n < 1 or show_drones is None and n > 254)
     if bad or not out:
-        raise GcsError(f"--drone {text!r}: drone numbers are 1..{top}" + (
-            " (the show's drones)" if show_drones is not None else
-            " (MAVLink system ids of one network; give --show FILE.nshow to address a fleet on several networks)"))
+        raise GcsError(f"--drone {text!r}: drone numbers are " + (
+            "from 1" if show_drones is not None else
+            "1..254 (MAVLink system ids of one network; give --show FILE.nshow to address a fleet on several "
+            "networks)"))
     return tuple(sorted(out))
 
 

@@ -7,7 +7,9 @@ keys, so restarts never reuse a nonce, never lock the other side out, and
 nothing recorded earlier replays later), each session's datagrams with its
 counter and replay window (`channel`, `_aead`), key files (`keys`) and the
 hygiene of private files and locks (`files`), the asyncio UDP endpoints
-over one or two redundant links (`udp`), plain-MAVLink interop telemetry
+over one or two redundant links (`udp`), the ground side of a fleet on
+several networks of at most 254 drones each, one endpoint per network with
+keys per (network, system id) (`networks`), plain-MAVLink interop telemetry
 (`interop`), the clock abstraction (`clock`) and, for rehearsals, a relay
 that plays the air between the two sides with link faults and a forger
 (`air`). The protocol, message by message, is in docs/link-protocol.md. It

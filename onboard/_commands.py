@@ -267,6 +267,8 @@ def _live(args: argparse.Namespace, show, cfg) -> int:
 
     if not (args.gcs and args.drone and args.keys):
         raise OnboardError("--live needs --gcs HOST:PORT, --drone N and --keys FILE")
+    if not 1 <= args.drone <= show.n_drones:
+        raise OnboardError(f"--drone {args.drone}: not in the show (it has drones 1..{show.n_drones})")
     addrs = []
     for part in args.gcs.split(","):
         host, _, port = part.rpartition(":")

@@ -1,4 +1,5 @@
-"""The compiled show file (`.nshow`): its typed model (the show and its contingency plan), reader and writer.
+"""The compiled show file (`.nshow`): its typed model (the show, its contingency plan and which link network
+each drone is on, `networks`), reader and writer.
 
 This subpackage imports only numpy, scipy and the standard library, so the
 emulator and the ground station can read shows without the compiler.
