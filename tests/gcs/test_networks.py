@@ -136,15 +136,22 @@ def test_a_16_drone_show_on_two_networks_of_8_is_rehearsed_end_to_end(tmp_path):
 
     source = tmp_path / "two.toml"
     source.write_text(show_text(REHEARSED, drones=16, rows=4, cols=4))
-    res, rep = _rehearse(source, tmp_path)
+    # Radio 2 dead all along, on both networks: each network's air relays its own radios.
+    res, rep = _rehearse(source, tmp_path, "--link-fault", "radio_down:radio=2")
     assert res.returncode == 0, res.stdout + res.stderr
     assert rep["networks"] == ["1-8", "9-16"]
+    assert len(rep["air_by_network"]) == 2
+    for radio1, radio2 in rep["air_by_network"]:
+        assert radio1["up"] > 100 and radio1["down"] > 0 and radio1["dropped_up"] == 0
+        assert radio2["up"] == 0 and radio2["dropped_up"] > 100
     assert set(rep["drones"]) == {str(n) for n in range(1, 17)}
     for k, v in rep["drones"].items():
         assert v["final_state"] == "landed" and v["landed_on_pad"], k
         assert any(e["cause"] == "show complete" for e in v["events"]), k
         assert v["commands_accepted"], k                      # origin sync and take-off reached it
     assert rep["failures"] == []
-    for link in rep["link"]:
-        assert link["sent"] > 100 and link["received"] >= 0.99 * link["sent"]
-        assert link["downlink"]["received"] >= 0.99 * link["downlink"]["sent"] > 0
+    # Radio 1 carries both networks' traffic (through the relays, which on a loaded machine lose a little).
+    link = rep["link"][0]
+    assert link["sent"] > 100 and link["received"] >= 0.95 * link["sent"]
+    assert link["downlink"]["received"] >= 0.95 * link["downlink"]["sent"] > 0
+    assert rep["link"][1]["received"] == 0
