@@ -155,3 +155,33 @@ def test_a_16_drone_show_on_two_networks_of_8_is_rehearsed_end_to_end(tmp_path):
     assert link["sent"] > 100 and link["received"] >= 0.95 * link["sent"]
     assert link["downlink"]["received"] >= 0.95 * link["downlink"]["sent"] > 0
     assert rep["link"][1]["received"] == 0
+
+
+def test_a_plan_is_relayed_within_its_network_and_named_by_system_id(singapore16):
+    show = dataclasses.replace(singapore16, networks=TWO)
+    gs = GroundStation(show, MASTER, ManualClock(), [("127.0.0.1", 0)], gui=False)
+    sent = []
+    gs.endpoint.send = lambda n, msgs: sent.append((n, [m.get_type() for m in msgs]))
+    gs.registry.near = lambda sender, point, radius_m=0: [n for n in range(1, 17) if n != sender]
+    # Drone 12 is system id 4 on network 2: its own plan names 4 and goes to network 2's others only.
+    gs._on_message(12, d.MAVLink_ns_plan_message(1000, 1000, 2000, 30000, [0] * 57, 4, 20, 10, 3), 1)
+    assert [n for n, _ in sent] == [9, 10, 11, 13, 14, 15, 16]
+    sent.clear()
+    gs._on_message(12, d.MAVLink_ns_plan_message(1000, 1000, 2000, 30000, [0] * 57, 12, 20, 10, 3), 1)
+    assert sent == []                                  # naming another system id: not its own plan
+
+
+def test_merged_radio_stats_add_up_and_the_stalest_heard_network_decides(singapore16):
+    show = dataclasses.replace(singapore16, networks=TWO)
+    gs = GroundStation(show, MASTER, ManualClock(), [("127.0.0.1", 0)] * 2, gui=False)
+    (a0, a1), (b0, b1) = gs.endpoint.stats_by_network()
+    a0.packets, b0.packets, a0.last_heard, b0.last_heard = 5, 7, 10.0, 4.0
+    a0.reject("bad_tag", 2)
+    b0.reject("bad_tag", 1)
+    gs.endpoint.endpoints[0].receiver.last_heard_from[1] = 10.0
+    r0, r1 = gs.endpoint.receiver.stats
+    assert r0.packets == 12 and r0.rejected == {"bad_tag": 3}
+    assert r0.last_heard == 10.0                      # network 2 never heard a drone: it does not count yet
+    gs.endpoint.endpoints[1].receiver.last_heard_from[1] = 4.0
+    assert gs.endpoint.receiver.stats[0].last_heard == 4.0    # network 2's radio 1 is the stale one
+    assert gs.endpoint.receiver.stats[1].last_heard is None

@@ -264,3 +264,35 @@ def test_live_drones_give_way_through_the_ground_stations_relay(line6, tmp_path)
     assert any("gives way to drone(s) 5" in e["what"] for e in av["events"])
     without, _ = _fly_live(line6, "none", tmp_path / "b", until_s=30.0)
     assert without < 0.5
+
+
+def test_a_live_drone_on_network_2_uses_its_system_id_and_its_networks_plans(show, tmp_path):
+    import dataclasses
+
+    from choreography.showfile import Networks
+    from link.clock import ManualClock
+    from link.errors import KeyFileError
+    from onboard.live import plan_message
+    from onboard.nmpc.fleet import Broadcast
+
+    n = show.n_drones
+    two = dataclasses.replace(show, networks=Networks((tuple(range(1, 3)), tuple(range(3, n + 1)))))
+    init_master(tmp_path / "keys")
+    clock = ManualClock(utc_start=1_800_000_000.0)
+    cfg = FleetConfig(seed=1, avoid="nmpc")
+    with pytest.raises(KeyFileError, match="give it net_02_drone_002.key"):
+        LiveDrone(two, 4, provision_drone(tmp_path / "keys", 4), [("127.0.0.1", 9)], FleetConfig(seed=1), clock)
+    live = LiveDrone(two, 4, provision_drone(tmp_path / "keys", 2, network=2), [("127.0.0.1", 9)], cfg, clock)
+    assert (live.network, live.system_id) == (2, 2)
+    q = np.tile([1.0, 2.0, 30.0], (20, 1))
+    # System id 1 of network 2 is drone 3; system id 2 is this drone itself.
+    live._on_message(0, plan_message(Broadcast(3, 1_800_000_000.0, q, True, True), 0.1, system_id=1), 1)
+    live._on_message(0, plan_message(Broadcast(4, 1_800_000_000.0, q, True, True), 0.1, system_id=2), 1)
+    assert set(live.fleet.avoidance.seen) == {3}
+    # A command addressed to system id 2 is its own; system id 4 (drone 4's number) is not.
+    acks = []
+    live._send_ack = lambda *a: acks.append(a)
+    live._on_message(0, d.MAVLink_ns_fleet_command_message(1, 4, d.NS_CMD_ABORT), 1)
+    assert acks == []
+    live._on_message(0, d.MAVLink_ns_fleet_command_message(2, 2, d.NS_CMD_ABORT), 1)
+    assert [a[0] for a in acks] == [2]
