@@ -24,6 +24,8 @@ import re
 from dataclasses import dataclass
 from functools import cached_property
 
+import numpy as np
+
 MAX_SYSTEM_IDS = 254
 """Drones one network holds: MAVLink system ids 1..254 (255 is the ground station's)."""
 
@@ -52,6 +54,15 @@ class Networks:
     @cached_property
     def _index(self) -> dict[int, Address]:
         return {n: Address(k + 1, s + 1) for k, drones in enumerate(self.members) for s, n in enumerate(drones)}
+
+    @cached_property
+    def network_of(self) -> np.ndarray:
+        """(N+1,) int: entry n is drone n's network (entry 0 and drones on no network: 0), for array lookups."""
+        out = np.zeros(max((max(m) for m in self.members if m), default=0) + 1, np.int64)
+        for k, drones in enumerate(self.members, 1):
+            out[list(drones)] = k
+        out.flags.writeable = False
+        return out
 
     def address(self, drone: int) -> Address:
         """The (network, system id) of a drone; see the module function `address`."""

@@ -95,10 +95,7 @@ def fleet_payload(show, snap: Snapshot) -> dict:
 
 def _networks_of(show, drones: np.ndarray) -> np.ndarray:
     """Each drone's network number (`showfile.networks`: the show's own mapping)."""
-    net = np.zeros(show.n_drones + 1, np.uint8)
-    for k, members in enumerate(show.networks.members, 1):
-        net[list(members)] = k
-    return net[np.asarray(drones, dtype=np.int64)]
+    return show.networks.network_of[np.asarray(drones, dtype=np.int64)]
 
 
 def alarms_payload(alarms: AlarmBook) -> dict:

@@ -58,6 +58,7 @@ def test_default_blocks_map_every_drone_to_one_address_and_back(n, size):
         assert 1 <= a.system_id <= min(size, MAX_SYSTEM_IDS)
         assert a.network == (drone - 1) // size + 1 and a.system_id == (drone - 1) % size + 1
         assert nets.drone_at(a.network, a.system_id) == drone
+        assert nets.network_of[drone] == a.network          # the array form the dashboard reads
         seen.add((a.network, a.system_id))
     assert len(seen) == n                                   # one address per drone
 
