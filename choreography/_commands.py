@@ -191,6 +191,8 @@ def cmd_inspect(args: argparse.Namespace) -> int:
               f"starting at show time {show.music.offset_s:g} s")
     if show.cues:
         print(f"cues        {', '.join(f'{c.name} {c.t_s:g} s' for c in show.cues)}")
+    print(f"networks    {'; '.join(f'{k}: drones {r}' for k, r in enumerate(show.networks.spec(), 1))} "
+          "(drone -> network, system id = its rank there)")
     print()
     print(f"{'formation':<20} {'at s':>8} {'hold s':>8} {'parked':>7}")
     for f in show.formations:

@@ -228,6 +228,14 @@ def test_a_300_drone_show_compiles_on_the_default_networks_and_every_drone_gets_
     write_show(show, tmp_path / "big300.nshow")
     back = read_show(tmp_path / "big300.nshow")
     assert back.networks.spec() == ("1-254", "255-300")
+    import subprocess
+    import sys
+
+    from tests.conftest import ROOT
+
+    res = subprocess.run([sys.executable, "-m", "choreography.cli", "inspect", str(tmp_path / "big300.nshow")],
+                         capture_output=True, text=True, cwd=ROOT)
+    assert "networks    1: drones 1-254; 2: drones 255-300" in res.stdout, res.stdout + res.stderr
     init_master(tmp_path / "keys")
     for n in (1, 254, 255, 300):
         a = back.networks.address(n)
