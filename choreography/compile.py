@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -33,10 +34,11 @@ from scipy.spatial import cKDTree
 
 from .assignment import CAPT_FACTOR, assign_slots, assign_with_parking, capt_condition
 from .effects import compile_lights
-from .errors import ContingencyError, InfeasibleShowError, SeparationError
+from .errors import (ContingencyError, InfeasibleShowError, SeparationError, ShowSourceError,
+                     ShowSourceErrors)
 from .formations import closest_pair, shape_points
 from .motions import MotionError, plan_motion
-from .separation import Approach, PhaseCheck, check_lines, check_sampled, check_static
+from .separation import SEPARATION_TOLERANCE_M, Approach, PhaseCheck, check_lines, check_sampled, check_static
 from .showfile.model import (POLY_ORDER, Encounter, Environment, FormationTiming, Geofence, LightTrack, Limits, Origin,
                              Segments, Show, Trajectory, Validation)
 from .source import Formation, ShowSource
@@ -127,8 +129,7 @@ def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None,
     times = times or StageTimes()
     ctx = _Context(src, n, [], [], [], times)
     with times.stage("shapes"):
-        pads = _pads(src)
-        slots = [_formation_slots(src, f) for f in src.formations]
+        pads, slots = _static_checks(src, force)
     h = src.takeoff.altitude_m
     lim = src.vehicle
 
@@ -152,10 +153,15 @@ def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None,
         what = (f"{label}: transition from {'take-off' if k == 0 else _formation_label(src.formations[k - 1])}")
         try:
             goals, parked = _transition(ctx, what, pos, slots[k], park, t, window, free=True)
+        except SeparationError as exc:
+            prev = f"the one before it ({src.location(src.formations[k - 1].key)})" if k else "the pads"
+            raise SeparationError(
+                f"{src.location(f.key)}: {f.key}: {_located(src, exc)}; move or reshape this formation or {prev}, "
+                f"or set {f.key}.at later than {f.at_s:g} so that a layer detour fits") from exc
         except TransitionTooShort as exc:
             earliest = f.at_s + (exc.min_duration_s - window)
             raise TransitionTooShort(
-                f"{src.location(f'formation[{k}].at')}: formation[{k}].at: {what} needs at least {exc.min_duration_s:.2f} s "
+                f"{src.location(f'{f.key}.at')}: {f.key}.at: {what} needs at least {exc.min_duration_s:.2f} s "
                 f"but has {window:.2f} s; set at >= {math.ceil(earliest * 100) / 100:.2f}",
                 exc.min_duration_s) from exc
         pos = goals
@@ -176,7 +182,15 @@ def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None,
     # 3. Landing: back over the own pad, then down.
     report("landing", (n_steps - 1) / n_steps)
     hover = pads + up
-    _transition(ctx, "landing: return over the pads", pos, hover, np.zeros((0, 3)), t, None, free=False)
+    try:
+        _transition(ctx, "landing: return over the pads", pos, hover, np.zeros((0, 3)), t, None, free=False)
+    except SeparationError as exc:
+        last = src.formations[-1]
+        raise SeparationError(
+            f"{src.location(last.key)}: {last.key}: {_located(src, exc)}; the landing flies every drone straight "
+            f"back over its own pad and takes the time it needs (no key sets it): move or reshape this last "
+            f"formation, {_formation_label(last)}, or spread the pads (takeoff.home, "
+            f"{src.location('takeoff.home')}) so that those paths do not cross") from exc
     t = ctx.phases[-1].t1
     landing_start = t
     prog = plan_progress(-up, lim, what="landing")
@@ -192,9 +206,7 @@ def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None,
     with times.stage("validation"):
         validation = _validate(ctx, breaks, coeffs, segments)
     if not validation.passed and not force:
-        first = validation.failures[0]
-        more = len(validation.failures) - 1
-        raise InfeasibleShowError(f"{src.path}: {first}" + (f" (and {more} more)" if more else ""))
+        raise InfeasibleShowError("\n".join(_locate_failure(src, f) for f in validation.failures))
     show = Show(
         name=src.show.name,
         source_sha256=src.sha256,
@@ -237,8 +249,76 @@ def _contingency(src: ShowSource, show: Show, report: ProgressCallback):
         raise ContingencyError(f"{src.path}: {exc}") from exc
 
 
+def _static_checks(src: ShowSource, force: bool) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Every check that needs no transition, all run before any is planned; their errors are raised together.
+
+    The pads, each formation's points (spacing, zone, altitude, count), each motion's shortest hold planned on
+    the formation's own points (a rotation's or a fountain's needs depend on the shape, not on which drone
+    flies which slot) and, unless `force`, the geofence margins.
+
+    Returns:
+        (pads (N, 3), the slots of every formation).
+    """
+    found: list[Exception] = []
+
+    def attempt(check, *args):
+        try:
+            return check(*args)
+        except (ShowSourceError, TransitionTooShort) as exc:
+            found.extend(exc.errors if isinstance(exc, ShowSourceErrors) else (exc,))
+            return None
+
+    pads = attempt(_pads, src)
+    slots = [attempt(_formation_slots, src, f) for f in src.formations]
+    for f, pts in zip(src.formations, slots):
+        if f.motion is not None and pts is not None:
+            attempt(_motion_precheck, src, f, pts)
+    if not force:
+        for text in _margin_failures(src):
+            m = _FAILURE_KEY.match(text)
+            found.append(src.error(m.group(1), text[m.end():]) if m else ShowSourceError(src.path, "", text))
+    if len(found) == 1:
+        raise found[0]
+    if found:
+        raise ShowSourceErrors(found)
+    return pads, slots
+
+
+def _motion_precheck(src: ShowSource, f: Formation, pts: np.ndarray) -> None:
+    """Plan `f`'s motion on its own points, for its shortest hold (raises as `_add_motion` would)."""
+    _plan_motion(src, f, pts, f.at_s)
+
+
+def _plan_motion(src: ShowSource, f: Formation, pos: np.ndarray, t0: float):
+    """`motions.plan_motion` for formation `f`, its errors located at the formation's keys."""
+    label = _formation_label(f)
+    try:
+        return plan_motion(f.motion, pos, np.asarray(f.shape.center, dtype=float), t0, f.hold_s, src.vehicle,
+                           f"{label}: {f.motion.kind}")
+    except TransitionTooShort as exc:
+        raise TransitionTooShort(f"{src.location(f'{f.key}.hold')}: {f.key}.hold: {exc}; set hold >= "
+                                 f"{math.ceil(exc.min_duration_s * 100) / 100:.2f}", exc.min_duration_s) from exc
+    except (MotionError, SplineError) as exc:
+        raise src.error(f"{f.key}.motion", str(exc)) from exc
+
+
+_FAILURE_KEY = re.compile(r"^([a-z_]+(?:\[\d+\])?(?:\.[a-z_]+(?:\[\d+\])?)*): ")
+
+
+def _locate_failure(src: ShowSource, text: str) -> str:
+    """A validation failure as printed: `file:line: ` before it, the line that of the key it starts with."""
+    m = _FAILURE_KEY.match(text)
+    return f"{src.location(m.group(1)) if m else src.path}: {text}"
+
+
+def _located(src: ShowSource, exc: Exception) -> str:
+    """The message of `exc` without the leading source path (a caller adds its own location)."""
+    text = str(exc)
+    return text[len(src.path) + 2:] if text.startswith(f"{src.path}: ") else text
+
+
 def _formation_label(f: Formation) -> str:
-    return f"formation[{f.index}] {f.name!r}"
+    return f"{f.key} {f.name!r}"
 
 
 def _pads(src: ShowSource) -> np.ndarray:
@@ -248,7 +328,7 @@ def _pads(src: ShowSource) -> np.ndarray:
         raise src.error("takeoff.home", f"defines {len(pads)} pads but show.drones is {n}; "
                               "every drone needs its own pad")
     i, j, d = closest_pair(pads)
-    if d < src.safety.min_separation:
+    if d < src.safety.min_separation - SEPARATION_TOLERANCE_M:
         raise src.error("takeoff.home",
                               f"pads {i + 1} and {j + 1} are {d:.2f} m apart, closer than "
                               f"safety.min_separation = {src.safety.min_separation:g} m")
@@ -263,31 +343,75 @@ def _pads(src: ShowSource) -> np.ndarray:
 
 def _formation_slots(src: ShowSource, f: Formation) -> np.ndarray:
     pts = shape_points(f.shape)
-    key = f"formation[{f.index}].shape"
+    key = f"{f.key}.shape"
     n = src.show.n_drones
     if len(pts) > n:
         raise src.error(key, f"{_formation_label(f)} has {len(pts)} points but the show has "
                               f"only {n} drones; remove points or raise show.drones")
     i, j, d = closest_pair(pts)
-    if d < src.safety.min_separation:
+    if d < src.safety.min_separation - SEPARATION_TOLERANCE_M:
         raise src.error(
             key,
-            f"{_formation_label(f)}: points {i} {_fmt(pts[i])} and {j} {_fmt(pts[j])} are {d:.2f} m apart, "
-            f"closer than safety.min_separation = {src.safety.min_separation:g} m; enlarge the shape or use "
-            "fewer points")
+            f"{_formation_label(f)}: points {i + 1} {_fmt(pts[i])} and {j + 1} {_fmt(pts[j])} are {d:.2f} m apart, "
+            f"closer than safety.min_separation = {src.safety.min_separation:g} m; {_spacing_fix(src, f, d)}")
     half = np.asarray(src.geofence.performance) / 2.0
     outside = (np.abs(pts[:, 0]) > half[0] + 1e-9) | (np.abs(pts[:, 1]) > half[1] + 1e-9) | \
         (pts[:, 2] > src.geofence.performance[2] + 1e-9)
     if outside.any():
         k = int(np.argmax(outside))
-        raise src.error(key, f"{_formation_label(f)}: point {k} {_fmt(pts[k])} lies outside the "
-                              f"performance zone {list(src.geofence.performance)} m")
+        need = [math.ceil(2 * np.abs(pts[:, 0]).max()), math.ceil(2 * np.abs(pts[:, 1]).max()),
+                math.ceil(pts[:, 2].max())]
+        need = [max(a, math.ceil(b)) for a, b in zip(need, src.geofence.performance)]
+        raise src.error(key, f"{_formation_label(f)}: point {k + 1} {_fmt(pts[k])} lies outside the "
+                              f"performance zone {list(src.geofence.performance)} m; move or shrink the shape, "
+                              f"or set geofence.performance = {need} (soft and hard larger still)")
     low = pts[:, 2] < src.safety.min_altitude - 1e-9
     if low.any():
         k = int(np.argmax(low))
-        raise src.error(key, f"{_formation_label(f)}: point {k} {_fmt(pts[k])} is below "
-                              f"safety.min_altitude = {src.safety.min_altitude:g} m")
+        up = math.ceil((src.safety.min_altitude - pts[:, 2].min()) * 100) / 100
+        raise src.error(key, f"{_formation_label(f)}: point {k + 1} {_fmt(pts[k])} is below "
+                              f"safety.min_altitude = {src.safety.min_altitude:g} m; raise the centre by "
+                              f"{up:.2f} m (center z >= {f.shape.center[2] + up:.2f})")
     return pts
+
+
+_SIZE_KEYS = {"grid": ("spacing",), "line": ("length",), "circle": ("radius",), "star": ("outer", "inner"),
+              "sphere": ("radius",), "heart": ("size",), "points": ("points",)}
+"""The keys that set a shape's size, per kind: every shape scales linearly in them."""
+
+
+def _spacing_fix(src: ShowSource, f: Formation, d: float) -> str:
+    """The size at which `f`'s shape keeps min_separation (every size key scaled by one factor, verified)."""
+    shape = f.shape
+    keys = _SIZE_KEYS.get(shape.kind, ())
+    field = {"spacing": "spacing", "length": "length", "radius": "radius", "outer": "outer", "inner": "inner",
+             "size": "size", "points": "points"}
+    min_sep = src.safety.min_separation
+    factor = min_sep / max(d, 1e-9)
+    for _ in range(60):
+        scaled = {}
+        for k in keys:
+            v = getattr(shape, field[k])
+            if k == "points":
+                scaled[k] = tuple(tuple(factor * c for c in p) for p in v)
+            elif isinstance(v, tuple):
+                scaled[k] = tuple(math.ceil(factor * c * 100) / 100 for c in v)
+            else:
+                scaled[k] = math.ceil(factor * v * 100) / 100
+        pts = shape_points(dataclasses.replace(shape, **scaled))
+        if closest_pair(pts)[2] >= min_sep - SEPARATION_TOLERANCE_M:
+            break
+        factor *= 1.01
+    else:
+        return "enlarge the shape or use fewer points"
+    if shape.kind == "points":
+        return f"enlarge the shape: scale every point's offset by {math.ceil(factor * 100) / 100:.2f}, or use fewer"
+    parts = []
+    for k in keys:
+        v = scaled[k]
+        parts.append(f"{k} >= {list(v) if isinstance(v, tuple) else f'{v:.2f}'}" + (" m" if k != "points" else ""))
+    count = " or fewer drones on it (count)" if shape.kind in ("line", "circle", "star", "sphere", "heart") else ""
+    return f"enlarge the shape: {', '.join(parts)} (x{factor:.2f}){count}"
 
 
 def _fmt(p: np.ndarray) -> str:
@@ -309,7 +433,7 @@ def _park_slots(src: ShowSource, f: Formation, pads: np.ndarray, slots: np.ndarr
         ok = cand[d >= clear]
         if len(ok) >= need:
             return ok
-    raise src.error(f"formation[{f.index}].shape",
+    raise src.error(f"{f.key}.shape",
                           f"{_formation_label(f)} leaves {need} drone(s) spare but no clear park slots were found "
                           "above the pads; add points so every drone has a slot")
 
@@ -375,8 +499,8 @@ def _transition(ctx: _Context, what: str, start: np.ndarray, slots: np.ndarray, 
     assert v is not None
     raise SeparationError(
         f"{src.path}: {what}: drones {v.a + 1} and {v.b + 1} come within {v.distance_m:.2f} m at "
-        f"t={v.t_s:.2f} s (safety.min_separation = {min_sep:g} m), and neither re-assignment nor an "
-        "altitude-layer detour clears it; move the formations apart or give the transition more time")
+        f"t={v.t_s:.2f} s (safety.min_separation = {min_sep:g} m), and neither re-assignment nor a "
+        "layer detour clears it")
 
 
 def _layered_detour(ctx: _Context, what: str, start: np.ndarray, goals: np.ndarray, t0: float,
@@ -505,16 +629,9 @@ def _add_motion(ctx: _Context, f: Formation, pos: np.ndarray, t0: float) -> np.n
     """Plan a formation's motion, check it, append it; returns the positions at the hold's end."""
     src = ctx.src
     label = _formation_label(f)
-    key = f"formation[{f.index}].motion"
+    key = f"{f.key}.motion"
     with ctx.times.stage("trajectories"):
-        try:
-            plan = plan_motion(f.motion, pos, np.asarray(f.shape.center, dtype=float), t0, f.hold_s,
-                               src.vehicle, f"{label}: {f.motion.kind}")
-        except TransitionTooShort as exc:
-            raise TransitionTooShort(f"{src.location(f'formation[{f.index}].hold')}: formation[{f.index}].hold: "
-                                     f"{exc}", exc.min_duration_s) from exc
-        except (MotionError, SplineError) as exc:
-            raise src.error(key, str(exc)) from exc
+        plan = _plan_motion(src, f, pos, t0)
     breaks, coeffs = plan.breaks, plan.coeffs
 
     def positions_at(t: float) -> np.ndarray:
@@ -584,22 +701,32 @@ def _assemble(phases: list[_Phase]) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(breaks), np.concatenate(blocks, axis=1)
 
 
-def _margin_and_energy_failures(src: ShowSource, breaks: np.ndarray, coeffs: np.ndarray, seg: Segments) -> list[str]:
-    """The geofence-margin and energy checks of `report`, on the compiler's own pieces."""
-    from .report import energy_ratio, geofence_margins
+def _margin_failures(src: ShowSource) -> list[str]:
+    """The geofence-margin checks of `report` (paper 7.3.1): they need only the source's settings."""
+    from .report import geofence_margins
 
     out = []
     lim, gf, env = src.vehicle, src.geofence, src.environment
     m = geofence_margins(gf.soft, gf.hard, env.breach_speed, env.max_wind, lim.max_accel, lim.max_speed_up,
                          lim.max_speed_xy)
     if m.soft_drift_m > m.soft_to_hard_m[0] + 1e-9 or m.soft_drift_vertical_m > m.soft_to_hard_m[1] + 1e-9:
-        out.append(f"geofence: a drone breaching the soft fence at {env.breach_speed:g} m/s in {env.max_wind:g} m/s "
-                   f"wind drifts {m.soft_drift_m:.1f} m horizontally ({m.soft_drift_vertical_m:.1f} m vertically), "
-                   f"more than the soft -> hard margin of {m.soft_to_hard_m[0]:g} m ({m.soft_to_hard_m[1]:g} m); "
-                   "enlarge geofence.hard or lower environment.breach_speed")
+        out.append(f"geofence.hard: a drone breaching the soft fence at "
+                   f"{env.breach_speed:g} m/s in {env.max_wind:g} m/s wind drifts {m.soft_drift_m:.1f} m horizontally "
+                   f"({m.soft_drift_vertical_m:.1f} m vertically), more than the soft -> hard margin of "
+                   f"{m.soft_to_hard_m[0]:g} m ({m.soft_to_hard_m[1]:g} m); {_margin_fix(src, m)}")
     if gf.safety is not None and any(g < c - 1e-9 for g, c in zip(gf.safety, m.safety_box_m)):
-        out.append(f"geofence.safety {list(gf.safety)} m is smaller than the {list(m.safety_box_m)} m a terminated "
-                   f"drone may reach ({m.termination_drift_m:.1f} m fall drift past the hard fence)")
+        out.append(f"geofence.safety: {list(gf.safety)} m is smaller than the {list(m.safety_box_m)} m a terminated "
+                   f"drone may reach ({m.termination_drift_m:.1f} m fall drift past the hard fence); set "
+                   f"geofence.safety = {[math.ceil(x) for x in m.safety_box_m]}")
+    return out
+
+
+def _margin_and_energy_failures(src: ShowSource, breaks: np.ndarray, coeffs: np.ndarray, seg: Segments) -> list[str]:
+    """The geofence-margin and energy checks of `report`, on the compiler's own pieces."""
+    from .report import energy_ratio
+
+    out = _margin_failures(src)
+    lim = src.vehicle
     step = 0.5
     t = np.arange(0.0, seg.end_s, step)
     vel = _eval_pieces(breaks, coeffs, t, 1)
@@ -612,12 +739,106 @@ def _margin_and_energy_failures(src: ShowSource, breaks: np.ndarray, coeffs: np.
     return out
 
 
+def _margin_fix(src: ShowSource, m) -> str:
+    """What would make the soft -> hard margins hold: the hard fence needed, or the breach speed that fits."""
+    from .report import CONFIRM_SAMPLES, GEOFENCE_RATE_HZ
+
+    gf, env, lim = src.geofence, src.environment, src.vehicle
+    need_h = max(m.soft_drift_m, m.soft_to_hard_m[0])
+    need_v = max(m.soft_drift_vertical_m, m.soft_to_hard_m[1])
+    # Smallest hard box (rounded up to 1 m) whose margins cover the drift (paper 7.3.1).
+    hard = [math.ceil(gf.soft[0] + 2 * need_h - 1e-9), math.ceil(gf.soft[1] + 2 * need_h - 1e-9),
+            math.ceil(gf.soft[2] + need_v - 1e-9)]
+    hard = [max(h, int(math.ceil(o))) for h, o in zip(hard, gf.hard)]
+    fix = f"set geofence.hard = {hard}"
+    if m.soft_drift_m > m.soft_to_hard_m[0] + 1e-9:
+        # Fastest ground speed v + wind whose drift v t_c + v^2 / (2 a) fits the horizontal margin.
+        t_c, a = CONFIRM_SAMPLES / GEOFENCE_RATE_HZ, lim.max_accel
+        v = a * (math.sqrt(t_c * t_c + 2 * m.soft_to_hard_m[0] / a) - t_c)
+        breach = math.floor((v - env.max_wind) * 100) / 100
+        if breach > 0 and m.soft_drift_vertical_m <= m.soft_to_hard_m[1] + 1e-9:
+            fix += f" or environment.breach_speed <= {breach:.2f} (m/s)"
+    return fix
+
+
+_LIMIT_KEYS = {"horizontal speed": ("max_speed_xy", 1), "climb rate": ("max_speed_up", 1),
+               "descent rate": ("max_speed_down", 1), "acceleration": ("max_accel", 2), "jerk": ("max_jerk", 3)}
+"""Per `validation.limit_excesses` label: the `[vehicle]` key and the power of 1 / time the peak scales with."""
+
+
+def _limit_failure(src: ShowSource, seg: Segments, breaks: np.ndarray, coeffs: np.ndarray, label: str, value: float,
+                   limit: float, drone: int, t: float) -> str:
+    """A vehicle-limit excess as a failure line: the key to change first, the phase active at `t`, the fix."""
+    key, power = _LIMIT_KEYS[label]
+    raise_limit = f"vehicle.{key} >= {math.ceil(value * 100) / 100:.2f}"
+    what = f"drone {drone + 1}: {label} {value:.3f} at t={t:.2f} s exceeds the limit {limit:g}"
+    if t <= seg.takeoff_end_s + 1e-9:
+        return f"takeoff.altitude: {what} during the take-off; set {raise_limit}"
+    prev_end = seg.takeoff_end_s
+    for k, f in enumerate(src.formations):
+        label_f = _formation_label(f)
+        if t <= f.at_s + 1e-9:
+            return (f"{f.key}.at: {what} during the transition to {label_f} ({prev_end:.2f}-{f.at_s:.2f} s); "
+                    f"set {raise_limit}")
+        if t <= f.at_s + f.hold_s + 1e-9:
+            fix = raise_limit
+            if f.motion is not None:
+                hold = _hold_for_limits(src, f, _eval_pieces(breaks, coeffs, np.array([f.at_s]))[0],
+                                        (value / limit) ** (1.0 / power))
+                if hold is not None:
+                    fix = f"{f.key}.hold >= {hold:.1f}"
+                    if k + 1 < len(src.formations):
+                        nxt = src.formations[k + 1]
+                        fix += f" (and {nxt.key}.at >= {nxt.at_s + hold - f.hold_s:.1f}, keeping its transition)"
+                    fix += f", or {raise_limit}"
+            phase = f"{f.motion.kind}" if f.motion is not None else "hold"
+            return (f"{f.key}.{'hold' if f.motion is not None else 'at'}: {what} during the {phase} of {label_f} "
+                    f"({f.at_s:.2f}-{f.at_s + f.hold_s:.2f} s); set {fix}")
+        prev_end = f.at_s + f.hold_s
+    return f"takeoff.home: {what} during the landing (from {prev_end:.2f} s); set {raise_limit}"
+
+
+def _hold_for_limits(src: ShowSource, f: Formation, pos: np.ndarray, ratio: float) -> float | None:
+    """The shortest hold, to 0.1 s, at which `f`'s motion keeps every vehicle limit (replanned and checked).
+
+    A hold stretched by `ratio` (exact when the motion's profile scales uniformly in time), lengthened by 5 %
+    steps until it passes, bounds it from above; bisection between the given hold and that bound finds it.
+    None when no hold up to 40 such steps passes.
+    """
+    lim = src.vehicle
+    limits = (lim.max_speed_xy, lim.max_speed_up, lim.max_speed_down, lim.max_accel, lim.max_jerk)
+
+    def passes(hold: float) -> bool:
+        try:
+            p = plan_motion(f.motion, pos, np.asarray(f.shape.center, dtype=float), 0.0, hold, lim, "check")
+        except (TransitionTooShort, MotionError, SplineError):
+            return False
+        return not limit_excesses(measure_dynamics(p.breaks, p.coeffs, airborne=(0.0, hold)), limits, 1e-6)
+
+    hi = math.ceil(f.hold_s * max(ratio, 1.0) * 10) / 10
+    for _ in range(40):
+        if passes(hi):
+            break
+        hi = math.ceil(hi * 1.05 * 10) / 10
+    else:
+        return None
+    lo = math.floor(f.hold_s * 10) / 10                 # refused as it is
+    while hi - lo > 0.1 + 1e-9:
+        mid = math.ceil((lo + hi) / 2 * 10) / 10
+        if mid >= hi:
+            break
+        if passes(mid):
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
 def _validate(ctx: _Context, breaks: np.ndarray, coeffs: np.ndarray, seg: Segments) -> Validation:
     src = ctx.src
     lim = src.vehicle
     dyn = measure_dynamics(breaks, coeffs, airborne=(seg.takeoff_end_s, seg.landing_start_s))
-    failures = [f"drone {drone + 1}: {label} {value:.3f} at t={t:.2f} s exceeds the limit {limit:g}"
-                for label, value, limit, drone, t in limit_excesses(
+    failures = [_limit_failure(src, seg, breaks, coeffs, *excess) for excess in limit_excesses(
                     dyn, (lim.max_speed_xy, lim.max_speed_up, lim.max_speed_down, lim.max_accel, lim.max_jerk), 1e-6)]
     if dyn.min_altitude < src.safety.min_altitude - 1e-6:
         drone, t = dyn.where_min_altitude
@@ -630,7 +851,9 @@ def _validate(ctx: _Context, breaks: np.ndarray, coeffs: np.ndarray, seg: Segmen
         failures.append(f"paths reach {_fmt(lo)} .. {_fmt(hi)} m, outside the performance zone "
                         f"{list(src.geofence.performance)} m")
     if seg.end_s > lim.endurance_s:
-        failures.append(f"flight time {seg.end_s:.1f} s exceeds vehicle.endurance = {lim.endurance_s:g} s")
+        failures.append(f"vehicle.endurance: flight time {seg.end_s:.1f} s exceeds vehicle.endurance = "
+                        f"{lim.endurance_s:g} s; shorten the show by {seg.end_s - lim.endurance_s:.1f} s or set "
+                        f"vehicle.endurance >= {math.ceil(seg.end_s)}")
     failures += _margin_and_energy_failures(src, breaks, coeffs, seg)
     encounters = []
     for name, check in ctx.checks:

@@ -1,8 +1,11 @@
 """Errors raised by the show compiler and the compiled-show reader.
 
 Every class derives from :class:`ShowError` and from the matching builtin, so a
-caller may catch either. Messages are one line that names the file, the item
-and what to change; the CLI prints them as they are and exits with status 2.
+caller may catch either. Each message is one line that names the file, the
+line, the item and what to change; an error holding several problems
+(:class:`ShowSourceErrors`, or a compile refused on several checks) has one
+such line per problem. The CLI prints every line with its prefix and exits
+with status 2.
 """
 
 from __future__ import annotations
@@ -30,6 +33,24 @@ class ShowSourceError(ShowError, ValueError):
         where = file if line is None else f"{file}:{line}"
         text = f"{where}: {key}: {message}" if key else f"{where}: {message}"
         super().__init__(text)
+
+
+class ShowSourceErrors(ShowSourceError):
+    """Several independent problems in one show source, reported together (one line each).
+
+    Args:
+        errors: the problems, in file order (nested lists are flattened). The first gives `file`, `key`
+            and `line`.
+    """
+
+    def __init__(self, errors: "list[ShowSourceError] | tuple[ShowSourceError, ...]"):
+        flat: list[ShowSourceError] = []
+        for e in errors:
+            flat.extend(e.errors if isinstance(e, ShowSourceErrors) else (e,))
+        self.errors = tuple(flat)
+        first = self.errors[0] if self.errors else ShowSourceError("", "", "")
+        self.file, self.key, self.line = first.file, first.key, first.line
+        Exception.__init__(self, "\n".join(str(e) for e in self.errors))
 
 
 class InfeasibleShowError(ShowError, ValueError):

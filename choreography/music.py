@@ -84,12 +84,12 @@ def read_cues(top, reader_class) -> CueSheet:
     cues = []
     seen: dict[str, int] = {}
     for i, d in enumerate(raw):
-        r = reader_class(d, f"cue[{i}]", top.file, top.locator)
+        r = reader_class(d, f"cue[{i + 1}]", top.file, top.locator)
         name = r.string("name")
         if not name or name.startswith(CUE_PREFIX) or ":" in name:
             r.fail("name", f"expected a name without ':', got {name!r}")
         if name in seen:
-            r.fail("name", f"cue {name!r} is already defined by cue[{seen[name]}]")
+            r.fail("name", f"cue {name!r} is already defined by cue[{seen[name] + 1}]")
         seen[name] = i
         at = r.number("at", ge=0.0, unit="s")
         r.finish()

@@ -51,6 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .separation import SEPARATION_TOLERANCE_M
 from .showfile.model import Show, Trajectory
 
 GEOFENCE_RATE_HZ = 10.0
@@ -208,7 +209,7 @@ def analyse_show(show: Show, *, dt: float = 0.1) -> ShowReport:
     checks = []
 
     sep_min, sep_at, series = _separation(show, times, pos, vel, dt)
-    checks.append(Check("separation", sep_min >= show.min_separation_m - 1e-9, True,
+    checks.append(Check("separation", sep_min >= show.min_separation_m - SEPARATION_TOLERANCE_M, True,
                         f"closest {sep_min:.2f} m (drones {sep_at[0]} and {sep_at[1]} at t={sep_at[2]:.2f} s), "
                         f"required {show.min_separation_m:g} m"))
 

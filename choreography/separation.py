@@ -14,6 +14,10 @@ Three cases, none of them O(frames x N^2):
   candidates. Candidate intervals are then bisected until each is proved
   clear (distance minus the bound on the interval stays above the minimum) or a
   violation is found.
+
+Every check compares with a tolerance of `SEPARATION_TOLERANCE_M` (1 micrometre): two drones exactly
+`min_separation` apart, such as neighbours of a grid whose spacing is the minimum, pass although rounding may
+put them a few nanometres closer.
 """
 
 from __future__ import annotations
@@ -24,6 +28,10 @@ from typing import Callable
 
 import numpy as np
 from scipy.spatial import cKDTree
+
+
+SEPARATION_TOLERANCE_M = 1e-6
+"""A pair counts as too close only below min_separation minus this, m (floating-point rounding of exact gaps)."""
 
 
 @dataclass(frozen=True)
@@ -96,7 +104,7 @@ def check_lines(start: np.ndarray, delta: np.ndarray, min_separation: float,
         ii, jj = np.nonzero(np.triu(np.ones((r1 - r0, n), dtype=bool), k=r0 + 1))
         ii = ii + r0
         d, s = closest_approach_lines(start, delta, ii, jj)
-        m = d < min_separation
+        m = d < min_separation - SEPARATION_TOLERANCE_M
         if m.any():
             bad.append((ii[m], jj[m], d[m], s[m]))
         if len(d) > keep:
@@ -140,7 +148,7 @@ def check_static(positions: np.ndarray, min_separation: float, t_s: float, *, ke
             pairs[key] = float(dist[a, c])
     items = sorted(pairs.items(), key=lambda kv: kv[1])
     closest = tuple(Approach(a, b, t_s, d) for (a, b), d in items[:keep])
-    violations = tuple(Approach(a, b, t_s, d) for (a, b), d in items if d < min_separation)
+    violations = tuple(Approach(a, b, t_s, d) for (a, b), d in items if d < min_separation - SEPARATION_TOLERANCE_M)
     return PhaseCheck(violations, closest)
 
 
@@ -176,7 +184,8 @@ def check_sampled(positions_at: Callable[[float], np.ndarray], t0: float, t1: fl
     violations: dict[tuple[int, int], Approach] = {}
     for (a, b), ts in candidates.items():
         for tc in ts:
-            _refine_pair(positions_at, a, b, max(t0, tc - h), min(t1, tc + h), v_rel, min_separation,
+            _refine_pair(positions_at, a, b, max(t0, tc - h), min(t1, tc + h), v_rel,
+                         min_separation - SEPARATION_TOLERANCE_M,
                          resolution_s, found, violations)
     closest = tuple(sorted(found.values(), key=lambda e: e.distance_m)[:keep])
     return PhaseCheck(tuple(sorted(violations.values(), key=lambda e: e.distance_m)), closest)

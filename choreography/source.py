@@ -10,6 +10,7 @@ be found, the line.
 from __future__ import annotations
 
 import csv
+import difflib
 import hashlib
 import math
 import re
@@ -18,7 +19,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .errors import ShowSourceError
+from .errors import ShowSourceError, ShowSourceErrors
+
+DEFAULT_BREACH_SPEED = 2.0
+"""Default `environment.breach_speed`, m/s: the paper's ground speed at a soft breach (section 7.3.1). Planned
+paths stay in the performance zone, 10 m inside the soft fence by default, so a drone crossing it is far off its
+plan (the autopilot's tracking-error limit is 5 m). With it the defaults fit together: 2 + 4 m/s wind, braking at
+3 m/s^2, drifts 9.0 m past the soft fence, inside the 10 m to the hard one."""
 
 SHAPE_KINDS = ("grid", "line", "circle", "star", "sphere", "heart", "points")
 PLANES = ("xy", "xz", "yz")
@@ -242,6 +249,20 @@ class Formation:
     motion: Motion | None = None
     """How it moves during the hold; None: held still."""
 
+    @property
+    def key(self) -> str:
+        """Its key path in messages, counted from 1 like every index shown to a user: ``formation[1]``."""
+        return formation_key(self.index)
+
+
+def formation_key(index: int) -> str:
+    """The key path of the formation at `index` (from 0) in messages: ``formation[index + 1]``.
+
+    Args:
+        index: position of the `[[formation]]` table in the file, from 0.
+    """
+    return f"formation[{index + 1}]"
+
 
 @dataclass(frozen=True)
 class TakeoffConfig:
@@ -295,7 +316,10 @@ _REQUIRED = object()
 
 
 class _Locator:
-    """Finds the line of a key path in TOML text (best effort, for messages)."""
+    """Finds the line of a key path in TOML text (best effort, for messages).
+
+    Indices in key paths count from 1: ``formation[2]`` is the second `[[formation]]` table.
+    """
 
     _header = re.compile(r"^\s*(\[\[?)\s*([A-Za-z0-9_.\-]+)\s*\]\]?")
 
@@ -307,7 +331,7 @@ class _Locator:
         if not parts:
             return None
         table, idx = parts[0][0], parts[0][1]
-        want = int(idx) if idx else 0
+        want = int(idx) - 1 if idx else 0
         seen = -1
         start = None
         for n, text in enumerate(self.lines):
@@ -366,9 +390,31 @@ class _Reader:
         self.used.add(name)
         if name not in self.data:
             if default is _REQUIRED:
-                self.fail(name, "is required but missing")
+                typo = _nearest(name, [k for k in self.data if k not in self.used])
+                if typo is not None:
+                    self.fail(typo, f"unknown {self._kind(typo)}; did you mean {self._spell(name, typo)}?")
+                self.fail(name, "is required but missing" + (
+                    f"; add a {self._spell(name, name, required=True)} table" if self.path == "" else ""))
             return default
         return self.data[name]
+
+    def _kind(self, name: str) -> str:
+        """`key` or `table` for the user's entry `name` (for messages)."""
+        value = self.data.get(name)
+        if isinstance(value, dict) or (isinstance(value, list) and value and all(isinstance(v, dict) for v in value)):
+            return "table"
+        return "key"
+
+    def _spell(self, known: str, written: str, required: bool = False) -> str:
+        """How to write the known key `known`, in the form the user wrote `written` (a top-level table in brackets)."""
+        value = self.data.get(written)
+        if self.path == "" and isinstance(value, dict):
+            return f"`[{known}]`"
+        if self.path == "" and isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
+            return f"`[[{known}]]`"
+        if required and self.path == "":
+            return f"`[[{known}]]`" if known in _ARRAY_TABLES else f"`[{known}]`"
+        return f"`{known}`"
 
     def number(self, name: str, default: Any = _REQUIRED, *, gt: float | None = None,
                ge: float | None = None, le: float | None = None, unit: str = "") -> float:
@@ -421,11 +467,58 @@ class _Reader:
         return _Reader(value, self.key(name), self.file, self.locator)
 
     def finish(self) -> None:
-        extra = sorted(set(self.data) - self.used)
-        if extra:
-            name = extra[0]
-            known = sorted(self.used)
-            self.fail(name, f"unknown key; known keys here: {', '.join(known)}")
+        """Refuse every key of the table that was not read, each naming the nearest known key."""
+        errors = []
+        for name in sorted(set(self.data) - self.used):
+            near = _nearest(name, sorted(self.used))
+            what = self._kind(name)
+            hint = (f"did you mean {self._spell(near, name)}?" if near is not None else
+                    f"known {'tables and keys' if self.path == '' else 'keys'} here: {', '.join(sorted(self.used))}")
+            key = self.key(name)
+            errors.append(ShowSourceError(self.file, key, f"unknown {what}; {hint}", self.locator.line_of(key)))
+        if len(errors) == 1:
+            raise errors[0]
+        if errors:
+            raise ShowSourceErrors(errors)
+
+
+_ARRAY_TABLES = ("formation", "cue", "network")
+"""Top-level keys written as arrays of tables (`[[formation]]`)."""
+
+
+def _nearest(name: str, known: list[str]) -> str | None:
+    """The known key `name` is most likely a typo of, or None (difflib's ratio, at least 0.75)."""
+    close = difflib.get_close_matches(name, known, n=1, cutoff=0.75)
+    if not close:
+        # A plural or singular of a known table (`formations`, `cues`) is a typo too.
+        close = [k for k in known if name.rstrip("s") == k.rstrip("s")]
+    return close[0] if close else None
+
+
+class _Errors:
+    """Collects the source errors of independent parts, so that all are reported together."""
+
+    def __init__(self) -> None:
+        self.items: list[ShowSourceError] = []
+
+    def get(self, read: Any, fallback: Any = None) -> Any:
+        """`read()`, or `fallback` after recording the source error it raised."""
+        try:
+            return read()
+        except ShowSourceErrors as exc:
+            self.items.extend(exc.errors)
+        except ShowSourceError as exc:
+            self.items.append(exc)
+        return fallback
+
+    def raise_any(self) -> None:
+        """Raise what was recorded (each problem once): the error itself when there is one, else all of them."""
+        seen: set[str] = set()
+        self.items = [e for e in self.items if not (str(e) in seen or seen.add(str(e)))]
+        if len(self.items) == 1:
+            raise self.items[0]
+        if self.items:
+            raise ShowSourceErrors(self.items)
 
 
 def _unit(unit: str) -> str:
@@ -501,7 +594,7 @@ def _read_lights(r: _Reader | None, base_dir: Path | None = None, shape: Shape |
         value = r.raw("gradient")
         if not isinstance(value, list) or len(value) < 2:
             r.fail("gradient", f"expected a list of two or more colours, got {_describe(value)}")
-        colors = tuple(parse_color(c, lambda m, i=i: r.fail(f"gradient[{i}]", m))
+        colors = tuple(parse_color(c, lambda m, i=i: r.fail(f"gradient[{i + 1}]", m))
                        for i, c in enumerate(value))
         axis = _read_axis(r, "axis", "x")
     elif kind == "rainbow":
@@ -553,7 +646,7 @@ def _read_motion(r: _Reader | None) -> Motion | None:
     if kind == "path":
         pts = _read_xyz_list(r, "waypoints", min_len=2)
         if pts[0] != (0.0, 0.0, 0.0):
-            r.fail("waypoints[0]", f"the path starts at the formation's own position: expected [0, 0, 0], "
+            r.fail("waypoints[1]", f"the path starts at the formation's own position: expected [0, 0, 0], "
                    f"got {list(pts[0])}")
         if all(p == pts[0] for p in pts):
             r.fail("waypoints", "expected at least one waypoint away from [0, 0, 0]")
@@ -630,7 +723,7 @@ def _read_xyz_list(r: _Reader, name: str, min_len: int) -> tuple[tuple[float, fl
     for i, p in enumerate(value):
         if (not isinstance(p, list) or len(p) != 3 or any(
                 isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) for v in p)):
-            r.fail(f"{name}[{i}]", f"expected [x, y, z] in m, got {_describe(p)}")
+            r.fail(f"{name}[{i + 1}]", f"expected [x, y, z] in m, got {_describe(p)}")
         out.append((float(p[0]), float(p[1]), float(p[2])))
     return tuple(out)
 
@@ -714,99 +807,146 @@ def parse_show_data(data: dict, *, file: str = "<show>", text: str = "", sha256:
     loc = _Locator(text)
     base_dir = base_dir or Path.cwd()
     top = _Reader(data, "", file, loc)
+    # Every key and every independent part is read even when an earlier one failed, so that all of the file's
+    # problems are reported together. A failed value is replaced by its default (or None, and the checks that
+    # need it are skipped) only to go on reading: nothing is returned unless there was no error at all.
+    errors = _Errors()
+    get = errors.get
 
-    s = top.table("show")
-    name = s.string("name")
-    n_drones = s.integer("drones", ge=1, le=10000)
-    o = s.table("origin")
-    origin = Origin(o.number("lat", ge=-90, le=90, unit="deg"), o.number("lon", ge=-180, le=180, unit="deg"),
-                    o.number("amsl", 0.0, unit="m"))
-    o.finish()
-    meta = ShowMeta(name, n_drones, origin, s.number("heading", 0.0, unit="deg"),
-                    s.number("rate", 50.0, gt=0.0, le=1000.0, unit="Hz"))
-    networks = _read_networks(top, s, n_drones)
-    s.finish()
+    def finish(r: "_Reader | None") -> None:
+        if r is not None:
+            get(r.finish)
 
-    v = top.table("vehicle", {})
-    vehicle = VehicleLimits(
-        v.number("max_speed_xy", 6.0, gt=0, unit="m/s"), v.number("max_speed_up", 2.5, gt=0, unit="m/s"),
-        v.number("max_speed_down", 2.0, gt=0, unit="m/s"), v.number("max_accel", 3.0, gt=0, unit="m/s^2"),
-        v.number("max_jerk", 10.0, gt=0, unit="m/s^3"), v.number("endurance", 1500.0, gt=0, unit="s"))
-    v.finish()
+    s = get(lambda: top.table("show"))
+    meta = networks = None
+    n_drones = 1
+    top.used.add("network")                   # read with the show table (below)
+    if s is not None:
+        name = get(lambda: s.string("name"))
+        n_drones = get(lambda: s.integer("drones", ge=1, le=10000), 1)
+        o = get(lambda: s.table("origin"))
+        origin = None
+        if o is not None:
+            origin = Origin(get(lambda: o.number("lat", ge=-90, le=90, unit="deg"), 0.0),
+                            get(lambda: o.number("lon", ge=-180, le=180, unit="deg"), 0.0),
+                            get(lambda: o.number("amsl", 0.0, unit="m"), 0.0))
+            finish(o)
+        meta = ShowMeta(name, n_drones, origin, get(lambda: s.number("heading", 0.0, unit="deg"), 0.0),
+                        get(lambda: s.number("rate", 50.0, gt=0.0, le=1000.0, unit="Hz"), 50.0))
+        networks = get(lambda: _read_networks(top, s, n_drones))
+        finish(s)
 
-    sf = top.table("safety", {})
-    min_sep = sf.number("min_separation", 1.5, gt=0, unit="m")
-    safety = SafetyConfig(min_sep, sf.number("min_altitude", 2.5, ge=0, unit="m"),
-                          sf.number("contingency_separation", min_sep, gt=0, unit="m"),
-                          sf.number("contingency_window", 5.0, gt=0, le=60.0, unit="s"),
-                          sf.number("contingency_delay", 60.0, gt=0, unit="s"),
-                          sf.number("descent_speed", 1.0, gt=0, unit="m/s"),
-                          sf.number("descent_drift", 0.2, ge=0, unit="m/s"))
+    v = get(lambda: top.table("vehicle", {}))
+    vehicle = VehicleLimits(*(get(lambda k=k, d=d, u=u: v.number(k, d, gt=0, unit=u), d) if v is not None else d
+                              for k, d, u in (("max_speed_xy", 6.0, "m/s"), ("max_speed_up", 2.5, "m/s"),
+                                              ("max_speed_down", 2.0, "m/s"), ("max_accel", 3.0, "m/s^2"),
+                                              ("max_jerk", 10.0, "m/s^3"), ("endurance", 1500.0, "s"))))
+    finish(v)
+
+    sf = get(lambda: top.table("safety", {})) or _Reader({}, "safety", file, loc)
+    min_sep = get(lambda: sf.number("min_separation", 1.5, gt=0, unit="m"), 1.5)
+    safety = SafetyConfig(min_sep, get(lambda: sf.number("min_altitude", 2.5, ge=0, unit="m"), 2.5),
+                          get(lambda: sf.number("contingency_separation", min_sep, gt=0, unit="m"), min_sep),
+                          get(lambda: sf.number("contingency_window", 5.0, gt=0, le=60.0, unit="s"), 5.0),
+                          get(lambda: sf.number("contingency_delay", 60.0, gt=0, unit="s"), 60.0),
+                          get(lambda: sf.number("descent_speed", 1.0, gt=0, unit="m/s"), 1.0),
+                          get(lambda: sf.number("descent_drift", 0.2, ge=0, unit="m/s"), 0.2))
     if safety.contingency_delay < safety.contingency_window:
-        sf.fail("contingency_delay", f"expected at least safety.contingency_window = {safety.contingency_window:g} s, "
-                f"got {safety.contingency_delay:g}")
-    sf.finish()
+        get(lambda: sf.fail("contingency_delay", f"expected at least safety.contingency_window = "
+                            f"{safety.contingency_window:g} s, got {safety.contingency_delay:g}"))
+    finish(sf)
 
-    g = top.table("geofence", {})
-    geofence = GeofenceConfig(g.vector("performance", 3, (80.0, 80.0, 60.0), positive=True, unit="m"),
-                              g.vector("soft", 3, (100.0, 100.0, 70.0), positive=True, unit="m"),
-                              g.vector("hard", 3, (120.0, 120.0, 80.0), positive=True, unit="m"),
-                              g.vector("safety", 3, None, positive=True, unit="m") if g.has("safety") else None)
-    if geofence.safety is not None:
-        g.used.add("safety")
+    g = get(lambda: top.table("geofence", {})) or _Reader({}, "geofence", file, loc)
+    boxes = {k: get(lambda k=k, d=d: g.vector(k, 3, d, positive=True, unit="m"))
+             for k, d in (("performance", (80.0, 80.0, 60.0)), ("soft", (100.0, 100.0, 70.0)),
+                          ("hard", (120.0, 120.0, 80.0)))}
+    fence_safety = get(lambda: g.vector("safety", 3, None, positive=True, unit="m")) if g.has("safety") else None
+    g.used.add("safety")
     for inner, outer in (("performance", "soft"), ("soft", "hard")):
-        a, b = getattr(geofence, inner), getattr(geofence, outer)
-        if any(x >= y for x, y in zip(a, b)):
-            g.fail(outer, f"expected every side larger than {inner} {list(a)}, got {list(b)}")
-    if geofence.safety is not None and any(x > y for x, y in zip(geofence.hard, geofence.safety)):
-        g.fail("safety", f"expected no side smaller than hard {list(geofence.hard)}, got {list(geofence.safety)}")
-    g.finish()
+        a, b = boxes[inner], boxes[outer]
+        if a is not None and b is not None and any(x >= y for x, y in zip(a, b)):
+            get(lambda: g.fail(outer, f"expected every side larger than {inner} {list(a)}, got {list(b)}"))
+    if boxes["hard"] is not None and fence_safety is not None and any(
+            x > y for x, y in zip(boxes["hard"], fence_safety)):
+        get(lambda: g.fail("safety", f"expected no side smaller than hard {list(boxes['hard'])}, "
+                           f"got {list(fence_safety)}"))
+    finish(g)
+    geofence = GeofenceConfig(boxes["performance"], boxes["soft"], boxes["hard"], fence_safety)
 
-    e = top.table("environment", {})
-    environment = EnvironmentConfig(e.number("max_wind", 4.0, ge=0.0, unit="m/s"),
-                                    e.number("breach_speed", vehicle.max_speed_xy, ge=0.0, unit="m/s"))
-    e.finish()
+    e = get(lambda: top.table("environment", {})) or _Reader({}, "environment", file, loc)
+    environment = EnvironmentConfig(get(lambda: e.number("max_wind", 4.0, ge=0.0, unit="m/s"), 4.0),
+                                    get(lambda: e.number("breach_speed", DEFAULT_BREACH_SPEED, ge=0.0, unit="m/s"),
+                                        DEFAULT_BREACH_SPEED))
+    finish(e)
 
-    t = top.table("takeoff")
-    altitude = t.number("altitude", gt=0, unit="m")
-    if altitude < safety.min_altitude:
-        t.fail("altitude", f"expected at least safety.min_altitude = {safety.min_altitude:g} m, got {altitude:g}")
-    if altitude > geofence.performance[2]:
-        t.fail("altitude", f"expected at most the performance zone height {geofence.performance[2]:g} m, "
-               f"got {altitude:g}")
-    home = _read_shape(t.table("home"), n_drones, base_dir, home=True)
-    placement = t.number("placement_error", 0.3, ge=0.0, unit="m")
-    t.finish()
-    takeoff = TakeoffConfig(altitude, home, placement)
+    t = get(lambda: top.table("takeoff"))
+    takeoff = None
+    if t is not None:
+        altitude = get(lambda: t.number("altitude", gt=0, unit="m"))
+        if altitude is not None and altitude < safety.min_altitude:
+            get(lambda: t.fail("altitude", f"expected at least safety.min_altitude = {safety.min_altitude:g} m, "
+                               f"got {altitude:g}"))
+        if altitude is not None and geofence.performance is not None and altitude > geofence.performance[2]:
+            get(lambda: t.fail("altitude", f"expected at most the performance zone height "
+                               f"{geofence.performance[2]:g} m, got {altitude:g}"))
+        home = get(lambda: _read_shape(t.table("home"), n_drones, base_dir, home=True))
+        placement = get(lambda: t.number("placement_error", 0.3, ge=0.0, unit="m"), 0.3)
+        finish(t)
+        takeoff = TakeoffConfig(altitude, home, placement)
 
-    from .music import read_at, read_cues, read_music
+    from .music import CueSheet, read_cues, read_music
 
-    music = read_music(top, base_dir)
-    cue_sheet = read_cues(top, _Reader)
-    raw_forms = top.raw("formation")
-    if not isinstance(raw_forms, list) or not raw_forms:
-        top.fail("formation", "expected one or more [[formation]] tables")
+    music = get(lambda: read_music(top, base_dir))
+    cue_sheet = get(lambda: read_cues(top, _Reader))
     formations = []
-    last_end = 0.0
-    for i, fd in enumerate(raw_forms):
-        f = _Reader(fd, f"formation[{i}]", file, loc)
-        fname = f.string("name", f"formation {i}")
-        at = read_at(f, cue_sheet)
-        hold = f.number("hold", 0.0, ge=0.0, unit="s")
-        if at < last_end:
-            f.fail("at", f"formations must be in time order: {at:g} s is before the previous one "
-                   f"ends at {last_end:g} s")
-        shape = _read_shape(f.table("shape"), n_drones, base_dir)
-        lights = _read_lights(f.table("lights", None), base_dir, shape)
-        motion = _read_motion(f.table("motion", None))
-        if motion is not None and hold <= 0:
-            f.fail("hold", "a formation with a motion needs hold > 0 (the motion happens during the hold)")
-        f.finish()
-        formations.append(Formation(i, fname, at, hold, shape, lights, motion))
-        last_end = at + hold
-    top.finish()
+    raw_forms = get(lambda: top.raw("formation"))
+    if raw_forms is not None and (not isinstance(raw_forms, list) or not raw_forms):
+        get(lambda: top.fail("formation", "expected one or more [[formation]] tables"))
+    elif raw_forms is not None:
+        last_end: float | None = 0.0
+        for i, fd in enumerate(raw_forms):
+            form = get(lambda: _read_formation(fd, i, file, loc, cue_sheet, n_drones, base_dir, last_end, errors))
+            if form is not None:
+                formations.append(form)
+            last_end = None if form is None else form.at_s + form.hold_s
+    finish(top)
+    errors.raise_any()
     return ShowSource(file, sha256, meta, vehicle, safety, geofence, environment, takeoff, tuple(formations),
-                      str(base_dir), text, music, cue_sheet.cues, networks)
+                      str(base_dir), text, music, (cue_sheet or CueSheet(())).cues, networks)
+
+
+def _read_formation(fd: Any, i: int, file: str, loc: _Locator, cue_sheet, n_drones: int, base_dir: Path,
+                    last_end: float | None, errors: "_Errors") -> Formation:
+    """One `[[formation]]` table (index `i` from 0), every key read; its errors go to `errors`.
+
+    `cue_sheet` is None when the cues have an error (an `at` naming a cue is then not checked); `last_end`
+    is when the previous formation's hold ends (None: that formation has an error, so the time order is not
+    checked). Raises an empty `ShowSourceErrors` when any key failed (already recorded).
+    """
+    from .music import read_at
+
+    get = errors.get
+    before = len(errors.items)
+    f = _Reader(fd, formation_key(i), file, loc)
+    fname = get(lambda: f.string("name", f"formation {i + 1}"))
+    if cue_sheet is None and isinstance(f.data.get("at"), str):
+        f.used.add("at")
+        at = None
+    else:
+        at = get(lambda: read_at(f, cue_sheet))
+    if at is not None and last_end is not None and at < last_end:
+        get(lambda: f.fail("at", f"formations must be in time order: {at:g} s is before the previous one "
+                           f"ends at {last_end:g} s; set at >= {last_end:g}"))
+    hold = get(lambda: f.number("hold", 0.0, ge=0.0, unit="s"))
+    shape = get(lambda: _read_shape(f.table("shape"), n_drones, base_dir))
+    lights = get(lambda: _read_lights(f.table("lights", None), base_dir, shape))
+    motion = get(lambda: _read_motion(f.table("motion", None)))
+    if motion is not None and hold is not None and hold <= 0:
+        get(lambda: f.fail("hold", "a formation with a motion needs hold > 0 (the motion happens during the hold)"))
+    get(f.finish)
+    if len(errors.items) > before:
+        raise ShowSourceErrors([])
+    return Formation(i, fname, at, hold, shape, lights, motion)
 
 
 def _read_networks(top: _Reader, s: _Reader, n_drones: int):
@@ -833,7 +973,7 @@ def _read_networks(top: _Reader, s: _Reader, n_drones: int):
         top.fail("network", "expected one or more [[network]] tables, each with drones = \"FIRST-LAST\"")
     members = []
     for i, nd in enumerate(raw):
-        r = _Reader(nd, f"network[{i}]", top.file, top.locator)
+        r = _Reader(nd, f"network[{i + 1}]", top.file, top.locator)
         text = r.raw("drones")
         if isinstance(text, list) and all(isinstance(v, int) and not isinstance(v, bool) for v in text):
             text = format_ranges(text) if len(set(text)) == len(text) else ",".join(map(str, text))
@@ -853,5 +993,5 @@ def _read_networks(top: _Reader, s: _Reader, n_drones: int):
         # Point at the network a problem names, else at the first one.
         m = re.match(r"(?:network (\d+))?", problems[0])
         k = int(m.group(1)) - 1 if m and m.group(1) else 0
-        _Reader(raw[k], f"network[{k}]", top.file, top.locator).fail("drones", "; ".join(problems))
+        _Reader(raw[k], f"network[{k + 1}]", top.file, top.locator).fail("drones", "; ".join(problems))
     return Networks(tuple(members))

@@ -127,11 +127,11 @@ BAD = {
     "malformed": ("[show\nname = 1\n", r"bad.toml: not valid TOML"),
     "unknown key": (SIMPLE_FORMATIONS.replace("hold = 5.0\nshape = { kind = \"grid\"",
                                               "hold = 5.0\nwobble = 1\nshape = { kind = \"grid\""),
-                    r"bad.toml:\d+: formation\[0\]\.wobble: unknown key"),
+                    r"bad.toml:\d+: formation\[1\]\.wobble: unknown key"),
     "infeasible timing": (SIMPLE_FORMATIONS.replace("at = 35.0", "at = 26.0"),
-                          r"formation\[1\]\.at: .* needs at least [\d.]+ s but has [\d.]+ s; set at >= "),
+                          r"formation\[2\]\.at: .* needs at least [\d.]+ s but has [\d.]+ s; set at >= "),
     "too dense": ('[[formation]]\nname = "d"\nat = 30\nshape = { kind = "circle", radius = 0.4, '
-                  'center = [0, 0, 15] }\n', r"formation\[0\]\.shape: .*'d': points \d+ .* and \d+ .* apart"),
+                  'center = [0, 0, 15] }\n', r"formation\[1\]\.shape: .*'d': points \d+ .* and \d+ .* apart"),
     "too many points": ('[[formation]]\nname = "m"\nat = 30\nshape = { kind = "line", count = 5, length = 20, '
                         'center = [0, 0, 15] }\n', r"has 5 points but the show has only 4 drones"),
 }

@@ -95,7 +95,7 @@ def test_infeasible_timing_names_formation_and_minimum(write_show):
     with pytest.raises(TransitionTooShort) as exc:
         compile_show(parse_show(path))
     msg = str(exc.value)
-    assert "formation[1].at" in msg and "'line'" in msg and "needs at least" in msg and "set at >=" in msg
+    assert "formation[2].at" in msg and "'line'" in msg and "needs at least" in msg and "set at >=" in msg
     earliest = float(msg.rsplit("set at >= ", 1)[1])
     fixed = write_show(SIMPLE_FORMATIONS.replace("at = 35.0", f"at = {earliest}"), name="fixed.toml")
     compile_show(parse_show(fixed))   # the suggested time is enough
@@ -103,14 +103,14 @@ def test_infeasible_timing_names_formation_and_minimum(write_show):
 
 def test_first_formation_too_early_after_takeoff(write_show):
     path = write_show(SIMPLE_FORMATIONS.replace("at = 20.0", "at = 5.0"))
-    with pytest.raises(TransitionTooShort, match=r"formation\[0\]\.at: .*transition from take-off"):
+    with pytest.raises(TransitionTooShort, match=r"formation\[1\]\.at: .*transition from take-off"):
         compile_show(parse_show(path))
 
 
 def test_formation_too_dense_names_the_points(write_show):
     path = write_show('[[formation]]\nname = "tight"\nat = 30\n'
                       'shape = { kind = "circle", radius = 0.5, center = [0, 0, 15] }\n')
-    with pytest.raises(ShowSourceError, match=r"show.toml:\d+: formation\[0\]\.shape: formation\[0\] 'tight': "
+    with pytest.raises(ShowSourceError, match=r"show.toml:\d+: formation\[1\]\.shape: formation\[1\] 'tight': "
                                               r"points \d+ .* and \d+ .* are 0\.71 m apart"):
         compile_show(parse_show(path))
 

@@ -124,7 +124,7 @@ def test_image_is_sampled_at_each_slot(write_show, tmp_path):
 
 
 def test_bad_effects_name_the_key(write_show):
-    with pytest.raises(ShowSourceError, match=r"formation\[0\]\.lights\.effect\.kind: expected one of"):
+    with pytest.raises(ShowSourceError, match=r"formation\[1\]\.lights\.effect\.kind: expected one of"):
         parse_show(write_show(STILL.format(lights='{ color = "red", effect = { kind = "wobble" } }')))
     with pytest.raises(ShowSourceError, match=r"lights\.fixed: a single colour"):
         parse_show(write_show(STILL.format(lights='{ color = "red", fixed = true }')))

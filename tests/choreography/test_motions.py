@@ -125,7 +125,7 @@ def test_compiled_motion_joins_are_c2(write_show):
 def test_motion_leaving_the_zone_names_the_formation(write_show):
     path = write_show(MOVING.replace("MOTION", '{ kind = "path", waypoints = [[0, 0, 0], [0, 0, 44]] }')
                       .replace("hold = 20.0", "hold = 60.0"))
-    with pytest.raises(ShowSourceError, match=r"formation\[0\]\.motion: formation\[0\] 'wheel': the path leaves "
+    with pytest.raises(ShowSourceError, match=r"formation\[1\]\.motion: formation\[1\] 'wheel': the path leaves "
                                               r"the performance zone"):
         compile_show(parse_show(path))
 
@@ -133,5 +133,5 @@ def test_motion_leaving_the_zone_names_the_formation(write_show):
 def test_spiral_that_collides_is_refused(write_show):
     # Pulling every drone 4.9 m in towards the axis squeezes a 5 m ring of four to nothing.
     path = write_show(MOVING.replace("MOTION", '{ kind = "spiral", axis = "y", turns = 0.25, expand = -4.9 }'))
-    with pytest.raises(SeparationError, match=r"formation\[0\]\.motion: .*spiral: drones \d and \d come within"):
+    with pytest.raises(SeparationError, match=r"formation\[1\]\.motion: .*spiral: drones \d and \d come within"):
         compile_show(parse_show(path))

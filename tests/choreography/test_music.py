@@ -72,8 +72,8 @@ def test_tampered_music_is_refused(write_show, tmp_path):
     ('[music]\nfile = "nope.wav"\n', r"music\.file: cannot read"),
     ('[music]\nfile = "song.txt"\n', r"music\.file: expected an audio file"),
     ('[music]\nfile = "song.wav"\nvolume = 3\n', r"music\.volume: unknown key"),
-    ('[[cue]]\nname = "a"\nat = 1\n[[cue]]\nname = "a"\nat = 2\n', r"cue\[1\]\.name: cue 'a' is already defined"),
-    ('[[cue]]\nname = "a"\nat = -1\n', r"cue\[0\]\.at: expected a number >= 0"),
+    ('[[cue]]\nname = "a"\nat = 1\n[[cue]]\nname = "a"\nat = 2\n', r"cue\[2\]\.name: cue 'a' is already defined"),
+    ('[[cue]]\nname = "a"\nat = -1\n', r"cue\[1\]\.at: expected a number >= 0"),
 ])
 def test_bad_music_and_cues_name_the_key(write_show, tmp_path, snippet, match):
     _wav(tmp_path / "song.wav")
@@ -84,5 +84,5 @@ def test_bad_music_and_cues_name_the_key(write_show, tmp_path, snippet, match):
 
 def test_unknown_cue_lists_the_known_ones(write_show):
     text = '[[cue]]\nname = "drop"\nat = 20\n' + SIMPLE_FORMATIONS.replace("at = 20.0", 'at = "cue:dorp"')
-    with pytest.raises(ShowSourceError, match=r"formation\[0\]\.at: no cue named 'dorp' \(cues: drop\)"):
+    with pytest.raises(ShowSourceError, match=r"formation\[1\]\.at: no cue named 'dorp' \(cues: drop\)"):
         parse_show(write_show(text))

@@ -48,12 +48,12 @@ def test_unknown_key_names_path_and_line(write_show):
         parse_show(path)
     msg = str(exc.value)
     line = next(i for i, t in enumerate(path.read_text().splitlines(), 1) if t.startswith("colour"))
-    assert f"show.toml:{line}: formation[1].colour: unknown key" in msg
+    assert f"show.toml:{line}: formation[2].colour: unknown key" in msg
 
 
 def test_unknown_key_in_inline_table(write_show):
     path = write_show(SIMPLE_FORMATIONS.replace("spacing = 4.0,", "spacing = 4.0, spin = 2,"))
-    with pytest.raises(ShowSourceError, match=r"formation\[0\]\.shape\.spin: unknown key"):
+    with pytest.raises(ShowSourceError, match=r"formation\[1\]\.shape\.spin: unknown key"):
         parse_show(path)
 
 
@@ -67,7 +67,7 @@ shape = { kind = "circle", radius = -2.0, center = [0, 0, 20] }
     path = write_show(bad)
     with pytest.raises(ShowSourceError) as exc:
         parse_show(path)
-    assert "formation[2].shape.radius: expected a number > 0" in str(exc.value)
+    assert "formation[3].shape.radius: expected a number > 0" in str(exc.value)
     assert "got -2" in str(exc.value)
     assert exc.value.line == len(path.read_text().splitlines())
 
@@ -86,7 +86,7 @@ shape = { kind = "circle", radius = -2.0, center = [0, 0, 20] }
     ('shape = { kind = "circle", radius = 5, center = [0, 0, 20] }\nmotion = { kind = "rotate" }',
      r"motion\.turns: is required but missing"),
     ('hold = 5\nshape = { kind = "circle", radius = 5, center = [0, 0, 20] }\n'
-     'motion = { kind = "path", waypoints = [[1, 0, 0], [2, 0, 0]] }', r"motion\.waypoints\[0\]: the path starts"),
+     'motion = { kind = "path", waypoints = [[1, 0, 0], [2, 0, 0]] }', r"motion\.waypoints\[1\]: the path starts"),
     ('hold = 5\nshape = { kind = "circle", radius = 5, center = [0, 0, 20] }\n'
      'motion = { kind = "fountain" }', r"motion\.height: a fountain needs height > 0 or spread > 0"),
     ('shape = { kind = "circle", radius = 5, center = [0, 0, 20] }\nmotion = { kind = "rotate", turns = 1 }',
@@ -102,7 +102,7 @@ def test_shape_and_light_errors(write_show, snippet, match):
 
 def test_formations_must_be_in_time_order(write_show):
     path = write_show(SIMPLE_FORMATIONS.replace("at = 35.0", "at = 22.0"))
-    with pytest.raises(ShowSourceError, match=r"formation\[1\]\.at: formations must be in time order"):
+    with pytest.raises(ShowSourceError, match=r"formation\[2\]\.at: formations must be in time order"):
         parse_show(path)
 
 
