@@ -52,13 +52,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def cmd_compile(args: argparse.Namespace) -> int:
     """`nightshow compile SOURCE -o OUT`."""
-    from .cli import ProgressBar
+    from .cli import ProgressBar, output_file
     from .compile import compile_show
     from .showfile import write_show
     from .source import parse_show
 
     from .skybrush._commands import compile_skyc, is_skyc
 
+    output_file(args.output)
     if is_skyc(args.source):
         return compile_skyc(args)
     t0 = time.perf_counter()
@@ -116,10 +117,12 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 def cmd_report(args: argparse.Namespace) -> int:
     """`nightshow report FILE -o OUT.html`."""
+    from .cli import output_file
     from .report import analyse_show
     from .report_html import render_html
     from .showfile import read_show, write_atomic
 
+    output_file(args.output, "show-report.html")
     show = read_show(args.show)
     report = analyse_show(show)
     write_atomic(Path(args.output), render_html(show, report).encode())
@@ -245,9 +248,11 @@ def cmd_export_csv(args: argparse.Namespace) -> int:
     """`nightshow export-csv FILE DIR`: all files appear together or none do."""
     import numpy as np
 
+    from .cli import output_directory
     from .showfile import read_show
     from .skybrush._commands import export_csv_skyb, is_skyb
 
+    output_directory(args.directory)
     if is_skyb(args.show):
         return export_csv_skyb(args)
     show = read_show(args.show)

@@ -61,6 +61,65 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
+    except OSError as exc:
+        # A file the command reads or writes is not usable (a commands checks its outputs up front with
+        # `output_file` / `output_directory`; this catches what only shows when writing): one line, no traceback.
+        where = exc.filename if exc.filename is not None else ""
+        print(f"nightshow: error: {f'{where}: ' if where else ''}{exc.strerror or exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+def output_file(path: str, example: str = "show.nshow") -> "Path":
+    """Check, before any work, that a command can write the file `path`; the path as a `Path`.
+
+    The file may exist (it is replaced atomically) and its directory may be missing (it is created), but
+    the path must not be a directory and its nearest existing ancestor must be a writable directory.
+
+    Args:
+        path: the output file as given on the command line.
+        example: a file name for the message when `path` is a directory.
+
+    Raises:
+        UserError: one line naming the path and what to give instead.
+    """
+    from pathlib import Path
+
+    p = Path(path)
+    if p.is_dir():
+        raise UserError(f"{path}: is a directory; give a file name, e.g. {p / example}")
+    _writable_ancestor(path, p.parent)
+    return p
+
+
+def output_directory(path: str) -> "Path":
+    """Check, before any work, that a command can write files into the directory `path` (created if missing).
+
+    Args:
+        path: the output directory as given on the command line.
+
+    Raises:
+        UserError: one line naming the path and what to give instead.
+    """
+    from pathlib import Path
+
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise UserError(f"{path}: exists and is not a directory; give a directory (it is created if missing)")
+    _writable_ancestor(path, p)
+    return p
+
+
+def _writable_ancestor(path: str, start: "Path") -> None:
+    """Raise UserError unless the nearest existing ancestor of `start` (itself included) is a writable directory."""
+    import os
+
+    a = start if str(start) else type(start)(".")
+    while not a.exists() and a != a.parent:
+        a = a.parent
+    if not a.is_dir():
+        raise UserError(f"{path}: {a} is not a directory")
+    if not os.access(a, os.W_OK | os.X_OK):
+        raise UserError(f"{path}: cannot write in {a} (permission denied); choose another place")
 
 
 class ProgressBar:

@@ -581,7 +581,13 @@ def _read_axis(r: _Reader, name: str, default: str) -> tuple[float, float, float
 def _read_lights(r: _Reader | None, base_dir: Path | None = None, shape: Shape | None = None) -> Lights:
     if r is None:
         return Lights("color", ((255, 255, 255),), (1.0, 0.0, 0.0), 0.0)
-    given = [k for k in ("color", "gradient", "rainbow", "image") if r.has(k)]
+    kinds = ("color", "gradient", "rainbow", "image")
+    given = [k for k in kinds if r.has(k)]
+    if not given:
+        for k in r.data:
+            near = _nearest(k, list(kinds))
+            if near is not None:
+                r.fail(k, f"unknown key; did you mean `{near}`?")
     if len(given) != 1:
         r.fail("", "expected exactly one of 'color', 'gradient', 'rainbow' or 'image'"
                + (f"; got {', '.join(given)}" if given else ""))

@@ -230,6 +230,10 @@ def cmd_rehearse(args: argparse.Namespace) -> int:
                           headless=args.headless, http_port=args.port,
                           faults=drone_faults, link_faults=link_faults, seed=args.seed, wind_mps=args.wind,
                           max_lag_ms=args.max_lag_ms, avoid=args.avoid)
+    if args.report:
+        from choreography.cli import output_file
+
+        output_file(args.report, "rehearsal.json")
     status, report = rehearse(args.source, cfg, args.report)
     print(f"{'drone':>5} {'rms m':>7} {'max m':>7}  {'final state':<18} pad")
     for k, v in report["drones"].items():

@@ -117,9 +117,13 @@ def cmd_emulate(args: argparse.Namespace) -> int:
     """`nightshow emulate SHOW --batch ... --report out.json` or `--live --gcs HOST:PORT`."""
     from choreography.showfile import read_show
 
+    from choreography.cli import output_file
+
     from .faults import parse_fault
     from .vehicle import FleetConfig
 
+    if args.report:
+        output_file(args.report, "report.json")
     show = read_show(args.show)
     faults = tuple(parse_fault(f) for f in args.fault)
     for f in faults:
@@ -174,8 +178,12 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
     """`nightshow montecarlo SHOW --cases N [--workers W] [--seed S] [--scheduler tcp://HOST:PORT]`."""
     from choreography.showfile import read_show, write_atomic
 
+    from choreography.cli import output_file
+
     from .montecarlo import make_cases, run_montecarlo, worst
 
+    if args.report:
+        output_file(args.report, "montecarlo.json")
     show = read_show(args.show)                     # fail early on a bad file
     if args.cases < 1:
         raise OnboardError(f"--cases must be at least 1, got {args.cases}")
@@ -223,9 +231,9 @@ def cmd_study_nmpc(args: argparse.Namespace) -> int:
     bad = [s for s in strategies if s not in AVOIDING]
     if bad or not strategies:
         raise OnboardError(f"--strategies {args.strategies!r}: expected some of {', '.join(AVOIDING)}")
-    out = Path(args.report)
-    if out.exists() and not out.is_dir():
-        raise OnboardError(f"--report {args.report}: exists and is not a directory")
+    from choreography.cli import output_directory
+
+    out = output_directory(args.report)
     params = replace(NmpcParams(), horizon=args.horizon, **({"disturbance_gain": 0.0} if args.nominal_model else {}))
     cfg = StudyConfig(params=params, cases=args.cases, seed=args.seed, max_wind_mps=args.max_wind,
                       mean_speed_mps=args.mean_speed, strategies=strategies)
@@ -269,6 +277,10 @@ def _live(args: argparse.Namespace, show, cfg) -> int:
         raise OnboardError("--live needs --gcs HOST:PORT, --drone N and --keys FILE")
     if not 1 <= args.drone <= show.n_drones:
         raise OnboardError(f"--drone {args.drone}: not in the show (it has drones 1..{show.n_drones})")
+    if args.report_file:
+        from choreography.cli import output_file
+
+        output_file(args.report_file, "live-report.json")
     addrs = []
     for part in args.gcs.split(","):
         host, _, port = part.rpartition(":")

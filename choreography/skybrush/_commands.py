@@ -70,10 +70,12 @@ def compile_skyc(args: argparse.Namespace) -> int:
 
 def cmd_export_skyc(args: argparse.Namespace) -> int:
     """`nightshow export-skyc SHOW.nshow -o OUT.skyc`."""
+    from ..cli import output_file
     from ..showfile import read_show, write_atomic
     from .convert import export_skyc
     from .skyc import encode_skyc
 
+    output_file(args.output, "show.skyc")
     show = read_show(args.show)
     sky, report = export_skyc(show)
     data = encode_skyc(sky)
@@ -86,9 +88,11 @@ def cmd_export_skyc(args: argparse.Namespace) -> int:
 
 def cmd_export_skyb(args: argparse.Namespace) -> int:
     """`nightshow export-skyb SHOW.nshow DIR`: all files appear together or none do."""
+    from ..cli import output_directory
     from ..showfile import read_show
     from .convert import export_skyb
 
+    output_directory(args.directory)
     show = read_show(args.show)
     files, report = export_skyb(show)
     out = Path(args.directory)

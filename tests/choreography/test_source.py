@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 from hypothesis import given, settings
@@ -166,3 +167,95 @@ def test_mutated_sources_fail_cleanly(section, key, value):
     else:
         assert src.show.n_drones >= 1
         assert math.isfinite(src.vehicle.max_speed_xy)
+
+
+# --- typos, indices from 1, all errors together ---------------------------------------------------------------
+
+
+def test_a_typo_in_a_required_key_names_the_typo_not_a_missing_key(write_show):
+    path = write_show(SIMPLE_FORMATIONS)
+    path.write_text(path.read_text().replace("altitude = 10", "altitdue = 10"))
+    with pytest.raises(ShowSourceError) as exc:
+        parse_show(path)
+    line = next(i for i, t in enumerate(path.read_text().splitlines(), 1) if t.startswith("altitdue"))
+    assert str(exc.value) == f"{path}:{line}: takeoff.altitdue: unknown key; did you mean `altitude`?"
+    assert "missing" not in str(exc.value)
+
+
+def test_a_typo_in_a_table_name_names_the_table_meant(write_show):
+    path = write_show(SIMPLE_FORMATIONS.replace("[[formation]]", "[[formations]]"))
+    with pytest.raises(ShowSourceError) as exc:
+        parse_show(path)
+    first = path.read_text().splitlines().index("[[formations]]") + 1
+    assert str(exc.value).splitlines() == [f"{path}:{first}: formations: unknown table; did you mean `[[formation]]`?"]
+    path.write_text(path.read_text().replace("[[formations]]", "[[formation]]").replace("[takeoff]", "[takeof]"))
+    line = path.read_text().splitlines().index("[takeof]") + 1
+    with pytest.raises(ShowSourceError) as exc:
+        parse_show(path)
+    assert str(exc.value) == f"{path}:{line}: takeof: unknown table; did you mean `[takeoff]`?"
+
+
+def test_an_optional_key_typo_and_a_lights_typo_name_the_nearest_key(write_show):
+    path = write_show(SIMPLE_FORMATIONS.replace("hold = 5.0\nshape = { kind = \"line\"",
+                                                "hodl = 5.0\nshape = { kind = \"line\"")
+                      .replace('lights = { color = "#ff0000", fade = 1.0 }', 'lights = { colr = "#ff0000" }'))
+    with pytest.raises(ShowSourceError) as exc:
+        parse_show(path)
+    lines = str(exc.value).splitlines()
+    assert any(t.endswith("formation[1].lights.colr: unknown key; did you mean `color`?") for t in lines), lines
+    assert any(t.endswith("formation[2].hodl: unknown key; did you mean `hold`?") for t in lines), lines
+
+
+_TYPO_KEYS = [("takeoff", "altitude"), ("show", "drones"), ("vehicle", "max_accel"), ("safety", "min_altitude"),
+              ("geofence", "performance"), ("show", "origin")]
+
+
+@settings(max_examples=60, deadline=None)
+@given(which=st.sampled_from(_TYPO_KEYS), pos=st.integers(0, 20), edit=st.sampled_from(["drop", "swap", "double"]))
+def test_any_small_typo_of_a_key_is_named_with_the_key_meant(which, pos, edit):
+    """Drop, double or swap one letter of a key: the error names the typo and suggests the key, never 'missing'."""
+    import difflib
+    import tomllib
+
+    from hypothesis import assume
+
+    section, key = which
+    k = pos % len(key)
+    typo = {"drop": key[:k] + key[k + 1:], "double": key[:k] + key[k] + key[k:],
+            "swap": key[:k] + key[k + 1:k + 2] + key[k:k + 1] + key[k + 2:]}[edit]
+    assume(typo != key and difflib.SequenceMatcher(None, typo, key).ratio() >= 0.75)
+    data = tomllib.loads(show_text(SIMPLE_FORMATIONS))
+    data[section][typo] = data[section].pop(key)
+    with pytest.raises(ShowSourceError) as exc:
+        parse_show_data(data, file="t.toml")
+    kind = "table" if isinstance(data[section][typo], dict) else "key"
+    assert f"t.toml: {section}.{typo}: unknown {kind}; did you mean `{key}`?" in str(exc.value).splitlines()
+    assert "missing" not in str(exc.value)
+
+
+def test_every_problem_is_reported_together_one_line_each(write_show):
+    path = write_show(SIMPLE_FORMATIONS.replace("radius", "r").replace("length = 12.0", "length = -1")
+                      .replace('"#0000ff"', '"#00f0"'))
+    path.write_text(path.read_text().replace("max_accel = 3.0", "max_accel = 0").replace("rate = 10", "rate = -1")
+                    .replace("altitude = 10", "altitude = 1"))
+    with pytest.raises(ShowSourceError) as exc:
+        parse_show(path)
+    lines = str(exc.value).splitlines()
+    keys = [t.split(": ")[1] for t in lines]
+    assert keys == ["show.rate", "vehicle.max_accel", "takeoff.altitude", "formation[2].shape.length",
+                    "formation[2].lights.gradient[1]"], lines
+    assert all(re.match(rf"{re.escape(str(path))}:\d+: ", t) for t in lines)
+
+
+def test_indices_count_from_one_in_key_paths_and_lines(write_show):
+    path = write_show(SIMPLE_FORMATIONS.replace("length = 12.0", "length = -1"))
+    with pytest.raises(ShowSourceError) as exc:
+        parse_show(path)
+    text = path.read_text().splitlines()
+    assert exc.value.key == "formation[2].shape.length"
+    assert "length = -1" in text[exc.value.line - 1]
+    assert [f.key for f in parse_show(write_show(SIMPLE_FORMATIONS)).formations] == ["formation[1]", "formation[2]"]
+    bad = write_show(SIMPLE_FORMATIONS + '\n[[formation]]\nat = 50\nshape = '
+                                         '{ kind = "points", center = [0, 0, 20], points = [[0, 0, 0], [1, 2]] }\n')
+    with pytest.raises(ShowSourceError, match=r"formation\[3\]\.shape\.points\[2\]: expected \[x, y, z\]"):
+        parse_show(bad)
