@@ -39,7 +39,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     parser = argparse.ArgumentParser(prog="nightshow", description="Offline drone light show toolkit.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    user_errors: tuple[type[Exception], ...] = (ShowError, UserError)
+    # Run as `python -m choreography.cli`, this module is `__main__` and the commands raise the UserError
+    # of the imported `choreography.cli`: both are user errors.
+    user_errors: tuple[type[Exception], ...] = (ShowError, UserError,
+                                                importlib.import_module("choreography.cli").UserError)
     for name in _PACKAGES:
         module = importlib.import_module(name)
         module.register(sub)

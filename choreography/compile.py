@@ -269,10 +269,12 @@ def _static_checks(src: ShowSource, force: bool) -> tuple[np.ndarray, list[np.nd
             return None
 
     pads = attempt(_pads, src)
-    slots = [attempt(_formation_slots, src, f) for f in src.formations]
-    for f, pts in zip(src.formations, slots):
+    slots = []
+    for f in src.formations:                    # in file order, each formation's shape then its motion
+        pts = attempt(_formation_slots, src, f)
         if f.motion is not None and pts is not None:
             attempt(_motion_precheck, src, f, pts)
+        slots.append(pts)
     if not force:
         for text in _margin_failures(src):
             m = _FAILURE_KEY.match(text)
