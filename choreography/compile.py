@@ -737,8 +737,9 @@ def _margin_and_energy_failures(src: ShowSource, breaks: np.ndarray, coeffs: np.
     energy = energy_ratio(vel, acc, lim.max_speed_xy, lim.max_speed_up, lim.max_accel).sum(axis=0) * step
     worst = int(np.argmax(energy))
     if energy[worst] > lim.endurance_s:
-        out.append(f"drone {worst + 1}: energy estimate {energy[worst]:.0f} hover-s exceeds vehicle.endurance = "
-                   f"{lim.endurance_s:g} s")
+        out.append(f"vehicle.endurance: drone {worst + 1}: energy estimate {energy[worst]:.0f} hover-s exceeds "
+                   f"vehicle.endurance = {lim.endurance_s:g} s; set vehicle.endurance >= {math.ceil(energy[worst])} "
+                   "or shorten the show")
     return out
 
 
@@ -775,30 +776,40 @@ def _limit_failure(src: ShowSource, seg: Segments, breaks: np.ndarray, coeffs: n
     key, power = _LIMIT_KEYS[label]
     raise_limit = f"vehicle.{key} >= {math.ceil(value * 100) / 100:.2f}"
     what = f"drone {drone + 1}: {label} {value:.3f} at t={t:.2f} s exceeds the limit {limit:g}"
+    at_key, phase = _phase_at(src, seg, t)
+    fix = raise_limit
+    k = next((k for k, f in enumerate(src.formations) if at_key.startswith(f"{f.key}.")), None)
+    if k is not None and at_key.endswith(".hold") and src.formations[k].motion is not None:
+        f = src.formations[k]
+        hold = _hold_for_limits(src, f, _eval_pieces(breaks, coeffs, np.array([f.at_s]))[0],
+                                (value / limit) ** (1.0 / power))
+        if hold is not None:
+            fix = f"{f.key}.hold >= {hold:.1f}"
+            if k + 1 < len(src.formations):
+                nxt = src.formations[k + 1]
+                fix += f" (and {nxt.key}.at >= {nxt.at_s + hold - f.hold_s:.1f}, keeping its transition)"
+            fix += f", or {raise_limit}"
+    return f"{at_key}: {what} during {phase}; set {fix}"
+
+
+def _phase_at(src: ShowSource, seg: Segments, t: float) -> tuple[str, str]:
+    """(the key that sets it, a description) of the part of the show flown at show time `t`.
+
+    Take-off (`takeoff.altitude`), the transition to formation K (`formation[K].at`), its hold or motion
+    (`formation[K].hold`), the landing (`takeoff.home`); times from the source and the segments.
+    """
     if t <= seg.takeoff_end_s + 1e-9:
-        return f"takeoff.altitude: {what} during the take-off; set {raise_limit}"
+        return "takeoff.altitude", f"the take-off (0.00-{seg.takeoff_end_s:.2f} s)"
     prev_end = seg.takeoff_end_s
-    for k, f in enumerate(src.formations):
-        label_f = _formation_label(f)
+    for f in src.formations:
+        label = _formation_label(f)
         if t <= f.at_s + 1e-9:
-            return (f"{f.key}.at: {what} during the transition to {label_f} ({prev_end:.2f}-{f.at_s:.2f} s); "
-                    f"set {raise_limit}")
+            return f"{f.key}.at", f"the transition to {label} ({prev_end:.2f}-{f.at_s:.2f} s)"
         if t <= f.at_s + f.hold_s + 1e-9:
-            fix = raise_limit
-            if f.motion is not None:
-                hold = _hold_for_limits(src, f, _eval_pieces(breaks, coeffs, np.array([f.at_s]))[0],
-                                        (value / limit) ** (1.0 / power))
-                if hold is not None:
-                    fix = f"{f.key}.hold >= {hold:.1f}"
-                    if k + 1 < len(src.formations):
-                        nxt = src.formations[k + 1]
-                        fix += f" (and {nxt.key}.at >= {nxt.at_s + hold - f.hold_s:.1f}, keeping its transition)"
-                    fix += f", or {raise_limit}"
-            phase = f"{f.motion.kind}" if f.motion is not None else "hold"
-            return (f"{f.key}.{'hold' if f.motion is not None else 'at'}: {what} during the {phase} of {label_f} "
-                    f"({f.at_s:.2f}-{f.at_s + f.hold_s:.2f} s); set {fix}")
+            kind = f.motion.kind if f.motion is not None else "hold"
+            return f"{f.key}.hold", f"the {kind} of {label} ({f.at_s:.2f}-{f.at_s + f.hold_s:.2f} s)"
         prev_end = f.at_s + f.hold_s
-    return f"takeoff.home: {what} during the landing (from {prev_end:.2f} s); set {raise_limit}"
+    return "takeoff.home", f"the landing (from {prev_end:.2f} s)"
 
 
 def _hold_for_limits(src: ShowSource, f: Formation, pos: np.ndarray, ratio: float) -> float | None:
@@ -845,14 +856,19 @@ def _validate(ctx: _Context, breaks: np.ndarray, coeffs: np.ndarray, seg: Segmen
                     dyn, (lim.max_speed_xy, lim.max_speed_up, lim.max_speed_down, lim.max_accel, lim.max_jerk), 1e-6)]
     if dyn.min_altitude < src.safety.min_altitude - 1e-6:
         drone, t = dyn.where_min_altitude
-        failures.append(f"drone {drone + 1}: altitude {dyn.min_altitude:.2f} m at t={t:.2f} s is below "
-                        f"safety.min_altitude = {src.safety.min_altitude:g} m")
+        key, phase = _phase_at(src, seg, t)
+        failures.append(f"{key}: drone {drone + 1}: altitude {dyn.min_altitude:.2f} m at t={t:.2f} s is below "
+                        f"safety.min_altitude = {src.safety.min_altitude:g} m during {phase}; set "
+                        f"safety.min_altitude <= {math.floor(dyn.min_altitude * 100) / 100:.2f} or fly higher there")
     half = np.asarray(src.geofence.performance) / 2.0
     lo, hi = np.asarray(dyn.bounds_min), np.asarray(dyn.bounds_max)
     if np.any(np.abs(lo[:2]) > half[:2] + 1e-6) or np.any(np.abs(hi[:2]) > half[:2] + 1e-6) or \
             hi[2] > src.geofence.performance[2] + 1e-6:
-        failures.append(f"paths reach {_fmt(lo)} .. {_fmt(hi)} m, outside the performance zone "
-                        f"{list(src.geofence.performance)} m")
+        need = [max(math.ceil(2 * max(abs(lo[k]), abs(hi[k]))), math.ceil(src.geofence.performance[k]))
+                for k in range(2)] + [max(math.ceil(hi[2]), math.ceil(src.geofence.performance[2]))]
+        failures.append(f"geofence.performance: paths reach {_fmt(lo)} .. {_fmt(hi)} m, outside the performance zone "
+                        f"{list(src.geofence.performance)} m; set geofence.performance = {need} (soft and hard "
+                        "larger still) or keep the formations further in")
     if seg.end_s > lim.endurance_s:
         failures.append(f"vehicle.endurance: flight time {seg.end_s:.1f} s exceeds vehicle.endurance = "
                         f"{lim.endurance_s:g} s; shorten the show by {seg.end_s - lim.endurance_s:.1f} s or set "
