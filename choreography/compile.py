@@ -37,7 +37,7 @@ from .effects import compile_lights
 from .errors import (ContingencyError, InfeasibleShowError, SeparationError, ShowSourceError,
                      ShowSourceErrors)
 from .formations import closest_pair, shape_points
-from .motions import MotionError, plan_motion
+from .motions import MotionError, fountain_min_period, plan_motion
 from .separation import SEPARATION_TOLERANCE_M, Approach, PhaseCheck, check_lines, check_sampled, check_static
 from .showfile.model import (POLY_ORDER, Encounter, Environment, FormationTiming, Geofence, LightTrack, Limits, Origin,
                              Segments, Show, Trajectory, Validation)
@@ -302,6 +302,12 @@ def _plan_motion(src: ShowSource, f: Formation, pos: np.ndarray, t0: float):
         raise TransitionTooShort(f"{src.location(f'{f.key}.hold')}: {f.key}.hold: {exc}; set hold >= "
                                  f"{math.ceil(exc.min_duration_s * 100) / 100:.2f}", exc.min_duration_s) from exc
     except (MotionError, SplineError) as exc:
+        m = f.motion
+        if isinstance(exc, MotionError) and m.kind == "fountain" and m.period == 0:
+            # The period fills the hold when it is not set: the hold is what to change.
+            need = m.cycles * fountain_min_period(m.height, m.spread, src.vehicle) + m.stagger
+            raise src.error(f"{f.key}.motion", f"{exc}; with period unset (it fills the hold), set "
+                            f"{f.key}.hold >= {math.ceil(need * 100) / 100:.2f}") from exc
         raise src.error(f"{f.key}.motion", str(exc)) from exc
 
 

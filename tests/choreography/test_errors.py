@@ -116,7 +116,15 @@ def test_every_static_error_comes_together_before_any_transition(write_show, mon
     assert len(lines) == 4, lines
     assert "formation[1].shape: formation[1] 'dense': points" in lines[0]
     assert "formation[2].motion: formation[2] 'fountain': fountain: a fountain period of 1.00 s is too fast" in lines[1]
-    assert re.search(r"use period >= [\d.]+ s", lines[1])
+    need = float(re.search(r"with period unset \(it fills the hold\), set formation\[2\]\.hold >= ([\d.]+)$",
+                           lines[1]).group(1))
+    from choreography.motions import fountain_min_period
+
+    assert need == pytest.approx(2 * fountain_min_period(8, 0, parse_show(path).vehicle), abs=0.01)
+    path.write_text(path.read_text().replace("hold = 2\n", f"hold = {need}\n").replace("at = 60", "at = 80"))
+    with pytest.raises(ShowSourceErrors) as exc:
+        comp.compile_show(parse_show(path))
+    assert len(str(exc.value).splitlines()) == 3 and "fountain" not in str(exc.value)   # the hold given works
     assert "formation[3].shape: formation[3] 'low': point 1 " in lines[2] and "center z >= " in lines[2]
     assert "geofence.hard: a drone breaching the soft fence at 20 m/s" in lines[3]
     assert all(re.match(rf"{re.escape(str(path))}:\d+: ", t) for t in lines), lines
