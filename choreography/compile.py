@@ -252,10 +252,11 @@ def _contingency(src: ShowSource, show: Show, report: ProgressCallback):
 def _static_checks(src: ShowSource, force: bool) -> tuple[np.ndarray, list[np.ndarray]]:
     """Every check that needs no transition, all run before any is planned; their errors are raised together.
 
-    The pads, each formation's points (spacing, zone, altitude, count), each rotation's, spiral's and
-    fountain's shortest hold and period, planned on the formation's own points (their needs depend on the
-    shape, not on which drone flies which slot; a few ms each) and, unless `force`, the geofence margins. A
-    `path` motion's hold is checked when it is planned: its time-vector search costs as much as the motion.
+    The pads, each formation's points (spacing, zone, altitude, count, park slots for spare drones), each
+    rotation's, spiral's and fountain's shortest hold and period, planned on the formation's own points
+    (their needs depend on the shape, not on which drone flies which slot; a few ms each) and, unless
+    `force`, the geofence margins. A `path` motion's hold is checked when it is planned: its time-vector
+    search costs as much as the motion.
 
     Returns:
         (pads (N, 3), the slots of every formation).
@@ -273,6 +274,8 @@ def _static_checks(src: ShowSource, force: bool) -> tuple[np.ndarray, list[np.nd
     slots = []
     for f in src.formations:                    # in file order, each formation's shape then its motion
         pts = attempt(_formation_slots, src, f)
+        if pts is not None and pads is not None and len(pts) < src.show.n_drones:
+            attempt(_park_slots, src, f, pads, pts)          # spare drones need clear park slots
         if f.motion is not None and f.motion.kind != "path" and pts is not None:
             attempt(_motion_precheck, src, f, pts)
         slots.append(pts)
