@@ -117,12 +117,12 @@ def test_network_size_gives_blocks_and_the_default_is_254(tmp_path):
 
 
 @pytest.mark.parametrize("networks, extra, words", [
-    ('[[network]]\ndrones = "1-8"\n', "", ['network[0].drones', 'drone(s) 9-16 are on no network']),
+    ('[[network]]\ndrones = "1-8"\n', "", ['network[1].drones', 'drone(s) 9-16 are on no network']),
     ('[[network]]\ndrones = "1-9"\n\n[[network]]\ndrones = "9-16"\n', "",
      ['drone 9 is on network 1 and network 2', 'keep it on one']),
     ('[[network]]\ndrones = "1-17"\n', "", ['drone(s) 17', 'remove them']),
-    ('[[network]]\ndrones = "1-x"\n', "", ['network[0].drones', "'1-x' is not a drone number"]),
-    ('[[network]]\ndrones = "1-16"\nport = 3\n', "", ['network[0].port', 'unknown key']),
+    ('[[network]]\ndrones = "1-x"\n', "", ['network[1].drones', "'1-x' is not a drone number"]),
+    ('[[network]]\ndrones = "1-16"\nport = 3\n', "", ['network[1].port', 'unknown key']),
     ('[[network]]\ndrones = "1-16"\n', "network_size = 8", ['either show.network_size or [[network]]']),
     ("", "network_size = 255", ['show.network_size', '1..254', 'network_size = 254']),
 ])
@@ -138,7 +138,7 @@ def test_a_network_of_255_is_refused_with_the_split_that_works(tmp_path):
     with pytest.raises(ShowSourceError) as exc:
         parse_show(path)
     text = str(exc.value)
-    assert "network[0].drones" in text and "255 drones" in text and "at most 254" in text
+    assert "network[1].drones" in text and "255 drones" in text and "at most 254" in text
     assert 'drones = "1-254"' in text and '"255" in another [[network]]' in text
     assert f"{path}:" in text                       # file and line
     # Written as the message says, it parses.
