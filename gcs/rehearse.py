@@ -24,6 +24,7 @@ import asyncio
 import json
 from collections import Counter
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -274,9 +275,7 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
         for f in cfg.faults:
             if f.split(":", 1)[0] == str(k):
                 argv += ["--fault", f]
-        # Each drone in its own session: the terminal's Ctrl-C reaches only this process, which lands them.
-        procs.append(subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                      start_new_session=True))
+        procs.append(start_drone(argv))
     stop = asyncio.Event()
     gs_task = asyncio.create_task(gs.run(stop))
     status = 0
@@ -375,6 +374,16 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
     if report_path:
         write_atomic(Path(report_path), (json.dumps(report, indent=1) + "\n").encode())
     return (status or (1 if failures else 0)), report
+
+
+def start_drone(argv: list[str]) -> subprocess.Popen:
+    """Start one drone process (`argv`: its `emulate --live` command line).
+
+    In its own session, so the terminal's Ctrl-C reaches only this process, which lands the fleet; told
+    to exit with this process (`--parent-pid`), so no drone outlives a rehearsal killed by SIGKILL.
+    """
+    return subprocess.Popen([*argv, "--parent-pid", str(os.getpid())], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, start_new_session=True)
 
 
 def _reap(procs: list[subprocess.Popen], grace_s: float = 20.0) -> None:

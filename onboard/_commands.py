@@ -54,6 +54,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--anchor", help="live: WALL:UTC seconds shared by a rehearsal's processes (with --speed)")
     p.add_argument("--clock-offset-ms", type=float, default=0.0, help="live: this drone's clock error")
     p.add_argument("--report-file", help="live: JSON report written on exit")
+    p.add_argument("--parent-pid", type=int, metavar="PID",
+                   help="live: stop when process PID ends, even killed (a rehearsal passes its own pid)")
     p.set_defaults(handler=cmd_emulate)
 
     p = sub.add_parser("montecarlo", help="batch runs under random wind and thrust efficiency, worst case named")
@@ -135,6 +137,7 @@ def cmd_emulate(args: argparse.Namespace) -> int:
     if args.live:
         return _live(args, show, cfg)
     from .batch import run_batch
+    from .flown import separation_line
 
     drones = parse_drones(args.drones, show.n_drones)
     report = run_batch(show, drones, cfg)
@@ -156,11 +159,8 @@ def cmd_emulate(args: argparse.Namespace) -> int:
               f"  {v['final_state']}{' (' + causes[-1] + ')' if causes else ''}"
               f"{'' if v['landed_on_pad'] or v['final_state'] != 'landed' else ' OFF PAD'}")
     if report["min_separation_flown_m"] is not None:
-        a, b = report["min_separation_pair"]
-        planned = report["min_separation_planned_m"]
-        print(f"flown separation: {report['min_separation_flown_m']:.2f} m between drones {a} and {b} at "
-              f"t={report['min_separation_t']:.2f} s (true positions; the show's planned minimum "
-              f"{planned:.2f} m, required {show.min_separation_m:g} m)" if planned is not None else "")
+        print(separation_line(report["min_separation_flown_m"], report["min_separation_pair"],
+                              report["min_separation_t"], report["min_separation_planned_m"], show.min_separation_m))
     av = report.get("avoidance")
     if av is not None:
         gave = ", ".join(f"{k} ({v:.1f} s)" for k, v in av["engaged_s"].items()) or "none"
@@ -296,6 +296,6 @@ def _live(args: argparse.Namespace, show, cfg) -> int:
         anchor = (wall, utc)
     asyncio.run(run_live(show, args.drone, args.keys, addrs, cfg, speed=args.speed, state_dir=args.state_dir,
                          anchor=anchor, clock_offset_ms=args.clock_offset_ms, report_file=args.report_file,
-                         bind_host=args.bind))
+                         bind_host=args.bind, parent_pid=args.parent_pid))
     return 0
 

@@ -419,8 +419,9 @@ class LiveDrone:
 async def run_live(show: Show, drone: int, keys_file: str, ground: list[tuple[str, int]], config: FleetConfig,
                    *, speed: float = 1.0, state_dir: str | None = None, stop: asyncio.Event | None = None,
                    anchor: tuple[float, float] | None = None, clock_offset_ms: float = 0.0,
-                   report_file: str | None = None, bind_host: str | None = None) -> None:
-    """Run one live drone until interrupted (or `stop` is set).
+                   report_file: str | None = None, bind_host: str | None = None,
+                   parent_pid: int | None = None) -> None:
+    """Run one live drone until interrupted (or `stop` is set, or `parent_pid` dies).
 
     Args:
         show: compiled show.
@@ -435,9 +436,16 @@ async def run_live(show: Show, drone: int, keys_file: str, ground: list[tuple[st
         clock_offset_ms: this drone's clock error.
         report_file: where to write `LiveDrone.report()` on exit (durably, mode 0600).
         bind_host: the drone's local address (None: all interfaces).
+        parent_pid: the process that started this one (a rehearsal): its death, even by SIGKILL, stops
+            the drone (`onboard.parent`: the kernel's parent-death signal, and a watch of the parent pid).
     """
     import json
     import signal
+
+    from .parent import parent_gone, set_parent_death_signal, watch_parent
+
+    if parent_pid is not None:
+        set_parent_death_signal(signal.SIGTERM)
 
     now = time.time()
     wall, utc = anchor or (now, now)
@@ -451,7 +459,16 @@ async def run_live(show: Show, drone: int, keys_file: str, ground: list[tuple[st
             loop.add_signal_handler(sig, stop.set)
         except (NotImplementedError, RuntimeError):
             pass
-    await live.run(stop)
+    watch = None
+    if parent_pid is not None:
+        if parent_gone(parent_pid):                  # it died before the death signal was asked for
+            stop.set()
+        watch = asyncio.create_task(watch_parent(parent_pid, stop))
+    try:
+        await live.run(stop)
+    finally:
+        if watch is not None:
+            watch.cancel()
     if report_file:
         from link.files import write_private_atomic
 
