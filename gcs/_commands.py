@@ -212,6 +212,7 @@ def cmd_rehearse(args: argparse.Namespace) -> int:
     import time
 
     from link.air import parse_link_fault
+    from onboard.flown import separation_line
 
     from .rehearse import RehearsalConfig, check_fault, load_faults, rehearse
 
@@ -244,10 +245,9 @@ def cmd_rehearse(args: argparse.Namespace) -> int:
     print(f"path-start spread {spread:.2f} ms; emulation lag behind the clock at most "
           f"{report['max_lag_ms']:.0f} ms (simulated)" if spread is not None else "no path start recorded")
     if report["min_separation_flown_m"] is not None:
-        pair, t = report["min_separation_pair"], report.get("min_separation_t")
-        print(f"closest approach flown: {report['min_separation_flown_m']:.2f} m (drones {pair[0]} and {pair[1]}"
-              + (f" at t={t:.1f} s" if t is not None else "") + f"; planned {report['min_separation_planned_m']:.2f} m, "
-              f"safety.min_separation {report['min_separation_required_m']:g} m)")
+        print(separation_line(report["min_separation_flown_m"], report["min_separation_pair"],
+                              report.get("min_separation_t"), report["min_separation_planned_m"],
+                              report["min_separation_required_m"]))
     if report.get("clock_offset_error_ms") is not None:
         rtt = max(v["clock_sync_rtt_ms"] for v in report["drones"].values() if v.get("clock_sync_rtt_ms") is not None)
         print(f"clock sync: each drone's offset measured within {report['clock_offset_error_ms']:.2f} ms of its "

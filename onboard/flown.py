@@ -102,3 +102,20 @@ def separation_failure(required_m: float, flown_m: float | None, pair: tuple[int
     return (f"drones {pair[0]} and {pair[1]} flew {flown_m:.2f} m apart at t={t_s:.1f} s, below "
             f"{limit:.2f} m (safety.min_separation {required_m:g} m less the {TRACKING_ALLOWANCE_M:g} m tracking "
             f"allowance, at least half of it)")
+
+
+def separation_line(flown_m: float, pair: tuple[int, int], t_s: float | None, planned_m: float | None,
+                    required_m: float) -> str:
+    """The summary line of a run's flown separation, one wording for `emulate --batch` and `rehearse`.
+
+    Args:
+        flown_m: closest approach flown, m (true positions).
+        pair: the two drones.
+        t_s: show time of it, s (None: unknown).
+        planned_m: the compiled show's closest approach, m (None: not known).
+        required_m: the show's `safety.min_separation`, m.
+    """
+    at = f" at t={t_s:.2f} s" if t_s is not None else ""
+    planned = f"planned minimum {planned_m:.2f} m, " if planned_m is not None else ""
+    return (f"flown separation: {flown_m:.2f} m between drones {pair[0]} and {pair[1]}{at} "
+            f"(true positions; {planned}safety.min_separation {required_m:g} m)")

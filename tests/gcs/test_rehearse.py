@@ -63,7 +63,7 @@ def test_short_show_every_drone_lands_on_its_pad(short_source, tmp_path):
         assert not any(e["mode"] in ("safety_landing", "safety_descending", "terminated") for e in v["events"])
         assert v["rms_error_m"] < 0.3 and v["max_error_m"] < 1.0
     assert rep["failures"] == []                      # among them: flown separation above the limit
-    assert "closest approach flown:" in res.stdout
+    assert "flown separation: " in res.stdout
     assert rep["min_separation_flown_m"] >= max(rep["min_separation_required_m"] - 1.0,
                                                 rep["min_separation_required_m"] / 2)
     # Nothing wrong, nothing flagged (a checkout with uncommitted changes flies "firmware dirty").
