@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import ast
 import copy
+import os
 import subprocess
 import sys
 import time
@@ -107,6 +108,8 @@ def main() -> int:
     parser.add_argument("module")
     parser.add_argument("--functions", help="comma-separated function names (default: the whole module)")
     parser.add_argument("--limit", type=int, default=0, help="at most this many mutants (0: all)")
+    parser.add_argument("--skip", type=int, default=0, help="skip the first this many mutants")
+    parser.add_argument("--timeout", type=float, default=900.0, help="wall seconds a test run may take")
     args = parser.parse_args(argv[:cut])
     test_cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *argv[cut + 1:]]
     path = Path(args.module)
@@ -116,10 +119,20 @@ def main() -> int:
     t0 = time.time()
     try:
         for i, (desc, text) in enumerate(mutants(original, names)):
-            if args.limit and i >= args.limit:
+            if i < args.skip:
+                continue
+            if args.limit and i >= args.skip + args.limit:
                 break
             path.write_text(text)
-            res = subprocess.run(test_cmd, capture_output=True, text=True)
+            try:
+                # No bytecode written: a mutant of the same size written within the same second as the
+                # last one must not run from a stale cache.
+                res = subprocess.run(test_cmd, capture_output=True, text=True, timeout=args.timeout,
+                                     env={**os.environ, "PYTHONDONTWRITEBYTECODE": "1"})
+            except subprocess.TimeoutExpired:              # a mutant that hangs the tests is caught by them
+                killed += 1
+                print(f"killed   {path}: {desc} (timed out)", flush=True)
+                continue
             if res.returncode == 0:
                 survived.append(desc)
                 print(f"SURVIVED {path}: {desc}", flush=True)

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from onboard.detection import (DISAGREE_MPS2, DISAGREE_SAMPLES, STUCK_SAMPLES, GpsMonitor, ImuMonitor, silent,
                                zero_variance)
 from onboard.params import G
-from onboard.sensors import FIX_3D, FIX_RTK
+from onboard.sensors import FIX_3D, FIX_NONE, FIX_RTK
 
 REST = np.array([0.0, 0.0, G])
 
@@ -106,6 +106,9 @@ def test_gps_monitor_from_fix_age_type_and_rejections():
     assert g.rejected.tolist() == [1, 0, 6]               # an accepted fix clears the count
     g.rtk_fix(2.6, no, rtk, np.full(3, 9.0), np.full(3, 9.0), yes)     # nothing arrived: nothing changes
     assert g.rejected.tolist() == [1, 0, 6] and (g.eph == 0.01).all()
+    # The backup receiver: only a solution that arrived, and at least a 3-D fix, refreshes it.
+    g.backup_fix(3.0, np.array([False, True, True]), np.array([FIX_3D, FIX_3D, FIX_NONE]))
+    assert g.backup_at.tolist() == [1.0, 3.0, 1.0]
 
 
 def test_watchdog_boundary():

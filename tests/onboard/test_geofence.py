@@ -58,7 +58,10 @@ def _first_outside(trace, k, box):
 def test_breaches_take_their_precautions_within_the_confirmation_window(tight_show):
     gf = tight_show.geofence
     f, trace = _fly(tight_show, ["1:gust=[32,0,0]@20", "2:gust=[0,0,30]@20"], 30.0)
-    window = (CONFIRM_SAMPLES - 1) / RATE_HZ, (CONFIRM_SAMPLES + 1) / RATE_HZ + 0.02
+    # The paper's 5 samples at 10 Hz: the 10 Hz check that first sees the estimate outside comes 0 to 4
+    # control steps (0.08 s) after it left, and confirms 4 checks later.
+    assert (CONFIRM_SAMPLES, RATE_HZ) == (5, 10.0)
+    window = 0.4 - 1e-6, 0.48 + 1e-6
     # Drone 1, blown sideways: soft fence -> return home, then the hard fence -> terminated.
     ev = {e["mode"]: e for e in f.events[0] if e["mode"] in ("return_home", "terminated")}
     assert ev["return_home"]["cause"] == "soft geofence breached"
@@ -83,7 +86,7 @@ def test_a_short_excursion_is_not_a_breach(tight_show):
     from onboard.geofence import update_counts
 
     counts = np.zeros(1, dtype=int)
-    for out in [True] * (CONFIRM_SAMPLES - 1) + [False] + [True] * (CONFIRM_SAMPLES - 1):
+    for out in [True] * 4 + [False] + [True] * 4:
         counts, confirmed = update_counts(counts, np.array([out]))
         assert not confirmed.any()
     counts, confirmed = update_counts(counts, np.array([True]))
