@@ -21,6 +21,7 @@ autopilot finds out from its own data (`detection`), as a real one would.
 | gust=[vx,vy,vz] | extra wind for 5 s (default [3,0,0]) | (the drone is pushed) |
 | thrust_loss=ALPHA | thrust efficiency from then on (default 0.7) | (the drone sags) |
 | clock_offset=MS | MS added to the drone's UTC (default 50) | (its clock is off) |
+| attitude_upset=DEG | a blow (a propeller strike, a bird) rolls the airframe by DEG (default 60) at once; the attitude loop then recovers | its attitude estimate |
 | stuck=S | the mission stalls: the drone stops where it is and holds S s (default 20), then flies on along its show | (it is off its plan) |
 """
 
@@ -34,7 +35,7 @@ from .errors import FaultSpecError
 
 FAULT_NAMES = ("gps_loss", "rtk_loss", "rtk_jump", "imu1_fail", "imu1_bias", "imu_both_fail", "imu_stuck",
                "battery_low", "battery_critical", "link_loss", "rc_loss", "highlevel_crash", "hl_sensor_stuck",
-               "lowlevel_lockup", "gust", "thrust_loss", "clock_offset", "stuck")
+               "lowlevel_lockup", "gust", "thrust_loss", "clock_offset", "attitude_upset", "stuck")
 
 
 @dataclass(frozen=True)
@@ -47,7 +48,7 @@ class Fault:
     t_s: float
     """Show time it strikes, s."""
     value: tuple[float, ...] = ()
-    """Parameter: the gust vector, the thrust efficiency or the clock offset in ms."""
+    """Parameter: the gust vector, the thrust efficiency, the clock offset in ms or the upset in degrees."""
 
 
 _SPEC = re.compile(r"^(\d+):([a-z0-9_]+)(?:=([^@]+))?@([-+0-9.eE]+)$")
@@ -70,7 +71,7 @@ def parse_fault(text: str) -> Fault:
     except ValueError:
         raise FaultSpecError(f"--fault {text!r}: time {t!r} is not a number") from None
     defaults = {"gust": (3.0, 0.0, 0.0), "thrust_loss": (0.7,), "clock_offset": (50.0,), "rtk_jump": (3.0, 0.0, 0.0),
-                "imu1_bias": (3.0,),
+                "imu1_bias": (3.0,), "attitude_upset": (60.0,),
                 "stuck": (20.0,)}
     if value is None:
         vals = defaults.get(name, ())

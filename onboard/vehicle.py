@@ -639,6 +639,10 @@ class Fleet:
                 self.alpha[k] = f.value[0] * self.airframe.mass_ratio[k]
             elif f.name == "clock_offset":
                 self.clock_off[k] += f.value[0] / 1000.0
+            elif f.name == "attitude_upset":
+                # An impulse the first-order attitude loop (NMPC paper, section 5: phi' = (K phi_ref - phi) /
+                # tau) has no rate state for: the roll angle itself jumps, then decays back to the command.
+                self.x[k, 6] += math.radians(f.value[0])
             elif f.name == "stuck":
                 self.stuck_at[k] = self.kf_x[k, 0:3]
                 self.stuck_until[k] = self.t + f.value[0]
