@@ -413,15 +413,44 @@ def test_each_cause_alone_in_a_healthy_fleet(matrix_show, drone):
 
 
 def test_a_drone_that_cannot_follow_its_path_lands(matrix_show):
-    # 40 % of its thrust left: it sinks away from its path; 5 m of error for 5 samples (0.5 s) lands it.
+    # 40 % of its thrust left: it sinks away from its path; 5 m of error on 5 samples of the 10 Hz check
+    # lands it. The error of a control step is checked at the next 10 Hz step (1 to 5 steps later), the
+    # fifth sample 4 checks after that: 0.42-0.50 s after the error first exceeded the limit.
     t1 = 1000.0
     f = Fleet(matrix_show, [6], FleetConfig(seed=5, faults=(parse_fault("6:thrust_loss=0.4@20"),)), t1,
               t1 + matrix_show.segments.takeoff_end_s)
+    first_over = None
     while f.show_time_of(f.t) < 30.0 and MODES[f.mode[0]] != "safety_landing":
+        t = f.show_time_of(f.t)
         f.step()
+        if first_over is None and MODES[f.mode[0]] == "path" and f.track_err[0] > f.cfg.control.tracking_error_limit_m:
+            first_over = t
     got = [e for e in f.events[0] if e["mode"] == "safety_landing"]
     assert got and got[0]["cause"] == "tracking error over the limit", f.events[0]
-    assert 20.5 <= got[0]["t"] <= 30.0
+    assert first_over is not None and 20.0 < first_over
+    assert 0.42 - 1e-6 <= got[0]["t"] - first_over <= 0.50 + 1e-6, (got[0], first_over)
+
+
+@pytest.mark.parametrize("deg", [60.0, 20.0])
+def test_an_attitude_upset_beyond_45_deg_lands_the_drone_at_once(matrix_show, deg):
+    # A blow rolls the airframe: beyond the 45 deg attitude limit the check of that same control step
+    # lands it (7.2.2); an upset the limit allows changes nothing, but it did tilt the drone.
+    t1, t_fault = 1000.0, 25.0
+    f = Fleet(matrix_show, [6], FleetConfig(seed=5, faults=(parse_fault(f"6:attitude_upset={deg:g}@{t_fault:g}"),)),
+              t1, t1 + matrix_show.segments.takeoff_end_s)
+    tilt = 0.0
+    while f.show_time_of(f.t) < t_fault + 1.0:
+        f.step()
+        if f.show_time_of(f.t) > t_fault - 1.0:
+            tilt = max(tilt, float(np.degrees(np.abs(f.x[0, 6:8])).max()))
+    got = [e for e in f.events[0] if e["mode"] in PRECAUTIONS]
+    assert any(e["cause"] == "fault attitude_upset" for e in f.events[0])
+    if deg > 45.0:
+        assert [(e["mode"], e["cause"]) for e in got] == [("safety_landing", "attitude beyond 45 deg")], f.events[0]
+        assert 0.0 <= got[0]["t"] - t_fault <= 0.02 + 1e-6
+    else:
+        assert got == [], f.events[0]
+        assert deg - 10.0 < tilt < 45.0              # the upset happened, within the limit
 
 
 @pytest.mark.parametrize("kind", ["return_home", "land"])
@@ -559,3 +588,4 @@ def test_tight_show_in_4_mps_wind_keeps_three_quarters_of_the_separation(walls_t
             assert v["final_state"] == "landed" and v["landed_on_pad"], (k, v["events"])
         if int(k) in home:
             assert any(e["mode"] == "return_home" for e in v["events"])
+
