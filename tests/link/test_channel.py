@@ -207,3 +207,29 @@ def test_keys_stay_out_of_reprs():
         text = repr(obj)
         assert "000102" not in text and "KKKK" not in text and "SALT" not in text and "00112233" not in text
     assert repr(drone) == "SecureChannel(sender=7, peer=0, session=s, <keys hidden>)"
+
+
+def test_the_protocols_numbers_are_the_documented_ones():
+    # The wire format is a specification (the module docstring, docs/link-protocol.md): its numbers are literals
+    # here, not read back from the code under test.
+    from link import channel as ch
+
+    assert (ch.VERSION, ch.TYPE_INIT, ch.TYPE_RESPONSE, ch.TYPE_COOKIE, ch.TYPE_HINT, ch.TYPE_DATA) == (
+        2, 1, 2, 3, 4, 5)
+    assert (ch.PREFIX_BYTES, DATA_HEADER_BYTES, ch.MAX_DATAGRAM, ch.GROUND_ID) == (4, 16, 1400, 0)
+    assert (WINDOW, MAX_COUNTER) == (1024, 2 ** 64 - 1)
+    assert FRESH != DUPLICATE
+
+
+def test_the_window_is_1024_counters_and_the_counter_stops_at_two_to_the_64_minus_one():
+    w = ReplayWindow(1)
+    w.commit(5000, 0)
+    assert w.classify(5000 - 1023, 0) == FRESH
+    with pytest.raises(ReplayError, match="too old"):
+        w.classify(5000 - 1024, 0)
+    assert w.classify(5001, 0) == FRESH and w.classify(4999, 0) != DUPLICATE
+    c = SendCounter()
+    c.value = 2 ** 64 - 2
+    assert c.next() == 2 ** 64 - 1
+    with pytest.raises(OverflowError):
+        c.next()
