@@ -109,17 +109,23 @@ def main() -> int:
     parser.add_argument("--functions", help="comma-separated function names (default: the whole module)")
     parser.add_argument("--limit", type=int, default=0, help="at most this many mutants (0: all)")
     parser.add_argument("--skip", type=int, default=0, help="skip the first this many mutants")
+    parser.add_argument("--only", help="comma-separated mutant numbers (from 0, in the order listed) to run")
+    parser.add_argument("--list", action="store_true", help="list the mutants with their numbers and stop")
     parser.add_argument("--timeout", type=float, default=900.0, help="wall seconds a test run may take")
     args = parser.parse_args(argv[:cut])
     test_cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *argv[cut + 1:]]
     path = Path(args.module)
     original = path.read_text()
     names = set(args.functions.split(",")) if args.functions else None
+    only = {int(k) for k in args.only.split(",")} if args.only else set()
     killed, survived = 0, []
     t0 = time.time()
     try:
         for i, (desc, text) in enumerate(mutants(original, names)):
-            if i < args.skip:
+            if args.list:
+                print(f"{i:4d} {desc}")
+                continue
+            if i < args.skip or (args.only and i not in only):
                 continue
             if args.limit and i >= args.skip + args.limit:
                 break
@@ -141,6 +147,8 @@ def main() -> int:
                 print(f"killed   {path}: {desc}", flush=True)
     finally:
         path.write_text(original)
+    if args.list:
+        return 0
     total = killed + len(survived)
     print(f"{path}: {killed} of {total} mutants killed, {len(survived)} survived ({time.time() - t0:.0f} s)")
     return 0

@@ -27,8 +27,13 @@ Three departures from the paper, each because the real sensors demand it:
 - Innovation gating: an update whose normalised innovation squared
   y~^T S^-1 y~ exceeds the chi-square quantile of its dimension at
   p = 0.001 (`CHI2_GATE`: 22.46 for six measurements, 16.27 for three) is
-  rejected (a multipath jump, a wrong fix). The caller counts rejections in
-  a row (`detection.GpsMonitor`).
+  rejected (a wrong fix). The caller counts rejections in a row
+  (`detection.GpsMonitor`).
+- Multipath: a fix taken as current carries the latency's bias (about -v L),
+  which the gate excuses by widening R with v^2 L^2, wide enough at 2-3 m/s
+  to let a 0.5 m jump through. A jump is a step in the fix sequence that the
+  estimate did not make (`fix_steps`, where that bias cancels); the caller
+  rejects the fixes from such a step until the sequence steps back.
 - Latency: an RTK fix describes the vehicle `rtk_latency_s` ago, so its
   innovation is taken against the estimate of that instant (kept by the
   caller) and the correction applied to the present estimate (the standard
@@ -238,3 +243,29 @@ def kf_update_gated(x: np.ndarray, p: np.ndarray, y: np.ndarray, rows: np.ndarra
     x, p = x.copy(), p.copy()
     x[taken], p[taken] = xs, ps
     return x, p, taken
+
+
+
+def nis(d: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """Normalised squares d^T cov^-1 d per drone: (N, m) differences, (N, m, m) covariances -> (N,)."""
+    sol = np.linalg.solve(cov, d[:, :, None])[:, :, 0]
+    return np.einsum("ni,ni->n", d, sol)
+
+
+def fix_steps(y: np.ndarray, y_prev: np.ndarray, x: np.ndarray, x_prev: np.ndarray) -> np.ndarray:
+    """How much each RTK position fix moved beyond what the estimate moved since the previous fix.
+
+    The paper's filter takes each fix as current (eqs. 5-10), so the fix of a moving drone, `L` old,
+    sits about v L behind it: a bias, not noise, that an innovation gate can only excuse by widening
+    (R + v^2 L^2 lets a 0.5 m multipath jump through at 2-3 m/s). Between two fixes that bias hardly
+    changes (both are L old), so a multipath jump shows as a step in this difference, at its start and
+    at its end, whatever the speed.
+
+    Args:
+        y, y_prev: (N, 3) this fix's and the previous fix's position, m.
+        x, x_prev: (N, 3) the estimate now and just after the previous fix, m.
+
+    Returns:
+        (N, 3) the unexplained step, m.
+    """
+    return (y - y_prev) - (x - x_prev)

@@ -54,7 +54,8 @@ from choreography.showfile import POLY_ORDER, Show, route_trajectory
 from .battery import step_battery
 from .detection import STUCK_SAMPLES, GpsMonitor, ImuMonitor, count_repeats, silent
 from .dynamics import integrate, rotation, world_to_body
-from .ekf import CHI2_GATE, ZUPT_STD_MPS, filter_noise, kf_init, kf_predict, kf_update, kf_update_gated
+from .ekf import (CHI2_GATE, ZUPT_STD_MPS, filter_noise, fix_steps, kf_init, kf_predict, kf_update,
+                  kf_update_gated, nis)
 from .faults import Fault
 from .flown import FlownSeparation
 from .geofence import CONFIRM_SAMPLES, outside, update_counts
@@ -74,6 +75,9 @@ HEADING_TOLERANCE_DEG = 0.5
 MODES = ("standby", "takeoff", "rendezvous", "hold", "path", "return_home", "land", "landed",
          "safety_landing", "safety_descending", "terminated", "position_hold")
 M = {name: i for i, name in enumerate(MODES)}
+JUMP_FLOOR_M = 0.02
+"""The estimate's own motion error between two RTK fixes (0.1 s of IMU propagation), m: the floor of the
+multipath step test's noise."""
 RANK = {"return_home": 1, "safety_landing": 2, "safety_descending": 2, "terminated": 3}
 _AIRBORNE = {M["takeoff"], M["rendezvous"], M["hold"], M["path"], M["return_home"], M["land"],
              M["safety_landing"], M["safety_descending"], M["terminated"], M["position_hold"]}
@@ -237,6 +241,12 @@ class Fleet:
         self.kf_p = np.repeat(np.diag(self.kf_p0)[None], n, axis=0)
         self._kf_lag = max(0, int(round(s.rtk_latency_s / self.dt_ctrl))) if s.rtk_latency_compensated else 0
         self._kf_hist: list[np.ndarray] = []
+        self.fix_prev_y = np.zeros((n, 3))
+        """(N, 3) the last RTK fix's position, m, and the estimate just after it (`fix_prev_x`)."""
+        self.fix_prev_x = np.zeros((n, 3))
+        self.fix_prev_ok = np.zeros(n, dtype=bool)
+        self.jump_offset = np.zeros((n, 3))
+        """(N, 3) the multipath offset the fix sequence has stepped by and not stepped back from, m."""
         self.start_est = np.zeros((n, 3))
         """(N, 3) estimated position at t1: where the take-off's offset adjustment starts from."""
         self.integral = np.zeros((n, 3))
@@ -705,20 +715,46 @@ class Fleet:
             speed2 = np.sum(kx[:, 3:6] ** 2, axis=1, keepdims=True)
             r = self.kf_r + np.concatenate([speed2 * dt_fix ** 2 * np.ones((1, 3)),
                                             np.full((n, 3), (3.0 * dt_fix) ** 2)], axis=1)
-            kx, kp, taken = kf_update_gated(kx, kp, y, np.arange(6), r, fixed & self.kf_valid,
-                                            gate=CHI2_GATE[6], x_then=then)
+            cand = fixed & self.kf_valid
+            # Multipath (`ekf.fix_steps`): a step in the fix sequence that the estimate did not make opens
+            # an offset; a step back closes it. While an offset is open the fixes are rejected (and count
+            # towards `rtk_reject_limit`). The steps' noise: both fixes' noise, the latency jitter along the
+            # velocity (rank one), the estimate's own motion error over the interval.
+            seq = cand & self.fix_prev_ok
+            if seq.any():
+                v = kx[seq, 3:6]
+                cov = np.zeros((len(v), 3, 3))
+                cov[:] = np.diag(2.0 * self.kf_r[0:3] + JUMP_FLOOR_M ** 2)
+                jitter2 = 2.0 * (s.rtk_latency_jitter_s + self.dt_ctrl / 2) ** 2 / 3.0
+                cov += jitter2 * v[:, :, None] * v[:, None, :]
+                step = fix_steps(rtk.p[seq], self.fix_prev_y[seq], kx[seq, 0:3], self.fix_prev_x[seq])
+                jumped = nis(step, cov) > CHI2_GATE[3]
+                off = self.jump_offset[seq] + np.where(jumped[:, None], step, 0.0)
+                closed = nis(off, 2.0 * cov) <= CHI2_GATE[3]
+                self.jump_offset[seq] = np.where(closed[:, None], 0.0, off)
+                still = np.zeros(n, dtype=bool)
+                still[seq] = ~closed
+                cand = cand & ~still
+            kx, kp, taken = kf_update_gated(kx, kp, y, np.arange(6), r, cand, gate=CHI2_GATE[6], x_then=then)
+            seen = fixed & self.kf_valid
+            self.fix_prev_y[seen], self.fix_prev_x[seen] = rtk.p[seen], kx[seen, 0:3]
+            self.fix_prev_ok |= seen
             if new.any():                                      # eq. 10: x(-1) from the first fix
                 x0, p0 = kf_init(rtk.p[new], rtk.v[new], self.dt_ctrl, self.kf_p0)
                 kx[new], kp[new] = x0, p0
                 for h in self._kf_hist:
                     h[new] = x0
                 self.kf_valid |= new
+                self.fix_prev_y[new], self.fix_prev_x[new] = rtk.p[new], x0[:, 0:3]
+                self.jump_offset[new] = 0.0
+                self.fix_prev_ok |= new
             self.gps_mon.rtk_fix(now, rtk.has, rtk.fix_type, rtk.eph, rtk.epv, taken | new)
             # A parked drone whose filter keeps rejecting fixes (it landed with its estimate off, and the
             # zero-velocity updates keep the covariance small) starts again from the next fix (eq. 10).
             reset = grounded & (self.gps_mon.rejected >= cfg.control.rtk_reject_limit)
             if reset.any():
                 self.kf_valid[reset] = False
+                self.fix_prev_ok[reset] = False
                 self.gps_mon.rejected[reset] = 0
         backup = sen.backup()
         if backup.has.any():

@@ -589,3 +589,20 @@ def test_tight_show_in_4_mps_wind_keeps_three_quarters_of_the_separation(walls_t
         if int(k) in home:
             assert any(e["mode"] == "return_home" for e in v["events"])
 
+
+def test_a_multipath_jump_at_speed_is_rejected_not_taken(show):
+    # The fix of a drone climbing at 2.5 m/s is 0.1 s old: 0.25 m behind it, a bias the gate must not
+    # excuse as noise on every axis (it once let a 0.6 m jump through at that speed). A 0.6 m jump that
+    # stays is rejected fix after fix: RTK invalid after 20 of them (2 s), return home.
+    t = np.arange(0.0, 60.0, 0.1)
+    speed = np.linalg.norm(show.trajectories[10].evaluate(t, 1), axis=1)
+    fast = next(i for i in range(len(t)) if (speed[i:i + 25] >= 2.0).all())
+    t_fault = round(float(t[fast]) + 0.2, 1)
+    t1 = 1000.0
+    f = Fleet(show, [11], FleetConfig(seed=5, faults=(parse_fault(f"11:rtk_jump=[0.6,0,0]@{t_fault:g}"),)), t1,
+              t1 + show.segments.takeoff_end_s)
+    while f.show_time_of(f.t) < t_fault + 2.5:
+        f.step()
+    got = [e for e in f.events[0] if e["mode"] in PRECAUTIONS]
+    assert [(e["mode"], e["cause"]) for e in got] == [("return_home", "RTK lost: backup GPS took over")], f.events[0]
+    assert 1.85 <= got[0]["t"] - t_fault <= 2.12

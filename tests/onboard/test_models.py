@@ -363,3 +363,29 @@ def test_paper_initial_covariance_and_a_given_one():
     assert np.allclose(x[:, 0:3], 1.0) and np.allclose(np.diag(p[0])[0:3], 0.0)     # eq. 10 as written
     _, p = kf_init(np.ones((1, 3)), np.zeros((1, 3)), 0.02, np.arange(1.0, 10.0))
     assert np.allclose(np.diag(p[0]), np.arange(1.0, 10.0))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2 ** 32 - 1), st.floats(0.0, 6.0), st.floats(0.3, 2.0))
+def test_the_fix_step_cancels_the_latency_bias_and_shows_a_jump(seed, speed, jump):
+    from onboard.ekf import fix_steps, nis
+
+    rng = np.random.default_rng(seed)
+    y_prev, x_prev = rng.normal(0, 10, (4, 3)), rng.normal(0, 10, (4, 3))
+    motion = rng.normal(0, 1, (4, 3))
+    # Both fixes sit v L behind the drone (0.1 s at `speed`): the step does not see it.
+    bias = rng.normal(0, 1, (4, 3))
+    bias *= speed * 0.1 / np.linalg.norm(bias, axis=1, keepdims=True)
+    clean = fix_steps(y_prev + motion + bias, y_prev + bias, x_prev + motion, x_prev)
+    assert np.allclose(clean, 0.0, atol=1e-9)
+    # A multipath jump on this fix only: the whole jump, whatever the speed.
+    j = rng.normal(0, 1, (4, 3))
+    j *= jump / np.linalg.norm(j, axis=1, keepdims=True)
+    step = fix_steps(y_prev + motion + bias + j, y_prev + bias, x_prev + motion, x_prev)
+    assert np.allclose(step, j)
+    cov = np.repeat((0.05 ** 2 * np.eye(3))[None], 4, axis=0)
+    assert np.allclose(nis(step, cov), jump ** 2 / 0.05 ** 2)
+    full = rng.normal(0, 1, (4, 3, 3))
+    full = full @ np.swapaxes(full, 1, 2) + np.eye(3)
+    want = [float(step[k] @ np.linalg.inv(full[k]) @ step[k]) for k in range(4)]
+    assert np.allclose(nis(step, full), want)
