@@ -233,3 +233,13 @@ def test_the_window_is_1024_counters_and_the_counter_stops_at_two_to_the_64_minu
     assert c.next() == 2 ** 64 - 1
     with pytest.raises(OverflowError):
         c.next()
+
+
+def test_open_defaults_to_link_0_and_a_counter_seen_again_on_a_link_skips_nothing():
+    drone, ground = _pair(n_links=2)
+    dg = drone.seal(b"x")
+    assert ground.open(dg)[0] == FRESH                       # link 0 by default
+    with pytest.raises(ReplayError, match="already seen on link 0"):
+        ground.open(dg, 0)
+    assert ground.open(dg, 1)[0] == DUPLICATE
+    assert ground.note_link(5, 0) == 4 and ground.note_link(5, 0) == 0 and ground.note_link(4, 0) == 0
