@@ -42,7 +42,9 @@ MATRIX = {
     12: ("thrust_loss=0.8", "landed", []),
     13: ("clock_offset=100", "landed", []),
     14: ("lowlevel_lockup", "terminated", [("terminated", "low-level autopilot locked up (watchdog)", 0.3, 0.34)]),
-    15: ("hl_sensor_stuck", "safety_landing", [("safety_landing", "high-level sensor reading stuck", 0.06, 0.12)]),
+    # Stuck: the step the fault strikes (0-0.02 s after its time) repeats the last input; 5 equal readings
+    # (4 repeats) 3 steps later.
+    15: ("hl_sensor_stuck", "safety_landing", [("safety_landing", "high-level sensor reading stuck", 0.06, 0.08)]),
     16: ("rtk_jump", "landed", [("return_home", "RTK lost: backup GPS took over", 1.85, 2.12)]),
 }
 T_BIAS = 44.0
