@@ -23,6 +23,7 @@ import copy
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -113,7 +114,11 @@ def main() -> int:
     parser.add_argument("--list", action="store_true", help="list the mutants with their numbers and stop")
     parser.add_argument("--timeout", type=float, default=900.0, help="wall seconds a test run may take")
     args = parser.parse_args(argv[:cut])
-    test_cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *argv[cut + 1:]]
+    # A base directory of its own: pytest prunes old numbered temporary directories, and another pytest run on
+    # the machine must not remove this one's (a mutant "killed" by a missing file would be a false kill).
+    base = Path(tempfile.mkdtemp(prefix="mutate-"))
+    test_cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", f"--basetemp={base}/run",
+                *argv[cut + 1:]]
     path = Path(args.module)
     original = path.read_text()
     names = set(args.functions.split(",")) if args.functions else None
@@ -144,7 +149,9 @@ def main() -> int:
                 print(f"SURVIVED {path}: {desc}", flush=True)
             else:
                 killed += 1
-                print(f"killed   {path}: {desc}", flush=True)
+                # The first failure's line, so that each kill can be checked to be the test's verdict.
+                why = next((ln for ln in res.stdout.splitlines() if ln.startswith(("FAILED", "ERROR"))), "")
+                print(f"killed   {path}: {desc}  [{why[:150]}]", flush=True)
     finally:
         path.write_text(original)
     if args.list:
