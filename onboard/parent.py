@@ -68,7 +68,13 @@ def parent_gone(parent_pid: int) -> bool:
 
 
 async def watch_parent(parent_pid: int, stop: asyncio.Event, every_s: float = WATCH_S) -> None:
-    """Set `stop` as soon as `parent_pid` is no longer our parent; return when `stop` is set."""
+    """Set `stop` as soon as `parent_pid` is no longer our parent; return when `stop` is set.
+
+    Args:
+        parent_pid: the process that started this one.
+        stop: the drone's stop event.
+        every_s: wall seconds between two looks.
+    """
     while not stop.is_set():
         if parent_gone(parent_pid):
             stop.set()

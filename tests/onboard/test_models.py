@@ -356,6 +356,15 @@ def test_gated_update_uses_the_estimate_of_the_measurements_instant_and_per_dron
     assert x2[1, 0] == pytest.approx(1.0, abs=1e-6)
     x3, _, taken = kf_update_gated(x, p, y, np.arange(3), r, np.array([True, False]), gate=16.27)
     assert taken.tolist() == [False, False] and np.array_equal(x3, x)     # innovation 1 m at sigma 0.1: rejected
+    # One call, three drones: one taken, one rejected, one without a fix; each gets only its own verdict.
+    x = np.zeros((3, 9))
+    p = np.repeat(np.eye(9)[None] * 0.01, 3, axis=0)
+    y = np.array([[0.05, 0.0, 0.0], [2.0, 0.0, 0.0], [0.05, 0.0, 0.0]])
+    x4, p4, taken = kf_update_gated(x, p, y, np.arange(3), np.full(3, 0.01), np.array([True, True, False]),
+                                    gate=16.27)
+    assert taken.tolist() == [True, False, False]
+    assert 0.0 < x4[0, 0] < 0.05 and p4[0, 0, 0] < 0.01           # pulled towards its fix, more certain
+    assert np.array_equal(x4[1:], x[1:]) and np.array_equal(p4[1:], p[1:])
 
 
 def test_paper_initial_covariance_and_a_given_one():
