@@ -187,9 +187,27 @@ class GroundStation:
         if cmd is None or messages is None:
             return ()
         again = tuple(n for n in cmd.drones if n not in cmd.acks)
+        cmd.note_repeat(again)
         for n in again:
             self.endpoint.send(n, messages(n))
         return again
+
+    def repeat_due(self) -> list[tuple[int, tuple[int, ...]]]:
+        """Send again every command some drone has not answered `orders.REPEAT_AFTER_S` after it was last
+        sent, at most `orders.REPEATS` times (`FleetRegistry.due_repeats`); run at every update.
+
+        Returns:
+            [(sequence number, the drones it went to again)].
+        """
+        done = []
+        for seq, drones in self.registry.due_repeats():
+            messages = self._sent.get(seq)
+            if messages is None:
+                continue
+            for n in drones:
+                self.endpoint.send(n, messages(n))
+            done.append((seq, drones))
+        return done
 
     @property
     def url(self) -> str | None:
@@ -221,7 +239,8 @@ class GroundStation:
             self._build_gui()
 
     async def run(self, stop: asyncio.Event) -> None:
-        """Heartbeat the fleet at 1 Hz, redraw at 10 Hz and run the registry's checks until `stop` is set.
+        """Heartbeat the fleet at 1 Hz, redraw at 10 Hz, run the registry's checks and repeat the commands not
+        answered (`repeat_due`) until `stop` is set.
 
         The heartbeat matters: a drone that hears nothing from the GCS for 10 s returns home.
         """
@@ -235,6 +254,7 @@ class GroundStation:
                         self.endpoint.send(n, [beat, d.MAVLink_timesync_message(0, int(self.clock.utc() * 1e9))])
                     next_beat = self.clock.now() + 1.0
                 self.registry.tick(sum(s.rejected_total for s in self.endpoint.receiver.stats))
+                self.repeat_due()
                 self.redraw()
                 await asyncio.sleep(0.1)
         finally:

@@ -33,7 +33,7 @@ import numpy as np
 from link import _dialect as d
 from link.clock import Clock
 
-from .orders import COMMANDS, CommandSpec, PendingCommand
+from .orders import COMMAND_TIMEOUT_S, COMMANDS, CommandSpec, PendingCommand
 
 MODE_NAMES = {getattr(d, n): n[len("NS_MODE_"):].lower() for n in dir(d) if n.startswith("NS_MODE_")
               and n != "NS_MODE_ENUM_END" and isinstance(getattr(d, n), int)}
@@ -350,6 +350,8 @@ class FleetRegistry:
         self._lost: set[int] = set()
         self._rejected_seen = 0
         self._seq = 0
+        self._open: set[int] = set()
+        """Sequence numbers of commands some drone has not answered yet, before their deadline."""
         self._fw_or_show_changed = True
         self._fleet_fw: int | None = None
         self._health_cache: dict[int, Health] = {}
@@ -525,6 +527,7 @@ class FleetRegistry:
         cmd = PendingCommand(self._seq, command, tuple(drones), now, schedule=schedule,
                              effect_after=now if effect_after is None else effect_after)
         self.commands[cmd.seq] = cmd
+        self._open.add(cmd.seq)
         if cmd.spec.ordered:
             # Provisionally the operator's order from now: the drone's status may show the new mode
             # before its acknowledgement arrives, and that must not look like a precaution.
@@ -536,6 +539,31 @@ class FleetRegistry:
                 del self.commands[seq]
         self._event(None, "command", f"{command} sent to {len(drones)} drone(s)")
         return cmd
+
+    def due_repeats(self) -> list[tuple[int, tuple[int, ...]]]:
+        """The commands to send again now, each to its drones that have not answered (`PendingCommand.repeat_due`,
+        the repeats counted); a drone that never answered goes to the event log once.
+
+        Returns:
+            [(sequence number, drones)], oldest command first.
+        """
+        now = self.clock.now()
+        out = []
+        for seq in list(self._open):
+            cmd = self.commands.get(seq)
+            if cmd is None or len(cmd.acks) == len(cmd.drones):
+                self._open.discard(seq)
+                continue
+            again = cmd.repeat_due(now)
+            if again:
+                out.append((seq, again))
+            if now - cmd.sent_at > COMMAND_TIMEOUT_S:
+                self._open.discard(seq)
+                silent = [n for n in cmd.drones if n not in cmd.acks]
+                self._event(None, "command", f"{cmd.command}: never answered by {len(silent)} drone(s) "
+                                             f"({', '.join(map(str, silent[:12]))}{', ...' if len(silent) > 12 else ''})"
+                                             f" after {cmd.rounds} repeat(s)")
+        return sorted(out, key=lambda x: self.commands[x[0]].sent_at)
 
     def tick(self, rejected_total: int) -> None:
         """Periodic checks: drones gone silent, bursts of rejected packets."""

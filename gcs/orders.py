@@ -13,10 +13,15 @@ from dataclasses import dataclass, field
 
 from link import _dialect as d
 
-COMMAND_TIMEOUT_S = 3.0
-"""A drone that has not acknowledged a command this long after it was sent has timed out: its line says
-`no answer in 3 s from ...`. The dashboard does not repeat a command on its own
-(`GroundStation.repeat_unanswered` does, on request); an answer that comes later still counts."""
+REPEAT_AFTER_S = 1.0
+"""A drone that has not acknowledged a command this long after it was last sent it is sent it again, under
+the same sequence number (`GroundStation.repeat_due`; the drone answers a repeat again and obeys once)."""
+REPEATS = 2
+"""...at most this many times."""
+COMMAND_TIMEOUT_S = REPEAT_AFTER_S * (REPEATS + 1)
+"""A drone that has not acknowledged a command this long after it was first sent (3 s: sent at 0, repeated
+at 1 s and 2 s) never answered: its line says `never answered: 1 (drone 3), sent 3 times`. An answer that
+comes later still counts."""
 
 _MODE = {getattr(d, n): n[len("NS_MODE_"):].lower() for n in dir(d) if n.startswith("NS_MODE_")
          and n != "NS_MODE_ENUM_END" and isinstance(getattr(d, n), int)}
@@ -71,6 +76,31 @@ class PendingCommand:
     """Clock time from which the effect is due (the take-off's t1; else when accepted)."""
     schedule: tuple[float, float] | None = None
     """(t1, t2) UTC a take-off proposes; adopted when the first drone accepts it."""
+    repeats: dict[int, int] = field(default_factory=dict)
+    """Drone -> how many times the command was sent to it again (unanswered)."""
+    rounds: int = 0
+    """Automatic repeats made so far (each to the drones unanswered then), at most REPEATS."""
+    resent: int = 0
+    """Repeats sent, all drones together (what a command's line shows may have moved)."""
+
+    def repeat_due(self, now: float) -> tuple[int, ...]:
+        """The drones to send the command to again now, and the repeat counted (empty when none is due).
+
+        A round is due REPEAT_AFTER_S after the previous send (the first at `sent_at`), at most REPEATS
+        rounds, each to the drones that have not answered by then.
+        """
+        if self.rounds >= REPEATS or now < self.sent_at + REPEAT_AFTER_S * (self.rounds + 1):
+            return ()
+        self.rounds += 1
+        again = tuple(n for n in self.drones if n not in self.acks)
+        self.note_repeat(again)
+        return again
+
+    def note_repeat(self, drones) -> None:
+        """Count a repeat sent to these drones."""
+        for n in drones:
+            self.repeats[n] = self.repeats.get(n, 0) + 1
+            self.resent += 1
 
     @property
     def spec(self) -> CommandSpec:
@@ -93,6 +123,8 @@ class PendingCommand:
         inf when nothing more is due: until then, and with no new answer, effect or mode change, its
         line stays as it was."""
         times = [self.sent_at + COMMAND_TIMEOUT_S] if len(self.acks) < len(self.drones) else []
+        if self.rounds < REPEATS and len(self.acks) < len(self.drones):
+            times.append(self.sent_at + REPEAT_AFTER_S * (self.rounds + 1))
         if self.observable:
             due = max(self.effect_after, 0.0)
             times += [max(due, t) + execute_timeout_s for n, t in self.accepted_at.items() if n not in self.executed]
@@ -109,7 +141,8 @@ class PendingCommand:
         Returns:
             dict with `accepted`, `executed`, `pending` (accepted, effect not due or not seen yet),
             `not_executed` [(drone, mode now)], `rejected` [(drone, reason)], `unanswered` [drone]
-            (timed out) and `waiting` [drone] (no answer yet).
+            (never answered: no answer COMMAND_TIMEOUT_S after the first send, repeats included),
+            `waiting` [drone] (no answer yet) and `retried` [drone] (answered, after being sent it again).
         """
         acc = [n for n, (r, _) in self.acks.items() if r == "accepted"]
         rejected = sorted((n, why or r) for n, (r, why) in self.acks.items() if r != "accepted")
@@ -122,7 +155,8 @@ class PendingCommand:
                           if self.observable and now > max(due, self.accepted_at.get(n, due)) + execute_timeout_s)
         pending = sorted(n for n in missing if self.observable and n not in dict(not_exec))
         return {"accepted": sorted(acc), "executed": executed, "pending": pending, "not_executed": not_exec,
-                "rejected": rejected, "unanswered": silent if late else [], "waiting": [] if late else silent}
+                "rejected": rejected, "unanswered": silent if late else [], "waiting": [] if late else silent,
+                "retried": sorted(n for n in self.acks if self.repeats.get(n))}
 
     def summary(self, now: float, views: dict, execute_timeout_s: float) -> str:
         """One line for the operator, e.g. `land to 16: 13 accepted, 13 executed; 3 rejected (not flying: 4, 7, 9)`."""
@@ -143,11 +177,18 @@ class PendingCommand:
             for n, why in o["rejected"]:
                 by.setdefault(why, []).append(n)
             line += f"; {len(o['rejected'])} rejected " + "; ".join(f"({w}: {_drones_text(ns)})" for w, ns in by.items())
+        if o["retried"]:
+            line += f"; retried {len(o['retried'])} ({_drones_text(o['retried'])})"
         if o["unanswered"]:
-            line += f"; no answer in {COMMAND_TIMEOUT_S:g} s from {len(o['unanswered'])} ({_drones_text(o['unanswered'])})"
+            line += (f"; never answered: {len(o['unanswered'])} ({_drones_text(o['unanswered'])}), sent "
+                     + _times(max(1 + self.repeats.get(n, 0) for n in o["unanswered"])))
         elif o["waiting"]:
-            line += f"; waiting for {len(o['waiting'])}"
+            line += f"; waiting for {len(o['waiting'])}" + (f" (sent {_times(1 + self.rounds)})" if self.rounds else "")
         return line
+
+
+def _times(k: int) -> str:
+    return {1: "once", 2: "twice"}.get(k, f"{k} times")
 
 
 def _drones_text(drones) -> str:

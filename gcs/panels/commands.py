@@ -192,10 +192,10 @@ class CommandsPanel:
             self.h_acks.content = text
 
     def _summary(self, c, now: float) -> str:
-        """A command's line, worked out again only when an answer, an effect or a mode change came in or
-        a deadline passed (a 1000-drone command's outcome is a walk over 1000 drones)."""
+        """A command's line, worked out again only when an answer, an effect, a mode change or a repeat came
+        in or a deadline passed (a 1000-drone command's outcome is a walk over 1000 drones)."""
         reg = self.station.registry
-        key = (len(c.acks), len(c.executed), reg.mode_changes)
+        key = (len(c.acks), len(c.executed), reg.mode_changes, c.resent)
         got = self._lines.get(c.seq)
         if got is not None and got[0] == key and got[1] is c and now <= got[2]:
             return got[3]

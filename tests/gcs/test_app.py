@@ -10,10 +10,13 @@ from choreography.compile import compile_show
 from choreography.showfile import route_trajectory
 from choreography.source import parse_show
 from gcs.app import GroundStation, abort_route
+from gcs.orders import COMMAND_TIMEOUT_S, REPEAT_AFTER_S, REPEATS
+from gcs.panels.commands import CommandsPanel
 from link import _dialect as d
 from link.clock import ManualClock
 from link.keys import MasterKey
 from tests.conftest import ROOT
+from tests.gcs.test_fleet import status
 
 
 def test_repeat_unanswered_resends_the_same_command_to_the_silent_drones_only():
@@ -27,6 +30,7 @@ def test_repeat_unanswered_resends_the_same_command_to_the_silent_drones_only():
     sent.clear()
     gs.registry.on_ack(2, d.MAVLink_ns_command_ack_message(land.seq, d.NS_CMD_LAND, d.NS_RESULT_ACCEPTED, b""))
     assert gs.repeat_unanswered(land.seq) == (1, 3)
+    assert land.repeats == {1: 1, 3: 1}                            # counted: the line says retried
     assert [(n, m.seq, m.target_system, m.command) for n, (m,) in sent] == [
         (1, land.seq, 1, d.NS_CMD_LAND), (3, land.seq, 3, d.NS_CMD_LAND)]
     sent.clear()
@@ -39,6 +43,47 @@ def test_repeat_unanswered_resends_the_same_command_to_the_silent_drones_only():
         gs.send_command("land", (1,))
     assert land.seq not in gs.registry.commands and gs.repeat_unanswered(land.seq) == ()
     assert len(gs._sent) <= len(gs.registry.commands)
+
+
+def test_a_dashboard_command_a_drone_dropped_is_repeated_and_its_line_says_retried_and_never_answered():
+    """Drone 2 drops the first copy of every command and answers the repeat; drone 3 never answers."""
+    show = compile_show(parse_show(ROOT / "shows" / "singapore16.toml"))
+    clock = ManualClock()
+    gs = GroundStation(show, MasterKey(1, bytes(32)), clock, [("127.0.0.1", 0)], gui=False)
+    for n in (1, 2, 3):
+        gs.registry.on_status(n, status(mode=d.NS_MODE_PATH))
+    got: dict[int, int] = {}
+    sent: list[int] = []
+
+    def drone(n, msgs):
+        sent.append(n)
+        got[n] = got.get(n, 0) + 1
+        (m,) = msgs
+        if n == 1 or n == 2 and got[n] >= 2:                     # drone 2 loses the first copy
+            gs.registry.on_ack(n, d.MAVLink_ns_command_ack_message(m.seq, m.command, d.NS_RESULT_ACCEPTED, b""))
+        return 1
+
+    gs.endpoint.send = drone
+    panel = CommandsPanel(None, gs)
+    panel.h_acks = type("Md", (), {"content": ""})()
+    gs.send_command("land", (1, 2, 3))
+    land = next(c for c in gs.registry.commands.values() if c.command == "land")
+    assert sent == [1, 2, 3] and gs.repeat_due() == []
+    panel.update(clock.now())
+    assert "1 accepted" in panel.h_acks.content and "waiting for 2" in panel.h_acks.content
+    clock.advance(REPEAT_AFTER_S)
+    assert gs.repeat_due() == [(land.seq, (2, 3))]
+    assert sent[3:] == [2, 3] and land.acks[2] == ("accepted", "")
+    panel.update(clock.now())
+    assert "2 accepted" in panel.h_acks.content and "retried 1 (drone 2)" in panel.h_acks.content
+    assert "waiting for 1 (sent twice)" in panel.h_acks.content
+    while clock.now() - land.sent_at <= COMMAND_TIMEOUT_S + 1.0:
+        clock.advance(0.1)
+        gs.repeat_due()
+    assert got == {1: 1, 2: 2, 3: 1 + REPEATS}                    # drone 3: the first send and REPEATS more
+    panel.update(clock.now())
+    assert panel.h_acks.content.endswith("; retried 1 (drone 2); never answered: 1 (drone 3), sent 3 times")
+    assert "land to drones 1-3: 2 accepted" in panel.h_acks.content
 
 
 @pytest.mark.parametrize("kind", ["return", "landing"])

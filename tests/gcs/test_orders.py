@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from gcs.fleet import ORDERED, FleetRegistry, classify
-from gcs.orders import COMMAND_TIMEOUT_S, COMMANDS
+from gcs.orders import COMMAND_TIMEOUT_S, COMMANDS, REPEAT_AFTER_S, REPEATS
 from link import _dialect as d
 from link.clock import ManualClock
 from tests.gcs.test_fleet import HASH, status
@@ -65,7 +65,8 @@ def test_rejections_are_reported_with_their_reasons_and_silence_times_out():
     assert o["rejected"] == [(2, "not flying")] and o["waiting"] == [3] and o["executed"] == [1]
     clock.advance(3.5)
     line = cmd.summary(clock.now(), reg.drones, 3.0)
-    assert line == "land to drones 1-3: 1 accepted, 1 executed; 1 rejected (not flying: drone 2); no answer in 3 s from 1 (drone 3)"
+    assert line == ("land to drones 1-3: 1 accepted, 1 executed; 1 rejected (not flying: drone 2); never answered: 1 "
+                    "(drone 3), sent once")
 
 
 def test_a_rejected_takeoff_changes_nothing_on_the_station():
@@ -153,7 +154,7 @@ def test_no_answer_is_said_past_the_stated_time_and_a_late_answer_still_counts()
     clock.advance(0.01)
     o = cmd.outcome(clock.now(), reg.drones, 3.0)
     assert o["unanswered"] == [2, 3] and o["waiting"] == [] and cmd.state(clock.now()) == "timed out"
-    assert cmd.summary(clock.now(), reg.drones, 3.0).endswith("; no answer in 3 s from 2 (drones 2, 3)")
+    assert cmd.summary(clock.now(), reg.drones, 3.0).endswith("; never answered: 2 (drones 2, 3), sent once")
     ack(reg, 3, cmd.seq, d.NS_RESULT_REJECTED, b"not flying")      # late, but an answer
     o = cmd.outcome(clock.now(), reg.drones, 3.0)
     assert o["unanswered"] == [2] and o["rejected"] == [(3, "not flying")]
@@ -163,6 +164,10 @@ def test_next_change_is_the_first_deadline_to_come():
     clock, reg = fleet(2, mode=d.NS_MODE_PATH)
     cmd = reg.new_command("land", (1, 2))
     t0 = clock.now()
+    assert cmd.next_change(t0, 3.0) == t0 + REPEAT_AFTER_S              # the first repeat's
+    cmd.repeat_due(t0 + REPEAT_AFTER_S)
+    cmd.repeat_due(t0 + 2 * REPEAT_AFTER_S)
+    assert cmd.rounds == REPEATS
     assert cmd.next_change(t0, 3.0) == t0 + COMMAND_TIMEOUT_S           # the answers' deadline
     clock.advance(1.0)
     ack(reg, 1, cmd.seq)
@@ -193,7 +198,39 @@ def test_the_panel_line_moves_when_a_deadline_passes_with_nothing_heard():
     assert "waiting for 2" in panel.h_acks.content
     clock.advance(COMMAND_TIMEOUT_S + 0.5)                   # no answer, no status: only time passed
     panel.update(clock.now())
-    assert "no answer in 3 s from 2 (drones 2, 3)" in panel.h_acks.content
+    assert "never answered: 2 (drones 2, 3), sent once" in panel.h_acks.content
     ack(reg, 2, cmd.seq)                                     # an answer redraws it at once
     panel.update(clock.now())
-    assert "no answer in 3 s from 1 (drone 3)" in panel.h_acks.content and "2 accepted" in panel.h_acks.content
+    assert "never answered: 1 (drone 3), sent once" in panel.h_acks.content and "2 accepted" in panel.h_acks.content
+
+
+def test_repeats_are_due_after_the_stated_time_to_the_unanswered_drones_at_most_the_stated_count():
+    clock, reg = fleet(3)
+    cmd = reg.new_command("land", (1, 2, 3))
+    t0 = clock.now()
+    assert COMMAND_TIMEOUT_S == REPEAT_AFTER_S * (REPEATS + 1)
+    assert reg.due_repeats() == []
+    clock.advance(REPEAT_AFTER_S - 0.01)
+    assert reg.due_repeats() == []                            # not yet
+    ack(reg, 1, cmd.seq)
+    clock.advance(0.01)
+    assert reg.due_repeats() == [(cmd.seq, (2, 3))]           # the unanswered ones only
+    assert reg.due_repeats() == []                            # once per round
+    assert "waiting for 2 (sent twice)" in cmd.summary(clock.now(), reg.drones, 3.0)
+    ack(reg, 2, cmd.seq, d.NS_RESULT_REJECTED, b"not flying")  # a refusal is an answer
+    clock.advance(REPEAT_AFTER_S)
+    assert reg.due_repeats() == [(cmd.seq, (3,))]
+    for _ in range(5):
+        clock.advance(REPEAT_AFTER_S)
+        assert reg.due_repeats() == []                        # no more than REPEATS
+    assert cmd.repeats == {2: 1, 3: 2} and clock.now() - t0 > COMMAND_TIMEOUT_S
+    o = cmd.outcome(clock.now(), reg.drones, 3.0)
+    assert o["retried"] == [2] and o["unanswered"] == [3]
+    line = cmd.summary(clock.now(), reg.drones, 3.0)
+    assert line.endswith("; retried 1 (drone 2); never answered: 1 (drone 3), sent 3 times")
+    assert sum("never answered by 1 drone(s) (3) after 2 repeat(s)" in e.text for e in reg.events) == 1
+    # A command every drone answered at once is never repeated.
+    other = reg.new_command("hold", (1,))
+    ack(reg, 1, other.seq)
+    clock.advance(REPEAT_AFTER_S)
+    assert reg.due_repeats() == [] and other.repeats == {}
