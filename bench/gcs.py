@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Ground-station benchmark: one dashboard update at 32, 254 and 1000 drones; latency; the page in Chromium.
 
-    python bench/gcs.py [--sizes 32,254,1000] [--baseline REV] [--no-page]
+    python bench/gcs.py [--sizes 32,254,1000] [--baseline REV] [--no-page] [--cache DIR]
 
 1. Server-side cost of one full dashboard update (N statuses taken in, then
    the redraw: health, alarms, board payload, commands, the selected drone,
@@ -320,20 +320,40 @@ def page(show, before) -> None:
               f"{np.median(gaps):.0f} ms, 95th percentile {np.percentile(gaps, 95):.0f} ms{extra}", flush=True)
 
 
+def _compiled(n: int, tmp: Path, cache: Path | None):
+    """The benchmark's show of `n` drones, compiled (or read from `cache`, keyed on its source's hash)."""
+    import hashlib
+
+    from choreography.showfile import read_show, write_show
+
+    source = make_show(n, 2.0, 3)
+    path = tmp / f"g{n}.toml"
+    path.write_text(source)
+    if cache is None:
+        return compile_show(parse_show(path))
+    kept = cache / f"g{n}-{hashlib.sha256(source.encode()).hexdigest()[:12]}.nshow"
+    if kept.exists():
+        return read_show(kept)
+    show = compile_show(parse_show(path))
+    cache.mkdir(parents=True, exist_ok=True)
+    write_show(show, kept)
+    return show
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", default="32,254,1000")
     parser.add_argument("--baseline", default=BASELINE, help="git revision of the dashboard to compare with")
     parser.add_argument("--no-page", action="store_true", help="skip the Chromium page measurement")
+    parser.add_argument("--cache", type=Path, default=None,
+                        help="keep the compiled shows here (g<N>-<source hash>.nshow) and reuse them")
     args = parser.parse_args()
     before = load_baseline(args.baseline)
     if before is None:
         print(f"baseline {args.baseline} not available from git: today's figures only")
     with tempfile.TemporaryDirectory() as tmp:
         for n in (int(x) for x in args.sizes.split(",")):
-            path = Path(tmp) / f"g{n}.toml"
-            path.write_text(make_show(n, 2.0, 3))
-            show = compile_show(parse_show(path))
+            show = _compiled(n, Path(tmp), args.cache)
             update_cost(n, show, before)
             if n == 32:
                 latency(show)

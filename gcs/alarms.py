@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -27,6 +28,8 @@ CLEAR_AFTER_S = 1.0
 """A condition absent this long clears its alarm."""
 KEEP = 200
 """Alarms kept in the list (active ones always; the oldest cleared ones go first)."""
+BRUTE_FORCE_MAX = 64
+"""Up to this many airborne drones the separation check compares every pair directly (no k-d tree)."""
 MAX_TOASTS = 3
 """Toasts one update may raise; more new alarms are summed up in the last."""
 
@@ -186,6 +189,12 @@ def close_pairs(p: np.ndarray, r_m: float) -> list[tuple[int, int, float]]:
     return nearest_and_close_pairs(p, r_m)[0]
 
 
+@lru_cache(maxsize=BRUTE_FORCE_MAX + 1)
+def _upper(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(i, j) of every pair i < j of n points (memoised: the airborne count changes rarely; never mutated)."""
+    return np.triu_indices(n, 1)
+
+
 def nearest_and_close_pairs(p: np.ndarray, r_m: float) -> tuple[list[tuple[int, int, float]], tuple | None]:
     """Every pair of points closer than r_m, and the closest pair, from one k-d tree.
 
@@ -199,6 +208,18 @@ def nearest_and_close_pairs(p: np.ndarray, r_m: float) -> tuple[list[tuple[int, 
     """
     if len(p) < 2:
         return [], None
+    if len(p) <= BRUTE_FORCE_MAX:
+        # A few dozen points: every distance at once costs less than building a tree.
+        iu = _upper(len(p))
+        diff = p[iu[0]] - p[iu[1]]
+        flat = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+        k = int(np.argmin(flat))
+        nearest = (int(iu[0][k]), int(iu[1][k]), float(flat[k]))
+        if nearest[2] >= r_m:
+            return [], nearest
+        close = np.nonzero(flat < r_m)[0]
+        close = close[np.argsort(flat[close], kind="stable")]
+        return [(int(iu[0][c]), int(iu[1][c]), float(flat[c])) for c in close], nearest
     from scipy.spatial import cKDTree
 
     tree = cKDTree(p)

@@ -46,8 +46,9 @@ _TOAST_COLOUR = {RED: "red"}
 RED_TOAST_S = 30.0
 YELLOW_TOAST_S = 12.0
 """How long toasts stay (the alarm list keeps every alarm; a toast only draws the eye to it)."""
-PLOT_EVERY = 5
-"""Redraws between plot updates (2 Hz: the plots are for trends)."""
+PLOT_EVERY = 10
+"""Redraws between plot updates (1 Hz: the plots are for trends, and each costs viser a cast and a
+comparison of its arrays)."""
 ROUTE_STEP_S = 0.5
 """Sampling step of the drawn abort route, s."""
 

@@ -4,7 +4,8 @@ The fleet is one batched mesh node (one node per drone does not scale: DESIGN's 
 instance a small sphere in the drone's show colour (dim grey while its lights are off, darker grey
 when silent). A drone in a precaution wears a red ring (a second batched node holding only those
 drones), the selected one a white ring and its label. Clicking a drone selects it (viser reports
-the instance clicked). Planned paths are off by default: the selected drone's path is drawn, and
+the instance clicked). Only what changed since the last draw is sent (positions to the centimetre,
+colours, the halo's drones, visibility): viser casts and compares every assignment. Planned paths are off by default: the selected drone's path is drawn, and
 every path on request. `set_route` draws a route of the selected drone (the contingency route
 the drone would fly if it aborted now, once the show carries one).
 """
@@ -142,15 +143,19 @@ class FleetScene:
         self.h_halo = scene.add_batched_meshes_simple("halo", hv, hf, one, home, batched_colors=(255, 50, 50),
                                                       wireframe=True, cast_shadow=False, receive_shadow=False,
                                                       lod="off", visible=False)
-        self.h_ring = scene.add_batched_meshes_simple("selected/ring", rv * 1.25, rf, one, home,
+        # The selection's ring and label under one frame: moving the frame moves both (one message).
+        self.h_pick = scene.add_frame("pick", show_axes=False, visible=False)
+        self.h_ring = scene.add_batched_meshes_simple("pick/ring", rv * 1.25, rf, one, np.zeros((1, 3), np.float32),
                                                       batched_colors=(255, 255, 255), material="toon3", cast_shadow=False,
-                                                      receive_shadow=False, lod="off", visible=False)
+                                                      receive_shadow=False, lod="off")
         # The lights themselves: unlit points, as bright as the show colour (the spheres under them are
         # shaded, and they are what a click hits).
         self.h_lights = scene.add_point_cloud("lights", home, (110, 110, 110), point_size=2.0 * DRONE_RADIUS_M + 0.3,
                                               point_shape="circle", visible=False)
-        self.h_label = scene.add_label("selected/label", "", position=(0.0, 0.0, 0.0), visible=False)
+        self.h_label = scene.add_label("pick/label", "", position=(0.0, 0.0, 2.0))
         self._order = np.zeros(0, dtype=int)
+        self._sent: dict[tuple[int, str], object] = {}
+        """(id of a handle, property) -> what was last assigned (a key standing for it)."""
         self._selected: int | None = None
         self._n_shown = 0
 
@@ -168,8 +173,10 @@ class FleetScene:
         """Draw the selected drone's planned path (its ring and label follow at the next draw)."""
         self._selected = drone
         if drone is None or not 1 <= drone <= self.show.n_drones:
-            self.h_path.visible = self.h_ring.visible = self.h_label.visible = self.h_route.visible = False
+            self.h_path.visible = self.h_route.visible = False
+            self._set(self.h_pick, "visible", False)
             return
+        self._sent.pop((id(self.h_pick), "position"), None)                # placed at the next draw
         self.h_path.points = self.plan.path(drone).astype(np.float32)
         self.h_path.visible = True
         self.h_label.text = f"drone {drone}"
@@ -186,8 +193,22 @@ class FleetScene:
         self.h_route.points = np.asarray(points, np.float32)
         self.h_route.visible = True
 
+    def _set(self, handle, name: str, value, key=None) -> bool:
+        """Assign a property only when it differs from what this view last sent (`key`, default the value,
+        stands for it): viser casts and compares every assignment, which costs more than the message."""
+        key = value if key is None else key
+        slot = (id(handle), name)
+        if self._sent.get(slot, _UNSET) == key:
+            return False
+        setattr(handle, name, value)
+        self._sent[slot] = key
+        return True
+
     def draw(self, snap: Snapshot, lights: np.ndarray) -> None:
-        """Move the fleet to its reported positions.
+        """Move the fleet to its reported positions (only what changed since the last draw is sent).
+
+        Positions go out to the centimetre: a fleet on its pads, or a hovering drone's noise under 1 cm,
+        sends nothing.
 
         Args:
             snap: the monitor's snapshot.
@@ -197,32 +218,49 @@ class FleetScene:
         if n == 0:
             return
         self._order = snap.drone
-        pos = snap.p.astype(np.float32)
-        colours = lights.copy()
-        colours[snap.colour == GREY] = (60, 60, 66)
+        cm = np.round(snap.p * 100.0).astype(np.int32)
+        pos_key = (n, cm.tobytes())
+        grey = snap.colour == GREY
+        if grey.any():
+            lights = lights.copy()
+            lights[grey] = (60, 60, 66)
+        col_key = (n, np.ascontiguousarray(lights, np.uint8).tobytes())
+        moved = self._sent.get((id(self.h_fleet), "batched_positions"), _UNSET) != pos_key
+        pos = (cm / np.float32(100.0)).astype(np.float32) if moved else None
         if n != self._n_shown:
             self.h_fleet.batched_wxyzs = np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (n, 1))
             self._n_shown = n
-        self.h_fleet.batched_positions = pos
-        self.h_fleet.batched_colors = colours
-        self.h_fleet.visible = True
-        self.h_lights.points = pos
-        self.h_lights.colors = colours
-        self.h_lights.visible = True
+        if moved:
+            self._set(self.h_fleet, "batched_positions", pos, pos_key)
+            self._set(self.h_lights, "points", pos, pos_key)
+        colours = np.asarray(lights, np.uint8)
+        self._set(self.h_fleet, "batched_colors", colours, col_key)
+        self._set(self.h_lights, "colors", colours, col_key)
+        self._set(self.h_fleet, "visible", True)
+        self._set(self.h_lights, "visible", True)
         red = np.nonzero(snap.colour == RED)[0]
         if len(red):
-            self.h_halo.batched_wxyzs = np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (len(red), 1))
-            self.h_halo.batched_positions = pos[red]
-            self.h_halo.batched_colors = np.tile(np.array([255, 40, 40], np.uint8), (len(red), 1))
-        self.h_halo.visible = bool(len(red))
+            red_key = (red.tobytes(), cm[red].tobytes())
+            if self._sent.get((id(self.h_halo), "batched_positions"), _UNSET) != red_key:
+                if pos is None:
+                    pos = (cm / np.float32(100.0)).astype(np.float32)
+                self._set(self.h_halo, "batched_wxyzs", np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32),
+                                                                 (len(red), 1)), len(red))
+                self._set(self.h_halo, "batched_positions", pos[red], red_key)
+                self._set(self.h_halo, "batched_colors", np.tile(np.array([255, 40, 40], np.uint8), (len(red), 1)),
+                          len(red))
+        self._set(self.h_halo, "visible", bool(len(red)))
         sel = self._selected
         k = np.nonzero(snap.drone == sel)[0] if sel is not None else []
         if len(k):
-            self.h_ring.batched_positions = pos[k[:1]]
-            self.h_label.position = tuple(float(x) for x in pos[k[0]] + np.array([0.0, 0.0, 2.0], np.float32))
-            self.h_ring.visible = self.h_label.visible = True
+            at = cm[k[0]]
+            self._set(self.h_pick, "position", tuple(float(x) for x in at / 100.0), tuple(at.tolist()))
+            self._set(self.h_pick, "visible", True)
         else:
-            self.h_ring.visible = self.h_label.visible = False
+            self._set(self.h_pick, "visible", False)
+
+
+_UNSET = object()
 
 
 def box_segments(box) -> np.ndarray:

@@ -28,10 +28,6 @@ TILES_MAX = 32
 ALARMS_SHOWN = 60
 
 
-def _b64(a: np.ndarray, dtype) -> str:
-    return base64.b64encode(np.ascontiguousarray(a, dtype=dtype).tobytes()).decode()
-
-
 def script() -> str:
     """The page script with its stylesheet inlined."""
     here = resources.files(__package__)
@@ -66,14 +62,17 @@ def _span(s: float) -> str:
     return f"{int(m)}:{sec:04.1f}" if m else f"{sec:.1f} s"
 
 
-def fleet_payload(show, snap: Snapshot) -> dict:
-    """The fleet part of the board: string tables and base64 per-drone arrays (see docs/ground-station.md).
+def fleet_columns(show, snap: Snapshot) -> tuple[dict[str, np.ndarray], list[str], list[str]]:
+    """The fleet part's per-drone columns (in their wire types) and its string tables.
 
     Built from the snapshot's distinct states, so its cost grows with the fleet only through numpy.
 
     Args:
-        show: the compiled show.
+        show: the compiled show (each drone's network).
         snap: the monitor's snapshot.
+
+    Returns:
+        ({name: (M,) array}, words, causes): `num`, `col`, `word`, `bat`, `cause`, `err`, `net`.
     """
     words: dict[str, int] = {}
     causes: dict[str, int] = {}
@@ -83,14 +82,28 @@ def fleet_payload(show, snap: Snapshot) -> dict:
         w_of[u] = words.setdefault(h.word, len(words))
         c_of[u] = causes.setdefault("; ".join(r.text for r in h.reasons) or "nominal", len(causes))
     index = snap.state_index
-    return {"expected": show.n_drones, "table": show.n_drones > TILES_MAX,
-            "num": _b64(snap.drone, "<u2"), "col": _b64(snap.colour, "u1"), "word": _b64(w_of[index], "u1"),
-            "bat": _b64(np.round(snap.battery * 100), "u1"), "cause": _b64(c_of[index], "<u2"),
+    cols = {"num": snap.drone.astype("<u2"), "col": snap.colour.astype("u1"), "word": w_of[index],
+            "bat": np.round(snap.battery * 100).astype("u1"), "cause": c_of[index].astype("<u2"),
             # Decimetres: the table reads to 0.1 m, and a value that changes every update would send
             # every drone's arrays every update.
-            "err": _b64(np.clip(np.round(snap.error_m * 10), 0, 65535), "<u2"),
-            "net": _b64(_networks_of(show, snap.drone), "u1"),
-            "words": list(words), "causes": list(causes)}
+            "err": np.clip(np.round(snap.error_m * 10), 0, 65535).astype("<u2"),
+            "net": _networks_of(show, snap.drone).astype("u1")}
+    return cols, list(words), list(causes)
+
+
+def fleet_payload(show, snap: Snapshot, columns=None) -> dict:
+    """The fleet part of the board: string tables and base64 per-drone arrays (see docs/ground-station.md).
+
+    Args:
+        show: the compiled show.
+        snap: the monitor's snapshot.
+        columns: `fleet_columns(show, snap)` when the caller has them.
+    """
+    cols, words, causes = columns or fleet_columns(show, snap)
+    out = {"expected": show.n_drones, "table": show.n_drones > TILES_MAX}
+    out.update({k: base64.b64encode(np.ascontiguousarray(v).tobytes()).decode() for k, v in cols.items()})
+    out.update(words=words, causes=causes)
+    return out
 
 
 def _networks_of(show, drones: np.ndarray) -> np.ndarray:
@@ -161,16 +174,23 @@ class BoardPanel:
         self.h_fleet = gui.add_html("")
         self.h_alarms = gui.add_html("")
         self.h_data = gui.add_html("")
-        self._last = self._last_fleet = ""
+        self._last = ""
+        self._last_fleet: tuple = ()
         self._fleet_version = 0
         self._alarm_version: int | None = None
 
     def update(self, show, snap: Snapshot, alarms: AlarmBook, schedule, selected: int | None) -> None:
-        """Send one update (`board_payload`'s parts): each part only when it changed."""
-        fleet = _json(fleet_payload(show, snap))
-        if fleet != self._last_fleet:
-            self._last_fleet = fleet
+        """Send one update (`board_payload`'s parts): each part only when it changed.
+
+        The fleet's columns are compared as raw bytes with the last ones sent: its text (base64, JSON)
+        is built only when a drone's state, battery percent or tracking decimetre moved.
+        """
+        columns = fleet_columns(show, snap)
+        key = (b"".join(a.tobytes() for a in columns[0].values()), columns[1], columns[2])
+        if key != self._last_fleet:
+            self._last_fleet = key
             self._fleet_version += 1
+            fleet = _json(fleet_payload(show, snap, columns))
             self.h_fleet.content = f"<script type='application/json' id='ns-fleet-data'>{fleet}</script>"
         if alarms.version != self._alarm_version:
             self._alarm_version = alarms.version

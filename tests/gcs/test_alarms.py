@@ -103,7 +103,7 @@ def test_a_radio_that_never_heard_while_the_other_does_is_down():
 
 
 @settings(max_examples=100, deadline=None)
-@given(arrays(np.float64, st.tuples(st.integers(0, 30), st.just(3)), elements=st.floats(-10, 10)), st.floats(0.1, 5.0))
+@given(arrays(np.float64, st.tuples(st.integers(0, 90), st.just(3)), elements=st.floats(-10, 10)), st.floats(0.1, 5.0))
 def test_close_pairs_are_every_pair_within_the_distance(p, r):
     got = {(i, j) for i, j, _ in close_pairs(p, r)}
     want = {(i, j) for i in range(len(p)) for j in range(i + 1, len(p)) if np.linalg.norm(p[i] - p[j]) <= r}
@@ -116,7 +116,7 @@ def test_close_pairs_are_every_pair_within_the_distance(p, r):
 
 
 @settings(max_examples=100, deadline=None)
-@given(arrays(np.float64, st.tuples(st.integers(2, 30), st.just(3)), elements=st.floats(-10, 10)), st.floats(0.1, 5.0))
+@given(arrays(np.float64, st.tuples(st.integers(2, 90), st.just(3)), elements=st.floats(-10, 10)), st.floats(0.1, 5.0))
 def test_the_nearest_pair_is_the_closest_of_all(p, r):
     from gcs.alarms import nearest_and_close_pairs
 
@@ -124,6 +124,23 @@ def test_the_nearest_pair_is_the_closest_of_all(p, r):
     every = [np.linalg.norm(p[a] - p[b]) for a in range(len(p)) for b in range(a + 1, len(p))]
     assert i < j and abs(dist - min(every)) < 1e-9 and abs(np.linalg.norm(p[i] - p[j]) - dist) < 1e-9
     assert pairs == close_pairs(p, r)
+
+
+@settings(max_examples=100, deadline=None)
+@given(arrays(np.float64, st.tuples(st.integers(2, 40), st.just(3)), elements=st.floats(-10, 10)), st.floats(0.1, 5.0))
+def test_every_pair_compared_directly_finds_what_the_tree_finds(p, r):
+    import gcs.alarms as alarms
+
+    direct, (_, _, d_direct) = alarms.nearest_and_close_pairs(p, r)
+    assert len(p) <= alarms.BRUTE_FORCE_MAX
+    saved, alarms.BRUTE_FORCE_MAX = alarms.BRUTE_FORCE_MAX, 0
+    try:
+        tree, (_, _, d_tree) = alarms.nearest_and_close_pairs(p, r)
+    finally:
+        alarms.BRUTE_FORCE_MAX = saved
+    assert abs(d_direct - d_tree) < 1e-9
+    on_r = lambda pairs: {(i, j) for i, j, dd in pairs if abs(dd - r) > 1e-9}  # noqa: E731
+    assert on_r(direct) == on_r(tree)
 
 
 def test_the_list_version_moves_only_when_the_list_does():
