@@ -5,7 +5,8 @@
 
 1. Server-side cost of one full dashboard update (N statuses taken in, then
    the redraw: health, alarms, board payload, commands, the selected drone,
-   the batched fleet scene) with N drones, median of 20, side by side with
+   the batched fleet scene) with N drones, median of 20 in this thread's CPU
+   time (and wall time, mostly waiting on a loaded machine), side by side with
    the dashboard as it was at git revision REV (default: before issue 16),
    loaded from git into this process; and the fleet scene as one batched
    node against the naive one node per drone. No browser is connected: this
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import socket
 import sys
 import tempfile
@@ -193,11 +195,14 @@ def update_cost(n: int, show, before) -> None:
             og.redraw()
             then, then_redraw, then_cpu = _timed(og, n, rng)
             og.close()
-            old = f"; before: {then:.1f} ms ({then_redraw:.1f} ms redraw, CPU {then_cpu:.1f} ms), {then / ours:.1f}x ours"
-        print(f"{n} drones: one full dashboard update {ours:.1f} ms ({ours_redraw:.1f} ms redraw, "
-              f"{ours - ours_redraw:.1f} ms taking in {n} statuses; CPU {ours_cpu:.1f} ms){old}; every drone in "
-              f"alarm {alarm:.1f} ms (CPU {alarm_cpu:.1f} ms); fleet scene alone {batched * 1e3:.2f} ms "
-              f"as one batched node vs {naive * 1e3:.1f} ms as {n} nodes ({naive / batched:.0f}x)", flush=True)
+            old = (f"; before: {then_cpu:.1f} ms CPU ({then:.1f} ms wall, {then_redraw:.1f} ms redraw), "
+                   f"{then_cpu / ours_cpu:.1f}x ours")
+        # The headline figure is this thread's CPU time: on a loaded machine the wall time is mostly waiting.
+        print(f"{n} drones: one full dashboard update {ours_cpu:.1f} ms (CPU; wall {ours:.1f} ms, {ours_redraw:.1f} ms "
+              f"redraw, {ours - ours_redraw:.1f} ms taking in {n} statuses){old}; every drone in alarm "
+              f"{alarm_cpu:.1f} ms CPU (wall {alarm:.1f} ms); fleet scene alone {batched * 1e3:.2f} ms as one batched "
+              f"node vs {naive * 1e3:.1f} ms as {n} nodes ({naive / batched:.0f}x); load average "
+              f"{os.getloadavg()[0]:.1f}", flush=True)
 
     asyncio.run(main())
 

@@ -222,7 +222,7 @@ def nearest_and_close_pairs(p: np.ndarray, r_m: float) -> tuple[list[tuple[int, 
         return [(int(iu[0][c]), int(iu[1][c]), float(flat[c])) for c in close], nearest
     from scipy.spatial import cKDTree
 
-    tree = cKDTree(p)
+    tree = cKDTree(p, balanced_tree=False, compact_nodes=False)       # quicker to build, as quick to query
     dd, ii = tree.query(p, k=2)
     k = int(np.argmin(dd[:, 1]))
     other = int(ii[k, 1]) if int(ii[k, 1]) != k else int(ii[k, 0])       # two points in one place

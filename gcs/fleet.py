@@ -24,7 +24,6 @@ conditions) so a fleet of 1000 costs one `np.unique` per update, not 1000 Python
 from __future__ import annotations
 
 from collections import deque
-from itertools import chain
 from dataclasses import dataclass, field
 from operator import attrgetter
 
@@ -322,8 +321,9 @@ class Event:
     text: str
 
 
-_STATUS_FIELDS = attrgetter("mode", "ll_flags", "x_mm", "y_mm", "z_mm", "battery_mv", "utc_ms", "tracking_error_mm",
-                            "firmware_commit", "firmware_dirty")
+_FIELD_NAMES = ("mode", "ll_flags", "x_mm", "y_mm", "z_mm", "battery_mv", "utc_ms", "tracking_error_mm",
+                "firmware_commit", "firmware_dirty")
+_STATUS_FIELDS = attrgetter(*_FIELD_NAMES)
 
 
 class FleetRegistry:
@@ -357,8 +357,11 @@ class FleetRegistry:
         self._health_cache: dict[int, Health] = {}
         # Per drone (index drone - 1), kept as statuses and events arrive so that an update's arrays
         # and health keys are built without a Python loop over the fleet's views.
-        self._rows: list[tuple | None] = [None] * expected
-        """The last status's fields (`_STATUS_FIELDS`)."""
+        self._table = np.zeros((expected, len(_FIELD_NAMES)), dtype=np.int64)
+        """The last status's fields (`_STATUS_FIELDS`), one row per drone."""
+        self._pending: dict[int, tuple] = {}
+        """Rows of `_table` (drone - 1) -> fields of a status taken in since the last `arrays()`: written
+        into the table there, all at once (one conversion per update, not one per status)."""
         self._heard_at = np.zeros(expected)
         self._first_at = np.zeros(expected)
         self._clock_off = np.zeros(expected, dtype=bool)
@@ -417,7 +420,7 @@ class FleetRegistry:
                     self._event(drone, "geofence", f"drone {drone}: {FLAG_NAMES[bit].replace('_', ' ')} breached")
         view.last_heard, view.status, view.flags = now, msg, msg.ll_flags
         view.history.append(msg)
-        self._rows[drone - 1] = _STATUS_FIELDS(msg)
+        self._pending[drone - 1] = _STATUS_FIELDS(msg)
         self._heard_at[drone - 1] = now
         if view.awaiting:
             self._check_effects(view, msg, now)
@@ -593,9 +596,11 @@ class FleetRegistry:
             `age_s` (time since heard) (M,) float64; `fw` (M,) int64; `dirty` (M,) bool.
         """
         nums = self._nums
-        rows = self._rows
-        flat = np.fromiter(chain.from_iterable(rows[i] for i in (nums - 1).tolist()), dtype=np.int64,
-                           count=10 * len(nums)).reshape(-1, 10)
+        if self._pending:
+            rows = np.fromiter(self._pending.keys(), dtype=np.intp, count=len(self._pending))
+            self._table[rows] = np.array(list(self._pending.values()), dtype=np.int64)
+            self._pending.clear()
+        flat = self._table[nums - 1]
         now = self.clock.now()
         return {"drone": nums, "mode": flat[:, 0], "flags": flat[:, 1], "p": flat[:, 2:5] / 1000.0,
                 "battery_v": flat[:, 5] / 1000.0, "utc_s": flat[:, 6] / 1000.0, "error_m": flat[:, 7] / 1000.0,
