@@ -4,7 +4,9 @@ Show tools confirm commands by what they risk: routine ones (origin sync, pre-fl
 once; flight-changing ones (take-off, land, return home, hold, abort) with the drones named; a
 termination in two deliberate steps. A drone's acknowledgement says only that it accepted or
 rejected (with a reason); whether it *executed* shows in its next statuses (its mode became the
-one asked for), so the three are counted apart: "16/16 accepted" is not "16 landing".
+one asked for), so the three are counted apart: "16/16 accepted" is not "16 landing". A drone
+that does not answer is sent the command again (same sequence number) after REPEAT_AFTER_S, at
+most REPEATS times; its line says which drones were retried and which never answered.
 """
 
 from __future__ import annotations

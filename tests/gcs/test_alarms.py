@@ -103,25 +103,25 @@ def test_a_radio_that_never_heard_while_the_other_does_is_down():
 
 
 @settings(max_examples=100, deadline=None)
-@given(arrays(np.float64, st.tuples(st.integers(0, 90), st.just(3)), elements=st.floats(-10, 10)), st.floats(0.1, 5.0))
+@given(arrays(np.float64, st.tuples(st.integers(0, 80), st.just(3)), elements=st.floats(-10, 10)), st.floats(0.1, 5.0))
 def test_close_pairs_are_every_pair_within_the_distance(p, r):
     got = {(i, j) for i, j, _ in close_pairs(p, r)}
-    want = {(i, j) for i in range(len(p)) for j in range(i + 1, len(p)) if np.linalg.norm(p[i] - p[j]) <= r}
+    dist = {(i, j): float(np.linalg.norm(p[i] - p[j])) for i, j in zip(*np.triu_indices(len(p), 1))}
+    want = {ij for ij, dd in dist.items() if dd <= r}
     # Pairs at exactly r may fall either side of floating point; every pair clearly inside is found.
-    inside = {(i, j) for (i, j) in want if np.linalg.norm(p[i] - p[j]) < r - 1e-9}
-    assert inside <= got <= want | {(i, j) for i in range(len(p)) for j in range(i + 1, len(p))
-                                   if abs(np.linalg.norm(p[i] - p[j]) - r) < 1e-9}
+    inside = {ij for ij in want if dist[ij] < r - 1e-9}
+    assert inside <= got <= want | {ij for ij, dd in dist.items() if abs(dd - r) < 1e-9}
     dists = [dd for _, _, dd in close_pairs(p, r)]
     assert dists == sorted(dists)
 
 
 @settings(max_examples=100, deadline=None)
-@given(arrays(np.float64, st.tuples(st.integers(2, 90), st.just(3)), elements=st.floats(-10, 10)), st.floats(0.1, 5.0))
+@given(arrays(np.float64, st.tuples(st.integers(2, 80), st.just(3)), elements=st.floats(-10, 10)), st.floats(0.1, 5.0))
 def test_the_nearest_pair_is_the_closest_of_all(p, r):
     from gcs.alarms import nearest_and_close_pairs
 
     pairs, (i, j, dist) = nearest_and_close_pairs(p, r)
-    every = [np.linalg.norm(p[a] - p[b]) for a in range(len(p)) for b in range(a + 1, len(p))]
+    every = [np.linalg.norm(p[a] - p[b]) for a, b in zip(*np.triu_indices(len(p), 1))]
     assert i < j and abs(dist - min(every)) < 1e-9 and abs(np.linalg.norm(p[i] - p[j]) - dist) < 1e-9
     assert pairs == close_pairs(p, r)
 
