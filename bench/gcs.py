@@ -179,10 +179,14 @@ def update_cost(n: int, show, before) -> None:
             for node in nodes:
                 node.position = tuple(rng.uniform(-30, 30, 3))
         naive = (time.perf_counter() - t0) / 5
+        # The batched scene, every drone moved at every draw (an unchanged fleet sends nothing at all).
+        import dataclasses
+
         snap = gs.monitor.last
+        moved = [dataclasses.replace(snap, p=snap.p + rng.normal(0.0, 0.05, snap.p.shape)) for _ in range(20)]
         t0 = time.perf_counter()
-        for _ in range(20):
-            gs._draw_fleet(snap)
+        for s in moved:
+            gs._draw_fleet(s)
         batched = (time.perf_counter() - t0) / 20
         gs.close()
         old = ""
