@@ -5,8 +5,8 @@ instance a small sphere in the drone's show colour (dim grey while its lights ar
 when silent). A drone in a precaution wears a red ring (a second batched node holding only those
 drones), the selected one a white ring and its label. Clicking a drone selects it (viser reports
 the instance clicked). Only what changed since the last draw is sent (positions to the centimetre,
-colours, the halo's drones, visibility): viser casts and compares every assignment. Planned paths are off by default: the selected drone's path is drawn, and
-every path on request. `set_route` draws a route of the selected drone (the contingency route
+colours, the halo's drones, visibility): viser casts and compares every assignment. Planned paths
+are off by default: the selected drone's path is drawn, and every path on request. `set_route` draws a route of the selected drone (the contingency route
 the drone would fly if it aborted now, once the show carries one).
 """
 
@@ -146,8 +146,8 @@ class FleetScene:
         # The selection's ring and label under one frame: moving the frame moves both (one message).
         self.h_pick = scene.add_frame("pick", show_axes=False, visible=False)
         self.h_ring = scene.add_batched_meshes_simple("pick/ring", rv * 1.25, rf, one, np.zeros((1, 3), np.float32),
-                                                      batched_colors=(255, 255, 255), material="toon3", cast_shadow=False,
-                                                      receive_shadow=False, lod="off")
+                                                      batched_colors=(255, 255, 255), material="toon3",
+                                                      cast_shadow=False, receive_shadow=False, lod="off")
         # The lights themselves: unlit points, as bright as the show colour (the spheres under them are
         # shaded, and they are what a click hits).
         self.h_lights = scene.add_point_cloud("lights", home, (110, 110, 110), point_size=2.0 * DRONE_RADIUS_M + 0.3,
