@@ -7,7 +7,6 @@ command runs.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import shutil
 import sys
@@ -159,12 +158,12 @@ def summary_lines(show) -> list[str]:
                  f"({100 * v.flight_time_s / lim.endurance_s:.0f}%)")
     plan = show.contingency
     if plan is not None:
-        res = {r.scenario: r for r in plan.results}
-        closest = ", ".join(f"{name} {res[name].distance_m:.2f} m" for name in res if math.isfinite(res[name].distance_m))
         lines.append(f"contingency plan: {len(plan.return_windows)} return-home and {len(plan.landing_windows)} "
                      f"safety-landing windows, {len(plan.shapes)} route shapes, proven to "
-                     f"{plan.separation_m:g} m (closest: {closest or 'no pair within reach'}); longest wait "
+                     f"{plan.separation_m:g} m; longest wait "
                      f"{plan.max_delay_s('return'):.1f} s / {plan.max_delay_s('landing'):.1f} s")
+        # The same figures and words as `validate` (which proves them again from the file).
+        lines += [f"contingency: {r.scenario}: {r.summary(plan.separation_m)}" for r in plan.results]
         drones = len({r.drone for r in plan.descent_risk})
         lines.append(f"safety descending: {len(plan.descent_risk)} stretch(es) over {drones} drone(s) not proven clear "
                      f"(residual risk; drift {plan.descent_drift_mps:g} m/s assumed)" if plan.descent_risk else

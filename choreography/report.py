@@ -422,11 +422,8 @@ def contingency_checks(show: Show, proof, risk) -> list[Check]:
             f = min(failed, key=lambda x: x.distance_m)
             summary = (f"{len(failed)} route(s) refuted; worst: drone {f.drone + 1} ({f.where}) within "
                        f"{f.distance_m:.2f} m of drone {f.other + 1} at t={f.t_s:.2f} s, required {plan.separation_m:g} m")
-        elif math.isfinite(r.distance_m):
-            summary = (f"closest {r.distance_m:.2f} m (drone {r.drone_a} on its route ({r.where}), drone {r.drone_b}, "
-                       f"t={r.t_s:.2f} s, window {r.window}), required {plan.separation_m:g} m")
         else:
-            summary = f"no pair ever within reach, required {plan.separation_m:g} m"
+            summary = r.summary(plan.separation_m)
         out.append(Check(f"contingency: {name}", not failed, True, summary))
     if risk:
         drones = sorted({r.drone for r in risk})

@@ -35,10 +35,27 @@ FIX_NONE, FIX_3D, FIX_RTK = 0, 3, 6
 IMU_OK, IMU_SILENT, IMU_STUCK, IMU_BIASED = 0, 1, 2, 3
 """Hardware states of an IMU: working, no reading (zeros), reading frozen, reading wrong by a step bias."""
 BACKUP_HZ = 5.0
+BACKUP_ERROR_FACTOR = 2.0
+"""The backup GPS's error bound in `SensorParams.backup_pos_noise`s (see `backup_error_bound_m`)."""
 BLOCK_DRAWS = 256
 """Draws of a sensor's noise made at once (one generator call per block, not per reading)."""
 _EPH_RTK, _EPV_RTK = 0.014, 0.025
 _EPH_3D, _EPV_3D = 1.8, 3.0
+
+
+def backup_error_bound_m(params: SensorParams) -> float:
+    """How far off (horizontally) a drone navigating on the backup GPS may be, m: the bound the compiled
+    contingency plan allows for (`choreography.contingency.routes.BACKUP_GPS_ERROR_M`, which a test keeps
+    equal to this for the default sensors).
+
+    The receiver's error is a bias drawn per axis with standard deviation `backup_pos_noise` / sqrt(2)
+    (`backup_pos_noise` horizontally in all), wandering slowly, plus white noise the filter averages out;
+    twice `backup_pos_noise` holds the bias with probability 1 - exp(-4), about 98%.
+
+    Args:
+        params: the sensors' parameters.
+    """
+    return BACKUP_ERROR_FACTOR * params.backup_pos_noise
 
 
 class _Draws:

@@ -25,6 +25,7 @@ own pad) so each drone's options end there.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Callable
@@ -36,9 +37,11 @@ from ..showfile.model import Show
 from ..showfile.plan import ROUTE_KINDS, ContingencyPlan, PlanWindow, RouteDeparture, RouteShape
 from ..source import VehicleLimits
 from .descent import descent_risk
+from .clearance import GROUND_Z_M
 from .proof import (SCENARIOS, DepartureProof, Failure, Nominal, WindowProof, failure_message, merge_closest,
                     prove_departure, prove_fleet, window_single)
-from .routes import Departure, RouteOptions, ShapeError, landing_shape, return_shape
+from .routes import (BACKUP_GPS_ERROR_M, Departure, RouteOptions, ShapeError, StepOutError, landing_shape,
+                     return_shape)
 
 _REPAIRS = 2
 """Rounds of per-drone repair of a departure's shape."""
@@ -63,6 +66,8 @@ class PlanOptions:
     """`safety.descent_drift`: horizontal drift speed assumed for it, m/s."""
     descent_resolution_s: float = 2.5
     """Spacing of the abort instants the descent check covers, s."""
+    gps_error_m: float = BACKUP_GPS_ERROR_M
+    """Backup-GPS error a return home allows for (it is what an RTK-lost drone flies on), m."""
 
 
 @dataclass
@@ -94,7 +99,8 @@ def plan_contingency(show: Show, options: PlanOptions, on_progress: Callable[[fl
     lim = show.limits
     opt = RouteOptions(options.separation_m, show.min_altitude_m, show.geofence.performance_m,
                        VehicleLimits(lim.max_speed_xy_mps, lim.max_speed_up_mps, lim.max_speed_down_mps,
-                                     lim.max_accel_mps2, lim.max_jerk_mps3, lim.endurance_s))
+                                     lim.max_accel_mps2, lim.max_jerk_mps3, lim.endurance_s),
+                       gps_error_m=options.gps_error_m)
     _check_pads(show, options.separation_m)
     nominal = Nominal(show)
     instants = departure_instants(nominal, seg.takeoff_end_s, seg.landing_start_s, options.window_s)
@@ -152,12 +158,15 @@ def plan_contingency(show: Show, options: PlanOptions, on_progress: Callable[[fl
 
 
 def _merged(a: WindowProof, b: WindowProof) -> WindowProof:
-    """Two consecutive windows' proofs as one (the closest of each scenario)."""
+    """Two consecutive windows with the same picks as one: the later one's proof, under the earlier's index.
+
+    The merged window's fleet scenario starts at its last abort instant, which is where the later window's
+    proof starts (the earlier one's also covers show time every drone spends on the show, which the show's
+    own proof covers); the single scenario is the picks' and so the same. This is exactly what `validate`
+    computes for the merged window, so both print the same closest approaches.
+    """
     out = WindowProof(a.window)
-    for name in set(a.closest) | set(b.closest):
-        ra, rb = a.closest.get(name), b.closest.get(name)
-        best = min((r for r in (ra, rb) if r is not None), key=lambda r: r.distance_m)
-        out.closest[name] = best
+    out.closest = {name: dataclasses.replace(r, window=a.window) for name, r in b.closest.items()}
     return out
 
 
@@ -247,6 +256,8 @@ def _options(nominal: Nominal, show: Show, opt: RouteOptions, kind: str, d: floa
     for attempt in range(_REPAIRS + 1):
         try:
             shape = _build(kind, dep, show.home, opt, extra, bias)
+        except StepOutError as exc:
+            raise ContingencyError(_rtk_message(show, d, p, exc, opt)) from None
         except ShapeError as exc:
             last = f"{kind} route: {exc}"
             break
@@ -270,7 +281,9 @@ def _options(nominal: Nominal, show: Show, opt: RouteOptions, kind: str, d: floa
                 bias[f.drone] += 2 if attempt % 2 == 0 else -2
                 extra[f.drone] += 0.5
     if kind == "return" and not covered.all():
-        # Slower variants, out of the show's way by construction (module docstring).
+        # Slower variants, out of the show's way by construction (module docstring): each holds (over the
+        # pad, or beside the formation) only until the rest of its route is clear of the show, and
+        # until the show has landed only where it never is.
         for variant in ("high", "wait"):
             try:
                 shape = _late(nominal, show, opt, dep, variant)
@@ -279,12 +292,46 @@ def _options(nominal: Nominal, show: Show, opt: RouteOptions, kind: str, d: floa
                 continue
             if shape is None:
                 continue
+            for at_s in _hold_ends(nominal, shape, d, _HELD_LEG[variant], ~covered, opt.separation_m):
+                try:
+                    early = _late(nominal, show, opt, dep, variant, until_s=at_s)
+                except ShapeError:
+                    continue
+                if early is None:
+                    continue
+                shapes.append(early)
+                add(len(shapes) - 1, limits=True)
+                if covered.all():
+                    break
+            if covered.all():
+                break
             shapes.append(shape)
             add(len(shapes) - 1, limits=True)
             if covered.all():
                 break
     note("proven" if covered.all() else f"{int(covered.sum())} of {n} drones can leave here; {last}")
     return out
+
+
+def _rtk_message(show: Show, t_s: float, p: np.ndarray, exc: StepOutError, opt: RouteOptions) -> str:
+    """Why the show cannot survive RTK loss at `t_s`: the formation, the step-out short of what is needed,
+    and the spacing that would survive it without one."""
+    where = "the show"
+    for f in show.formations:
+        if f.at_s - 1e-9 <= t_s <= f.at_s + f.hold_s + 1e-9:
+            where = f"formation {f.name!r}"
+            break
+        if t_s < f.at_s:
+            where = f"the transition to formation {f.name!r}"
+            break
+    from scipy.spatial import cKDTree
+
+    spacing = float(cKDTree(p).query(p, k=2)[0][:, 1].min()) if len(p) > 1 else math.inf
+    return (f"contingency plan: {where} at t={t_s:.1f} s cannot survive RTK loss: {exc} (separation "
+            f"{opt.separation_m:g} m + backup GPS error {opt.gps_error_m:g} m) and the performance zone "
+            f"{list(opt.zone_m)} m leaves no more room; drones {spacing:.2f} m apart there would need "
+            f"{opt.separation_m + opt.gps_error_m:.2f} m spacing to survive it in place: space the formation out "
+            "or move it away from the zone's edge")
 
 
 def _build(kind: str, dep: Departure, pads: np.ndarray, opt: RouteOptions, extra: np.ndarray,
@@ -294,9 +341,15 @@ def _build(kind: str, dep: Departure, pads: np.ndarray, opt: RouteOptions, extra
     return landing_shape(dep, pads, opt, extra_step=extra)
 
 
-def _late(nominal: Nominal, show: Show, opt: RouteOptions, dep: Departure, variant: str) -> RouteShape | None:
-    """A slow return-home shape (`high` or `wait`) that keeps out of the show's way; None if impossible."""
+def _late(nominal: Nominal, show: Show, opt: RouteOptions, dep: Departure, variant: str,
+          until_s: float | None = None) -> RouteShape | None:
+    """A slow return-home shape (`high` or `wait`) that keeps out of the show's way; None if impossible.
+
+    Its hold (over the pad at the high layer, or beside the formation) lasts until `until_s` (default:
+    the show's end).
+    """
     seg = show.segments
+    until = seg.end_s if until_s is None else until_s
     if variant == "high":
         g = nominal.global_set
         _, hi = g.boxes()
@@ -304,9 +357,75 @@ def _late(nominal: Nominal, show: Show, opt: RouteOptions, dep: Departure, varia
         floor = float(hi[busy][..., 2].max()) + opt.clear_m if busy.any() else opt.min_altitude_m
         if floor > opt.zone_m[2] - 0.5 * opt.separation_m:
             return None
-        return return_shape(dep, show.home, opt, floor_m=floor, descend_at_s=seg.end_s,
+        return return_shape(dep, show.home, opt, floor_m=floor, descend_at_s=until,
                             layer_step_m=1.05 * opt.separation_m)
-    return return_shape(dep, show.home, opt, away=True, cross_at_s=seg.end_s, layer_step_m=1.05 * opt.separation_m)
+    return return_shape(dep, show.home, opt, away=True, cross_at_s=until, layer_step_m=1.05 * opt.separation_m)
+
+
+_HELD_LEG = {"high": "descent", "wait": "over the pad"}
+"""The leg each slow variant holds back."""
+_HOLD_QUANTUM_S = 0.5
+"""Hold ends are rounded up to multiples of this, s (drones whose ends round alike share a shape)."""
+_HOLD_SHAPES = 3
+"""Most distinct hold ends tried per slow variant and departure before the hold until the show's end."""
+
+
+def _hold_ends(nominal: Nominal, shape: RouteShape, depart_s: float, leg_name: str, drones: np.ndarray,
+               separation_m: float) -> list[float]:
+    """Show times (ascending, at most `_HOLD_SHAPES`) at which the drones' held leg may start.
+
+    For each drone in `drones` (bool (N,)), the earliest instant at or after its natural start from which
+    the rest of its route (the held leg and those after it, flown as the shape flies them) stays
+    `separation_m` clear of the boxes holding every other airborne drone's show path over each proof
+    step, over the whole time the rest takes: its column (or crossing) is clear then. Only a choice of
+    candidates: the departure's proof decides (a box test is conservative, never a proof of its own).
+    Instants at or after the show's end are left out (the hold until the end covers them).
+    """
+    names = [leg.name for leg in shape.legs]
+    if leg_name not in names:
+        return []
+    k = names.index(leg_name)
+    legs = shape.legs
+    natural = legs[k - 1].t0_s + legs[k - 1].duration_s if k else shape.glide_s + shape.join_s
+    rest_s = shape.duration_s - legs[k].t0_s                    # the held leg and the ones after it
+    g = nominal.global_set
+    lo, hi = g.boxes()
+    t0 = depart_s + natural
+    end = float(nominal.show.segments.end_s)
+    steps = np.nonzero((g.t[1:] > t0) & (g.t[:-1] < end))[0]
+    out = set()
+    for i in np.nonzero(drones)[0]:
+        pts = _polyline_points(shape.waypoints[i, k:], 0.5)
+        half = 0.25                                             # the points are at most 0.5 m apart
+        plo, phi = pts.min(axis=0) - separation_m - half, pts.max(axis=0) + separation_m + half
+        blo, bhi = lo[steps], hi[steps]                          # (S, N, 3)
+        near = np.all((bhi >= plo) & (blo <= phi), axis=-1) & (bhi[..., 2] > GROUND_Z_M)
+        near[:, i] = False
+        blocked = np.zeros(len(steps), dtype=bool)
+        ss, jj = np.nonzero(near)
+        for c0 in range(0, len(ss), 1024):
+            sl = slice(c0, c0 + 1024)
+            b_lo, b_hi = blo[ss[sl], jj[sl]][:, None], bhi[ss[sl], jj[sl]][:, None]        # (M, 1, 3)
+            gap = np.maximum(0.0, np.maximum(b_lo - pts[None], pts[None] - b_hi))          # (M, P, 3)
+            hit = np.einsum("mpx,mpx->mp", gap, gap).min(axis=1) < (separation_m + half) ** 2
+            blocked[ss[sl][hit]] = True
+        tc = t0
+        for s_idx in np.nonzero(blocked)[0]:
+            a, b = g.t[steps[s_idx]], g.t[steps[s_idx] + 1]
+            if b > tc and a < tc + rest_s:
+                tc = float(b)
+        if tc < end - 1e-9:
+            out.add(math.ceil((tc - 1e-9) / _HOLD_QUANTUM_S) * _HOLD_QUANTUM_S)
+    return sorted(out)[:_HOLD_SHAPES]
+
+
+def _polyline_points(points: np.ndarray, spacing_m: float) -> np.ndarray:
+    """Points along a polyline (L, 3) no more than `spacing_m` apart, ends included: (P, 3)."""
+    out = [points[:1]]
+    for a, b in zip(points[:-1], points[1:]):
+        n = max(1, math.ceil(float(np.linalg.norm(b - a)) / spacing_m))
+        out.append(a + (b - a) * (np.arange(1, n + 1) / n)[:, None])
+    return np.concatenate(out)
 
 
 def _window(nominal: Nominal, kind: str, index: int, opened: float, closes: float, instants: list[float],

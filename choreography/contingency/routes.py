@@ -51,6 +51,10 @@ _BAND_MAX_FACTOR = 5.0
 """A step-out goes at most this many default step-outs far, however wide the show's band."""
 _GLIDE_MAX_S = 8.0
 """Longest glide: riding the show longer than this is no longer leaving it, s."""
+BACKUP_GPS_ERROR_M = 3.0
+"""Horizontal error bound of the backup GPS a return home allows for, m: `onboard.sensors`'s
+`backup_error_bound_m` of the default sensors (twice `SensorParams.backup_pos_noise`; a test keeps the two
+equal). The compiler does not import the emulator, so the figure is repeated here."""
 
 
 @dataclass(frozen=True)
@@ -72,6 +76,15 @@ class RouteOptions:
     """Layer spacing in separations (1.05 when the layers do not fit otherwise)."""
     ground_factor: float = 1.25
     """Ground-slot spacing in separations."""
+    gps_error_m: float = 0.0
+    """Navigation error a return home must allow for, m: a return flown after the RTK fix is lost
+    navigates on the backup GPS, up to this far off (`BACKUP_GPS_ERROR_M`); 0: none."""
+
+    @property
+    def rtk_step_m(self) -> float:
+        """Step-out a return home needs to survive RTK loss, m: clear of the formation by the separation
+        even when off by `gps_error_m` (0 when no error is allowed for)."""
+        return self.separation_m + self.gps_error_m if self.gps_error_m > 0 else 0.0
 
     @property
     def step_out_m(self) -> float:
@@ -91,6 +104,18 @@ class ShapeError(Exception):
         super().__init__(message)
         self.drone = drone
         """Drone index (from 0) that could not be placed."""
+
+
+class StepOutError(ShapeError):
+    """A return home cannot step out far enough to survive RTK loss (the zone leaves no room)."""
+
+    def __init__(self, drone: int, got_m: float, need_m: float):
+        super().__init__(f"drone {drone + 1} can step out only {got_m:.2f} m of the {need_m:.2f} m a return "
+                         "on the backup GPS needs", drone)
+        self.got_m = got_m
+        """How far it can step out, m."""
+        self.need_m = need_m
+        """How far it must, m (`RouteOptions.rtk_step_m`)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -394,12 +419,15 @@ def return_shape(dep: Departure, pads: np.ndarray, opt: RouteOptions, *, extra_s
     """
     n = len(pads)
     lim = opt.limits
+    stepped: dict[str, np.ndarray] = {}
 
     def offsets_for(x: np.ndarray) -> np.ndarray:
         u, kind = step_out_directions(x, pads)
         if away:
             u = -u
-        dist = np.full(n, opt.step_out_m if kind in ("plane", "volume") else 0.0)
+        # A return may be flown on the backup GPS (RTK lost): stepped out by the separation plus its error,
+        # the drone clears the formation it leaves even that far off its route.
+        dist = np.full(n, max(opt.step_out_m, opt.rtk_step_m) if kind in ("plane", "volume") else 0.0)
         if kind == "flat" and not dep.at_rest:
             u, dist = _vertical_step(x, opt)                    # leave a moving flat formation's plane
         if kind == "plane":
@@ -408,9 +436,17 @@ def return_shape(dep: Departure, pads: np.ndarray, opt: RouteOptions, *, extra_s
             dist = dist + extra_step * opt.step_out_m
             if kind == "flat":                                  # a flat formation steps out towards the pads
                 u = _towards_pads(x, pads, u, extra_step > 0)
-        return _inside_zone(x, u, dist, opt)
+        off = _inside_zone(x, u, dist, opt)
+        stepped["need"] = np.where(dist > 0, opt.rtk_step_m, 0.0)
+        return off
 
     join = plan_join(dep, offsets_for, lim)
+    if "need" in stepped:
+        got = np.linalg.norm(join.rest - join.base, axis=1)          # stepped out in the glide or the brake
+        short = got < stepped["need"] - 1e-6
+        if short.any():
+            i = int(np.argmin(np.where(short, got - stepped["need"], np.inf)))
+            raise StepOutError(i, float(got[i]), float(stepped["need"][i]))
     w0 = join.rest
     # A drone that stepped out vertically (down out of a moving flat formation) keeps going that way.
     side = np.sign(np.round(join.offsets[:, 2], 9))

@@ -48,6 +48,7 @@ like the show's trajectories; :func:`route_trajectory` builds it exactly.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -145,6 +146,17 @@ class ScenarioResult:
     """Window index (from 0) in the scenario's kind's table."""
     where: str
     """Which part of drone_a's route: `join`, a leg name, or `show`."""
+
+    def summary(self, required_m: float) -> str:
+        """One line for the closest approach, as `compile`, `inspect` and `validate` all print it.
+
+        Args:
+            required_m: the clearance required, m.
+        """
+        if not math.isfinite(self.distance_m):
+            return f"no pair ever within reach, required {required_m:g} m"
+        return (f"closest {self.distance_m:.2f} m (drone {self.drone_a} on its route ({self.where}), drone "
+                f"{self.drone_b}, t={self.t_s:.2f} s, window {self.window}), required {required_m:g} m")
 
 
 @dataclass(frozen=True)

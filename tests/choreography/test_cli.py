@@ -43,6 +43,15 @@ def test_validate_proves_the_plan_again_and_lists_the_residual_risk(compiled):
                  "contingency: single landing", "contingency: fleet landing"):
         assert f"ok   {name}: " in res.stdout
     assert "info safety descending (no GPS): " in res.stdout
+
+
+def test_compile_and_validate_print_the_same_closest_approaches(compiled):
+    # One computation, one wording: the compiler's figures are the ones `validate` proves again.
+    _, stdout = compiled
+    res = run("validate", str(compiled[0]))
+    printed = {line.strip() for line in stdout.splitlines() if line.strip().startswith("contingency: ")}
+    checked = {line[5:].strip() for line in res.stdout.splitlines() if line.startswith("ok   contingency: ")}
+    assert len(printed) == 4 and printed == checked
     assert "warn" not in res.stdout                                   # no contingency warning left
 
 

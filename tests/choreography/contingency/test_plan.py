@@ -108,3 +108,52 @@ def test_trace_tells_which_instants_were_dropped(walls_tight):
     assert kinds == {"return", "landing"}
     # Mid-transition instants are where drones cannot leave at once (they fly the show on).
     assert any("can leave here" in what for _, _, what in trace)
+
+
+def _holds(show) -> list[tuple[float, int, int]]:
+    """Every hold inside a return route of the plan: (seconds, window, drone number)."""
+    plan = show.contingency
+    out = []
+    for k, w in enumerate(plan.return_windows):
+        for i, p in enumerate(w.picks.tolist()):
+            shape = plan.shapes[plan.departures[p].shape]
+            end = shape.glide_s + shape.join_s
+            for leg in shape.legs:
+                out.append((leg.t0_s - end, k, i + 1))
+                end = leg.t0_s + leg.duration_s
+    return out
+
+
+def test_a_route_holds_only_until_its_way_on_is_clear(singapore16):
+    # The slow return variants used to hold beside the formation (or over the pad) until the show had
+    # landed: drone 1 aborting in (30.38, 35.19] s waited about 246 s on its layer. The hold now ends once
+    # the rest of the route is clear of the show.
+    plan = singapore16.contingency
+    k = plan.window_index("return", 33.0)
+    held = [h for h, w, drone in _holds(singapore16) if w == k and drone == 1]
+    assert max(held) < 30.0
+    assert max(h for h, _, _ in _holds(singapore16)) < 0.5 * (singapore16.segments.end_s - 35.19)
+    assert prove_plan(singapore16).passed
+
+
+def test_the_compiled_closest_approaches_are_the_ones_proven_again(singapore16):
+    # Windows merged at compile time keep the proof `validate` computes for the merged window.
+    again = prove_plan(singapore16).closest
+    for r in singapore16.contingency.results:
+        assert r == again[r.scenario], r.scenario
+
+
+def test_a_formation_that_cannot_survive_rtk_loss_is_named_with_the_spacing_it_needs(tmp_path):
+    # A wall in a zone 8 m deep: a return on the backup GPS must step out 1.5 + 3 m and cannot.
+    path = tmp_path / "s.toml"
+    path.write_text(show_text('''
+        [[formation]]
+        name = "thin wall"
+        at = 20.0
+        hold = 6.0
+        shape = { kind = "grid", rows = 2, cols = 2, spacing = 1.5, center = [0, 0, 15], plane = "xz" }
+        ''').replace("center = [0, -20, 0]", "center = [0, 0, 0]").replace("performance = [80, 80, 60]",
+                                                                         "performance = [80, 8, 60]"))
+    with pytest.raises(ContingencyError, match=r"formation 'thin wall'.* cannot survive RTK loss: drone \d+ can step out only .* need "
+                                               r"4\.50 m spacing"):
+        compile_show(parse_show(path))

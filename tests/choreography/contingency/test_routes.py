@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from choreography.contingency.proof import Nominal
-from choreography.contingency.routes import (Departure, RouteOptions, landing_shape, return_shape, stop_points,
-                                             step_out_directions)
+from choreography.contingency.routes import (BACKUP_GPS_ERROR_M, Departure, RouteOptions, StepOutError,
+                                             landing_shape, return_shape, step_out_directions, stop_points)
 from choreography.showfile.plan import quintic_join, shape_pieces
 from choreography.source import VehicleLimits
 
@@ -109,3 +111,32 @@ def test_stop_points_are_the_quintic_brakes_rest():
     p, v, a = np.zeros((1, 3)), np.array([[4.0, 0, 0]]), np.array([[1.0, 0, 0]])
     assert np.allclose(stop_points(p, v, a, 2.0), [[4.0 + 1.0 / 3.0, 0, 0]])
     assert pytest.approx(0.0) == stop_points(p, np.zeros((1, 3)), np.zeros((1, 3)), 5.0).sum()
+
+
+def test_the_backup_gps_error_allowed_for_is_the_emulated_receivers_bound():
+    from onboard.params import SensorParams
+    from onboard.sensors import backup_error_bound_m
+
+    assert BACKUP_GPS_ERROR_M == pytest.approx(backup_error_bound_m(SensorParams()))
+
+
+def test_a_return_on_the_backup_gps_steps_out_by_the_separation_plus_its_error():
+    # At 1.5 m spacing two separations (3 m) is less than a drone navigating on the backup GPS may be off
+    # by plus the separation: an RTK-lost return steps out 1.5 + 3 m.
+    p = _wall()
+    plain = return_shape(_static(p), PADS, _opt())
+    assert np.allclose(np.linalg.norm(plain.offsets, axis=1), 3.0)
+    rtk = return_shape(_static(p), PADS, dataclasses.replace(_opt(), gps_error_m=3.0))
+    assert np.allclose(np.linalg.norm(rtk.offsets, axis=1), 4.5)
+    assert np.allclose(rtk.offsets, rtk.offsets[0]) and rtk.offsets[0, 1] < 0
+
+
+def test_a_wall_with_no_room_to_step_out_that_far_is_refused():
+    # The zone is 8 m deep: 3 m either side of the wall fits, 4.5 m does not.
+    p = _wall()
+    opt = dataclasses.replace(_opt(), zone_m=(80.0, 8.0, 60.0))
+    pads = PADS * [1.0, 0.0, 1.0]
+    return_shape(_static(p), pads, opt)
+    with pytest.raises(StepOutError) as err:
+        return_shape(_static(p), pads, dataclasses.replace(opt, gps_error_m=3.0))
+    assert err.value.need_m == pytest.approx(4.5) and err.value.got_m < 4.5
