@@ -427,7 +427,7 @@ class Clearance:
 def check_clearance(a: PathSet, b: PathSet | None, radius_m: float, *, radius_a: np.ndarray | None = None,
                     exclude_same: bool = True, tol_m: float = 1e-3, width_cap_m: float = 1.0,
                     airborne_a: np.ndarray | None = None, first_only: bool = False,
-                    max_depth: int = 48) -> Clearance:
+                    max_depth: int = 48, proven_a: np.ndarray | None = None) -> Clearance:
     """Prove that every A path keeps `radius_m` (plus any per-path growth) from every B path.
 
     Args:
@@ -445,6 +445,10 @@ def check_clearance(a: PathSet, b: PathSet | None, radius_m: float, *, radius_a:
             for the closest approach): the distances reported are then only upper bounds.
         max_depth: most halvings of a step; a pair still undecided there counts as refuted (a coarser,
             still conservative, answer).
+        proven_a: optional (K, N_a) bool, A against itself only: steps over which a path is known to keep
+            the radius from every other path so marked (both flying the show, whose own proof covers
+            them when the radius is no more than the show's separation); such pairs are left out. Only
+            with `width_cap_m` inf (the caller's grid).
 
     Returns:
         The clearance.
@@ -464,6 +468,11 @@ def check_clearance(a: PathSet, b: PathSet | None, radius_m: float, *, radius_a:
     grow = np.maximum(extra[..., 0], extra[..., 0] + extra[..., 1])   # (K, N_a) the most a radius grows to
     use_a = np.ones(n_a, dtype=bool) if airborne_a is None else np.asarray(airborne_a, dtype=bool)
     cand_k, cand_i, cand_j = box_candidates(lo_a, hi_a, lo_b, hi_b, radius_m, grow, self_check, exclude_same, use_a)
+    if proven_a is not None:
+        if not self_check or proven_a.shape != (len(a.t) - 1, n_a):
+            raise ValueError("proven_a needs A against itself on the caller's grid")
+        keep = ~(proven_a[cand_k, cand_i] & proven_a[cand_k, cand_j])
+        cand_k, cand_i, cand_j = cand_k[keep], cand_i[keep], cand_j[keep]
     per_m = np.full(n_a, np.inf)
     per_o = np.full(n_a, -1)
     per_t = np.zeros(n_a)

@@ -385,7 +385,13 @@ def prove_fleet(nominal: Nominal, kind: str, index: int, window: PlanWindow, dep
     for drones, b, c in parts:
         coef[:, drones] = expand_pieces(b, c, grid).coef
     paths = narrow(PathSet(grid, coef), nominal.width_cap_m)
-    cl = check_clearance(paths, None, separation_m, width_cap_m=math.inf)
+    # Two drones both still on the show over a step keep the show's separation there (its own proof): when
+    # that is at least the plan's, the pair needs no proof again.
+    proven = None
+    if separation_m <= nominal.show.min_separation_m + 1e-12:
+        depart = np.array([departures[int(k)].depart_s for k in window.picks])
+        proven = paths.t[1:, None] <= depart[None, :] + 1e-9
+    cl = check_clearance(paths, None, separation_m, width_cap_m=math.inf, proven_a=proven)
     scenario = f"fleet {kind}"
     a, b, t = cl.closest
     where = _where(window, departures, shapes, a, t) if a >= 0 else ""

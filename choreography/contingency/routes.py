@@ -653,6 +653,8 @@ def _static_layer_blocks(w0: np.ndarray, pads: np.ndarray, x: np.ndarray, layers
     """(N, L) layers in which a drone's horizontal leg, or its descent from the layer onto its pad,
     would pass within `clear` of another drone of the formation `x` (as it stands at the departure)."""
     n = len(w0)
+    if n > _SPARSE_LAYER_BLOCKS:
+        return _static_layer_blocks_near(w0, pads, x, layers, clear, over)
     a = w0[:, :2]
     d = pads[:, :2] - a                                                     # (N, 2) the horizontal legs
     dd = np.einsum("nx,nx->n", d, d)
@@ -674,6 +676,46 @@ def _static_layer_blocks(w0: np.ndarray, pads: np.ndarray, x: np.ndarray, layers
         pad_band = np.sqrt(np.maximum(clear * clear - h_pad ** 2, 0.0))
         out[r] |= ((h_pad < clear)[..., None] & (layers[None, None, :] > (x[None, :, 2] - pad_band)[..., None])
                    ).any(axis=1)
+    out[over] = False
+    return out
+
+
+_SPARSE_LAYER_BLOCKS = 256
+"""Above this many drones the layer blocks look only at formation drones near each leg (a k-d tree)."""
+
+
+def _static_layer_blocks_near(w0: np.ndarray, pads: np.ndarray, x: np.ndarray, layers: np.ndarray, clear: float,
+                              over: np.ndarray) -> np.ndarray:
+    """`_static_layer_blocks` over the pairs that can matter: a formation drone within `clear` of a leg (or
+    of its pad, the leg's end) lies within half the leg's length plus `clear` of its middle. Same answer,
+    without the N x N pairs."""
+    n = len(w0)
+    a = w0[:, :2]
+    d = pads[:, :2] - a
+    dd = np.einsum("nx,nx->n", d, d)
+    out = np.zeros((n, len(layers)), dtype=bool)
+    near = cKDTree(x[:, :2]).query_ball_point(a + d / 2, np.sqrt(dd) / 2 + clear * (1 + 1e-9))
+    counts = np.array([len(c) for c in near])
+    if not counts.sum():
+        return out
+    r = np.repeat(np.arange(n), counts)
+    j = np.concatenate([np.asarray(c, dtype=int) for c in near])
+    keep = r != j
+    r, j = r[keep], j[keep]
+    rel = x[j, :2] - a[r]                                                   # (P, 2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = np.clip(np.einsum("px,px->p", rel, d[r]) / dd[r], 0.0, 1.0)
+    s = np.where(dd[r] > 0, s, 0.0)
+    h_leg = np.linalg.norm(rel - s[:, None] * d[r], axis=-1)               # (P,)
+    h_pad = np.linalg.norm(x[j, :2] - pads[r, :2], axis=-1)
+    band = np.sqrt(np.maximum(clear * clear - h_leg ** 2, 0.0))
+    dz = np.abs(layers[None, :] - x[j, 2, None])                            # (P, L)
+    hit = (h_leg < clear)[:, None] & (dz < band[:, None])
+    pad_band = np.sqrt(np.maximum(clear * clear - h_pad ** 2, 0.0))
+    hit |= (h_pad < clear)[:, None] & (layers[None, :] > (x[j, 2] - pad_band)[:, None])
+    rows = np.nonzero(hit.any(axis=1))[0]
+    if len(rows):
+        np.logical_or.at(out, r[rows], hit[rows])
     out[over] = False
     return out
 
@@ -744,6 +786,7 @@ def _ground_slots(x: np.ndarray, u: np.ndarray, base: np.ndarray, opt: RouteOpti
     half = np.asarray(opt.zone_m[:2]) / 2 - 0.5 * sep
     compass = np.array([[math.cos(a), math.sin(a)] for a in np.arange(8) * math.pi / 4])
     tree_x = cKDTree(x[:, :2]) if n > 256 else None
+    tree_3 = cKDTree(x) if n > 256 else None
     taken = np.zeros((n, 2))
     n_taken = 0
     tree_taken: cKDTree | None = None
@@ -786,7 +829,7 @@ def _ground_slots(x: np.ndarray, u: np.ndarray, base: np.ndarray, opt: RouteOpti
             cand = cand[np.argsort(cost[cand], kind="stable")]
             if fallback is None:
                 fallback = (g[cand[0]], dirs[cand[0]] * dist[cand[0]])
-            good = _column_clear(x, v, g[cand], clear, tree_x) & ~_crosses_many(x, v, g[cand], dist[cand], clear)
+            good = _column_clear(x, v, g[cand], clear, tree_x) & ~_crosses_many(x, v, g[cand], dist[cand], clear, tree_3)
             if good.any():
                 c = cand[np.argmax(good)]
                 chosen = (g[c], dirs[c] * dist[c])
@@ -818,12 +861,21 @@ def _column_clear(x: np.ndarray, v: int, g: np.ndarray, clear: float, tree: cKDT
     return out
 
 
-def _crosses_many(x: np.ndarray, v: int, g: np.ndarray, dist: np.ndarray, clear: float) -> np.ndarray:
+def _crosses_many(x: np.ndarray, v: int, g: np.ndarray, dist: np.ndarray, clear: float,
+                  tree: cKDTree | None = None) -> np.ndarray:
     """(M,) whether drone v's horizontal step to each ground point comes within `clear` of another drone
-    (closer than that drone is to the start: neighbours beside it are the join's business)."""
+    (closer than that drone is to the start: neighbours beside it are the join's business).
+
+    With `tree` (a k-d tree over x) only the drones within the longest step plus `clear` of the start are
+    looked at: no other can come within `clear` of a step (the same answer, without the N of them).
+    """
     a = x[v]
     d = np.column_stack([g - a[:2], np.zeros(len(g))])                      # (M, 3)
     dd = np.einsum("mx,mx->m", d, d)
+    if tree is not None:
+        near = np.asarray(tree.query_ball_point(a, math.sqrt(float(dd.max(initial=0.0))) + clear), dtype=int)
+        x = x[near]
+        v = int(np.nonzero(near == v)[0][0])
     rel = x - a                                                             # (N, 3)
     with np.errstate(invalid="ignore", divide="ignore"):
         s = np.clip((d @ rel.T) / dd[:, None], 0.0, 1.0)                     # (M, N)

@@ -141,6 +141,27 @@ def test_a_crossing_is_refuted_at_its_closest_point():
     assert not check_clearance(expand_pieces(breaks, c, grid), None, 1.1).violations
 
 
+def test_pairs_both_proven_over_a_step_are_skipped_and_no_other():
+    # The same crossing: marked proven for both drones over every step it is not checked again (the
+    # fleet proof leaves two drones still on the show to the show's proof); marked for one drone only,
+    # or for both but not over the step of the approach, it is still refuted there.
+    breaks = np.array([0.0, 10.0])
+    c = np.zeros((6, 1, 2, 3))
+    c[-1, 0, 0] = [0.0, 0.0, 10.0]
+    c[-1, 0, 1] = [-5.0, 1.2, 10.0]
+    c[-2, 0, 1] = [1.0, 0.0, 0.0]
+    grid = make_grid(0.0, 10.0, [breaks], 1.0)
+    ps = expand_pieces(breaks, c, grid)
+    both = np.ones((len(grid) - 1, 2), dtype=bool)
+    assert not check_clearance(ps, None, 1.5, width_cap_m=np.inf, proven_a=both).violations
+    one = both.copy()
+    one[:, 1] = False
+    assert check_clearance(ps, None, 1.5, width_cap_m=np.inf, proven_a=one).violations
+    before = both & (grid[1:, None] <= 4.0)                     # both on the show until t = 4 s only
+    (_, _, t, _, _), = check_clearance(ps, None, 1.5, width_cap_m=np.inf, proven_a=before).violations
+    assert t == pytest.approx(5.0, abs=1e-3)
+
+
 def test_against_another_set_skips_the_same_drone_and_the_ground():
     breaks = np.array([0.0, 5.0])
     a = np.zeros((6, 1, 2, 3))

@@ -65,6 +65,30 @@ def test_a_route_onto_a_drone_flying_the_show_fails_that_drone_alone(small):
     assert not single.ok[1] and single.ok[[0, 2, 3]].all()
 
 
+def test_the_fleet_proof_still_checks_a_route_against_a_drone_still_on_the_show(small):
+    # Pairs of drones both still on the show are left to the show's proof; a pair with one of them on its
+    # route is not: drone 2's route ends where drone 1, leaving later, still flies the show.
+    from choreography.contingency.proof import prove_fleet
+    from choreography.showfile.plan import PlanWindow
+
+    plan = small.contingency
+    rets = sorted({k for w in plan.return_windows for k in w.picks.tolist()}, key=lambda k: plan.departures[k].depart_s)
+    a = rets[1]
+    dep = plan.departures[a]
+    leg = plan.shapes[dep.shape].legs[0]
+    t_hit = dep.depart_s + leg.t0_s + leg.duration_s
+    b = next(k for k in rets if plan.departures[k].depart_s > t_hit + 1.0)
+    wp = plan.shapes[dep.shape].waypoints.copy()
+    wp[1, 1:] = small.positions_at(t_hit)[0]
+    bad = _with_shape(small, dep.shape, waypoints=wp)
+    picks = np.full(small.n_drones, a)
+    picks[0] = b
+    window = PlanWindow(dep.depart_s - 1.0, dep.depart_s, picks)
+    proof = prove_fleet(Nominal(bad), "return", 0, window, bad.contingency.departures, bad.contingency.shapes,
+                        plan.separation_m)
+    assert any({f.drone, f.other} == {0, 1} for f in proof.failures), proof.failures
+
+
 def test_a_departure_before_its_window_closes_is_refused(small):
     plan = small.contingency
     deps = list(plan.departures)

@@ -140,3 +140,27 @@ def test_a_wall_with_no_room_to_step_out_that_far_is_refused():
     with pytest.raises(StepOutError) as err:
         return_shape(_static(p), pads, dataclasses.replace(opt, gps_error_m=3.0))
     assert err.value.need_m == pytest.approx(4.5) and err.value.got_m < 4.5
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2 ** 31 - 1), st.integers(2, 60), st.floats(0.5, 4.0))
+def test_the_near_pairs_layer_blocks_and_step_crossings_are_the_all_pairs_answers(seed, n, clear):
+    # The k-d tree versions (large fleets) must give the same answer as looking at every pair.
+    from scipy.spatial import cKDTree
+
+    from choreography.contingency.routes import _crosses_many, _static_layer_blocks, _static_layer_blocks_near
+
+    rng = np.random.default_rng(seed)
+    x = rng.uniform([-10, -10, 3], [10, 10, 20], (n, 3))
+    w0 = x + rng.normal(0, 1.5, (n, 3))
+    pads = np.column_stack([rng.uniform(-12, 12, (n, 2)), np.zeros(n)])
+    over = rng.random(n) < 0.1
+    pads[over, :2] = w0[over, :2]
+    layers = np.arange(4.0, 30.0, 1.7)
+    assert np.array_equal(_static_layer_blocks_near(w0, pads, x, layers, clear, over),
+                          _static_layer_blocks(w0, pads, x, layers, clear, over))
+    tree = cKDTree(x)
+    for v in range(min(n, 6)):
+        g = x[v, :2] + rng.normal(0, 6, (12, 2))
+        dist = np.linalg.norm(g - x[v, :2], axis=1)
+        assert np.array_equal(_crosses_many(x, v, g, dist, clear, tree), _crosses_many(x, v, g, dist, clear))
