@@ -437,11 +437,12 @@ def return_shape(dep: Departure, pads: np.ndarray, opt: RouteOptions, *, extra_s
             if kind == "flat":                                  # a flat formation steps out towards the pads
                 u = _towards_pads(x, pads, u, extra_step > 0)
         off = _inside_zone(x, u, dist, opt)
-        stepped["need"] = np.where(dist > 0, opt.rtk_step_m, 0.0)
+        stepped["need"] = np.full(n, opt.rtk_step_m if kind in ("plane", "volume") else 0.0)
         return off
 
     join = plan_join(dep, offsets_for, lim)
-    if "need" in stepped:
+    if opt.rtk_step_m > 0:
+        offsets_for(join.base)                                  # the step-out wanted where the join came to rest
         got = np.linalg.norm(join.rest - join.base, axis=1)          # stepped out in the glide or the brake
         short = got < stepped["need"] - 1e-6
         if short.any():
