@@ -9,6 +9,9 @@ from link.errors import LinkError
 
 from .errors import GcsError
 
+ACTION_NAMES = ("abort", "arm", "land", "origin_sync", "preflight_check", "return_home", "takeoff", "terminate")
+"""`gcs.command.ACTIONS`' names, sorted; spelled out here so that `nightshow --help` need not load the dialect."""
+
 USER_ERRORS = (LinkError, GcsError)
 """Errors the CLI prints as one line with exit status 2."""
 
@@ -31,14 +34,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--log", default="gcs-events.log", help="event log file")
     p.set_defaults(handler=cmd_gcs)
 
-    from .command import ACTIONS
-
     p = sub.add_parser("command", help="send one fleet command from the terminal, without the dashboard",
                        description="Listen on the ground station's links (instead of `nightshow gcs`), let each "
                                    "addressed drone start a session, send the command until it answers. Exit 0 "
                                    "when every drone accepted, 1 otherwise, 2 on bad input.")
-    p.add_argument("action", choices=sorted(ACTIONS), metavar="ACTION",
-                   help="one of " + ", ".join(sorted(ACTIONS)))
+    p.add_argument("action", choices=ACTION_NAMES, metavar="ACTION",
+                   help="one of " + ", ".join(ACTION_NAMES))
     p.add_argument("--keys", required=True, help="key directory with master.key")
     p.add_argument("--link", action="append", required=True, metavar="HOST:PORT",
                    help="a radio link to listen on, as for gcs (repeat for the second link)")

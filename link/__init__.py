@@ -15,28 +15,47 @@ that plays the air between the two sides with link faults and a forger
 (`air`). The protocol, message by message, is in docs/link-protocol.md. It
 does not own what the messages mean to either side. Imports nothing from
 the rest of the project.
+
+Public names load lazily, on first use, so that importing one module of
+the package (`nightshow --help` imports the command modules) does not
+import all of them.
 """
 
-from .channel import SecureChannel as SecureChannel
-from .channel import SendCounter as SendCounter
-from .clock import Clock as Clock
-from .clock import ManualClock as ManualClock
-from .clock import ScaledClock as ScaledClock
-from .clock import SystemClock as SystemClock
-from .errors import AuthenticationError as AuthenticationError
-from .errors import FrameError as FrameError
-from .errors import KeyFileError as KeyFileError
-from .errors import LinkError as LinkError
-from .errors import ReplayError as ReplayError
-from .handshake import DroneSessions as DroneSessions
-from .handshake import GroundSessions as GroundSessions
-from .keys import DroneKeys as DroneKeys
-from .keys import MasterKey as MasterKey
-from .keys import load_drone as load_drone
-from .keys import load_master as load_master
-from .keys import lock_key as lock_key
-from .mavlink import MavCodec as MavCodec
-from .udp import DroneEndpoint as DroneEndpoint
-from .udp import GroundEndpoint as GroundEndpoint
-from .udp import LinkStats as LinkStats
-from .udp import Receiver as Receiver
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "SecureChannel": "channel",
+    "SendCounter": "channel",
+    "Clock": "clock",
+    "ManualClock": "clock",
+    "ScaledClock": "clock",
+    "SystemClock": "clock",
+    "AuthenticationError": "errors",
+    "FrameError": "errors",
+    "KeyFileError": "errors",
+    "LinkError": "errors",
+    "ReplayError": "errors",
+    "DroneSessions": "handshake",
+    "GroundSessions": "handshake",
+    "DroneKeys": "keys",
+    "MasterKey": "keys",
+    "load_drone": "keys",
+    "load_master": "keys",
+    "lock_key": "keys",
+    "MavCodec": "mavlink",
+    "DroneEndpoint": "udp",
+    "GroundEndpoint": "udp",
+    "LinkStats": "udp",
+    "Receiver": "udp",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -17,11 +17,30 @@ study and the fleet's online avoidance (`nmpc`), and the `emulate`,
 `montecarlo` and `study nmpc` commands. It reads shows through
 `choreography.showfile` and talks through `link`; it never imports the
 compiler.
+
+Public names load lazily, on first use, so that importing one module of
+the package (`nightshow --help` imports the command modules) does not
+import all of them.
 """
 
-from .batch import run_batch as run_batch
-from .faults import Fault as Fault
-from .faults import parse_fault as parse_fault
-from .vehicle import MODES as MODES
-from .vehicle import Fleet as Fleet
-from .vehicle import FleetConfig as FleetConfig
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "run_batch": "batch",
+    "Fault": "faults",
+    "parse_fault": "faults",
+    "MODES": "vehicle",
+    "Fleet": "vehicle",
+    "FleetConfig": "vehicle",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
