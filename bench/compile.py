@@ -5,7 +5,9 @@
 
 Prints, per size: parse and compile wall time with each stage's share, the
 show alone and its contingency plan side by side; then, on the same show's
-transitions, the centroid-shifted assignment against the raw-cost one, and
+transitions, the assignment on raw, centroid-shifted and Bures-rewritten
+costs (the default; `--assignment-only` runs just this, on the generated
+shapes sharing one centre, at 100 and 1000 drones by `--sizes 100,1000`), and
 the exact closed-form separation check against the naive check (all pairs at
 every frame of `show.rate`); and, on some of the plan's departures, its
 Bernstein-bounded route proof against the naive one (every route against
@@ -16,6 +18,7 @@ under 1 s, 1000 drones under 30 s on 2 cores, and the plan under 30 s more.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -33,7 +36,7 @@ from choreography.separation import check_lines  # noqa: E402
 from choreography.showfile import encode_show  # noqa: E402
 from choreography.source import parse_show  # noqa: E402
 from choreography.trajectories import plan_progress  # noqa: E402
-from make_show import make_show  # noqa: E402
+from make_show import formation_points, make_show  # noqa: E402
 
 
 def naive_separation(start: np.ndarray, delta: np.ndarray, prog, rate_hz: float, max_frames: int) -> tuple[float, int]:
@@ -84,37 +87,7 @@ def bench_size(n: int, minutes: float, n_form: int, workdir: Path) -> None:
           f"{len(plan.shapes)} route shapes, {len(plan.descent_risk)} descent-risk stretches)")
     _bench_plan_proof(show)
 
-    # Assignment, both ways of building the costs: the take-off transition (pad grid off to one
-    # side -> first formation: centroids far apart) and the formation-to-formation transitions
-    # (all centred on the same point here, so the shift has little to remove).
-    pairs = []
-    for a, b in zip(src.formations, src.formations[1:]):
-        start = show.positions_at(a.at_s)
-        goals = shape_points(b.shape)
-        if len(goals) == n:
-            pairs.append((start, goals))
-    first = (show.positions_at(show.segments.takeoff_end_s), shape_points(src.formations[0].shape))
-    cols = int(np.ceil(np.sqrt(n)))
-    grid = np.stack(np.meshgrid(np.arange(cols) * 3.0, np.arange(cols) * 3.0, [0.0]), -1).reshape(-1, 3)[:n]
-    moved = (grid, grid + np.array([50.0, -30.0, 20.0]))
-    for label, group in (("take-off -> first formation", [first]), (f"{len(pairs)} formation transitions", pairs),
-                         ("grid -> translated grid", [moved])):
-        fast = slow = 0.0
-        for start, goals in group:
-            if len(goals) != n:
-                continue
-            t0 = time.perf_counter()
-            p1 = assign_slots(start, goals, centroid_shift=True)
-            fast += time.perf_counter() - t0
-            t0 = time.perf_counter()
-            p2 = assign_slots(start, goals, centroid_shift=False)
-            slow += time.perf_counter() - t0
-            c1 = np.sum((start - goals[p1]) ** 2)
-            c2 = np.sum((start - goals[p2]) ** 2)
-            assert abs(c1 - c2) <= 1e-6 * (1 + c2), "centroid shift changed the optimum"
-        if fast > 0:
-            print(f"  assignment, {label}: centroid-shifted {fast * 1e3:.1f} ms, raw costs {slow * 1e3:.1f} ms, "
-                  f"ratio {slow / fast:.1f}x (same optimum)")
+    bench_assignment(n, _transitions(src, show, n))
 
     # Separation: exact closed form vs every pair at every frame, on the same transitions.
     exact = naive = 0.0
@@ -133,6 +106,56 @@ def bench_size(n: int, minutes: float, n_form: int, workdir: Path) -> None:
         note = " (naive timed on up to 40 frames per transition, scaled)" if n > 200 else ""
         print(f"  separation over {len(pairs)} transitions: exact {exact:.3f} s, naive all-pairs at "
               f"{src.show.rate_hz:g} Hz ({frames_total} frames) {naive:.2f} s, ratio {naive / exact:.0f}x{note}")
+
+
+def _transitions(src, show, n: int) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """(label, starts, goals) of the show's full-fleet transitions: take-off -> first formation, then each pair."""
+    out = [("take-off -> first formation", show.positions_at(show.segments.takeoff_end_s),
+            shape_points(src.formations[0].shape))]
+    for a, b in zip(src.formations, src.formations[1:]):
+        goals = shape_points(b.shape)
+        if len(goals) == n:
+            out.append(("formation transitions", show.positions_at(a.at_s), goals))
+    return [t for t in out if len(t[2]) == n]
+
+
+def _shared_centre_transitions(n: int) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """The generated show's shape sequence, all on one centre, without compiling it."""
+    shapes = formation_points(n)
+    names = list(shapes)
+    centre = np.array([0.0, 0.0, 30.0])
+    return [("formation transitions", shapes[a] + centre, shapes[b] + centre)
+            for a, b in zip(names, names[1:] + names[:1])]
+
+
+def bench_assignment(n: int, transitions: list[tuple[str, np.ndarray, np.ndarray]]) -> None:
+    """Dense scipy on raw costs, on centroid-shifted costs, and on the Bures-rewritten costs, side by side.
+
+    All three are `linear_sum_assignment` on costs differing by row and
+    column terms only, so they must reach the same optimum (asserted); CPU
+    seconds, summed per group of transitions.
+    """
+    cols = int(np.ceil(np.sqrt(n)))
+    grid = np.stack(np.meshgrid(np.arange(cols) * 3.0, np.arange(cols) * 3.0, [0.0]), -1).reshape(-1, 3)[:n]
+    transitions = transitions + [("grid -> translated grid", grid, grid + np.array([50.0, -30.0, 20.0]))]
+    groups: dict[str, list[float]] = {}
+    for label, start, goals in transitions:
+        spent = []
+        costs = []
+        for kwargs in ({"centroid_shift": False}, {"transport": False}, {}):
+            t0 = time.process_time()
+            perm = assign_slots(start, goals, **kwargs)
+            spent.append(time.process_time() - t0)
+            costs.append(float(np.sum((start - goals[perm]) ** 2)))
+        assert max(costs) - min(costs) <= 1e-9 * (1 + min(costs)), f"{label}: optima differ: {costs}"
+        g = groups.setdefault(label, [0.0, 0.0, 0.0, 0])
+        for k in range(3):
+            g[k] += spent[k]
+        g[3] += 1
+    for label, (raw, shifted, rewritten, count) in groups.items():
+        print(f"  assignment, {n} drones, {count} x {label}: dense raw costs {raw * 1e3:.0f} ms, centroid-shifted "
+              f"{shifted * 1e3:.0f} ms, Bures-rewritten {rewritten * 1e3:.0f} ms CPU; ratio {raw / rewritten:.1f}x "
+              f"against raw, {shifted / rewritten:.1f}x against shifted (same optimum)")
 
 
 def _bench_plan_proof(show, n_departures: int = 3) -> None:
@@ -171,7 +194,15 @@ def main() -> int:
     parser.add_argument("--sizes", default="16,100,1000")
     parser.add_argument("--minutes", type=float, default=10.0)
     parser.add_argument("--formations", type=int, default=20)
+    parser.add_argument("--assignment-only", action="store_true",
+                        help="only the assignment comparison, on the generated shapes sharing one centre, "
+                             "without compiling")
     args = parser.parse_args()
+    if args.assignment_only:
+        print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+        for n in (int(x) for x in args.sizes.split(",")):
+            bench_assignment(n, _shared_centre_transitions(n))
+        return 0
     with tempfile.TemporaryDirectory() as tmp:
         for n in (int(x) for x in args.sizes.split(",")):
             bench_size(n, args.minutes, args.formations, Path(tmp))

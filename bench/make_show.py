@@ -84,6 +84,26 @@ def _tower(n: int) -> np.ndarray:
     return pts
 
 
+def _sphere_radius(n: int) -> float:
+    return SPACING * math.sqrt(n / (4 * math.pi)) * 1.1
+
+
+def formation_points(n: int) -> dict[str, np.ndarray]:
+    """The show's six shapes of n slots each, centred on the origin: name -> (n, 3) m."""
+    from choreography.formations import shape_points
+    from choreography.source import Shape
+
+    rows, cols = _grid_dims(n)
+    gu = (np.arange(cols) - (cols - 1) / 2) * SPACING
+    gv = (np.arange(rows) - (rows - 1) / 2) * SPACING
+    uu, vv = np.meshgrid(gu, gv)
+    return {
+        "grid": np.column_stack([uu.ravel(), np.zeros(uu.size), vv.ravel()])[:n],
+        "sphere": shape_points(Shape("sphere", (0.0, 0.0, 0.0), radius=_sphere_radius(n), count=n)),
+        "disc": _disc(n), "cube": _cube(n), "torus": _torus(n), "tower": _tower(n),
+    }
+
+
 def _points_toml(pts: np.ndarray) -> str:
     rows = ", ".join(f"[{x:.3f}, {y:.3f}, {z:.3f}]" for x, y, z in pts)
     return f"[{rows}]"
@@ -105,22 +125,14 @@ def make_show(n: int, minutes: float, n_formations: int | None = None) -> str:
         TOML text.
     """
     from choreography.assignment import assign_slots
-    from choreography.formations import shape_points
-    from choreography.source import Shape, VehicleLimits
+    from choreography.source import VehicleLimits
     from choreography.trajectories import plan_progress
 
     limits = VehicleLimits(V_XY, 2.5, V_Z, 3.0, 10.0, 1e5)
     k = n_formations or max(1, int(round(2 * minutes)))
     rows, cols = _grid_dims(n)
-    sphere_r = SPACING * math.sqrt(n / (4 * math.pi)) * 1.1
-    gu = (np.arange(cols) - (cols - 1) / 2) * SPACING
-    gv = (np.arange(rows) - (rows - 1) / 2) * SPACING
-    uu, vv = np.meshgrid(gu, gv)
-    local = {
-        "grid": np.column_stack([uu.ravel(), np.zeros(uu.size), vv.ravel()])[:n],
-        "sphere": shape_points(Shape("sphere", (0.0, 0.0, 0.0), radius=sphere_r, count=n)),
-        "disc": _disc(n), "cube": _cube(n), "torus": _torus(n), "tower": _tower(n),
-    }
+    sphere_r = _sphere_radius(n)
+    local = formation_points(n)
     height = max(np.ptp(p[:, 2]) for p in local.values())
     extent = max(np.ptp(p[:, :2], axis=0).max() for p in local.values())
     centre_z = 10.0 + height / 2
