@@ -140,15 +140,21 @@ def check_static(positions: np.ndarray, min_separation: float, t_s: float, *, ke
         return PhaseCheck((), ())
     k = min(n, keep + 1)
     dist, idx = cKDTree(positions).query(positions, k=k)
-    pairs = {}
-    for a in range(n):
-        for c in range(1, k):
-            b = int(idx[a, c])
-            key = (min(a, b), max(a, b))
-            pairs[key] = float(dist[a, c])
-    items = sorted(pairs.items(), key=lambda kv: kv[1])
-    closest = tuple(Approach(a, b, t_s, d) for (a, b), d in items[:keep])
-    violations = tuple(Approach(a, b, t_s, d) for (a, b), d in items if d < min_separation - SEPARATION_TOLERANCE_M)
+    # Each point's nearest neighbours other than itself (coincident points may list it anywhere among
+    # the zero distances) as pairs, lower index first, each pair once, in order of distance and then
+    # of first appearance (row by row).
+    a = np.repeat(np.arange(n), k)
+    b = idx.ravel()
+    d = dist.ravel()
+    other = b != a
+    a, b, d = a[other], b[other], d[other]
+    key = np.minimum(a, b) * n + np.maximum(a, b)
+    _, first = np.unique(key, return_index=True)
+    order = first[np.lexsort((first, d[first]))]
+    lo, hi, dd = np.minimum(a, b)[order], np.maximum(a, b)[order], d[order]
+    closest = tuple(Approach(int(x), int(y), t_s, float(z)) for x, y, z in zip(lo[:keep], hi[:keep], dd[:keep]))
+    bad = dd < min_separation - SEPARATION_TOLERANCE_M
+    violations = tuple(Approach(int(x), int(y), t_s, float(z)) for x, y, z in zip(lo[bad], hi[bad], dd[bad]))
     return PhaseCheck(violations, closest)
 
 

@@ -7,7 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from choreography.separation import check_lines, check_sampled, check_static, closest_approach_lines
+from choreography.separation import (SEPARATION_TOLERANCE_M, check_lines, check_sampled, check_static,
+                                     closest_approach_lines)
 
 
 @settings(max_examples=50, deadline=None)
@@ -52,6 +53,24 @@ def test_check_static():
     res = check_static(pos, 1.5, 7.0)
     assert [(v.a, v.b) for v in res.violations] == [(1, 2)]
     assert res.closest[0].distance_m == pytest.approx(1.0) and res.closest[0].t_s == 7.0
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 10**6), st.integers(2, 60), st.integers(1, 12), st.booleans())
+def test_check_static_against_all_pairs(seed, n, keep, lattice):
+    """The keep closest pairs are the keep closest of all pairs; violations are pairs below the minimum."""
+    rng = np.random.default_rng(seed)
+    pos = rng.integers(0, 5, (n, 3)) * 1.0 if lattice else rng.uniform(0, 8, (n, 3))
+    res = check_static(pos, 1.5, 2.0, keep=keep)
+    i, j = np.triu_indices(n, 1)
+    d = np.linalg.norm(pos[i] - pos[j], axis=1)
+    assert np.allclose([e.distance_m for e in res.closest], np.sort(d)[:keep])
+    assert all(e.a < e.b and e.t_s == 2.0 for e in res.closest + res.violations)
+    assert all(abs(np.linalg.norm(pos[e.a] - pos[e.b]) - e.distance_m) < 1e-12 for e in res.closest + res.violations)
+    below = {(int(a), int(b)) for a, b, x in zip(i, j, d) if x < 1.5 - SEPARATION_TOLERANCE_M}
+    pairs = [(e.a, e.b) for e in res.violations]
+    assert len(pairs) == len(set(pairs)) and set(pairs) <= below and bool(pairs) == bool(below)
+    assert [e.distance_m for e in res.violations] == sorted(e.distance_m for e in res.violations)
 
 
 def test_sampled_check_agrees_with_exact_on_lines():
