@@ -25,7 +25,7 @@ sum(u) + sum(v) to every permutation's cost, so the optimum does not move:
    term plus a column term (Fenchel-Young: the last two are Kantorovich
    potentials of a quadratic Brenier potential). Drones then go to slots
    close to where T carries them, which is where the optimum mostly sends
-   them, and the solver does 4-10x less work (`bench/compile.py`).
+   them, and the solver takes 4-5x less time on 1000 drones (`bench/compile.py`).
 
 With spare drones (more drones than formation slots) only the formation
 slots are always used, so column terms are no longer free: which park slots
