@@ -87,7 +87,9 @@ def bench_size(n: int, minutes: float, n_form: int, workdir: Path) -> None:
           f"{len(plan.shapes)} route shapes, {len(plan.descent_risk)} descent-risk stretches)")
     _bench_plan_proof(show)
 
-    bench_assignment(n, _transitions(src, show, n))
+    transitions = _transitions(src, show, n)
+    bench_assignment(n, transitions)
+    pairs = [(start, goals) for label, start, goals in transitions if label == "formation transitions"]
 
     # Separation: exact closed form vs every pair at every frame, on the same transitions.
     exact = naive = 0.0
