@@ -131,7 +131,7 @@ def _polar(motion: Motion, slots, center, t0, hold_s, limits, what) -> MotionPla
     r_max = float(np.max(rho + np.maximum(expand, 0.0), initial=0.0))
     if np.any(rho + np.minimum(expand, 0.0) < -1e-9):
         raise MotionError(f"{what}: expand = {motion.expand:g} m would pull drones through the axis")
-    omega, alpha, zeta = polar_rate_limits(r_max, float(np.max(np.abs(b), initial=0.0)), c, limits)
+    omega, alpha, zeta = polar_rate_limits(r_max, float(np.max(np.abs(b), initial=0.0)), c, limits, axis)
     try:
         prof = plan_1dof(span, omega, alpha, zeta, hold_s, what=f"{what} ({motion.kind})")
     except TransitionTooShort as exc:

@@ -27,32 +27,48 @@ from .source import VehicleLimits
 from .trajectories import plan_point_to_point
 
 
-def polar_rate_limits(r_max: float, dr_dtheta: float, dz_dtheta: float,
-                      limits: VehicleLimits) -> tuple[float, float, float]:
+def polar_rate_limits(r_max: float, dr_dtheta: float, dz_dtheta: float, limits: VehicleLimits,
+                      axis: tuple[float, float, float] | np.ndarray = (0.0, 0.0, 1.0)) -> tuple[float, float, float]:
     """Angular rate, acceleration and jerk limits for motion on a polar curve.
 
-    The curve is r(theta) = r0 + b theta around an axis with a rise of
-    c per radian along it (a circle: b = c = 0), for every drone with r <= r_max.
+    The curve is r(theta) = r0 + b theta around `axis` with a rise of c per
+    radian along it (a circle: b = c = 0), for every drone with r <= r_max.
+    Its tangent dp/dtheta = b e_r + r e_t + c axis: the in-plane part
+    b e_r + r e_t has length sqrt(r^2 + b^2) and lies in the plane normal to
+    the axis, whose vectors tilt at most s = sqrt(1 - axis_z^2) out of the
+    horizontal. So, with w the angular rate,
+
+        |v_z| <= w (sqrt(r^2 + b^2) s + c |axis_z|),
+        |v_xy| <= w (sqrt(r^2 + b^2) + c s),
+
+    bounds attained by some drone of a turning circle: a Ferris wheel (axis
+    horizontal, s = 1) climbs and descends at its full rim speed, so its rate
+    is set by min(climb, descent) / r, not by the horizontal limit. Both
+    climb and descent bound the rate, since a turning formation does both.
 
     Args:
         r_max: largest distance from the axis during the motion, m.
         dr_dtheta: b, radial growth per radian, m/rad.
         dz_dtheta: c, rise along the axis per radian, m/rad.
-        limits: vehicle limits; the axis is taken as vertical for the
-            climb/descent split, and the horizontal limit is also applied to
-            the whole speed when the axis is not vertical (conservative).
+        limits: vehicle limits.
+        axis: unit axis of the rotation in the show frame (default vertical).
 
     Returns:
         (omega rad/s, alpha rad/s^2, zeta rad/s^3).
     """
     b, c = abs(dr_dtheta), abs(dz_dtheta)
-    l1_xy = math.hypot(r_max, b)
+    ax = np.asarray(axis, dtype=float)
+    ax = ax / np.linalg.norm(ax)
+    az = min(abs(float(ax[2])), 1.0)
+    tilt = math.sqrt(max(1.0 - az * az, 0.0))
+    plane = math.hypot(r_max, b)
+    l1_xy = plane + c * tilt
+    l1_z = plane * tilt + c * az
     l1 = math.sqrt(r_max ** 2 + b * b + c * c)
     l2 = r_max + 2 * b          # |d2p/dtheta2| of an Archimedean spiral: |(r'' - r) e_r + 2 r' e_t|
     l3 = r_max + 3 * b
     climb = min(limits.max_speed_up, limits.max_speed_down)
-    omega = min(limits.max_speed_xy / max(l1_xy, 1e-9), climb / c if c > 0 else math.inf,
-                limits.max_speed_xy / max(l1, 1e-9),
+    omega = min(limits.max_speed_xy / max(l1_xy, 1e-9), climb / l1_z if l1_z > 1e-12 else math.inf,
                 math.sqrt(limits.max_accel / (2 * max(l2, 1e-9))),
                 (limits.max_jerk / (3 * max(l3, 1e-9))) ** (1 / 3))
     alpha = min(limits.max_accel / (2 * max(l1, 1e-9)),
