@@ -17,6 +17,9 @@ from scipy.spatial.transform import Rotation
 
 from .source import Shape
 
+_CORNER_COST = 1.1
+"""Outline slots leave the corners only when that makes the closest two slots this much farther apart."""
+
 _OUTLINE_RESOLUTION = 32
 """Candidate points per slot along an outline (the slots' placement resolution, ~3 % of their spacing)."""
 
@@ -99,8 +102,9 @@ def _circle(count: int, radius: float, start_rad: float) -> np.ndarray:
 def outline_slots(outline: np.ndarray, corners: np.ndarray, count: int) -> np.ndarray:
     """`count` slots on a closed outline, as far apart as the outline allows.
 
-    Corners get a slot each (when there are at least as many slots as
-    corners); the others are placed to maximise the smallest chord distance
+    Corners get a slot each (unless leaving them makes the closest two slots
+    more than `_CORNER_COST` times farther apart, as when there are barely
+    more slots than corners); the others are placed to maximise the smallest chord distance
     between any two slots, measured in space (not along the outline: two slots
     either side of a sharp tip are much closer than their arc spacing):
 
@@ -115,6 +119,10 @@ def outline_slots(outline: np.ndarray, corners: np.ndarray, count: int) -> np.nd
        distance never decreases, and the slack of the walk (bunched at the end
        of each edge) spreads out.
 
+    With no more slots than corners, the best (largest smallest distance) of
+    corners picked evenly, corners picked farthest-first, and the walk with
+    only the first corner fixed.
+
     Args:
         outline: (M, 2) vertices of the closed outline (the last joins the
             first), densely sampled where it is curved.
@@ -126,7 +134,24 @@ def outline_slots(outline: np.ndarray, corners: np.ndarray, count: int) -> np.nd
     """
     cand, arc, length, corner_idx = _outline_candidates(outline, corners, count)
     if count <= len(corner_idx):
-        return cand[_spread_corners(cand, corner_idx, count)]
+        # Fewer slots than corners: the best of corners picked evenly round the outline,
+        # corners picked farthest-first, and the walk with only the first corner fixed.
+        options = [corner_idx[np.round(np.linspace(0, len(corner_idx), count, endpoint=False)).astype(int)],
+                   _spread_corners(cand, corner_idx, count)]
+        if count > 1:
+            options.append(_place(cand, arc, length, corner_idx[:1], count))
+        return cand[np.sort(max(options, key=lambda o: closest_pair(cand[o])[2]))]
+    fixed = _place(cand, arc, length, corner_idx, count)
+    # Corners are where a shape reads best, so they keep their slots unless that costs much:
+    # with barely more slots than corners (an edge split once) the walk from one corner does better.
+    free = _place(cand, arc, length, corner_idx[:1], count)
+    if closest_pair(cand[free])[2] > _CORNER_COST * closest_pair(cand[fixed])[2]:
+        fixed = free
+    return cand[np.sort(fixed)]
+
+
+def _place(cand: np.ndarray, arc: np.ndarray, length: float, corner_idx: np.ndarray, count: int) -> np.ndarray:
+    """Candidate indices of `count` slots: the fixed corners, then bisection on the walk's distance, relaxed."""
     tree = cKDTree(cand)
     lo, hi = 0.0, length / count
     chosen = _greedy_walk(cand, tree, corner_idx, lo, count)
@@ -143,7 +168,7 @@ def outline_slots(outline: np.ndarray, corners: np.ndarray, count: int) -> np.nd
     relaxed = _relax(cand, arc, length, chosen.copy(), set(int(c) for c in corner_idx))
     if closest_pair(cand[relaxed])[2] >= closest_pair(cand[chosen])[2]:
         chosen = relaxed
-    return cand[np.sort(chosen)]
+    return chosen
 
 
 def _outline_candidates(outline: np.ndarray, corners: np.ndarray, count: int):

@@ -42,6 +42,10 @@ from .trajectories import TransitionTooShort, plan_1dof
 HERMITE_STEP_S = 0.25
 """Knot spacing of the Hermite pieces, s."""
 
+_POLAR_MARGIN = 0.999
+"""Fraction of the polar rate limits planned with: the Hermite pieces match the true motion at
+their knots and overshoot its peaks between them by a few 1e-5 (relative) at most."""
+
 
 class MotionError(ValueError):
     """A motion cannot be flown within the vehicle limits or the hold."""
@@ -88,6 +92,11 @@ def plan_motion(motion: Motion, slots: np.ndarray, center: np.ndarray, t0: float
     return _fountain(motion, slots, center, t0, hold_s, limits, what)
 
 
+def _up(seconds: float) -> float:
+    """A duration rounded up to 0.01 s, so that the value a message suggests is enough."""
+    return math.ceil(seconds * 100.0 - 1e-7) / 100.0  # within the 1e-9 s a plan accepts
+
+
 def hermite_coeffs(h: np.ndarray, p0, v0, a0, p1, v1, a1) -> np.ndarray:
     """Quintic pieces matching position, velocity and acceleration at both ends.
 
@@ -131,12 +140,13 @@ def _polar(motion: Motion, slots, center, t0, hold_s, limits, what) -> MotionPla
     r_max = float(np.max(rho + np.maximum(expand, 0.0), initial=0.0))
     if np.any(rho + np.minimum(expand, 0.0) < -1e-9):
         raise MotionError(f"{what}: expand = {motion.expand:g} m would pull drones through the axis")
-    omega, alpha, zeta = polar_rate_limits(r_max, float(np.max(np.abs(b), initial=0.0)), c, limits, axis)
+    omega, alpha, zeta = (_POLAR_MARGIN * x for x in
+                          polar_rate_limits(r_max, float(np.max(np.abs(b), initial=0.0)), c, limits, axis))
     try:
         prof = plan_1dof(span, omega, alpha, zeta, hold_s, what=f"{what} ({motion.kind})")
     except TransitionTooShort as exc:
         raise TransitionTooShort(f"{what}: the {motion.kind} needs a hold of at least "
-                                 f"{exc.min_duration_s:.2f} s within the vehicle limits, has {hold_s:.2f} s",
+                                 f"{_up(exc.min_duration_s):.2f} s within the vehicle limits, has {hold_s:.2f} s",
                                  exc.min_duration_s) from exc
     knots = _knots(t0, hold_s)
     tl = knots - t0
@@ -161,7 +171,7 @@ def _path(motion: Motion, slots, t0, hold_s, limits, what) -> MotionPlan:
     offsets = np.asarray(motion.waypoints, dtype=float)
     timed = search_times(offsets, limits)
     if timed.duration_s > hold_s + 1e-9:
-        raise TransitionTooShort(f"{what}: the path needs a hold of at least {timed.duration_s:.2f} s "
+        raise TransitionTooShort(f"{what}: the path needs a hold of at least {_up(timed.duration_s):.2f} s "
                                  f"within the vehicle limits, has {hold_s:.2f} s", timed.duration_s)
     # Stretch in time to fill the hold: p(t / L) divides each power-k coefficient by L^k.
     stretch = hold_s / timed.duration_s
@@ -216,7 +226,7 @@ def _fountain(motion: Motion, slots, center, t0, hold_s, limits, what) -> Motion
     p_min = fountain_min_period(motion.height, motion.spread, limits)
     if period <= 0 or motion.cycles * period + motion.stagger > hold_s + 1e-9:
         need = motion.cycles * max(period, p_min) + motion.stagger
-        raise TransitionTooShort(f"{what}: the fountain needs a hold of at least {need:.2f} s "
+        raise TransitionTooShort(f"{what}: the fountain needs a hold of at least {_up(need):.2f} s "
                                  f"({motion.cycles} cycle(s) of {max(period, p_min):.2f} s plus "
                                  f"{motion.stagger:g} s stagger), has {hold_s:.2f} s", need)
     if period < p_min - 1e-9:

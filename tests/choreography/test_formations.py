@@ -6,10 +6,10 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from choreography.formations import closest_pair, shape_points
+from choreography.formations import closest_pair, shape_points, spacing_advice
 from choreography.source import Shape
 
 C = (1.0, -2.0, 30.0)
@@ -86,3 +86,102 @@ def test_closest_pair():
     p = np.array([[0, 0, 0], [5, 0, 0], [5, 0.5, 0], [10, 0, 0.0]])
     assert closest_pair(p) == (1, 2, pytest.approx(0.5))
     assert closest_pair(p[:1])[2] == math.inf
+
+
+def test_star_tips_and_notches_are_slots_and_the_49_star_keeps_1_5_m():
+    # The 49-drone, 5-tip star of outer radius 15 m and inner 6 m: spaced evenly along its
+    # outline two slots straddling a tip were 0.83 m apart; it must hold 1.5 m.
+    shape = Shape("star", (0.0, 0.0, 30.0), plane="xz", count=49, tips=5, outer=15.0, inner=6.0)
+    p = shape_points(shape)
+    assert len(p) == 49
+    assert closest_pair(p)[2] >= 1.5
+    ang = math.pi / 2 + math.pi * np.arange(10) / 5
+    rad = np.where(np.arange(10) % 2 == 0, 15.0, 6.0)
+    corners = np.column_stack([rad * np.cos(ang), np.zeros(10), 30.0 + rad * np.sin(ang)])
+    assert np.linalg.norm(p[:, None] - corners[None], axis=-1).min(axis=0).max() < 1e-9
+    assert spacing_advice(shape, 1.5) == ""
+
+
+def _arc_spaced_star(count, tips, outer, inner):
+    """The old placement: evenly by arc length from the top tip (the baseline the new one must beat)."""
+    ang = math.pi / 2 + math.pi * np.arange(2 * tips) / tips
+    rad = np.where(np.arange(2 * tips) % 2 == 0, outer, inner)
+    v = np.column_stack([rad * np.cos(ang), rad * np.sin(ang)])
+    closed = np.vstack([v, v[:1]])
+    seg = np.linalg.norm(np.diff(closed, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    s = np.arange(count) * cum[-1] / count
+    k = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1)
+    return closed[k] + ((s - cum[k]) / seg[k])[:, None] * (closed[k + 1] - closed[k])
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(2, 80), st.integers(3, 8), st.floats(5.0, 40.0), st.floats(0.15, 0.8))
+def test_outline_slots_on_the_outline_and_no_closer_than_arc_spacing_allows(count, tips, outer, ratio):
+    from choreography.formations import outline_slots
+
+    inner = outer * ratio
+    ang = math.pi / 2 + math.pi * np.arange(2 * tips) / tips
+    rad = np.where(np.arange(2 * tips) % 2 == 0, outer, inner)
+    v = np.column_stack([rad * np.cos(ang), rad * np.sin(ang)])
+    p = outline_slots(v, np.arange(2 * tips), count)
+    assert len(p) == count
+    # Every slot lies on an edge of the outline.
+    a, b = v, np.roll(v, -1, axis=0)
+    ab = b - a
+    t = np.clip(np.einsum("pkj,kj->pk", p[:, None] - a[None], ab) / np.einsum("kj,kj->k", ab, ab), 0, 1)
+    dist = np.linalg.norm(p[:, None] - (a[None] + t[..., None] * ab[None]), axis=-1).min(axis=1)
+    assert dist.max() < 1e-9 * outer
+    # Slots are distinct, spaced at least as well as even arc spacing, and never above the arc bound.
+    d = closest_pair(np.column_stack([p, np.zeros(count)]))[2]
+    perimeter = np.linalg.norm(ab, axis=1).sum()
+    base = closest_pair(np.column_stack([_arc_spaced_star(count, tips, outer, inner), np.zeros(count)]))[2]
+    assert d >= 0.95 * base
+    assert d <= perimeter / count + 1e-9
+    if count >= 4 * tips:     # every corner carries a slot
+        assert np.linalg.norm(v[:, None] - p[None], axis=-1).min(axis=1).max() < 1e-9
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.sampled_from(["grid", "line", "circle", "star", "heart", "sphere", "points"]), st.floats(0.2, 1.0),
+       st.integers(3, 40))
+def test_spacing_advice_gives_a_size_that_fits_and_a_count_that_fits(kind, scale, count):
+    from dataclasses import replace
+
+    min_sep = 1.5
+    c = (0.0, 0.0, 30.0)
+    shape = {"grid": Shape("grid", c, rows=3, cols=count % 5 + 2, spacing=(1.4 * scale, 2.0 * scale)),
+             "line": Shape("line", c, count=count, length=count * 1.2 * scale),
+             "circle": Shape("circle", c, count=count, radius=count * 0.2 * scale),
+             "star": Shape("star", c, count=count, tips=5, outer=count * 0.3 * scale, inner=count * 0.12 * scale),
+             "heart": Shape("heart", c, count=count, size=count * 0.3 * scale),
+             "sphere": Shape("sphere", c, count=count, radius=count * 0.1 * scale),
+             "points": Shape("points", c, points=((0.0, 0.0, 0.0), (scale, 0.0, 0.0), (0.0, 2.0, 0.0)))}[kind]
+    d = closest_pair(shape_points(shape))[2]
+    advice = spacing_advice(shape, min_sep)
+    if d >= min_sep:
+        assert advice == ""
+        return
+    assert advice
+    import re
+
+    sizes = dict((k, float(v)) for k, v in re.findall(r"(\w+) >= ([\d.]+) m", advice))
+    if kind == "grid":
+        nums = [float(x) for x in re.findall(r"[\d.]+", advice.split("=")[1])]
+        bigger = replace(shape, spacing=(nums[0], nums[-1]))
+    elif kind == "points":
+        k = float(re.search(r"by ([\d.]+)", advice).group(1))
+        bigger = replace(shape, points=tuple(tuple(x * k for x in p) for p in shape.points))
+    else:
+        bigger = replace(shape, **sizes)
+    assert closest_pair(shape_points(bigger))[2] >= min_sep
+    if kind not in ("grid", "points"):
+        # Each size is the smallest tenth of a metre that works (up to the rounding of the scale).
+        for f, v in sizes.items():
+            smaller = replace(bigger, **{f: getattr(shape, f) + 0.9 * (v - getattr(shape, f))}) if len(sizes) == 1 \
+                else None
+            if smaller is not None and v - getattr(shape, f) > 0.2:
+                assert closest_pair(shape_points(smaller))[2] < min_sep
+        most = int(re.search(r"count <= (\d+)", advice).group(1))
+        assert closest_pair(shape_points(replace(shape, count=most)))[2] >= min_sep
+        assert most < count

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.interpolate import PPoly
 
 from choreography.compile import compile_show
@@ -135,3 +138,53 @@ def test_spiral_that_collides_is_refused(write_show):
     path = write_show(MOVING.replace("MOTION", '{ kind = "spiral", axis = "y", turns = 0.25, expand = -4.9 }'))
     with pytest.raises(SeparationError, match=r"formation\[1\]\.motion: .*spiral: drones \d and \d come within"):
         compile_show(parse_show(path))
+
+
+TIGHT = VehicleLimits(6.0, 1.0, 0.8, 3.0, 10.0, 1500.0)
+
+
+def _peaks(plan):
+    from choreography.validation import limit_excesses, measure_dynamics
+
+    dyn = measure_dynamics(plan.breaks, plan.coeffs, airborne=(plan.breaks[0], plan.breaks[-1]))
+    return dyn, limit_excesses(dyn, (TIGHT.max_speed_xy, TIGHT.max_speed_up, TIGHT.max_speed_down,
+                                     TIGHT.max_accel, TIGHT.max_jerk), 1e-6)
+
+
+@settings(max_examples=12, deadline=None)
+@given(st.floats(4.0, 20.0), st.floats(-90.0, 90.0), st.floats(0.25, 1.5), st.floats(0.0, 6.0))
+def test_polar_minimum_hold_keeps_climb_and_descent_for_any_axis(radius, tilt_deg, turns, rise):
+    # The minimum hold a rotate or spiral names is one that keeps every limit, climb and descent included.
+    tilt = math.radians(tilt_deg)
+    axis = (0.0, math.cos(tilt), math.sin(tilt))
+    slots = shape_points(Shape("circle", tuple(CENTER), plane="xz", count=12, radius=radius,
+                               orientation_deg=(tilt_deg, 0.0, 0.0)))
+    motion = Motion("spiral", axis=axis, turns=turns, rise=rise)
+    with pytest.raises(TransitionTooShort) as exc:
+        plan_motion(motion, slots, CENTER, 0.0, 1.0, TIGHT, "wheel")
+    need = exc.value.min_duration_s
+    dyn, excesses = _peaks(plan_motion(motion, slots, CENTER, 0.0, need, TIGHT, "wheel"))
+    assert excesses == []
+
+
+def test_ferris_wheel_with_tight_climb_limits_compiles_at_the_suggested_hold(write_show, tmp_path):
+    # A Ferris wheel of 16 on a 12 m rim, climb 1.0 m/s and descent 0.8 m/s: the rim speed is bounded by the
+    # descent, so half a turn needs at least pi * 12 / 0.8 = 47.1 s (plus speeding up and slowing down).
+    wheel = ('[[formation]]\nname = "wheel"\nat = 40.0\nhold = HOLD\n'
+             'shape = { kind = "circle", count = 16, radius = 12.0, center = [0, 0, 25], plane = "xz" }\n'
+             'motion = { kind = "rotate", axis = [0, 1, 0], turns = 0.5 }\n')
+    path = write_show(wheel.replace("HOLD", "10.0"), drones=16, rows=4, cols=4)
+    text = path.read_text().replace("max_speed_up = 2.5", "max_speed_up = 1.0").replace(
+        "max_speed_down = 2.0", "max_speed_down = 0.8")
+    path.write_text(text)
+    with pytest.raises(TransitionTooShort, match=r"formation\[0\]\.hold: .*needs a hold of at least ([\d.]+) s") as exc:
+        compile_show(parse_show(path))
+    need = float(re.search(r"at least ([\d.]+) s", str(exc.value)).group(1))
+    assert math.pi * 12.0 / 0.8 < need < 50.0
+    path.write_text(text.replace("hold = 10.0", f"hold = {need - 0.5:.2f}"))
+    with pytest.raises(TransitionTooShort, match=rf"needs a hold of at least {need:.2f} s"):
+        compile_show(parse_show(path))
+    path.write_text(text.replace("hold = 10.0", f"hold = {need:.2f}"))
+    show = compile_show(parse_show(path))
+    assert show.validation.passed
+    assert show.validation.peak_speed_down_mps <= 0.8 + 1e-6 and show.validation.peak_speed_up_mps <= 1.0 + 1e-6
