@@ -22,12 +22,14 @@ continuous jerk. **The default is quintic**; `degree=3` gives the paper's.
 waypoints, so the curve starts and ends exactly there at rest (zero velocity
 and acceleration): the joints with held formations are then C2.
 
-Derivative limits enter as linear inequalities (the paper's ref. 17) on the
+Derivative limits enter as constraints (the paper's ref. 17) on the
 spline's derivative control points: a B-spline lies in the convex hull of its
 control points, and its derivative is a B-spline whose control points are
 scaled differences of c, so bounding those bounds the derivative everywhere
-(conservatively). They are solved per axis as a QP by ADMM with the banded
-factorisation (:func:`_admm_qp`).
+(conservatively). The bounds are the vehicle's as vector norms (horizontal
+speed in a disc, climb and descent on z, acceleration and jerk in balls), one
+per derivative control point, which holds the norms at every instant; they are
+solved as a QP by ADMM with the banded factorisation (:func:`fit_limited`).
 """
 
 from __future__ import annotations
@@ -195,35 +197,77 @@ def fit_dense(basis: SplineBasis, data: np.ndarray) -> np.ndarray:
     return c
 
 
-def fit_limited(basis: SplineBasis, data: np.ndarray, max_abs: list[tuple[float, float]],
-                max_iter: int = 20000) -> np.ndarray:
-    """Control points for one curve (per axis) with derivative bounds.
+@dataclass(frozen=True)
+class NormLimits:
+    """Bounds on a 3-D curve's derivatives as vector norms (the vehicle limits' form)."""
+
+    speed_xy: float
+    """Norm of the horizontal velocity (x, y), m/s."""
+    speed_up: float
+    """Largest vertical velocity (z), m/s."""
+    speed_down: float
+    """Largest descent rate (-z), m/s."""
+    accel: float
+    """Norm of the 3-D acceleration, m/s^2."""
+    jerk: float
+    """Norm of the 3-D jerk, m/s^3."""
+
+
+def fit_limited(basis: SplineBasis, data: np.ndarray, limits: NormLimits, max_iter: int = 20000) -> np.ndarray:
+    """Control points for one 3-D curve whose speed, acceleration and jerk norms keep the limits everywhere.
+
+    The derivative of order m of the spline is a B-spline whose control
+    points are D_m c (scaled differences of c); the curve's derivative is a
+    convex combination of them, so its norm is at most the largest of their
+    norms. Bounding each derivative control point as a vector (its (x, y) part
+    in a disc of radius `speed_xy` and its z in [-speed_down, speed_up] for
+    velocity, in a ball of radius `accel` / `jerk` for acceleration / jerk)
+    therefore bounds the vector norms at every instant. Per-axis boxes would
+    let a diagonal motion reach sqrt(2) (sqrt(3)) times the norm limit.
 
     Args:
-        basis: from :func:`make_basis`.
-        data: (n_pts, A) float64 waypoint values, one column per axis.
-        max_abs: per axis, (velocity bound, acceleration bound) on the
-            absolute value of that axis's derivative, m/s and m/s^2.
-        max_iter: ADMM iterations per axis.
+        basis: from :func:`make_basis` (degree 5 or 3; the jerk of a cubic is
+            bounded by its piecewise-constant values, a degree-0 spline).
+        data: (n_pts, 3) float64 waypoint values, m.
+        limits: the norm bounds.
+        max_iter: ADMM iterations at most.
 
     Returns:
-        (n_ctrl, A) float64 control points whose derivative control points
-        (hence the curve's derivatives everywhere) respect the bounds.
+        (n_ctrl, 3) float64 control points minimising eq. 34 subject to the
+        bounds (the unconstrained optimum when it already keeps them).
 
     Raises:
         SplineError: the bounds cannot be met within `max_iter` (e.g. the
             pinned ends are too far apart for the time given).
     """
     data = np.asarray(data, dtype=float)
+    if data.ndim != 2 or data.shape[1] != 3:
+        raise SplineError(f"fit_limited takes (n_pts, 3) waypoints; got shape {data.shape}")
     c0 = fit(basis, data)
-    out = c0.copy()
-    d1, d2 = _derivative_operators(basis.knots, basis.degree)
-    for ax in range(data.shape[1]):
-        vmax, amax = max_abs[ax]
-        ops = np.vstack([d1, -d1, d2, -d2])
-        bound = np.concatenate([np.full(2 * len(d1), vmax), np.full(2 * len(d2), amax)])
-        out[:, ax] = _admm_qp(basis, c0[:, ax], ops, bound, max_iter)
-    return out
+    d1, d2, d3 = _derivative_operators(basis.knots, basis.degree)
+    ops = np.vstack([d1, d2, d3])
+    sizes = (len(d1), len(d2), len(d3))
+    return _admm_qp(basis, c0, ops, sizes, limits, max_iter)
+
+
+def hull_ratio(basis: SplineBasis, ctrl: np.ndarray, limits: NormLimits) -> float:
+    """How far the derivative control points use the norm limits (<= 1: the curve keeps them everywhere).
+
+    Args:
+        basis: the spline's basis.
+        ctrl: (n_ctrl, 3) control points.
+        limits: the norm bounds.
+
+    Returns:
+        max over derivative control points of (norm / limit), per kind.
+    """
+    d1, d2, d3 = _derivative_operators(basis.knots, basis.degree)
+    v, a, j = d1 @ ctrl, d2 @ ctrl, d3 @ ctrl
+    return float(max(np.hypot(v[:, 0], v[:, 1]).max(initial=0.0) / limits.speed_xy,
+                     max(v[:, 2].max(initial=0.0), 0.0) / limits.speed_up,
+                     max((-v[:, 2]).max(initial=0.0), 0.0) / limits.speed_down,
+                     np.linalg.norm(a, axis=1).max(initial=0.0) / limits.accel,
+                     np.linalg.norm(j, axis=1).max(initial=0.0) / limits.jerk))
 
 
 def to_ppoly(basis: SplineBasis, ctrl: np.ndarray) -> PPoly:
@@ -320,65 +364,94 @@ def _dense_from_band(band: np.ndarray) -> np.ndarray:
     return full
 
 
-def _derivative_operators(knots: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Matrices mapping control points to velocity and acceleration control points."""
-    n = len(knots) - k - 1
-    d1 = np.zeros((n - 1, n))
-    for i in range(n - 1):
-        span = knots[i + k + 1] - knots[i + 1]
-        d1[i, i], d1[i, i + 1] = -k / span, k / span
-    d1b = np.zeros((n - 2, n - 1))
-    for i in range(n - 2):
-        span = knots[i + k + 1] - knots[i + 2]
-        d1b[i, i], d1b[i, i + 1] = -(k - 1) / span, (k - 1) / span
-    return d1, d1b @ d1
+def _derivative_operators(knots: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Matrices mapping control points to velocity, acceleration and jerk control points.
+
+    The derivative of a degree-k B-spline on knots t has degree k - 1, knots
+    t[1:-1] and control points (k / (t[i+k+1] - t[i+1])) (c[i+1] - c[i]);
+    applied three times.
+    """
+    ops = []
+    mat = np.eye(len(knots) - k - 1)
+    kn, deg = knots, k
+    for _ in range(3):
+        n = len(kn) - deg - 1
+        step = np.zeros((n - 1, n))
+        for i in range(n - 1):
+            span = kn[i + deg + 1] - kn[i + 1]
+            if span > 0:
+                step[i, i], step[i, i + 1] = -deg / span, deg / span
+        mat = step @ mat
+        ops.append(mat)
+        kn, deg = kn[1:-1], deg - 1
+    return ops[0], ops[1], ops[2]
 
 
-def _admm_qp(basis: SplineBasis, c0: np.ndarray, ops: np.ndarray, bound: np.ndarray, max_iter: int,
-             rho: float = 1.0, sigma: float = 1e-6, alpha: float = 1.6) -> np.ndarray:
-    """min 1/2 c^T A c - b^T c  s.t.  |ops c| <= bound, from the unconstrained optimum c0.
+def _project(z: np.ndarray, sizes: tuple[int, int, int], limits: NormLimits, shrink: float) -> np.ndarray:
+    """Project stacked (velocity, acceleration, jerk) control points onto their norm bounds (shrunk by `shrink`)."""
+    out = z.copy()
+    nv, na, _ = sizes
+    k = 1.0 - shrink
+    v = out[:nv]
+    h = np.hypot(v[:, 0], v[:, 1])
+    cap = k * limits.speed_xy
+    over = h > cap
+    v[over, :2] *= (cap / h[over])[:, None]
+    v[:, 2] = np.clip(v[:, 2], -k * limits.speed_down, k * limits.speed_up)
+    for block, radius in ((slice(nv, nv + na), limits.accel), (slice(nv + na, None), limits.jerk)):
+        w = out[block]
+        norm = np.linalg.norm(w, axis=1)
+        over = norm > k * radius
+        w[over] *= (k * radius / norm[over])[:, None]
+    return out
+
+
+def _admm_qp(basis: SplineBasis, c0: np.ndarray, ops: np.ndarray, sizes: tuple[int, int, int], limits: NormLimits,
+             max_iter: int, rho: float = 1.0, sigma: float = 1e-6, alpha: float = 1.6) -> np.ndarray:
+    """min 1/2 c^T A c - b^T c (every axis)  s.t.  each row of ops c in its norm set, from the optimum c0.
 
     ADMM on the splitting of OSQP (Stellato et al., Math. Prog. Comp. 2020):
     x-update (P + sigma I + rho G^T G) x = sigma x - q + G^T (rho z - y), z a
-    projection onto the bounds, y the scaled dual. P (the normal matrix) and
-    G^T G (G holds first and second differences) are both banded, so the
-    x-update matrix is factorised banded, again only when the step rho is
-    adapted to balance the residuals (OSQP's rule). The bounds are shrunk by 0.1%
-    while iterating and the result is checked against the true bounds, so a
-    returned curve never exceeds them.
+    projection of each derivative control point (a 3-vector) onto its disc,
+    interval or ball, y the scaled dual. The x-update matrix is the same for
+    the three axes (P and G act on each axis alike) and banded, so it is
+    factorised once (again only when the step rho is adapted to balance the
+    residuals, OSQP's rule) and solved for all three axes at once. The bounds
+    are shrunk by 0.1 % while iterating and the result is checked against the
+    true bounds, so a returned curve never exceeds them.
     """
     n = basis.n_ctrl
     free = np.arange(n)[basis.free]
-    pinned = np.where(np.isin(np.arange(n), free), 0.0, c0)
+    pinned = c0.copy()
+    pinned[free] = 0.0
     g = ops[:, free]
-    offset = ops @ pinned
-    hi = bound - offset
-    lo = -bound - offset
+    offset = ops @ pinned                                 # (rows, 3): the pinned ends' share
     full = _dense_from_band(basis.band)
     p_mat = full[np.ix_(free, free)]
     q = -(p_mat @ c0[free])               # the unconstrained optimum c0 minimises 1/2 x^T P x + q^T x
-    shrink = 1e-3 * bound
-    lo_s, hi_s = lo + shrink, hi - shrink
-    if np.any(lo_s > hi_s):
-        raise SplineError("derivative limits are too tight for the pinned ends")
+    shrink = 1e-3
+    band_width = min(max(basis.degree, 3), max(len(free) - 1, 0))   # P has the degree's band, D3^T D3 three
 
     def factor(r: float) -> np.ndarray:
-        return cholesky_banded(_band_from_dense(p_mat + sigma * np.eye(len(free)) + r * g.T @ g, basis.degree))
+        return cholesky_banded(_band_from_dense(p_mat + sigma * np.eye(len(free)) + r * g.T @ g, band_width))
 
-    chol = factor(rho)
     x = c0[free].copy()
-    zc = np.clip(g @ x, lo_s, hi_s)
-    y = np.zeros(len(g))
-    scale = max(1.0, float(np.max(np.abs(bound))))
+    if hull_ratio(basis, c0, limits) <= 1.0:
+        return c0.copy()
+    chol = factor(rho)
+    zc = _project(g @ x + offset, sizes, limits, shrink) - offset
+    y = np.zeros_like(zc)
+    scale = max(1.0, limits.speed_xy, limits.speed_up, limits.speed_down, limits.accel, limits.jerk)
     for it in range(max_iter):
         x_new = cho_solve_banded((chol, False), sigma * x - q + g.T @ (rho * zc - y))
         gx = alpha * (g @ x_new) + (1 - alpha) * zc
-        z_new = np.clip(gx + y / rho, lo_s, hi_s)
+        z_new = _project(gx + y / rho + offset, sizes, limits, shrink) - offset
         y = y + rho * (gx - z_new)
         dual = rho * np.max(np.abs(g.T @ (z_new - zc)), initial=0.0)
         x, zc = x_new, z_new
         primal = np.max(np.abs(g @ x - zc), initial=0.0)
-        if primal < 1e-9 * scale and dual < 1e-7 * scale:
+        # The 0.1 % shrink leaves room for this residual: the final check is on the true bounds.
+        if primal < 1e-7 * scale and dual < 1e-5 * scale:
             break
         # Adaptive step (as OSQP does): balance the residuals, refactor the banded matrix.
         if it % 50 == 49 and primal > 0 and dual > 0:
@@ -387,12 +460,11 @@ def _admm_qp(basis: SplineBasis, c0: np.ndarray, ops: np.ndarray, bound: np.ndar
                 # y is the unscaled dual, so it needs no rescaling when rho changes.
                 rho = float(np.clip(rho * np.sqrt(ratio), 1e-4, 1e6))
                 chol = factor(rho)
-    gx = g @ x
-    if np.any(gx > hi + 1e-9 * scale) or np.any(gx < lo - 1e-9 * scale):
-        raise SplineError("derivative limits cannot be met for these waypoints and times; "
-                          "give the path more time")
     out = c0.copy()
     out[free] = x
+    if hull_ratio(basis, out, limits) > 1.0 + 1e-9:
+        raise SplineError("derivative limits cannot be met for these waypoints and times; "
+                          "give the path more time")
     return out
 
 

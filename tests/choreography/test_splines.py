@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.interpolate import BSpline, CubicSpline
 
-from choreography.splines import (SplineError, fit, fit_dense, fit_limited, jerk_integral, make_basis,
+from choreography.splines import (NormLimits, SplineError, fit, fit_dense, fit_limited, hull_ratio, jerk_integral, make_basis,
                                   to_ppoly)
 
 
@@ -100,17 +100,42 @@ def test_ppoly_conversion_is_exact_and_c2(degree):
 
 
 @settings(max_examples=15, deadline=None)
-@given(st.integers(0, 10**6), st.floats(0.8, 3.0), st.floats(0.15, 0.6))
-def test_limits_hold_on_a_dense_sampling(seed, vmax, amax):
+@given(st.integers(0, 10**6), st.floats(0.8, 3.0), st.floats(0.15, 0.6), st.floats(0.05, 0.5), st.sampled_from([3, 5]))
+def test_limits_hold_as_vector_norms_on_a_dense_sampling(seed, vmax, amax, jmax, degree):
     t, d = _waypoints(seed, n=7, span=120.0)
     d[-1] = d[0] + np.clip(d[-1] - d[0], -15, 15)       # keep the pinned ends reachable
-    b = make_basis(t, rest_ends=True)
-    c = fit_limited(b, d, [(vmax, amax)] * 3)
+    b = make_basis(t, degree=degree, rest_ends=True)
+    lim = NormLimits(vmax, 0.6 * vmax, 0.5 * vmax, amax, jmax)
+    try:
+        c = fit_limited(b, d, lim, max_iter=3000)
+    except SplineError:
+        return                                          # refused is fine; exceeding is not
     pp = to_ppoly(b, c)
     tt = np.linspace(0, t[-1], 20001)
-    assert np.abs(pp.derivative(1)(tt)).max() <= vmax + 1e-9
-    assert np.abs(pp.derivative(2)(tt)).max() <= amax + 1e-9
+    v, a, j = (pp.derivative(k)(tt) for k in (1, 2, 3))
+    assert np.hypot(v[:, 0], v[:, 1]).max() <= vmax + 1e-9
+    assert v[:, 2].max() <= 0.6 * vmax + 1e-9 and (-v[:, 2]).max() <= 0.5 * vmax + 1e-9
+    assert np.linalg.norm(a, axis=1).max() <= amax + 1e-9
+    assert np.linalg.norm(j, axis=1).max() <= jmax + 1e-9
     assert np.allclose(pp([0, t[-1]]), d[[0, -1]], atol=1e-9)
+    assert hull_ratio(b, c, lim) <= 1 + 1e-9
+
+
+def test_a_diagonal_path_keeps_the_norm_not_just_each_axis():
+    # Along the diagonal of x, y, z every axis moves alike: the plain fit keeps 1.7 m/s on each
+    # axis but not as a horizontal norm (per-axis bounds would accept it); the norm bounds do.
+    t = np.linspace(0.0, 10.0, 5)
+    d = np.outer(np.linspace(0.0, 1.0, 5), [8.0, 8.0, 8.0])
+    b = make_basis(t)
+    lim = NormLimits(1.7, 1.7, 1.7, 1.5, 3.0)
+    tt = np.linspace(0, 10.0, 20001)
+    v0 = to_ppoly(b, fit(b, d)).derivative(1)(tt)
+    assert np.abs(v0).max() < 1.7 < np.hypot(v0[:, 0], v0[:, 1]).max()
+    pp = to_ppoly(b, fit_limited(b, d, lim))
+    v = pp.derivative(1)(tt)
+    assert np.hypot(v[:, 0], v[:, 1]).max() <= 1.7 + 1e-9
+    assert np.linalg.norm(pp.derivative(2)(tt), axis=1).max() <= 1.5 + 1e-9
+    assert np.linalg.norm(pp.derivative(3)(tt), axis=1).max() <= 3.0 + 1e-9
 
 
 def test_impossible_limits_are_refused():
@@ -118,7 +143,7 @@ def test_impossible_limits_are_refused():
     d = np.array([[0.0, 0, 0], [5, 0, 0], [10, 0, 0]])
     b = make_basis(t)
     with pytest.raises(SplineError, match="cannot be met"):
-        fit_limited(b, d, [(1.0, 1.0)] * 3, max_iter=3000)
+        fit_limited(b, d, NormLimits(1.0, 1.0, 1.0, 1.0, 10.0), max_iter=3000)
 
 
 def test_bad_inputs():
