@@ -43,7 +43,9 @@ from .showfile.model import (POLY_ORDER, Encounter, Environment, FormationTiming
                              Segments, Show, Trajectory, Validation)
 from .source import Formation, ShowSource
 from .splines import SplineError
+from .timing import PathsTooShort
 from .trajectories import Progress, TransitionTooShort, line_pieces, plan_progress
+from .waypoints import plan_via
 from .validation import limit_excesses, measure_dynamics
 
 ProgressCallback = Callable[[str, float], None]
@@ -152,7 +154,10 @@ def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None,
             park = _park_slots(src, f, pads, slots[k]) if len(slots[k]) < n else np.zeros((0, 3))
         what = (f"{label}: transition from {'take-off' if k == 0 else _formation_label(src.formations[k - 1])}")
         try:
-            goals, parked = _transition(ctx, what, pos, slots[k], park, t, window, free=True)
+            if f.via:
+                goals, parked = _via_transition(ctx, f, what, pos, slots[k], park, t, window)
+            else:
+                goals, parked = _transition(ctx, what, pos, slots[k], park, t, window, free=True)
         except SeparationError as exc:
             prev = f"the one before it ({src.location(src.formations[k - 1].key)})" if k else "the pads"
             raise SeparationError(
@@ -513,6 +518,44 @@ def _transition(ctx: _Context, what: str, start: np.ndarray, slots: np.ndarray, 
         f"{src.path}: {what}: drones {v.a + 1} and {v.b + 1} come within {v.distance_m:.2f} m at "
         f"t={v.t_s:.2f} s (safety.min_separation = {min_sep:g} m), and neither re-assignment nor a "
         "layer detour clears it")
+
+
+def _via_transition(ctx: _Context, f: Formation, what: str, start: np.ndarray, slots: np.ndarray, park: np.ndarray,
+                    t0: float, window: float) -> tuple[np.ndarray, np.ndarray]:
+    """A transition through the formation's `via` points (`choreography.waypoints`); appends its phase."""
+    src = ctx.src
+    n = ctx.n
+    cand = np.vstack([slots, park]) if len(park) else slots
+    k = len(slots)
+    with ctx.times.stage("assignment"):
+        cols = assign_slots(start, cand) if len(cand) == n else assign_with_parking(start, cand, k, np.zeros((n, len(cand))))
+    goals = cand[cols]
+    name = f"{what} via {len(f.via)} point(s)"
+    with ctx.times.stage("trajectories"):
+        try:
+            plan = plan_via(start, goals, np.asarray(f.shape.center, dtype=float), np.asarray(f.via, dtype=float),
+                            src.vehicle, t0, window)
+        except PathsTooShort as exc:
+            raise TransitionTooShort(f"{what} through {f.key}.via: {exc}", exc.min_duration_s) from exc
+    breaks, coeffs = plan.breaks, plan.coeffs
+    lim = src.vehicle
+    v_max = math.hypot(lim.max_speed_xy, max(lim.max_speed_up, lim.max_speed_down))
+    with ctx.times.stage("separation"):
+        check = check_sampled(lambda tt: _eval_pieces(breaks, coeffs, np.array([tt]))[0], float(breaks[0]),
+                              float(breaks[-1]), v_max, src.safety.min_separation, dt=0.1)
+    if check.violations:
+        v = check.violations[0]
+        key = f"{f.key}.via"
+        raise SeparationError(f"{src.location(key)}: {key}: {name}: drones {v.a + 1} and {v.b + 1} come within "
+                              f"{v.distance_m:.2f} m at t={v.t_s:.2f} s (safety.min_separation = "
+                              f"{src.safety.min_separation:g} m); move the via points or remove them")
+    ctx.phases.append(_Phase(name, float(breaks[0]), float(breaks[-1]), start.copy(), np.zeros_like(start), None,
+                             (breaks, coeffs)))
+    ctx.checks.append((name, check))
+    if plan.proven < n:
+        ctx.notes.append(f"{name}: limits of {n - plan.proven} drone(s) checked on dense samples "
+                         "(their spline control points exceed them)")
+    return goals, cols >= k
 
 
 def _layered_detour(ctx: _Context, what: str, start: np.ndarray, goals: np.ndarray, t0: float,

@@ -11,9 +11,14 @@ position, velocity and acceleration, and those transitions stay rest-to-rest
   :func:`projection.polar_rate_limits` for the largest radius; a spiral also
   rises `rise` metres along the axis and moves every drone `expand` metres
   away from it.
-- `path`: the whole formation translates along a minimum-jerk path through
-  `waypoints` (offsets of its centre, the first [0, 0, 0]), timed by the
-  time-vector search of `timing` and stretched to the hold.
+- `path`: the whole formation translates along a path through `waypoints`
+  (offsets of its centre, the first [0, 0, 0]). `style = "smooth"` (default):
+  a minimum-jerk spline, timed by the time-vector search and stretched to the
+  hold, its speed, acceleration and jerk bounded as norms on the spline's
+  derivative control points (`timing.time_paths`). `style = "segments"`: the
+  paper's line-segment following (`projection.follow_polyline`), straight
+  legs stopping at each waypoint or passing it at `pass_speed`, stretched to
+  the hold.
 - `fountain`: each drone rises `height` (and moves `spread` outward) and falls
   back along an arc shaped sin^4(pi phi) (zero velocity, acceleration and
   jerk at both ends), `cycles` times, each drone `stagger` x (its distance
@@ -33,10 +38,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .projection import polar_rate_limits
+from .projection import follow_polyline, polar_rate_limits
 from .showfile.model import POLY_ORDER
 from .source import Motion, VehicleLimits
-from .timing import search_times
+from .timing import PathsTooShort, time_paths
 from .trajectories import TransitionTooShort, plan_1dof
 
 HERMITE_STEP_S = 0.25
@@ -169,20 +174,31 @@ def _polar(motion: Motion, slots, center, t0, hold_s, limits, what) -> MotionPla
 
 def _path(motion: Motion, slots, t0, hold_s, limits, what) -> MotionPlan:
     offsets = np.asarray(motion.waypoints, dtype=float)
-    timed = search_times(offsets, limits)
-    if timed.duration_s > hold_s + 1e-9:
-        raise TransitionTooShort(f"{what}: the path needs a hold of at least {_up(timed.duration_s):.2f} s "
-                                 f"within the vehicle limits, has {hold_s:.2f} s", timed.duration_s)
-    # Stretch in time to fill the hold: p(t / L) divides each power-k coefficient by L^k.
-    stretch = hold_s / timed.duration_s
-    curve = timed.curve
-    powers = np.arange(POLY_ORDER - 1, -1, -1)[:, None, None]
-    c = curve.c / stretch ** powers                           # (6, K, 3)
-    breaks = t0 + curve.x * stretch
+    if motion.style == "segments":
+        # The paper's line-segment following (Fig. 12): each leg a jerk-limited TPBVP in its own frame.
+        curve = follow_polyline(offsets, limits, motion.pass_speed)
+        need = float(curve.x[-1])
+        if need > hold_s + 1e-9:
+            raise TransitionTooShort(f"{what}: the path needs a hold of at least {_up(need):.2f} s "
+                                     f"within the vehicle limits, has {hold_s:.2f} s", need)
+        # Stretch in time to fill the hold: p(t / L) divides each power-k coefficient by L^k.
+        stretch = hold_s / need
+        powers = np.arange(POLY_ORDER - 1, -1, -1)[:, None, None]
+        c = curve.c / stretch ** powers                       # (6, K, 3)
+        breaks = t0 + curve.x * stretch
+        end = curve(curve.x[-1])
+    else:
+        try:
+            timed = time_paths(offsets[None], limits, hold_s)
+        except PathsTooShort as exc:
+            raise TransitionTooShort(f"{what}: the path needs a hold of at least {_up(exc.min_duration_s):.2f} s "
+                                     f"within the vehicle limits, has {hold_s:.2f} s", exc.min_duration_s) from exc
+        c = timed.coeffs[:, :, 0, :]
+        breaks = t0 + timed.breaks
+        end = offsets[-1]
     coeffs = np.repeat(c[:, :, None, :], len(slots), axis=2)
     coeffs[-1] += slots[None]              # every drone: its slot plus the shared offset o(t), o(0) = 0
-    end = slots + curve(curve.x[-1])
-    return MotionPlan(breaks, coeffs, end, True)
+    return MotionPlan(breaks, coeffs, slots + end, True)
 
 
 def _fountain_bump(phi: np.ndarray) -> tuple[np.ndarray, ...]:

@@ -200,6 +200,7 @@ class Lights:
 
 
 MOTION_KINDS = ("rotate", "spiral", "path", "fountain")
+PATH_STYLES = ("smooth", "segments")
 
 
 @dataclass(frozen=True)
@@ -218,6 +219,10 @@ class Motion:
     """Spiral: change of every drone's distance from the axis, m."""
     waypoints: tuple[tuple[float, float, float], ...] = ()
     """Path: offsets of the formation's centre, the first (0, 0, 0), m."""
+    style: str = "smooth"
+    """Path: `smooth` (minimum-jerk spline) or `segments` (straight legs, paper Fig. 12)."""
+    pass_speed: float = 0.0
+    """Path, `segments` style: speed through intermediate waypoints, m/s (0 stops at each)."""
     height: float = 0.0
     """Fountain: rise of each arc, m."""
     spread: float = 0.0
@@ -248,6 +253,8 @@ class Formation:
     """Its lights."""
     motion: Motion | None = None
     """How it moves during the hold; None: held still."""
+    via: tuple[tuple[float, float, float], ...] = ()
+    """Points the formation's centre flies through on the transition into it (show frame, m); () : straight."""
 
     @property
     def key(self) -> str:
@@ -656,8 +663,10 @@ def _read_motion(r: _Reader | None) -> Motion | None:
                    f"got {list(pts[0])}")
         if all(p == pts[0] for p in pts):
             r.fail("waypoints", "expected at least one waypoint away from [0, 0, 0]")
+        style = r.string("style", "smooth", choices=PATH_STYLES)
+        pass_speed = r.number("pass_speed", 0.0, ge=0.0, unit="m/s") if style == "segments" else 0.0
         r.finish()
-        return Motion(kind, waypoints=tuple(pts))
+        return Motion(kind, waypoints=tuple(pts), style=style, pass_speed=pass_speed)
     height = r.number("height", 0.0, ge=0.0, unit="m")
     spread = r.number("spread", 0.0, ge=0.0, unit="m")
     if height == 0 and spread == 0:
@@ -947,12 +956,13 @@ def _read_formation(fd: Any, i: int, file: str, loc: _Locator, cue_sheet, n_dron
     shape = get(lambda: _read_shape(f.table("shape"), n_drones, base_dir))
     lights = get(lambda: _read_lights(f.table("lights", None), base_dir, shape))
     motion = get(lambda: _read_motion(f.table("motion", None)))
+    via = get(lambda: _read_xyz_list(f, "via", min_len=1), ()) if f.has("via") else ()
     if motion is not None and hold is not None and hold <= 0:
         get(lambda: f.fail("hold", "a formation with a motion needs hold > 0 (the motion happens during the hold)"))
     get(f.finish)
     if len(errors.items) > before:
         raise ShowSourceErrors([])
-    return Formation(i, fname, at, hold, shape, lights, motion)
+    return Formation(i, fname, at, hold, shape, lights, motion, via)
 
 
 def _read_networks(top: _Reader, s: _Reader, n_drones: int):

@@ -33,7 +33,7 @@ from scipy.interpolate import PPoly
 
 from .showfile.model import POLY_ORDER
 from .source import VehicleLimits
-from .splines import SplineError, chord_times, fit, make_basis, to_ppoly
+from .splines import NormLimits, SplineError, chord_times, fit, fit_limited, hull_ratio, make_basis, to_ppoly
 
 _MARGIN = 1.01
 """Final stretch beyond the measured limit: covers peaks between samples."""
@@ -244,3 +244,130 @@ def time_path(points: np.ndarray, limits: VehicleLimits, *, degree: int = 5) -> 
     top, raw = toppra_path(points, limits)
     chosen = top if top is not None and top.duration_s < grad.duration_s else grad
     return Comparison(chosen, grad, raw, top is not None)
+
+
+def norm_limits(limits: VehicleLimits) -> NormLimits:
+    """The vehicle limits as the norm bounds of :func:`splines.fit_limited`."""
+    return NormLimits(limits.max_speed_xy, limits.max_speed_up, limits.max_speed_down, limits.max_accel,
+                      limits.max_jerk)
+
+
+@dataclass(frozen=True)
+class TimedPaths:
+    """Many drones' paths through their own waypoints on one time vector, as PPoly pieces."""
+
+    breaks: np.ndarray
+    """(K+1,) float64, s from the start."""
+    coeffs: np.ndarray
+    """(POLY_ORDER, K, N, 3) float64, m."""
+    min_duration_s: float
+    """Shortest duration that keeps every limit (sampled densely, as the compiler's validation does)."""
+    proven: np.ndarray
+    """(N,) bool: the drone's derivative control points keep the limits as norms (so every instant does)."""
+
+    @property
+    def duration_s(self) -> float:
+        """Length in time, s."""
+        return float(self.breaks[-1])
+
+
+def time_paths(paths: np.ndarray, limits: VehicleLimits, duration_s: float | None = None, *,
+               w_g: float = 1e-9, limited_iter: int = 2000) -> TimedPaths:
+    """Minimum-jerk paths through waypoints for many drones at once, timed within the limits.
+
+    1. The time-vector search (:func:`search_times`) on the mean path gives the
+       shape of the time vector (the relative durations of the legs).
+    2. Every drone's spline is fitted on those times in one factorisation;
+       since the fit is exactly time-scalable, scaling the times by the worst
+       drone's limit ratio (a 1 % margin, checked) gives the shortest duration
+       at which every drone keeps every limit.
+    3. With `duration_s` the times are stretched to it (velocity / L,
+       acceleration / L^2, jerk / L^3). A drone whose derivative control
+       points still exceed the norm limits is refitted by
+       :func:`splines.fit_limited`, which bounds them (a proof for every
+       instant, not only the samples); if that QP cannot meet them the
+       sampled-feasible fit is kept.
+
+    Args:
+        paths: (N, W, 3) float64 waypoints per drone (W >= 2), m; every drone
+            starts and ends at rest.
+        limits: vehicle limits.
+        duration_s: exact duration wanted, s; None for the shortest.
+        w_g: relative jerk weight.
+        limited_iter: ADMM iterations per drone for the norm-bounded refit.
+
+    Returns:
+        The timed paths.
+
+    Raises:
+        SplineError: the mean path has fewer than two distinct waypoints.
+        ValueError: `duration_s` is below the shortest duration (see
+            `min_duration_s` on :class:`PathsTooShort`).
+    """
+    paths = np.asarray(paths, dtype=float)
+    n, w, _ = paths.shape
+    data = paths.transpose(1, 0, 2).reshape(w, 3 * n)
+    times = search_times(paths.mean(axis=0), limits, w_g=w_g).times
+
+    def fitted(ts: np.ndarray):
+        basis = make_basis(ts, w_g=w_g, rest_ends=True)
+        ctrl = fit(basis, data)
+        return basis, ctrl
+
+    basis, ctrl = fitted(times)
+    ratio = _ratio_many(to_ppoly(basis, ctrl), limits, n)
+    times = times * ratio * _MARGIN
+    for _ in range(20):
+        basis, ctrl = fitted(times)
+        r = _ratio_many(to_ppoly(basis, ctrl), limits, n, samples_per_piece=96)
+        if r <= 1.0:
+            break
+        times = times * r * 1.001
+    t_min = float(times[-1])
+    if duration_s is not None:
+        if duration_s < t_min - 1e-9:
+            raise PathsTooShort(f"needs at least {t_min:.2f} s within the vehicle limits, has {duration_s:.2f} s",
+                                t_min)
+        times = times * (duration_s / t_min)
+        basis, ctrl = fitted(times)
+    lim = norm_limits(limits)
+    per = ctrl.reshape(len(ctrl), n, 3)
+    proven = np.zeros(n, dtype=bool)
+    for i in range(n):
+        if hull_ratio(basis, per[:, i], lim) <= 1.0:
+            proven[i] = True
+            continue
+        try:
+            per[:, i] = fit_limited(basis, paths[i], lim, max_iter=limited_iter)
+            proven[i] = True
+        except SplineError:
+            pass                                   # keep the sampled-feasible fit
+    pp = to_ppoly(basis, per.reshape(len(ctrl), 3 * n))
+    coeffs = pp.c.reshape(pp.c.shape[0], pp.c.shape[1], n, 3)
+    return TimedPaths(pp.x - pp.x[0], coeffs, t_min, proven)
+
+
+class PathsTooShort(ValueError):
+    """The time given is below the shortest one that keeps the limits.
+
+    Attributes:
+        min_duration_s: the shortest feasible duration, s.
+    """
+
+    def __init__(self, message: str, min_duration_s: float):
+        super().__init__(message)
+        self.min_duration_s = min_duration_s
+
+
+def _ratio_many(curve: PPoly, limits: VehicleLimits, n: int, samples_per_piece: int = 24) -> float:
+    """:func:`limit_ratio` of the worst of n drones whose curves are stacked (3 columns each)."""
+    u = np.linspace(0.0, 1.0, samples_per_piece)
+    t = (curve.x[:-1, None] + np.diff(curve.x)[:, None] * u[None]).ravel()
+    v, a, j = (curve.derivative(k)(t).reshape(len(t), n, 3) for k in (1, 2, 3))
+    return float(max(
+        np.hypot(v[..., 0], v[..., 1]).max() / limits.max_speed_xy,
+        max(v[..., 2].max(), 0.0) / limits.max_speed_up,
+        max((-v[..., 2]).max(), 0.0) / limits.max_speed_down,
+        math.sqrt(np.linalg.norm(a, axis=-1).max() / limits.max_accel),
+        np.cbrt(np.linalg.norm(j, axis=-1).max() / limits.max_jerk),
+    ))
