@@ -1,8 +1,11 @@
 """choreography: from a show source to a compiled, checked show.
 
-Owns the show source model (`source`), formation shapes (`formations`),
+Owns the show source model (`source`), formation shapes (`formations`:
+outline shapes keep their slots as far apart as the outline allows),
 drone-to-slot assignment (`assignment`), jerk-limited trajectory primitives
-(`trajectories`), the exact separation check (`separation`), limit
+(`trajectories`), minimum-jerk splines and their timing (`splines`,
+`timing`), formation motions (`motions`) and transitions through `via`
+points (`waypoints`), the exact separation check (`separation`), limit
 measurements (`validation`), the compiler (`compile`), light effects
 (`effects`), music and cues (`music`), the compiled show file and its reader
 (`showfile`), the Skybrush interchange (`skybrush`: `.skyc` and `.skyb` in
@@ -11,7 +14,7 @@ and out, the LED bytecode), and the `compile`, `inspect`, `export-csv`,
 
 Public names are loaded lazily so that `choreography.showfile`, which the
 emulator and the ground station import, does not pull in the compiler's
-dependencies (ruckig, toppra).
+dependencies (ruckig).
 """
 
 from __future__ import annotations

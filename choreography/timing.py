@@ -1,4 +1,4 @@
-"""Time-vector search for a geometric path (paper section 4.2), compared with TOPP-RA.
+"""Time-vector search for a geometric path (paper section 4.2), for one path or a fleet's.
 
 Waypoints often come without times. The smoothing spline of `splines` with a
 jerk weight scaled by knot spacing^5 is exactly time-scalable: stretching every
@@ -14,17 +14,21 @@ backtracking (Armijo) line search on log h, then scales to r = 1 with a small
 margin and checks the result densely, so it never returns an infeasible
 time vector.
 
-:func:`toppra_path` asks TOPP-RA (`toppra`) for the time-optimal
-parameterisation of the same geometric path under velocity and acceleration
-limits. TOPP-RA bounds neither jerk nor, exactly, acceleration, and starts
-and ends with a jump in acceleration; its result is re-checked against every
-limit and against rest at both ends, and :func:`time_path` keeps whichever
-route is faster while feasible.
+:func:`time_paths` times many drones' paths on one time vector (the
+search on their mean path, scaled to the worst drone), stretches them to a
+given duration and bounds each drone's speed, acceleration and jerk as norms
+on the spline's derivative control points (`splines.fit_limited`); the
+compiler's `path` motions and `via` transitions fly it.
+
+TOPP-RA (time-optimal parameterisation by reachability analysis) was tried
+here as a second route and dropped: it bounds neither jerk nor, exactly,
+acceleration, and starts and ends with a jump in acceleration, so its result
+never passed the rest-to-rest and jerk checks on show paths; the search
+always won.
 """
 
 from __future__ import annotations
 
-import logging
 import math
 from dataclasses import dataclass
 
@@ -48,7 +52,7 @@ class TimedPath:
     curve: PPoly
     """Position over [0, duration], (POLY_ORDER, K, 3) coefficients, m."""
     method: str
-    """`gradient` (the time-vector search) or `toppra`."""
+    """How the times were found: `gradient` (the time-vector search)."""
     ratio: float
     """Peak usage of the limits, <= 1 (1 = some limit reached)."""
 
@@ -160,90 +164,6 @@ def _finalise(points, times, limits, degree, w_g, method) -> TimedPath:
             return TimedPath(times, curve, method, r)
         times = times * r * 1.001
     raise SplineError("could not find feasible times for this path")  # pragma: no cover
-
-
-def toppra_path(points: np.ndarray, limits: VehicleLimits) -> tuple[TimedPath | None, float | None]:
-    """TOPP-RA's time-optimal parameterisation of the path, kept only when it is feasible.
-
-    The geometric path is a cubic spline through the waypoints in chord-length
-    parameter; per-axis limits lie inside the norm limits (V_xy / sqrt 2 for x
-    and y, climb and descent for z, A / sqrt 3 per axis). The result is kept
-    only if it respects every limit (jerk and acceleration norms included) and
-    starts and ends at rest with zero acceleration.
-
-    Args:
-        points: (W, 3) float64 waypoints, m.
-        limits: vehicle limits.
-
-    Returns:
-        (the timed path with method `toppra`, or None when infeasible;
-        TOPP-RA's duration, or None when it found no parameterisation).
-    """
-    points = np.asarray(points, dtype=float)
-    traj = _run_toppra(points, limits)
-    if traj is None:
-        return None, None
-    spline = traj.cspl  # a CubicSpline in time, i.e. a PPoly: converted exactly
-    c = np.concatenate([np.zeros((POLY_ORDER - spline.c.shape[0],) + spline.c.shape[1:]), spline.c], axis=0)
-    curve = PPoly(c, spline.x - spline.x[0])
-    end = float(curve.x[-1])
-    at_rest = (np.allclose(curve.derivative(1)([0.0, end]), 0.0, atol=1e-6)
-               and np.allclose(curve.derivative(2)([0.0, end]), 0.0, atol=1e-6))
-    ratio = limit_ratio(curve, limits, samples_per_piece=96)
-    if ratio > 1.0 or not at_rest:
-        return None, end
-    grid = np.linspace(0.0, end, 4001)
-    pos = curve(grid)
-    times = np.array([grid[int(np.argmin(np.linalg.norm(pos - p, axis=1)))] for p in points])
-    return TimedPath(times, curve, "toppra", ratio), end
-
-
-def _run_toppra(points: np.ndarray, limits: VehicleLimits):
-    import toppra
-    import toppra.algorithm as algo
-
-    logging.getLogger("toppra").setLevel(logging.ERROR)
-    s = chord_times(points, 1.0)
-    s = s / s[-1]
-    path = toppra.SplineInterpolator(s, points)
-    vxy = limits.max_speed_xy / math.sqrt(2.0)
-    vlim = np.array([[-vxy, vxy], [-vxy, vxy], [-limits.max_speed_down, limits.max_speed_up]])
-    alim = np.tile([-limits.max_accel / math.sqrt(3.0), limits.max_accel / math.sqrt(3.0)], (3, 1))
-    inst = algo.TOPPRA([toppra.constraint.JointVelocityConstraint(vlim),
-                        toppra.constraint.JointAccelerationConstraint(alim)], path,
-                       parametrizer="ParametrizeSpline")
-    return inst.compute_trajectory(0.0, 0.0)
-
-
-@dataclass(frozen=True)
-class Comparison:
-    """Both routes on one path."""
-
-    chosen: TimedPath
-    """The faster feasible one."""
-    gradient: TimedPath
-    """The time-vector search's result (always feasible)."""
-    toppra_duration_s: float | None
-    """TOPP-RA's duration, feasible or not; None when it found no parameterisation."""
-    toppra_feasible: bool
-    """Whether TOPP-RA's result passed every check."""
-
-
-def time_path(points: np.ndarray, limits: VehicleLimits, *, degree: int = 5) -> Comparison:
-    """Time a path both ways and keep the faster feasible result.
-
-    Args:
-        points: (W, 3) float64 waypoints, m.
-        limits: vehicle limits.
-        degree: spline degree for the time-vector search.
-
-    Returns:
-        The comparison; `chosen` is feasible.
-    """
-    grad = search_times(points, limits, degree=degree)
-    top, raw = toppra_path(points, limits)
-    chosen = top if top is not None and top.duration_s < grad.duration_s else grad
-    return Comparison(chosen, grad, raw, top is not None)
 
 
 def norm_limits(limits: VehicleLimits) -> NormLimits:
