@@ -39,6 +39,9 @@ from .showfile.model import POLY_ORDER
 from .source import VehicleLimits
 from .splines import NormLimits, SplineError, chord_times, fit, fit_limited, hull_ratio, make_basis, to_ppoly
 
+WAYPOINT_TOLERANCE_M = 0.05
+"""Largest miss of a waypoint the norm-bounded refit of :func:`time_paths` may cost, m."""
+
 _MARGIN = 1.01
 """Final stretch beyond the measured limit: covers peaks between samples."""
 
@@ -205,8 +208,9 @@ def time_paths(paths: np.ndarray, limits: VehicleLimits, duration_s: float | Non
        acceleration / L^2, jerk / L^3). A drone whose derivative control
        points still exceed the norm limits is refitted by
        :func:`splines.fit_limited`, which bounds them (a proof for every
-       instant, not only the samples); if that QP cannot meet them the
-       sampled-feasible fit is kept.
+       instant, not only the samples); if that QP cannot meet them, or its
+       curve misses a waypoint by more than `WAYPOINT_TOLERANCE_M`, the
+       sampled-feasible fit is kept (the compiler's validation samples it).
 
     Args:
         paths: (N, W, 3) float64 waypoints per drone (W >= 2), m; every drone
@@ -258,10 +262,14 @@ def time_paths(paths: np.ndarray, limits: VehicleLimits, duration_s: float | Non
             proven[i] = True
             continue
         try:
-            per[:, i] = fit_limited(basis, paths[i], lim, max_iter=limited_iter)
-            proven[i] = True
+            bounded = fit_limited(basis, paths[i], lim, max_iter=limited_iter)
         except SplineError:
-            pass                                   # keep the sampled-feasible fit
+            continue                               # keep the sampled-feasible fit
+        # The bounded fit trades waypoint accuracy for the bounds: keep it only while it still
+        # flies through every waypoint (within WAYPOINT_TOLERANCE_M).
+        if np.abs(basis.design @ bounded - paths[i]).max() <= WAYPOINT_TOLERANCE_M:
+            per[:, i] = bounded
+            proven[i] = True
     pp = to_ppoly(basis, per.reshape(len(ctrl), 3 * n))
     coeffs = pp.c.reshape(pp.c.shape[0], pp.c.shape[1], n, 3)
     return TimedPaths(pp.x - pp.x[0], coeffs, t_min, proven)

@@ -188,3 +188,24 @@ def test_ferris_wheel_with_tight_climb_limits_compiles_at_the_suggested_hold(wri
     show = compile_show(parse_show(path))
     assert show.validation.passed
     assert show.validation.peak_speed_down_mps <= 0.8 + 1e-6 and show.validation.peak_speed_up_mps <= 1.0 + 1e-6
+
+
+def test_path_in_segments_stops_at_every_waypoint_and_fills_the_hold():
+    slots = shape_points(Shape("grid", tuple(CENTER), plane="xy", rows=2, cols=2, spacing=(4.0, 4.0)))
+    wp = ((0.0, 0.0, 0.0), (10.0, 0.0, 0.0), (10.0, 8.0, 0.0))
+    motion = Motion("path", waypoints=wp, style="segments")
+    with pytest.raises(TransitionTooShort, match=r"the path needs a hold of at least ([\d.]+) s") as exc:
+        plan_motion(motion, slots, CENTER, 10.0, 1.0, LIM, "path")
+    hold = exc.value.min_duration_s * 1.2
+    plan = plan_motion(motion, slots, CENTER, 10.0, hold, LIM, "path")
+    assert plan.breaks[-1] == pytest.approx(10.0 + hold) and plan.rigid
+    assert np.allclose(plan.end, slots + wp[-1], atol=1e-8)
+    pp = _pp(plan, 0)
+    t = np.linspace(10.0, 10.0 + hold, 20001)
+    pos = pp(t)
+    # Straight legs: the corner is reached exactly (it stops there), and nothing strays off the legs.
+    assert np.linalg.norm(pos - (slots[0] + wp[1]), axis=1).min() < 1e-6
+    assert np.abs(pos[:, 2] - slots[0, 2]).max() < 1e-6
+    v = pp.derivative(1)(t)
+    assert np.hypot(v[:, 0], v[:, 1]).max() <= LIM.max_speed_xy + 1e-9
+    assert np.linalg.norm(pp.derivative(2)(t), axis=1).max() <= LIM.max_accel + 1e-9
