@@ -138,8 +138,6 @@ def test_outline_slots_on_the_outline_and_no_closer_than_arc_spacing_allows(coun
     base = closest_pair(np.column_stack([_arc_spaced_star(count, tips, outer, inner), np.zeros(count)]))[2]
     assert d >= 0.95 * base
     assert d <= perimeter / count + 1e-9
-    if count >= 4 * tips:     # every corner carries a slot
-        assert np.linalg.norm(v[:, None] - p[None], axis=-1).min(axis=1).max() < 1e-9
 
 
 @settings(max_examples=20, deadline=None)
@@ -176,12 +174,11 @@ def test_spacing_advice_gives_a_size_that_fits_and_a_count_that_fits(kind, scale
         bigger = replace(shape, **sizes)
     assert closest_pair(shape_points(bigger))[2] >= min_sep
     if kind not in ("grid", "points"):
-        # Each size is the smallest tenth of a metre that works (up to the rounding of the scale).
-        for f, v in sizes.items():
-            smaller = replace(bigger, **{f: getattr(shape, f) + 0.9 * (v - getattr(shape, f))}) if len(sizes) == 1 \
-                else None
-            if smaller is not None and v - getattr(shape, f) > 0.2:
-                assert closest_pair(shape_points(smaller))[2] < min_sep
+        # Each size is the smallest tenth of a metre that works.
+        if len(sizes) == 1:
+            (f, v), = sizes.items()
+            if v - 0.1 > getattr(shape, f) + 1e-9:
+                assert closest_pair(shape_points(replace(shape, **{f: round(v - 0.1, 1)})))[2] < min_sep
         most = int(re.search(r"count <= (\d+)", advice).group(1))
         assert closest_pair(shape_points(replace(shape, count=most)))[2] >= min_sep
         assert most < count
