@@ -81,3 +81,11 @@ def test_via_transition_compiles_and_too_little_time_names_the_earliest_at(write
 def test_via_must_be_points(write_show):
     with pytest.raises(ShowSourceError, match=r"formation\[1\]\.via\[0\]: expected \[x, y, z\]"):
         parse_show(write_show(ARCH.replace("AT", "40").replace("[[5, 0, 25], [15, 0, 25]]", "[[5, 0]]")))
+
+
+def test_path_style_must_be_known(write_show):
+    text = ARCH.replace("AT", "40").replace("via = [[5, 0, 25], [15, 0, 25]]",
+                                          'hold = 10\nmotion = { kind = "path", waypoints = [[0, 0, 0], [0, 5, 0]], '
+                                          'style = "curvy" }')
+    with pytest.raises(ShowSourceError, match=r"formation\[1\]\.motion\.style: expected one of 'smooth', 'segments'"):
+        parse_show(write_show(text))
