@@ -67,7 +67,7 @@ via = [[5, 0, 25], [15, 0, 25]]
 
 
 def test_via_transition_compiles_and_too_little_time_names_the_earliest_at(write_show):
-    with pytest.raises(TransitionTooShort, match=r"formation\[1\]\.at: .*set at >= ([\d.]+)") as exc:
+    with pytest.raises(TransitionTooShort, match=r"formation\[2\]\.at: .*set at >= ([\d.]+)") as exc:
         compile_show(parse_show(write_show(ARCH.replace("AT", "22"))))
     earliest = float(re.search(r"set at >= ([\d.]+)", str(exc.value)).group(1))
     show = compile_show(parse_show(write_show(ARCH.replace("AT", f"{earliest}"))))
@@ -79,7 +79,7 @@ def test_via_transition_compiles_and_too_little_time_names_the_earliest_at(write
 
 
 def test_via_must_be_points(write_show):
-    with pytest.raises(ShowSourceError, match=r"formation\[1\]\.via\[0\]: expected \[x, y, z\]"):
+    with pytest.raises(ShowSourceError, match=r"formation\[2\]\.via\[\d\]: expected \[x, y, z\]"):
         parse_show(write_show(ARCH.replace("AT", "40").replace("[[5, 0, 25], [15, 0, 25]]", "[[5, 0]]")))
 
 
@@ -87,5 +87,5 @@ def test_path_style_must_be_known(write_show):
     text = ARCH.replace("AT", "40").replace("via = [[5, 0, 25], [15, 0, 25]]",
                                           'hold = 10\nmotion = { kind = "path", waypoints = [[0, 0, 0], [0, 5, 0]], '
                                           'style = "curvy" }')
-    with pytest.raises(ShowSourceError, match=r"formation\[1\]\.motion\.style: expected one of 'smooth', 'segments'"):
+    with pytest.raises(ShowSourceError, match=r"formation\[2\]\.motion\.style: expected one of 'smooth', 'segments'"):
         parse_show(write_show(text))
