@@ -6,17 +6,27 @@ Timeline (show time t = 0 when the fleet leaves its pads):
    `takeoff.altitude`, all on one shared jerk-limited progress (time-optimal).
 2. For each formation: a transition that arrives exactly at `at`, then a hold
    of `hold` seconds. The first transition starts from the take-off hover.
-3. Landing: from the last formation back over each drone's own pad at the
-   take-off altitude (time-optimal), then straight down.
+   A formation with `hold = 0` (and a next formation) is flown through at
+   speed: the legs either side become quintics joined C2 at the keyframe
+   (`transitions`), each checked for the limits as norms and for separation
+   with the bounded check; where no speed passes, the drones stop there.
+3. Landing: from the last formation (or `landing.at`) back over each drone's
+   own pad at the take-off altitude (time-optimal), then down in the
+   `landing.style`: together, ring by ring or one drone after another.
 
-Every transition is a synchronised straight-line move (CAPT, see
-`assignment`). Its drone-to-slot assignment is optimal on squared distances;
-the exact separation check then runs on it. Where it finds a conflict the
-conflicting pairs' choices are penalised and the assignment re-run (the
-paper's re-assignment loop, section 4.5); where that fails, the transition is
-flown as an altitude-layer detour (climb or descend to a layer, cross, settle,
-three synchronised sub-phases, each checked exactly); only then does the
-compile fail, naming the transition, the two drones, the time and the distance.
+A transition is a synchronised straight-line move (CAPT, see `assignment`),
+or, when the formation's `transition` says so, staggered departures on the
+same legs and/or the previous formation's slot mapping kept. Its
+drone-to-slot assignment is optimal on squared distances; the exact
+separation check then runs on it. Where it finds a conflict the conflicting
+pairs' choices are penalised and the assignment re-run (the paper's
+re-assignment loop, section 4.5); where that fails, staggered departures in
+each order are tried (timing before space); then the transition is flown as
+a layer detour (climb or descend to a layer, cross, settle, three
+synchronised sub-phases, each checked exactly) that takes no drone farther
+than `safety.detour_spread` from its straight path, listed in the notes
+(which drones, how far); only then does the compile fail, naming the
+transition, the two drones, the time and the distance.
 """
 
 from __future__ import annotations
@@ -39,9 +49,12 @@ from .motions import MotionError, plan_motion
 from .separation import Approach, PhaseCheck, check_lines, check_sampled, check_static
 from .showfile.model import (POLY_ORDER, Encounter, Environment, FormationTiming, Geofence, LightTrack, Limits, Origin,
                              Segments, Show, Trajectory, Validation)
-from .source import Formation, ShowSource
+from .source import TRANSITION_ORDERS, Formation, ShowSource, Transition
 from .splines import SplineError
 from .trajectories import Progress, TransitionTooShort, line_pieces, plan_progress
+from .transitions import (departure_delays, departure_groups, drone_list, hermite5, junction_velocities,
+                          keep_assignment, off_path_distance, order_keys, quintic_limit_use, speed_bound,
+                          staggered_pieces, staggered_positions)
 from .validation import limit_excesses, measure_dynamics
 
 ProgressCallback = Callable[[str, float], None]
@@ -50,6 +63,14 @@ ProgressCallback = Callable[[str, float], None]
 _MAX_REASSIGN = 8
 _LAYER_FACTOR = 1.05
 """Altitude layers are this many min_separations apart."""
+_STAGGER_FRACTIONS = (1.0, 0.5)
+"""Automatic staggering tries departures spread over these fractions of the spare time."""
+_FLY_SCALES = (1.0, 0.7, 0.45, 0.25)
+"""Fly-through: factors on the keyframe velocity tried, fastest first."""
+_FLY_USE = 0.98
+"""Fly-through legs use at most this fraction of any limit (the validation samples more coarsely)."""
+_CHECK_DT = 0.1
+"""Coarse sampling step of the bounded separation check on staggered and fly-through legs, s."""
 
 
 @dataclass
@@ -142,6 +163,8 @@ def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None,
 
     parked_by_formation = []
     timings = []
+    arrivals: list[int | None] = []
+    previous = np.arange(n)          # each drone's slot in the previous formation; the pads before the first
     n_steps = len(src.formations) + 2
     for k, f in enumerate(src.formations):
         report(f"formation {k + 1}/{len(src.formations)}: {f.name}", (k + 1) / n_steps)
@@ -150,14 +173,22 @@ def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None,
         with times.stage("shapes"):
             park = _park_slots(src, f, pads, slots[k]) if len(slots[k]) < n else np.zeros((0, 3))
         what = (f"{label}: transition from {'take-off' if k == 0 else _formation_label(src.formations[k - 1])}")
+        n_before = len(ctx.phases)
         try:
-            goals, parked = _transition(ctx, what, pos, slots[k], park, t, window, free=True)
+            goals, parked, cols = _transition(ctx, what, pos, slots[k], park, t, window, free=True,
+                                              spec=f.transition, previous=previous,
+                                              key=f"formation[{k}].transition")
         except TransitionTooShort as exc:
             earliest = f.at_s + (exc.min_duration_s - window)
+            hint = getattr(exc, "hint", "")
             raise TransitionTooShort(
                 f"{src.location(f'formation[{k}].at')}: formation[{k}].at: {what} needs at least {exc.min_duration_s:.2f} s "
-                f"but has {window:.2f} s; set at >= {math.ceil(earliest * 100) / 100:.2f}",
+                f"but has {window:.2f} s; set at >= {math.ceil(earliest * 100) / 100:.2f}{hint}",
                 exc.min_duration_s) from exc
+        # The arrival can be flown through at speed only when it is one synchronised straight phase.
+        plain = len(ctx.phases) == n_before + 1 and ctx.phases[-1].progress is not None
+        arrivals.append(n_before if plain else None)
+        previous = np.where(parked, -1, cols)
         pos = goals
         t = f.at_s
         parked_by_formation.append(parked)
@@ -172,16 +203,21 @@ def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None,
             ctx.notes.append(f"{label}: {int(parked.sum())} spare drone(s) parked with lights off")
     show_start = src.formations[0].at_s
     show_end = t
+    with times.stage("fly-through"):
+        _fly_through(ctx, arrivals)
 
     # 3. Landing: back over the own pad, then down.
     report("landing", (n_steps - 1) / n_steps)
+    land = src.landing
+    if land.at_s is not None and land.at_s > t + 1e-9:
+        _add_hold(ctx, "landing: wait", t, land.at_s, pos)
+        t = land.at_s
     hover = pads + up
-    _transition(ctx, "landing: return over the pads", pos, hover, np.zeros((0, 3)), t, None, free=False)
+    _transition(ctx, "landing: return over the pads", pos, hover, np.zeros((0, 3)), t, None, free=False,
+                key="landing")
     t = ctx.phases[-1].t1
     landing_start = t
-    prog = plan_progress(-up, lim, what="landing")
-    _add_line(ctx, "landing: descent", t, hover, -up, prog)
-    end = t + prog.duration_s
+    end = _add_descent(ctx, hover, up, t)
 
     report("checking", 1.0)
     with times.stage("assembly"):
@@ -315,25 +351,43 @@ def _park_slots(src: ShowSource, f: Formation, pads: np.ndarray, slots: np.ndarr
 
 
 def _transition(ctx: _Context, what: str, start: np.ndarray, slots: np.ndarray, park: np.ndarray, t0: float,
-                window: float | None, *, free: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Plan one transition; append its phases. Returns (goals (N, 3), parked (N,) bool)."""
+                window: float | None, *, free: bool, spec: Transition = Transition(),
+                previous: np.ndarray | None = None, key: str = "") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Plan one transition; append its phases.
+
+    A designed staggered transition is flown as written (or refused). A
+    straight one is tried synchronised; on a conflict the assignment is
+    re-run with the conflicting choices penalised (not with a kept mapping),
+    then staggered departures are tried (timing before space), then layer
+    detours within `safety.detour_spread`.
+
+    Returns:
+        (goals (N, 3), parked (N,) bool, cols (N,) int: each drone's index in slots then park).
+    """
     src = ctx.src
     n = ctx.n
     min_sep = src.safety.min_separation
     cand = np.vstack([slots, park]) if len(park) else slots
     k = len(slots)
     penalty = np.zeros((n, len(cand)))
+    keep = free and spec.assignment == "keep"
+    reassign = free and not keep
 
     def solve() -> np.ndarray:
         if not free:
             return np.arange(n)
         with ctx.times.stage("assignment"):
+            if keep:
+                return keep_assignment(start, cand, k, previous if previous is not None else np.arange(n))
             if len(cand) == n:
                 return assign_slots(start, cand, penalty if penalty.any() else None)
             return assign_with_parking(start, cand, k, penalty)
 
     cols = solve()
     optimal = cols.copy()
+    if spec.style == "staggered":
+        _designed_stagger(ctx, what, start, cand[cols], t0, window, spec, key)
+        return cand[cols], cols >= k, cols
     first_violation: Approach | None = None
     for attempt in range(_MAX_REASSIGN + 1):
         goals = cand[cols]
@@ -341,12 +395,12 @@ def _transition(ctx: _Context, what: str, start: np.ndarray, slots: np.ndarray, 
         if not np.any(delta):
             if window:
                 _add_hold(ctx, f"{what} (no motion)", t0, t0 + window, start)
-            return goals, cols >= k
+            return goals, cols >= k, cols
         with ctx.times.stage("trajectories"):
             prog = plan_progress(delta, src.vehicle, window, what=what)
         with ctx.times.stage("separation"):
             check = check_lines(start, delta, min_sep, lambda s, p=prog: t0 + p.time_at(s))
-        if attempt == 0 and free:
+        if attempt == 0 and reassign:
             holds, spacing = capt_condition(start, goals, min_sep)
             if not holds:
                 ctx.notes.append(f"{what}: CAPT spacing condition not met ({spacing:.2f} m < "
@@ -355,46 +409,155 @@ def _transition(ctx: _Context, what: str, start: np.ndarray, slots: np.ndarray, 
             if attempt:
                 ctx.notes.append(f"{what}: re-assigned {attempt} time(s) to clear conflicts")
             _add_line(ctx, what, t0, start, delta, prog, check)
-            return goals, cols >= k
+            return goals, cols >= k, cols
         if first_violation is None:
             first_violation = check.violations[0]
-        if not free:
+        if not reassign:
             break
         scale = float(np.max(np.sum(delta ** 2, axis=1))) + 1.0
         for v in check.violations:
             penalty[v.a, cols[v.a]] += scale
             penalty[v.b, cols[v.b]] += scale
         cols = solve()
-    # Detour: altitude layers, from the optimal (unpenalised) assignment.
-    goals = cand[optimal]
-    with ctx.times.stage("detours"):
-        detoured = _layered_detour(ctx, what, start, goals, t0, window)
-    if detoured:
-        return goals, optimal >= k
     v = first_violation
     assert v is not None
+    # Timing first: staggered departures on the optimal (unpenalised) assignment.
+    goals = cand[optimal]
+    with ctx.times.stage("staggering"):
+        staggered = _auto_stagger(ctx, what, start, goals, t0, window, v)
+    if staggered:
+        return goals, optimal >= k, optimal
+    # Then space: layer detours, within the spread.
+    with ctx.times.stage("detours"):
+        detoured, needed = _layered_detour(ctx, what, start, goals, t0, window)
+    if detoured:
+        return goals, optimal >= k, optimal
+    spread = src.safety.detour_spread
+    if needed is not None:
+        fix = (f"; a layer detour would take drones up to {needed:.1f} m off their straight paths, beyond "
+               f"safety.detour_spread = {spread:g} m: raise it to {math.ceil(needed * 10) / 10:g}, "
+               "or move the formations apart")
+    elif what.startswith("landing"):
+        fix = "; move the last formation so the ways back over the pads do not cross"
+    else:
+        fix = "; move the formations apart or give the transition more time"
     raise SeparationError(
         f"{src.path}: {what}: drones {v.a + 1} and {v.b + 1} come within {v.distance_m:.2f} m at "
-        f"t={v.t_s:.2f} s (safety.min_separation = {min_sep:g} m), and neither re-assignment nor an "
-        "altitude-layer detour clears it; move the formations apart or give the transition more time")
+        f"t={v.t_s:.2f} s (safety.min_separation = {min_sep:g} m), and neither re-assignment, staggered "
+        f"departures nor a layer detour clears it{fix}")
 
 
-def _layered_detour(ctx: _Context, what: str, start: np.ndarray, goals: np.ndarray, t0: float,
-                    window: float | None) -> bool:
-    """Fly the transition through layers: move to a layer, cross, settle. False if no layering works.
+def _check_staggered(ctx: _Context, start: np.ndarray, delta: np.ndarray, prog: Progress, t0: float, t1: float,
+                     delays: np.ndarray) -> PhaseCheck:
+    """Bounded separation check of a staggered transition (`separation.check_sampled`).
 
-    Layers are planes across one axis: altitude first (the paper's unique
-    return routes), then depth (y) and width (x), which suit formations drawn
-    in a vertical plane, where every drone shares one altitude range.
+    Each drone moves at most s_dot_max x |d_i| (the shared progress's speed
+    limit times its leg): the speed bound the check needs.
     """
-    for axis in (2, 1, 0):
-        if _layered_on_axis(ctx, what, start, goals, t0, window, axis):
-            return True
+    bound = prog.s_dot_max * float(np.max(np.linalg.norm(delta, axis=1), initial=0.0)) * (1 + 1e-9)
+    with ctx.times.stage("separation"):
+        return check_sampled(lambda t: staggered_positions(start, delta, prog, t0, delays, t), t0, t1,
+                             max(bound, 1e-9), ctx.src.safety.min_separation, dt=_CHECK_DT)
+
+
+def _add_staggered(ctx: _Context, name: str, start: np.ndarray, delta: np.ndarray, prog: Progress, t0: float,
+                   t1: float, delays: np.ndarray, check: PhaseCheck) -> None:
+    pieces = staggered_pieces(start, delta, prog, t0, t1, delays)
+    ctx.phases.append(_Phase(name, t0, t1, start.copy(), delta.copy(), None, pieces))
+    ctx.checks.append((name, check))
+
+
+def _designed_stagger(ctx: _Context, what: str, start: np.ndarray, goals: np.ndarray, t0: float, window: float,
+                      spec: Transition, key: str) -> None:
+    """A transition written as `style = "staggered"`: flown as written, or refused with the fix."""
+    src = ctx.src
+    delta = goals - start
+    if not np.any(delta):
+        _add_hold(ctx, f"{what} (no motion)", t0, t0 + window, start)
+        return
+    delays = departure_delays(start, goals, spec.order, spec.delay_per_drone_s)
+    spread = float(delays.max())
+    groups = int(round(spread / spec.delay_per_drone_s)) + 1
+    with ctx.times.stage("trajectories"):
+        t_min = plan_progress(delta, src.vehicle, what=what).duration_s
+    if t_min + spread > window + 1e-9:
+        exc = TransitionTooShort(f"{what}: {groups} staggered departures {spec.delay_per_drone_s:g} s apart "
+                                 f"({spread:.2f} s) and a {t_min:.2f} s flight", t_min + spread)
+        if groups > 1 and window > t_min:
+            most = math.floor((window - t_min) / (groups - 1) * 1000) / 1000
+            exc.hint = f", or set {key}.delay_per_drone <= {most:g}"  # type: ignore[attr-defined]
+        raise exc
+    with ctx.times.stage("trajectories"):
+        prog = plan_progress(delta, src.vehicle, window - spread, what=what)
+    check = _check_staggered(ctx, start, delta, prog, t0, t0 + window, delays)
+    if check.violations:
+        v = check.violations[0]
+        raise SeparationError(
+            f"{src.location(key)}: {key}: {what}: staggered {spec.order}, {spec.delay_per_drone_s:g} s per "
+            f"drone: drones {v.a + 1} and {v.b + 1} come within {v.distance_m:.2f} m at t={v.t_s:.2f} s "
+            f"(safety.min_separation = {src.safety.min_separation:g} m); try another order, a different "
+            "delay_per_drone, or style = \"straight\" (the compiler then clears conflicts itself)")
+    _add_staggered(ctx, what, start, delta, prog, t0, t0 + window, delays, check)
+    ctx.notes.append(f"{what}: staggered {spec.order}, {groups} departure group(s) "
+                     f"{spec.delay_per_drone_s:g} s apart")
+
+
+def _auto_stagger(ctx: _Context, what: str, start: np.ndarray, goals: np.ndarray, t0: float,
+                  window: float | None, conflict: Approach) -> bool:
+    """Clear a straight transition's conflict by staggered departures, if some order does. False if none."""
+    src = ctx.src
+    delta = goals - start
+    t_min = plan_progress(delta, src.vehicle, what=what).duration_s
+    total = window if window is not None else 2.0 * t_min
+    spare = total - t_min
+    if spare <= 1e-3:
+        return False
+    tried: set[bytes] = set()
+    for order in TRANSITION_ORDERS:
+        ranks = departure_groups(order_keys(start, goals, order))
+        g = int(ranks.max()) + 1
+        if g < 2 or ranks.tobytes() in tried:
+            continue
+        tried.add(ranks.tobytes())
+        for frac in _STAGGER_FRACTIONS:
+            delay = frac * spare / (g - 1)
+            delays = ranks * delay
+            with ctx.times.stage("trajectories"):
+                prog = plan_progress(delta, src.vehicle, total - float(delays.max()), what=what)
+            check = _check_staggered(ctx, start, delta, prog, t0, t0 + total, delays)
+            if not check.violations:
+                _add_staggered(ctx, f"{what} (staggered)", start, delta, prog, t0, t0 + total, delays, check)
+                ctx.notes.append(
+                    f"{what}: staggered departures ({order}, {g} group(s) {delay:.2f} s apart) clear the conflict "
+                    f"of drones {conflict.a + 1} and {conflict.b + 1} ({conflict.distance_m:.2f} m at "
+                    f"t={conflict.t_s:.2f} s) without a detour")
+                return True
     return False
 
 
+def _layered_detour(ctx: _Context, what: str, start: np.ndarray, goals: np.ndarray, t0: float,
+                    window: float | None) -> tuple[bool, float | None]:
+    """Fly the transition through layers: move to a layer, cross, settle.
+
+    Layers are planes across one axis: altitude first (the paper's unique
+    return routes), then depth (y) and width (x), which suit formations drawn
+    in a vertical plane, where every drone shares one altitude range. A
+    layering that takes any drone farther than `safety.detour_spread` from its
+    straight path is not used.
+
+    Returns:
+        (flown, needed): needed is the smallest spread among layerings refused
+        for their spread alone (None when none was).
+    """
+    needed: list[float] = []
+    for axis in (2, 1, 0):
+        if _layered_on_axis(ctx, what, start, goals, t0, window, axis, needed):
+            return True, None
+    return False, (min(needed) if needed else None)
+
+
 def _layered_on_axis(ctx: _Context, what: str, start: np.ndarray, goals: np.ndarray, t0: float,
-                     window: float | None, axis: int) -> bool:
+                     window: float | None, axis: int, needed: list[float] | None = None) -> bool:
     src = ctx.src
     min_sep = src.safety.min_separation
     flat0 = start.copy()
@@ -421,6 +584,11 @@ def _layered_on_axis(ctx: _Context, what: str, start: np.ndarray, goals: np.ndar
         a[:, axis] = layer
         b = goals.copy()
         b[:, axis] = layer
+        off = off_path_distance(start, goals, [a, b])
+        if float(off.max()) > src.safety.detour_spread + 1e-9:
+            if needed is not None:
+                needed.append(float(off.max()))
+            continue
         legs = [(start, a - start), (a, b - a), (b, goals - b)]
         t_min = [plan_progress(d, src.vehicle).duration_s if np.any(d) else 0.0 for _, d in legs]
         total = sum(t_min)
@@ -443,8 +611,11 @@ def _layered_on_axis(ctx: _Context, what: str, start: np.ndarray, goals: np.ndar
             for args in planned:
                 _add_line(ctx, *args)
             name = {2: "altitude", 1: "depth (y)", 0: "width (x)"}[axis]
-            ctx.notes.append(f"{what}: detoured through {n_layers} {name} layer(s) "
-                             f"{step:.2f} m apart from {base:.1f} m")
+            moved = np.nonzero(off > 0.01)[0]
+            ctx.notes.append(f"{what}: detoured through {n_layers} {name} layer(s) {step:.2f} m apart from "
+                             f"{base:.1f} m; drones off their straight paths by up to {off.max():.1f} m "
+                             f"(safety.detour_spread = {src.safety.detour_spread:g} m): "
+                             f"{drone_list(moved, off) if len(moved) else 'none'}")
             return True
     return False
 
@@ -547,6 +718,110 @@ def _add_motion(ctx: _Context, f: Formation, pos: np.ndarray, t0: float) -> np.n
                              (breaks, coeffs)))
     ctx.checks.append((name, check))
     return plan.end
+
+
+def _fly_through(ctx: _Context, arrivals: list[int | None]) -> None:
+    """Replace the stops at formations with `hold = 0` by joins at speed (`transitions`, fly-through).
+
+    Junctions are taken in time order. At each, the keyframe velocity (the
+    mean of each drone's chord velocities either side) is scaled by the first
+    factor of `_FLY_SCALES` for which both legs, as quintics, keep every limit
+    as a norm, stay in the zone and above `safety.min_altitude`, and pass the
+    bounded separation check; the leg after it ends at rest for now (the
+    next junction may raise that). When no factor works the drones stop there.
+    """
+    src = ctx.src
+    forms = src.formations
+    start_v: dict[int, np.ndarray] = {}
+    for k in range(len(forms) - 1):
+        f = forms[k]
+        if f.hold_s > 0 or f.motion is not None:
+            continue
+        label = _formation_label(f)
+        a, b = arrivals[k], arrivals[k + 1]
+        if a is None or b is None or b != a + 1:
+            ctx.notes.append(f"{label}: hold = 0, but the drones stop there: flying through needs a straight, "
+                             "synchronised transition on both sides (no stagger, detour or still drones)")
+            continue
+        p, q = ctx.phases[a], ctx.phases[b]
+        base = junction_velocities(p.delta, p.t1 - p.t0, q.delta, q.t1 - q.t0)
+        v_in = start_v.get(a, np.zeros_like(base))
+        zero = np.zeros_like(base)
+        for scale in _FLY_SCALES:
+            v = scale * base
+            leg_p = _quintic_leg(ctx, p, v_in, v)
+            leg_q = _quintic_leg(ctx, q, v, zero) if leg_p is not None else None
+            if leg_q is None:
+                continue
+            for idx, ph, (pieces, check) in ((a, p, leg_p), (b, q, leg_q)):
+                ctx.phases[idx] = _Phase(ph.name, ph.t0, ph.t1, ph.start, ph.delta, None, pieces)
+                ctx.checks[idx] = (ph.name, check)
+            start_v[b] = v
+            ctx.notes.append(f"{label}: flown through at up to {float(np.linalg.norm(v, axis=1).max()):.1f} m/s "
+                             f"({scale:g} x the mean chord speed)")
+            break
+        else:
+            ctx.notes.append(f"{label}: hold = 0, but the drones stop there: no speed through it kept the limits, "
+                             "the zone and the separation; give the transitions either side more time")
+
+
+def _quintic_leg(ctx: _Context, ph: _Phase, v0: np.ndarray, v1: np.ndarray
+                 ) -> tuple[tuple[np.ndarray, np.ndarray], PhaseCheck] | None:
+    """One straight phase re-flown as a quintic per drone from velocity v0 to v1; None if it fails a check."""
+    src = ctx.src
+    dur = ph.t1 - ph.t0
+    c = hermite5(ph.start, v0, ph.start + ph.delta, v1, dur)          # (POLY_ORDER, N, 3)
+    if quintic_limit_use(c, dur, src.vehicle) > _FLY_USE:
+        return None
+    breaks = np.array([ph.t0, ph.t1])
+    coeffs = c[:, None]
+    pts = _eval_pieces(breaks, coeffs, np.linspace(ph.t0, ph.t1, 65)).reshape(-1, 3)
+    half = np.asarray(src.geofence.performance) / 2.0
+    if (np.any(np.abs(pts[:, :2]) > half[:2] - 1e-3) or pts[:, 2].max() > src.geofence.performance[2] - 1e-3
+            or pts[:, 2].min() < src.safety.min_altitude + 1e-3):
+        return None
+    bound = speed_bound(c, dur)
+    with ctx.times.stage("separation"):
+        check = check_sampled(lambda t: _eval_pieces(breaks, coeffs, np.array([t]))[0], ph.t0, ph.t1,
+                              max(bound, 1e-9), src.safety.min_separation, dt=_CHECK_DT)
+    if check.violations:
+        return None
+    return (breaks, coeffs), check
+
+
+def _add_descent(ctx: _Context, hover: np.ndarray, up: np.ndarray, t0: float) -> float:
+    """The final descent from over the pads in the `[landing]` style; returns when the last drone lands, s."""
+    src = ctx.src
+    land = src.landing
+    prog = plan_progress(-up, src.vehicle, what="landing")
+    if land.style == "together":
+        _add_line(ctx, "landing: descent", t0, hover, -up, prog)
+        return t0 + prog.duration_s
+    centre = hover.mean(axis=0)
+    r = np.hypot(hover[:, 0] - centre[0], hover[:, 1] - centre[1])
+    if land.style == "rings":
+        width = land.ring_width or closest_pair(hover)[2]
+        ring = np.floor(r / width + 1e-9)
+        keys = ring if land.order == "inner_first" else -ring
+        ranks = departure_groups(keys)   # one rank per ring
+    else:
+        keys = r if land.order == "inner_first" else -r
+        ranks = np.empty(len(r), dtype=int)
+        ranks[np.lexsort((np.arange(len(r)), keys))] = np.arange(len(r))   # one drone at a time, ties by number
+        ranks = departure_groups(ranks.astype(float))
+    delays = ranks * land.delay_s
+    t1 = t0 + prog.duration_s + float(delays.max())
+    name = f"landing: descent ({land.style})"
+    check = _check_staggered(ctx, hover, -up, prog, t0, t1, delays)
+    if check.violations:
+        v = check.violations[0]
+        raise SeparationError(f"{src.location('landing')}: landing.style: {name}: drones {v.a + 1} and {v.b + 1} "
+                              f"come within {v.distance_m:.2f} m at t={v.t_s:.2f} s")
+    _add_staggered(ctx, name, hover, -up, prog, t0, t1, delays, check)
+    groups = int(ranks.max()) + 1
+    ctx.notes.append(f"landing: {land.style} descent, {land.order.replace('_', ' ')}, {groups} group(s) "
+                     f"{land.delay_s:g} s apart")
+    return t1
 
 
 def _eval_pieces(breaks: np.ndarray, coeffs: np.ndarray, t: np.ndarray, derivative: int = 0) -> np.ndarray:

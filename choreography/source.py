@@ -104,6 +104,8 @@ class SafetyConfig:
     """Descent rate of a safety descent without GPS, m/s."""
     descent_drift: float
     """Horizontal drift speed assumed for a safety descent without GPS, m/s."""
+    detour_spread: float = 10.0
+    """Farthest a layer detour may take a drone from its straight path, m."""
 
 
 @dataclass(frozen=True)
@@ -194,6 +196,44 @@ class Lights:
 
 MOTION_KINDS = ("rotate", "spiral", "path", "fountain")
 
+TRANSITION_STYLES = ("straight", "staggered")
+TRANSITION_ORDERS = ("inner_first", "outer_first", "bottom_first", "top_first", "nearest_first", "farthest_first")
+ASSIGNMENTS = ("optimal", "keep")
+LANDING_STYLES = ("together", "rings", "staggered")
+LANDING_ORDERS = ("outer_first", "inner_first")
+
+
+@dataclass(frozen=True)
+class Transition:
+    """How a formation is reached from the previous one (the formation's `transition` table)."""
+
+    style: str = "straight"
+    """`straight`: every drone leaves and arrives together; `staggered`: drones leave one after another."""
+    delay_per_drone_s: float = 0.5
+    """Staggered: gap between consecutive departures, s."""
+    order: str = "inner_first"
+    """Staggered: who leaves first, one of `TRANSITION_ORDERS`."""
+    assignment: str = "optimal"
+    """`optimal` (CAPT) or `keep` (slot k of this formation goes to the drone on slot k of the previous)."""
+    given: bool = False
+    """The table was written in the source (else these are the defaults)."""
+
+
+@dataclass(frozen=True)
+class LandingConfig:
+    """The `[landing]` table: how the fleet comes home after the last formation."""
+
+    at_s: float | None = None
+    """Show time at which the fleet leaves the last formation, s; None: the end of its hold."""
+    style: str = "together"
+    """`together`, `rings` or `staggered` descent from over the pads."""
+    delay_s: float = 1.0
+    """Rings: gap between rings; staggered: gap between drones, s."""
+    order: str = "outer_first"
+    """Which drones come down first, one of `LANDING_ORDERS`."""
+    ring_width: float = 0.0
+    """Rings: width of each ring of pads around their centre, m; 0: the closest pad spacing."""
+
 
 @dataclass(frozen=True)
 class Motion:
@@ -241,6 +281,8 @@ class Formation:
     """Its lights."""
     motion: Motion | None = None
     """How it moves during the hold; None: held still."""
+    transition: Transition = Transition()
+    """How it is reached from the previous formation (or the take-off)."""
 
 
 @dataclass(frozen=True)
@@ -280,6 +322,8 @@ class ShowSource:
     """Named instants (`showfile.Cue`), in file order."""
     networks: Any = None
     """Which link network each drone is on (`showfile.Networks`); None: the default blocks of 254."""
+    landing: LandingConfig = LandingConfig()
+    """The `[landing]` table."""
 
     def error(self, key: str, message: str) -> ShowSourceError:
         """An error about `key` of this source, with its line when it can be found."""
@@ -741,7 +785,8 @@ def parse_show_data(data: dict, *, file: str = "<show>", text: str = "", sha256:
                           sf.number("contingency_window", 5.0, gt=0, le=60.0, unit="s"),
                           sf.number("contingency_delay", 60.0, gt=0, unit="s"),
                           sf.number("descent_speed", 1.0, gt=0, unit="m/s"),
-                          sf.number("descent_drift", 0.2, ge=0, unit="m/s"))
+                          sf.number("descent_drift", 0.2, ge=0, unit="m/s"),
+                          sf.number("detour_spread", 10.0, ge=0, unit="m"))
     if safety.contingency_delay < safety.contingency_window:
         sf.fail("contingency_delay", f"expected at least safety.contingency_window = {safety.contingency_window:g} s, "
                 f"got {safety.contingency_delay:g}")
@@ -801,12 +846,14 @@ def parse_show_data(data: dict, *, file: str = "<show>", text: str = "", sha256:
         motion = _read_motion(f.table("motion", None))
         if motion is not None and hold <= 0:
             f.fail("hold", "a formation with a motion needs hold > 0 (the motion happens during the hold)")
+        transition = _read_transition(f.table("transition", None))
         f.finish()
-        formations.append(Formation(i, fname, at, hold, shape, lights, motion))
+        formations.append(Formation(i, fname, at, hold, shape, lights, motion, transition))
         last_end = at + hold
+    landing = _read_landing(top.table("landing", None), cue_sheet, last_end)
     top.finish()
     return ShowSource(file, sha256, meta, vehicle, safety, geofence, environment, takeoff, tuple(formations),
-                      str(base_dir), text, music, cue_sheet.cues, networks)
+                      str(base_dir), text, music, cue_sheet.cues, networks, landing)
 
 
 def _read_networks(top: _Reader, s: _Reader, n_drones: int):
@@ -855,3 +902,43 @@ def _read_networks(top: _Reader, s: _Reader, n_drones: int):
         k = int(m.group(1)) - 1 if m and m.group(1) else 0
         _Reader(raw[k], f"network[{k}]", top.file, top.locator).fail("drones", "; ".join(problems))
     return Networks(tuple(members))
+
+
+def _read_transition(r: _Reader | None) -> Transition:
+    """A formation's `transition` table (defaults when absent)."""
+    if r is None:
+        return Transition()
+    style = r.string("style", "straight", choices=TRANSITION_STYLES)
+    if style == "straight":
+        for name in ("delay_per_drone", "order"):
+            if r.has(name):
+                r.fail(name, "only applies to style = \"staggered\"; add style = \"staggered\" or remove it")
+    delay = r.number("delay_per_drone", 0.5, gt=0.0, unit="s")
+    order = r.string("order", "inner_first", choices=TRANSITION_ORDERS)
+    assignment = r.string("assignment", "optimal", choices=ASSIGNMENTS)
+    r.finish()
+    return Transition(style, delay, order, assignment, True)
+
+
+def _read_landing(r: _Reader | None, cue_sheet: Any, last_end: float) -> LandingConfig:
+    """The `[landing]` table (defaults when absent); `last_end` is when the last formation's hold ends, s."""
+    if r is None:
+        return LandingConfig()
+    from .music import read_at
+
+    at = read_at(r, cue_sheet) if r.has("at") else None
+    if at is not None and at < last_end - 1e-9:
+        r.fail("at", f"the landing starts after the last formation, which ends at {last_end:g} s; "
+               f"set at >= {last_end:g} or remove it (default: {last_end:g})")
+    style = r.string("style", "together", choices=LANDING_STYLES)
+    if style == "together":
+        for name in ("delay", "order", "ring_width"):
+            if r.has(name):
+                r.fail(name, "only applies to style = \"rings\" or \"staggered\"; set the style or remove it")
+    if style != "rings" and r.has("ring_width"):
+        r.fail("ring_width", "only applies to style = \"rings\"")
+    delay = r.number("delay", 1.0, gt=0.0, unit="s")
+    order = r.string("order", "outer_first", choices=LANDING_ORDERS)
+    ring_width = r.number("ring_width", 0.0, ge=0.0, unit="m")
+    r.finish()
+    return LandingConfig(at, style, delay, order, ring_width)
