@@ -24,7 +24,8 @@ re-assignment loop, section 4.5); where that fails, staggered departures in
 each order are tried (timing before space); then the transition is flown as
 a layer detour (climb or descend to a layer, cross, settle, three
 synchronised sub-phases, each checked exactly) that takes no drone farther
-than `safety.detour_spread` from its straight path, listed in the notes
+than `safety.detour_spread` beyond the span of its straight path along the
+layer axis, listed in the notes
 (which drones, how far); only then does the compile fail, naming the
 transition, the two drones, the time and the distance.
 """
@@ -46,14 +47,14 @@ from .effects import compile_lights
 from .errors import ContingencyError, InfeasibleShowError, SeparationError
 from .formations import closest_pair, shape_points
 from .motions import MotionError, plan_motion
-from .separation import Approach, PhaseCheck, check_lines, check_sampled, check_static
+from .separation import Approach, PhaseCheck, check_lines, check_sampled, check_staggered_lines, check_static
 from .showfile.model import (POLY_ORDER, Encounter, Environment, FormationTiming, Geofence, LightTrack, Limits, Origin,
                              Segments, Show, Trajectory, Validation)
 from .source import TRANSITION_ORDERS, Formation, ShowSource, Transition
 from .splines import SplineError
 from .trajectories import Progress, TransitionTooShort, line_pieces, plan_progress
 from .transitions import (departure_delays, departure_groups, drone_list, hermite5, junction_velocities,
-                          keep_assignment, off_path_distance, order_keys, quintic_limit_use, speed_bound,
+                          keep_assignment, layer_overshoot, leg_pairs_within, order_keys, quintic_limit_use, speed_bound,
                           staggered_pieces, staggered_positions)
 from .validation import limit_excesses, measure_dynamics
 
@@ -71,6 +72,11 @@ _FLY_USE = 0.98
 """Fly-through legs use at most this fraction of any limit (the validation samples more coarsely)."""
 _CHECK_DT = 0.1
 """Coarse sampling step of the bounded separation check on staggered and fly-through legs, s."""
+_SCREEN_DT = 0.05
+"""Sampling step of the cheap rejection of a staggered try before its proof, s."""
+_NEAR_FACTOR = 1.5
+"""Staggered proofs look at the pairs whose legs come within this many min_separations (the rest are clear)."""
+"""Sampling step of the cheap rejection of a staggered try before its proof, s."""
 
 
 @dataclass
@@ -434,7 +440,7 @@ def _transition(ctx: _Context, what: str, start: np.ndarray, slots: np.ndarray, 
         return goals, optimal >= k, optimal
     spread = src.safety.detour_spread
     if needed is not None:
-        fix = (f"; a layer detour would take drones up to {needed:.1f} m off their straight paths, beyond "
+        fix = (f"; a layer detour would take drones up to {needed:.1f} m beyond their own paths' span, beyond "
                f"safety.detour_spread = {spread:g} m: raise it to {math.ceil(needed * 10) / 10:g}, "
                "or move the formations apart")
     elif what.startswith("landing"):
@@ -448,16 +454,37 @@ def _transition(ctx: _Context, what: str, start: np.ndarray, slots: np.ndarray, 
 
 
 def _check_staggered(ctx: _Context, start: np.ndarray, delta: np.ndarray, prog: Progress, t0: float, t1: float,
-                     delays: np.ndarray) -> PhaseCheck:
-    """Bounded separation check of a staggered transition (`separation.check_sampled`).
+                     delays: np.ndarray, pairs: np.ndarray | None = None) -> PhaseCheck:
+    """Proof of a staggered transition (`separation.check_staggered_lines`).
 
-    Each drone moves at most s_dot_max x |d_i| (the shared progress's speed
-    limit times its leg): the speed bound the check needs.
+    Pairs whose legs, as segments, stay `_NEAR_FACTOR` x min_separation apart
+    are clear whatever the timing; the others are checked in time with each
+    drone's speed bounded by the progress's speed limit times its leg.
     """
-    bound = prog.s_dot_max * float(np.max(np.linalg.norm(delta, axis=1), initial=0.0)) * (1 + 1e-9)
+    min_sep = ctx.src.safety.min_separation
     with ctx.times.stage("separation"):
-        return check_sampled(lambda t: staggered_positions(start, delta, prog, t0, delays, t), t0, t1,
-                             max(bound, 1e-9), ctx.src.safety.min_separation, dt=_CHECK_DT)
+        if pairs is None:
+            pairs = leg_pairs_within(start, delta, _NEAR_FACTOR * min_sep)
+        return check_staggered_lines(start, delta, prog.evaluate, prog.duration_s, prog.s_dot_max * (1 + 1e-9), t0,
+                                     t1, delays, pairs, min_sep, dt=_CHECK_DT)
+
+
+def _sampled_conflict(ctx: _Context, start: np.ndarray, delta: np.ndarray, prog: Progress, t0: float, t1: float,
+                      delays: np.ndarray, pairs: np.ndarray) -> bool:
+    """Whether a pair whose legs come close is too close at one of the sampled instants (a cheap rejection).
+
+    Args:
+        pairs: (P, 2) the only pairs that can conflict (`transitions.leg_pairs_within`).
+    """
+    if not len(pairs):
+        return False
+    t = np.linspace(t0, t1, max(2, math.ceil((t1 - t0) / _SCREEN_DT) + 1))
+    i, j = pairs[:, 0], pairs[:, 1]
+    with ctx.times.stage("separation"):
+        si = prog.evaluate(t[:, None] - t0 - delays[i][None])            # (T, P)
+        sj = prog.evaluate(t[:, None] - t0 - delays[j][None])
+        rel = (start[i] - start[j])[None] + delta[i][None] * si[..., None] - delta[j][None] * sj[..., None]
+        return bool(np.einsum("tpk,tpk->tp", rel, rel).min() < ctx.src.safety.min_separation ** 2)
 
 
 def _add_staggered(ctx: _Context, name: str, start: np.ndarray, delta: np.ndarray, prog: Progress, t0: float,
@@ -512,6 +539,7 @@ def _auto_stagger(ctx: _Context, what: str, start: np.ndarray, goals: np.ndarray
     spare = total - t_min
     if spare <= 1e-3:
         return False
+    pairs = leg_pairs_within(start, delta, _NEAR_FACTOR * src.safety.min_separation)
     tried: set[bytes] = set()
     for order in TRANSITION_ORDERS:
         ranks = departure_groups(order_keys(start, goals, order))
@@ -524,7 +552,9 @@ def _auto_stagger(ctx: _Context, what: str, start: np.ndarray, goals: np.ndarray
             delays = ranks * delay
             with ctx.times.stage("trajectories"):
                 prog = plan_progress(delta, src.vehicle, total - float(delays.max()), what=what)
-            check = _check_staggered(ctx, start, delta, prog, t0, t0 + total, delays)
+            if _sampled_conflict(ctx, start, delta, prog, t0, t0 + total, delays, pairs):
+                continue   # a sampled instant already too close: no proof needed to reject it
+            check = _check_staggered(ctx, start, delta, prog, t0, t0 + total, delays, pairs)
             if not check.violations:
                 _add_staggered(ctx, f"{what} (staggered)", start, delta, prog, t0, t0 + total, delays, check)
                 ctx.notes.append(
@@ -543,7 +573,8 @@ def _layered_detour(ctx: _Context, what: str, start: np.ndarray, goals: np.ndarr
     return routes), then depth (y) and width (x), which suit formations drawn
     in a vertical plane, where every drone shares one altitude range. A
     layering that takes any drone farther than `safety.detour_spread` from its
-    straight path is not used.
+    own path's span along the layer axis (`transitions.layer_overshoot`) is
+    not used.
 
     Returns:
         (flown, needed): needed is the smallest spread among layerings refused
@@ -584,15 +615,15 @@ def _layered_on_axis(ctx: _Context, what: str, start: np.ndarray, goals: np.ndar
         a[:, axis] = layer
         b = goals.copy()
         b[:, axis] = layer
-        off = off_path_distance(start, goals, [a, b])
-        if float(off.max()) > src.safety.detour_spread + 1e-9:
-            if needed is not None:
-                needed.append(float(off.max()))
-            continue
         legs = [(start, a - start), (a, b - a), (b, goals - b)]
         t_min = [plan_progress(d, src.vehicle).duration_s if np.any(d) else 0.0 for _, d in legs]
         total = sum(t_min)
         if window is not None and total > window + 1e-9:
+            continue
+        off = layer_overshoot(start, goals, layer, axis)
+        if float(off.max()) > src.safety.detour_spread + 1e-9:
+            if needed is not None:
+                needed.append(float(off.max()))
             continue
         scale = window / total if window is not None else 1.0
         planned = []
@@ -613,7 +644,7 @@ def _layered_on_axis(ctx: _Context, what: str, start: np.ndarray, goals: np.ndar
             name = {2: "altitude", 1: "depth (y)", 0: "width (x)"}[axis]
             moved = np.nonzero(off > 0.01)[0]
             ctx.notes.append(f"{what}: detoured through {n_layers} {name} layer(s) {step:.2f} m apart from "
-                             f"{base:.1f} m; drones off their straight paths by up to {off.max():.1f} m "
+                             f"{base:.1f} m; drones beyond their own paths' span by up to {off.max():.1f} m "
                              f"(safety.detour_spread = {src.safety.detour_spread:g} m): "
                              f"{drone_list(moved, off) if len(moved) else 'none'}")
             return True

@@ -224,3 +224,86 @@ def _top(iis, jjs, dds, sss, keep, time_at) -> tuple[Approach, ...]:
     order = np.argsort(d, kind="stable")[:keep]
     t = time_at(s[order]) if len(order) else np.zeros(0)
     return tuple(Approach(int(i[k]), int(j[k]), float(tk), float(d[k])) for k, tk in zip(order, t))
+
+
+def check_staggered_lines(start: np.ndarray, delta: np.ndarray, progress_at: Callable[[np.ndarray], np.ndarray],
+                          duration_s: float, s_dot_max: float, t0: float, t1: float, delays: np.ndarray,
+                          pairs: np.ndarray, min_separation: float, *, dt: float = 0.1, keep: int = 10,
+                          resolution_s: float = 1e-4) -> PhaseCheck:
+    """Proof of a staggered straight-line transition: p_i(t) = a_i + d_i s(t - t0 - delay_i).
+
+    Only `pairs` are examined: the caller proves every other pair clear by
+    the distance between the legs as segments in space (each drone stays on
+    its own segment whatever its timing). Per pair, on an interval of
+    half-width w around a sample at distance d, the distance is at least
+    d - (|d_i| + |d_j|) s_dot_max w, counting only the drones that move in
+    that interval (s is constant outside [0, duration]); intervals not proven
+    clear are bisected, as in :func:`check_sampled`.
+
+    Args:
+        start, delta: (N, 3) float64, m.
+        progress_at: local progress time (any shape) -> s, clamped to [0, 1].
+        duration_s: length of the progress, s.
+        s_dot_max: bound on ds/dt, 1/s.
+        t0, t1: the transition's window, s.
+        delays: (N,) float64 departure delays, s.
+        pairs: (P, 2) int pairs to examine.
+        min_separation: m.
+        dt: sampling step, s.
+        keep: how many closest pairs to report.
+        resolution_s: finest bisection step (an interval unproven at this width is a violation).
+
+    Returns:
+        Violations and the closest pairs among `pairs`.
+    """
+    if not len(pairs):
+        return PhaseCheck((), ())
+    i, j = pairs[:, 0], pairs[:, 1]
+    speed = np.linalg.norm(delta, axis=1) * s_dot_max
+    n_steps = max(1, math.ceil((t1 - t0) / dt))
+    times = np.linspace(t0, t1, n_steps + 1)
+    h = (t1 - t0) / n_steps / 2.0
+
+    def dist(ts: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        sa = progress_at(ts - t0 - delays[a])
+        sb = progress_at(ts - t0 - delays[b])
+        r = start[a] - start[b] + delta[a] * sa[..., None] - delta[b] * sb[..., None]
+        return np.sqrt(np.einsum("...k,...k->...", r, r))
+
+    def moving(a: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        s0 = t0 + delays[a]
+        return (hi > s0) & (lo < s0 + duration_s)
+
+    d = dist(times[:, None], i[None], j[None])                         # (T, P)
+    best_k = np.argmin(d, axis=0)
+    found = {(int(i[p]), int(j[p])): Approach(int(i[p]), int(j[p]), float(times[best_k[p]]), float(d[best_k[p], p]))
+             for p in range(len(i))}
+    violations: dict[tuple[int, int], Approach] = {}
+    lo_t, hi_t = times[:, None] - h, times[:, None] + h
+    v = speed[i][None] * moving(i[None], lo_t, hi_t) + speed[j][None] * moving(j[None], lo_t, hi_t)
+    open_k, open_p = np.nonzero(d - v * h < min_separation)
+    for k, p in zip(open_k.tolist(), open_p.tolist()):
+        a, b = int(i[p]), int(j[p])
+        key = (a, b)
+        stack = [(max(t0, times[k] - h), min(t1, times[k] + h))]
+        while stack:
+            lo, hi = stack.pop()
+            mid = 0.5 * (lo + hi)
+            dm = float(dist(np.array(mid), np.array(a), np.array(b)))
+            if dm < found[key].distance_m:
+                found[key] = Approach(a, b, mid, dm)
+            if dm < min_separation and (key not in violations or dm < violations[key].distance_m):
+                violations[key] = Approach(a, b, mid, dm)
+            vab = speed[a] * bool(moving(np.array(a), np.array(lo), np.array(hi))) + \
+                speed[b] * bool(moving(np.array(b), np.array(lo), np.array(hi)))
+            bound = dm - vab * (hi - lo) / 2.0
+            if bound >= min(min_separation, found[key].distance_m - 1e-3):
+                continue
+            if hi - lo <= resolution_s:
+                if key not in violations:
+                    violations[key] = Approach(a, b, mid, dm)
+                continue
+            stack.append((lo, mid))
+            stack.append((mid, hi))
+    closest = tuple(sorted(found.values(), key=lambda e: e.distance_m)[:keep])
+    return PhaseCheck(tuple(sorted(violations.values(), key=lambda e: e.distance_m)), closest)

@@ -293,28 +293,66 @@ def speed_bound(coeffs: np.ndarray, duration: float) -> float:
     return float(np.linalg.norm(per_axis, axis=1).max(initial=0.0))
 
 
-def off_path_distance(start: np.ndarray, goals: np.ndarray, points: list[np.ndarray]) -> np.ndarray:
-    """How far each drone's polyline through `points` strays from its straight leg, m.
+def leg_pairs_within(start: np.ndarray, delta: np.ndarray, distance: float, block: int = 256) -> np.ndarray:
+    """Pairs of drones whose straight legs, as segments in space, come within `distance`.
 
-    The distance to a segment is convex along a straight piece, so the
-    farthest point of a polyline is one of its vertices.
+    Each drone of a transition on straight legs stays on its own segment
+    whatever its timing, so a pair whose segments are at least `distance`
+    apart can never conflict, staggered or not: only these pairs need a look.
+    The segment distance is the closest-point computation of two segments
+    (the closest s for the lines, clamped; t for that s, clamped; s again).
+
+    Args:
+        start: (N, 3) float64, m.
+        delta: (N, 3) float64, m.
+        distance: m.
+        block: rows per vectorised block.
+
+    Returns:
+        (P, 2) int pairs i < j.
+    """
+    n = len(start)
+    out = []
+    for r0 in range(0, max(n - 1, 0), block):
+        r1 = min(r0 + block, n - 1)
+        ii, jj = np.nonzero(np.triu(np.ones((r1 - r0, n), dtype=bool), k=r0 + 1))
+        ii = ii + r0
+        u, v = delta[ii], delta[jj]
+        w = start[ii] - start[jj]
+        a = np.einsum("ij,ij->i", u, u)
+        b = np.einsum("ij,ij->i", u, v)
+        c = np.einsum("ij,ij->i", v, v)
+        d = np.einsum("ij,ij->i", u, w)
+        e = np.einsum("ij,ij->i", v, w)
+        den = a * c - b * b
+        with np.errstate(invalid="ignore", divide="ignore"):
+            sc = np.where(den > 1e-12 * np.maximum(a * c, 1e-300), np.clip((b * e - c * d) / den, 0.0, 1.0), 0.0)
+            tc = np.where(c > 1e-15, np.clip((b * sc + e) / c, 0.0, 1.0), 0.0)
+            sc = np.where(a > 1e-15, np.clip((b * tc - d) / a, 0.0, 1.0), 0.0)
+        r = w + sc[:, None] * u - tc[:, None] * v
+        m = np.einsum("ij,ij->i", r, r) < distance * distance
+        out.append(np.column_stack([ii[m], jj[m]]))
+    return np.concatenate(out) if out else np.zeros((0, 2), dtype=int)
+
+
+def layer_overshoot(start: np.ndarray, goals: np.ndarray, layer: np.ndarray, axis: int) -> np.ndarray:
+    """How far each drone's detour layer lies outside the span its straight leg covers along `axis`, m.
+
+    A drone flying from z = 30 to z = 10 through a layer at 16 m stays within
+    its own span (0); a drone of a vertical wall at y = 0 sent to a depth
+    layer at y = 12 overshoots by 12 m.
 
     Args:
         start, goals: (N, 3) float64, m.
-        points: the intermediate vertices, each (N, 3), m.
+        layer: (N,) float64, each drone's layer coordinate along `axis`, m.
+        axis: 0, 1 or 2.
 
     Returns:
-        (N,) float64, m.
+        (N,) float64, m (0 inside the span).
     """
-    d = goals - start
-    dd = np.einsum("ij,ij->i", d, d)
-    out = np.zeros(len(start))
-    for p in points:
-        with np.errstate(invalid="ignore", divide="ignore"):
-            s = np.where(dd > 0, np.einsum("ij,ij->i", p - start, d) / dd, 0.0)
-        s = np.clip(s, 0.0, 1.0)
-        out = np.maximum(out, np.linalg.norm(p - (start + s[:, None] * d), axis=1))
-    return out
+    lo = np.minimum(start[:, axis], goals[:, axis])
+    hi = np.maximum(start[:, axis], goals[:, axis])
+    return np.maximum(0.0, np.maximum(layer - hi, lo - layer))
 
 
 def drone_list(indices: np.ndarray, values: np.ndarray | None = None, limit: int = 12) -> str:

@@ -179,7 +179,7 @@ def test_unresolvable_conflict_names_drones_time_distance(tmp_path):
     assert "tight.toml: landing: return over the pads: drones 1 and 2 come within 0.00 m at t=" in msg
     t = float(msg.split("t=")[1].split(" s")[0])
     assert t > 100.0
-    assert "neither re-assignment nor an altitude-layer detour clears it" in msg
+    assert "neither re-assignment, staggered departures nor a layer detour clears it" in msg
 
 
 def test_endurance_is_a_hard_check(write_show):

@@ -221,44 +221,43 @@ def test_landing_and_transition_keys_are_checked(write_show):
             parse_show(write_show(body, name=f"bad{k}.toml", drones=9, rows=3, cols=3))
 
 
-def test_detours_stay_inside_the_spread_and_are_listed(write_show):
-    # Two drones must swap ends of a line they share with their pads' order fixed: landing forces it.
-    formations = ('[[formation]]\nname = "swap"\nat = 30\nhold = 2\n'
-                  'shape = { kind = "points", center = [0, 0, 10], points = [[-3, -20, 0], [3, -20, 0], '
-                  '[-3, -17, 0], [3, -17, 0]] }\n')
-    show = compile_show(parse_show(write_show(formations)))
-    notes = [n for n in show.validation.notes if "landing" in n and ("detoured" in n or "staggered" in n)]
-    assert notes, show.validation.notes
-    for n in notes:
-        if "detoured" in n:
-            far = float(re.search(r"off their straight paths by up to ([\d.]+) m", n).group(1))
-            assert far <= 10.0 and re.search(r": \d+ \([\d.]+ m\)", n)
-
-
-def test_a_detour_beyond_the_spread_is_refused_with_the_spread_it_needs(tmp_path):
-    """A head-on swap with no spare time: no stagger fits, and the detour needs more than the spread allows."""
+def _head_on(tmp_path, spread: str):
+    """A head-on swap on one line (no stagger can clear it): only a layer detour can."""
     from choreography.compile import StageTimes, _Context, _transition
 
     text = show_text('[[formation]]\nname = "x"\nat = 30\n'
                      'shape = { kind = "line", count = 2, length = 2.0, center = [0, 0, 3.0] }\n',
-                     drones=2, rows=1, cols=2).replace("min_altitude = 2.5", "min_altitude = 2.5\ndetour_spread = 0.5")
+                     drones=2, rows=1, cols=2).replace("min_altitude = 2.5", f"min_altitude = 2.5\n{spread}")
     path = tmp_path / "spread.toml"
     path.write_text(text)
     src = parse_show(path)
     ctx = _Context(src, 2, [], [], [], StageTimes())
     start = np.array([[-3.0, 0.0, 20.0], [3.0, 0.0, 20.0]])
     t_min = plan_progress(start[::-1] - start, src.vehicle).duration_s
+    _transition(ctx, "formation[0] 'x': transition", start, start[::-1].copy(), np.zeros((0, 3)), 100.0,
+                3 * t_min, free=False)
+    return ctx
+
+
+def test_detours_stay_inside_the_spread_and_are_listed(tmp_path):
+    ctx = _head_on(tmp_path, "")
+    note = next(n for n in ctx.notes if "detoured" in n)
+    far = float(re.search(r"beyond their own paths' span by up to ([\d.]+) m", note).group(1))
+    assert 0 < far <= 10.0 and "safety.detour_spread = 10 m" in note
+    assert re.search(r": [12] \([\d.]+ m\)", note)                 # which drones, how far
+    for ph in ctx.phases:                                          # and nobody goes farther
+        for end in (ph.start, ph.start + ph.delta):
+            assert np.all(np.abs(end[:, 2] - 20.0) <= far + 1e-9)
+
+
+def test_a_detour_beyond_the_spread_is_refused_with_the_spread_it_needs(tmp_path):
     with pytest.raises(SeparationError) as exc:
-        _transition(ctx, "formation[0] 'x': transition", start, start[::-1].copy(), np.zeros((0, 3)), 100.0,
-                    t_min, free=False)
+        _head_on(tmp_path, "detour_spread = 0.5")
     msg = str(exc.value)
     assert "beyond safety.detour_spread = 0.5 m: raise it to" in msg
     needed = float(re.search(r"raise it to ([\d.]+)", msg).group(1))
-    src2 = parse_show(path.write_text(text.replace("detour_spread = 0.5", f"detour_spread = {needed}")) and path)
-    ctx2 = _Context(src2, 2, [], [], [], StageTimes())
-    _transition(ctx2, "formation[0] 'x': transition", start, start[::-1].copy(), np.zeros((0, 3)), 100.0,
-                t_min, free=False)
-    assert any("detoured" in n for n in ctx2.notes)
+    ctx = _head_on(tmp_path, f"detour_spread = {needed}")
+    assert any("detoured" in n for n in ctx.notes)
 
 
 ALL = """\
@@ -381,3 +380,24 @@ def test_keep_assignment_fills_every_slot_and_keeps_held_ones(n_slots, seed):
     assert set(range(n_slots)) <= set(cols.tolist())            # every slot filled
     held = (previous >= 0) & (previous < n_slots)
     assert np.array_equal(cols[held], previous[held])
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(2, 9), st.integers(0, 2 ** 31 - 1), st.floats(0.5, 6.0))
+def test_leg_pairs_within_finds_every_pair_whose_segments_come_close(n, seed, dist):
+    from choreography.transitions import leg_pairs_within
+
+    rng = np.random.default_rng(seed)
+    start = rng.uniform(-8, 8, (n, 3))
+    delta = rng.uniform(-8, 8, (n, 3)) * rng.integers(0, 2, (n, 1))    # some drones stay still
+    found = {tuple(p) for p in leg_pairs_within(start, delta, dist).tolist()}
+    s = np.linspace(0.0, 1.0, 401)
+    for i in range(n):
+        for j in range(i + 1, n):
+            a = start[i] + s[:, None] * delta[i]
+            b = start[j] + s[:, None] * delta[j]
+            sampled = np.linalg.norm(a[:, None] - b[None], axis=-1).min()
+            if sampled < dist - 1e-6 * 0 - 0.05:
+                assert (i, j) in found                   # a pair clearly within reach is never missed
+            if (i, j) in found:
+                assert sampled < dist + 0.1              # and a pair found really comes that close
