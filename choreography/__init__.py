@@ -2,7 +2,9 @@
 
 Owns the show source model (`source`), formation shapes (`formations`),
 drone-to-slot assignment (`assignment`), jerk-limited trajectory primitives
-(`trajectories`), the exact separation check (`separation`), limit
+(`trajectories`), designer-shaped transitions (`transitions`: staggered
+departures, kept mappings, fly-through joins), the exact and bounded
+separation checks (`separation`), limit
 measurements (`validation`), the compiler (`compile`), light effects
 (`effects`), music and cues (`music`), the compiled show file and its reader
 (`showfile`), the Skybrush interchange (`skybrush`: `.skyc` and `.skyb` in

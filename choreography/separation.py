@@ -1,6 +1,6 @@
 """Proof-grade separation checks over continuous time.
 
-Three cases, none of them O(frames x N^2):
+Four cases, none of them O(frames x N^2):
 
 - :func:`check_lines`: every drone on a straight leg p_i(s) = a_i + d_i s with
   one shared progress s in [0, 1]. The relative position of any pair is linear
@@ -14,6 +14,11 @@ Three cases, none of them O(frames x N^2):
   candidates. Candidate intervals are then bisected until each is proved
   clear (distance minus the bound on the interval stays above the minimum) or a
   violation is found.
+- :func:`check_staggered_lines`: straight legs on one progress with per-drone
+  departure delays. The caller names the pairs whose legs come close as
+  segments (the others cannot meet whatever the timing); each is sampled and
+  bisected like `check_sampled`, with its own speed bound, zero while both
+  drones wait.
 """
 
 from __future__ import annotations

@@ -106,7 +106,18 @@ def departure_delays(start: np.ndarray, goals: np.ndarray, order: str, delay_s: 
 
 def staggered_positions(start: np.ndarray, delta: np.ndarray, progress: Progress, t0: float,
                         delays: np.ndarray, t: float) -> np.ndarray:
-    """Every drone's position at show time t on a staggered transition: (N, 3), m."""
+    """Every drone's position at show time t on a staggered transition.
+
+    Args:
+        start, delta: (N, 3) float64, m.
+        progress: the shared progress.
+        t0: start of the transition, s.
+        delays: (N,) float64 departure delays, s.
+        t: show time, s.
+
+    Returns:
+        (N, 3) float64, m.
+    """
     s = progress.evaluate(t - t0 - delays)
     return start + delta * s[:, None]
 
@@ -356,7 +367,13 @@ def layer_overshoot(start: np.ndarray, goals: np.ndarray, layer: np.ndarray, axi
 
 
 def drone_list(indices: np.ndarray, values: np.ndarray | None = None, limit: int = 12) -> str:
-    """`3 (4.2 m), 7 (2.1 m), ... and 5 more` (drones from 1), largest values first."""
+    """Drones for a message: `3 (4.2 m), 7 (2.1 m), ... and 5 more` (numbered from 1), largest values first.
+
+    Args:
+        indices: drone indices from 0.
+        values: optional (N,) per-drone distances, m, shown and sorted by.
+        limit: how many to name.
+    """
     idx = np.asarray(indices, dtype=int)
     if values is not None:
         o = np.argsort(-np.asarray(values)[idx], kind="stable")

@@ -401,3 +401,28 @@ def test_leg_pairs_within_finds_every_pair_whose_segments_come_close(n, seed, di
                 assert (i, j) in found                   # a pair clearly within reach is never missed
             if (i, j) in found:
                 assert sampled < dist + 0.1              # and a pair found really comes that close
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(2, 6), st.integers(0, 2 ** 31 - 1), st.floats(0.0, 4.0))
+def test_staggered_proof_agrees_with_dense_sampling(n, seed, delay):
+    from choreography.separation import check_staggered_lines
+    from choreography.transitions import leg_pairs_within
+
+    rng = np.random.default_rng(seed)
+    start = rng.uniform(-6, 6, (n, 3))
+    delta = rng.uniform(-8, 8, (n, 3))
+    prog = plan_progress(delta, LIMITS)
+    delays = rng.integers(0, 3, n) * delay
+    t0, t1 = 0.0, prog.duration_s + float(delays.max())
+    pairs = leg_pairs_within(start, delta, 1.5)
+    check = check_staggered_lines(start, delta, prog.evaluate, prog.duration_s, prog.s_dot_max, t0, t1, delays,
+                                  pairs, 1.5)
+    t = np.linspace(t0, t1, 1201)
+    p = np.stack([staggered_positions(start, delta, prog, t0, delays, tt) for tt in t])
+    i, j = np.triu_indices(n, 1)
+    dense = np.linalg.norm(p[:, i] - p[:, j], axis=-1).min()
+    if not check.violations:
+        assert dense >= 1.5 - 1e-9                      # proven clear is clear
+    if dense < 1.5 - 1e-3:
+        assert check.violations                         # a real conflict is found
