@@ -55,7 +55,7 @@ from .splines import SplineError
 from .trajectories import Progress, TransitionTooShort, line_pieces, plan_progress
 from .transitions import (departure_delays, departure_groups, drone_list, hermite5, junction_velocities,
                           keep_assignment, layer_overshoot, leg_pairs_within, order_keys, quintic_limit_use, speed_bound,
-                          staggered_pieces, staggered_positions)
+                          staggered_pieces)
 from .validation import limit_excesses, measure_dynamics
 
 ProgressCallback = Callable[[str, float], None]

@@ -104,7 +104,7 @@ class SafetyConfig:
     """Descent rate of a safety descent without GPS, m/s."""
     descent_drift: float
     """Horizontal drift speed assumed for a safety descent without GPS, m/s."""
-    detour_spread: float = 10.0
+    detour_spread: float = 15.0
     """Farthest a layer detour may take a drone from its straight path, m."""
 
 
@@ -786,7 +786,7 @@ def parse_show_data(data: dict, *, file: str = "<show>", text: str = "", sha256:
                           sf.number("contingency_delay", 60.0, gt=0, unit="s"),
                           sf.number("descent_speed", 1.0, gt=0, unit="m/s"),
                           sf.number("descent_drift", 0.2, ge=0, unit="m/s"),
-                          sf.number("detour_spread", 10.0, ge=0, unit="m"))
+                          sf.number("detour_spread", 15.0, ge=0, unit="m"))
     if safety.contingency_delay < safety.contingency_window:
         sf.fail("contingency_delay", f"expected at least safety.contingency_window = {safety.contingency_window:g} s, "
                 f"got {safety.contingency_delay:g}")

@@ -243,7 +243,7 @@ def test_detours_stay_inside_the_spread_and_are_listed(tmp_path):
     ctx = _head_on(tmp_path, "")
     note = next(n for n in ctx.notes if "detoured" in n)
     far = float(re.search(r"beyond their own paths' span by up to ([\d.]+) m", note).group(1))
-    assert 0 < far <= 10.0 and "safety.detour_spread = 10 m" in note
+    assert 0 < far <= 15.0 and "safety.detour_spread = 15 m" in note
     assert re.search(r": [12] \([\d.]+ m\)", note)                 # which drones, how far
     for ph in ctx.phases:                                          # and nobody goes farther
         for end in (ph.start, ph.start + ph.delta):
@@ -312,6 +312,10 @@ def test_cli_compiles_a_show_using_all_of_these(tmp_path):
     assert "staggered bottom_first" in res.stdout
     assert "'pass': flown through at up to" in res.stdout
     assert "landing: rings descent" in res.stdout
+    # The file alone re-proves the show and its contingency plan (fly-through, stagger and rings included).
+    res = subprocess.run([sys.executable, "-m", "choreography.cli", "validate", str(out)],
+                         capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert res.returncode == 0, res.stdout + res.stderr
 
 
 def test_the_documented_example_compiles(tmp_path):
