@@ -5,7 +5,9 @@ outline shapes keep their slots as far apart as the outline allows),
 drone-to-slot assignment (`assignment`), jerk-limited trajectory primitives
 (`trajectories`), minimum-jerk splines and their timing (`splines`,
 `timing`), formation motions (`motions`) and transitions through `via`
-points (`waypoints`), the exact separation check (`separation`), limit
+points (`waypoints`), designer-shaped transitions (`transitions`: staggered
+departures, kept mappings, fly-through joins), the exact and bounded
+separation checks (`separation`), limit
 measurements (`validation`), the compiler (`compile`), light effects
 (`effects`), music and cues (`music`), the compiled show file and its reader
 (`showfile`), the Skybrush interchange (`skybrush`: `.skyc` and `.skyb` in

@@ -146,7 +146,13 @@ shape = { kind = "line", length = 12, center = [0, 0, 15] }
 """
 
 
-def test_a_limit_excess_names_the_formation_its_line_and_a_hold_that_works(write_show):
+def test_a_limit_excess_names_the_formation_its_line_and_a_hold_that_works(write_show, monkeypatch):
+    # The rotate's own minimum hold keeps climb and descent (test_motions); planned here on rates twice
+    # too fast, so that the excess is found where every limit is measured, on the compiled show.
+    import choreography.motions as motions
+
+    real = motions.polar_rate_limits
+    monkeypatch.setattr(motions, "polar_rate_limits", lambda *a, **kw: tuple(2.0 * x for x in real(*a, **kw)))
     path = write_show(WHEEL.replace("HOLD", "19.3").replace("NEXT", "60"))
     with pytest.raises(InfeasibleShowError) as exc:
         comp.compile_show(parse_show(path))
@@ -181,4 +187,4 @@ def test_a_landing_conflict_names_the_keys_that_set_the_landing(write_show, monk
     assert "more time" not in msg
     line = path.read_text().splitlines().index('name = "line"')   # the [[formation]] header above it
     assert msg.startswith(f"{path}:{line}: formation[2]: landing: return over the pads: drones 1 and 2")
-    assert "no key sets it" in msg and "formation[2] 'line'" in msg and "takeoff.home" in msg
+    assert "[landing].at only sets when it starts" in msg and "formation[2] 'line'" in msg and "takeoff.home" in msg
