@@ -311,10 +311,12 @@ def import_skyc(sky: SkycShow, path: str, sha256: str, *, force: bool = False) -
         notes.append(f"performance zone: the geofence polygons' bounding box, {2 * half[0]:g} x {2 * half[1]:g} m, "
                      f"{height:g} m high; soft and hard fences 10 m and 20 m beyond")
     else:
-        half = np.array([_ceil5(np.abs(all_pts[:, 0]).max() + 5.0), _ceil5(np.abs(all_pts[:, 1]).max() + 5.0)])
+        # 10 m around the paths: room for a return on the backup GPS to step out of a formation (the
+        # contingency plan's separation + backup GPS error, 4.5 m at 1.5 m) wherever the paths reach the box.
+        half = np.array([_ceil5(np.abs(all_pts[:, 0]).max() + 10.0), _ceil5(np.abs(all_pts[:, 1]).max() + 10.0)])
         height = val.get("maxAltitude", _ceil5(all_pts[:, 2].max() + 5.0))
         notes.append(f"no geofence in the file: performance zone {2 * half[0]:g} x {2 * half[1]:g} x {height:g} m "
-                     "around the paths; soft and hard fences 10 m and 20 m beyond")
+                     "around the paths (10 m beyond them sideways, 5 m above); soft and hard fences 10 m and 20 m beyond")
     perf = (float(2 * half[0]), float(2 * half[1]), float(height))
     fence = Geofence(perf, (perf[0] + 20, perf[1] + 20, perf[2] + 10), (perf[0] + 40, perf[1] + 40, perf[2] + 20))
 

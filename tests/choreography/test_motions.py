@@ -177,7 +177,7 @@ def test_ferris_wheel_with_tight_climb_limits_compiles_at_the_suggested_hold(wri
     text = path.read_text().replace("max_speed_up = 2.5", "max_speed_up = 1.0").replace(
         "max_speed_down = 2.0", "max_speed_down = 0.8")
     path.write_text(text)
-    with pytest.raises(TransitionTooShort, match=r"formation\[0\]\.hold: .*needs a hold of at least ([\d.]+) s") as exc:
+    with pytest.raises(TransitionTooShort, match=r"formation\[1\]\.hold: .*needs a hold of at least ([\d.]+) s") as exc:
         compile_show(parse_show(path))
     need = float(re.search(r"at least ([\d.]+) s", str(exc.value)).group(1))
     assert math.pi * 12.0 / 0.8 < need < 50.0

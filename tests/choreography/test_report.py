@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from choreography.compile import compile_show
-from choreography.errors import InfeasibleShowError
+from choreography.errors import InfeasibleShowError, ShowSourceError
 from choreography.report import analyse_show, geofence_margins
 from choreography.showfile import read_show
 from choreography.showfile import write_show as write_nshow
@@ -110,8 +110,8 @@ def test_compile_refuses_bad_margins_unless_forced(write_show, tmp_path):
     path = write_show(SIMPLE_FORMATIONS)
     path.write_text(path.read_text().replace("hard = [150, 150, 80]", "hard = [110, 110, 80]"))
     src = parse_show(path)
-    with pytest.raises(InfeasibleShowError, match="geofence: a drone breaching the soft fence"):
-        compile_show(src)
+    with pytest.raises(ShowSourceError, match=r"geofence\.hard: a drone breaching the soft fence"):
+        compile_show(src)   # a static check: refused before any transition is planned
     forced = compile_show(src, force=True)
     assert not forced.validation.passed and forced.validation.failures
     out = tmp_path / "forced.nshow"
