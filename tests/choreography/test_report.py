@@ -80,7 +80,9 @@ def test_separation_fails_when_two_paths_meet(singapore):
     bad = _with_trajectory(singapore, 1, 0.0)
     trs = list(bad.trajectories)
     trs[1] = Trajectory(singapore.trajectories[1].breaks, singapore.trajectories[1].coeffs + d * 0.999)
-    report = analyse_show(dataclasses.replace(bad, trajectories=tuple(trs)))
+    # Without its plan: re-proving every return route against a show that now collides costs minutes and is
+    # not what this test is about (the plan's own failures are tested in tests/choreography/contingency).
+    report = analyse_show(dataclasses.replace(bad, trajectories=tuple(trs), contingency=None))
     assert "separation" in _failed(report)
     assert report.closest_m < 0.1
 
