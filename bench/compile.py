@@ -144,7 +144,7 @@ def bench_assignment(n: int, transitions: list[tuple[str, np.ndarray, np.ndarray
     for label, start, goals in transitions:
         spent = []
         costs = []
-        for kwargs in ({"centroid_shift": False}, {"transport": False}, {}):
+        for kwargs in ({"centroid_shift": False}, {"transport": False}, {"transport": True}):
             t0 = time.process_time()
             perm = assign_slots(start, goals, **kwargs)
             spent.append(time.process_time() - t0)

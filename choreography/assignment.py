@@ -100,8 +100,14 @@ def transport_costs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return cost
 
 
+TRANSPORT_MIN_DRONES = 64
+"""Fleets from this size on are solved on the Bures-rewritten costs by default: below it every variant takes a
+few milliseconds, and the raw costs keep the choice among equally optimal assignments that shows and tests
+were built on."""
+
+
 def assign_slots(starts: np.ndarray, goals: np.ndarray, penalty: np.ndarray | None = None,
-                 *, centroid_shift: bool = True, transport: bool = True) -> np.ndarray:
+                 *, centroid_shift: bool = True, transport: bool | None = None) -> np.ndarray:
     """Optimal assignment of drones to goal slots on squared distances.
 
     Args:
@@ -112,7 +118,8 @@ def assign_slots(starts: np.ndarray, goals: np.ndarray, penalty: np.ndarray | No
         centroid_shift: subtract each set's centroid first (same optimum, faster).
         transport: with the centroid shift, rewrite the costs with the Bures
             map (`transport_costs`; same optimum, faster on formations sharing
-            a centre); the penalty is added to the rewritten costs.
+            a centre); the penalty is added to the rewritten costs. None: from
+            `TRANSPORT_MIN_DRONES` drones on.
 
     Returns:
         (N,) int permutation: drone i goes to goals[perm[i]].
@@ -126,6 +133,8 @@ def assign_slots(starts: np.ndarray, goals: np.ndarray, penalty: np.ndarray | No
         b = goals - goals.mean(axis=0)
     else:
         a, b = starts, goals
+    if transport is None:
+        transport = len(a) >= TRANSPORT_MIN_DRONES
     if centroid_shift and transport and len(a) > 1:
         cost = transport_costs(a, b)
     else:

@@ -158,7 +158,7 @@ def test_transport_rewrite_keeps_the_dense_optimum(seed, n, ka, kb, penalised):
         raw = raw + penalty
     r, c = linear_sum_assignment(raw)
     best = float(raw[r, c].sum())
-    perm = assign_slots(a, b, penalty)
+    perm = assign_slots(a, b, penalty, transport=True)
     assert sorted(perm) == list(range(n))
     got = float(raw[np.arange(n), perm].sum())
     assert got <= best + 1e-9 * (1 + best)
