@@ -288,7 +288,7 @@ def _separation(show: Show, times, pos, vel, dt) -> tuple[float, tuple[int, int,
     if n < 2:
         return math.inf, (0, 0, 0.0), series
     speed = np.linalg.norm(vel, axis=-1) + a_lim * dt / 2           # (T, N) bound over each frame
-    pending: dict[tuple[int, int], list[float]] = {}
+    candidates: list[tuple[float, int, int, int]] = []                # (frame's lower bound, frame, a, b)
     for k, t in enumerate(times):
         p = pos[k]
         tree = cKDTree(p)
@@ -303,36 +303,49 @@ def _separation(show: Show, times, pos, vel, dt) -> tuple[float, tuple[int, int,
             continue
         dist = np.linalg.norm(p[pairs[:, 0]] - p[pairs[:, 1]], axis=1)
         margin = (speed[k, pairs[:, 0]] + speed[k, pairs[:, 1]]) * dt / 2
-        for (a, b), dd, mg in zip(pairs, dist, margin):
-            if dd - mg < min_sep:
-                pending.setdefault((int(a), int(b)), []).append(float(t))
-    for (a, b), ts in pending.items():
-        ta, tb = show.trajectories[a], show.trajectories[b]
-        for t in ts:
-            d, tt = _refine(ta, tb, max(0.0, t - dt / 2), min(times[-1], t + dt / 2),
-                            float(speed[int(round(t / dt)), [a, b]].sum()), min_sep)
-            if d < best[0]:
-                best = (d, (a, b, tt))
+        for (a, b), lower in zip(pairs, dist - margin):
+            if lower < min_sep:
+                candidates.append((float(lower), k, int(a), int(b)))
+    # Branch and bound per pair over every frame of it that needs refining, all intervals of one level
+    # evaluated at once. The relative speed over a frame is bounded by its value at the frame plus both
+    # drones' acceleration limit over half a frame each way. A frame is done once its bound cannot beat
+    # the fleet's minimum found so far by `tol`, so a pair that meets along the whole show costs a few
+    # levels per frame, not a bisection to the resolution.
+    tol = 1e-3
+    by_pair: dict[tuple[int, int], list[tuple[float, int]]] = {}
+    for lower, k, a, b in candidates:
+        by_pair.setdefault((a, b), []).append((lower, k))
+    for (a, b), frames in sorted(by_pair.items(), key=lambda item: min(item[1])[0]):
+        if min(frames)[0] >= min(min_sep, best[0] - tol):
+            continue
+        ks = np.array([k for _, k in frames])
+        v_rel = np.linalg.norm(vel[ks, a] - vel[ks, b], axis=-1) + a_lim * dt
+        lo = np.maximum(times[ks] - dt / 2, 0.0)
+        hi = np.minimum(times[ks] + dt / 2, times[-1])
+        d, tt = _refine(show.trajectories[a], show.trajectories[b], lo, hi, v_rel, min_sep, best[0], tol)
+        if d < best[0]:
+            best = (d, (a, b, tt))
     a, b, t = best[1]
     return best[0], (a + 1, b + 1, t), series
 
 
-def _refine(ta: Trajectory, tb: Trajectory, lo: float, hi: float, v_rel: float, min_sep: float,
-            tol: float = 1e-3, resolution: float = 1e-5) -> tuple[float, float]:
-    """Smallest distance of a pair on [lo, hi] (branch and bound on the pair's own polynomials)."""
-    stack = [(lo, hi)]
-    best = (math.inf, lo)
-    while stack:
-        a, b = stack.pop()
-        mid = 0.5 * (a + b)
-        d = float(np.linalg.norm(ta.evaluate(mid) - tb.evaluate(mid)))
-        if d < best[0]:
-            best = (d, mid)
-        bound = d - v_rel * (b - a) / 2
-        if bound >= min(min_sep, best[0] - tol) or b - a <= resolution:
-            continue
-        stack += [(a, mid), (mid, b)]
-    return best
+def _refine(ta: Trajectory, tb: Trajectory, lo: np.ndarray, hi: np.ndarray, v_rel: np.ndarray,
+            min_sep: float, best: float = math.inf, tol: float = 1e-3,
+            resolution: float = 1e-5) -> tuple[float, float]:
+    """Smallest distance of a pair over intervals [lo, hi] (arrays) where it is below `best` - `tol` and
+    `min_sep`: breadth-first branch and bound on the pair's own polynomials, with `v_rel` bounding the
+    pair's relative speed on each interval. (inf, lo[0]) when no point can be that close."""
+    found = (math.inf, float(lo[0]))
+    while lo.size:
+        mid = 0.5 * (lo + hi)
+        d = np.linalg.norm(ta.evaluate(mid) - tb.evaluate(mid), axis=-1)
+        i = int(np.argmin(d))
+        if d[i] < found[0]:
+            found = (float(d[i]), float(mid[i]))
+        keep = (d - v_rel * (hi - lo) / 2 < min(min_sep, min(best, found[0]) - tol)) & (hi - lo > resolution)
+        lo, hi, v_rel, mid = lo[keep], hi[keep], v_rel[keep], mid[keep]
+        lo, hi, v_rel = np.concatenate([lo, mid]), np.concatenate([mid, hi]), np.concatenate([v_rel, v_rel])
+    return found
 
 
 def _dynamics(show: Show, samples_per_piece: int = 9) -> DroneDynamics:

@@ -38,9 +38,18 @@ class Trajectory:
     """(C, K, 3) float64: per piece, per axis, highest power first; metres. C is POLY_ORDER for compiled
     shows, up to 8 for imported ones."""
 
-    def ppoly(self) -> PPoly:
-        """The trajectory as a `scipy.interpolate.PPoly` of 3-D position."""
-        return PPoly(self.coeffs, self.breaks, extrapolate=False)
+    def ppoly(self, derivative: int = 0) -> PPoly:
+        """The trajectory (or a derivative of it) as a `scipy.interpolate.PPoly` of 3-D position.
+
+        Built once per trajectory and derivative: the arrays are never changed after construction."""
+        cache = self.__dict__.setdefault("_ppolys", {})
+        pp = cache.get(derivative)
+        if pp is None:
+            pp = PPoly(self.coeffs, self.breaks, extrapolate=False)
+            if derivative:
+                pp = pp.derivative(derivative)
+            cache[derivative] = pp
+        return pp
 
     def evaluate(self, t: np.ndarray | float, derivative: int = 0) -> np.ndarray:
         """Position (or a derivative) at show times, held constant outside the show.
@@ -53,10 +62,7 @@ class Trajectory:
             (T, 3) or (3,) float64 in m, m/s, m/s^2, m/s^3; show frame.
         """
         tt = np.clip(np.asarray(t, dtype=float), self.breaks[0], self.breaks[-1])
-        pp = self.ppoly()
-        if derivative:
-            pp = pp.derivative(derivative)
-        out = pp(tt)
+        out = self.ppoly(derivative)(tt)
         if derivative:
             outside = (np.asarray(t) < self.breaks[0]) | (np.asarray(t) > self.breaks[-1])
             out = np.where(np.asarray(outside)[..., None], 0.0, out)

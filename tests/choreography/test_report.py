@@ -9,10 +9,13 @@ import sys
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.interpolate import CubicSpline
 
 from choreography.compile import compile_show
 from choreography.errors import InfeasibleShowError, ShowSourceError
-from choreography.report import analyse_show, geofence_margins
+from choreography.report import _refine, analyse_show, geofence_margins
 from choreography.showfile import read_show
 from choreography.showfile import write_show as write_nshow
 from choreography.showfile.model import Trajectory
@@ -157,3 +160,29 @@ def test_report_html_is_self_contained(tmp_path, singapore):
     assert "<h3>Safety descending without GPS: residual risk</h3>" in text
     assert "170 x 170 x 80 m" in text
     assert read_show(out).validation.passed
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 6))
+def test_refine_finds_a_pairs_minimum_to_its_tolerance(seed, pieces):
+    # Two random quintic paths: the branch and bound's minimum over a set of frames is a distance the pair
+    # really reaches, and no dense sample of the pair comes closer by more than the tolerance.
+    rng = np.random.default_rng(seed)
+    knots = np.concatenate([[0.0], np.cumsum(rng.uniform(0.5, 3.0, pieces))])
+
+    def path():                                   # C2 cubics, padded to the compiler's six coefficients
+        c = CubicSpline(knots, rng.normal(0.0, 3.0, (knots.size, 3))).c
+        return Trajectory(knots, np.concatenate([np.zeros((2,) + c.shape[1:]), c]))
+
+    ta, tb = path(), path()
+    breaks = ta.breaks
+    t = np.linspace(breaks[0], breaks[-1], 200_001)
+    sampled = np.linalg.norm(ta.evaluate(t) - tb.evaluate(t), axis=1)
+    v_rel = float(np.linalg.norm(ta.evaluate(t, 1) - tb.evaluate(t, 1), axis=1).max()) * 1.01
+    frames = np.linspace(breaks[0], breaks[-1], 41)
+    lo, hi = frames[:-1], frames[1:]
+    d, at = _refine(ta, tb, lo, hi, np.full(lo.size, v_rel), min_sep=math.inf, tol=1e-3)
+    assert d == pytest.approx(float(np.linalg.norm(ta.evaluate(at) - tb.evaluate(at))), abs=1e-12)
+    assert d <= sampled.min() + 1e-3
+    # A known minimum to beat prunes everything that cannot beat it.
+    assert _refine(ta, tb, lo, hi, np.full(lo.size, v_rel), math.inf, best=d - 0.5)[0] >= d - 0.5 - 1e-3
