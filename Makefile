@@ -31,8 +31,11 @@ demo: $(VENV)/.installed
 	$(NS) report build/singapore16.nshow -o build/singapore16-report.html
 	$(NS) rehearse build/singapore16.nshow --start-in 30s --speed $(SPEED) --report build/rehearsal.json
 
+# One pytest worker per core; the real-time tests share one of them (tests/conftest.py). `make test JOBS=0`
+# runs everything in one process.
+JOBS ?= auto
 test: $(VENV)/.installed-test $(CHROMIUM)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(JOBS) --dist loadgroup
 
 bench: $(VENV)/.installed
 	$(PY) bench/compile.py

@@ -39,6 +39,29 @@ home = {{ kind = "grid", rows = {rows}, cols = {cols}, spacing = 3.0, center = [
 """
 
 
+# Tests that run real processes or servers against the wall clock (rehearsals at a clock speed, drone
+# processes, the browser, Dask and process pools). Under `make test` (pytest-xdist, one worker per core)
+# they all run one after another on one worker, while the other worker runs the CPU-bound tests beside
+# them: the load they see is the loaded machine they must pass on anyway, never each other.
+REAL_TIME_MODULES = (
+    "tests/browser/",
+    "tests/gcs/test_rehearse.py",
+    "tests/gcs/test_networks.py",
+    "tests/gcs/test_drone_processes.py",
+    "tests/gcs/test_access.py",
+    "tests/gcs/test_command.py",
+    "tests/onboard/test_montecarlo.py",
+    "tests/onboard/nmpc/test_study.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        path = Path(str(item.fspath)).resolve().relative_to(ROOT).as_posix()
+        if path.startswith(REAL_TIME_MODULES):
+            item.add_marker(pytest.mark.xdist_group("real_time"))
+
+
 def show_text(formations: str, drones: int = 4, rows: int = 2, cols: int = 2) -> str:
     """A complete show source: the base tables plus the given [[formation]] text."""
     return BASE_SHOW.format(drones=drones, rows=rows, cols=cols) + "\n" + textwrap.dedent(formations)
