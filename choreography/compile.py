@@ -47,7 +47,7 @@ from .assignment import CAPT_FACTOR, assign_slots, assign_with_parking, capt_con
 from .effects import compile_lights
 from .errors import (ContingencyError, InfeasibleShowError, SeparationError, ShowSourceError,
                      ShowSourceErrors)
-from .formations import closest_pair, shape_points
+from .formations import closest_pair, shape_points, spacing_advice
 from .motions import MotionError, fountain_min_period, plan_motion
 from .separation import (SEPARATION_TOLERANCE_M, Approach, PhaseCheck, check_lines, check_sampled, check_staggered_lines,
                          check_static)
@@ -412,7 +412,8 @@ def _formation_slots(src: ShowSource, f: Formation) -> np.ndarray:
         raise src.error(
             key,
             f"{_formation_label(f)}: points {i + 1} {_fmt(pts[i])} and {j + 1} {_fmt(pts[j])} are {d:.2f} m apart, "
-            f"closer than safety.min_separation = {src.safety.min_separation:g} m; {_spacing_fix(src, f, d)}")
+            f"closer than safety.min_separation = {src.safety.min_separation:g} m; "
+            f"{spacing_advice(f.shape, src.safety.min_separation, key)}")
     half = np.asarray(src.geofence.performance) / 2.0
     outside = (np.abs(pts[:, 0]) > half[0] + 1e-9) | (np.abs(pts[:, 1]) > half[1] + 1e-9) | \
         (pts[:, 2] > src.geofence.performance[2] + 1e-9)
@@ -432,45 +433,6 @@ def _formation_slots(src: ShowSource, f: Formation) -> np.ndarray:
                               f"safety.min_altitude = {src.safety.min_altitude:g} m; raise the centre by "
                               f"{up:.2f} m (center z >= {f.shape.center[2] + up:.2f})")
     return pts
-
-
-_SIZE_KEYS = {"grid": ("spacing",), "line": ("length",), "circle": ("radius",), "star": ("outer", "inner"),
-              "sphere": ("radius",), "heart": ("size",), "points": ("points",)}
-"""The keys that set a shape's size, per kind: every shape scales linearly in them."""
-
-
-def _spacing_fix(src: ShowSource, f: Formation, d: float) -> str:
-    """The size at which `f`'s shape keeps min_separation (every size key scaled by one factor, verified)."""
-    shape = f.shape
-    keys = _SIZE_KEYS.get(shape.kind, ())
-    field = {"spacing": "spacing", "length": "length", "radius": "radius", "outer": "outer", "inner": "inner",
-             "size": "size", "points": "points"}
-    min_sep = src.safety.min_separation
-    factor = min_sep / max(d, 1e-9)
-    for _ in range(60):
-        scaled = {}
-        for k in keys:
-            v = getattr(shape, field[k])
-            if k == "points":
-                scaled[k] = tuple(tuple(factor * c for c in p) for p in v)
-            elif isinstance(v, tuple):
-                scaled[k] = tuple(math.ceil(factor * c * 100) / 100 for c in v)
-            else:
-                scaled[k] = math.ceil(factor * v * 100) / 100
-        pts = shape_points(dataclasses.replace(shape, **scaled))
-        if closest_pair(pts)[2] >= min_sep - SEPARATION_TOLERANCE_M:
-            break
-        factor *= 1.01
-    else:
-        return "enlarge the shape or use fewer points"
-    if shape.kind == "points":
-        return f"enlarge the shape: scale every point's offset by {math.ceil(factor * 100) / 100:.2f}, or use fewer"
-    parts = []
-    for k in keys:
-        v = scaled[k]
-        parts.append(f"{k} >= {list(v) if isinstance(v, tuple) else f'{v:.2f}'}" + (" m" if k != "points" else ""))
-    count = " or fewer drones on it (count)" if shape.kind in ("line", "circle", "star", "sphere", "heart") else ""
-    return f"enlarge the shape: {', '.join(parts)} (x{factor:.2f}){count}"
 
 
 def _fmt(p: np.ndarray) -> str:

@@ -317,31 +317,41 @@ def _fibonacci_sphere(count: int, radius: float) -> np.ndarray:
     return radius * np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
 
 
-def spacing_advice(shape: Shape, min_separation: float) -> str:
-    """What would make a shape's slots at least `min_separation` apart: the size needed, or the most slots.
+def spacing_advice(shape: Shape, min_separation: float, key: str = "") -> str:
+    """What would make a shape's slots at least `min_separation` apart: the size that fits, and the count that fits.
 
     Every shape scales with its size (spacing, length, radius, outer/inner,
     size, the points' offsets), and so does its closest pair, so the size
     needed is the size times min_separation / (closest distance), rounded up
     to 0.1 m and checked by placing the slots again. Shapes with a `count`
-    also get the largest count that fits at the given size.
+    also get the largest count that fits at the given size. Two slots count
+    as too close only below min_separation - `SEPARATION_TOLERANCE_M`, as in
+    every separation check.
 
     Args:
         shape: a validated shape.
         min_separation: m.
+        key: the shape's key path (``formation[2].shape``), written before each key
+            named; empty: bare keys.
 
     Returns:
-        A clause such as "set outer >= 11.8 m and inner >= 4.7 m (scaled
-        together), or count <= 40"; empty when the slots are already apart.
+        A clause such as "set formation[2].shape.outer >= 11.8 m and formation[2].shape.inner
+        >= 4.7 m (scaled together), or formation[2].shape.count <= 40"; empty when the slots are
+        already apart.
     """
+    from .separation import SEPARATION_TOLERANCE_M
+
+    floor = min_separation - SEPARATION_TOLERANCE_M
     d = closest_pair(shape_points(shape))[2]
-    if not (math.isfinite(d) and d < min_separation):
+    if not (math.isfinite(d) and d < floor):
         return ""
+    k_ = f"{key}." if key else ""
     if d <= 0:
-        return "two slots coincide; move them apart"
+        return f"two slots coincide; move them apart ({k_}points)" if shape.kind == "points" else \
+            "two slots coincide; move them apart"
 
     def fits(candidate: Shape) -> bool:
-        return closest_pair(shape_points(candidate))[2] >= min_separation
+        return closest_pair(shape_points(candidate))[2] >= floor
 
     kind = shape.kind
     if kind == "grid":
@@ -351,13 +361,14 @@ def spacing_advice(shape: Shape, min_separation: float) -> str:
             if used and need[axis] < min_separation:
                 need[axis] = _round_up(min_separation)
         while not fits(replace(shape, spacing=(need[0], need[1]))):
-            need = [v + 0.1 if v < min_separation + 1.0 else v for v in need]
-        return f"set spacing = {need[0]:g}" if need[0] == need[1] else f"set spacing = [{need[0]:g}, {need[1]:g}]"
+            need = [round(v + 0.1, 1) if v < min_separation + 1.0 else v for v in need]
+        value = f"{need[0]:g}" if need[0] == need[1] else f"[{need[0]:g}, {need[1]:g}]"
+        return f"set {k_}spacing = {value}"
     if kind == "points":
         k = math.ceil(min_separation / d * 100 - 1e-6) / 100
         while not fits(replace(shape, points=tuple(tuple(c * k for c in p) for p in shape.points))):
             k += 0.01
-        return f"scale the points by {k:.2f} about the centre"
+        return f"scale {k_}points by {k:.2f} about the centre"
     fields = {"line": ("length",), "circle": ("radius",), "sphere": ("radius",), "star": ("outer", "inner"),
               "heart": ("size",)}[kind]
     k = min_separation / d
@@ -366,12 +377,12 @@ def spacing_advice(shape: Shape, min_separation: float) -> str:
         if fits(replace(shape, **sizes)):
             break
         sizes = {f: round(v + 0.1, 1) for f, v in sizes.items()}
-    advice = "set " + " and ".join(f"{f} >= {v:g} m" for f, v in sizes.items())
+    advice = "set " + " and ".join(f"{k_}{f} >= {v:g} m" for f, v in sizes.items())
     if len(fields) > 1:
         advice += " (scaled together)"
-    most = _most_slots(shape, min_separation)
+    most = _most_slots(shape, floor)
     if most is not None and most >= 1:
-        advice += f", or count <= {most}"
+        advice += f", or {k_}count <= {most} (the rest parked)"
     return advice
 
 

@@ -56,15 +56,46 @@ def test_a_crowded_shape_gives_the_size_that_works(write_show):
         comp._static_checks(parse_show(path), False)
     msg = str(exc.value)
     assert re.search(r"formation\[1\]\.shape: formation\[1\] 'ring': points 1 .* and 2 .* apart", msg), msg
-    radius = float(re.search(r"radius >= ([\d.]+) m", msg).group(1))
+    radius = float(re.search(r"set formation\[1\]\.shape\.radius >= ([\d.]+) m", msg).group(1))
     assert radius > 0.9
     fixed = path.parent / "fixed.toml"
     fixed.write_text(path.read_text().replace("radius = 0.9", f"radius = {radius}"))
     comp._static_checks(parse_show(fixed), False)                     # the suggested size passes
     smaller = path.parent / "smaller.toml"
-    smaller.write_text(path.read_text().replace("radius = 0.9", f"radius = {radius - 0.02:.2f}"))
+    smaller.write_text(path.read_text().replace("radius = 0.9", f"radius = {radius - 0.1:.1f}"))
     with pytest.raises(ShowSourceError):
-        comp._static_checks(parse_show(smaller), False)              # and it is close to the least that does
+        comp._static_checks(parse_show(smaller), False)              # and it is the least tenth that does
+
+
+STAR = """\
+[[formation]]
+name = "star"
+at = 40
+shape = { kind = "star", points = 5, outer = OUTER, inner = INNER, count = COUNT, center = [0, 0, 30], plane = "xz" }
+"""
+
+
+def test_a_crowded_star_names_the_size_that_fits_its_count_and_the_count_that_fits_its_size(write_show):
+    def star(outer, inner, count, name="show.toml"):
+        text = STAR.replace("OUTER", str(outer)).replace("INNER", str(inner)).replace("COUNT", str(count))
+        return write_show(text, name=name, drones=49, rows=7, cols=7)
+
+    path = star(8.0, 3.2, 49)
+    with pytest.raises(ShowSourceError) as exc:
+        comp._static_checks(parse_show(path), False)
+    msg = str(exc.value)
+    line = next(i for i, t in enumerate(path.read_text().splitlines(), 1) if t.startswith("shape = "))
+    assert msg.startswith(f"{path}:{line}: formation[1].shape: formation[1] 'star': points "), msg
+    assert len(msg.splitlines()) == 1
+    m = re.search(r"; set formation\[1\]\.shape\.outer >= ([\d.]+) m and formation\[1\]\.shape\.inner >= "
+                  r"([\d.]+) m \(scaled together\), or formation\[1\]\.shape\.count <= (\d+) \(the rest parked\)$", msg)
+    assert m, msg
+    outer, inner, count = float(m.group(1)), float(m.group(2)), int(m.group(3))
+    assert outer > 8.0 and inner > 3.2 and 1 <= count < 49
+    comp._static_checks(parse_show(star(outer, inner, 49, "bigger.toml")), False)        # the size fits 49
+    comp._static_checks(parse_show(star(8.0, 3.2, count, "fewer.toml")), False)         # the count fits the size
+    with pytest.raises(ShowSourceError):
+        comp._static_checks(parse_show(star(8.0, 3.2, count + 1, "one_more.toml")), False)
 
 
 def test_the_default_fences_pass_the_margin_check_and_a_fast_breach_gives_both_fixes(write_show):
