@@ -60,7 +60,7 @@ from .trajectories import Progress, TransitionTooShort, line_pieces, plan_progre
 from .transitions import (departure_delays, departure_groups, drone_list, hermite5, junction_velocities,
                           keep_assignment, layer_overshoot, leg_pairs_within, order_keys, quintic_limit_use, speed_bound,
                           staggered_pieces)
-from .waypoints import plan_via
+from .waypoints import chord_velocity, delayed_pieces, plan_via, with_end_velocities
 from .validation import limit_excesses, measure_dynamics
 
 ProgressCallback = Callable[[str, float], None]
@@ -116,6 +116,8 @@ class _Phase:
     """Shared progress; None for a hold or a motion."""
     pieces: tuple[np.ndarray, np.ndarray] | None = None
     """A moving hold: (breaks (P+1,) show time s, coeffs (POLY_ORDER, P, N, 3)); else None."""
+    via_span: float = 0.0
+    """A synchronised via transition: the stretch at either end where a fly-through join is blended in, s; else 0."""
 
 
 @dataclass
@@ -186,11 +188,13 @@ def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None,
         n_before = len(ctx.phases)
         try:
             if f.via:
-                goals, parked, cols = _via_transition(ctx, f, what, pos, slots[k], park, t, window)
+                goals, parked, cols = _via_transition(ctx, f, what, pos, slots[k], park, t, window, previous)
             else:
                 goals, parked, cols = _transition(ctx, what, pos, slots[k], park, t, window, free=True,
                                                   spec=f.transition, previous=previous, key=f"{f.key}.transition")
         except SeparationError as exc:
+            if f.via:
+                raise                           # located at the via key, with its own fixes
             prev = f"the one before it ({src.location(src.formations[k - 1].key)})" if k else "the pads"
             raise SeparationError(
                 f"{src.location(f.key)}: {f.key}: {_located(src, exc)}; move or reshape this formation or {prev}, "
@@ -203,7 +207,8 @@ def compile_show(src: ShowSource, on_progress: ProgressCallback | None = None,
                 f"but has {window:.2f} s; set at >= {math.ceil(earliest * 100) / 100:.2f}{hint}",
                 exc.min_duration_s) from exc
         # The arrival can be flown through at speed only when it is one synchronised straight phase.
-        plain = len(ctx.phases) == n_before + 1 and ctx.phases[-1].progress is not None
+        plain = len(ctx.phases) == n_before + 1 and (ctx.phases[-1].progress is not None
+                                                     or ctx.phases[-1].via_span > 0)
         arrivals.append(n_before if plain else None)
         previous = np.where(parked, -1, cols)
         pos = goals
@@ -297,7 +302,35 @@ def _contingency(src: ShowSource, show: Show, report: ProgressCallback):
 
 
 def _static_checks(src: ShowSource, force: bool) -> tuple[np.ndarray, list[np.ndarray]]:
-    """Every check that needs no transition, all run before any is planned; their errors are raised together.
+    """Every check that needs no transition (:func:`static_errors`); their errors are raised together.
+
+    Returns:
+        (pads (N, 3), the slots of every formation).
+    """
+    pads, slots, found = static_errors(src, force)
+    if len(found) == 1:
+        raise found[0]
+    if found:
+        raise ShowSourceErrors([as_source_error(src, e) for e in found])
+    return pads, slots
+
+
+def as_source_error(src: ShowSource, exc: Exception) -> ShowSourceError:
+    """`exc` (a located one-line error, e.g. a motion's `TransitionTooShort`) as a source error, for a list."""
+    if isinstance(exc, ShowSourceError):
+        return exc
+    text = re.sub(rf"^{re.escape(src.path)}(:\d+)?: ", "", str(exc))
+    m = _FAILURE_KEY.match(text)
+    return src.error(m.group(1), text[m.end():]) if m else ShowSourceError(src.path, "", text)
+
+
+STATIC_TABLES = ("show", "vehicle", "safety", "geofence", "environment", "takeoff")
+"""The tables the static checks read besides the formations (`static_errors`' `broken`)."""
+
+
+def static_errors(src: ShowSource, force: bool = False, broken: frozenset[str] = frozenset()
+                  ) -> tuple[np.ndarray | None, list[np.ndarray | None], list[Exception]]:
+    """Every check that needs no transition, all run before any is planned; their errors collected, not raised.
 
     The pads, each formation's points (spacing, zone, altitude, count, park slots for spare drones), each
     rotation's, spiral's and fountain's shortest hold and period, planned on the formation's own points
@@ -305,8 +338,15 @@ def _static_checks(src: ShowSource, force: bool) -> tuple[np.ndarray, list[np.nd
     `force`, the geofence margins. A `path` motion's hold is checked when it is planned: its time-vector
     search costs as much as the motion.
 
+    Args:
+        src: the source; it may be one whose reading found errors (`source.parse_show_data` runs these
+            checks on what it could read, so that every static error comes in one round).
+        force: skip the geofence margins.
+        broken: tables of `STATIC_TABLES` with a reading error: the checks that read them are skipped
+            (their values are defaults standing in for what the file meant).
+
     Returns:
-        (pads (N, 3), the slots of every formation).
+        (pads (N, 3) or None, the slots of every formation (None where refused), the errors in file order).
     """
     found: list[Exception] = []
 
@@ -317,29 +357,29 @@ def _static_checks(src: ShowSource, force: bool) -> tuple[np.ndarray, list[np.nd
             found.extend(exc.errors if isinstance(exc, ShowSourceErrors) else (exc,))
             return None
 
-    pads = attempt(_pads, src)
-    slots = []
+    def readable(*tables: str) -> bool:
+        return not broken.intersection(tables)
+
+    shapes_ok = readable("show", "safety", "geofence")
+    pads = attempt(_pads, src) if shapes_ok and readable("takeoff") else None
+    slots: list[np.ndarray | None] = []
     for f in src.formations:                    # in file order, each formation's shape then its motion
-        pts = attempt(_formation_slots, src, f)
+        pts = attempt(_formation_slots, src, f) if shapes_ok else None
         if pts is not None and pads is not None and len(pts) < src.show.n_drones:
             attempt(_park_slots, src, f, pads, pts)          # spare drones need clear park slots
-        if f.motion is not None and f.motion.kind != "path" and pts is not None:
+        if f.motion is not None and f.motion.kind != "path" and pts is not None and readable("vehicle"):
             attempt(_motion_precheck, src, f, pts)
         slots.append(pts)
-    if not force:
+    if not force and readable("vehicle", "geofence", "environment"):
         for text in _margin_failures(src):
             m = _FAILURE_KEY.match(text)
             found.append(src.error(m.group(1), text[m.end():]) if m else ShowSourceError(src.path, "", text))
-    if len(found) == 1:
-        raise found[0]
-    if found:
-        raise ShowSourceErrors(found)
-    return pads, slots
+    return pads, slots, found
 
 
 def _motion_precheck(src: ShowSource, f: Formation, pts: np.ndarray) -> None:
     """Plan `f`'s motion on its own points, for its shortest hold (raises as `_add_motion` would)."""
-    _plan_motion(src, f, pts, f.at_s)
+    _plan_motion(src, f, pts, f.at_s if f.at_s is not None else 0.0)
 
 
 def _plan_motion(src: ShowSource, f: Formation, pos: np.ndarray, t0: float):
@@ -555,44 +595,176 @@ def _transition(ctx: _Context, what: str, start: np.ndarray, slots: np.ndarray, 
 
 
 def _via_transition(ctx: _Context, f: Formation, what: str, start: np.ndarray, slots: np.ndarray, park: np.ndarray,
-                    t0: float, window: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    t0: float, window: float, previous: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A transition through the formation's `via` points (`choreography.waypoints`); appends its phase.
+
+    As a straight transition: the assignment is optimal on squared distances
+    (or the previous mapping kept, `transition.assignment = "keep"`); a
+    designed `style = "staggered"` is flown as written; otherwise a conflict
+    is cleared by re-assignment with the conflicting choices penalised, then
+    by staggered departures in each order (every drone flies its own timed
+    path, later). Each plan's separation is proven with the bounded check
+    (the speed bound from the pieces' Bernstein coefficients). Layer detours
+    are not tried: a via transition keeps its path through the via points.
 
     Returns the goals, the parked mask and the column of `slots` + `park` each drone took.
     """
     src = ctx.src
     n = ctx.n
+    spec = f.transition
     cand = np.vstack([slots, park]) if len(park) else slots
     k = len(slots)
-    with ctx.times.stage("assignment"):
-        cols = assign_slots(start, cand) if len(cand) == n else assign_with_parking(start, cand, k, np.zeros((n, len(cand))))
-    goals = cand[cols]
+    keep = spec.assignment == "keep"
+    penalty = np.zeros((n, len(cand)))
+    centre = np.asarray(f.shape.center, dtype=float)
+    via = np.asarray(f.via, dtype=float)
     name = f"{what} via {len(f.via)} point(s)"
-    with ctx.times.stage("trajectories"):
-        try:
-            plan = plan_via(start, goals, np.asarray(f.shape.center, dtype=float), np.asarray(f.via, dtype=float),
-                            src.vehicle, t0, window)
-        except PathsTooShort as exc:
-            raise TransitionTooShort(f"{what} through {f.key}.via: {exc}", exc.min_duration_s) from exc
-    breaks, coeffs = plan.breaks, plan.coeffs
-    lim = src.vehicle
-    v_max = math.hypot(lim.max_speed_xy, max(lim.max_speed_up, lim.max_speed_down))
+    key = f"{f.key}.via"
+    min_sep = src.safety.min_separation
+    span = window / (len(f.via) + 1)           # the mean leg: where a fly-through join is blended in
+
+    def solve() -> np.ndarray:
+        with ctx.times.stage("assignment"):
+            if keep:
+                return keep_assignment(start, cand, k, previous)
+            if len(cand) == n:
+                return assign_slots(start, cand, penalty if penalty.any() else None)
+            return assign_with_parking(start, cand, k, penalty)
+
+    def plan(goals: np.ndarray, duration: float | None):
+        with ctx.times.stage("trajectories"):
+            try:
+                return plan_via(start, goals, centre, via, src.vehicle, t0, duration)
+            except PathsTooShort as exc:
+                raise TransitionTooShort(f"{what} through {key}: {exc}", exc.min_duration_s) from exc
+
+    def add(label: str, pieces: tuple[np.ndarray, np.ndarray], check: PhaseCheck, proven: int,
+            joinable: bool) -> None:
+        ctx.phases.append(_Phase(label, t0, t0 + window, start.copy(), np.zeros_like(start), None, pieces,
+                                 span if joinable else 0.0))
+        ctx.checks.append((label, check))
+        if proven < n:
+            ctx.notes.append(f"{label}: limits of {n - proven} drone(s) checked on dense samples "
+                             "(their spline control points exceed them)")
+
+    cols = solve()
+    goals = cand[cols]
+    if spec.style == "staggered":
+        delays = departure_delays(start, goals, spec.order, spec.delay_per_drone_s)
+        spread = float(delays.max())
+        groups = int(round(spread / spec.delay_per_drone_s)) + 1
+        t_min = plan(goals, None).min_duration_s
+        if t_min + spread > window + 1e-9:
+            exc = TransitionTooShort(f"{what} through {key}: {groups} staggered departures "
+                                     f"{spec.delay_per_drone_s:g} s apart ({spread:.2f} s) and a {t_min:.2f} s "
+                                     "flight", t_min + spread)
+            if groups > 1 and window > t_min:
+                most = math.floor((window - t_min) / (groups - 1) * 1000) / 1000
+                exc.hint = f", or set {f.key}.transition.delay_per_drone <= {most:g}"  # type: ignore[attr-defined]
+            raise exc
+        p = plan(goals, window - spread)
+        pieces = delayed_pieces(p.breaks - t0, p.coeffs, t0, t0 + window, delays)
+        check = _check_pieces(ctx, *pieces)
+        if check.violations:
+            v = check.violations[0]
+            tkey = f"{f.key}.transition"
+            raise SeparationError(
+                f"{src.location(tkey)}: {tkey}: {name}: staggered {spec.order}, {spec.delay_per_drone_s:g} s per "
+                f"drone: drones {v.a + 1} and {v.b + 1} come within {v.distance_m:.2f} m at t={v.t_s:.2f} s "
+                f"(safety.min_separation = {min_sep:g} m); try another order, a different delay_per_drone, or "
+                "style = \"straight\" (the compiler then clears conflicts itself)")
+        add(f"{name} (staggered)", pieces, check, p.proven, False)
+        ctx.notes.append(f"{name}: staggered {spec.order}, {groups} departure group(s) "
+                         f"{spec.delay_per_drone_s:g} s apart")
+        return goals, cols >= k, cols
+
+    optimal = cols.copy()
+    first: Approach | None = None
+    t_min = None
+    for attempt in range(_MAX_REASSIGN + 1):
+        goals = cand[cols]
+        p = plan(goals, window)
+        t_min = p.min_duration_s if t_min is None else t_min
+        check = _check_pieces(ctx, p.breaks, p.coeffs)
+        if not check.violations:
+            if attempt:
+                ctx.notes.append(f"{name}: re-assigned {attempt} time(s) to clear conflicts")
+            add(name, (p.breaks, p.coeffs), check, p.proven, True)
+            return goals, cols >= k, cols
+        if first is None:
+            first = check.violations[0]
+        if keep:
+            break
+        scale = float(np.max(np.sum((goals - start) ** 2, axis=1))) + 1.0
+        for v in check.violations:
+            penalty[v.a, cols[v.a]] += scale
+            penalty[v.b, cols[v.b]] += scale
+        cols = solve()
+    assert first is not None and t_min is not None
+    # Timing next: staggered departures on the first (optimal or kept) assignment.
+    goals = cand[optimal]
+    spare = window - t_min
+    plans: dict[float, object] = {}
+    with ctx.times.stage("staggering"):
+        if spare > 1e-3:
+            tried: set[bytes] = set()
+            for order in TRANSITION_ORDERS:
+                ranks = departure_groups(order_keys(start, goals, order))
+                g = int(ranks.max()) + 1
+                if g < 2 or ranks.tobytes() in tried:
+                    continue
+                tried.add(ranks.tobytes())
+                for frac in _STAGGER_FRACTIONS:
+                    delay = frac * spare / (g - 1)
+                    delays = ranks * delay
+                    duration = window - float(delays.max())
+                    if duration not in plans:
+                        plans[duration] = plan(goals, duration)
+                    p = plans[duration]
+                    pieces = delayed_pieces(p.breaks - t0, p.coeffs, t0, t0 + window, delays)
+                    check = _check_pieces(ctx, *pieces)
+                    if check.violations:
+                        continue
+                    add(f"{name} (staggered)", pieces, check, p.proven, False)
+                    ctx.notes.append(
+                        f"{name}: staggered departures ({order}, {g} group(s) {delay:.2f} s apart) clear the "
+                        f"conflict of drones {first.a + 1} and {first.b + 1} ({first.distance_m:.2f} m at "
+                        f"t={first.t_s:.2f} s)")
+                    return goals, optimal >= k, optimal
+    v = first
+    later = "" if spare > 1e-3 else f" (it has no spare time: {window:.2f} s for a {t_min:.2f} s flight)"
+    raise SeparationError(
+        f"{src.location(key)}: {key}: {name}: drones {v.a + 1} and {v.b + 1} come within {v.distance_m:.2f} m at "
+        f"t={v.t_s:.2f} s (safety.min_separation = {min_sep:g} m), and "
+        f"{'neither re-assignment nor staggered departures clear it' if not keep else 'staggered departures do not clear it (a kept assignment is never re-assigned)'}"
+        f"{later}; move the via points, "
+        f"set {f.key}.at later than {f.at_s:g} (time to stagger), or remove {key}")
+
+
+def _check_pieces(ctx: _Context, breaks: np.ndarray, coeffs: np.ndarray) -> PhaseCheck:
+    """Separation proof of arbitrary shared pieces: the bounded check, speed bounded per piece (Bernstein).
+
+    A cheap look first: pairs already too close at instants `_SCREEN_DT` apart are returned as the
+    violations (each pair at its closest sampled instant) without the proof, which is for a clear result.
+    """
+    min_sep = ctx.src.safety.min_separation
+    t = np.linspace(float(breaks[0]), float(breaks[-1]), max(2, math.ceil((breaks[-1] - breaks[0]) / _SCREEN_DT) + 1))
+    found: dict[tuple[int, int], Approach] = {}
     with ctx.times.stage("separation"):
-        check = check_sampled(lambda tt: _eval_pieces(breaks, coeffs, np.array([tt]))[0], float(breaks[0]),
-                              float(breaks[-1]), v_max, src.safety.min_separation, dt=0.1)
-    if check.violations:
-        v = check.violations[0]
-        key = f"{f.key}.via"
-        raise SeparationError(f"{src.location(key)}: {key}: {name}: drones {v.a + 1} and {v.b + 1} come within "
-                              f"{v.distance_m:.2f} m at t={v.t_s:.2f} s (safety.min_separation = "
-                              f"{src.safety.min_separation:g} m); move the via points or remove them")
-    ctx.phases.append(_Phase(name, float(breaks[0]), float(breaks[-1]), start.copy(), np.zeros_like(start), None,
-                             (breaks, coeffs)))
-    ctx.checks.append((name, check))
-    if plan.proven < n:
-        ctx.notes.append(f"{name}: limits of {n - plan.proven} drone(s) checked on dense samples "
-                         "(their spline control points exceed them)")
-    return goals, cols >= k, cols
+        for lo in range(0, len(t), 64):
+            pos = _eval_pieces(breaks, coeffs, t[lo:lo + 64])
+            for tt, p in zip(t[lo:lo + 64], pos):
+                for a, b in cKDTree(p).query_pairs(min_sep - SEPARATION_TOLERANCE_M, output_type="ndarray"):
+                    d = float(np.linalg.norm(p[a] - p[b]))
+                    if (a, b) not in found or d < found[(a, b)].distance_m:
+                        found[(int(a), int(b))] = Approach(int(a), int(b), float(tt), d)
+    if found:
+        close = tuple(sorted(found.values(), key=lambda x: x.distance_m))
+        return PhaseCheck(close, close[:10])
+    bound = max(speed_bound(coeffs[:, p], float(breaks[p + 1] - breaks[p])) for p in range(len(breaks) - 1))
+    with ctx.times.stage("separation"):
+        return check_sampled(lambda tt: _eval_pieces(breaks, coeffs, np.array([tt]))[0], float(breaks[0]),
+                             float(breaks[-1]), max(bound, 1e-9), ctx.src.safety.min_separation, dt=_CHECK_DT)
 
 
 def _check_staggered(ctx: _Context, start: np.ndarray, delta: np.ndarray, prog: Progress, t0: float, t1: float,
@@ -899,6 +1071,8 @@ def _fly_through(ctx: _Context, arrivals: list[int | None]) -> None:
     src = ctx.src
     forms = src.formations
     start_v: dict[int, np.ndarray] = {}
+    # A via phase is re-flown from its own pieces (with end velocities blended in); a straight one as a quintic.
+    via_base = {i: ph.pieces for i, ph in enumerate(ctx.phases) if ph.via_span > 0}
     for k in range(len(forms) - 1):
         f = forms[k]
         if f.hold_s > 0 or f.motion is not None:
@@ -906,21 +1080,32 @@ def _fly_through(ctx: _Context, arrivals: list[int | None]) -> None:
         label = _formation_label(f)
         a, b = arrivals[k], arrivals[k + 1]
         if a is None or b is None or b != a + 1:
-            ctx.notes.append(f"{label}: hold = 0, but the drones stop there: flying through needs a straight, "
-                             "synchronised transition on both sides (no stagger, detour or still drones)")
+            ctx.notes.append(f"{label}: hold = 0, but the drones stop there: flying through needs a synchronised "
+                             "transition (straight or through via points) on both sides (no stagger, detour or "
+                             "still drones)")
             continue
         p, q = ctx.phases[a], ctx.phases[b]
-        base = junction_velocities(p.delta, p.t1 - p.t0, q.delta, q.t1 - q.t0)
+        chord_in = (chord_velocity(*via_base[a], p.via_span, at_end=True) if a in via_base
+                    else p.delta / (p.t1 - p.t0))
+        chord_out = (chord_velocity(*via_base[b], q.via_span, at_end=False) if b in via_base
+                     else q.delta / (q.t1 - q.t0))
+        base = 0.5 * (chord_in + chord_out)
         v_in = start_v.get(a, np.zeros_like(base))
         zero = np.zeros_like(base)
+
+        def leg(idx: int, ph: _Phase, v0: np.ndarray, v1: np.ndarray):
+            if idx in via_base:
+                return _via_leg(ctx, ph, via_base[idx], v0, v1)
+            return _quintic_leg(ctx, ph, v0, v1)
+
         for scale in _FLY_SCALES:
             v = scale * base
-            leg_p = _quintic_leg(ctx, p, v_in, v)
-            leg_q = _quintic_leg(ctx, q, v, zero) if leg_p is not None else None
+            leg_p = leg(a, p, v_in, v)
+            leg_q = leg(b, q, v, zero) if leg_p is not None else None
             if leg_q is None:
                 continue
             for idx, ph, (pieces, check) in ((a, p, leg_p), (b, q, leg_q)):
-                ctx.phases[idx] = _Phase(ph.name, ph.t0, ph.t1, ph.start, ph.delta, None, pieces)
+                ctx.phases[idx] = dataclasses.replace(ph, progress=None, pieces=pieces)
                 ctx.checks[idx] = (ph.name, check)
             start_v[b] = v
             ctx.notes.append(f"{label}: flown through at up to {float(np.linalg.norm(v, axis=1).max()):.1f} m/s "
@@ -929,6 +1114,36 @@ def _fly_through(ctx: _Context, arrivals: list[int | None]) -> None:
         else:
             ctx.notes.append(f"{label}: hold = 0, but the drones stop there: no speed through it kept the limits, "
                              "the zone and the separation; give the transitions either side more time")
+
+
+def _via_leg(ctx: _Context, ph: _Phase, base: tuple[np.ndarray, np.ndarray], v0: np.ndarray, v1: np.ndarray
+             ) -> tuple[tuple[np.ndarray, np.ndarray], PhaseCheck] | None:
+    """A via phase re-flown with start velocity v0 and end velocity v1 (`waypoints.with_end_velocities`).
+
+    None when the result uses more than `_FLY_USE` of a limit (as norms, on dense samples), leaves the zone,
+    goes below `safety.min_altitude` or fails the bounded separation check.
+    """
+    src = ctx.src
+    breaks, coeffs = with_end_velocities(base[0], base[1], v0, v1, ph.via_span)
+    u = np.linspace(0.0, 1.0, 33)
+    t = (breaks[:-1, None] + np.diff(breaks)[:, None] * u[None]).ravel()
+    lim = src.vehicle
+    v, acc, jerk = (_eval_pieces(breaks, coeffs, t, d) for d in (1, 2, 3))
+    use = max(np.hypot(v[..., 0], v[..., 1]).max() / lim.max_speed_xy,
+              max(float(v[..., 2].max()), 0.0) / lim.max_speed_up,
+              max(float((-v[..., 2]).max()), 0.0) / lim.max_speed_down,
+              np.linalg.norm(acc, axis=-1).max() / lim.max_accel, np.linalg.norm(jerk, axis=-1).max() / lim.max_jerk)
+    if use > _FLY_USE:
+        return None
+    pts = _eval_pieces(breaks, coeffs, t).reshape(-1, 3)
+    half = np.asarray(src.geofence.performance) / 2.0
+    if (np.any(np.abs(pts[:, :2]) > half[:2] - 1e-3) or pts[:, 2].max() > src.geofence.performance[2] - 1e-3
+            or pts[:, 2].min() < src.safety.min_altitude + 1e-3):
+        return None
+    check = _check_pieces(ctx, breaks, coeffs)
+    if check.violations:
+        return None
+    return (breaks, coeffs), check
 
 
 def _quintic_leg(ctx: _Context, ph: _Phase, v0: np.ndarray, v1: np.ndarray

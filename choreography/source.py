@@ -846,8 +846,12 @@ def parse_show(path: str | Path) -> ShowSource:
                            base_dir=Path(path).resolve().parent)
 
 
+_NON_STATIC_TABLES = frozenset({"formation", "landing", "music", "cue", "network"})
+"""Top-level tables whose reading errors do not hold back the static checks (a failed formation is left out)."""
+
+
 def parse_show_data(data: dict, *, file: str = "<show>", text: str = "", sha256: str = "",
-                    base_dir: Path | None = None) -> ShowSource:
+                    base_dir: Path | None = None, static_checks: bool = True) -> ShowSource:
     """Validate an already-decoded TOML document; see :func:`parse_show`.
 
     Args:
@@ -856,6 +860,9 @@ def parse_show_data(data: dict, *, file: str = "<show>", text: str = "", sha256:
         text: the source text, to find line numbers for messages.
         sha256: hash of the source bytes, recorded in the result.
         base_dir: directory that `file = ...` keys are relative to (default: cwd).
+        static_checks: when reading finds errors, also run the compiler's checks that need no
+            transition (`compile.static_errors`) on what could be read, and report their errors in the
+            same round (a valid source gets them from `compile.compile_show`).
 
     Returns:
         The validated source.
@@ -971,6 +978,16 @@ def parse_show_data(data: dict, *, file: str = "<show>", text: str = "", sha256:
             last_end = None if form is None else form.at_s + form.hold_s
     landing = get(lambda: _read_landing(top.table("landing", None), cue_sheet, last_end))
     finish(top)
+    if errors.items and static_checks:
+        # One round: the checks that need no transition run on what could be read (every formation that
+        # was read without error; checks reading a table with an error wait for it to be fixed).
+        from .compile import STATIC_TABLES, as_source_error, static_errors
+
+        tops = {re.split(r"[.\[]", e.key, maxsplit=1)[0] for e in errors.items}
+        if tops <= set(STATIC_TABLES) | _NON_STATIC_TABLES:
+            partial = ShowSource(file, sha256, meta, vehicle, safety, geofence, environment, takeoff,
+                                 tuple(formations), str(base_dir), text, None, (), networks, LandingConfig())
+            errors.items.extend(as_source_error(partial, e) for e in static_errors(partial, broken=frozenset(tops))[2])
     errors.raise_any()
     return ShowSource(file, sha256, meta, vehicle, safety, geofence, environment, takeoff, tuple(formations),
                       str(base_dir), text, music, (cue_sheet or CueSheet(())).cues, networks, landing)

@@ -219,3 +219,69 @@ def test_a_landing_conflict_names_the_keys_that_set_the_landing(write_show, monk
     line = path.read_text().splitlines().index('name = "line"')   # the [[formation]] header above it
     assert msg.startswith(f"{path}:{line}: formation[2]: landing: return over the pads: drones 1 and 2")
     assert "[landing].at only sets when it starts" in msg and "formation[2] 'line'" in msg and "takeoff.home" in msg
+
+
+ONE_ROUND = """\
+[[formation]]
+name = "dense"
+at = 20
+shape = { kind = "circle", radius = 0.5, center = [0, 0, 15] }
+
+[[formation]]
+name = "fountain"
+at = 40
+hold = 2
+shape = { kind = "grid", rows = 2, cols = 2, spacing = 4.0, center = [0, 0, 15] }
+motion = { kind = "fountain", height = 8, cycles = 2 }
+
+[[formation]]
+name = "typo"
+at = 60
+hodl = 5
+shape = { kind = "line", length = 9, center = [0, 0, 20] }
+"""
+
+
+def test_a_typo_a_fast_fountain_and_a_crowded_shape_are_reported_in_one_round(write_show, tmp_path, capsys,
+                                                                              monkeypatch):
+    from choreography.cli import main
+
+    path = write_show(ONE_ROUND)
+    path.write_text(path.read_text().replace("altitude = 10\n", "altitdue = 10\n"))   # a typo in [takeoff] too
+    monkeypatch.setattr(comp, "_transition", lambda *a, **k: pytest.fail("a transition was planned"))
+    out = tmp_path / "x.nshow"
+    assert main(["compile", str(path), "-o", str(out)]) == 2
+    lines = capsys.readouterr().err.splitlines()
+    assert not out.exists()
+    text = path.read_text().splitlines()
+    at = {key: next(i for i, t in enumerate(text, 1) if t.startswith(key))
+          for key in ("altitdue", "hodl", "shape", "motion")}
+    expected = [
+        f"{path}:{at['altitdue']}: takeoff.altitdue: unknown key; did you mean `altitude`?",
+        f"{path}:{at['hodl']}: formation[3].hodl: unknown key; did you mean `hold`?",
+        f"{path}:{at['shape']}: formation[1].shape: formation[1] 'dense': points ",
+        f"{path}:{at['motion']}: formation[2].motion: formation[2] 'fountain': fountain: a fountain period of 1.00 s is too fast",
+    ]
+    got = [t.removeprefix("nightshow: error: ") for t in lines]
+    assert len(got) == len(expected), got      # the missing takeoff.altitude is named as the typo, once
+    for want, g in zip(expected, got):
+        assert g.startswith(want), (want, g)
+    assert any("set formation[1].shape.radius >= " in g for g in got)
+    assert all(re.match(rf"{re.escape(str(path))}:\d+: ", g) for g in got), got
+
+
+def test_static_checks_skip_what_reads_a_table_with_an_error(write_show):
+    # A typo in [vehicle]: the fountain's period depends on the limits meant, so it waits; the shapes do not.
+    path = write_show(BAD_STATIC)
+    path.write_text(path.read_text().replace("max_accel = 3.0", "max_acel = 3.0"))
+    with pytest.raises(ShowSourceErrors) as exc:
+        parse_show(path)
+    text = str(exc.value)
+    assert "vehicle.max_acel: unknown key" in text
+    assert "formation[1] 'dense': points" in text and "formation[3] 'low': point 1" in text
+    assert "fountain" not in text and "geofence.hard" not in text
+    # Without the reading error, the same source reads and the compiler gives the fountain's error.
+    path.write_text(path.read_text().replace("max_acel = 3.0", "max_accel = 3.0"))
+    with pytest.raises(ShowSourceErrors) as exc:
+        comp.compile_show(parse_show(path))
+    assert "fountain" in str(exc.value)

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from scipy.interpolate import PPoly
 
 from choreography.compile import compile_show
-from choreography.errors import ShowSourceError
+from choreography.errors import SeparationError, ShowSourceError
 from choreography.source import VehicleLimits, parse_show
 from choreography.timing import PathsTooShort
 from choreography.trajectories import TransitionTooShort
@@ -89,3 +89,157 @@ def test_path_style_must_be_known(write_show):
                                           'style = "curvy" }')
     with pytest.raises(ShowSourceError, match=r"formation\[2\]\.motion\.style: expected one of 'smooth', 'segments'"):
         parse_show(write_show(text))
+
+
+def _dense_min_distance(show, t0: float, t1: float, step: float = 0.005) -> float:
+    t = np.arange(t0, t1, step)
+    p = np.stack([tr.evaluate(t) for tr in show.trajectories], axis=1)
+    i, j = np.triu_indices(show.n_drones, 1)
+    return float(np.linalg.norm(p[:, i] - p[:, j], axis=-1).min())
+
+
+def _slot_of(show, t: float, slots: np.ndarray) -> np.ndarray:
+    pos = show.positions_at(t)
+    d = np.linalg.norm(pos[:, None] - slots[None], axis=-1)
+    assert d.min(axis=1).max() < 1e-6                       # every drone on a slot
+    return np.argmin(d, axis=1)
+
+
+def _within_limits(show, t0: float, t1: float) -> None:
+    t = np.arange(t0, t1, 0.01)
+    v, a, j = (np.stack([tr.evaluate(t, k) for tr in show.trajectories]) for k in (1, 2, 3))
+    assert np.hypot(v[..., 0], v[..., 1]).max() <= 6.0 + 1e-9
+    assert v[..., 2].max() <= 2.5 + 1e-9 and (-v[..., 2]).max() <= 2.0 + 1e-9
+    assert np.linalg.norm(a, axis=-1).max() <= 3.0 + 1e-9 and np.linalg.norm(j, axis=-1).max() <= 10.0 + 1e-9
+
+
+TURN = """\
+[[formation]]
+name = "square"
+at = 15
+hold = 5
+shape = { kind = "grid", rows = 2, cols = 2, spacing = 4.0, center = [0, 0, 15] }
+
+[[formation]]
+name = "turned"
+at = 45
+hold = 5
+shape = { kind = "grid", rows = 2, cols = 2, spacing = 4.0, center = [20, 0, 15], orientation = [0, 0, 180] }
+via = [[10, 8, 20]]
+"""
+
+
+def test_via_transition_keeps_the_mapping_and_staggers_the_crossing_it_makes(write_show):
+    from choreography.formations import shape_points
+
+    src = parse_show(write_show(TURN))
+    first, second = (shape_points(f.shape) for f in src.formations)
+    optimal = compile_show(src)
+    assert optimal.validation.passed
+    assert not any("stagger" in n for n in optimal.validation.notes if "'turned'" in n)
+    kept_src = parse_show(write_show(TURN + 'transition = { assignment = "keep" }\n', name="keep.toml"))
+    kept = compile_show(kept_src)
+    assert kept.validation.passed
+    before = _slot_of(kept, 20.0, first)
+    assert np.array_equal(_slot_of(kept, 45.0, second), before)                 # slot k to the drone of slot k
+    assert not np.array_equal(_slot_of(optimal, 45.0, second), _slot_of(optimal, 20.0, first))
+    # Kept, the legs cross: the compiler staggers the departures (no re-assignment, no detour) and says so.
+    note = next(n for n in kept.validation.notes if "'turned'" in n and "staggered departures (" in n)
+    assert "via 1 point(s)" in note and "clear the conflict of drones" in note
+    assert _dense_min_distance(kept, 20.0, 45.0) >= 1.5 - 1e-9
+    _within_limits(kept, 20.0, 45.0)
+    # Every drone still flies its own via point (offset by its slot), late or not.
+    for i, k in enumerate(before):
+        p = np.stack([kept.trajectories[i].evaluate(t) for t in np.arange(20.0, 45.0, 0.01)])
+        target = np.array([10.0, 8.0, 20.0]) + second[k] - np.array([20.0, 0.0, 15.0])
+        assert np.linalg.norm(p - target, axis=1).min() < 0.05 + 1e-3
+
+
+def test_via_transition_conflict_with_no_time_to_stagger_names_the_via_key(write_show):
+    path = write_show(TURN.replace("via = [[10, 8, 20]]", "via = [[10, 0, 15]]")
+                      + 'transition = { assignment = "keep" }\n')
+    with pytest.raises(SeparationError) as exc:
+        compile_show(parse_show(path))
+    msg = str(exc.value)
+    line = path.read_text().splitlines().index("via = [[10, 0, 15]]") + 1
+    assert msg.startswith(f"{path}:{line}: formation[2].via: formation[2] 'turned': transition from formation[1] "
+                          "'square' via 1 point(s): drones ")
+    assert "staggered departures do not clear it" in msg and "set formation[2].at later than 45" in msg
+    assert len(msg.splitlines()) == 1
+
+
+def test_designed_staggered_via_transition_leaves_in_order_and_says_the_delay_that_fits(write_show):
+    text = TURN + 'transition = { style = "staggered", order = "bottom_first", delay_per_drone = 3.0 }\n'
+    show = compile_show(parse_show(write_show(text)))
+    assert show.validation.passed
+    assert any("via 1 point(s): staggered bottom_first, 2 departure group(s) 3 s apart" in n
+               for n in show.validation.notes)
+    z = show.positions_at(20.0)[:, 2]
+    low, high = z < 15.0, z > 15.0
+    moved = np.linalg.norm(show.positions_at(22.5) - show.positions_at(20.0), axis=1)
+    assert moved[low].min() > 0.01 and moved[high].max() < 1e-9                   # the bottom row leaves first
+    assert _dense_min_distance(show, 20.0, 45.0) >= 1.5 - 1e-9
+    _within_limits(show, 20.0, 45.0)
+    # Too long a delay for the window: the error gives the at and the largest delay that fit.
+    path = write_show(text.replace("delay_per_drone = 3.0", "delay_per_drone = 20.0"), name="slow.toml")
+    with pytest.raises(TransitionTooShort) as exc:
+        compile_show(parse_show(path))
+    m = re.search(r"formation\[2\]\.at: .* set at >= ([\d.]+), or set formation\[2\]\.transition\.delay_per_drone "
+                  r"<= ([\d.]+)$", str(exc.value))
+    assert m, str(exc.value)
+    fits = compile_show(parse_show(write_show(text.replace("delay_per_drone = 3.0", f"delay_per_drone = {m.group(2)}"),
+                                              name="fits.toml")))
+    assert fits.validation.passed
+    later = compile_show(parse_show(write_show(text.replace("delay_per_drone = 3.0", "delay_per_drone = 20.0")
+                                               .replace("at = 45", f"at = {m.group(1)}"), name="later.toml")))
+    assert later.validation.passed
+
+
+THROUGH = """\
+[[formation]]
+name = "square"
+at = 15
+hold = HOLD1
+shape = { kind = "grid", rows = 2, cols = 2, spacing = 4.0, center = [0, 0, 15] }
+
+[[formation]]
+name = "over"
+at = 35
+hold = HOLD2
+shape = { kind = "grid", rows = 2, cols = 2, spacing = 4.0, center = [15, 0, 20] }
+via = [[8, 0, 26]]
+
+[[formation]]
+name = "down"
+at = 50
+hold = 5
+shape = { kind = "grid", rows = 2, cols = 2, spacing = 4.0, center = [25, 0, 15] }
+"""
+
+
+@pytest.mark.parametrize("holds, key_t, name", [((5, 0), 35.0, "over"), ((0, 5), 15.0, "square")])
+def test_hold_zero_before_or_after_a_via_transition_flies_through_c2(write_show, holds, key_t, name):
+    text = THROUGH.replace("HOLD1", str(holds[0])).replace("HOLD2", str(holds[1]))
+    show = compile_show(parse_show(write_show(text)))
+    assert show.validation.passed
+    assert any(f"'{name}': flown through at up to" in n for n in show.validation.notes), show.validation.notes
+    speed = np.array([np.linalg.norm(tr.evaluate(key_t, 1)) for tr in show.trajectories])
+    assert speed.min() > 0.3                                    # no stop at the keyframe
+    acc = np.array([np.linalg.norm(tr.evaluate(key_t, 2)) for tr in show.trajectories])
+    assert acc.max() < 1e-6
+    for tr in show.trajectories:                                # C2 at every break, the keyframe included
+        inner = tr.breaks[1:-1]
+        pp = tr.ppoly()
+        for k in range(3):
+            d = pp.derivative(k) if k else pp
+            assert np.allclose(d(inner - 1e-9), d(inner + 1e-9), atol=1e-6 * 10 ** k), k
+    # The formation is still reached exactly at its time, and the via point is still flown through.
+    f = parse_show(write_show(text, name="again.toml")).formations[0 if name == "square" else 1]
+    from choreography.formations import shape_points
+
+    _slot_of(show, key_t, shape_points(f.shape))
+    centre = np.mean([np.stack([tr.evaluate(t) for t in np.arange(20.0, 35.0, 0.01)])
+                      for tr in show.trajectories], axis=0)
+    assert np.linalg.norm(centre - [8.0, 0.0, 26.0], axis=1).min() < 0.05 + 1e-3
+    _within_limits(show, 10.0, 50.0)
+    assert _dense_min_distance(show, 10.0, 50.0) >= 1.5 - 1e-9
