@@ -28,6 +28,10 @@ than `safety.detour_spread` beyond the span of its straight path along the
 layer axis, listed in the notes
 (which drones, how far); only then does the compile fail, naming the
 transition, the two drones, the time and the distance.
+
+A transition through `via` points (`waypoints`) is assigned, re-assigned
+and staggered the same way (no layer detour: it keeps its path through the
+via points), and joins a fly-through formation either side at speed.
 """
 
 from __future__ import annotations
@@ -316,7 +320,15 @@ def _static_checks(src: ShowSource, force: bool) -> tuple[np.ndarray, list[np.nd
 
 
 def as_source_error(src: ShowSource, exc: Exception) -> ShowSourceError:
-    """`exc` (a located one-line error, e.g. a motion's `TransitionTooShort`) as a source error, for a list."""
+    """A located one-line error as a source error, for a list of them.
+
+    Args:
+        src: the source `exc` is about.
+        exc: e.g. a motion's `TransitionTooShort`, its text starting `file:line: key: `.
+
+    Returns:
+        `exc` itself when it is a source error, else one with the same file, key, line and text.
+    """
     if isinstance(exc, ShowSourceError):
         return exc
     text = re.sub(rf"^{re.escape(src.path)}(:\d+)?: ", "", str(exc))

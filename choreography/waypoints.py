@@ -170,8 +170,9 @@ def with_end_velocities(breaks: np.ndarray, coeffs: np.ndarray, v0: np.ndarray, 
     breaks = np.asarray(breaks, dtype=float)
     t0, t1 = float(breaks[0]), float(breaks[-1])
     span = min(float(span), (t1 - t0) / 2.0)
-    cuts = [t for t in (t0 + span, t1 - span) if not np.any(np.abs(breaks - t) < 1e-9)]
-    new = np.sort(np.r_[breaks, cuts])
+    new = np.sort(np.r_[breaks, t0 + span, t1 - span])
+    new = new[np.r_[True, np.diff(new) > 1e-9]]
+    new[-1] = t1
     k = np.clip(np.searchsorted(breaks, new[:-1] + 1e-12, side="right") - 1, 0, len(breaks) - 2)
     c = taylor_shift(coeffs[:, k], (new[:-1] - breaks[k])[:, None, None])               # (C, P, N, 3)
     zero = np.zeros_like(v0)
@@ -186,7 +187,17 @@ def with_end_velocities(breaks: np.ndarray, coeffs: np.ndarray, v0: np.ndarray, 
 
 
 def chord_velocity(breaks: np.ndarray, coeffs: np.ndarray, span: float, at_end: bool) -> np.ndarray:
-    """Each drone's mean velocity over the first (or last) `span` seconds of its pieces, m/s: (N, 3)."""
+    """Each drone's mean velocity over the first (or last) `span` seconds of its pieces.
+
+    Args:
+        breaks: (K+1,) show time, s.
+        coeffs: (C, K, N, 3) pieces, highest power first, m.
+        span: s (at most the duration).
+        at_end: the last `span` seconds; else the first.
+
+    Returns:
+        (N, 3) float64, m/s.
+    """
     t0, t1 = float(breaks[0]), float(breaks[-1])
     span = min(float(span), t1 - t0)
     a, b = (t1 - span, t1) if at_end else (t0, t0 + span)

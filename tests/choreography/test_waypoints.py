@@ -243,3 +243,67 @@ def test_hold_zero_before_or_after_a_via_transition_flies_through_c2(write_show,
     assert np.linalg.norm(centre - [8.0, 0.0, 26.0], axis=1).min() < 0.05 + 1e-3
     _within_limits(show, 10.0, 50.0)
     assert _dense_min_distance(show, 10.0, 50.0) >= 1.5 - 1e-9
+
+
+def _random_pieces(rng, k: int, n: int, t0: float):
+    breaks = t0 + np.r_[0.0, np.cumsum(rng.uniform(0.3, 3.0, k))]
+    return breaks, rng.normal(0.0, 1.0, (6, k, n, 3))
+
+
+def _eval(breaks, coeffs, t):
+    return np.stack([PPoly(coeffs[:, :, i, :], breaks)(t) for i in range(coeffs.shape[2])], axis=1)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10**6), st.floats(-3.0, 3.0))
+def test_taylor_shift_is_the_same_polynomial_moved(seed, d):
+    from choreography.waypoints import taylor_shift
+
+    c = np.random.default_rng(seed).normal(0.0, 1.0, (6, 4, 3))
+    tau = np.linspace(-1.0, 1.0, 7)
+    q = taylor_shift(c, d)
+    for m in range(4):
+        for ax in range(3):
+            assert np.allclose(np.polyval(q[:, m, ax], tau), np.polyval(c[:, m, ax], tau + d), atol=1e-8 * 10 ** abs(d))
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(0, 10**6), st.integers(1, 5), st.integers(1, 4))
+def test_delayed_pieces_fly_each_drones_path_later_and_wait_at_both_ends(seed, k, n):
+    from choreography.waypoints import delayed_pieces
+
+    rng = np.random.default_rng(seed)
+    local, coeffs = _random_pieces(rng, k, n, 0.0)
+    delays = rng.choice([0.0, 0.7, 1.9, 2.5], n)
+    t0, t1 = 10.0, 10.0 + local[-1] + delays.max() + 1.0
+    breaks, shifted = delayed_pieces(local, coeffs, t0, t1, delays)
+    assert breaks[0] == t0 and breaks[-1] == t1
+    t = np.linspace(t0, t1, 501)
+    got = _eval(breaks, shifted, t)
+    for i in range(n):
+        want = PPoly(coeffs[:, :, i, :], local)(np.clip(t - t0 - delays[i], 0.0, local[-1]))
+        assert np.allclose(got[:, i], want, atol=1e-7)
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(0, 10**6), st.integers(1, 5), st.floats(0.2, 4.0))
+def test_end_velocities_change_only_the_end_velocities_and_keep_c2(seed, k, span):
+    from choreography.waypoints import with_end_velocities
+
+    rng = np.random.default_rng(seed)
+    breaks, coeffs = _random_pieces(rng, k, 3, 5.0)
+    v0, v1 = rng.normal(0.0, 2.0, (2, 3, 3))
+    nb, nc = with_end_velocities(breaks, coeffs, v0, v1, span)
+    ends = np.array([breaks[0], breaks[-1]])
+    for i in range(3):
+        a, b = PPoly(coeffs[:, :, i, :], breaks), PPoly(nc[:, :, i, :], nb)
+        assert np.allclose(b(ends), a(ends), atol=1e-9)
+        assert np.allclose(b.derivative(1)(ends), a.derivative(1)(ends) + [v0[i], v1[i]], atol=1e-7)
+        assert np.allclose(b.derivative(2)(ends), a.derivative(2)(ends), atol=1e-6)
+        # The correction joins with zero position, velocity and acceleration: where a was C2, b is too.
+        inner = nb[1:-1]
+        for m in range(3):
+            da, db = (a.derivative(m) if m else a), (b.derivative(m) if m else b)
+            jump_a = da(inner + 1e-9) - da(inner - 1e-9)
+            jump_b = db(inner + 1e-9) - db(inner - 1e-9)
+            assert np.allclose(jump_b, jump_a, atol=1e-5 * 10 ** m)
