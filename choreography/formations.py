@@ -20,6 +20,9 @@ from .source import Shape
 _CORNER_COST = 1.1
 """Outline slots leave the corners only when that makes the closest two slots this much farther apart."""
 
+_ARC_FLOOR = 0.95
+"""Nor when keeping them leaves the closest two slots below this fraction of what even arc spacing gives."""
+
 _OUTLINE_RESOLUTION = 32
 """Candidate points per slot along an outline (the slots' placement resolution, ~3 % of their spacing)."""
 
@@ -104,7 +107,9 @@ def outline_slots(outline: np.ndarray, corners: np.ndarray, count: int) -> np.nd
 
     Corners get a slot each (unless leaving them makes the closest two slots
     more than `_CORNER_COST` times farther apart, as when there are barely
-    more slots than corners); the others are placed to maximise the smallest chord distance
+    more slots than corners, or farther apart at all when with the corners
+    they would be closer than `_ARC_FLOOR` times the gap of even arc
+    spacing); the others are placed to maximise the smallest chord distance
     between any two slots, measured in space (not along the outline: two slots
     either side of a sharp tip are much closer than their arc spacing):
 
@@ -145,9 +150,23 @@ def outline_slots(outline: np.ndarray, corners: np.ndarray, count: int) -> np.nd
     # Corners are where a shape reads best, so they keep their slots unless that costs much:
     # with barely more slots than corners (an edge split once) the walk from one corner does better.
     free = _place(cand, arc, length, corner_idx[:1], count)
-    if closest_pair(cand[free])[2] > _CORNER_COST * closest_pair(cand[fixed])[2]:
+    d_fixed, d_free = closest_pair(cand[fixed])[2], closest_pair(cand[free])[2]
+    # Nor when they leave the slots closer than even arc spacing would (by more than _ARC_FLOOR).
+    if d_free > _CORNER_COST * d_fixed or (d_free > d_fixed and d_fixed < _ARC_FLOOR * _arc_spaced_gap(outline, count)):
         fixed = free
     return cand[np.sort(fixed)]
+
+
+def _arc_spaced_gap(outline: np.ndarray, count: int) -> float:
+    """Closest distance of `count` slots spaced evenly by arc length round the outline from its first vertex."""
+    closed = np.vstack([outline, outline[:1]])
+    seg = np.linalg.norm(np.diff(closed, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    s = np.arange(count) * cum[-1] / count
+    k = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1)
+    f = np.where(seg[k] > 0, (s - cum[k]) / np.where(seg[k] > 0, seg[k], 1.0), 0.0)
+    pts = closed[k] + f[:, None] * (closed[k + 1] - closed[k])
+    return closest_pair(np.column_stack([pts, np.zeros(count)]))[2]
 
 
 def _place(cand: np.ndarray, arc: np.ndarray, length: float, corner_idx: np.ndarray, count: int) -> np.ndarray:
