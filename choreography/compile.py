@@ -715,42 +715,56 @@ def _via_transition(ctx: _Context, f: Formation, what: str, start: np.ndarray, s
     assert first is not None and t_min is not None
     # Timing next: staggered departures on the first (optimal or kept) assignment.
     goals = cand[optimal]
-    spare = window - t_min
     plans: dict[float, object] = {}
+
+    def stagger(win: float):
+        """(pieces, check, plan, order, groups, delay) of the first staggering that clears it in `win`, or None."""
+        spare = win - t_min
+        if spare <= 1e-3:
+            return None
+        tried: set[bytes] = set()
+        for order in TRANSITION_ORDERS:
+            ranks = departure_groups(order_keys(start, goals, order))
+            g = int(ranks.max()) + 1
+            if g < 2 or ranks.tobytes() in tried:
+                continue
+            tried.add(ranks.tobytes())
+            for frac in _STAGGER_FRACTIONS:
+                delay = frac * spare / (g - 1)
+                delays = ranks * delay
+                duration = win - float(delays.max())
+                if duration not in plans:
+                    plans[duration] = plan(goals, duration)
+                p = plans[duration]
+                pieces = delayed_pieces(p.breaks - t0, p.coeffs, t0, t0 + win, delays)
+                check = _check_pieces(ctx, *pieces)
+                if not check.violations:
+                    return pieces, check, p, order, g, delay
+        return None
+
     with ctx.times.stage("staggering"):
-        if spare > 1e-3:
-            tried: set[bytes] = set()
-            for order in TRANSITION_ORDERS:
-                ranks = departure_groups(order_keys(start, goals, order))
-                g = int(ranks.max()) + 1
-                if g < 2 or ranks.tobytes() in tried:
-                    continue
-                tried.add(ranks.tobytes())
-                for frac in _STAGGER_FRACTIONS:
-                    delay = frac * spare / (g - 1)
-                    delays = ranks * delay
-                    duration = window - float(delays.max())
-                    if duration not in plans:
-                        plans[duration] = plan(goals, duration)
-                    p = plans[duration]
-                    pieces = delayed_pieces(p.breaks - t0, p.coeffs, t0, t0 + window, delays)
-                    check = _check_pieces(ctx, *pieces)
-                    if check.violations:
-                        continue
-                    add(f"{name} (staggered)", pieces, check, p.proven, False)
-                    ctx.notes.append(
-                        f"{name}: staggered departures ({order}, {g} group(s) {delay:.2f} s apart) clear the "
-                        f"conflict of drones {first.a + 1} and {first.b + 1} ({first.distance_m:.2f} m at "
-                        f"t={first.t_s:.2f} s)")
-                    return goals, optimal >= k, optimal
+        found = stagger(window)
+        if found is not None:
+            pieces, check, p, order, g, delay = found
+            add(f"{name} (staggered)", pieces, check, p.proven, False)
+            ctx.notes.append(
+                f"{name}: staggered departures ({order}, {g} group(s) {delay:.2f} s apart) clear the "
+                f"conflict of drones {first.a + 1} and {first.b + 1} ({first.distance_m:.2f} m at "
+                f"t={first.t_s:.2f} s)")
+            return goals, optimal >= k, optimal
+        # The fix to name: a later `at` only when staggering over twice the time is checked to clear it.
+        longer = 2.0 * max(window, t_min)
+        later_ok = stagger(longer) is not None
     v = first
-    later = "" if spare > 1e-3 else f" (it has no spare time: {window:.2f} s for a {t_min:.2f} s flight)"
+    spare = window - t_min
+    idle = "" if spare > 1e-3 else f" (it has no spare time: {window:.2f} s for a {t_min:.2f} s flight)"
+    at_fix = (f"set {f.key}.at >= {math.ceil((t0 + longer) * 100) / 100:.2f} (staggered departures then clear it), "
+              if later_ok else "")
     raise SeparationError(
         f"{src.location(key)}: {key}: {name}: drones {v.a + 1} and {v.b + 1} come within {v.distance_m:.2f} m at "
         f"t={v.t_s:.2f} s (safety.min_separation = {min_sep:g} m), and "
         f"{'neither re-assignment nor staggered departures clear it' if not keep else 'staggered departures do not clear it (a kept assignment is never re-assigned)'}"
-        f"{later}; move the via points, "
-        f"set {f.key}.at later than {f.at_s:g} (time to stagger), or remove {key}")
+        f"{idle}; {at_fix}move the via points, or remove {key}")
 
 
 def _check_pieces(ctx: _Context, breaks: np.ndarray, coeffs: np.ndarray) -> PhaseCheck:

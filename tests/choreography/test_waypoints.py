@@ -164,7 +164,8 @@ def test_via_transition_conflict_with_no_time_to_stagger_names_the_via_key(write
     line = path.read_text().splitlines().index("via = [[10, 0, 15]]") + 1
     assert msg.startswith(f"{path}:{line}: formation[2].via: formation[2] 'turned': transition from formation[1] "
                           "'square' via 1 point(s): drones ")
-    assert "staggered departures do not clear it" in msg and "set formation[2].at later than 45" in msg
+    assert "staggered departures do not clear it" in msg and msg.endswith("; move the via points, or remove formation[2].via")
+    assert ".at >=" not in msg              # a later at is named only when checked to clear it (not here: paths meet)
     assert len(msg.splitlines()) == 1
 
 
@@ -307,3 +308,20 @@ def test_end_velocities_change_only_the_end_velocities_and_keep_c2(seed, k, span
             jump_a = da(inner + 1e-9) - da(inner - 1e-9)
             jump_b = db(inner + 1e-9) - db(inner - 1e-9)
             assert np.allclose(jump_b, jump_a, atol=1e-5 * 10 ** m)
+
+
+def test_via_conflict_without_spare_time_names_a_later_at_checked_to_clear_it(write_show):
+    kept = TURN + 'transition = { assignment = "keep" }\n'
+    with pytest.raises(TransitionTooShort) as exc:
+        compile_show(parse_show(write_show(kept.replace("at = 45", "at = 22"))))
+    earliest = float(re.search(r"set at >= ([\d.]+)", str(exc.value)).group(1))
+    path = write_show(kept.replace("at = 45", f"at = {earliest}"), name="tight.toml")
+    with pytest.raises(SeparationError) as exc:
+        compile_show(parse_show(path))
+    msg = str(exc.value)
+    m = re.search(r"; set formation\[2\]\.at >= ([\d.]+) \(staggered departures then clear it\), move the via points, "
+                  r"or remove formation\[2\]\.via$", msg)
+    assert m, msg
+    fixed = compile_show(parse_show(write_show(kept.replace("at = 45", f"at = {m.group(1)}"), name="fixed.toml")))
+    assert fixed.validation.passed
+    assert any("'turned'" in n and "staggered departures (" in n for n in fixed.validation.notes)
