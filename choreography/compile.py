@@ -302,7 +302,14 @@ def _contingency(src: ShowSource, show: Show, report: ProgressCallback):
     try:
         return plan_contingency(show, options, lambda frac: report("contingency plan", frac))
     except ContingencyError as exc:
-        raise ContingencyError(f"{src.path}: {exc}") from exc
+        if exc.span_s is None:
+            raise ContingencyError(f"{src.path}: {exc}") from exc
+        # Name the part of the show the abort instants fall in, at the line that sets it.
+        t0, t1 = exc.span_s
+        key, phase = _phase_at(src, show.segments, t0)
+        key1, phase1 = _phase_at(src, show.segments, t1)
+        during = f"during {phase}" if key1 == key else f"from {phase} to {phase1}"
+        raise ContingencyError(f"{src.location(key)}: {key}: {exc} ({during})", exc.span_s) from exc
 
 
 def _static_checks(src: ShowSource, force: bool) -> tuple[np.ndarray, list[np.ndarray]]:

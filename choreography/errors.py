@@ -66,4 +66,14 @@ class ShowFileError(ShowError, ValueError):
 
 
 class ContingencyError(SeparationError):
-    """Some abort instant has no contingency route that is proven clear (or the plan cannot be built)."""
+    """Some abort instant has no contingency route that is proven clear (or the plan cannot be built).
+
+    Args:
+        message: the one-line message.
+        span_s: the show times it concerns (a window's abort instants, or one departure instant twice), s;
+            None when it concerns no instant (the pads). The compiler names the formation flown then from it.
+    """
+
+    def __init__(self, message: str, span_s: tuple[float, float] | None = None):
+        super().__init__(message)
+        self.span_s = span_s

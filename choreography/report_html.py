@@ -215,7 +215,7 @@ def _contingency_section(show: Show, report: ShowReport, plt) -> list[str]:
         dist = f"{r.distance_m:.3f}" if math.isfinite(r.distance_m) else "none within reach"
         res = (f"<span class='fail'>{len(failed)} refuted</span>" if failed else "<span class='pass'>proven</span>")
         out.append(f"<tr><td>{_e(name)}</td><td>{dist}</td><td>{r.drone_a or '-'}</td><td>{r.drone_b or '-'}</td>"
-                   f"<td>{r.t_s:.2f}</td><td>{r.window}</td><td>{_e(r.where)}</td><td>{res}</td></tr>")
+                   f"<td>{r.t_s:.2f}</td><td>{r.window + 1}</td><td>{_e(r.where)}</td><td>{res}</td></tr>")
     out.append("</table>")
     lines = proof.failure_lines(plan, limit=20)
     if lines:

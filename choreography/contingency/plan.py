@@ -129,7 +129,7 @@ def plan_contingency(show: Show, options: PlanOptions, on_progress: Callable[[fl
                 raise ContingencyError(f"contingency plan: {got} (safety.contingency_separation = "
                                        f"{options.separation_m:g} m, contingency_delay = {options.max_delay_s:g} s): "
                                        "space the formation out, give the transition more time or raise "
-                                       "safety.contingency_delay")
+                                       "safety.contingency_delay", span_s=(opened, d))
             window, proof = got
             if windows and np.array_equal(windows[-1].picks, window.picks) and not proof.failures:
                 windows[-1] = PlanWindow(windows[-1].abort_from_s, d, window.picks)     # same picks: one window
@@ -257,7 +257,7 @@ def _options(nominal: Nominal, show: Show, opt: RouteOptions, kind: str, d: floa
         try:
             shape = _build(kind, dep, show.home, opt, extra, bias)
         except StepOutError as exc:
-            raise ContingencyError(_rtk_message(show, d, p, exc, opt)) from None
+            raise ContingencyError(_rtk_message(show, d, p, exc, opt), span_s=(d, d)) from None
         except ShapeError as exc:
             last = f"{kind} route: {exc}"
             break
@@ -445,7 +445,7 @@ def _window(nominal: Nominal, kind: str, index: int, opened: float, closes: floa
     missing = [i for i in range(n) if not choices[i]]
     if missing:
         i = missing[0]
-        return f"{kind} window {index} (abort instants {opened:.1f}-{closes:.1f} s): drone {i + 1}: " \
+        return f"{kind} window {index + 1} (abort instants {opened:.1f}-{closes:.1f} s): drone {i + 1}: " \
                + _why(i, at, k0, instants, reach, kind)
     slot = [0] * n
     proof = None

@@ -505,12 +505,13 @@ def failure_message(f: Failure, window: int, plan_window: PlanWindow | None) -> 
 
     Args:
         f: the failure.
-        window: window index.
+        window: window index (from 0; shown from 1, like every index a user sees), or -1 for none.
         plan_window: the window (for its abort instants), if known.
     """
     span = (f" (abort instants {plan_window.abort_from_s:.1f}-{plan_window.abort_to_s:.1f} s)"
             if plan_window is not None else "")
-    return (f"{f.scenario}: window {window}{span}: drone {f.drone + 1} on its route ({f.where}) comes within "
+    which = f": window {window + 1}{span}" if window >= 0 else span
+    return (f"{f.scenario}{which}: drone {f.drone + 1} on its route ({f.where}) comes within "
             f"{f.distance_m:.2f} m of drone {f.other + 1} at t={f.t_s:.2f} s")
 
 
@@ -599,15 +600,15 @@ def plan_structure_problems(show: Show, plan: ContingencyPlan) -> list[str]:
                        f"{seg.landing_start_s:.2f} s")
         for k, w in enumerate(ws):
             if k and abs(w.abort_from_s - ws[k - 1].abort_to_s) > 1e-9:
-                out.append(f"{kind} window {k} opens at {w.abort_from_s:.2f} s, not where window {k - 1} closes "
+                out.append(f"{kind} window {k + 1} opens at {w.abort_from_s:.2f} s, not where window {k} closes "
                            f"({ws[k - 1].abort_to_s:.2f} s)")
             for i, p in enumerate(w.picks.tolist()):
                 dep = plan.departures[p]
                 if dep.kind != kind:
-                    out.append(f"{kind} window {k}: drone {i + 1} picks a {dep.kind} departure")
+                    out.append(f"{kind} window {k + 1}: drone {i + 1} picks a {dep.kind} departure")
                     break
                 if dep.depart_s < w.abort_to_s - 1e-9:
-                    out.append(f"{kind} window {k}: drone {i + 1} departs at {dep.depart_s:.2f} s, before the "
+                    out.append(f"{kind} window {k + 1}: drone {i + 1} departs at {dep.depart_s:.2f} s, before the "
                                f"window's last abort instant {w.abort_to_s:.2f} s")
                     break
     return out

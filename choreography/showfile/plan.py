@@ -143,7 +143,7 @@ class ScenarioResult:
     t_s: float
     """Show time of the approach, s."""
     window: int
-    """Window index (from 0) in the scenario's kind's table."""
+    """Window index (from 0) in the scenario's kind's table (shown from 1)."""
     where: str
     """Which part of drone_a's route: `join`, a leg name, or `show`."""
 
@@ -156,7 +156,7 @@ class ScenarioResult:
         if not math.isfinite(self.distance_m):
             return f"no pair ever within reach, required {required_m:g} m"
         return (f"closest {self.distance_m:.2f} m (drone {self.drone_a} on its route ({self.where}), drone "
-                f"{self.drone_b}, t={self.t_s:.2f} s, window {self.window}), required {required_m:g} m")
+                f"{self.drone_b}, t={self.t_s:.2f} s, window {self.window + 1}), required {required_m:g} m")
 
 
 @dataclass(frozen=True)

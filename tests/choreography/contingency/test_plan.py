@@ -157,3 +157,63 @@ def test_a_formation_that_cannot_survive_rtk_loss_is_named_with_the_spacing_it_n
     with pytest.raises(ContingencyError, match=r"formation 'thin wall'.* cannot survive RTK loss: drone \d+ can step out only .* need "
                                                r"4\.50 m spacing"):
         compile_show(parse_show(path))
+
+
+def test_a_failed_window_is_numbered_from_1_and_names_the_line_of_its_part_of_the_show(tmp_path):
+    # Pads 6 m apart, routes required to keep 5 m: the first window (the take-off) fails. Windows count
+    # from 1 like every index a user sees, and the message starts at the show-file line of the take-off.
+    path = tmp_path / "s.toml"
+    text = show_text('''
+        [[formation]]
+        at = 20.0
+        hold = 4.0
+        shape = { kind = "grid", rows = 2, cols = 2, spacing = 4.0, center = [0, 0, 15], plane = "xz" }
+        ''').replace("spacing = 3.0, center = [0, -20, 0]", "spacing = 6.0, center = [0, -20, 0]")\
+        .replace("min_altitude = 2.5", "min_altitude = 2.5\ncontingency_separation = 5.0\ncontingency_delay = 10")
+    path.write_text(text)
+    line = next(k for k, row in enumerate(text.splitlines(), 1) if row.strip().startswith("altitude"))
+    with pytest.raises(ContingencyError) as err:
+        compile_show(parse_show(path))
+    msg = str(err.value)
+    assert msg.startswith(f"{path}:{line}: takeoff.altitude: contingency plan: return window 1 (abort instants "
+                          "0.0-"), msg
+    assert "window 0" not in msg and msg.endswith("(during the take-off (0.00-5.13 s))"), msg
+
+
+def test_a_window_in_a_formation_names_that_formation_at_its_line(tmp_path, monkeypatch):
+    # Where a window's abort instants fall in a formation's hold, the message names it (formation[2],
+    # counted from 1) at the line of its hold; across two parts of the show, both.
+    import choreography.contingency.plan as plan_module
+
+    path = tmp_path / "s.toml"
+    text = show_text('''
+        [[formation]]
+        name = "wide"
+        at = 20.0
+        hold = 6.0
+        shape = { kind = "grid", rows = 2, cols = 2, spacing = 6.0, center = [0, 0, 15], plane = "xz" }
+
+        [[formation]]
+        name = "tight"
+        at = 40.0
+        hold = 6.0
+        shape = { kind = "grid", rows = 2, cols = 2, spacing = 4.0, center = [0, 0, 15], plane = "xz" }
+        ''')
+    path.write_text(text)
+    hold_lines = [k for k, row in enumerate(text.splitlines(), 1) if row.strip().startswith("hold")]
+
+    def refuse(span):
+        def plan(show, options, on_progress=None, trace=None):
+            raise ContingencyError("contingency plan: return window 7 (abort instants ...): drone 2: ...", span)
+        return plan
+
+    monkeypatch.setattr(plan_module, "plan_contingency", refuse((41.0, 44.0)))
+    with pytest.raises(ContingencyError) as err:
+        compile_show(parse_show(path))
+    assert str(err.value).startswith(f"{path}:{hold_lines[1]}: formation[2].hold: contingency plan: return window 7"), \
+        str(err.value)
+    assert str(err.value).endswith("(during the hold of formation[2] 'tight' (40.00-46.00 s))"), str(err.value)
+    monkeypatch.setattr(plan_module, "plan_contingency", refuse((24.0, 30.0)))
+    with pytest.raises(ContingencyError, match=r"^.*formation\[1\]\.hold: .*\(from the hold of formation\[1\] 'wide' "
+                                               r"\(20\.00-26\.00 s\) to the transition to formation\[2\] 'tight'"):
+        compile_show(parse_show(path))
