@@ -54,7 +54,7 @@ from .errors import (ContingencyError, InfeasibleShowError, SeparationError, Sho
 from .formations import closest_pair, shape_points, spacing_advice
 from .motions import MotionError, fountain_min_period, plan_motion
 from .separation import (SEPARATION_TOLERANCE_M, Approach, PhaseCheck, check_lines, check_sampled, check_staggered_lines,
-                         check_static)
+                         check_static, tie_first)
 from .showfile.model import (POLY_ORDER, Encounter, Environment, FormationTiming, Geofence, LightTrack, Limits, Origin,
                              Segments, Show, Trajectory, Validation)
 from .source import TRANSITION_ORDERS, Formation, ShowSource, Transition
@@ -1457,7 +1457,8 @@ def _validate(ctx: _Context, breaks: np.ndarray, coeffs: np.ndarray, seg: Segmen
         if (e.drone_a, e.drone_b) not in seen:
             seen.add((e.drone_a, e.drone_b))
             distinct.append(e)
-    encounters = distinct
+    # Ties named by the lowest pair, as `validate` names them.
+    encounters = tie_first(distinct, lambda e: (e.distance_m, e.drone_a, e.drone_b, e.t_s))
     return Validation(
         passed=not failures,
         min_separation_m=src.safety.min_separation,

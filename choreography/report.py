@@ -51,7 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .separation import SEPARATION_TOLERANCE_M
+from .separation import CLOSEST_TIE_M, SEPARATION_TOLERANCE_M, tie_first
 from .showfile.model import Show, Trajectory
 
 GEOFENCE_RATE_HZ = 10.0
@@ -287,6 +287,7 @@ def _separation(show: Show, times, pos, vel, dt) -> tuple[float, tuple[int, int,
     best = (math.inf, (0, 0, 0.0))
     if n < 2:
         return math.inf, (0, 0, 0.0), series
+    ties: list[tuple[float, int, int, float]] = []                    # (d, a, b, t) near the minimum
     speed = np.linalg.norm(vel, axis=-1) + a_lim * dt / 2           # (T, N) bound over each frame
     candidates: list[tuple[float, int, int, int]] = []                # (frame's lower bound, frame, a, b)
     for k, t in enumerate(times):
@@ -295,8 +296,12 @@ def _separation(show: Show, times, pos, vel, dt) -> tuple[float, tuple[int, int,
         d, idx = tree.query(p, k=2)
         a = int(np.argmin(d[:, 1]))
         series[k] = d[a, 1]
-        if d[a, 1] < best[0]:  # the frame's closest pair, whether or not it needs refining
-            best = (float(d[a, 1]), (min(a, int(idx[a, 1])), max(a, int(idx[a, 1])), float(t)))
+        if d[a, 1] <= best[0] + CLOSEST_TIE_M:  # the frame's closest pairs, whether or not they need refining
+            if d[a, 1] < best[0]:
+                best = (float(d[a, 1]), (min(a, int(idx[a, 1])), max(a, int(idx[a, 1])), float(t)))
+            near = tree.query_pairs(float(d[a, 1]) + CLOSEST_TIE_M, output_type="ndarray")
+            gaps = np.linalg.norm(p[near[:, 0]] - p[near[:, 1]], axis=1)
+            ties += [(float(g), int(x), int(y), float(t)) for (x, y), g in zip(near, gaps)]
         reach = min_sep + speed[k].max() * dt
         pairs = tree.query_pairs(reach, output_type="ndarray")
         if not len(pairs):
@@ -325,8 +330,16 @@ def _separation(show: Show, times, pos, vel, dt) -> tuple[float, tuple[int, int,
         d, tt = _refine(show.trajectories[a], show.trajectories[b], lo, hi, v_rel, min_sep, best[0], tol)
         if d < best[0]:
             best = (d, (a, b, tt))
-    a, b, t = best[1]
-    return best[0], (a + 1, b + 1, t), series
+        if d <= best[0] + CLOSEST_TIE_M:
+            ties.append((d, a, b, tt))
+    # Ties named by the lowest pair (`separation.tie_first`), as the compiler names them: among the pairs
+    # within CLOSEST_TIE_M of the minimum, the lowest, at its own closest.
+    ties.append((best[0], *best[1]))
+    tied = tie_first(ties, lambda e: e)
+    a, b = tied[0][1], tied[0][2]
+    own = min((e for e in tied if e[1] == a and e[2] == b and e[0] <= best[0] + CLOSEST_TIE_M),
+              key=lambda e: (e[0], e[3]))
+    return best[0], (a + 1, b + 1, own[3]), series
 
 
 def _refine(ta: Trajectory, tb: Trajectory, lo: np.ndarray, hi: np.ndarray, v_rel: np.ndarray,

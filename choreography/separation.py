@@ -39,6 +39,28 @@ SEPARATION_TOLERANCE_M = 1e-6
 """A pair counts as too close only below min_separation minus this, m (floating-point rounding of exact gaps)."""
 
 
+CLOSEST_TIE_M = 1e-3
+"""Closest approaches within this of the smallest are a tie, m: the lowest pair among them is the one named
+(`tie_first`), so the compiler and `validate`, computing the same distance by different means, name the same
+pair (a formation at its spacing has many pairs exactly that far apart)."""
+
+
+def tie_first(items, key: Callable) -> list:
+    """Items in order of distance, except that those within `CLOSEST_TIE_M` of the smallest come first in
+    order of their pair, then of their time (the rule every closest-approach figure is named by).
+
+    Args:
+        items: any iterable.
+        key: item -> (distance m, drone a, drone b, time s), a < b.
+    """
+    out = sorted(items, key=lambda x: key(x)[0])
+    if not out:
+        return out
+    top = key(out[0])[0] + CLOSEST_TIE_M
+    n_tied = next((k for k, x in enumerate(out) if key(x)[0] > top), len(out))
+    return sorted(out[:n_tied], key=lambda x: tuple(key(x)[1:])) + out[n_tied:]
+
+
 @dataclass(frozen=True)
 class Approach:
     """A closest approach of one pair in one phase (drone indices from 0)."""
@@ -114,6 +136,7 @@ def check_lines(start: np.ndarray, delta: np.ndarray, min_separation: float,
             bad.append((ii[m], jj[m], d[m], s[m]))
         if len(d) > keep:
             sel = np.argpartition(d, keep)[:keep]
+            sel = np.union1d(sel, np.nonzero(d <= d[sel].min() + CLOSEST_TIE_M)[0])   # and every tie
         else:
             sel = np.arange(len(d))
         best_d.append(d[sel])
@@ -157,6 +180,10 @@ def check_static(positions: np.ndarray, min_separation: float, t_s: float, *, ke
     _, first = np.unique(key, return_index=True)
     order = first[np.lexsort((first, d[first]))]
     lo, hi, dd = np.minimum(a, b)[order], np.maximum(a, b)[order], d[order]
+    if len(dd):                                        # ties first by pair (`tie_first`)
+        n_tied = int(np.searchsorted(dd, dd[0] + CLOSEST_TIE_M, side="right"))
+        tied = np.lexsort((hi[:n_tied], lo[:n_tied]))
+        lo[:n_tied], hi[:n_tied], dd[:n_tied] = lo[:n_tied][tied], hi[:n_tied][tied], dd[:n_tied][tied]
     closest = tuple(Approach(int(x), int(y), t_s, float(z)) for x, y, z in zip(lo[:keep], hi[:keep], dd[:keep]))
     bad = dd < min_separation - SEPARATION_TOLERANCE_M
     violations = tuple(Approach(int(x), int(y), t_s, float(z)) for x, y, z in zip(lo[bad], hi[bad], dd[bad]))
@@ -241,7 +268,12 @@ def _top(iis, jjs, dds, sss, keep, time_at) -> tuple[Approach, ...]:
     j = np.concatenate(jjs)
     d = np.concatenate(dds)
     s = np.concatenate(sss)
-    order = np.argsort(d, kind="stable")[:keep]
+    order = np.argsort(d, kind="stable")
+    if len(order):                                     # ties first by pair (`tie_first`)
+        n_tied = int(np.searchsorted(d[order], d[order[0]] + CLOSEST_TIE_M, side="right"))
+        tied = order[:n_tied]
+        order = np.concatenate([tied[np.lexsort((s[tied], j[tied], i[tied]))], order[n_tied:]])
+    order = order[:keep]
     t = time_at(s[order]) if len(order) else np.zeros(0)
     return tuple(Approach(int(i[k]), int(j[k]), float(tk), float(d[k])) for k, tk in zip(order, t))
 
