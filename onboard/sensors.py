@@ -17,7 +17,8 @@ Everything the autopilot decides is made from these outputs:
   corrections it gives a 3-D fix metres off; multipath jumps add an error the
   receiver does not know of (its EPH stays small: an outlier the filter must
   catch);
-- the backup GPS (uBlox) at 5 Hz: a wandering bias of metres;
+- the backup GPS (uBlox) at 5 Hz: a wandering bias of metres (which the autopilot learns against RTK
+  while RTK holds: `calibrate_backup`);
 - barometer, magnetometer and the battery voltage.
 """
 
@@ -37,6 +38,14 @@ IMU_OK, IMU_SILENT, IMU_STUCK, IMU_BIASED = 0, 1, 2, 3
 BACKUP_HZ = 5.0
 BACKUP_ERROR_FACTOR = 2.0
 """The backup GPS's error bound in `SensorParams.backup_pos_noise`s (see `backup_error_bound_m`)."""
+BACKUP_WHITE_M = 0.3
+"""White noise of a backup-GPS fix per axis, m (on top of its wandering bias)."""
+BACKUP_WALK_M = 0.02
+"""Random-walk step of the backup GPS's bias per fix and axis, m (it wanders by this at each 5 Hz fix)."""
+BACKUP_CAL_TAU_S = 10.0
+"""Time constant of the autopilot's running estimate of the backup GPS's offset while RTK holds, s."""
+BACKUP_CAL_MIN_FIXES = 10
+"""Backup fixes compared with an RTK-held estimate before the offset estimate is used (2 s at 5 Hz)."""
 BLOCK_DRAWS = 256
 """Draws of a sensor's noise made at once (one generator call per block, not per reading)."""
 _EPH_RTK, _EPV_RTK = 0.014, 0.025
@@ -50,12 +59,62 @@ def backup_error_bound_m(params: SensorParams) -> float:
 
     The receiver's error is a bias drawn per axis with standard deviation `backup_pos_noise` / sqrt(2)
     (`backup_pos_noise` horizontally in all), wandering slowly, plus white noise the filter averages out;
-    twice `backup_pos_noise` holds the bias with probability 1 - exp(-4), about 98%.
+    twice `backup_pos_noise` holds the bias with probability 1 - exp(-4), about 98%. That is the raw
+    receiver's bound: the autopilot also learns the bias against RTK while RTK holds (`calibrate_backup`)
+    and, once RTK is lost, flies on fixes decimetres off (`calibrated_backup_var`), so the plan's bound is a
+    margin for a receiver whose bias was never learnt or has walked away since.
 
     Args:
         params: the sensors' parameters.
     """
     return BACKUP_ERROR_FACTOR * params.backup_pos_noise
+
+
+def calibrate_backup(offset: np.ndarray, count: np.ndarray, fix_p: np.ndarray, est_p: np.ndarray,
+                     mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One step of the autopilot's estimate of the backup GPS's offset (its bias) while RTK holds.
+
+    While the estimate rides on RTK (centimetres), each backup fix minus the estimate is the receiver's
+    bias plus its white noise: a running mean over the first fixes, then an exponential average of time
+    constant `BACKUP_CAL_TAU_S`, follows the slowly wandering bias to a few centimetres (the white noise
+    averaged over 2 tau x 5 Hz fixes, the walk over tau). When RTK is lost, the backup fixes minus this
+    offset carry only the white noise and the walk since (`calibrated_backup_var`), not the metres of
+    bias that `backup_error_bound_m` allows for.
+
+    Args:
+        offset: (N, 3) the offset estimate so far, m.
+        count: (N,) fixes it is made of.
+        fix_p: (N, 3) the backup fixes, m (rows outside `mask` are ignored).
+        est_p: (N, 3) the estimate's positions at the fixes, m.
+        mask: (N,) bool: drones with a fix now and an estimate on RTK.
+
+    Returns:
+        (offset, count) updated.
+    """
+    k = count + mask.astype(count.dtype)
+    gain = np.where(mask, np.maximum(1.0 / np.maximum(k, 1), 1.0 / (BACKUP_CAL_TAU_S * BACKUP_HZ)), 0.0)
+    return offset + gain[:, None] * np.where(mask[:, None], fix_p - est_p - offset, 0.0), k
+
+
+def calibrated_backup_var(params: SensorParams, count: np.ndarray, since_s: np.ndarray) -> np.ndarray:
+    """(N,) variance per axis of a backup fix corrected by the offset estimate (`calibrate_backup`), m^2.
+
+    The fix's white noise, the estimate's own error (the white noise averaged over its fixes, the walk
+    over its time constant) and the bias's walk since the last comparison; an estimate of fewer than
+    `BACKUP_CAL_MIN_FIXES` fixes, or one that has walked as far as the bias itself, is worth nothing and
+    the raw receiver's `backup_pos_noise` ** 2 is returned.
+
+    Args:
+        params: the sensors' parameters.
+        count: (N,) fixes the offset estimate is made of.
+        since_s: (N,) time since the last comparison (RTK lost that long ago), s.
+    """
+    fixes = np.maximum(count, 1)
+    n_avg = np.minimum(fixes, 2.0 * BACKUP_CAL_TAU_S * BACKUP_HZ)
+    own = BACKUP_WHITE_M ** 2 / n_avg + BACKUP_WALK_M ** 2 * BACKUP_CAL_TAU_S * BACKUP_HZ / 2
+    var = BACKUP_WHITE_M ** 2 + own + BACKUP_WALK_M ** 2 * np.maximum(since_s, 0.0) * BACKUP_HZ
+    raw = params.backup_pos_noise ** 2
+    return np.where((count >= BACKUP_CAL_MIN_FIXES) & (var < raw), var, raw)
 
 
 class _Draws:
@@ -242,8 +301,9 @@ class SensorSuite:
         if (self._step - 1) % self._backup_every or not self._step:
             return self._nothing
         zeros = np.zeros((n, 3))
-        self.backup_bias += self.rng.normal(0, 0.02, (n, 3))
-        pos = self._ring[(self._step - 1) % len(self._ring), 0] + self.backup_bias + self.rng.normal(0, 0.3, (n, 3))
+        self.backup_bias += self.rng.normal(0, BACKUP_WALK_M, (n, 3))
+        pos = (self._ring[(self._step - 1) % len(self._ring), 0] + self.backup_bias
+               + self.rng.normal(0, BACKUP_WHITE_M, (n, 3)))
         has = self.backup_powered.copy()
         return GpsFix(has, pos, zeros, np.where(has, FIX_3D, FIX_NONE), np.where(has, _EPH_3D, np.inf),
                       np.where(has, _EPV_3D, np.inf))

@@ -64,7 +64,8 @@ from .params import (G, AirframeSpread, AvoidanceParams, BatteryParams, ControlP
 from .preflight import HORIZON_SAMPLES, preflight_check
 from .reference import FleetReference, RouteTable
 from .rpt import invert, rpt_control
-from .sensors import FIX_RTK, IMU_BIASED, IMU_SILENT, IMU_STUCK, SensorSuite
+from .sensors import (FIX_RTK, IMU_BIASED, IMU_SILENT, IMU_STUCK, SensorSuite, calibrate_backup,
+                      calibrated_backup_var)
 from .turbulence import dryden_step, wind_axes
 
 ORIGIN_TOLERANCE_M = 0.5
@@ -247,6 +248,12 @@ class Fleet:
         self.fix_prev_ok = np.zeros(n, dtype=bool)
         self.jump_offset = np.zeros((n, 3))
         """(N, 3) the multipath offset the fix sequence has stepped by and not stepped back from, m."""
+        self.backup_offset = np.zeros((n, 3))
+        """(N, 3) the backup GPS's offset (bias) as learnt against the RTK-held estimate, m (`calibrate_backup`)."""
+        self.backup_cal_n = np.zeros(n, dtype=int)
+        """(N,) backup fixes the offset estimate is made of."""
+        self.backup_cal_at = np.full(n, -np.inf)
+        """(N,) when the offset estimate was last compared with RTK, s."""
         self.start_est = np.zeros((n, 3))
         """(N, 3) estimated position at t1: where the take-off's offset adjustment starts from."""
         self.integral = np.zeros((n, 3))
@@ -761,9 +768,21 @@ class Fleet:
             self.gps_mon.backup_fix(now, backup.has, backup.fix_type)
         self.rtk_ok = self.gps_mon.rtk_ok(now, cfg.control.rtk_max_age_s, cfg.control.rtk_reject_limit)
         self.backup_ok = self.gps_mon.backup_ok(now, cfg.control.backup_max_age_s)
+        # While RTK holds, learn the backup receiver's bias; without RTK, fly on its fixes less that bias
+        # (a drone whose RTK is lost in the formation keeps its place to decimetres, not metres).
+        # Only against an estimate an RTK fix has just corrected (not one coasting while a loss is confirmed).
+        fresh = (now - self.gps_mon.rtk_at <= 1.5 / s.rtk_hz) & (self.gps_mon.rejected == 0)
+        learn = backup.has & self.rtk_ok & fresh & self.kf_valid
+        if learn.any():
+            self.backup_offset, self.backup_cal_n = calibrate_backup(self.backup_offset, self.backup_cal_n,
+                                                                     backup.p, kx[:, 0:3], learn)
+            self.backup_cal_at[learn] = now
         use_backup = backup.has & ~self.rtk_ok & self.kf_valid
         if use_backup.any():
-            kx, kp = kf_update(kx, kp, backup.p, np.arange(3), np.full(3, s.backup_pos_noise ** 2), use_backup)
+            var = calibrated_backup_var(s, self.backup_cal_n, now - self.backup_cal_at)
+            cal = var < s.backup_pos_noise ** 2
+            y = backup.p - np.where(cal[:, None], self.backup_offset, 0.0)
+            kx, kp = kf_update(kx, kp, y, np.arange(3), np.repeat(var[:, None], 3, axis=1), use_backup)
         if self._step % 5 == 0:
             baro = ~self.rtk_ok & ~self.backup_ok & self.kf_valid
             if baro.any():

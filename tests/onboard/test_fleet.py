@@ -564,7 +564,8 @@ def test_the_operators_land_flies_the_landing_route(show):
     assert f.landed_final[0] and f.x[0, 2] == 0.0
 
 
-@pytest.mark.parametrize("scenario", ["fleet link loss in the wall", "link loss, then batteries in the tower"])
+@pytest.mark.parametrize("scenario", ["fleet link loss in the wall", "link loss, then batteries in the tower",
+                                      "rtk loss in the side wall"])
 def test_tight_show_in_4_mps_wind_keeps_three_quarters_of_the_separation(walls_tight, scenario):
     # The check, on a show at exactly min_separation: routes flown on the emulated twin keep more
     # than 3/4 of it; faulted drones end on their pads (return home) or on the ground (safety landing).
@@ -573,19 +574,30 @@ def test_tight_show_in_4_mps_wind_keeps_three_quarters_of_the_separation(walls_t
         faults = [f"{d}:link_loss@25" for d in range(1, n + 1)]
         home = set(range(1, n + 1))
         down = set()
+    elif scenario.startswith("rtk"):
+        # RTK lost in the side wall, 1.5 m from its neighbours, seconds before the drone's departure: it
+        # waits in the formation on the backup GPS less the bias learnt while RTK held (decimetres off,
+        # not the receiver's metres).
+        faults = ["14:rtk_loss@75"]
+        home, down = {14}, set()
+        off_pad = {14: 1.0}            # landed on the backup GPS: the bias walks on for the route's 75 s
     else:
         # One drone's link goes silent in the held wall (it leaves at 26 s); later four drones of the
-        # tower's columns hit a critical battery at the same instant. (An RTK loss here would put the drone
-        # on a backup GPS of metres of error inside a wall 1.5 m apart: no route can help that.)
+        # tower's columns hit a critical battery at the same instant.
         faults = ["5:link_loss@16", "3:battery_critical@99", "9:battery_critical@99", "15:battery_critical@99",
                   "21:battery_critical@99"]
         home, down = {5}, {3, 9, 15, 21}
+    if not scenario.startswith("rtk"):
+        off_pad = {}
     rep = run_batch(walls_tight, list(range(1, n + 1)),
                     FleetConfig(wind_mps=4.0, seed=7, faults=tuple(parse_fault(f) for f in faults)))
     assert rep["min_separation_flown_m"] > 0.75 * walls_tight.min_separation_m, rep["min_separation_pair"]
     for k, v in rep["drones"].items():
         if int(k) in down:
             assert v["final_state"] == "safety_landing" and v["final_position_m"][2] == 0.0, (k, v["events"])
+        elif int(k) in off_pad:
+            miss = np.linalg.norm(np.asarray(v["final_position_m"][:2]) - walls_tight.home[int(k) - 1, :2])
+            assert v["final_state"] == "landed" and miss < off_pad[int(k)], (k, miss, v["events"])
         else:
             assert v["final_state"] == "landed" and v["landed_on_pad"], (k, v["events"])
         if int(k) in home:

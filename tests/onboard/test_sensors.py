@@ -89,3 +89,35 @@ def test_imu_states_silent_stuck_biased():
     assert a[0, 3, 0] == pytest.approx(3.0, abs=0.5) and not np.array_equal(a[0, 3], b[0, 3])
     assert not np.array_equal(a[1], b[1])                       # the secondaries are all alive
     assert np.abs(a[1] - f).max() < 0.5
+
+
+def test_the_backup_offset_learnt_against_rtk_removes_its_bias():
+    # The autopilot compares each backup fix with its RTK-held estimate (here the truth): after 20 s the
+    # offset estimate is within decimetres of the receiver's bias, so the corrected fixes are too, where the
+    # raw ones are off by the bias (metres, up to backup_error_bound_m).
+    from onboard.sensors import (BACKUP_CAL_MIN_FIXES, BACKUP_WHITE_M, backup_error_bound_m, calibrate_backup,
+                                 calibrated_backup_var)
+
+    n = 200
+    s = SensorSuite(n, SensorParams(), np.random.default_rng(5), DT)
+    offset, count = np.zeros((n, 3)), np.zeros(n, dtype=int)
+    p = np.tile([3.0, -4.0, 20.0], (n, 1))
+    for k in range(int(20.0 / DT)):
+        s.advance(k * DT, p, np.zeros((n, 3)))
+        f = s.backup()
+        if f.has.any():
+            offset, count = calibrate_backup(offset, count, f.p, p, f.has)
+    assert (count == 100).all()
+    err = np.linalg.norm((offset - s.backup_bias)[:, :2], axis=1)
+    raw = np.linalg.norm(s.backup_bias[:, :2], axis=1)
+    assert np.percentile(err, 95) < 0.25 < 1.0 < np.percentile(raw, 50)
+    assert raw.max() < 1.5 * backup_error_bound_m(SensorParams())
+    var = calibrated_backup_var(SensorParams(), count, np.zeros(n))
+    assert (var > BACKUP_WHITE_M ** 2).all() and (var < 0.2).all()
+    # Worth nothing before enough fixes, or long after the last comparison: the raw receiver's figure.
+    raw_var = SensorParams().backup_pos_noise ** 2
+    assert calibrated_backup_var(SensorParams(), np.array([BACKUP_CAL_MIN_FIXES - 1]), np.zeros(1))[0] == raw_var
+    assert calibrated_backup_var(SensorParams(), np.array([100]), np.array([3600.0]))[0] == raw_var
+    # Drones without a fix, or masked out, keep their estimate.
+    o2, c2 = calibrate_backup(offset, count, np.zeros((n, 3)), p, np.zeros(n, dtype=bool))
+    assert np.array_equal(o2, offset) and np.array_equal(c2, count)
