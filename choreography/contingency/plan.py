@@ -494,18 +494,46 @@ def _fleet(nominal: Nominal, kind: str, index: int, opened: float, closes: float
 
 def _delay_pairs(failures: list[Failure], picks: np.ndarray, choices, slot: list[int],
                  departures: list[RouteDeparture]) -> bool:
-    """Send a drone of each too-close pair to a later option; whether any moved.
+    """Send a drone of each too-close pair to another option; whether any moved.
 
     A drone on its route that meets one still flying the show leaves no earlier than that one (the show
-    against the show is proven); two on their routes: the one that left first waits.
+    against the show is proven). Two on their routes from different instants: the one that left first
+    waits. Two on their routes from the same instant but on different shapes (a repair shape beside the
+    instant's first one: their glides and legs are timed differently, so the pair keeps no proven spacing)
+    share a shape where one of them can fly the other's, the one on the pick fewer drones fly moving over;
+    failing that, that one waits. Drones on one shape move rigidly out of the formation, so the fleet is
+    best kept on as few shapes as possible.
     """
     moved = False
+    picks = picks.astype(int)                                   # a copy: the caller keeps the round's picks
+    share = np.bincount(picks, minlength=len(departures))
+    done: set[int] = set()
     for f in failures:
         a, b = f.drone, f.other
-        da, db = departures[int(picks[a])].depart_s, departures[int(picks[b])].depart_s
+        if a in done or b in done:
+            continue                                            # switched shape this round already
+        pa, pb = int(picks[a]), int(picks[b])
+        da, db = departures[pa].depart_s, departures[pb].depart_s
         on_route = {a: f.t_s >= da, b: f.t_s >= db}
         if on_route[a] != on_route[b]:
             mover, floor = (a, db) if on_route[a] else (b, da)
+        elif abs(da - db) <= 1e-9 and pa != pb:
+            # The drone on the less shared pick first (then the higher-numbered one).
+            order = sorted((a, b), key=lambda i: (share[int(picks[i])], -i))
+            switched = False
+            for mover, other in (order, order[::-1]):
+                s_same = next((s for s, o in enumerate(choices[mover]) if o.index == int(picks[other])), None)
+                if s_same is not None:
+                    slot[mover] = s_same
+                    share[int(picks[mover])] -= 1
+                    picks[mover] = picks[other]
+                    share[int(picks[other])] += 1
+                    done.add(mover)
+                    moved = switched = True
+                    break
+            if switched:
+                continue
+            mover, floor = order[0], da + 1e-9
         else:
             mover, floor = (a, da + 1e-9) if da <= db else (b, db + 1e-9)
         for s in range(slot[mover] + 1, len(choices[mover])):

@@ -217,3 +217,31 @@ def test_a_window_in_a_formation_names_that_formation_at_its_line(tmp_path, monk
     with pytest.raises(ContingencyError, match=r"^.*formation\[1\]\.hold: .*\(from the hold of formation\[1\] 'wide' "
                                                r"\(20\.00-26\.00 s\) to the transition to formation\[2\] 'tight'"):
         compile_show(parse_show(path))
+
+
+def test_two_drones_leaving_together_on_different_shapes_are_put_on_one():
+    # Drones 1-3 picked the instant's first shape (departure 0), drone 4 a repair shape of the same instant
+    # (departure 1): their routes are timed differently and meet. The drone on the less shared pick flies
+    # the other's shape where it can (drone 4 here), not the lower-numbered one a later instant.
+    from choreography.contingency.plan import _delay_pairs, _Option
+    from choreography.contingency.proof import Failure
+    from choreography.showfile import RouteDeparture
+
+    deps = [RouteDeparture("return", 10.0, 0), RouteDeparture("return", 10.0, 1), RouteDeparture("return", 15.0, 2)]
+    opt = [_Option(k, None) for k in range(3)]
+    picks = np.array([0, 0, 0, 1])
+    meet = [Failure("fleet return", 0, 3, 12.0, 0.1, "to layer")]
+    choices = [[opt[0], opt[2]]] * 3 + [[opt[1], opt[0], opt[2]]]
+    slot = [0, 0, 0, 0]
+    assert _delay_pairs(meet, picks, choices, slot, deps)
+    assert slot == [0, 0, 0, 1] and picks.tolist() == [0, 0, 0, 1]        # drone 4 on departure 0; picks kept
+    # Where neither can fly the other's shape, the one on the less shared pick waits for a later instant.
+    choices = [[opt[0], opt[2]]] * 3 + [[opt[1], opt[2]]]
+    slot = [0, 0, 0, 0]
+    assert _delay_pairs(meet, picks, choices, slot, deps)
+    assert slot == [0, 0, 0, 1]
+    # Departures at different instants: the one that left first waits (as before).
+    deps2 = [RouteDeparture("return", 9.0, 0), *deps[1:]]
+    slot = [0, 0, 0, 0]
+    assert _delay_pairs(meet, picks, [[opt[0], opt[2]]] * 3 + [[opt[1], opt[2]]], slot, deps2)
+    assert slot == [1, 0, 0, 0]
