@@ -41,8 +41,13 @@ def _in_functions(tree: ast.AST, names: set[str] | None):
             yield from ast.walk(node)
 
 
-def mutants(source: str, names: set[str] | None):
-    """Yield (description, mutated source) pairs."""
+def mutants(source: str, names: set[str] | None, want=None):
+    """Yield (description, mutated source) pairs; the source is None for a mutant `want(i)` declines.
+
+    Writing a mutant's source takes a parse and an unparse of the module: for a module of a thousand lines
+    that is a CPU second or more on a loaded machine, so mutants that are not run (`--only`, `--skip`) are
+    described without being written.
+    """
     tree = ast.parse(source)
     sites = []
     for node in _in_functions(tree, names):
@@ -58,27 +63,37 @@ def mutants(source: str, names: set[str] | None):
             sites.append((node, ("unary",)))
         elif isinstance(node, ast.Expr) and isinstance(node.value, ast.Call):
             sites.append((node, ("drop",)))
+    order = [n for n in _in_functions(tree, names)]
     for k, (node, kind) in enumerate(sites):
-        t2 = ast.parse(source)
-        target = [n for n in _in_functions(t2, names)][[n for n in _in_functions(tree, names)].index(node)]
         line = getattr(node, "lineno", 0)
         if kind[0] == "cmp":
-            op = target.ops[kind[1]]
-            target.ops[kind[1]] = _CMP_SWAP[type(op)]()
+            op = node.ops[kind[1]]
             desc = f"line {line}: {type(op).__name__} -> {_CMP_SWAP[type(op)].__name__}"
+        elif kind[0] == "num":
+            v = node.value
+            desc = f"line {line}: {v!r} -> {v + 1 if isinstance(v, int) else v / 2!r}"
+        elif kind[0] == "bool":
+            new = ast.BitOr if isinstance(node.op, ast.BitAnd) else ast.BitAnd
+            desc = f"line {line}: {type(node.op).__name__} -> {new.__name__}"
+        elif kind[0] == "unary":
+            desc = f"line {line}: dropped {type(node.op).__name__}"
+        else:
+            desc = f"line {line}: removed call {ast.unparse(node.value)[:60]}"
+        if want is not None and not want(k):
+            yield desc, None
+            continue
+        t2 = ast.parse(source)
+        target = [n for n in _in_functions(t2, names)][order.index(node)]
+        if kind[0] == "cmp":
+            target.ops[kind[1]] = _CMP_SWAP[type(target.ops[kind[1]])]()
         elif kind[0] == "num":
             v = target.value
             target.value = v + 1 if isinstance(v, int) else v / 2
-            desc = f"line {line}: {v!r} -> {target.value!r}"
         elif kind[0] == "bool":
-            new = ast.BitOr() if isinstance(target.op, ast.BitAnd) else ast.BitAnd()
-            desc = f"line {line}: {type(target.op).__name__} -> {type(new).__name__}"
-            target.op = new
+            target.op = ast.BitOr() if isinstance(target.op, ast.BitAnd) else ast.BitAnd()
         elif kind[0] == "unary":
-            desc = f"line {line}: dropped {type(target.op).__name__}"
             _replace(t2, target, target.operand)
         else:
-            desc = f"line {line}: removed call {ast.unparse(target.value)[:60]}"
             _replace(t2, target, ast.Pass())
         try:
             yield desc, ast.unparse(ast.fix_missing_locations(t2))
@@ -126,14 +141,18 @@ def main() -> int:
     killed, survived = 0, []
     t0 = time.time()
     try:
-        for i, (desc, text) in enumerate(mutants(original, names)):
+        def wanted(i: int) -> bool:
+            return (not args.list and i >= args.skip and (not args.only or i in only)
+                    and not (args.limit and i >= args.skip + args.limit))
+
+        for i, (desc, text) in enumerate(mutants(original, names, wanted)):
             if args.list:
                 print(f"{i:4d} {desc}")
                 continue
-            if i < args.skip or (args.only and i not in only):
-                continue
             if args.limit and i >= args.skip + args.limit:
                 break
+            if text is None:
+                continue
             path.write_text(text)
             try:
                 # No bytecode written: a mutant of the same size written within the same second as the

@@ -286,6 +286,16 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
                     60.0, "the pre-flight checks", procs)
         gs.send_origin_sync()
         origin = max(gs.registry.commands)
+        # The lead to t1 counts from the origin's acknowledgements, not from the command's sending: a loaded
+        # host that takes seconds to answer does not eat into it (the takeoff's round trip is the same).
+        await _wait(signals, lambda: len(gs.registry.commands[origin].acks) == n, 60.0 * max(1.0, n / 16),
+                    "origin sync acknowledgements", procs, missing=lambda: "none from drone(s) " + ", ".join(
+                        str(k) for k in range(1, n + 1) if k not in gs.registry.commands[origin].acks),
+                    repeat=lambda: gs.repeat_unanswered(origin))
+        refused = {k: why for k, (r, why) in gs.registry.commands[origin].acks.items() if r != "accepted"}
+        if refused:
+            raise RehearsalError(f"origin sync refused by drone(s) "
+                                 f"{', '.join(f'{k} ({w})' for k, w in refused.items())}")
         if cfg.start_utc is None:
             t1 = math.ceil((clock.utc() + cfg.start_in_s) / 0.02) * 0.02
         else:
@@ -311,9 +321,20 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
                     procs)
         # Done when every drone, on its own clock past the take-off, reports its motors stopped (a drone
         # whose process lags behind the shared clock, or whose last status is stale, is waited for).
+        flying: list[float] = []
+
+        def _announce() -> None:
+            # Once, on stderr (progress, not the run's result): every drone reports flying the show. What
+            # waits on the fleet being in the air (a test's Ctrl-C) waits for this line, not for a time.
+            if not flying and all(v.status.mode == d.NS_MODE_PATH for v in gs.registry.drones.values()):
+                flying.append(clock.utc())
+                print(f"rehearsal: every drone is flying the show (simulated UTC {flying[0]:.3f})",
+                      file=sys.stderr, flush=True)
+
         await _wait(signals, lambda: all(v.status.utc_ms / 1000.0 > t1 + 1.0 and not v.flags & d.NS_LL_ARMED
                                          for v in gs.registry.drones.values()),
-                    cfg.timeout_s / cfg.speed, "every drone to stop its motors", procs)
+                    cfg.timeout_s / cfg.speed, "every drone to stop its motors", procs, repeat=_announce,
+                    every_s=0.1)
     except _Interrupted as why:
         status = 130
         report_extra["interrupted"] = why.args[0]

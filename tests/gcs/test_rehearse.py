@@ -48,7 +48,7 @@ def _rehearse(source, tmp_path, *extra, start=("--start-in", "4s")):
     report = tmp_path / "rehearsal.json"
     res = subprocess.run([sys.executable, "-m", "choreography.cli", "rehearse", str(source), *start,
                           "--speed", "4", "--headless", "--report", str(report), *LAG, *extra],
-                         capture_output=True, text=True, timeout=400, cwd=ROOT)
+                         capture_output=True, text=True, timeout=1800, cwd=ROOT)   # a hung run only
     assert report.exists(), res.stdout + res.stderr
     return res, json.loads(report.read_text())
 
@@ -137,19 +137,21 @@ def test_ctrl_c_lands_every_drone_where_it_is_and_stops_cleanly(short_source, tm
                           "--speed", "4", "--headless", "--report", str(report), *LAG], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, cwd=ROOT, start_new_session=True)
     try:
+        # Signalled when the rehearsal says every drone is flying the show (its progress line on stderr),
+        # however long a loaded machine took to get there: no sleep to guess it.
         lines = []
-        while not any("take-off at simulated UTC" in ln for ln in lines):
-            line = p.stdout.readline()
-            assert line, "".join(lines) + p.stderr.read()
+        while not any("every drone is flying the show" in ln for ln in lines):
+            line = p.stderr.readline()
+            assert line, "".join(lines) + p.stdout.read()
             lines.append(line)
-        time.sleep((4.0 + 6.0) / 4)                   # 6 s (simulated) after take-off: everyone airborne
         os.killpg(p.pid, signal.SIGINT)
-        out, err = p.communicate(timeout=300)
+        out, err = p.communicate(timeout=1800)                    # a hung run only
     finally:
         if p.poll() is None:
             p.kill()
     assert p.returncode == 130, out + err
-    assert "interrupted: landing every drone" in out and "Traceback" not in err
+    assert "take-off at simulated UTC" in out and "interrupted: landing every drone" in out
+    assert "Traceback" not in err
     rep = json.loads(report.read_text())
     assert rep["interrupted"] == "SIGINT" and rep["failures"] == ["interrupted (SIGINT)"]   # all landed
     for k, v in rep["drones"].items():
@@ -163,8 +165,9 @@ def test_ctrl_c_lands_every_drone_where_it_is_and_stops_cleanly(short_source, tm
 def test_bad_source_exits_2(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[show\n")
+    # The timeout only ends a hung run: a loaded machine's slow start is no failure.
     res = subprocess.run([sys.executable, "-m", "choreography.cli", "rehearse", str(bad), "--headless"],
-                         capture_output=True, text=True, timeout=60, cwd=ROOT)
+                         capture_output=True, text=True, timeout=900, cwd=ROOT)
     assert res.returncode == 2 and "not valid TOML" in res.stderr and "Traceback" not in res.stderr
 
 
@@ -193,17 +196,11 @@ from = 5
 """
 
 
-def test_link_faults_from_a_file_and_a_utc_start_time(short_source, tmp_path):
+def test_link_faults_from_a_file(short_source, tmp_path):
     faults = tmp_path / "faults.toml"
     faults.write_text(FAULTS)
-    # Simulated UTC equals UTC at launch and runs 4x: 100 s is 25 s of wall time for four drone processes to
-    # start, be heard and pass their checks on a loaded machine (40 s, 10 s of wall time, was not always enough).
-    target = math.floor(time.time()) + 100
-    hhmmss = time.strftime("%H:%M:%S", time.gmtime(target))
-    res, rep = _rehearse(short_source, tmp_path, "--faults", str(faults), "--link-fault", "loss:percent=5",
-                         start=("--start-at", hhmmss))
+    res, rep = _rehearse(short_source, tmp_path, "--faults", str(faults), "--link-fault", "loss:percent=5")
     assert res.returncode == 0, res.stdout + res.stderr
-    assert abs(rep["t1_utc"] - target) < 0.02              # t1 on the 20 ms grid at the asked instant
     d = rep["drones"]
     assert all(v["final_state"] == "landed" and v["landed_on_pad"] for v in d.values())
     assert any("secondary IMU took over" in e["cause"] for e in d["4"]["events"])
@@ -222,6 +219,42 @@ def test_link_faults_from_a_file_and_a_utc_start_time(short_source, tmp_path):
         assert {"bad_tag", "unknown_sender", "wrong_key", "oversized"} <= set(link["rejected"])
     assert rep["min_separation_flown_m"] > 1.5 - 0.3
     assert "air, radio 2: dropped" in res.stdout
+
+
+def test_a_utc_start_time_puts_t1_at_that_instant(short_source, tmp_path):
+    # Simulated UTC equals UTC at launch and runs 4x. How long the processes take to start is the
+    # machine's load, not the feature: when the rehearsal says the time came before the fleet was ready
+    # (its own message, exit 2), the run is repeated with four times the lead. Once t1 is announced the
+    # test has what it checks and lands the fleet (Ctrl-C) instead of flying the show.
+    report = tmp_path / "rehearsal.json"
+    lead = 100
+    for _ in range(4):
+        target = math.floor(time.time()) + lead
+        hhmmss = time.strftime("%H:%M:%S", time.gmtime(target))
+        p = subprocess.Popen([sys.executable, "-m", "choreography.cli", "rehearse", str(short_source), "--start-at",
+                              hhmmss, "--speed", "4", "--headless", "--report", str(report), *LAG],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, start_new_session=True)
+        try:
+            out = []
+            while not any("take-off at simulated UTC" in ln for ln in out):
+                line = p.stdout.readline()
+                if not line:
+                    break
+                out.append(line)
+            if out and "take-off at simulated UTC" in out[-1]:
+                os.killpg(p.pid, signal.SIGINT)
+            rest, err = p.communicate(timeout=1800)                  # a hung run only
+        finally:
+            if p.poll() is None:
+                p.kill()
+        if p.returncode == 2 and any(w in err for w in ("in the past", "less than 5 s from now", "was ready only")):
+            lead *= 4
+            continue
+        break
+    assert p.returncode in (0, 130), "".join(out) + rest + err
+    rep = json.loads(report.read_text())
+    assert abs(rep["t1_utc"] - target) < 0.02              # t1 on the 20 ms grid at the asked instant
+    assert f"take-off at simulated UTC {rep['t1_utc']:.3f}" in out[-1]
 
 
 def test_faults_file_errors_name_the_file_and_the_entry(tmp_path):
@@ -263,6 +296,6 @@ def test_bad_fault_flags_exit_2_before_anything_starts(short_source):
     for flag in (["--fault", "3:gps_lost@10"], ["--link-fault", "loss:percent=150"],
                  ["--link-fault", "radio_down:radio=3"], ["--wind", "-4"]):
         res = subprocess.run([sys.executable, "-m", "choreography.cli", "rehearse", str(short_source), "--headless",
-                              *flag], capture_output=True, text=True, timeout=120, cwd=ROOT)
+                              *flag], capture_output=True, text=True, timeout=900, cwd=ROOT)
         assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
         assert len(res.stderr.strip().splitlines()) == 1

@@ -412,6 +412,43 @@ def test_each_cause_alone_in_a_healthy_fleet(matrix_show, drone):
     for e, (_, _, lo, hi) in zip(got, expected):
         assert lo - 1e-6 <= e["t"] - t_fault <= hi + 1e-6, (e, lo, hi)
     assert not any(e["mode"] in PRECAUTIONS for e in f.events[1])      # the healthy one flies on
+    # The status word the ground sees names the cause on the faulted drone, and only there (the
+    # detection feeds the flags, not only the precaution).
+    from link import _dialect as dl
+
+    flags = f.status_flags()
+    for name in STATUS_BITS.get(spec, ()):
+        bit = getattr(dl, "NS_LL_" + name)
+        assert flags[0] & bit and not flags[1] & bit, (name, flags)
+    assert flags[0] & dl.NS_LL_FAILSAFE and not flags[1] & dl.NS_LL_FAILSAFE
+
+
+
+@pytest.mark.parametrize("drone", [2, 10, 15])
+def test_a_one_drone_fleet_catches_its_own_fault(matrix_show, drone):
+    # The checks run only when some drone of the fleet has an alarm: a drone alone whose only alarm is
+    # its RTK or its high-level autopilot must raise it itself (with a healthy drone beside it, that
+    # one's state could mask a missing or inverted term of the alarm).
+    spec, _, expected = MATRIX[drone]
+    t_fault = T_FAULT[drone]
+    t1 = 1000.0
+    f = Fleet(matrix_show, [drone], FleetConfig(wind_mps=2.0, seed=5, faults=(parse_fault(f"{drone}:{spec}@{t_fault:g}"),)),
+              t1, t1 + matrix_show.segments.takeoff_end_s)
+    while f.show_time_of(f.t) < t_fault + expected[-1][3] + 0.1:
+        f.step()
+    got = [e for e in f.events[0] if e["mode"] in PRECAUTIONS]
+    assert [(e["mode"], e["cause"]) for e in got] == [(m, c) for m, c, _, _ in expected], f.events[0]
+    lo, hi = expected[0][2:]
+    assert lo - 1e-6 <= got[0]["t"] - t_fault <= hi + 1e-6
+
+
+# The status-word bits each row's cause sets on its drone (paper 7.2.5(4)).
+STATUS_BITS = {
+    "gps_loss": ("GPS_BAD", "RTK_LOST"), "rtk_loss": ("RTK_LOST",), "rtk_jump": ("RTK_LOST",),
+    "imu_both_fail": ("IMU1_BAD", "IMU2_BAD"), "battery_low": ("BATTERY_LOW",),
+    "battery_critical": ("BATTERY_LOW", "BATTERY_CRITICAL"), "link_loss": ("GCS_LOST",), "rc_loss": ("RC_LOST",),
+    "highlevel_crash": ("HIGHLEVEL_FAULT",), "hl_sensor_stuck": ("HIGHLEVEL_FAULT",),
+}
 
 
 def test_a_drone_that_cannot_follow_its_path_lands(matrix_show):

@@ -107,3 +107,19 @@ def test_outside_each_side_and_the_ceiling_exactly(axis):
     assert outside(p, box).tolist() == [False, True, False, False]
     p[3, axis] = -np.nextafter(edge, np.inf) if axis < 2 else -1.0
     assert outside(p[3:], box).tolist() == [axis < 2]        # below the ground is not a geofence breach
+
+
+def test_the_fence_holds_on_the_backup_gps_and_waits_for_a_fix_without_any(tight_show):
+    # Drone 3 has lost RTK (home on the backup GPS) when a gust blows it out: the backup's fix still
+    # places it, so the fence counts (a cause of another root within 5 s: terminated). Drone 4 has lost
+    # every GPS (descending on the spot) when it is blown out: its IMU-only estimate leaves the box too,
+    # but without a fix the fence does not act on it (7.3.1 needs a position; the descent goes on).
+    gf = tight_show.geofence
+    f, trace = _fly(tight_show, ["3:rtk_loss@19", "3:gust=[32,0,0]@20", "4:gps_loss@19", "4:gust=[32,0,0]@22"],
+                    26.0)
+    three = [e for e in f.events[2] if "geofence" in e["cause"]]
+    assert three and MODES[f.mode[2]] == "terminated", f.events[2]
+    assert any(e["cause"] == "RTK lost: backup GPS took over" for e in f.events[2])
+    assert _first_outside(trace, 3, gf.hard_m) > 22.0                 # the estimate left the box
+    assert not any("geofence" in e["cause"] for e in f.events[3]), f.events[3]
+    assert MODES[f.mode[3]] == "safety_descending", f.events[3]
