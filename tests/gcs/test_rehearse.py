@@ -212,7 +212,8 @@ def test_link_faults_from_a_file(short_source, tmp_path):
     assert radio1["lost"] > 0.05 * radio1["sent"]
     for link, air in zip(rep["link"], rep["air"]):
         forged = sum(air["forged"].values())
-        assert forged > 300 and set(air["forged"]) == {"random", "bit_flip", "replay", "moved_counter",
+        # 20 Hz from show time 5 s to the landing: over 100 of each radio's forgeries, all eight kinds.
+        assert forged > 100 and set(air["forged"]) == {"random", "bit_flip", "replay", "moved_counter",
                                                        "unknown_sender", "wrong_key", "oversized", "forged_handshake"}
         caught = sum(link["rejected"].values()) + sum(link["downlink"]["rejected"].values())
         assert caught >= 0.8 * forged      # replays of copies first taken on the other radio count as duplicates
