@@ -1,24 +1,30 @@
 #!/usr/bin/env python3
 """Ground-station benchmark: one dashboard update at 32, 254 and 1000 drones; latency; the page in Chromium.
 
-    python bench/gcs.py [--sizes 32,254,1000] [--baseline REV] [--no-page] [--cache DIR]
+    python bench/gcs.py [--sizes 32,254,1000] [--baseline REV] [--previous REV] [--no-page] [--cache DIR]
+                        [--show N=FILE]
 
 1. Server-side cost of one full dashboard update (N statuses taken in, then
    the redraw: health, alarms, board payload, commands, the selected drone,
-   the batched fleet scene) with N drones, median of 20 in this thread's CPU
-   time (and wall time, mostly waiting on a loaded machine), side by side with
-   the dashboard as it was at git revision REV (default: before issue 16),
-   loaded from git into this process; and the fleet scene as one batched
-   node against the naive one node per drone. No browser is connected: this
-   is the server's share.
+   the batched fleet scene) with N drones, in this thread's CPU time (and
+   wall time, mostly waiting on a loaded machine): the mean of 50 updates, so
+   that what is refreshed at 1-2 Hz counts where it falls. Side by side with
+   the dashboard as it was at git revisions --previous (default: before the
+   update was vectorised and throttled) and --baseline (default: before
+   issue 16), each loaded from git into this process; and the fleet scene as
+   one batched node against the naive one node per drone. No browser is
+   connected: this is the server's share. --show N=FILE flies a compiled
+   show of N drones of one's own (a generated one that does not compile).
 2. 32 drones sending status at 10 Hz over loopback sockets to a running
    ground station: the time from a status being sent to the redraw that puts
    it in the scene (median and 95th percentile).
 3. The page with 1000 drones (a scripted fleet at 10 Hz) in headless
-   Chromium at 1280x800, today's dashboard and the baseline's: the main
-   thread's long tasks (over 50 ms) and frame gaps over 10 s, and for
-   today's the time from a click on a table row to the selection reaching
-   the server.
+   Chromium at 1280x800, today's dashboard and --previous's (and with
+   --page-baseline the one before issue 16): the main
+   thread's long tasks (over 50 ms) and frame gaps over 10 s while the
+   updates stream, and for today's the time from a click on a table row to
+   the row marked and to the drone's details shown (after the server heard
+   of it and redrew).
 """
 
 from __future__ import annotations
@@ -80,22 +86,30 @@ def _hash(show) -> list[int]:
 
 BASELINE = "a156263"
 """The main revision before issue 16 (the dashboard the issue measured)."""
+PREVIOUS = "6c0feb4"
+"""The main revision before the update was vectorised, batched and throttled (2.4 ms at 32 drones)."""
 
 
 def load_baseline(rev: str):
-    """The `gcs` package at git revision `rev`, imported as `gcs_before` (None when git cannot give it)."""
+    """The `gcs` package at git revision `rev`, imported as `gcs_<rev>` (None when git cannot give it)."""
     import importlib
     import subprocess
 
-    tmp = Path(tempfile.mkdtemp(prefix="gcs-before-")) / "gcs_before"
-    tmp.mkdir()
-    for name in ("__init__.py", "app.py", "fleet.py"):
-        res = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:gcs/{name}"], capture_output=True, text=True)
+    alias = "gcs_" + "".join(c if c.isalnum() else "_" for c in rev)
+    names = subprocess.run(["git", "-C", str(ROOT), "ls-tree", "-r", "--name-only", rev, "gcs/"],
+                           capture_output=True, text=True)
+    if names.returncode != 0 or not names.stdout.strip():
+        return None
+    tmp = Path(tempfile.mkdtemp(prefix="gcs-before-"))
+    for name in names.stdout.split():
+        res = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:{name}"], capture_output=True)
         if res.returncode != 0:
             return None
-        (tmp / name).write_text(res.stdout)
-    sys.path.insert(0, str(tmp.parent))
-    return importlib.import_module("gcs_before.app")
+        dest = tmp / alias / Path(name).relative_to("gcs")
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        dest.write_bytes(res.stdout)
+    sys.path.insert(0, str(tmp))
+    return importlib.import_module(f"{alias}.app")
 
 
 def _flying(show, rng, t_show: float = 40.0) -> np.ndarray:
@@ -126,9 +140,13 @@ def _schedule(gs, mod=None) -> None:
         gs.schedule = mod.Schedule(t1, t2)
 
 
-def _timed(gs, n: int, rng, repeats: int = 20, flags: int = 0) -> tuple[float, float, float]:
-    """(median ms of ingest + redraw, median ms of the redraw alone, median ms of this thread's CPU for both)
-    over `repeats` updates."""
+def _timed(gs, n: int, rng, repeats: int = 50, flags: int = 0) -> tuple[float, float, float, float]:
+    """(mean ms of ingest + redraw, mean ms of the redraw alone, mean ms of this thread's CPU for both, median
+    ms of that CPU) over `repeats` updates.
+
+    The mean is the headline: what is refreshed at 1-2 Hz (the selected drone's numbers, plots, radios)
+    costs on one update in five or ten, and a median would leave it out.
+    """
     full, redraw, cpu = [], [], []
     h = _hash(gs.show)
     for r in range(repeats):
@@ -144,7 +162,8 @@ def _timed(gs, n: int, rng, repeats: int = 20, flags: int = 0) -> tuple[float, f
         full.append(t2 - t0)
         redraw.append(t2 - t1)
         cpu.append(c2 - c0)
-    return float(np.median(full)) * 1e3, float(np.median(redraw)) * 1e3, float(np.median(cpu)) * 1e3
+    return (float(np.mean(full)) * 1e3, float(np.mean(redraw)) * 1e3, float(np.mean(cpu)) * 1e3,
+            float(np.median(cpu)) * 1e3)
 
 
 def _ack_half(gs, n: int) -> None:
@@ -155,22 +174,30 @@ def _ack_half(gs, n: int) -> None:
                                                                d.NS_RESULT_ACCEPTED, b""))
 
 
-def update_cost(n: int, show, before) -> None:
+def update_cost(n: int, show, others) -> None:
+    """One line per fleet size: today's update (and with every drone in alarm), then `others`' (label,
+    module) updates side by side, and the fleet scene batched against one node per drone."""
     async def main():
-        gs = GroundStation(show, MASTER, SystemClock(), [("127.0.0.1", 0)], http_port=_port())
-        await gs.start()
         rng = np.random.default_rng(0)
-        _schedule(gs)
-        pos = _flying(show, rng, _show_time(gs))
+        pos = _flying(show, rng, 40.0)
         h = _hash(show)
-        for k in range(1, n + 1):
-            gs.registry.on_status(k, _status(k, time.time(), pos[k - 1], h))
-        gs.h_drone.h_select.value = "1"                   # a selected drone: its details and plots are drawn
-        _ack_half(gs, n)
-        gs.redraw()
-        ours, ours_redraw, ours_cpu = _timed(gs, n, rng)
-        alarm, _, alarm_cpu = _timed(gs, n, rng, flags=d.NS_LL_RTK_LOST)     # every drone warns: N alarms
-        _timed(gs, n, rng, repeats=3)                                       # and the alarms clear
+
+        async def started(cls, mod=None):
+            gs = cls(show, MASTER, SystemClock(), [("127.0.0.1", 0)], http_port=_port())
+            await gs.start()
+            _schedule(gs, mod)
+            for k in range(1, n + 1):
+                gs.registry.on_status(k, _status(k, time.time(), pos[k - 1], h))
+            if mod is None:                                  # not the dashboard before issue 16:
+                gs.h_drone.h_select.value = "1"              # a selected drone: its details and plots are drawn
+                _ack_half(gs, n)
+            gs.redraw()
+            return gs
+
+        gs = await started(GroundStation)
+        ours, ours_redraw, ours_cpu, ours_med = _timed(gs, n, rng)
+        alarm, _, alarm_cpu, _ = _timed(gs, n, rng, flags=d.NS_LL_RTK_LOST)     # every drone warns: N alarms
+        _timed(gs, n, rng, repeats=3)                                          # and the alarms clear
         # Naive scene: one node per drone, each moved on every update.
         nodes = [gs.server.scene.add_icosphere(f"naive/{k}", radius=0.3, position=(0.0, 0.0, 0.0))
                  for k in range(n)]
@@ -190,23 +217,18 @@ def update_cost(n: int, show, before) -> None:
         batched = (time.perf_counter() - t0) / 20
         gs.close()
         old = ""
-        if before is not None:
-            og = before.GroundStation(show, MASTER, SystemClock(), [("127.0.0.1", 0)], http_port=_port())
-            await og.start()
-            _schedule(og, before)
-            for k in range(1, n + 1):
-                og.registry.on_status(k, _status(k, time.time(), pos[k - 1], h))
-            og.redraw()
-            then, then_redraw, then_cpu = _timed(og, n, rng)
+        for label, mod in others:
+            og = await started(mod.GroundStation, mod if hasattr(mod, "Schedule") else None)
+            then, then_redraw, then_cpu, then_med = _timed(og, n, rng)
             og.close()
-            old = (f"; before: {then_cpu:.1f} ms CPU ({then:.1f} ms wall, {then_redraw:.1f} ms redraw), "
-                   f"{then_cpu / ours_cpu:.1f}x ours")
+            old += (f"; {label}: {then_cpu:.1f} ms CPU (median {then_med:.1f}; wall {then:.1f} ms, "
+                    f"{then_redraw:.1f} ms redraw), {then_cpu / ours_cpu:.1f}x ours")
         # The headline figure is this thread's CPU time: on a loaded machine the wall time is mostly waiting.
-        print(f"{n} drones: one full dashboard update {ours_cpu:.1f} ms (CPU; wall {ours:.1f} ms, {ours_redraw:.1f} ms "
-              f"redraw, {ours - ours_redraw:.1f} ms taking in {n} statuses){old}; every drone in alarm "
-              f"{alarm_cpu:.1f} ms CPU (wall {alarm:.1f} ms); fleet scene alone {batched * 1e3:.2f} ms as one batched "
-              f"node vs {naive * 1e3:.1f} ms as {n} nodes ({naive / batched:.0f}x); load average "
-              f"{os.getloadavg()[0]:.1f}", flush=True)
+        print(f"{n} drones: one full dashboard update {ours_cpu:.1f} ms (CPU, mean of 50; median {ours_med:.1f}; "
+              f"wall {ours:.1f} ms, {ours_redraw:.1f} ms redraw, {ours - ours_redraw:.1f} ms taking in {n} statuses)"
+              f"{old}; every drone in alarm {alarm_cpu:.1f} ms CPU (wall {alarm:.1f} ms); fleet scene alone "
+              f"{batched * 1e3:.2f} ms as one batched node vs {naive * 1e3:.1f} ms as {n} nodes "
+              f"({naive / batched:.0f}x); load average {os.getloadavg()[0]:.1f}", flush=True)
 
     asyncio.run(main())
 
@@ -262,8 +284,31 @@ PAGE_JS = """() => new Promise(done => {
 })"""
 
 
-def page(show, before) -> None:
-    """The page with 1000 drones in Chromium: long tasks, frame gaps, row click to the server."""
+CLICK_JS = """n => new Promise(done => {
+    // Click the table row of drone n; time (page clock) until the row is marked selected and until the
+    // drone panel shows that drone's details (the server's next update after it heard of the click).
+    const row = document.querySelector('.ns-row[data-drone="' + n + '"]');
+    const t0 = performance.now();
+    row.click();
+    let marked = null;
+    const shown = () => Array.from(document.querySelectorAll("b")).some(b => b.textContent === "drone " + n);
+    (function poll() {
+        const t = performance.now() - t0;
+        if (marked === null && document.querySelector('.ns-row.sel[data-drone="' + n + '"]')) marked = t;
+        if (shown()) done({row: marked, details: t});
+        else if (t > 10000) done({row: marked, details: null});
+        else setTimeout(poll, 2);
+    })();
+})"""
+
+
+def page(show, variants) -> None:
+    """The page with 1000 drones in Chromium: long tasks, frame gaps, a row's click to the drone's details.
+
+    Args:
+        show: the compiled show.
+        variants: (label, app module or None for today's, whether it is the dashboard before issue 16).
+    """
     import threading
 
     from playwright.sync_api import sync_playwright
@@ -273,15 +318,14 @@ def page(show, before) -> None:
     plan = FleetPlan(show)
     args = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
             "--disable-sync", "--no-first-run", "--disable-quic"]
-    for label, mod in (("today", None), ("before", before)):
-        if label == "before" and mod is None:
-            continue
+    for label, app, old in variants:
+        mod = app if old else None
         port = _port()
         state: dict = {}
         done = threading.Event()
 
         async def serve():
-            cls = GroundStation if mod is None else mod.GroundStation
+            cls = GroundStation if app is None else app.GroundStation
             gs = cls(show, MASTER, SystemClock(), [("127.0.0.1", 0)], http_port=port)
             await gs.start()
             _schedule(gs, mod)
@@ -307,25 +351,30 @@ def page(show, before) -> None:
             pg.goto(f"http://127.0.0.1:{port}")
             pg.wait_for_timeout(5000)
             r = pg.evaluate(PAGE_JS)
-            clicks = []
-            if mod is None:
+            clicks, shown = [], []
+            if not old:
                 gs = state["gs"]
                 for k in range(10):
                     row = pg.locator(".ns-row").nth(k)
                     n = int(row.get_attribute("data-drone"))
                     t0 = time.perf_counter()
-                    row.click()
-                    while gs.selected() != n:
-                        time.sleep(0.002)
-                    clicks.append(time.perf_counter() - t0)
+                    got = pg.evaluate(CLICK_JS, n)                   # clicks, then waits for the panel
+                    clicks.append(time.perf_counter() - t0 if gs.selected() == n else float("nan"))
+                    shown.append(got)
             b.close()
         done.set()
         th.join(timeout=30)
         gaps = np.array(r["gaps"][1:]) if len(r["gaps"]) > 1 else np.zeros(1)
-        extra = (f"; a table row's click reaches the server in {np.median(clicks) * 1e3:.0f} ms median "
-                 f"(max {max(clicks) * 1e3:.0f})" if clicks else "")
+        extra = ""
+        if shown:
+            rows = np.array([g["row"] if g["row"] is not None else np.nan for g in shown])
+            panel = np.array([g["details"] if g["details"] is not None else np.nan for g in shown])
+            extra = (f"; a click on a table row: the row marked in {np.nanmedian(rows):.0f} ms median, the drone's "
+                     f"details shown in {np.nanmedian(panel):.0f} ms median (max {np.nanmax(panel):.0f}, "
+                     f"{int(np.isnan(panel).sum())} of {len(panel)} not within 10 s), the server told in "
+                     f"{np.nanmedian(clicks) * 1e3:.0f} ms (by the time the page showed it)")
         print(f"page, {show.n_drones} drones, {label}: {len(r['long'])} long tasks in 10 s (longest "
-              f"{max(r['long'], default=0):.0f} ms, {sum(r['long']) / 100:.0f}% of the time), frame gap median "
+              f"{max(r['long'], default=0):.0f} ms, {sum(r['long']) / 100:.0f}% of the time), {len(r['gaps']) / 10:.0f} frames/s, frame gap median "
               f"{np.median(gaps):.0f} ms, 95th percentile {np.percentile(gaps, 95):.0f} ms{extra}", flush=True)
 
 
@@ -353,21 +402,54 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", default="32,254,1000")
     parser.add_argument("--baseline", default=BASELINE, help="git revision of the dashboard to compare with")
+    parser.add_argument("--previous", default=PREVIOUS,
+                        help="a second git revision to compare with ('' for none)")
     parser.add_argument("--no-page", action="store_true", help="skip the Chromium page measurement")
+    parser.add_argument("--page-baseline", action="store_true",
+                        help="measure the page of the dashboard before issue 16 too (its frames take seconds)")
     parser.add_argument("--cache", type=Path, default=None,
                         help="keep the compiled shows here (g<N>-<source hash>.nshow) and reuse them")
+    parser.add_argument("--show", action="append", default=[], metavar="N=FILE",
+                        help="use this compiled show for the fleet of N drones instead of generating one")
     args = parser.parse_args()
+    from choreography.showfile import read_show
+
+    given = {}
+    for item in args.show:
+        n, _, path = item.partition("=")
+        if not n.isdigit() or not path:
+            print(f"--show {item}: expected N=FILE (a compiled .nshow of N drones)", file=sys.stderr)
+            return 2
+        given[int(n)] = Path(path)
     before = load_baseline(args.baseline)
     if before is None:
         print(f"baseline {args.baseline} not available from git: today's figures only")
+    others = [(f"before issue 16 ({args.baseline})", before)] if before is not None else []
+    revs = [args.baseline] if before is not None else []
+    if args.previous:
+        prev = load_baseline(args.previous)
+        if prev is None:
+            print(f"revision {args.previous} not available from git")
+        else:
+            others.insert(0, (f"previous ({args.previous})", prev))
+            revs.insert(0, args.previous)
     with tempfile.TemporaryDirectory() as tmp:
         for n in (int(x) for x in args.sizes.split(",")):
-            show = _compiled(n, Path(tmp), args.cache)
-            update_cost(n, show, before)
+            if n in given:
+                show = read_show(given[n])
+                if show.n_drones != n:
+                    print(f"--show {n}={given[n]}: the show has {show.n_drones} drones", file=sys.stderr)
+                    return 2
+                print(f"{n} drones: show {given[n].name} ({show.name!r})", flush=True)
+            else:
+                show = _compiled(n, Path(tmp), args.cache)
+            update_cost(n, show, others)
             if n == 32:
                 latency(show)
             if n == 1000 and not args.no_page:
-                page(show, before)
+                page(show, [("today", None, False)] + [(label.split(" (")[0] + f" ({rev})", mod, rev == args.baseline)
+                                                      for (label, mod), rev in zip(others, revs)
+                                                      if rev != args.baseline or args.page_baseline])
     return 0
 
 

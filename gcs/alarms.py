@@ -195,16 +195,21 @@ def _upper(n: int) -> tuple[np.ndarray, np.ndarray]:
     return np.triu_indices(n, 1)
 
 
-def nearest_and_close_pairs(p: np.ndarray, r_m: float) -> tuple[list[tuple[int, int, float]], tuple | None]:
-    """Every pair of points closer than r_m, and the closest pair, from one k-d tree.
+def nearest_and_close_pairs(p: np.ndarray, r_m: float,
+                            nearest: bool = True) -> tuple[list[tuple[int, int, float]], tuple | None]:
+    """Every pair of points closer than r_m, and the closest pair.
 
     Args:
         p: (M, 3) float64 positions, m.
         r_m: distance, m.
+        nearest: find the closest pair whatever its distance. When False (beyond BRUTE_FORCE_MAX
+            points, where the k-d tree's nearest-neighbour query costs twice its pair search), the
+            closest pair is given only when some pair is closer than r_m (it is then the closest of
+            those), else None.
 
     Returns:
         ((i, j, distance m) with i < j, indices into p, closest first; the closest pair (i, j, distance m),
-        None for fewer than two points).
+        None for fewer than two points, or as `nearest` says).
     """
     if len(p) < 2:
         return [], None
@@ -214,27 +219,30 @@ def nearest_and_close_pairs(p: np.ndarray, r_m: float) -> tuple[list[tuple[int, 
         diff = p[iu[0]] - p[iu[1]]
         flat = np.sqrt(np.einsum("ij,ij->i", diff, diff))
         k = int(np.argmin(flat))
-        nearest = (int(iu[0][k]), int(iu[1][k]), float(flat[k]))
-        if nearest[2] >= r_m:
-            return [], nearest
+        closest = (int(iu[0][k]), int(iu[1][k]), float(flat[k]))
+        if closest[2] >= r_m:
+            return [], closest
         close = np.nonzero(flat < r_m)[0]
         close = close[np.argsort(flat[close], kind="stable")]
-        return [(int(iu[0][c]), int(iu[1][c]), float(flat[c])) for c in close], nearest
+        return [(int(iu[0][c]), int(iu[1][c]), float(flat[c])) for c in close], closest
     from scipy.spatial import cKDTree
 
     tree = cKDTree(p, balanced_tree=False, compact_nodes=False)       # quicker to build, as quick to query
-    dd, ii = tree.query(p, k=2)
-    k = int(np.argmin(dd[:, 1]))
-    other = int(ii[k, 1]) if int(ii[k, 1]) != k else int(ii[k, 0])       # two points in one place
-    nearest = (min(k, other), max(k, other), float(dd[k, 1]))
-    if nearest[2] >= r_m:
-        return [], nearest                                   # the usual case: no pair to list
+    closest = None
+    if nearest:
+        dd, ii = tree.query(p, k=2)
+        k = int(np.argmin(dd[:, 1]))
+        other = int(ii[k, 1]) if int(ii[k, 1]) != k else int(ii[k, 0])       # two points in one place
+        closest = (min(k, other), max(k, other), float(dd[k, 1]))
+        if closest[2] >= r_m:
+            return [], closest                                   # the usual case: no pair to list
     pairs = tree.query_pairs(r_m, output_type="ndarray")
     if len(pairs) == 0:
-        return [], nearest
+        return [], closest
     dist = np.linalg.norm(p[pairs[:, 0]] - p[pairs[:, 1]], axis=1)
     order = np.argsort(dist)
-    return [(int(pairs[k, 0]), int(pairs[k, 1]), float(dist[k])) for k in order], nearest
+    out = [(int(pairs[k, 0]), int(pairs[k, 1]), float(dist[k])) for k in order]
+    return out, out[0] if closest is None else closest
 
 
 @dataclass(frozen=True)

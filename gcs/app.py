@@ -360,14 +360,9 @@ class GroundStation:
         if not len(snap.drone):
             return
         if snap.show_time_s is None:
-            lights = None
-        else:
-            lights = self.monitor.plan.lights(snap.show_time_s, snap.drone)
-        if lights is None:
             lights = np.full((len(snap.drone), 3), 150, np.uint8)
         else:
-            lights = lights.copy()
-            lights[lights.astype(int).sum(axis=1) < 40] = (110, 110, 110)    # lights off: still visible
+            lights = self.monitor.plan.lights(snap.show_time_s, snap.drone, dark=(110, 110, 110))  # off: still seen
         self.scene.draw(snap, lights)
 
     def _draw_links(self, snap: Snapshot) -> None:

@@ -323,7 +323,16 @@ class Event:
 
 _FIELD_NAMES = ("mode", "ll_flags", "x_mm", "y_mm", "z_mm", "battery_mv", "utc_ms", "tracking_error_mm",
                 "firmware_commit", "firmware_dirty")
-_STATUS_FIELDS = attrgetter(*_FIELD_NAMES)
+_FW_COLUMN = 8
+"""The firmware's columns (commit, dirty) of the status table, written only when they change."""
+_FIELD_GETTERS = tuple(attrgetter(name) for name in _FIELD_NAMES[:_FW_COLUMN])
+_STATUS_FIELDS = attrgetter(*_FIELD_NAMES[:_FW_COLUMN])
+_ROWS_AT_ONCE = 64
+"""Up to this many statuses are converted as rows in one call (fewer numpy calls); beyond, a column at a
+time (numpy's conversion of many small tuples costs more than one pass per field)."""
+_GEOFENCE_BITS = d.NS_LL_GEOFENCE_SOFT | d.NS_LL_GEOFENCE_HARD
+_STATUS_OF = attrgetter("status")
+_HEARD_OF = attrgetter("last_heard")
 
 
 class FleetRegistry:
@@ -359,14 +368,17 @@ class FleetRegistry:
         # and health keys are built without a Python loop over the fleet's views.
         self._table = np.zeros((expected, len(_FIELD_NAMES)), dtype=np.int64)
         """The last status's fields (`_STATUS_FIELDS`), one row per drone."""
-        self._pending: dict[int, tuple] = {}
-        """Rows of `_table` (drone - 1) -> fields of a status taken in since the last `arrays()`: written
-        into the table there, all at once (one conversion per update, not one per status)."""
+        self._pending: dict[int, DroneView] = {}
+        """Rows of `_table` (drone - 1) -> the view of a drone heard since the last `arrays()`: its last
+        status is written into the table there, a column at a time for every such drone at once (taking
+        a status in stores the message and compares a few fields; nothing is converted per status)."""
         self._heard_at = np.zeros(expected)
         self._first_at = np.zeros(expected)
         self._clock_off = np.zeros(expected, dtype=bool)
         """The drone's clock surely beyond `clock_limit_s` (from its best time-sync exchange)."""
         self._show_bad = np.zeros(expected, dtype=bool)
+        self._static = np.zeros(expected, dtype=np.int64)
+        self._static_stale = True
         self._ordered: set[int] = set()
         """Drones with an operator's order (`DroneView.ordered` not empty)."""
         self._nums: np.ndarray = np.zeros(0, dtype=int)
@@ -391,39 +403,51 @@ class FleetRegistry:
         view.sync.append((rtt, offset))
         del view.sync[:-SYNC_SAMPLES]
         best_rtt, best = min(view.sync)
-        self._clock_off[drone - 1] = abs(best) - best_rtt / 2 > self.config.clock_limit_s
+        off = abs(best) - best_rtt / 2 > self.config.clock_limit_s
+        if off != self._clock_off[drone - 1]:
+            self._clock_off[drone - 1] = off
+            self._static_stale = True
 
     def on_status(self, drone: int, msg) -> None:
-        """Take an NS_FLEET_STATUS (cheap: it runs for every drone at 10 Hz)."""
+        """Take an NS_FLEET_STATUS (cheap: it runs for every drone at 10 Hz; its fields go into the fleet's
+        arrays at the next `arrays()`, for every drone heard at once)."""
         now = self.clock.now()
         view = self.drones.get(drone)
         if view is None:
             if not 1 <= drone <= self.expected:
                 return                                   # not a drone of this show
             view = self.drones[drone] = DroneView(drone, now, now, msg)
-            self._fw_or_show_changed = True
+            self._fw_changed(drone, msg)
             self._first_at[drone - 1] = now
             self._nums = np.array(sorted(self.drones), dtype=int)
             self._event(drone, "link", f"drone {drone} heard")
-        elif (msg.firmware_commit != view.status.firmware_commit or msg.firmware_dirty != view.status.firmware_dirty
-              or msg.show_hash != view.status.show_hash):
-            self._fw_or_show_changed = True
-        if drone in self._lost:
+        else:
+            prev = view.status
+            if (msg.firmware_commit != prev.firmware_commit or msg.firmware_dirty != prev.firmware_dirty
+                    or msg.show_hash != prev.show_hash):
+                self._fw_changed(drone, msg)
+        if self._lost and drone in self._lost:
             self._lost.discard(drone)
             self._event(drone, "link", f"drone {drone} heard again")
-        if msg.mode != view.status.mode or view.mode == "standby" and len(view.history) == 0:
+        if msg.mode != view.status.mode or view.mode == "standby" and not view.history:
             self._mode_changed(view, msg)
-        new_bits = msg.ll_flags & ~view.flags
-        if new_bits & (d.NS_LL_GEOFENCE_SOFT | d.NS_LL_GEOFENCE_HARD):
+        flags = msg.ll_flags
+        if flags & ~view.flags & _GEOFENCE_BITS:
+            new_bits = flags & ~view.flags
             for bit in (d.NS_LL_GEOFENCE_SOFT, d.NS_LL_GEOFENCE_HARD):
                 if new_bits & bit:
                     self._event(drone, "geofence", f"drone {drone}: {FLAG_NAMES[bit].replace('_', ' ')} breached")
-        view.last_heard, view.status, view.flags = now, msg, msg.ll_flags
+        view.last_heard, view.status, view.flags = now, msg, flags
         view.history.append(msg)
-        self._pending[drone - 1] = _STATUS_FIELDS(msg)
-        self._heard_at[drone - 1] = now
+        self._pending[drone - 1] = view
         if view.awaiting:
             self._check_effects(view, msg, now)
+
+    def _fw_changed(self, drone: int, msg) -> None:
+        """A drone's firmware or loaded show is new (or it is new): the fleet's firmware and the show check
+        are worked out again at the next update."""
+        self._fw_or_show_changed = True
+        self._table[drone - 1, _FW_COLUMN:] = (msg.firmware_commit, msg.firmware_dirty)
 
     def _set_ordered(self, view: DroneView, modes: frozenset) -> None:
         view.ordered = modes
@@ -597,14 +621,41 @@ class FleetRegistry:
         """
         nums = self._nums
         if self._pending:
-            rows = np.fromiter(self._pending.keys(), dtype=np.intp, count=len(self._pending))
-            self._table[rows] = np.array(list(self._pending.values()), dtype=np.int64)
+            m = len(self._pending)
+            rows = np.fromiter(self._pending.keys(), dtype=np.intp, count=m)
+            views = self._pending.values()
+            self._heard_at[rows] = np.fromiter(map(_HEARD_OF, views), dtype=float, count=m)
+            msgs = list(map(_STATUS_OF, views))
+            if m <= _ROWS_AT_ONCE:
+                self._table[rows, :_FW_COLUMN] = np.array(list(map(_STATUS_FIELDS, msgs)), dtype=np.int64)
+            else:
+                for j, get in enumerate(_FIELD_GETTERS):         # a column of every status at once
+                    self._table[rows, j] = np.fromiter(map(get, msgs), dtype=np.int64, count=m)
             self._pending.clear()
         flat = self._table[nums - 1]
         now = self.clock.now()
         return {"drone": nums, "mode": flat[:, 0], "flags": flat[:, 1], "p": flat[:, 2:5] / 1000.0,
                 "battery_v": flat[:, 5] / 1000.0, "utc_s": flat[:, 6] / 1000.0, "error_m": flat[:, 7] / 1000.0,
                 "age_s": now - self._heard_at[nums - 1], "fw": flat[:, 8], "dirty": flat[:, 9] > 0}
+
+    def _static_bits(self) -> np.ndarray:
+        """(expected,) int64 per drone: the ground-side bits that change only when a status brings a new
+        firmware or show, or a time-sync exchange moves a clock across its bound (firmware dirty or
+        differing from the fleet's, show differing, clock off), worked out again only then."""
+        if self._fw_or_show_changed or self._static_stale:
+            fw = self.fleet_firmware()
+            if self._fw_or_show_changed:
+                self._show_bad[:] = False
+                for v in self.drones.values():
+                    self._show_bad[v.drone - 1] = list(v.status.show_hash) != self._show_hash_list
+                self._fw_or_show_changed = False
+            t = self._table
+            bits = (np.where(t[:, _FW_COLUMN + 1] > 0, FW_DIRTY, 0) | np.where(self._show_bad, SHOW_DIFFERS, 0)
+                    | np.where(self._clock_off, CLOCK_OFF, 0))
+            if fw is not None:
+                bits |= np.where(t[:, _FW_COLUMN] != fw, FW_DIFFERS, 0)
+            self._static, self._static_stale = bits.astype(np.int64), False
+        return self._static
 
     def health_keys(self, a: dict[str, np.ndarray], ground_bits: np.ndarray) -> np.ndarray:
         """Each drone's health key: status word | mode << 16 | ground-side bits (see `classify`).
@@ -614,25 +665,19 @@ class FleetRegistry:
             ground_bits: (M,) int64 bits the caller found (separation, off-plan, off pad, ...).
         """
         cfg = self.config
-        key = a["flags"] | (a["mode"] << _SHIFT_MODE) | ground_bits
+        mode = a["mode"]
+        key = a["flags"] | (mode << _SHIFT_MODE) | ground_bits
         silent = a["age_s"] > cfg.lost_after_s
-        key |= np.where(silent, SILENT, 0)
-        key |= np.where(silent & _IS_AIRBORNE[a["mode"] & 0xFF], AIRBORNE, 0)
-        key |= np.where(a["dirty"], FW_DIRTY, 0)
-        fw = self.fleet_firmware()
-        if fw is not None:
-            key |= np.where(a["fw"] != fw, FW_DIFFERS, 0)
+        if silent.any():
+            key |= np.where(silent, SILENT, 0)
+            key |= np.where(silent & _IS_AIRBORNE[mode & 0xFF], AIRBORNE, 0)
         idx = a["drone"] - 1
-        if self._fw_or_show_changed:
-            self._show_bad[:] = False
-            for v in self.drones.values():
-                self._show_bad[v.drone - 1] = list(v.status.show_hash) != self._show_hash_list
-            self._fw_or_show_changed = False
-        key |= np.where(self._show_bad[idx], SHOW_DIFFERS, 0)
-        key |= np.where(self._clock_off[idx], CLOCK_OFF, 0)
-        late = ((a["mode"] == _M["standby"]) & ~(a["flags"] & d.NS_LL_PREFLIGHT_OK).astype(bool)
-                & (self.clock.now() - self._first_at[idx] > cfg.preflight_grace_s))
-        key |= np.where(late, PREFLIGHT_LATE, 0)
+        key |= self._static_bits()[idx]
+        standby = mode == _M["standby"]
+        if standby.any():
+            late = (standby & ~(a["flags"] & d.NS_LL_PREFLIGHT_OK).astype(bool)
+                    & (self.clock.now() - self._first_at[idx] > cfg.preflight_grace_s))
+            key |= np.where(late, PREFLIGHT_LATE, 0)
         if self._ordered:
             # The operator's orders: a few drones, or the whole fleet after a fleet command.
             pos = {n: i for i, n in enumerate(a["drone"].tolist())}

@@ -27,6 +27,10 @@ _LANDING = mode_table((_M["land"], _M["landed"]))
 _GROUND = mode_table((_M["standby"], _M["landed"]))
 _FLAG_KINDS = set(FLAG_NAMES.values())
 _VALUED = {"off_plan", "silent", "clock", "off_pad"}
+CLOSEST_EVERY_S = 0.5
+"""The fleet's closest pair (the plot's, drawn once a second) is looked for this often beyond
+`alarms.BRUTE_FORCE_MAX` airborne drones (the k-d tree's nearest-neighbour query costs twice its
+search for the pairs too close, which runs at every update)."""
 """Conditions whose cause carries the drone's own measured value."""
 
 
@@ -57,7 +61,8 @@ class Snapshot:
     """(M,) float64 each drone's show time by its own clock (None before a take-off was accepted)."""
     radios: list[RadioState]
     closest: tuple[float, int, int] | None
-    """(distance m, drone, drone) of the closest airborne pair, or None."""
+    """(distance m, drone, drone) of the closest airborne pair, or None (fewer than two; or, beyond
+    `alarms.BRUTE_FORCE_MAX` airborne drones, not looked for at this update: see CLOSEST_EVERY_S)."""
     raised: list
     """Alarms newly raised at this update."""
     states: list[Health]
@@ -85,10 +90,52 @@ class FleetMonitor:
         self._off_since = np.full(show.n_drones, np.nan)
         """Per drone (index drone - 1): clock time it went off-plan, NaN while on it."""
         self._sep_active: set[tuple[int, int]] = set()
+        self._closest_at = -1e18
         self._sep_worst: dict[tuple[int, int], float] = {}
         self.last: Snapshot | None = None
         self._fixed: dict[int, tuple] = {}
-        """id(state) -> (state, its drones' numbers as bytes, their conditions) from the last update."""
+        """id(state) -> (state, its drones' numbers as bytes, their conditions) from the last classification."""
+        self._last_drone: np.ndarray | None = None
+        self._last_keys: np.ndarray | None = None
+        self._last_states: tuple = ()
+        """The last classification: (colour, states, index, health, fixed conditions, valued conditions)."""
+
+    def _conditions(self, drone: np.ndarray, states: list[Health], index: np.ndarray) -> tuple[dict, list]:
+        """The alarm conditions of one classification: one per drone and condition for every warning or
+        worse (the pair alarm covers separation), worked out once per distinct state (a fleet of 1000
+        has a handful).
+
+        Returns:
+            (key -> Condition of the conditions whose words are fixed, [(reason, (K,) indices into the
+            update's drones)] of those that carry each drone's measured value, worded at each update).
+        """
+        fresh: dict[int, tuple] = {}
+        found: dict[tuple, Condition] = {}
+        valued = []
+        for u, h in enumerate(states):
+            if h.colour < YELLOW:
+                continue
+            # A precaution names its cause; the status bits behind it are details, not alarms of their own.
+            named = any(r.kind == "precaution" for r in h.reasons)
+            kept = [r for r in h.reasons
+                    if not (r.severity < YELLOW or r.kind == "separation" or named and r.kind in _FLAG_KINDS)]
+            if not kept:
+                continue
+            ks = np.nonzero(index == u)[0]
+            fixed = [r for r in kept if r.kind not in _VALUED]
+            if fixed:
+                # The same drones in the same state as last time: the same conditions (the common case
+                # when a whole fleet shares a warning while others change).
+                who = drone[ks].tobytes()
+                got = self._fixed.get(id(h))
+                if got is None or got[0] is not h or got[1] != who:
+                    got = (h, who, {("drone", n, r.kind): Condition(r.severity, n, r.text, r.text)
+                                    for r in fixed for n in drone[ks].tolist()})
+                found.update(got[2])
+                fresh[id(h)] = got
+            valued += [(r, ks) for r in kept if r.kind in _VALUED]
+        self._fixed = fresh
+        return found, valued
 
     def update(self, link_stats) -> Snapshot:
         """One update: states, alarms, radios.
@@ -109,6 +156,7 @@ class FleetMonitor:
             return self.last
         a = reg.arrays()
         drone, mode, p = a["drone"], a["mode"], a["p"]
+        m8 = mode & 0xFF
         heard = a["age_s"] <= cfg.lost_after_s
         bits = np.zeros(len(drone), dtype=np.int64)
         deviation = np.full(len(drone), np.nan)
@@ -116,14 +164,17 @@ class FleetMonitor:
         if reg.schedule is not None:
             t1, t2 = reg.schedule
             st = np.asarray(show.segments.show_time(a["utc_s"], t1, t2), dtype=float)
-            on_plan = _PLAN[mode & 0xFF] & heard
+            on_plan = _PLAN[m8] & heard
             if on_plan.any():
                 deviation[on_plan] = np.linalg.norm(p[on_plan] - self.plan.positions(st[on_plan], drone[on_plan]), axis=1)
             off = on_plan & (deviation > cfg.off_plan_m)
             idx = drone - 1
-            since = self._off_since[idx]
-            self._off_since[idx] = np.where(off, np.where(np.isnan(since), now, since), np.nan)
-            bits |= np.where(off & (now - self._off_since[idx] >= cfg.off_plan_for_s - 1e-9), OFF_PLAN, 0)
+            if off.any():
+                since = self._off_since[idx]
+                self._off_since[idx] = np.where(off, np.where(np.isnan(since), now, since), np.nan)
+                bits |= np.where(off & (now - self._off_since[idx] >= cfg.off_plan_for_s - 1e-9), OFF_PLAN, 0)
+            else:
+                self._off_since[idx] = np.nan                      # the usual case: every drone on its plan
             early = st < show.segments.landing_start_s - 1.0
         else:
             early = np.ones(len(drone), dtype=bool)
@@ -132,16 +183,22 @@ class FleetMonitor:
         if landed.any():
             home = show.home[drone - 1]
             bits |= np.where(landed & (np.linalg.norm(p[:, :2] - home[:, :2], axis=1) > cfg.pad_tolerance_m), OFF_PAD, 0)
-        unplanned = _LANDING[mode & 0xFF] & ~(a["flags"] & d.NS_LL_FAILSAFE).astype(bool) & early
-        bits |= np.where(unplanned, LANDING_UNPLANNED, 0)
+        landing = _LANDING[m8]
+        if landing.any():
+            unplanned = landing & ~(a["flags"] & d.NS_LL_FAILSAFE).astype(bool) & early
+            bits |= np.where(unplanned, LANDING_UNPLANNED, 0)
         # Separation, from the telemetry: airborne drones heard now.
         closest = None
-        air = (a["age_s"] <= cfg.fresh_s) & ~_GROUND[mode & 0xFF] & (p[:, 2] > 0.5)
+        air = (a["age_s"] <= cfg.fresh_s) & ~_GROUND[m8] & (p[:, 2] > 0.5)
         sep_now: set[tuple[int, int]] = set()
-        if air.sum() >= 2:
-            ia = np.nonzero(air)[0]
+        ia = np.nonzero(air)[0]
+        if len(ia) >= 2:
             need = show.min_separation_m
-            pairs, nearest = nearest_and_close_pairs(p[ia], need)
+            # The closest pair (for the plot) twice a second; pairs too close at every update.
+            want = now - self._closest_at >= CLOSEST_EVERY_S
+            pairs, nearest = nearest_and_close_pairs(p[ia], need, nearest=want)
+            if want:
+                self._closest_at = now
             for i, j, dist in pairs:
                 pair = (int(drone[ia[i]]), int(drone[ia[j]]))
                 if dist < need - cfg.separation_allowance_m or pair in self._sep_active:
@@ -152,55 +209,38 @@ class FleetMonitor:
                                       f"(closest {worst:.2f} m)")
                     bits[ia[i]] |= SEPARATION
                     bits[ia[j]] |= SEPARATION
-            i, j, dist = nearest
-            closest = (dist, int(drone[ia[i]]), int(drone[ia[j]]))
+            if nearest is not None:
+                i, j, dist = nearest
+                closest = (dist, int(drone[ia[i]]), int(drone[ia[j]]))
         for pair in self._sep_active - sep_now:
             self._sep_worst.pop(pair, None)
         self._sep_active = sep_now
         keys = reg.health_keys(a, bits)
-        colour, states, index = reg.health_states(keys)
-        fresh: dict[int, tuple] = {}
-        # One alarm per drone and condition for every warning or worse (the pair alarm covers separation),
-        # worked out once per distinct state: a fleet of 1000 has a handful.
-        for u, h in enumerate(states):
-            if h.colour < YELLOW:
-                continue
-            # A precaution names its cause; the status bits behind it are details, not alarms of their own.
-            named = any(r.kind == "precaution" for r in h.reasons)
-            kept = [r for r in h.reasons
-                    if not (r.severity < YELLOW or r.kind == "separation" or named and r.kind in _FLAG_KINDS)]
-            if not kept:
-                continue
-            ks = np.nonzero(index == u)[0]
-            fixed = [r for r in kept if r.kind not in _VALUED]
-            if fixed:
-                # The same drones in the same state as last time: the same conditions (the common case
-                # when a whole fleet shares a warning).
-                who = drone[ks].tobytes()
-                got = self._fixed.get(id(h))
-                if got is None or got[0] is not h or got[1] != who:
-                    got = self._fixed[id(h)] = (h, who, {("drone", n, r.kind): Condition(r.severity, n, r.text, r.text)
-                                                          for r in fixed for n in drone[ks].tolist()})
-                found.update(got[2])
-                fresh[id(h)] = got
-            for r in kept:
-                if r.kind not in _VALUED:
-                    continue
-                for k in ks.tolist():
-                    n = int(drone[k])
-                    if r.kind == "off_plan":
-                        cause = f"{deviation[k]:.1f} m off its planned position"
-                    elif r.kind == "silent":
-                        cause = f"silent for {a['age_s'][k]:.0f} s ({r.text.split('(', 1)[1]}"
-                    elif r.kind == "clock":
-                        off = reg.drones[n].clock_offset()
-                        cause = (f"clock {off[0] * 1000:+.1f} ms off (measured to +/-{off[1] * 500:.1f} ms)"
-                                 if off else r.text)
-                    else:                                                   # off_pad
-                        cause = f"landed {np.linalg.norm(p[k, :2] - show.home[n - 1, :2]):.1f} m off its pad"
-                    found[("drone", n, r.kind)] = Condition(r.severity, n, cause, r.text)
-        self._fixed = fresh
-        health = [states[i] for i in index.tolist()]
+        if drone is self._last_drone and np.array_equal(keys, self._last_keys):
+            # Every drone in the state it was in at the last update (the usual case): the same
+            # classification, and the same conditions but for those that carry a measured value.
+            colour, states, index, health, fixed_found, valued = self._last_states
+        else:
+            colour, states, index = reg.health_states(keys)
+            fixed_found, valued = self._conditions(drone, states, index)
+            health = [states[i] for i in index.tolist()]
+            self._last_drone, self._last_keys = drone, keys
+            self._last_states = (colour, states, index, health, fixed_found, valued)
+        found.update(fixed_found)
+        for r, ks in valued:
+            for k in ks.tolist():
+                n = int(drone[k])
+                if r.kind == "off_plan":
+                    cause = f"{deviation[k]:.1f} m off its planned position"
+                elif r.kind == "silent":
+                    cause = f"silent for {a['age_s'][k]:.0f} s ({r.text.split('(', 1)[1]}"
+                elif r.kind == "clock":
+                    off = reg.drones[n].clock_offset()
+                    cause = (f"clock {off[0] * 1000:+.1f} ms off (measured to +/-{off[1] * 500:.1f} ms)"
+                             if off else r.text)
+                else:                                                   # off_pad
+                    cause = f"landed {np.linalg.norm(p[k, :2] - show.home[n - 1, :2]):.1f} m off its pad"
+                found[("drone", n, r.kind)] = Condition(r.severity, n, cause, r.text)
         raised = self.alarms.update(found)
         span = cfg.battery_full_v - cfg.battery_empty_v
         battery = np.clip((a["battery_v"] - cfg.battery_empty_v) / span, 0.0, 1.0)

@@ -57,6 +57,8 @@ class FleetPlan:
         # Lights sampled at LIGHT_RATE_HZ for the 3-D view (a linear fade looks the same at 10 Hz).
         t = np.arange(0.0, show.duration_s + 1.0 / LIGHT_RATE_HZ, 1.0 / LIGHT_RATE_HZ)
         self._lights = np.stack([lt.evaluate(t) for lt in show.lights], axis=0).clip(0, 255).astype(np.uint8)
+        self._dark: dict[tuple[int, int, int], np.ndarray] = {}
+        """Dark colour -> `_lights` with it in place of the lights off (`lights(..., dark=)`)."""
 
     def positions(self, t_show: np.ndarray, drones: np.ndarray | None = None) -> np.ndarray:
         """Planned positions of some drones, each at its own show time (held constant outside the show).
@@ -86,21 +88,33 @@ class FleetPlan:
             out = out * dt[:, None] + c[:, j]
         return out
 
-    def lights(self, t_show: np.ndarray, drones: np.ndarray) -> np.ndarray:
+    def lights(self, t_show: np.ndarray, drones: np.ndarray, dark: tuple[int, int, int] | None = None) -> np.ndarray:
         """Show colours of some drones, each at its own show time (off before and after the show).
 
         Args:
             t_show: (M,) float64 show times, s.
             drones: (M,) int drone numbers from 1.
+            dark: the colour drawn for lights off (or nearly: channels summing under 40), before and after
+                the show too (default black); substituted once into a copy of the sampled lights.
 
         Returns:
-            (M, 3) uint8.
+            (M, 3) uint8 (a new array).
         """
+        table = self._lights if dark is None else self._dark_table(dark)
         k = np.round(np.asarray(t_show, dtype=float) * LIGHT_RATE_HZ).astype(int)
-        inside = (k >= 0) & (k < self._lights.shape[1])
-        out = self._lights[np.asarray(drones, dtype=int) - 1, np.clip(k, 0, self._lights.shape[1] - 1)]
-        out[~inside] = 0
+        inside = (k >= 0) & (k < table.shape[1])
+        out = table[np.asarray(drones, dtype=int) - 1, np.clip(k, 0, table.shape[1] - 1)]
+        if not inside.all():
+            out[~inside] = 0 if dark is None else dark
         return out
+
+    def _dark_table(self, dark: tuple[int, int, int]) -> np.ndarray:
+        got = self._dark.get(dark)
+        if got is None:
+            got = self._lights.copy()
+            got[got.astype(int).sum(axis=-1) < 40] = dark
+            self._dark[dark] = got
+        return got
 
     def path(self, drone: int, step_s: float = 0.5) -> np.ndarray:
         """One drone's whole planned path, sampled.

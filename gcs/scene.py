@@ -1,11 +1,12 @@
 """The 3-D view: the fleet in its lights on a dark field, framed on the show, selectable.
 
-The fleet is one batched mesh node (one node per drone does not scale: DESIGN's figures), each
-instance a small sphere in the drone's show colour (dim grey while its lights are off, darker grey
-when silent). A drone in a precaution wears a red ring (a second batched node holding only those
-drones), the selected one a white ring and its label. Clicking a drone selects it (viser reports
-the instance clicked). Only what changed since the last draw is sent (positions to the centimetre,
-colours, the halo's drones, visibility): viser casts and compares every assignment. Planned paths
+The fleet is one point cloud (one node per drone does not scale: DESIGN's figures), each point an
+unlit disc in the drone's show colour (dim grey while its lights are off, darker grey when silent):
+one position message per update for the whole fleet. A drone in a precaution wears a red cage (a
+batched node holding only those drones), the selected one a white ring and its label. Clicking a
+drone selects it: viser reports the click's ray and `ray_pick` finds the drone nearest to it, so no
+clickable mesh has to follow the fleet. Only what changed since the last draw is sent (positions to
+the centimetre, colours, the halo's drones, visibility): viser casts and compares every assignment. Planned paths
 are off by default: the selected drone's path is drawn, and every path on request. `set_route` draws a route of the selected drone (the contingency route
 the drone would fly if it aborted now, once the show carries one).
 """
@@ -27,6 +28,42 @@ DRONE_RADIUS_M = 0.45
 RING_RADIUS_M = 1.3
 HALO_RADIUS_M = 1.8
 FOV_RAD = 50.0 * math.pi / 180.0
+PICK_RADIUS_M = 1.2
+"""A click's ray within this of a drone selects it (the drawn disc is 1.2 m across)..."""
+PICK_ANGLE_RAD = 0.01
+"""...or within this angle, for drones far enough that the disc is a few pixels (0.6 deg)."""
+
+
+def ray_pick(p: np.ndarray, origin, direction, radius_m: float = PICK_RADIUS_M,
+             angle_rad: float = PICK_ANGLE_RAD) -> int | None:
+    """The point a click's ray picks: of the points in front of the origin within `radius_m` of the ray
+    or `angle_rad` of its direction, the one the ray passes closest to (by angle), the nearer on a tie.
+
+    Args:
+        p: (M, 3) float64 points, m.
+        origin: (3,) the ray's origin (the camera), m.
+        direction: (3,) its direction (any length but zero).
+        radius_m: distance from the ray that picks a point whatever its range.
+        angle_rad: angle from the ray that picks a far point.
+
+    Returns:
+        The index of the picked point, or None.
+    """
+    u = np.asarray(direction, dtype=float)
+    norm = float(np.linalg.norm(u))
+    if len(p) == 0 or not norm > 0.0:
+        return None
+    u = u / norm
+    rel = np.asarray(p, dtype=float) - np.asarray(origin, dtype=float)
+    along = rel @ u
+    off = np.linalg.norm(rel - along[:, None] * u, axis=1)
+    ok = (along > 0.0) & ((off <= radius_m) | (off <= angle_rad * along))
+    if not ok.any():
+        return None
+    k = np.nonzero(ok)[0]
+    angle = np.arctan2(off[k], along[k])
+    best = k[np.lexsort((along[k], np.round(angle, 6)))[0]]
+    return int(best)
 
 
 def sphere_mesh(radius: float) -> tuple[np.ndarray, np.ndarray]:
@@ -131,14 +168,10 @@ class FleetScene:
                                                    thickness=2.0, thickness_units="screen", visible=False)
         self.h_route = scene.add_spline_catmull_rom("selected/route", np.zeros((2, 3)), color=(255, 170, 60),
                                                     thickness=2.5, thickness_units="screen", visible=False)
-        sv, sf = sphere_mesh(DRONE_RADIUS_M)
         rv, rf = ring_mesh(RING_RADIUS_M, 0.12)
         hv, hf = sphere_mesh(HALO_RADIUS_M)
         one = np.array([[1.0, 0.0, 0.0, 0.0]], np.float32)
         home = show.home[:1].astype(np.float32)
-        self.h_fleet = scene.add_batched_meshes_simple("fleet", sv, sf, one, home, batched_colors=(110, 110, 110),
-                                                       material="toon3", flat_shading=True, cast_shadow=False,
-                                                       receive_shadow=False, lod="off", visible=False)
         # A precaution: a red wire cage around the drone, seen from any side and unlike any show light.
         self.h_halo = scene.add_batched_meshes_simple("halo", hv, hf, one, home, batched_colors=(255, 50, 50),
                                                       wireframe=True, cast_shadow=False, receive_shadow=False,
@@ -148,8 +181,7 @@ class FleetScene:
         self.h_ring = scene.add_batched_meshes_simple("pick/ring", rv * 1.25, rf, one, np.zeros((1, 3), np.float32),
                                                       batched_colors=(255, 255, 255), material="toon3",
                                                       cast_shadow=False, receive_shadow=False, lod="off")
-        # The lights themselves: unlit points, as bright as the show colour (the spheres under them are
-        # shaded, and they are what a click hits).
+        # The drones: unlit points, as bright as the show colour.
         self.h_lights = scene.add_point_cloud("lights", home, (110, 110, 110), point_size=2.0 * DRONE_RADIUS_M + 0.3,
                                               point_shape="circle", visible=False)
         self.h_label = scene.add_label("pick/label", "", position=(0.0, 0.0, 2.0))
@@ -157,13 +189,20 @@ class FleetScene:
         self._sent: dict[tuple[int, str], object] = {}
         """(id of a handle, property) -> what was last assigned (a key standing for it)."""
         self._selected: int | None = None
-        self._n_shown = 0
+        self._drawn = np.zeros((0, 3))
+        """The positions last sent, m (what a click picks from)."""
 
-        @self.h_fleet.on_click
+        @scene.on_click()
         def _(event) -> None:
-            k = event.instance_index
-            if k is not None and 0 <= k < len(self._order):
-                self.on_select(int(self._order[k]))
+            self.click(event.ray_origin, event.ray_direction)
+
+    def click(self, origin, direction) -> int | None:
+        """A click in the view: select the drone its ray picks (`ray_pick`), if any; returns it."""
+        k = ray_pick(self._drawn, origin, direction)
+        if k is None or k >= len(self._order):
+            return None
+        self.on_select(int(self._order[k]))
+        return int(self._order[k])
 
     def show_all_paths(self, on: bool) -> None:
         """Every planned path (grey), or none."""
@@ -225,18 +264,12 @@ class FleetScene:
             lights = lights.copy()
             lights[grey] = (60, 60, 66)
         col_key = (n, np.ascontiguousarray(lights, np.uint8).tobytes())
-        moved = self._sent.get((id(self.h_fleet), "batched_positions"), _UNSET) != pos_key
+        moved = self._sent.get((id(self.h_lights), "points"), _UNSET) != pos_key
         pos = (cm / np.float32(100.0)).astype(np.float32) if moved else None
-        if n != self._n_shown:
-            self.h_fleet.batched_wxyzs = np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (n, 1))
-            self._n_shown = n
         if moved:
-            self._set(self.h_fleet, "batched_positions", pos, pos_key)
             self._set(self.h_lights, "points", pos, pos_key)
-        colours = np.asarray(lights, np.uint8)
-        self._set(self.h_fleet, "batched_colors", colours, col_key)
-        self._set(self.h_lights, "colors", colours, col_key)
-        self._set(self.h_fleet, "visible", True)
+            self._drawn = pos
+        self._set(self.h_lights, "colors", np.asarray(lights, np.uint8), col_key)
         self._set(self.h_lights, "visible", True)
         red = np.nonzero(snap.colour == RED)[0]
         if len(red):

@@ -26,6 +26,10 @@ from ..plan import show_phase
 TILES_MAX = 32
 """Up to this many drones the board shows tiles (one network's worth at 1280x800); beyond, the table."""
 ALARMS_SHOWN = 60
+NUMBERS_EVERY_S = 0.5
+"""With every drone in the state it was in (the monitor hands over the same classification), the fleet
+part is looked at again this often (2 Hz), for the battery bars and tracking errors: numbers an
+operator does not read faster. A change of state is sent at the update that finds it."""
 
 
 def script() -> str:
@@ -176,6 +180,10 @@ class BoardPanel:
         self.h_data = gui.add_html("")
         self._last = ""
         self._last_fleet: tuple = ()
+        self._counts = ""
+        self._drawn_from: tuple | None = None
+        """(states, state index, drones) of the snapshot the fleet part was last built from."""
+        self._numbers_at = -1e18
         self._fleet_version = 0
         self._alarm_version: int | None = None
 
@@ -183,8 +191,27 @@ class BoardPanel:
         """Send one update (`board_payload`'s parts): each part only when it changed.
 
         The fleet's columns are compared as raw bytes with the last ones sent: its text (base64, JSON)
-        is built only when a drone's state, battery percent or tracking decimetre moved.
+        is built only when a drone's state, battery percent or tracking decimetre moved. While the
+        monitor hands over the same classification as last time (every drone in the state it was in),
+        the columns are looked at only every NUMBERS_EVERY_S.
         """
+        same = (self._drawn_from is not None and snap.states is self._drawn_from[0]
+                and snap.state_index is self._drawn_from[1] and snap.drone is self._drawn_from[2])
+        if not same or snap.utc_s - self._numbers_at >= NUMBERS_EVERY_S:
+            self._draw_fleet(show, snap)
+            self._drawn_from, self._numbers_at = (snap.states, snap.state_index, snap.drone), snap.utc_s
+        if alarms.version != self._alarm_version:
+            self._alarm_version = alarms.version
+            self.h_alarms.content = ("<script type='application/json' id='ns-alarm-data'>"
+                                     f"{_json(alarms_payload(alarms))}</script>")
+        clock = clock_payload(show, snap.utc_s, schedule)
+        clock["fleet"] = self._counts
+        text = _json({"clock": clock, "sel": selected, "fv": self._fleet_version, "av": self._alarm_version})
+        if text != self._last:
+            self._last = text
+            self.h_data.content = f"<script type='application/json' id='ns-data'>{text}</script>"
+
+    def _draw_fleet(self, show, snap: Snapshot) -> None:
         columns = fleet_columns(show, snap)
         key = (b"".join(a.tobytes() for a in columns[0].values()), columns[1], columns[2])
         if key != self._last_fleet:
@@ -192,16 +219,7 @@ class BoardPanel:
             self._fleet_version += 1
             fleet = _json(fleet_payload(show, snap, columns))
             self.h_fleet.content = f"<script type='application/json' id='ns-fleet-data'>{fleet}</script>"
-        if alarms.version != self._alarm_version:
-            self._alarm_version = alarms.version
-            self.h_alarms.content = ("<script type='application/json' id='ns-alarm-data'>"
-                                     f"{_json(alarms_payload(alarms))}</script>")
-        clock = clock_payload(show, snap.utc_s, schedule)
-        clock["fleet"] = fleet_counts(show, snap)
-        text = _json({"clock": clock, "sel": selected, "fv": self._fleet_version, "av": self._alarm_version})
-        if text != self._last:
-            self._last = text
-            self.h_data.content = f"<script type='application/json' id='ns-data'>{text}</script>"
+            self._counts = fleet_counts(show, snap)             # the drones heard and their colours moved
 
 
 def utc_text(utc: float) -> str:

@@ -15,6 +15,9 @@ import numpy as np
 from ..fleet import COLOURS, FleetRegistry, decode_flags
 from ..monitor import Snapshot
 
+DETAILS_EVERY_S = 0.5
+"""The selected drone's numbers are rewritten at most this often (2 Hz: faster than an operator reads
+them); a new selection, or a change of its state, mode or status bits, is drawn at once."""
 _DOT = {"green": "#40c057", "blue": "#4dabf7", "yellow": "#fcc419", "red": "#fa5252", "grey": "#868e96"}
 
 
@@ -37,6 +40,8 @@ class DronePanel:
         self._sep_hist: list[tuple[float, float]] = []
         self.h_plots: list = []
         self.h_sep = None
+        self._details_key: tuple | None = None
+        self._details_at = -1e18
 
     def add_plots(self, gui) -> None:
         """The plots (where the caller puts them)."""
@@ -61,9 +66,14 @@ class DronePanel:
     def update(self, reg: FleetRegistry, snap: Snapshot, plots: bool) -> None:
         """Redraw the details (and the plots when they are in view)."""
         n = self.selected()
-        content = self._details(reg, snap, n)
-        if content != self.h_details.content:
-            self.h_details.content = content
+        view = reg.drones.get(n) if n is not None else None
+        k = np.nonzero(snap.drone == n)[0] if view is not None else ()
+        key = (n, view is None, len(k) and snap.health[k[0]], view and view.status.mode, view and view.flags)
+        if key != self._details_key or snap.utc_s - self._details_at >= DETAILS_EVERY_S:
+            self._details_key, self._details_at = key, snap.utc_s
+            content = self._details(reg, snap, n)
+            if content != self.h_details.content:
+                self.h_details.content = content
         if snap.closest is not None:
             self._sep_hist.append((snap.utc_s, snap.closest[0]))
             del self._sep_hist[:-300]

@@ -165,3 +165,21 @@ def test_the_list_version_moves_only_when_the_list_does():
     clock.advance(CLEAR_AFTER_S + 0.1)
     book.update({})
     assert book.version > v and not book.active()            # cleared
+
+
+@settings(max_examples=100, deadline=None)
+@given(arrays(np.float64, st.tuples(st.integers(2, 40), st.just(3)), elements=st.floats(-10, 10)), st.floats(0.1, 5.0))
+def test_without_the_nearest_query_the_tree_gives_the_same_pairs_and_their_closest(p, r):
+    import gcs.alarms as alarms
+
+    saved, alarms.BRUTE_FORCE_MAX = alarms.BRUTE_FORCE_MAX, 0
+    try:
+        full, closest = alarms.nearest_and_close_pairs(p, r)
+        pairs, got = alarms.nearest_and_close_pairs(p, r, nearest=False)
+    finally:
+        alarms.BRUTE_FORCE_MAX = saved
+    assert pairs == full
+    if pairs:
+        assert got == pairs[0] and abs(got[2] - closest[2]) < 1e-9       # the closest of all is under r
+    else:
+        assert got is None

@@ -1,14 +1,17 @@
-"""The 3-D view sends only what changed: positions to the centimetre, colours, the halo's drones, the selection."""
+"""The 3-D view sends only what changed: positions to the centimetre, colours, the halo's drones, the selection;
+a click's ray selects the drone nearest to it."""
 
 from __future__ import annotations
 
 from types import SimpleNamespace
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from gcs.fleet import GREEN, RED
 from gcs.plan import FleetPlan
-from gcs.scene import FleetScene
+from gcs.scene import PICK_RADIUS_M, FleetScene, ray_pick
 
 
 class Handle:
@@ -30,14 +33,17 @@ class Scene:
     def __init__(self):
         self.log: list[tuple[str, str]] = []
 
+    def on_click(self):
+        return lambda fn: fn
+
     def __getattr__(self, method):
         assert method.startswith("add_")
         return lambda name, *a, **k: Handle(self.log, name)
 
 
-def scene(show):
+def scene(show, on_select=lambda n: None):
     server = SimpleNamespace(scene=Scene(), initial_camera=SimpleNamespace())
-    return FleetScene(server, show, FleetPlan(show), lambda n: None), server.scene.log
+    return FleetScene(server, show, FleetPlan(show), on_select), server.scene.log
 
 
 def snap(p, colour):
@@ -50,20 +56,21 @@ def test_an_unchanged_fleet_sends_nothing_and_a_move_sends_the_positions_once(si
     lights = np.full((16, 3), 200, np.uint8)
     colour = np.full(16, GREEN)
     view.draw(snap(p, colour), lights)
-    assert {"batched_positions", "points", "batched_colors", "colors", "visible"} <= {k for _, k in log}
+    assert {("lights", "points"), ("lights", "colors"), ("lights", "visible")} <= set(log)
+    assert not any(name == "fleet" for name, _ in log)          # one node for the fleet: the lights
     log.clear()
     view.draw(snap(p, colour), lights)
     assert log == []                                            # the same fleet: not one assignment
     view.draw(snap(p + 0.004, colour), lights)
     assert log == []                                            # under a centimetre: nothing either
     view.draw(snap(p + np.array([0.0, 0.05, 0.0]), colour), lights)
-    assert sorted(log) == [("fleet", "batched_positions"), ("lights", "points")]
+    assert log == [("lights", "points")]                         # one message moves the whole fleet
     log.clear()
     moved = p + np.array([0.0, 0.05, 0.0])
     other = lights.copy()
     other[3] = (255, 0, 0)
     view.draw(snap(moved, colour), other)
-    assert sorted(log) == [("fleet", "batched_colors"), ("lights", "colors")]
+    assert log == [("lights", "colors")]
     log.clear()
     # A precaution: the halo goes to that drone, once, and goes away with it.
     red = colour.copy()
@@ -99,3 +106,39 @@ def test_the_selected_drone_s_ring_and_label_move_as_one_frame(singapore16):
     log.clear()
     view.select(None)
     assert ("pick", "visible") in log and view.h_pick.visible is False
+
+
+def test_a_click_selects_the_drone_its_ray_passes_nearest(singapore16):
+    picked = []
+    view, _ = scene(singapore16, picked.append)
+    p = singapore16.home + np.array([0.0, 0.0, 10.0])
+    view.draw(snap(p, np.full(16, GREEN)), np.full((16, 3), 200, np.uint8))
+    camera = p[6] + np.array([0.0, -80.0, 30.0])
+    assert view.click(camera, p[6] - camera + np.array([0.0, 0.0, 0.3])) == 7 and picked == [7]
+    assert view.click(camera, -(p[6] - camera)) is None and picked == [7]      # looking away: nothing
+
+
+unit = st.floats(-1.0, 1.0, allow_nan=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.floats(-50, 50), st.floats(-50, 50), st.floats(0, 40)), min_size=1, max_size=30),
+       st.integers(0, 29), st.tuples(unit, unit, unit).filter(lambda v: np.linalg.norm(v) > 0.1),
+       st.floats(5.0, 200.0))
+def test_ray_pick_takes_a_point_on_the_ray_and_nothing_far_from_it(points, which, back, dist):
+    p = np.array(points, dtype=float)
+    k = which % len(p)
+    back = np.array(back) / np.linalg.norm(back)
+    origin = p[k] + dist * back
+    got = ray_pick(p, origin, p[k] - origin)
+    assert got is not None
+    # Whatever it took lies on the ray at least as well as the point aimed at (that one is on it exactly).
+    u = (p[k] - origin) / dist
+    rel = p[got] - origin
+    along = rel @ u
+    assert along > 0 and np.linalg.norm(rel - along * u) <= max(PICK_RADIUS_M, 0.01 * along) + 1e-9
+    # A ray that passes every point by more than the pick radius and angle picks nothing.
+    e = np.eye(3)[int(np.argmin(np.abs(u)))]
+    w = np.cross(u, e) / np.linalg.norm(np.cross(u, e))             # square to the ray
+    far = p + 1e4 * w
+    assert ray_pick(far, origin, p[k] - origin) is None
