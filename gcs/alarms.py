@@ -245,6 +245,27 @@ def nearest_and_close_pairs(p: np.ndarray, r_m: float,
     return out, out[0] if closest is None else closest
 
 
+def separated_since(p_ref: np.ndarray, d_ref: float, p_now: np.ndarray, r_m: float) -> bool:
+    """Whether no two points can be closer than r_m now, from the points' closest pair distance at an
+    earlier time and how far each moved since: |p_i - p_j| >= d_ref - |move_i| - |move_j| (the triangle
+    inequality), and the two largest moves bound any pair's two.
+
+    Args:
+        p_ref: (M, 3) float64 the points then, m.
+        d_ref: their closest pair's distance then, m.
+        p_now: (M, 3) float64 the same points, in the same order, now, m.
+        r_m: distance, m.
+
+    Returns:
+        True when proven (no pair is closer than r_m); False when it cannot be told this way.
+    """
+    if p_ref.shape != p_now.shape or len(p_now) < 2:
+        return False
+    d = p_now - p_ref
+    move = np.sqrt(np.einsum("ij,ij->i", d, d))
+    return bool(d_ref - np.partition(move, len(move) - 2)[-2:].sum() >= r_m)
+
+
 @dataclass(frozen=True)
 class RadioState:
     """One radio link as the ground station judges it."""

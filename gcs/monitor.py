@@ -16,7 +16,8 @@ import numpy as np
 from choreography.showfile import Show
 from link import _dialect as d
 
-from .alarms import AlarmBook, Condition, RadioMonitor, RadioState, nearest_and_close_pairs, radio_conditions
+from .alarms import (BRUTE_FORCE_MAX, AlarmBook, Condition, RadioMonitor, RadioState, nearest_and_close_pairs,
+                     radio_conditions, separated_since)
 from .fleet import (FLAG_NAMES, LANDING_UNPLANNED, MODE_NAMES, OFF_PAD, OFF_PLAN, RED, SEPARATION, YELLOW, FleetRegistry,
                     Health, mode_table)
 from .plan import FleetPlan
@@ -91,6 +92,11 @@ class FleetMonitor:
         """Per drone (index drone - 1): clock time it went off-plan, NaN while on it."""
         self._sep_active: set[tuple[int, int]] = set()
         self._closest_at = -1e18
+        self._sep_ref: tuple | None = None
+        """(airborne indices, their positions, closest pair distance m) when the closest pair was last found."""
+        self._modes_key: tuple | None = None
+        self._modes: tuple = ()
+        """(flying the plan, not on the ground, landed or None, landing or None) per drone, by mode."""
         self._sep_worst: dict[tuple[int, int], float] = {}
         self.last: Snapshot | None = None
         self._fixed: dict[int, tuple] = {}
@@ -156,16 +162,24 @@ class FleetMonitor:
             return self.last
         a = reg.arrays()
         drone, mode, p = a["drone"], a["mode"], a["p"]
-        m8 = mode & 0xFF
-        heard = a["age_s"] <= cfg.lost_after_s
+        # What the modes say, worked out again only when a drone changed mode (or a new one was heard).
+        if self._modes_key != (reg.mode_changes, id(drone)):
+            m8 = mode & 0xFF
+            landed, landing = mode == _M["landed"], _LANDING[m8]
+            self._modes = (_PLAN[m8], ~_GROUND[m8], landed if landed.any() else None,
+                           landing if landing.any() else None)
+            self._modes_key = (reg.mode_changes, id(drone))
+        plan_mode, flying_mode, landed, landing = self._modes
         bits = np.zeros(len(drone), dtype=np.int64)
         deviation = np.full(len(drone), np.nan)
         st = None
         if reg.schedule is not None:
             t1, t2 = reg.schedule
             st = np.asarray(show.segments.show_time(a["utc_s"], t1, t2), dtype=float)
-            on_plan = _PLAN[m8] & heard
-            if on_plan.any():
+            on_plan = plan_mode & (a["age_s"] <= cfg.lost_after_s)
+            if on_plan.all():                                       # the usual case in flight: no masks
+                deviation = np.linalg.norm(p - self.plan.positions(st, drone), axis=1)
+            elif on_plan.any():
                 deviation[on_plan] = np.linalg.norm(p[on_plan] - self.plan.positions(st[on_plan], drone[on_plan]), axis=1)
             off = on_plan & (deviation > cfg.off_plan_m)
             idx = drone - 1
@@ -175,30 +189,35 @@ class FleetMonitor:
                 bits |= np.where(off & (now - self._off_since[idx] >= cfg.off_plan_for_s - 1e-9), OFF_PLAN, 0)
             else:
                 self._off_since[idx] = np.nan                      # the usual case: every drone on its plan
-            early = st < show.segments.landing_start_s - 1.0
-        else:
-            early = np.ones(len(drone), dtype=bool)
         # Landed away from the pad; landing with no precaution, before the plan's landing, not ordered here.
-        landed = mode == _M["landed"]
-        if landed.any():
+        if landed is not None:
             home = show.home[drone - 1]
             bits |= np.where(landed & (np.linalg.norm(p[:, :2] - home[:, :2], axis=1) > cfg.pad_tolerance_m), OFF_PAD, 0)
-        landing = _LANDING[m8]
-        if landing.any():
+        if landing is not None:
+            early = st < show.segments.landing_start_s - 1.0 if st is not None else True
             unplanned = landing & ~(a["flags"] & d.NS_LL_FAILSAFE).astype(bool) & early
             bits |= np.where(unplanned, LANDING_UNPLANNED, 0)
         # Separation, from the telemetry: airborne drones heard now.
         closest = None
-        air = (a["age_s"] <= cfg.fresh_s) & ~_GROUND[m8] & (p[:, 2] > 0.5)
+        air = (a["age_s"] <= cfg.fresh_s) & flying_mode & (p[:, 2] > 0.5)
         sep_now: set[tuple[int, int]] = set()
         ia = np.nonzero(air)[0]
         if len(ia) >= 2:
             need = show.min_separation_m
-            # The closest pair (for the plot) twice a second; pairs too close at every update.
+            q = p[ia]
+            # The closest pair (for the plot) twice a second; between, no pair can have come closer than
+            # the minimum while the closest pair then, less the two largest moves since, is beyond it
+            # (`separated_since`: a fleet holding its formation); else every pair too close is looked for.
             want = now - self._closest_at >= CLOSEST_EVERY_S
-            pairs, nearest = nearest_and_close_pairs(p[ia], need, nearest=want)
+            ref = self._sep_ref
+            if (not want and not self._sep_active and len(ia) > BRUTE_FORCE_MAX and ref is not None
+                    and np.array_equal(ref[0], ia) and separated_since(ref[1], ref[2], q, need)):
+                pairs, nearest = [], None
+            else:
+                pairs, nearest = nearest_and_close_pairs(q, need, nearest=want)
             if want:
                 self._closest_at = now
+                self._sep_ref = (ia, q, nearest[2]) if nearest is not None else None
             for i, j, dist in pairs:
                 pair = (int(drone[ia[i]]), int(drone[ia[j]]))
                 if dist < need - cfg.separation_allowance_m or pair in self._sep_active:

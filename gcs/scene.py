@@ -28,6 +28,9 @@ DRONE_RADIUS_M = 0.45
 RING_RADIUS_M = 1.3
 HALO_RADIUS_M = 1.8
 FOV_RAD = 50.0 * math.pi / 180.0
+PICK_SLACK_CM = 8
+"""The selection's ring (1.6 m in radius) follows its drone once it is this far off (cm): a
+hovering drone's noise moves nothing."""
 PICK_RADIUS_M = 1.2
 """A click's ray within this of a drone selects it (the drawn disc is 1.2 m across)..."""
 PICK_ANGLE_RAD = 0.01
@@ -286,8 +289,10 @@ class FleetScene:
         sel = self._selected
         k = np.nonzero(snap.drone == sel)[0] if sel is not None else []
         if len(k):
-            at = cm[k[0]]
-            self._set(self.h_pick, "position", tuple(float(x) for x in at / 100.0), tuple(at.tolist()))
+            at = tuple(cm[k[0]].tolist())
+            was = self._sent.get((id(self.h_pick), "position"), _UNSET)
+            if was is _UNSET or max(abs(x - y) for x, y in zip(at, was)) > PICK_SLACK_CM:
+                self._set(self.h_pick, "position", tuple(x / 100.0 for x in at), at)
             self._set(self.h_pick, "visible", True)
         else:
             self._set(self.h_pick, "visible", False)

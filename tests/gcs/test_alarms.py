@@ -183,3 +183,17 @@ def test_without_the_nearest_query_the_tree_gives_the_same_pairs_and_their_close
         assert got == pairs[0] and abs(got[2] - closest[2]) < 1e-9       # the closest of all is under r
     else:
         assert got is None
+
+
+@settings(max_examples=200, deadline=None)
+@given(arrays(np.float64, st.tuples(st.integers(2, 30), st.just(3)), elements=st.floats(-20, 20)),
+       arrays(np.float64, st.tuples(st.just(30), st.just(3)), elements=st.floats(-1.5, 1.5)), st.floats(0.1, 5.0))
+def test_separated_since_proves_only_what_holds(p, moves, r):
+    from gcs.alarms import separated_since
+
+    every = lambda q: min(np.linalg.norm(q[a] - q[b]) for a, b in zip(*np.triu_indices(len(q), 1)))   # noqa: E731
+    d_ref = every(p)
+    now = p + moves[: len(p)]
+    if separated_since(p, d_ref, now, r):
+        assert every(now) >= r - 1e-9
+    assert separated_since(p, d_ref, p, r) == (d_ref >= r)          # nothing moved: exactly the old answer

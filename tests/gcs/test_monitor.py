@@ -222,3 +222,20 @@ def test_a_fleet_wide_warning_follows_each_drone(show):
     rig.step(15)
     assert len([t for t in rig.alarms() if t.endswith("RTK lost")]) == 16
     assert sorted(t for t in rig.alarms() if t.endswith("battery low")) == ["drone 1: battery low", "drone 2: battery low"]
+
+
+def test_an_unchanged_fleet_keeps_its_classification_and_a_change_is_classified_at_once(show):
+    rig = Rig(show)
+    rig.step(3)
+    a = rig.step()
+    b = rig.step()
+    assert b.states is a.states and b.health is a.health           # every drone as it was: not classified again
+    rig.fleet.override[3] = Override(flags=d.NS_LL_RTK_LOST)
+    c = rig.step()
+    assert c.states is not b.states and c.colour[2] == YELLOW and c.health[2].word == "RTK"
+    assert any(t.startswith("drone 3: RTK lost") for t in rig.alarms())
+    rig.step()                                                      # the alarm holds on the kept classification
+    assert any(t.startswith("drone 3: RTK lost") for t in rig.alarms())
+    del rig.fleet.override[3]
+    rig.step(15)
+    assert rig.alarms() == []
