@@ -121,18 +121,40 @@ def _flying(show, rng, t_show: float = 40.0) -> np.ndarray:
     return show._bench_plan.positions(np.full(show.n_drones, t_show)) + rng.normal(0.0, 0.05, (show.n_drones, 3))
 
 
+class UpdateClock:
+    """The station's clock in the update-cost runs: it moves 0.1 s per update (`step`), as at the
+    station's 10 Hz, however long an update takes on a loaded machine (what is refreshed at 1-2 Hz then
+    falls where it does in flight)."""
+
+    def __init__(self):
+        self._t, self._utc0 = time.monotonic(), time.time() - time.monotonic()
+
+    def now(self) -> float:
+        return self._t
+
+    def utc(self) -> float:
+        return self._utc0 + self._t
+
+    def step(self, dt: float = 0.1) -> None:
+        self._t += dt
+
+
+def _utc(gs) -> float:
+    return gs.clock.utc()
+
+
 def _show_time(gs) -> float:
     """The show time now by the schedule the station accepted (40 s when there is none)."""
     if hasattr(gs.registry, "schedule"):
         sched = gs.registry.schedule
     else:                                                   # the dashboard before issue 16
         sched = (gs.schedule.t1, gs.schedule.t2) if gs.schedule.t1 is not None else None
-    return float(gs.show.segments.show_time(time.time(), *sched)) if sched else 40.0
+    return float(gs.show.segments.show_time(_utc(gs), *sched)) if sched else 40.0
 
 
 def _schedule(gs, mod=None) -> None:
     """A take-off accepted 40 s (and the path's start 38 s) ago: the fleet is flying its show."""
-    t1 = time.time() - 40.0
+    t1 = _utc(gs) - 40.0
     t2 = t1 + gs.show.segments.takeoff_end_s + 2.0
     if mod is None:
         gs.registry.schedule = (t1, t2)
@@ -152,7 +174,8 @@ def _timed(gs, n: int, rng, repeats: int = 50, flags: int = 0) -> tuple[float, f
     for r in range(repeats):
         # The statuses are built first: making pymavlink messages is the drones' work, not the station's.
         pos = _flying(gs.show, rng, _show_time(gs))
-        msgs = [_status(k, time.time(), pos[k - 1], h, flags) for k in range(1, n + 1)]
+        gs.clock.step()
+        msgs = [_status(k, gs.clock.utc(), pos[k - 1], h, flags) for k in range(1, n + 1)]
         c0, t0 = time.thread_time(), time.perf_counter()
         for k, m in enumerate(msgs, 1):
             gs.registry.on_status(k, m)
@@ -183,11 +206,11 @@ def update_cost(n: int, show, others) -> None:
         h = _hash(show)
 
         async def started(cls, mod=None):
-            gs = cls(show, MASTER, SystemClock(), [("127.0.0.1", 0)], http_port=_port())
+            gs = cls(show, MASTER, UpdateClock(), [("127.0.0.1", 0)], http_port=_port())
             await gs.start()
             _schedule(gs, mod)
             for k in range(1, n + 1):
-                gs.registry.on_status(k, _status(k, time.time(), pos[k - 1], h))
+                gs.registry.on_status(k, _status(k, gs.clock.utc(), pos[k - 1], h))
             if mod is None:                                  # not the dashboard before issue 16:
                 gs.h_drone.h_select.value = "1"              # a selected drone: its details and plots are drawn
                 _ack_half(gs, n)
