@@ -371,7 +371,7 @@ def page(show, variants) -> None:
         with sync_playwright() as pw:
             b = pw.chromium.launch(executable_path="/usr/bin/chromium", headless=True, args=args)
             pg = b.new_page(viewport={"width": 1280, "height": 800})
-            pg.goto(f"http://127.0.0.1:{port}")
+            pg.goto(getattr(state["gs"], "url", None) or f"http://127.0.0.1:{port}")     # with its token
             pg.wait_for_timeout(5000)
             r = pg.evaluate(PAGE_JS)
             clicks, shown = [], []
@@ -428,6 +428,7 @@ def main() -> int:
     parser.add_argument("--previous", default=PREVIOUS,
                         help="a second git revision to compare with ('' for none)")
     parser.add_argument("--no-page", action="store_true", help="skip the Chromium page measurement")
+    parser.add_argument("--page-only", action="store_true", help="only the Chromium page measurement (1000 drones)")
     parser.add_argument("--page-baseline", action="store_true",
                         help="measure the page of the dashboard before issue 16 too (its frames take seconds)")
     parser.add_argument("--cache", type=Path, default=None,
@@ -466,8 +467,9 @@ def main() -> int:
                 print(f"{n} drones: show {given[n].name} ({show.name!r})", flush=True)
             else:
                 show = _compiled(n, Path(tmp), args.cache)
-            update_cost(n, show, others)
-            if n == 32:
+            if not args.page_only:
+                update_cost(n, show, others)
+            if n == 32 and not args.page_only:
                 latency(show)
             if n == 1000 and not args.no_page:
                 page(show, [("today", None, False)] + [(label.split(" (")[0] + f" ({rev})", mod, rev == args.baseline)
