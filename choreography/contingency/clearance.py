@@ -117,8 +117,11 @@ class PathSet:
 
 def _control_boxes(coef: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(lo, hi) (K, N, 3) of the Bernstein control points of ascending coefficients (K, N, C, 3)."""
-    ctrl = np.matmul(bernstein_matrix(coef.shape[2] - 1), coef)                 # (K, N, C, 3)
-    return ctrl.min(axis=2), ctrl.max(axis=2)
+    k, n, c, _ = coef.shape
+    # One (C, C) @ (C, K N 3) product, then reductions over the leading axis (contiguous: much faster
+    # than reducing the small middle axis of (K, N, C, 3)).
+    ctrl = bernstein_matrix(c - 1) @ np.moveaxis(coef, 2, 0).reshape(c, -1)
+    return ctrl.min(axis=0).reshape(k, n, 3), ctrl.max(axis=0).reshape(k, n, 3)
 
 
 def make_grid(t0: float, t1: float, breaks: list[np.ndarray], max_step_s: float) -> np.ndarray:
@@ -618,7 +621,8 @@ def box_candidates(lo_a: np.ndarray, hi_a: np.ndarray, lo_b: np.ndarray, hi_b: n
                    use_a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(step, A path, B path) triples whose boxes come within the required radius of each other.
 
-    Small sets are tested all against all, many steps at once; large ones with a k-d tree per step.
+    Small sets are tested all against all, many steps at once; large ones with k-d trees over many steps
+    at once (`_box_candidates_tree`).
     Paths on the ground over a step (box top below `GROUND_Z_M`) are left out.
 
     Args:
@@ -643,43 +647,95 @@ def box_candidates(lo_a: np.ndarray, hi_a: np.ndarray, lo_b: np.ndarray, hi_b: n
     n_b = air_b.shape[1]
     if n_a * n_b <= _DENSE_PAIRS:
         return _box_candidates_dense(c_a, w_a, c_b, w_b, air_a, air_b, radius, grow, self_check, exclude_same)
+    return _box_candidates_tree(c_a, w_a, c_b, w_b, air_a, air_b, radius, grow, self_check, exclude_same)
+
+
+_TREE_POINTS = 200_000
+"""Most (step, path) points per k-d tree of the broad phase (steps are taken in chunks of about this many)."""
+
+
+def _box_candidates_tree(c_a, w_a, c_b, w_b, air_a, air_b, radius, grow, self_check, exclude_same):
+    """The broad phase of `box_candidates` for large sets: one k-d tree over many steps at once.
+
+    Step k's box centres are scaled by its reach r_k (the radius plus the largest growth and box
+    half-widths of the airborne paths there), so that "centres within r_k in the L-infinity metric"
+    (a necessary condition for the boxes to come within the radius) becomes "within 1" for every step;
+    a fourth coordinate 3 k keeps the steps apart. The exact box test then decides each candidate.
+    """
+    n_k, n_a = air_a.shape
+    n_b = air_b.shape[1]
+    neg = -np.inf
+    reach = (radius + np.where(air_a, grow, neg).max(axis=1, initial=neg)
+             + np.where(air_a, w_a.max(axis=2), neg).max(axis=1, initial=neg)
+             + np.where(air_b, w_b.max(axis=2), neg).max(axis=1, initial=neg))           # (K,)
+    live = np.isfinite(reach)                                    # steps with airborne paths on both sides
+    scale = np.where(live, 1.0 / np.maximum(np.where(live, reach, 1.0), 1e-12), 0.0)
+    within = 1.0 + 1e-9                                          # a superset: the exact test follows
+    chunk = max(1, _TREE_POINTS // max(n_a, n_b, 1))
+    same_air = self_check and np.array_equal(air_a, air_b)      # else: A's paths against all, i < j
     ks, iis, jjs = [], [], []
-    for k in range(n_k):
-        ia = np.nonzero(air_a[k])[0]
-        jb = np.nonzero(air_b[k])[0]
-        if not len(ia) or not len(jb):
+    for k0 in range(0, n_k, chunk):
+        sl = slice(k0, min(n_k, k0 + chunk))
+        ka, ia = np.nonzero(air_a[sl] & live[sl, None])
+        if not len(ka):
             continue
-        r = radius + float(grow[k, ia].max()) + float(w_a[k, ia].max()) + float(w_b[k, jb].max())
-        tree = cKDTree(c_b[k, jb])
-        kq = min(len(jb), 8)
-        rows = np.arange(len(ia))
-        pairs_i, pairs_j = [], []
-        while len(rows):
-            d, idx = tree.query(c_a[k, ia[rows]], k=kq, distance_upper_bound=r, p=np.inf)
-            d = d.reshape(len(rows), -1)
-            idx = idx.reshape(len(rows), -1)
-            hit = np.isfinite(d)
-            full = hit[:, -1] if kq < len(jb) else np.zeros(len(rows), dtype=bool)
-            ri, ci = np.nonzero(hit & ~full[:, None])            # saturated rows: ask again for more
-            pairs_i.append(ia[rows[ri]])
-            pairs_j.append(jb[idx[ri, ci]])
-            rows = rows[full]
-            kq = min(len(jb), kq * 4)
-        pi = np.concatenate(pairs_i)
-        pj = np.concatenate(pairs_j)
-        keep = (pi < pj) if self_check else ((pi != pj) if exclude_same else np.ones(len(pi), dtype=bool))
-        pi, pj = pi[keep], pj[keep]
+        pa = np.concatenate([c_a[sl][ka, ia] * scale[sl][ka, None], 3.0 * ka[:, None]], axis=1)
+        if self_check and same_air:
+            pairs = cKDTree(pa).query_pairs(within, p=np.inf, output_type="ndarray")
+            if not len(pairs):
+                continue
+            q, r = pairs[:, 0], pairs[:, 1]
+            pk, pi, pj = ka[q], ia[q], ia[r]
+            swap = pi > pj                                       # each pair once, i < j
+            pi, pj = np.where(swap, pj, pi), np.where(swap, pi, pj)
+        else:
+            kb, jb = np.nonzero(air_b[sl] & live[sl, None])
+            if not len(kb):
+                continue
+            pb = np.concatenate([c_b[sl][kb, jb] * scale[sl][kb, None], 3.0 * kb[:, None]], axis=1)
+            q, r = _neighbours(cKDTree(pb), pa, within)
+            if not len(q):
+                continue
+            pk, pi, pj = ka[q], ia[q], jb[r]
+            if self_check or exclude_same:
+                keep = (pi < pj) if self_check else (pi != pj)
+                pk, pi, pj = pk[keep], pi[keep], pj[keep]
+        pk = pk + k0
         # Exact box test: the gap between the boxes (L2) must be below the radius.
-        gap = np.maximum(0.0, np.abs(c_a[k, pi] - c_b[k, pj]) - w_a[k, pi] - w_b[k, pj])
-        near = np.einsum("mx,mx->m", gap, gap) < (radius + grow[k, pi]) ** 2
-        if near.any():
-            ks.append(np.full(int(near.sum()), k))
-            iis.append(pi[near])
-            jjs.append(pj[near])
+        gap = np.maximum(0.0, np.abs(c_a[pk, pi] - c_b[pk, pj]) - w_a[pk, pi] - w_b[pk, pj])
+        near = np.einsum("mx,mx->m", gap, gap) < (radius + grow[pk, pi]) ** 2
+        ks.append(pk[near])
+        iis.append(pi[near])
+        jjs.append(pj[near])
     if not ks:
         z = np.zeros(0, dtype=int)
         return z, z, z
-    return np.concatenate(ks), np.concatenate(iis), np.concatenate(jjs)
+    k, i, j = np.concatenate(ks), np.concatenate(iis), np.concatenate(jjs)
+    order = np.lexsort((j, i, k))                                # by step, then path: a stable order
+    return k[order], i[order], j[order]
+
+
+def _neighbours(tree: cKDTree, points: np.ndarray, within: float) -> tuple[np.ndarray, np.ndarray]:
+    """Every (point, tree point) pair within `within` (L-infinity): (rows of `points`, indices in the tree).
+
+    Nearest-neighbour queries of a few at a time, asked again with more for the rows that filled up.
+    """
+    n_tree = tree.n
+    kq = min(n_tree, 8)
+    rows = np.arange(len(points))
+    out_q, out_r = [], []
+    while len(rows):
+        d, idx = tree.query(points[rows], k=kq, distance_upper_bound=within, p=np.inf)
+        d = d.reshape(len(rows), -1)
+        idx = idx.reshape(len(rows), -1)
+        hit = np.isfinite(d)
+        full = hit[:, -1] if kq < n_tree else np.zeros(len(rows), dtype=bool)
+        ri, ci = np.nonzero(hit & ~full[:, None])                # saturated rows: ask again for more
+        out_q.append(rows[ri])
+        out_r.append(idx[ri, ci])
+        rows = rows[full]
+        kq = min(n_tree, kq * 4)
+    return np.concatenate(out_q), np.concatenate(out_r)
 
 
 _DENSE_PAIRS = 64 * 64

@@ -189,10 +189,12 @@ class Nominal:
         g = self.global_set.t
         k0 = np.clip(np.searchsorted(g, t0, side="right") - 1, 0, len(g) - 2)
         k1 = np.clip(np.searchsorted(g, t1, side="left"), k0 + 1, len(g) - 1)
-        out = np.empty((len(t0), self._speeds.shape[1]))
-        for m, (a, b) in enumerate(zip(k0, k1)):
-            out[m] = self._speeds[a:b].max(axis=0)
-        return out
+        if not len(t0):
+            return np.empty((0, self._speeds.shape[1]))
+        # The maximum over rows [k0, k1) of each interval in one reduceat: the bounds interleaved, every
+        # other result kept (a padding row lets k1 reach the end).
+        padded = np.concatenate([self._speeds, np.zeros((1, self._speeds.shape[1]))])
+        return np.maximum.reduceat(padded, np.column_stack([k0, k1]).ravel(), axis=0)[::2]
 
     def on_grid(self, t0: float, t1: float, extra: list[np.ndarray]) -> PathSet:
         """The show on the global grid cut to [t0, t1], with the `extra` break times added (exact).

@@ -237,10 +237,33 @@ def stop_points(p: np.ndarray, v: np.ndarray, a: np.ndarray, duration_s: float) 
     return p + v * duration_s / 2 + a * duration_s ** 2 / 12
 
 
-def _search(ok: Callable[[float], bool], lo: float, step_s: float = 0.25, longest_s: float = 60.0) -> float:
-    """The shortest multiple of step_s >= lo for which ok holds (whole seconds up, then back in steps)."""
+def _search(ok: Callable[[float], bool], lo: float, step_s: float = 0.25, longest_s: float = 60.0, *,
+            ok_many: Callable[[np.ndarray], np.ndarray] | None = None) -> float:
+    """The shortest multiple of step_s >= lo for which ok holds (whole seconds up, then back in steps).
+
+    `ok_many`, when given, answers `ok` for several durations at once ((M,) -> (M,) bool): the upward
+    candidates are then tried together, and the (at most three) steps back too, with the same result.
+    """
     t = max(step_s, math.ceil(lo / step_s - 1e-9) * step_s)
     first = t
+    if ok_many is not None:
+        up = [t]
+        while up[-1] + 4 * step_s <= longest_s + 1e-9:
+            up.append(up[-1] + 4 * step_s)
+        up = [x for x in up if x <= longest_s + 1e-9]
+        hit = np.nonzero(ok_many(np.asarray(up))) [0] if up else []
+        if not len(hit):
+            raise ShapeError(f"no join within the vehicle limits in {longest_s:g} s", -1)
+        t = up[int(hit[0])]
+        back = []
+        while t - (len(back) + 1) * step_s >= first - 1e-9 and len(back) < 3:
+            back.append(t - (len(back) + 1) * step_s)
+        if back:
+            for good, x in zip(ok_many(np.asarray(back)), back):
+                if not good:
+                    break
+                t = x
+        return t
     while t <= longest_s + 1e-9 and not ok(t):
         t += 4 * step_s
     if t > longest_s + 1e-9:
@@ -258,20 +281,32 @@ def _within(values: np.ndarray, own: np.ndarray, limit: float, margin: float) ->
 
 def _glide_ok(dep: Departure, offsets: np.ndarray, duration_s: float, limits: VehicleLimits, margin: float) -> bool:
     """Whether the show plus the step-out ramp over `duration_s` keeps the limits."""
+    return bool(_glides_ok(dep, offsets, np.array([duration_s]), limits, margin)[0])
+
+
+def _glides_ok(dep: Departure, offsets: np.ndarray, durations_s: np.ndarray, limits: VehicleLimits,
+               margin: float) -> np.ndarray:
+    """`_glide_ok` for several durations at once: (M,) -> (M,) bool (one evaluation of the show)."""
     u = np.linspace(0.0, 1.0, 41)
-    T = duration_s
-    h1 = (30 * u ** 2 - 60 * u ** 3 + 30 * u ** 4) / T
+    T = np.asarray(durations_s, dtype=float)[:, None]                    # (M, 1)
+    h1 = (30 * u ** 2 - 60 * u ** 3 + 30 * u ** 4) / T                   # (M, S)
     h2 = (60 * u - 180 * u ** 2 + 120 * u ** 3) / T ** 2
     h3 = (60 - 360 * u + 360 * u ** 2) / T ** 3
-    _p, v_s, a_s, j_s = dep.at(dep.t_s + u * T)                          # (S, N, 3)
-    v = v_s + h1[:, None, None] * offsets[None]
-    a = a_s + h2[:, None, None] * offsets[None]
-    j = j_s + h3[:, None, None] * offsets[None]
-    return (_within(np.hypot(v[..., 0], v[..., 1]), np.hypot(v_s[..., 0], v_s[..., 1]), limits.max_speed_xy, margin)
-            and _within(v[..., 2], v_s[..., 2], limits.max_speed_up, margin)
-            and _within(-v[..., 2], -v_s[..., 2], limits.max_speed_down, margin)
-            and _within(np.linalg.norm(a, axis=-1), np.linalg.norm(a_s, axis=-1), limits.max_accel, margin)
-            and _within(np.linalg.norm(j, axis=-1), np.linalg.norm(j_s, axis=-1), limits.max_jerk, margin))
+    m, n_s = h1.shape
+    _p, v_s, a_s, j_s = (x.reshape(m, n_s, *x.shape[1:]) for x in dep.at((dep.t_s + u * T).ravel()))  # (M, S, N, 3)
+    v = v_s + h1[..., None, None] * offsets
+    a = a_s + h2[..., None, None] * offsets
+    j = j_s + h3[..., None, None] * offsets
+
+    def within(values, own, limit):
+        bound = np.minimum(np.maximum(margin * limit, own + 1e-9), limit * (1 + 1e-9))
+        return (values <= bound).all(axis=(1, 2))
+
+    return (within(np.hypot(v[..., 0], v[..., 1]), np.hypot(v_s[..., 0], v_s[..., 1]), limits.max_speed_xy)
+            & within(v[..., 2], v_s[..., 2], limits.max_speed_up)
+            & within(-v[..., 2], -v_s[..., 2], limits.max_speed_down)
+            & within(np.linalg.norm(a, axis=-1), np.linalg.norm(a_s, axis=-1), limits.max_accel)
+            & within(np.linalg.norm(j, axis=-1), np.linalg.norm(j_s, axis=-1), limits.max_jerk))
 
 
 def _brake_ok(p0, v0, a0, w0, duration_s: float, limits: VehicleLimits, margin: float) -> bool:
@@ -317,7 +352,8 @@ def plan_join(dep: Departure, offsets_for: Callable[[np.ndarray], np.ndarray], l
         # the drone keeps its proven place among its neighbours as it leaves. Where the show's own
         # motion leaves no room within the limits, step out from rest instead.
         try:
-            g = _search(lambda t: _glide_ok(dep, off, t, limits, margin), 0.5, longest_s=_GLIDE_MAX_S)
+            g = _search(lambda t: _glide_ok(dep, off, t, limits, margin), 0.5, longest_s=_GLIDE_MAX_S,
+                        ok_many=lambda ts: _glides_ok(dep, off, ts, limits, margin))
             p, v, a, _j = dep.show(dep.t_s + g)
             if np.abs(v).max() < 1e-9 and np.abs(a).max() < 1e-9 and np.allclose(p, dep.p):
                 return Join(g, off, 0.0, p + off, p.copy())
@@ -335,7 +371,8 @@ def _moving_join(dep: Departure, offsets_for, limits: VehicleLimits, margin: flo
     for _ in range(4):
         p, v, a, _j = dep.show(dep.t_s + g)
         off = offsets_for(stop_points(p, v, a, brake_duration(v, limits)))
-        g_new = (_search(lambda t: _glide_ok(dep, off, t, limits, margin), 0.5, longest_s=_GLIDE_MAX_S)
+        g_new = (_search(lambda t: _glide_ok(dep, off, t, limits, margin), 0.5, longest_s=_GLIDE_MAX_S,
+                         ok_many=lambda ts: _glides_ok(dep, off, ts, limits, margin))
                  if np.any(off) else 0.0)
         if abs(g_new - g) < 1e-9:
             break
@@ -343,7 +380,8 @@ def _moving_join(dep: Departure, offsets_for, limits: VehicleLimits, margin: flo
     p, v, a, _j = dep.show(dep.t_s + g)
     off = offsets_for(stop_points(p, v, a, brake_duration(v, limits)))
     if np.any(off) and not _glide_ok(dep, off, g, limits, margin):
-        g = _search(lambda t: _glide_ok(dep, off, t, limits, margin), g, longest_s=_GLIDE_MAX_S)
+        g = _search(lambda t: _glide_ok(dep, off, t, limits, margin), g, longest_s=_GLIDE_MAX_S,
+                    ok_many=lambda ts: _glides_ok(dep, off, ts, limits, margin))
     return _brake_after(dep, off, g, limits, margin)
 
 

@@ -233,3 +233,38 @@ def test_a_large_fleet_broad_phase_keeps_every_pair_within_the_radius():
     cl = check_clearance(expand_pieces(breaks, c, grid), None, 3.0)
     pairs = {(min(i, j), max(i, j)) for i, j, _t, _d, _ in cl.violations}
     assert pairs == {(i, i + 1) for i in range(89)}
+
+
+@given(st.integers(0, 10_000), st.booleans(), st.sampled_from(["self", "self-some", "cross", "cross-same"]))
+@settings(max_examples=30, deadline=None)
+def test_the_k_d_tree_broad_phase_finds_exactly_the_all_pairs_candidates(seed, grounded, mode):
+    # The broad phase of large sets (trees over many steps at once, each step scaled by its own reach)
+    # must keep exactly the (step, A, B) triples the all-pairs box test keeps.
+    from choreography.contingency import clearance as cl_mod
+
+    rng = np.random.default_rng(seed)
+    n_k, n_a = int(rng.integers(1, 7)), int(rng.integers(70, 110))
+    n_b = n_a if mode != "cross" else int(rng.integers(70, 110))
+    lo_a = rng.uniform(-12, 12, (n_k, n_a, 3)) + np.array([0, 0, 20.0])
+    hi_a = lo_a + rng.uniform(0, rng.choice([0.2, 3.0]), (n_k, n_a, 3))
+    if mode in ("self", "self-some"):
+        lo_b, hi_b = lo_a, hi_a
+    else:
+        lo_b = rng.uniform(-12, 12, (n_k, n_b, 3)) + np.array([0, 0, 20.0])
+        hi_b = lo_b + rng.uniform(0, 1.5, (n_k, n_b, 3))
+    if grounded:                                   # some paths on the ground over some steps
+        down = rng.random((n_k, n_a)) < 0.2
+        lo_a[down, 2], hi_a[down, 2] = 0.0, 0.0
+    grow = rng.uniform(0, 0.8, (n_k, n_a)) * rng.integers(0, 2)
+    use = rng.random(n_a) < 0.7 if mode == "self-some" else np.ones(n_a, dtype=bool)
+    self_check = mode.startswith("self")
+    radius = float(rng.uniform(0.5, 3.0))
+    got = cl_mod.box_candidates(lo_a, hi_a, lo_b, hi_b, radius, grow, self_check, mode == "cross-same", use)
+    assert n_a * n_b > cl_mod._DENSE_PAIRS                        # the tree path was the one taken
+    c_a, w_a, c_b, w_b = (lo_a + hi_a) / 2, (hi_a - lo_a) / 2, (lo_b + hi_b) / 2, (hi_b - lo_b) / 2
+    air_a = (hi_a[..., 2] > cl_mod.GROUND_Z_M) & use[None]
+    air_b = hi_b[..., 2] > cl_mod.GROUND_Z_M
+    want = cl_mod._box_candidates_dense(c_a, w_a, c_b, w_b, air_a, air_b, radius, grow, self_check,
+                                        mode == "cross-same")
+    assert sorted(zip(*map(np.ndarray.tolist, got))) == sorted(zip(*map(np.ndarray.tolist, want)))
+    assert len(got[0]) > 0
