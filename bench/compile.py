@@ -86,6 +86,7 @@ def bench_size(n: int, minutes: float, n_form: int, workdir: Path) -> None:
           f"({len(plan.return_windows)} + {len(plan.landing_windows)} windows, {len(plan.departures)} departures, "
           f"{len(plan.shapes)} route shapes, {len(plan.descent_risk)} descent-risk stretches)")
     _bench_plan_proof(show)
+    _bench_broad_phase(show)
 
     transitions = _transitions(src, show, n)
     bench_assignment(n, transitions)
@@ -191,6 +192,55 @@ def _bench_plan_proof(show, n_departures: int = 3) -> None:
           f"between them), ratio {naive / fast:.1f}x")
 
 
+def _broad_phase_per_step(lo, hi, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The previous broad phase, kept as the baseline: one k-d tree per step (self check, every path)."""
+    from scipy.spatial import cKDTree
+
+    from choreography.contingency.clearance import GROUND_Z_M
+
+    c, w = (lo + hi) / 2, (hi - lo) / 2
+    air = hi[..., 2] > GROUND_Z_M
+    ks, iis, jjs = [], [], []
+    for k in range(len(c)):
+        ia = np.nonzero(air[k])[0]
+        if len(ia) < 2:
+            continue
+        r = radius + 2 * float(w[k, ia].max())
+        pairs = cKDTree(c[k, ia]).query_pairs(r, p=np.inf, output_type="ndarray")
+        if not len(pairs):
+            continue
+        pi, pj = ia[pairs[:, 0]], ia[pairs[:, 1]]
+        gap = np.maximum(0.0, np.abs(c[k, pi] - c[k, pj]) - w[k, pi] - w[k, pj])
+        near = np.einsum("mx,mx->m", gap, gap) < radius ** 2
+        ks.append(np.full(int(near.sum()), k))
+        iis.append(np.minimum(pi, pj)[near])
+        jjs.append(np.maximum(pi, pj)[near])
+    return np.concatenate(ks), np.concatenate(iis), np.concatenate(jjs)
+
+
+def _bench_broad_phase(show) -> None:
+    """The proofs' broad phase on the whole show (every pair, every step of the plan's global grid): k-d
+    trees over many steps at once against one tree per step, same candidates (asserted); CPU seconds."""
+    from choreography.contingency import clearance
+    from choreography.contingency.proof import Nominal
+
+    g = Nominal(show).global_set
+    lo, hi = g.boxes()
+    n_k, n = lo.shape[:2]
+    radius = show.contingency.separation_m
+    t0 = time.process_time()
+    got = clearance.box_candidates(lo, hi, lo, hi, radius, np.zeros((n_k, n)), True, False, np.ones(n, dtype=bool))
+    fast = time.process_time() - t0
+    t0 = time.process_time()
+    want = _broad_phase_per_step(lo, hi, radius)
+    slow = time.process_time() - t0
+    key = lambda kij: sorted(zip(*(x.tolist() for x in kij)))                 # noqa: E731
+    assert key(got) == key(want), "broad phases differ"
+    path = "all pairs at once" if n * n <= clearance._DENSE_PAIRS else "k-d trees over many steps"
+    print(f"  plan broad phase over the whole show ({n_k} steps, {len(got[0])} candidate pairs): {path} "
+          f"{fast:.3f} s, one k-d tree per step {slow:.3f} s CPU, ratio {slow / max(fast, 1e-9):.1f}x")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", default="16,100,1000")
@@ -205,6 +255,7 @@ def main() -> int:
         for n in (int(x) for x in args.sizes.split(",")):
             bench_assignment(n, _shared_centre_transitions(n))
         return 0
+    print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     with tempfile.TemporaryDirectory() as tmp:
         for n in (int(x) for x in args.sizes.split(",")):
             bench_size(n, args.minutes, args.formations, Path(tmp))

@@ -251,10 +251,16 @@ def _search(ok: Callable[[float], bool], lo: float, step_s: float = 0.25, longes
         while up[-1] + 4 * step_s <= longest_s + 1e-9:
             up.append(up[-1] + 4 * step_s)
         up = [x for x in up if x <= longest_s + 1e-9]
-        hit = np.nonzero(ok_many(np.asarray(up))) [0] if up else []
-        if not len(hit):
+        found, k0, size = None, 0, 8                            # in growing batches: most succeed early
+        while k0 < len(up) and found is None:
+            batch = up[k0:k0 + size]
+            hit = np.nonzero(ok_many(np.asarray(batch)))[0]
+            if len(hit):
+                found = batch[int(hit[0])]
+            k0, size = k0 + size, 2 * size
+        if found is None:
             raise ShapeError(f"no join within the vehicle limits in {longest_s:g} s", -1)
-        t = up[int(hit[0])]
+        t = found
         back = []
         while t - (len(back) + 1) * step_s >= first - 1e-9 and len(back) < 3:
             back.append(t - (len(back) + 1) * step_s)
@@ -271,12 +277,6 @@ def _search(ok: Callable[[float], bool], lo: float, step_s: float = 0.25, longes
     while t - step_s >= first - 1e-9 and ok(t - step_s):
         t -= step_s
     return t
-
-
-def _within(values: np.ndarray, own: np.ndarray, limit: float, margin: float) -> bool:
-    """values (S, N) within the limit, where the show's own values `own` (S, N) may use it all."""
-    bound = np.minimum(np.maximum(margin * limit, own + 1e-9), limit * (1 + 1e-9))
-    return bool((values <= bound).all())
 
 
 def _glide_ok(dep: Departure, offsets: np.ndarray, duration_s: float, limits: VehicleLimits, margin: float) -> bool:
@@ -311,21 +311,36 @@ def _glides_ok(dep: Departure, offsets: np.ndarray, durations_s: np.ndarray, lim
 
 def _brake_ok(p0, v0, a0, w0, duration_s: float, limits: VehicleLimits, margin: float) -> bool:
     """Whether the quintic from (p0, v0, a0) to rest at w0 over `duration_s` keeps the limits."""
-    c = quintic_join(p0, v0, a0, w0, duration_s)                          # (6, N, 3) highest first
-    t = _U * duration_s
+    return bool(_brakes_ok(p0, v0, a0, w0, np.array([duration_s]), limits, margin)[0])
+
+
+def _brakes_ok(p0, v0, a0, w0, durations_s: np.ndarray, limits: VehicleLimits, margin: float) -> np.ndarray:
+    """`_brake_ok` for several durations at once: (M,) -> (M,) bool."""
+    T = np.asarray(durations_s, dtype=float)
+    shape = (len(T),) + np.shape(p0)
+    c = quintic_join(*(np.broadcast_to(x, shape) for x in (p0, v0, a0, w0)),
+                     np.broadcast_to(T[:, None], shape[:-1]))                # (6, M, N, 3) highest first
+    t = (_U[None, :] * T[:, None])[:, :, None, None]                       # (M, S, 1, 1)
+    c = c[:, :, None]                                                      # (6, M, 1, N, 3)
     powers = np.arange(5, -1, -1)
-    v = sum(c[m] * (powers[m] * t[:, None, None] ** max(powers[m] - 1, 0)) for m in range(5))
-    a = sum(c[m] * (powers[m] * (powers[m] - 1) * t[:, None, None] ** max(powers[m] - 2, 0)) for m in range(4))
-    j = sum(c[m] * (powers[m] * (powers[m] - 1) * (powers[m] - 2) * t[:, None, None] ** max(powers[m] - 3, 0))
+    v = sum(c[m] * (powers[m] * t ** max(powers[m] - 1, 0)) for m in range(5))
+    a = sum(c[m] * (powers[m] * (powers[m] - 1) * t ** max(powers[m] - 2, 0)) for m in range(4))
+    j = sum(c[m] * (powers[m] * (powers[m] - 1) * (powers[m] - 2) * t ** max(powers[m] - 3, 0))
             for m in range(3))
     # The start is the show's state, which may sit at a limit: the bound there is its own value.
-    first = lambda x: np.broadcast_to(x[:1], x.shape)                      # noqa: E731
+    first = lambda x: np.broadcast_to(x[:, :1], x.shape)                   # noqa: E731
+
+    def within(values, own, limit):
+        bound = np.minimum(np.maximum(margin * limit, own + 1e-9), limit * (1 + 1e-9))
+        return (values <= bound).all(axis=(1, 2))
+
     sxy = np.hypot(v[..., 0], v[..., 1])
-    return (_within(sxy, first(sxy), limits.max_speed_xy, margin)
-            and _within(v[..., 2], first(v[..., 2]), limits.max_speed_up, margin)
-            and _within(-v[..., 2], first(-v[..., 2]), limits.max_speed_down, margin)
-            and _within(np.linalg.norm(a, axis=-1), first(np.linalg.norm(a, axis=-1)), limits.max_accel, margin)
-            and _within(np.linalg.norm(j, axis=-1), np.zeros(j.shape[:2]), limits.max_jerk, margin))
+    acc = np.linalg.norm(a, axis=-1)
+    return (within(sxy, first(sxy), limits.max_speed_xy)
+            & within(v[..., 2], first(v[..., 2]), limits.max_speed_up)
+            & within(-v[..., 2], first(-v[..., 2]), limits.max_speed_down)
+            & within(acc, first(acc), limits.max_accel)
+            & within(np.linalg.norm(j, axis=-1), np.zeros(j.shape[:3]), limits.max_jerk))
 
 
 def plan_join(dep: Departure, offsets_for: Callable[[np.ndarray], np.ndarray], limits: VehicleLimits, *,
@@ -360,7 +375,8 @@ def plan_join(dep: Departure, offsets_for: Callable[[np.ndarray], np.ndarray], l
             return _moving_join(dep, offsets_for, limits, margin, g)
         except ShapeError:
             zero = np.zeros_like(dep.p)
-            brake = _search(lambda t: _brake_ok(dep.p, zero, zero, dep.p + off, t, limits, margin), 0.5)
+            brake = _search(lambda t: _brake_ok(dep.p, zero, zero, dep.p + off, t, limits, margin), 0.5,
+                            ok_many=lambda ts: _brakes_ok(dep.p, zero, zero, dep.p + off, ts, limits, margin))
             return Join(0.0, np.zeros_like(off), brake, dep.p + off, dep.p.copy())
     return _moving_join(dep, offsets_for, limits, margin, 2.0)
 
@@ -393,7 +409,8 @@ def _brake_after(dep: Departure, off: np.ndarray, g: float, limits: VehicleLimit
     rest = base + off
     if t_b == 0:
         return Join(g, off, 0.0, rest, base)
-    brake = _search(lambda t: _brake_ok(p + off, v, a, rest, t, limits, margin), t_b)
+    brake = _search(lambda t: _brake_ok(p + off, v, a, rest, t, limits, margin), t_b,
+                    ok_many=lambda ts: _brakes_ok(p + off, v, a, rest, ts, limits, margin))
     if brake > t_b + 1e-9:
         # A longer brake comes to rest further on; keep the stop point of the brake actually flown.
         base = stop_points(p, v, a, brake)

@@ -164,3 +164,39 @@ def test_the_near_pairs_layer_blocks_and_step_crossings_are_the_all_pairs_answer
         g = x[v, :2] + rng.normal(0, 6, (12, 2))
         dist = np.linalg.norm(g - x[v, :2], axis=1)
         assert np.array_equal(_crosses_many(x, v, g, dist, clear, tree), _crosses_many(x, v, g, dist, clear))
+
+
+@given(st.lists(st.booleans(), min_size=1, max_size=300), st.floats(0.0, 20.0), st.sampled_from([8.0, 60.0]))
+@settings(max_examples=300, deadline=None)
+def test_the_batched_join_search_finds_what_the_one_at_a_time_search_finds(bits, lo, longest):
+    # The glide and brake searches ask for several durations at once; the answer (or the refusal) must
+    # be the one the search trying one duration at a time gives, whatever the predicate.
+    from choreography.contingency.routes import ShapeError, _search
+
+    def ok(t):
+        return bits[int(round(t / 0.25)) % len(bits)]
+
+    def outcome(**kw):
+        try:
+            return _search(ok, lo, longest_s=longest, **kw)
+        except ShapeError:
+            return None
+
+    assert outcome(ok_many=lambda ts: np.array([ok(float(t)) for t in ts])) == outcome()
+
+
+@pytest.mark.parametrize("t", [50.0])
+def test_the_limit_checks_of_several_join_durations_at_once_are_each_durations(walls_tight, t):
+    from choreography.contingency.routes import _brakes_ok, _glides_ok
+
+    nom = Nominal(walls_tight)
+    p, v, a = nom.state(t)
+    dep = Departure(t, p, v, a, lambda s: nom.state(s, 4), lambda ts: nom.states(ts, 4))
+    lim = _opt().limits
+    off = np.tile([0.0, 3.0, 0.0], (len(p), 1))
+    durations = np.arange(0.25, 8.01, 0.25)
+    for check in (lambda ts: _glides_ok(dep, off, ts, lim, 0.97),
+                  lambda ts: _brakes_ok(p + off, v, a, p + off + v, ts, lim, 0.97)):
+        many = check(durations)
+        assert many.any() and not many.all()                         # both answers occur
+        assert many.tolist() == [bool(check(np.array([d]))[0]) for d in durations]
