@@ -257,6 +257,12 @@ def test_the_k_d_tree_broad_phase_finds_exactly_the_all_pairs_candidates(seed, g
         lo_a[down, 2], hi_a[down, 2] = 0.0, 0.0
     grow = rng.uniform(0, 0.8, (n_k, n_a)) * rng.integers(0, 2)
     use = rng.random(n_a) < 0.7 if mode == "self-some" else np.ones(n_a, dtype=bool)
+    # At least one candidate: path 1 (of B) just beside path 0 (of A) over step 0, both airborne.
+    use[:2] = True
+    for lo, hi in ((lo_a, hi_a), (lo_b, hi_b)):
+        hi[0, 0] = hi[0, 0] - lo[0, 0] + [0.0, 0.0, 20.0]
+        lo[0, 0] = [0.0, 0.0, 20.0]
+    lo_b[0, 1], hi_b[0, 1] = lo_a[0, 0] + 0.1, hi_a[0, 0] + 0.1
     self_check = mode.startswith("self")
     radius = float(rng.uniform(0.5, 3.0))
     got = cl_mod.box_candidates(lo_a, hi_a, lo_b, hi_b, radius, grow, self_check, mode == "cross-same", use)
