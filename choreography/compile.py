@@ -54,7 +54,7 @@ from .errors import (ContingencyError, InfeasibleShowError, SeparationError, Sho
 from .formations import closest_pair, shape_points, spacing_advice
 from .motions import MotionError, fountain_min_period, plan_motion
 from .separation import (SEPARATION_TOLERANCE_M, Approach, PhaseCheck, check_lines, check_sampled, check_staggered_lines,
-                         check_static, tie_first)
+                           check_static, staggered_samples_conflict, tie_first)
 from .showfile.model import (POLY_ORDER, Encounter, Environment, FormationTiming, Geofence, LightTrack, Limits, Origin,
                              Segments, Show, Trajectory, Validation)
 from .source import TRANSITION_ORDERS, Formation, ShowSource, Transition
@@ -823,15 +823,10 @@ def _sampled_conflict(ctx: _Context, start: np.ndarray, delta: np.ndarray, prog:
     Args:
         pairs: (P, 2) the only pairs that can conflict (`transitions.leg_pairs_within`).
     """
-    if not len(pairs):
-        return False
     t = np.linspace(t0, t1, max(2, math.ceil((t1 - t0) / _SCREEN_DT) + 1))
-    i, j = pairs[:, 0], pairs[:, 1]
     with ctx.times.stage("separation"):
-        si = prog.evaluate(t[:, None] - t0 - delays[i][None])            # (T, P)
-        sj = prog.evaluate(t[:, None] - t0 - delays[j][None])
-        rel = (start[i] - start[j])[None] + delta[i][None] * si[..., None] - delta[j][None] * sj[..., None]
-        return bool(np.einsum("tpk,tpk->tp", rel, rel).min() < ctx.src.safety.min_separation ** 2)
+        return staggered_samples_conflict(start, delta, prog.evaluate, t0, t, delays, pairs,
+                                          ctx.src.safety.min_separation)
 
 
 def _add_staggered(ctx: _Context, name: str, start: np.ndarray, delta: np.ndarray, prog: Progress, t0: float,

@@ -359,3 +359,50 @@ def check_staggered_lines(start: np.ndarray, delta: np.ndarray, progress_at: Cal
             stack.append((mid, hi))
     closest = tuple(sorted(found.values(), key=lambda e: e.distance_m)[:keep])
     return PhaseCheck(tuple(sorted(violations.values(), key=lambda e: e.distance_m)), closest)
+
+
+def staggered_samples_conflict(start: np.ndarray, delta: np.ndarray, progress_at: Callable[[np.ndarray], np.ndarray],
+                               t0: float, times: np.ndarray, delays: np.ndarray, pairs: np.ndarray,
+                               min_separation: float, *, first_stride: int = 64, budget: int = 2_000_000) -> bool:
+    """Whether some pair of a staggered straight-line transition is closer than `min_separation` at some of `times`.
+
+    A cheap rejection before :func:`check_staggered_lines` (it proves nothing). Every sample is looked at
+    once, coarse to fine: every `first_stride`-th sample first, then the ones half-way between, and so on,
+    in blocks of at most `budget` pair-samples, stopping at the first too-close one; so a conflict that
+    lasts a while costs a small share of the samples, and the answer is that of checking them all.
+
+    Args:
+        start, delta: (N, 3) float64, m.
+        progress_at: local progress time (any shape) -> s, clamped to [0, 1].
+        t0: the transition's start, s.
+        times: (T,) show times to look at, s.
+        delays: (N,) float64 departure delays, s.
+        pairs: (P, 2) int pairs to look at.
+        min_separation: m.
+
+    Returns:
+        True when a pair is closer than `min_separation` at one of the times.
+    """
+    if not len(pairs) or not len(times):
+        return False
+    i, j = pairs[:, 0], pairs[:, 1]
+    da = start[i] - start[j]
+    di, dj = delta[i], delta[j]
+    limit = min_separation * min_separation
+    stride = 1
+    while stride < min(first_stride, len(times)):
+        stride *= 2
+    order = [np.arange(0, len(times), stride)]
+    while stride > 1:
+        order.append(np.arange(stride // 2, len(times), stride))
+        stride //= 2
+    rows = max(1, budget // len(pairs))
+    for idx in order:
+        for c0 in range(0, len(idx), rows):
+            t = times[idx[c0:c0 + rows]]
+            si = progress_at(t[:, None] - t0 - delays[i][None])                 # (T', P)
+            sj = progress_at(t[:, None] - t0 - delays[j][None])
+            rel = da[None] + di[None] * si[..., None] - dj[None] * sj[..., None]
+            if np.einsum("tpk,tpk->tp", rel, rel).min() < limit:
+                return True
+    return False

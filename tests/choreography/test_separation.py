@@ -96,3 +96,27 @@ def test_sampled_check_catches_a_brief_dip_between_samples():
 
     res = check_sampled(at, 0.0, 10.0, max_speed=1.0, min_separation=1.0, dt=3.3)
     assert res.violations and res.violations[0].distance_m < 1.0
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(2, 7), st.integers(0, 2 ** 31 - 1), st.integers(1, 300), st.integers(1, 9),
+       st.sampled_from([1, 4, 64]), st.integers(3, 500))
+def test_staggered_screen_is_the_all_samples_answer(n, seed, n_times, min_sep_dm, stride, budget):
+    """Coarse to fine with early exit, in blocks: the same answer as every sample at once."""
+    from choreography.separation import staggered_samples_conflict
+
+    rng = np.random.default_rng(seed)
+    start = rng.uniform(-5, 5, (n, 3))
+    delta = rng.uniform(-8, 8, (n, 3))
+    delays = rng.integers(0, 3, n) * rng.uniform(0.0, 3.0)
+
+    def progress(t):
+        return np.clip(np.asarray(t) / 6.0, 0.0, 1.0)
+
+    times = np.sort(rng.uniform(0.0, 12.0, n_times))
+    pairs = np.argwhere(np.triu(np.ones((n, n), dtype=bool), 1))
+    sep = min_sep_dm * 0.5
+    p = np.stack([start + delta * progress(t - delays)[:, None] for t in times])          # (T, N, 3)
+    want = bool((np.linalg.norm(p[:, pairs[:, 0]] - p[:, pairs[:, 1]], axis=-1) < sep).any())
+    assert staggered_samples_conflict(start, delta, progress, 0.0, times, delays, pairs, sep, first_stride=stride,
+                                      budget=budget) == want
