@@ -53,7 +53,7 @@ from .errors import (ContingencyError, InfeasibleShowError, SeparationError, Sho
                      ShowSourceErrors)
 from .formations import closest_pair, shape_points, spacing_advice
 from .motions import MotionError, fountain_min_period, plan_motion
-from .separation import (SEPARATION_TOLERANCE_M, Approach, PhaseCheck, check_lines, check_sampled, check_staggered_lines,
+from .separation import (SEPARATION_TOLERANCE_M, Approach, PhaseCheck, check_lines, check_pieces, check_staggered_lines,
                            check_static, staggered_samples_conflict, tie_first)
 from .showfile.model import (POLY_ORDER, Encounter, Environment, FormationTiming, Geofence, LightTrack, Limits, Origin,
                              Segments, Show, Trajectory, Validation)
@@ -62,7 +62,7 @@ from .splines import SplineError
 from .timing import PathsTooShort
 from .trajectories import Progress, TransitionTooShort, line_pieces, plan_progress
 from .transitions import (departure_delays, departure_groups, drone_list, hermite5, junction_velocities,
-                          keep_assignment, layer_overshoot, leg_pairs_within, order_keys, quintic_limit_use, speed_bound,
+                          keep_assignment, layer_overshoot, leg_pairs_within, order_keys, quintic_limit_use,
                           staggered_pieces)
 from .waypoints import chord_velocity, delayed_pieces, plan_via, with_end_velocities
 from .validation import limit_excesses, measure_dynamics
@@ -794,10 +794,8 @@ def _check_pieces(ctx: _Context, breaks: np.ndarray, coeffs: np.ndarray) -> Phas
     if found:
         close = tuple(sorted(found.values(), key=lambda x: x.distance_m))
         return PhaseCheck(close, close[:10])
-    bound = max(speed_bound(coeffs[:, p], float(breaks[p + 1] - breaks[p])) for p in range(len(breaks) - 1))
     with ctx.times.stage("separation"):
-        return check_sampled(lambda tt: _eval_pieces(breaks, coeffs, np.array([tt]))[0], float(breaks[0]),
-                             float(breaks[-1]), max(bound, 1e-9), ctx.src.safety.min_separation, dt=_CHECK_DT)
+        return check_pieces(breaks, coeffs, ctx.src.safety.min_separation, dt=_CHECK_DT)
 
 
 def _check_staggered(ctx: _Context, start: np.ndarray, delta: np.ndarray, prog: Progress, t0: float, t1: float,
@@ -1054,9 +1052,6 @@ def _add_motion(ctx: _Context, f: Formation, pos: np.ndarray, t0: float) -> np.n
         plan = _plan_motion(src, f, pos, t0)
     breaks, coeffs = plan.breaks, plan.coeffs
 
-    def positions_at(t: float) -> np.ndarray:
-        return _eval_pieces(breaks, coeffs, np.array([t]))[0]
-
     # Zone and altitude, on the pieces at every knot and between them.
     u = np.linspace(0.0, 1.0, 9)
     samples = (breaks[:-1, None] + np.diff(breaks)[:, None] * u[None]).ravel()
@@ -1069,12 +1064,9 @@ def _add_motion(ctx: _Context, f: Formation, pos: np.ndarray, t0: float) -> np.n
     if pts[:, 2].min() < src.safety.min_altitude - 1e-6:
         raise src.error(key, f"{label}: the {f.motion.kind} goes down to {pts[:, 2].min():.2f} m, below "
                         f"safety.min_altitude = {src.safety.min_altitude:g} m")
-    lim = src.vehicle
-    v_max = math.hypot(lim.max_speed_xy, max(lim.max_speed_up, lim.max_speed_down))
     name = f"{label}: {f.motion.kind}"
     with ctx.times.stage("separation"):
-        check = check_sampled(positions_at, float(breaks[0]), float(breaks[-1]), v_max,
-                              src.safety.min_separation, dt=0.1)
+        check = check_pieces(breaks, coeffs, src.safety.min_separation, dt=0.1)
     if check.violations:
         v = check.violations[0]
         raise SeparationError(f"{src.location(key)}: {key}: {name}: drones {v.a + 1} and {v.b + 1} come within "
@@ -1189,10 +1181,8 @@ def _quintic_leg(ctx: _Context, ph: _Phase, v0: np.ndarray, v1: np.ndarray
     if (np.any(np.abs(pts[:, :2]) > half[:2] - 1e-3) or pts[:, 2].max() > src.geofence.performance[2] - 1e-3
             or pts[:, 2].min() < src.safety.min_altitude + 1e-3):
         return None
-    bound = speed_bound(c, dur)
     with ctx.times.stage("separation"):
-        check = check_sampled(lambda t: _eval_pieces(breaks, coeffs, np.array([t]))[0], ph.t0, ph.t1,
-                              max(bound, 1e-9), src.safety.min_separation, dt=_CHECK_DT)
+        check = check_pieces(breaks, coeffs, src.safety.min_separation, dt=_CHECK_DT)
     if check.violations:
         return None
     return (breaks, coeffs), check

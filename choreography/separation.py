@@ -213,54 +213,246 @@ def check_sampled(positions_at: Callable[[float], np.ndarray], t0: float, t1: fl
     times = np.linspace(t0, t1, n_steps + 1)
     h = (t1 - t0) / n_steps / 2.0
     radius = min_separation + v_rel * h
-    candidates: dict[tuple[int, int], list[float]] = {}
+    cand: list[np.ndarray] = []
+    cand_t: list[np.ndarray] = []
     for t in times:
         pos = positions_at(float(t))
-        for a, b in cKDTree(pos).query_pairs(radius, output_type="ndarray"):
-            candidates.setdefault((int(a), int(b)), []).append(float(t))
-    found: dict[tuple[int, int], Approach] = {}
-    violations: dict[tuple[int, int], Approach] = {}
-    for (a, b), ts in candidates.items():
-        for tc in ts:
-            _refine_pair(positions_at, a, b, max(t0, tc - h), min(t1, tc + h), v_rel,
-                         min_separation - SEPARATION_TOLERANCE_M,
-                         resolution_s, found, violations)
-    closest = tuple(sorted(found.values(), key=lambda e: e.distance_m)[:keep])
-    return PhaseCheck(tuple(sorted(violations.values(), key=lambda e: e.distance_m)), closest)
+        pairs = cKDTree(pos).query_pairs(radius, output_type="ndarray")
+        cand.append(pairs.reshape(-1, 2))
+        cand_t.append(np.full(len(pairs), float(t)))
+    pairs_all = np.concatenate(cand) if cand else np.zeros((0, 2), dtype=int)
+    if not len(pairs_all):
+        return PhaseCheck((), ())
+    tc = np.concatenate(cand_t)
+    uniq, which = np.unique(pairs_all, axis=0, return_inverse=True)
+    which = which.ravel()
+
+    def distance(t: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        out = np.empty(len(t))
+        ts, inv = np.unique(t, return_inverse=True)
+        for k, tk in enumerate(ts):          # positions_at gives the whole fleet at one time
+            sel = inv == k
+            p = positions_at(float(tk))
+            out[sel] = np.linalg.norm(p[a[sel]] - p[b[sel]], axis=-1)
+        return out
+
+    def speed(t: np.ndarray, lo: np.ndarray, hi: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return np.full(len(t), v_rel)
+
+    res = bisect_pairs(distance, speed, uniq[:, 0], uniq[:, 1], which, np.maximum(t0, tc - h),
+                       np.minimum(t1, tc + h), min_separation - SEPARATION_TOLERANCE_M, resolution=resolution_s)
+    return res.phase_check(keep)
 
 
-def _refine_pair(positions_at, a, b, lo, hi, v_rel, min_sep, resolution, found, violations,
-                 tol_m: float = 1e-3) -> None:
-    """Branch and bound on one pair over [lo, hi].
+def _eval_pieces(breaks: np.ndarray, coeffs: np.ndarray, t: np.ndarray, drones: np.ndarray | None = None,
+                 derivative: int = 0) -> np.ndarray:
+    """Positions (or velocities) from shared pieces: (T, N, 3) for every drone, or (M, 3) for drones[m] at t[m]."""
+    k = np.clip(np.searchsorted(breaks, t, side="right") - 1, 0, len(breaks) - 2)
+    tau = t - breaks[k]
+    c = coeffs[:, k] if drones is None else coeffs[:, k, drones]     # (C, T, N, 3) or (C, M, 3)
+    if derivative:
+        c = c[:-1] * np.arange(c.shape[0] - 1, 0, -1).reshape((-1,) + (1,) * (c.ndim - 1))
+    tau = tau.reshape(tau.shape + (1,) * (c.ndim - 2))
+    out = c[0]
+    for m in range(1, c.shape[0]):
+        out = out * tau + c[m]
+    return out
 
-    On an interval of half-width w around a sample at distance d, the distance
-    is at least d - v_rel * w. An interval is dropped once that bound proves it
-    clear (>= min_sep) or, after a violation was found, once it cannot beat the
-    closest distance by more than `tol_m`; so a violation is reported at its
-    minimum. An interval still open at `resolution` is a violation
-    (conservative).
+
+def accel_bounds(breaks: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
+    """A bound on each drone's acceleration norm over shared pieces, m/s^2.
+
+    On a piece of length h the second derivative is sum_m c_m tau^m with tau in [0, h], so its norm is at
+    most sum_m |c_m| h^m (triangle inequality).
+
+    Args:
+        breaks: (K+1,) float64, s.
+        coeffs: (C, K, N, 3) float64, highest power first.
+
+    Returns:
+        (N,) float64.
     """
-    key = (a, b)
-    stack = [(lo, hi)]
-    while stack:
-        lo, hi = stack.pop()
+    order = coeffs.shape[0]
+    if order < 3:
+        return np.zeros(coeffs.shape[2])
+    h = np.diff(breaks)                                            # (K,)
+    power = np.arange(order - 1, -1, -1)                           # of each coefficient
+    factor = power * (power - 1)                                   # d^2/dt^2 of tau^p is p (p-1) tau^(p-2)
+    mags = np.linalg.norm(coeffs[:-2], axis=-1) * factor[:-2, None, None]          # (C-2, K, N)
+    reach = h[None, :] ** (power[:-2, None] - 2)                                   # (C-2, K)
+    return (mags * reach[..., None]).sum(axis=0).max(axis=0)
+
+
+def check_pieces(breaks: np.ndarray, coeffs: np.ndarray, min_separation: float, *, dt: float = 0.1,
+                 keep: int = 10, resolution_s: float = 1e-4) -> PhaseCheck:
+    """Conservative check of motion given as polynomial pieces, with a relative speed bound per pair.
+
+    Frames every `dt` (at most); around a frame's time t_k, within half a frame w, the relative speed of a
+    pair is at most |v_a(t_k) - v_b(t_k)| + (A_a + A_b) w, with A each drone's acceleration bound on its
+    pieces (:func:`accel_bounds`), so its distance stays above d(t_k) minus that times w. Pairs within reach
+    of the frame's fastest drones (a k-d tree query) whose bound falls short of the minimum are bisected
+    (:func:`bisect_pairs`) with the same bound at each interval's middle. A fleet moving together (a
+    rotating formation) has small relative speeds, so few pairs get that far.
+
+    Args:
+        breaks: (K+1,) float64 shared breaks, s; the check spans breaks[0]..breaks[-1].
+        coeffs: (C, K, N, 3) float64, highest power first, m.
+        min_separation: required distance, m.
+        dt: coarse sampling step, s.
+        keep: how many closest pairs to report.
+        resolution_s: finest bisection step (an interval unproven at this width is a violation).
+
+    Returns:
+        Violations and the closest pairs (among those within reach at a frame).
+    """
+    t0, t1 = float(breaks[0]), float(breaks[-1])
+    n = coeffs.shape[2]
+    if n < 2:
+        return PhaseCheck((), ())
+    acc = accel_bounds(breaks, coeffs)
+    n_steps = max(1, math.ceil((t1 - t0) / dt))
+    times = np.linspace(t0, t1, n_steps + 1)
+    h = (t1 - t0) / n_steps / 2.0
+    pos = _eval_pieces(breaks, coeffs, times)                      # (T, N, 3)
+    vel = _eval_pieces(breaks, coeffs, times, derivative=1)
+    speed = np.linalg.norm(vel, axis=-1)                           # (T, N)
+    min_sep = min_separation - SEPARATION_TOLERANCE_M
+    near: list[np.ndarray] = []
+    near_k: list[np.ndarray] = []
+    near_d: list[np.ndarray] = []
+    need: list[np.ndarray] = []
+    for k in range(len(times)):
+        reach = min_separation + 2.0 * (speed[k].max() + acc.max() * h) * h
+        pairs = cKDTree(pos[k]).query_pairs(reach, output_type="ndarray").reshape(-1, 2)
+        if not len(pairs):
+            continue
+        a, b = pairs[:, 0], pairs[:, 1]
+        d = np.linalg.norm(pos[k, a] - pos[k, b], axis=-1)
+        v_rel = np.linalg.norm(vel[k, a] - vel[k, b], axis=-1) + (acc[a] + acc[b]) * h
+        near.append(pairs)
+        near_k.append(np.full(len(pairs), k))
+        near_d.append(d)
+        need.append(d - v_rel * h < min_sep)
+    if not near:
+        return PhaseCheck((), ())
+    pairs_all = np.concatenate(near)
+    ks = np.concatenate(near_k)
+    ds = np.concatenate(near_d)
+    uniq, which = np.unique(pairs_all, axis=0, return_inverse=True)
+    which = which.ravel()
+    # Each pair's closest frame seeds its record.
+    order = np.lexsort((ds, which))
+    first = order[np.r_[True, which[order][1:] != which[order][:-1]]]
+    best_m = ds[first]
+    best_t = times[ks[first]]
+    sel = np.concatenate(need)
+
+    def distance(t: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(_eval_pieces(breaks, coeffs, t, a) - _eval_pieces(breaks, coeffs, t, b), axis=-1)
+
+    def pair_speed(t: np.ndarray, lo: np.ndarray, hi: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        rel = _eval_pieces(breaks, coeffs, t, a, 1) - _eval_pieces(breaks, coeffs, t, b, 1)
+        return np.linalg.norm(rel, axis=-1) + (acc[a] + acc[b]) * (hi - lo) / 2.0
+
+    tk = times[ks[sel]]
+    res = bisect_pairs(distance, pair_speed, uniq[:, 0], uniq[:, 1], which[sel], np.maximum(t0, tk - h),
+                       np.minimum(t1, tk + h), min_sep, closest_m=best_m, closest_t=best_t, resolution=resolution_s)
+    return res.phase_check(keep)
+
+
+@dataclass(frozen=True)
+class PairBisection:
+    """Outcome of :func:`bisect_pairs`, per pair (arrays of length P)."""
+
+    a: np.ndarray
+    b: np.ndarray
+    closest_m: np.ndarray
+    """The pair's smallest distance found, m (inf when none was evaluated)."""
+    closest_t: np.ndarray
+    """Where, s."""
+    violated: np.ndarray
+    """bool: the pair came closer than the minimum, or an interval of it stayed unproven at the resolution."""
+    violation_m: np.ndarray
+    violation_t: np.ndarray
+
+    def phase_check(self, keep: int) -> PhaseCheck:
+        """As a PhaseCheck: every violation, closest first, and the `keep` closest pairs found."""
+        seen = np.isfinite(self.closest_m)
+        order = np.flatnonzero(seen)[np.argsort(self.closest_m[seen], kind="stable")][:keep]
+        closest = tuple(Approach(int(self.a[k]), int(self.b[k]), float(self.closest_t[k]), float(self.closest_m[k]))
+                        for k in order)
+        bad = np.flatnonzero(self.violated)
+        bad = bad[np.argsort(self.violation_m[bad], kind="stable")]
+        violations = tuple(Approach(int(self.a[k]), int(self.b[k]), float(self.violation_t[k]),
+                                    float(self.violation_m[k])) for k in bad)
+        return PhaseCheck(violations, closest)
+
+
+def bisect_pairs(distance: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray],
+                 speed: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray],
+                 a: np.ndarray, b: np.ndarray, pair: np.ndarray, lo: np.ndarray, hi: np.ndarray, min_sep: float, *,
+                 closest_m: np.ndarray | None = None, closest_t: np.ndarray | None = None,
+                 resolution: float = 1e-4, tol_m: float = 1e-3) -> PairBisection:
+    """Branch and bound on pairs over time intervals, breadth first: every open interval of one level at once.
+
+    Each interval [lo, hi] of pair p = (a[p], b[p]) is evaluated at its middle, at distance d; over the
+    interval the pair's distance is at least d - V (hi - lo) / 2, V = `speed`'s bound on the pair's relative
+    speed there. An interval is closed when that bound reaches `min_sep` (proven clear) or, once the pair has
+    come closer than `min_sep` (a violation, recorded), when it cannot beat the pair's closest distance by more
+    than `tol_m`, so a violation is reported near its minimum. Otherwise it is halved; an interval still open
+    at width `resolution` makes its pair a violation (conservative).
+
+    Args:
+        distance: (times (M,), a (M,), b (M,)) -> (M,) distances of those pairs at those times, m.
+        speed: (times, lo, hi, a, b), all (M,) -> (M,) bounds on each pair's relative speed over [lo, hi]
+            (times are the middles), m/s.
+        a, b: (P,) int drones of each pair.
+        pair: (M,) int index into a/b of each starting interval.
+        lo, hi: (M,) float64 starting intervals, s.
+        min_sep: the distance to prove, m (tolerance already applied).
+        closest_m, closest_t: (P,) the pairs' closest distances known before (e.g. on samples), m and s.
+        resolution: finest interval width, s.
+        tol_m: how close to its minimum a violation is reported, m.
+
+    Returns:
+        Per pair: the closest distance found and the violation, if any.
+    """
+    n_pairs = len(a)
+    best = np.full(n_pairs, np.inf) if closest_m is None else np.array(closest_m, dtype=float)
+    best_t = np.zeros(n_pairs) if closest_t is None else np.array(closest_t, dtype=float)
+    open_m = np.full(n_pairs, np.inf)          # unresolved intervals at the resolution: their smallest distance
+    open_t = np.zeros(n_pairs)
+    pair = np.asarray(pair, dtype=int)
+    lo = np.asarray(lo, dtype=float)
+    hi = np.asarray(hi, dtype=float)
+    while pair.size:
         mid = 0.5 * (lo + hi)
-        p = positions_at(mid)
-        d = float(np.linalg.norm(p[a] - p[b]))
-        if key not in found or d < found[key].distance_m:
-            found[key] = Approach(a, b, mid, d)
-        best = found[key].distance_m
-        if d < min_sep and (key not in violations or d < violations[key].distance_m):
-            violations[key] = Approach(a, b, mid, d)
-        bound = d - v_rel * (hi - lo) / 2.0
-        if bound >= min(min_sep, best - tol_m):
-            continue
-        if hi - lo <= resolution:
-            if key not in violations:
-                violations[key] = Approach(a, b, mid, d)
-            continue
-        stack.append((lo, mid))
-        stack.append((mid, hi))
+        d = distance(mid, a[pair], b[pair])
+        # Each pair's closest at this level (smallest distance, then first listed) improves its record.
+        order = np.lexsort((d, pair))
+        first = order[np.r_[True, pair[order][1:] != pair[order][:-1]]]
+        better = d[first] < best[pair[first]]
+        best[pair[first[better]]] = d[first[better]]
+        best_t[pair[first[better]]] = mid[first[better]]
+        bound = d - speed(mid, lo, hi, a[pair], b[pair]) * (hi - lo) / 2.0
+        pb = best[pair]
+        still = (bound < min_sep) & ((pb >= min_sep) | (bound < pb - tol_m))
+        fine = still & (hi - lo <= resolution)
+        if fine.any():
+            k = np.flatnonzero(fine)
+            k = k[np.lexsort((d[k], pair[k]))]
+            k = k[np.r_[True, pair[k][1:] != pair[k][:-1]]]
+            take = d[k] < open_m[pair[k]]
+            open_m[pair[k[take]]] = d[k[take]]
+            open_t[pair[k[take]]] = mid[k[take]]
+        split = still & ~fine
+        pair, lo, hi, mid = pair[split], lo[split], hi[split], mid[split]
+        pair = np.concatenate([pair, pair])
+        lo, hi = np.concatenate([lo, mid]), np.concatenate([mid, hi])
+    below = best < min_sep
+    violated = below | np.isfinite(open_m)
+    return PairBisection(np.asarray(a), np.asarray(b), best, best_t, violated,
+                         np.where(below, best, open_m), np.where(below, best_t, open_t))
 
 
 def _top(iis, jjs, dds, sss, keep, time_at) -> tuple[Approach, ...]:
@@ -328,37 +520,18 @@ def check_staggered_lines(start: np.ndarray, delta: np.ndarray, progress_at: Cal
 
     d = dist(times[:, None], i[None], j[None])                         # (T, P)
     best_k = np.argmin(d, axis=0)
-    found = {(int(i[p]), int(j[p])): Approach(int(i[p]), int(j[p]), float(times[best_k[p]]), float(d[best_k[p], p]))
-             for p in range(len(i))}
-    violations: dict[tuple[int, int], Approach] = {}
+    cols = np.arange(len(i))
     lo_t, hi_t = times[:, None] - h, times[:, None] + h
     v = speed[i][None] * moving(i[None], lo_t, hi_t) + speed[j][None] * moving(j[None], lo_t, hi_t)
     open_k, open_p = np.nonzero(d - v * h < min_separation)
-    for k, p in zip(open_k.tolist(), open_p.tolist()):
-        a, b = int(i[p]), int(j[p])
-        key = (a, b)
-        stack = [(max(t0, times[k] - h), min(t1, times[k] + h))]
-        while stack:
-            lo, hi = stack.pop()
-            mid = 0.5 * (lo + hi)
-            dm = float(dist(np.array(mid), np.array(a), np.array(b)))
-            if dm < found[key].distance_m:
-                found[key] = Approach(a, b, mid, dm)
-            if dm < min_separation and (key not in violations or dm < violations[key].distance_m):
-                violations[key] = Approach(a, b, mid, dm)
-            vab = speed[a] * bool(moving(np.array(a), np.array(lo), np.array(hi))) + \
-                speed[b] * bool(moving(np.array(b), np.array(lo), np.array(hi)))
-            bound = dm - vab * (hi - lo) / 2.0
-            if bound >= min(min_separation, found[key].distance_m - 1e-3):
-                continue
-            if hi - lo <= resolution_s:
-                if key not in violations:
-                    violations[key] = Approach(a, b, mid, dm)
-                continue
-            stack.append((lo, mid))
-            stack.append((mid, hi))
-    closest = tuple(sorted(found.values(), key=lambda e: e.distance_m)[:keep])
-    return PhaseCheck(tuple(sorted(violations.values(), key=lambda e: e.distance_m)), closest)
+
+    def pair_speed(t: np.ndarray, lo: np.ndarray, hi: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return speed[a] * moving(a, lo, hi) + speed[b] * moving(b, lo, hi)
+
+    res = bisect_pairs(dist, pair_speed, i, j, open_p, np.maximum(t0, times[open_k] - h),
+                       np.minimum(t1, times[open_k] + h), min_separation, closest_m=d[best_k, cols],
+                       closest_t=times[best_k], resolution=resolution_s)
+    return res.phase_check(keep)
 
 
 def staggered_samples_conflict(start: np.ndarray, delta: np.ndarray, progress_at: Callable[[np.ndarray], np.ndarray],

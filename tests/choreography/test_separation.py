@@ -120,3 +120,89 @@ def test_staggered_screen_is_the_all_samples_answer(n, seed, n_times, min_sep_dm
     want = bool((np.linalg.norm(p[:, pairs[:, 0]] - p[:, pairs[:, 1]], axis=-1) < sep).any())
     assert staggered_samples_conflict(start, delta, progress, 0.0, times, delays, pairs, sep, first_stride=stride,
                                       budget=budget) == want
+
+
+def _random_pieces(rng, n, k):
+    """Random C2-free cubic-to-quintic pieces per drone on shared breaks, within a few metres."""
+    breaks = np.concatenate([[0.0], np.cumsum(rng.uniform(0.5, 3.0, k))])
+    coeffs = rng.uniform(-1, 1, (6, k, n, 3)) * np.array([0.01, 0.05, 0.2, 0.5, 1.0, 4.0])[:, None, None, None]
+    return breaks, coeffs
+
+
+def _dense(breaks, coeffs, t, derivative=0):
+    from choreography.separation import _eval_pieces
+
+    return _eval_pieces(breaks, coeffs, t, derivative=derivative)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(2, 6), st.integers(1, 3), st.integers(0, 2 ** 31 - 1), st.floats(0.3, 3.0))
+def test_piece_check_agrees_with_dense_sampling(n, k, seed, sep):
+    """Per-pair relative speed bounds: proven clear is clear, a real conflict is found, closest is a real distance."""
+    from choreography.separation import check_pieces
+
+    rng = np.random.default_rng(seed)
+    breaks, coeffs = _random_pieces(rng, n, k)
+    check = check_pieces(breaks, coeffs, sep, dt=0.4)
+    t = np.linspace(breaks[0], breaks[-1], 4001)
+    p = _dense(breaks, coeffs, t)
+    i, j = np.triu_indices(n, 1)
+    d = np.linalg.norm(p[:, i] - p[:, j], axis=-1)
+    if not check.violations:
+        assert d.min() >= sep - 1e-6 - 1e-9
+    if d.min() < sep - 1e-2:
+        assert check.violations
+    for e in check.violations + check.closest:
+        q = _dense(breaks, coeffs, np.array([e.t_s]))[0]
+        assert abs(np.linalg.norm(q[e.a] - q[e.b]) - e.distance_m) < 1e-9
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(1, 4), st.integers(1, 4), st.integers(0, 2 ** 31 - 1))
+def test_accel_bounds_bound_the_acceleration(n, k, seed):
+    from choreography.separation import accel_bounds
+
+    rng = np.random.default_rng(seed)
+    breaks, coeffs = _random_pieces(rng, n, k)
+    t = np.linspace(breaks[0], breaks[-1], 5001)
+    acc = np.linalg.norm(_second(breaks, coeffs, t), axis=-1).max(axis=0)
+    bound = accel_bounds(breaks, coeffs)
+    assert np.all(bound >= acc - 1e-9) and np.all(bound <= 20 * acc + 1.0)
+
+
+def _second(breaks, coeffs, t):
+    from choreography.separation import _eval_pieces
+
+    c = coeffs[:-1] * np.arange(5, 0, -1)[:, None, None, None]
+    return _eval_pieces(breaks, c, t, derivative=1)
+
+
+def test_piece_check_proves_a_rotating_fleet_without_bisecting(monkeypatch):
+    """Drones turning together are 2 m apart at 5 m/s each: the per-pair bound needs no bisection."""
+    import choreography.separation as sep
+
+    n, r, omega, dur = 24, 7.6, 5.0 / 7.6, 4.0
+    # One piece per drone: a quintic fit of the circle is not needed; a rigid rotation to first order is.
+    ang = 2 * np.pi * np.arange(n) / n
+    p0 = np.stack([r * np.cos(ang), r * np.sin(ang), np.full(n, 30.0)], axis=-1)
+    v0 = omega * np.stack([-p0[:, 1], p0[:, 0], np.zeros(n)], axis=-1)
+    a0 = -omega ** 2 * np.stack([p0[:, 0], p0[:, 1], np.zeros(n)], axis=-1)
+    coeffs = np.zeros((6, 1, n, 3))
+    coeffs[3, 0], coeffs[4, 0], coeffs[5, 0] = a0 / 2, v0, p0
+    breaks = np.array([0.0, dur])
+    calls = []
+    real = sep.bisect_pairs
+
+    def spy(distance, speed, a, b, pair, lo, hi, *args, **kw):
+        calls.append(len(pair))
+        return real(distance, speed, a, b, pair, lo, hi, *args, **kw)
+
+    monkeypatch.setattr(sep, "bisect_pairs", spy)
+    check = sep.check_pieces(breaks, coeffs, 1.5, dt=0.1)
+    assert not check.violations and calls == [0]
+    assert check.closest[0].distance_m == pytest.approx(2 * r * np.sin(np.pi / n), rel=1e-3)
+    # The fleet-wide bound (twice the fastest drone) leaves every neighbour pair to bisect.
+    fleet = sep.check_sampled(lambda t: sep._eval_pieces(breaks, coeffs, np.array([t]))[0], 0.0, dur,
+                              float(np.linalg.norm(v0, axis=1).max() + np.linalg.norm(a0, axis=1).max() * dur),
+                              1.5, dt=0.1)
+    assert not fleet.violations and calls[-1] > 0
