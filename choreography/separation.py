@@ -106,7 +106,7 @@ def closest_approach_lines(start: np.ndarray, delta: np.ndarray, i: np.ndarray, 
 
 def check_lines(start: np.ndarray, delta: np.ndarray, min_separation: float,
                 time_at: Callable[[np.ndarray], np.ndarray], *, keep: int = 10,
-                block: int = 256) -> PhaseCheck:
+                block: int = 128) -> PhaseCheck:
     """Check a synchronised straight-line transition exactly.
 
     Args:
@@ -126,23 +126,38 @@ def check_lines(start: np.ndarray, delta: np.ndarray, min_separation: float,
     best_j: list[np.ndarray] = []
     best_s: list[np.ndarray] = []
     bad: list[tuple[np.ndarray, ...]] = []
+    limit = min_separation - SEPARATION_TOLERANCE_M
     for r0 in range(0, n - 1, block):
         r1 = min(r0 + block, n - 1)
-        ii, jj = np.nonzero(np.triu(np.ones((r1 - r0, n), dtype=bool), k=r0 + 1))
-        ii = ii + r0
-        d, s = closest_approach_lines(start, delta, ii, jj)
-        m = d < min_separation - SEPARATION_TOLERANCE_M
-        if m.any():
-            bad.append((ii[m], jj[m], d[m], s[m]))
-        if len(d) > keep:
-            sel = np.argpartition(d, keep)[:keep]
-            sel = np.union1d(sel, np.nonzero(d <= d[sel].min() + CLOSEST_TIE_M)[0])   # and every tie
-        else:
-            sel = np.arange(len(d))
-        best_d.append(d[sel])
-        best_i.append(ii[sel])
-        best_j.append(jj[sel])
-        best_s.append(s[sel])
+        # Rows r0..r1-1 against the columns after r0, dense (the gathers of index pairs cost more than the
+        # few lower-triangle entries computed and masked out).
+        da = [start[r0:r1, k, None] - start[None, r0 + 1:, k] for k in range(3)]
+        dd = [delta[r0:r1, k, None] - delta[None, r0 + 1:, k] for k in range(3)]
+        dd2 = dd[0] * dd[0] + dd[1] * dd[1] + dd[2] * dd[2]
+        dot = da[0] * dd[0] + da[1] * dd[1] + da[2] * dd[2]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            sb = np.clip(np.where(dd2 > 0, -dot / dd2, 0.0), 0.0, 1.0)
+        rx, ry, rz = (da[k] + sb * dd[k] for k in range(3))
+        d2 = rx * rx + ry * ry + rz * rz
+        # Column r0 + 1 + c is a pair of row r0 + a only for c >= a: only the leading square has others.
+        lead = d2[:, :r1 - r0]
+        lead[np.tril_indices(r1 - r0, -1)] = np.inf
+        d2 = d2.ravel()
+        sb = sb.ravel()
+        m = np.flatnonzero(d2 < (limit * limit if limit > 0 else -1.0))
+        if m.size:
+            bad.append((r0 + m // (n - r0 - 1), r0 + 1 + m % (n - r0 - 1), np.sqrt(d2[m]), sb[m]))
+        valid = (r1 - r0) * (n - r0 - 1)
+        sel = np.argpartition(d2, keep)[:keep] if valid > keep else np.arange(valid)
+        sel = sel[np.isfinite(d2[sel])]
+        if valid > keep and len(sel):                                       # and every tie
+            sel = np.union1d(sel, np.flatnonzero(d2 <= (math.sqrt(d2[sel].min()) + CLOSEST_TIE_M) ** 2))
+        best_d.append(np.sqrt(d2[sel]))
+        best_i.append(r0 + sel // (n - r0 - 1))
+        best_j.append(r0 + 1 + sel % (n - r0 - 1))
+        best_s.append(sb[sel])
+    if not best_d:
+        return PhaseCheck((), ())
     closest = _top(best_i, best_j, best_d, best_s, keep, time_at)
     violations: tuple[Approach, ...] = ()
     if bad:

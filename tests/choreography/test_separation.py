@@ -206,3 +206,21 @@ def test_piece_check_proves_a_rotating_fleet_without_bisecting(monkeypatch):
                               float(np.linalg.norm(v0, axis=1).max() + np.linalg.norm(a0, axis=1).max() * dur),
                               1.5, dt=0.1)
     assert not fleet.violations and calls[-1] > 0
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(2, 40), st.integers(1, 50), st.integers(0, 2 ** 31 - 1), st.integers(1, 12))
+def test_check_lines_is_every_pair_closed_form(n, block, seed, keep):
+    """Dense blocks: the violations and the keep closest are those of the closed form on every pair."""
+    rng = np.random.default_rng(seed)
+    start = rng.integers(-4, 5, (n, 3)) * 1.0
+    delta = rng.integers(-4, 5, (n, 3)) * 1.0
+    res = check_lines(start, delta, 1.5, lambda s: 10 * s, keep=keep, block=block)
+    i, j = np.triu_indices(n, 1)
+    d, s = closest_approach_lines(start, delta, i, j)
+    assert np.allclose([e.distance_m for e in res.closest], np.sort(d)[:keep])
+    want = {(int(a), int(b)) for a, b, x in zip(i, j, d) if x < 1.5 - SEPARATION_TOLERANCE_M}
+    assert {(e.a, e.b) for e in res.violations} == want and len(res.violations) == len(want)
+    for e in res.violations + res.closest:
+        k = np.flatnonzero((i == e.a) & (j == e.b))[0]
+        assert e.a < e.b and e.distance_m == pytest.approx(d[k]) and e.t_s == pytest.approx(10 * s[k])
