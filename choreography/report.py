@@ -321,7 +321,7 @@ def _separation(show: Show, times, pos, vel, dt) -> tuple[float, tuple[int, int,
     for lower, k, a, b in candidates:
         by_pair.setdefault((a, b), []).append((lower, k))
     for (a, b), frames in sorted(by_pair.items(), key=lambda item: min(item[1])[0]):
-        if min(frames)[0] >= min(min_sep, best[0] - tol):
+        if min(frames)[0] >= _threshold(min_sep, best[0], tol):
             continue
         ks = np.array([k for _, k in frames])
         v_rel = np.linalg.norm(vel[ks, a] - vel[ks, b], axis=-1) + a_lim * dt
@@ -342,12 +342,18 @@ def _separation(show: Show, times, pos, vel, dt) -> tuple[float, tuple[int, int,
     return best[0], (a + 1, b + 1, own[3]), series
 
 
+def _threshold(min_sep: float, best: float, tol: float) -> float:
+    """Lower bound an interval must reach to be dropped: `min_sep` while nothing closer was found (so every
+    interval is proven clear), then `best` - `tol` (it cannot beat the closest found by more than `tol`)."""
+    return min_sep if best >= min_sep else best - tol
+
+
 def _refine(ta: Trajectory, tb: Trajectory, lo: np.ndarray, hi: np.ndarray, v_rel: np.ndarray,
             min_sep: float, best: float = math.inf, tol: float = 1e-3,
             resolution: float = 1e-5) -> tuple[float, float]:
     """Smallest distance of a pair over intervals [lo, hi] (arrays) where it is below `best` - `tol` and
     `min_sep`: breadth-first branch and bound on the pair's own polynomials, with `v_rel` bounding the
-    pair's relative speed on each interval. (inf, lo[0]) when no point can be that close."""
+    pair's relative speed on each interval (`_threshold`). (inf, lo[0]) when no point can be that close."""
     found = (math.inf, float(lo[0]))
     while lo.size:
         mid = 0.5 * (lo + hi)
@@ -355,7 +361,7 @@ def _refine(ta: Trajectory, tb: Trajectory, lo: np.ndarray, hi: np.ndarray, v_re
         i = int(np.argmin(d))
         if d[i] < found[0]:
             found = (float(d[i]), float(mid[i]))
-        keep = (d - v_rel * (hi - lo) / 2 < min(min_sep, min(best, found[0]) - tol)) & (hi - lo > resolution)
+        keep = (d - v_rel * (hi - lo) / 2 < _threshold(min_sep, min(best, found[0]), tol)) & (hi - lo > resolution)
         lo, hi, v_rel, mid = lo[keep], hi[keep], v_rel[keep], mid[keep]
         lo, hi, v_rel = np.concatenate([lo, mid]), np.concatenate([mid, hi]), np.concatenate([v_rel, v_rel])
     return found

@@ -186,3 +186,25 @@ def test_refine_finds_a_pairs_minimum_to_its_tolerance(seed, pieces):
     assert d <= sampled.min() + 1e-3
     # A known minimum to beat prunes everything that cannot beat it.
     assert _refine(ta, tb, lo, hi, np.full(lo.size, v_rel), math.inf, best=d - 0.5)[0] >= d - 0.5 - 1e-3
+
+
+class _Line:
+    """A duck-typed trajectory: x = |t - t_star| + offset, so a pair's distance has slope 1 everywhere."""
+
+    def __init__(self, offset, t_star):
+        self.offset, self.t_star = offset, t_star
+
+    def evaluate(self, t):
+        t = np.asarray(t, dtype=float)
+        return np.stack([np.abs(t - self.t_star) + self.offset, 0 * t, 0 * t], axis=-1)
+
+
+def test_refine_does_not_drop_a_dip_below_the_minimum_behind_a_closest_just_above_it():
+    # The fleet's closest so far is 0.2 mm above the minimum; this pair's middle sample is 0.1 mm above it
+    # and its distance falls to 0.3 mm below it at the interval's end. Dropping intervals that cannot beat the
+    # closest by 1 mm would pass the show; the dip must be found.
+    min_sep, tol = 1.5, 1e-3
+    a, b = _Line(min_sep - 3e-4, 8e-4), _Line(0.0, 10.0)
+    b.evaluate = lambda t: np.zeros((np.size(t), 3))
+    d, _ = _refine(a, b, np.array([0.0]), np.array([8e-4]), np.array([1.0]), min_sep, min_sep + 2e-4, tol)
+    assert d < min_sep - 5e-5

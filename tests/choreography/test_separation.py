@@ -224,3 +224,21 @@ def test_check_lines_is_every_pair_closed_form(n, block, seed, keep):
     for e in res.violations + res.closest:
         k = np.flatnonzero((i == e.a) & (j == e.b))[0]
         assert e.a < e.b and e.distance_m == pytest.approx(d[k]) and e.t_s == pytest.approx(10 * s[k])
+
+
+def test_bisection_does_not_drop_a_dip_behind_a_closest_just_above_the_minimum():
+    """A pair whose closest so far is 0.2 mm above the minimum and which dips 0.3 mm below it is a violation."""
+    from choreography.separation import bisect_pairs
+
+    min_sep = 1.5
+
+    def distance(t, a, b):
+        return np.abs(t - 8e-4) + min_sep - 3e-4
+
+    def speed(t, lo, hi, a, b):
+        return np.ones(len(t))
+
+    res = bisect_pairs(distance, speed, np.array([0]), np.array([1]), np.array([0]), np.array([0.0]),
+                       np.array([8e-4]), min_sep, closest_m=np.array([min_sep + 2e-4]), closest_t=np.array([0.0]),
+                       resolution=1e-7)
+    assert res.violated[0] and res.violation_m[0] < min_sep - 5e-5
