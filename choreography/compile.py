@@ -775,7 +775,7 @@ def _via_transition(ctx: _Context, f: Formation, what: str, start: np.ndarray, s
 
 
 def _check_pieces(ctx: _Context, breaks: np.ndarray, coeffs: np.ndarray) -> PhaseCheck:
-    """Separation proof of arbitrary shared pieces: the bounded check, speed bounded per piece (Bernstein).
+    """Separation proof of arbitrary shared pieces: `separation.check_pieces`, relative speed bounded per pair.
 
     A cheap look first: pairs already too close at instants `_SCREEN_DT` apart are returned as the
     violations (each pair at its closest sampled instant) without the proof, which is for a clear result.
