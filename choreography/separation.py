@@ -14,11 +14,18 @@ Four cases, none of them O(frames x N^2):
   candidates. Candidate intervals are then bisected until each is proved
   clear (distance minus the bound on the interval stays above the minimum) or a
   violation is found.
+- :func:`check_pieces`: motion given as polynomial pieces (motions, via paths,
+  fly-through legs). As `check_sampled`, but with a relative speed bound per
+  pair: |v_a - v_b| at the interval's middle plus both drones' acceleration
+  bounds over half the interval (:func:`accel_bounds`, from the coefficients).
 - :func:`check_staggered_lines`: straight legs on one progress with per-drone
   departure delays. The caller names the pairs whose legs come close as
   segments (the others cannot meet whatever the timing); each is sampled and
   bisected like `check_sampled`, with its own speed bound, zero while both
   drones wait.
+
+The three bisect with one breadth-first branch and bound over all their open
+intervals at once (:func:`bisect_pairs`), each with its own speed bound.
 
 Every check compares with a tolerance of `SEPARATION_TOLERANCE_M` (1 micrometre): two drones exactly
 `min_separation` apart, such as neighbours of a grid whose spacing is the minimum, pass although rounding may
