@@ -242,3 +242,15 @@ def test_bisection_does_not_drop_a_dip_behind_a_closest_just_above_the_minimum()
                        np.array([8e-4]), min_sep, closest_m=np.array([min_sep + 2e-4]), closest_t=np.array([0.0]),
                        resolution=1e-7)
     assert res.violated[0] and res.violation_m[0] < min_sep - 5e-5
+
+
+@pytest.mark.parametrize("gap", [0.5, 0.99])
+def test_sampled_check_catches_a_pass_half_way_between_samples(gap):
+    """Closest at t = 5 s, half-way between the samples at 4 and 6 s, where the pair is 2.06 m apart: only the
+    full half-frame margin (2 m/s x 1 s) brings it in and the whole frame's bisection finds the pass."""
+    def at(t):
+        return np.array([[t - 5.0, 0.0, 10.0], [5.0 - t, gap, 10.0]])
+
+    res = check_sampled(at, 0.0, 10.0, max_speed=1.0, min_separation=1.0, dt=2.0)
+    assert res.violations and res.violations[0].distance_m == pytest.approx(gap, abs=2e-3)
+    assert res.violations[0].t_s == pytest.approx(5.0, abs=2e-3)
