@@ -154,6 +154,9 @@ def test_the_cli_refuses_a_network_of_255_in_one_line(tmp_path):
     from tests.conftest import ROOT
 
     path = _source(tmp_path, '[[network]]\ndrones = "1-255"\n', drones=255, rows=15, cols=17)
+    # 15 rows of pads 3 m apart around y = -20 would reach y = -41, outside the zone: a second error, which
+    # the compiler now reports in the same round. Moved in, the network is the one thing wrong.
+    path.write_text(path.read_text().replace("center = [0, -20, 0]", "center = [0, -15, 0]", 1))
     res = subprocess.run([sys.executable, "-m", "choreography.cli", "compile", str(path), "-o",
                           str(tmp_path / "x.nshow")], capture_output=True, text=True, cwd=ROOT)
     assert res.returncode == 2 and "Traceback" not in res.stderr
