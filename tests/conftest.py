@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import fcntl
+import os
+import pickle
 import textwrap
 from pathlib import Path
 
@@ -56,10 +59,34 @@ REAL_TIME_MODULES = (
 
 
 def pytest_collection_modifyitems(config, items):
+    # Every other module is a group of its own, so that its module fixtures (most compile a show) are built
+    # on one worker only.
     for item in items:
         path = Path(str(item.fspath)).resolve().relative_to(ROOT).as_posix()
-        if path.startswith(REAL_TIME_MODULES):
-            item.add_marker(pytest.mark.xdist_group("real_time"))
+        item.add_marker(pytest.mark.xdist_group("real_time" if path.startswith(REAL_TIME_MODULES) else path))
+
+
+def _compiled_once(tmp_path_factory, name: str, source: Path):
+    """`source` compiled once for the whole run, shared by every pytest-xdist worker.
+
+    The first worker to ask compiles (the others wait on the lock) and leaves the show pickled beside the
+    workers' temporary directories; without xdist this is a plain compile."""
+    from choreography.compile import compile_show
+    from choreography.source import parse_show
+
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent                      # shared by the workers of this run, and by them only
+    done = root / f"{name}.pickle"
+    with open(root / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if done.exists():
+            return pickle.loads(done.read_bytes())
+        show = compile_show(parse_show(source))
+        part = done.with_suffix(".part")
+        part.write_bytes(pickle.dumps(show))
+        part.rename(done)
+        return show
 
 
 def show_text(formations: str, drones: int = 4, rows: int = 2, cols: int = 2) -> str:
@@ -68,21 +95,15 @@ def show_text(formations: str, drones: int = 4, rows: int = 2, cols: int = 2) ->
 
 
 @pytest.fixture(scope="session")
-def singapore16():
-    """The bundled 16-drone show, compiled once for the whole session (with its contingency plan)."""
-    from choreography.compile import compile_show
-    from choreography.source import parse_show
-
-    return compile_show(parse_show(ROOT / "shows" / "singapore16.toml"))
+def singapore16(tmp_path_factory):
+    """The bundled 16-drone show, compiled once for the whole run (with its contingency plan)."""
+    return _compiled_once(tmp_path_factory, "singapore16", ROOT / "shows" / "singapore16.toml")
 
 
 @pytest.fixture(scope="session")
-def walls_tight():
+def walls_tight(tmp_path_factory):
     """`tests/data/walls_tight.toml` compiled once: 24 drones at exactly min_separation in walls and a ring."""
-    from choreography.compile import compile_show
-    from choreography.source import parse_show
-
-    return compile_show(parse_show(ROOT / "tests" / "data" / "walls_tight.toml"))
+    return _compiled_once(tmp_path_factory, "walls_tight", ROOT / "tests" / "data" / "walls_tight.toml")
 
 
 @pytest.fixture(scope="session")

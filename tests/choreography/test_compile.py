@@ -84,7 +84,12 @@ def test_lights_follow_formations(singapore):
         assert np.allclose(lt.evaluate(singapore.segments.end_s), 0)  # dark after landing
 
 
-def test_grid100_compiles_with_detours():
+def test_grid100_compiles_with_detours(monkeypatch):
+    # The detours and the checks are the show's own. Its contingency plan takes minutes of CPU at 100 drones;
+    # the plan is proven in tests/choreography/contingency on the bundled show and on tight walls and rings.
+    import choreography.compile as compiler
+
+    monkeypatch.setattr(compiler, "_contingency", lambda src, show, report: None)
     show = compile_show(parse_show(ROOT / "shows" / "grid100.toml"))
     assert show.validation.passed and show.n_drones == 100
     assert any("layer" in n for n in show.validation.notes)
