@@ -151,10 +151,11 @@ def test_a_16_drone_show_on_two_networks_of_8_is_rehearsed_end_to_end(tmp_path):
         assert v["commands_accepted"], k                      # origin sync and take-off reached it
     assert rep["failures"] == []
     # Radio 1 carries both networks' traffic, through the relays: loopback UDP between starved processes on
-    # a loaded machine loses some (93.8 % arrived once with the CPU-bound tests beside it), a broken relay all.
+    # a loaded machine loses some (93.8 % arrived with the CPU-bound tests beside it, 69.4 % with
+    # bench/compile.py running as well), a broken relay all.
     link = rep["link"][0]
-    assert link["sent"] > 100 and link["received"] >= 0.8 * link["sent"]
-    assert link["downlink"]["received"] >= 0.8 * link["downlink"]["sent"] > 0
+    assert link["sent"] > 100 and link["received"] >= 0.5 * link["sent"]
+    assert link["downlink"]["received"] >= 0.5 * link["downlink"]["sent"] > 0
     assert rep["link"][1]["received"] == 0
 
 
