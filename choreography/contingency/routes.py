@@ -237,46 +237,44 @@ def stop_points(p: np.ndarray, v: np.ndarray, a: np.ndarray, duration_s: float) 
     return p + v * duration_s / 2 + a * duration_s ** 2 / 12
 
 
-def _search(ok: Callable[[float], bool], lo: float, step_s: float = 0.25, longest_s: float = 60.0, *,
-            ok_many: Callable[[np.ndarray], np.ndarray] | None = None) -> float:
-    """The shortest multiple of step_s >= lo for which ok holds (whole seconds up, then back in steps).
+def _search(ok_many: Callable[[np.ndarray], np.ndarray], lo: float, step_s: float = 0.25,
+            longest_s: float = 60.0) -> float:
+    """The shortest multiple of step_s >= lo for which the duration is good (whole seconds up, then back in steps).
 
-    `ok_many`, when given, answers `ok` for several durations at once ((M,) -> (M,) bool): the upward
-    candidates are then tried together, and the (at most three) steps back too, with the same result.
+    `ok_many` answers for several durations at once ((M,) -> (M,) bool): the upward candidates are tried
+    in growing batches, then the (at most three) steps back together.
     """
     t = max(step_s, math.ceil(lo / step_s - 1e-9) * step_s)
     first = t
-    if ok_many is not None:
-        up = [t]
-        while up[-1] + 4 * step_s <= longest_s + 1e-9:
-            up.append(up[-1] + 4 * step_s)
-        up = [x for x in up if x <= longest_s + 1e-9]
-        found, k0, size = None, 0, 8                            # in growing batches: most succeed early
-        while k0 < len(up) and found is None:
-            batch = up[k0:k0 + size]
-            hit = np.nonzero(ok_many(np.asarray(batch)))[0]
-            if len(hit):
-                found = batch[int(hit[0])]
-            k0, size = k0 + size, 2 * size
-        if found is None:
-            raise ShapeError(f"no join within the vehicle limits in {longest_s:g} s", -1)
-        t = found
-        back = []
-        while t - (len(back) + 1) * step_s >= first - 1e-9 and len(back) < 3:
-            back.append(t - (len(back) + 1) * step_s)
-        if back:
-            for good, x in zip(ok_many(np.asarray(back)), back):
-                if not good:
-                    break
-                t = x
-        return t
-    while t <= longest_s + 1e-9 and not ok(t):
-        t += 4 * step_s
-    if t > longest_s + 1e-9:
+    up = [t]
+    while up[-1] + 4 * step_s <= longest_s + 1e-9:
+        up.append(up[-1] + 4 * step_s)
+    up = [x for x in up if x <= longest_s + 1e-9]
+    found, k0, size = None, 0, 8                                # in growing batches: most succeed early
+    while k0 < len(up) and found is None:
+        batch = up[k0:k0 + size]
+        hit = np.nonzero(ok_many(np.asarray(batch)))[0]
+        if len(hit):
+            found = batch[int(hit[0])]
+        k0, size = k0 + size, 2 * size
+    if found is None:
         raise ShapeError(f"no join within the vehicle limits in {longest_s:g} s", -1)
-    while t - step_s >= first - 1e-9 and ok(t - step_s):
-        t -= step_s
+    t = found
+    back = []
+    while t - (len(back) + 1) * step_s >= first - 1e-9 and len(back) < 3:
+        back.append(t - (len(back) + 1) * step_s)
+    if back:
+        for good, x in zip(ok_many(np.asarray(back)), back):
+            if not good:
+                break
+            t = x
     return t
+
+
+def _within(values: np.ndarray, own: np.ndarray, limit: float, margin: float) -> np.ndarray:
+    """(M,) whether values (M, S, N) keep the limit, where the show's own values `own` (M, S, N) may use it all."""
+    bound = np.minimum(np.maximum(margin * limit, own + 1e-9), limit * (1 + 1e-9))
+    return (values <= bound).all(axis=(1, 2))
 
 
 def _glide_ok(dep: Departure, offsets: np.ndarray, duration_s: float, limits: VehicleLimits, margin: float) -> bool:
@@ -298,15 +296,11 @@ def _glides_ok(dep: Departure, offsets: np.ndarray, durations_s: np.ndarray, lim
     a = a_s + h2[..., None, None] * offsets
     j = j_s + h3[..., None, None] * offsets
 
-    def within(values, own, limit):
-        bound = np.minimum(np.maximum(margin * limit, own + 1e-9), limit * (1 + 1e-9))
-        return (values <= bound).all(axis=(1, 2))
-
-    return (within(np.hypot(v[..., 0], v[..., 1]), np.hypot(v_s[..., 0], v_s[..., 1]), limits.max_speed_xy)
-            & within(v[..., 2], v_s[..., 2], limits.max_speed_up)
-            & within(-v[..., 2], -v_s[..., 2], limits.max_speed_down)
-            & within(np.linalg.norm(a, axis=-1), np.linalg.norm(a_s, axis=-1), limits.max_accel)
-            & within(np.linalg.norm(j, axis=-1), np.linalg.norm(j_s, axis=-1), limits.max_jerk))
+    return (_within(np.hypot(v[..., 0], v[..., 1]), np.hypot(v_s[..., 0], v_s[..., 1]), limits.max_speed_xy, margin)
+            & _within(v[..., 2], v_s[..., 2], limits.max_speed_up, margin)
+            & _within(-v[..., 2], -v_s[..., 2], limits.max_speed_down, margin)
+            & _within(np.linalg.norm(a, axis=-1), np.linalg.norm(a_s, axis=-1), limits.max_accel, margin)
+            & _within(np.linalg.norm(j, axis=-1), np.linalg.norm(j_s, axis=-1), limits.max_jerk, margin))
 
 
 def _brake_ok(p0, v0, a0, w0, duration_s: float, limits: VehicleLimits, margin: float) -> bool:
@@ -330,17 +324,13 @@ def _brakes_ok(p0, v0, a0, w0, durations_s: np.ndarray, limits: VehicleLimits, m
     # The start is the show's state, which may sit at a limit: the bound there is its own value.
     first = lambda x: np.broadcast_to(x[:, :1], x.shape)                   # noqa: E731
 
-    def within(values, own, limit):
-        bound = np.minimum(np.maximum(margin * limit, own + 1e-9), limit * (1 + 1e-9))
-        return (values <= bound).all(axis=(1, 2))
-
     sxy = np.hypot(v[..., 0], v[..., 1])
     acc = np.linalg.norm(a, axis=-1)
-    return (within(sxy, first(sxy), limits.max_speed_xy)
-            & within(v[..., 2], first(v[..., 2]), limits.max_speed_up)
-            & within(-v[..., 2], first(-v[..., 2]), limits.max_speed_down)
-            & within(acc, first(acc), limits.max_accel)
-            & within(np.linalg.norm(j, axis=-1), np.zeros(j.shape[:3]), limits.max_jerk))
+    return (_within(sxy, first(sxy), limits.max_speed_xy, margin)
+            & _within(v[..., 2], first(v[..., 2]), limits.max_speed_up, margin)
+            & _within(-v[..., 2], first(-v[..., 2]), limits.max_speed_down, margin)
+            & _within(acc, first(acc), limits.max_accel, margin)
+            & _within(np.linalg.norm(j, axis=-1), np.zeros(j.shape[:3]), limits.max_jerk, margin))
 
 
 def plan_join(dep: Departure, offsets_for: Callable[[np.ndarray], np.ndarray], limits: VehicleLimits, *,
@@ -367,16 +357,14 @@ def plan_join(dep: Departure, offsets_for: Callable[[np.ndarray], np.ndarray], l
         # the drone keeps its proven place among its neighbours as it leaves. Where the show's own
         # motion leaves no room within the limits, step out from rest instead.
         try:
-            g = _search(lambda t: _glide_ok(dep, off, t, limits, margin), 0.5, longest_s=_GLIDE_MAX_S,
-                        ok_many=lambda ts: _glides_ok(dep, off, ts, limits, margin))
+            g = _search(lambda ts: _glides_ok(dep, off, ts, limits, margin), 0.5, longest_s=_GLIDE_MAX_S)
             p, v, a, _j = dep.show(dep.t_s + g)
             if np.abs(v).max() < 1e-9 and np.abs(a).max() < 1e-9 and np.allclose(p, dep.p):
                 return Join(g, off, 0.0, p + off, p.copy())
             return _moving_join(dep, offsets_for, limits, margin, g)
         except ShapeError:
             zero = np.zeros_like(dep.p)
-            brake = _search(lambda t: _brake_ok(dep.p, zero, zero, dep.p + off, t, limits, margin), 0.5,
-                            ok_many=lambda ts: _brakes_ok(dep.p, zero, zero, dep.p + off, ts, limits, margin))
+            brake = _search(lambda ts: _brakes_ok(dep.p, zero, zero, dep.p + off, ts, limits, margin), 0.5)
             return Join(0.0, np.zeros_like(off), brake, dep.p + off, dep.p.copy())
     return _moving_join(dep, offsets_for, limits, margin, 2.0)
 
@@ -387,8 +375,7 @@ def _moving_join(dep: Departure, offsets_for, limits: VehicleLimits, margin: flo
     for _ in range(4):
         p, v, a, _j = dep.show(dep.t_s + g)
         off = offsets_for(stop_points(p, v, a, brake_duration(v, limits)))
-        g_new = (_search(lambda t: _glide_ok(dep, off, t, limits, margin), 0.5, longest_s=_GLIDE_MAX_S,
-                         ok_many=lambda ts: _glides_ok(dep, off, ts, limits, margin))
+        g_new = (_search(lambda ts: _glides_ok(dep, off, ts, limits, margin), 0.5, longest_s=_GLIDE_MAX_S)
                  if np.any(off) else 0.0)
         if abs(g_new - g) < 1e-9:
             break
@@ -396,8 +383,7 @@ def _moving_join(dep: Departure, offsets_for, limits: VehicleLimits, margin: flo
     p, v, a, _j = dep.show(dep.t_s + g)
     off = offsets_for(stop_points(p, v, a, brake_duration(v, limits)))
     if np.any(off) and not _glide_ok(dep, off, g, limits, margin):
-        g = _search(lambda t: _glide_ok(dep, off, t, limits, margin), g, longest_s=_GLIDE_MAX_S,
-                    ok_many=lambda ts: _glides_ok(dep, off, ts, limits, margin))
+        g = _search(lambda ts: _glides_ok(dep, off, ts, limits, margin), g, longest_s=_GLIDE_MAX_S)
     return _brake_after(dep, off, g, limits, margin)
 
 
@@ -409,8 +395,7 @@ def _brake_after(dep: Departure, off: np.ndarray, g: float, limits: VehicleLimit
     rest = base + off
     if t_b == 0:
         return Join(g, off, 0.0, rest, base)
-    brake = _search(lambda t: _brake_ok(p + off, v, a, rest, t, limits, margin), t_b,
-                    ok_many=lambda ts: _brakes_ok(p + off, v, a, rest, ts, limits, margin))
+    brake = _search(lambda ts: _brakes_ok(p + off, v, a, rest, ts, limits, margin), t_b)
     if brake > t_b + 1e-9:
         # A longer brake comes to rest further on; keep the stop point of the brake actually flown.
         base = stop_points(p, v, a, brake)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -176,13 +177,22 @@ def test_the_batched_join_search_finds_what_the_one_at_a_time_search_finds(bits,
     def ok(t):
         return bits[int(round(t / 0.25)) % len(bits)]
 
-    def outcome(**kw):
-        try:
-            return _search(ok, lo, longest_s=longest, **kw)
-        except ShapeError:
+    def one_at_a_time(step=0.25):
+        # Whole seconds up from the first multiple of the step >= lo, then back a step while it holds.
+        t = first = max(step, math.ceil(lo / step - 1e-9) * step)
+        while t <= longest + 1e-9 and not ok(t):
+            t += 4 * step
+        if t > longest + 1e-9:
             return None
+        while t - step >= first - 1e-9 and ok(t - step):
+            t -= step
+        return t
 
-    assert outcome(ok_many=lambda ts: np.array([ok(float(t)) for t in ts])) == outcome()
+    try:
+        batched = _search(lambda ts: np.array([ok(float(t)) for t in ts]), lo, longest_s=longest)
+    except ShapeError:
+        batched = None
+    assert batched == one_at_a_time()
 
 
 @pytest.mark.parametrize("t", [50.0])
