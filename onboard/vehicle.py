@@ -764,25 +764,27 @@ class Fleet:
                 self.fix_prev_ok[reset] = False
                 self.gps_mon.rejected[reset] = 0
         backup = sen.backup()
-        if backup.has.any():
+        backup_now = bool(backup.has.any())                    # a backup fix comes at 5 Hz, not every step
+        if backup_now:
             self.gps_mon.backup_fix(now, backup.has, backup.fix_type)
         self.rtk_ok = self.gps_mon.rtk_ok(now, cfg.control.rtk_max_age_s, cfg.control.rtk_reject_limit)
         self.backup_ok = self.gps_mon.backup_ok(now, cfg.control.backup_max_age_s)
-        # While RTK holds, learn the backup receiver's bias; without RTK, fly on its fixes less that bias
-        # (a drone whose RTK is lost in the formation keeps its place to decimetres, not metres).
-        # Only against an estimate an RTK fix has just corrected (not one coasting while a loss is confirmed).
-        fresh = (now - self.gps_mon.rtk_at <= 1.5 / s.rtk_hz) & (self.gps_mon.rejected == 0)
-        learn = backup.has & self.rtk_ok & fresh & self.kf_valid
-        if learn.any():
-            self.backup_offset, self.backup_cal_n = calibrate_backup(self.backup_offset, self.backup_cal_n,
-                                                                     backup.p, kx[:, 0:3], learn)
-            self.backup_cal_at[learn] = now
-        use_backup = backup.has & ~self.rtk_ok & self.kf_valid
-        if use_backup.any():
-            var = calibrated_backup_var(s, self.backup_cal_n, now - self.backup_cal_at)
-            cal = var < s.backup_pos_noise ** 2
-            y = backup.p - np.where(cal[:, None], self.backup_offset, 0.0)
-            kx, kp = kf_update(kx, kp, y, np.arange(3), np.repeat(var[:, None], 3, axis=1), use_backup)
+        if backup_now:
+            # While RTK holds, learn the backup receiver's bias; without RTK, fly on its fixes less that bias
+            # (a drone whose RTK is lost in the formation keeps its place to decimetres, not metres).
+            # Only against an estimate an RTK fix has just corrected (not one coasting while a loss is confirmed).
+            fresh = (now - self.gps_mon.rtk_at <= 1.5 / s.rtk_hz) & (self.gps_mon.rejected == 0)
+            learn = backup.has & self.rtk_ok & fresh & self.kf_valid
+            if learn.any():
+                self.backup_offset, self.backup_cal_n = calibrate_backup(self.backup_offset, self.backup_cal_n,
+                                                                         backup.p, kx[:, 0:3], learn)
+                self.backup_cal_at[learn] = now
+            use_backup = backup.has & ~self.rtk_ok & self.kf_valid
+            if use_backup.any():
+                var = calibrated_backup_var(s, self.backup_cal_n, now - self.backup_cal_at)
+                cal = var < s.backup_pos_noise ** 2
+                y = backup.p - np.where(cal[:, None], self.backup_offset, 0.0)
+                kx, kp = kf_update(kx, kp, y, np.arange(3), np.repeat(var[:, None], 3, axis=1), use_backup)
         if self._step % 5 == 0:
             baro = ~self.rtk_ok & ~self.backup_ok & self.kf_valid
             if baro.any():
