@@ -72,20 +72,19 @@ def _compiled_once(tmp_path_factory, name: str, source: Path):
     The first worker to ask compiles (the others wait on the lock) and leaves the show pickled beside the
     workers' temporary directories; without xdist this is a plain compile."""
     from choreography.compile import compile_show
+    from choreography.showfile import write_atomic
     from choreography.source import parse_show
 
-    root = tmp_path_factory.getbasetemp()
-    if os.environ.get("PYTEST_XDIST_WORKER"):
-        root = root.parent                      # shared by the workers of this run, and by them only
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        return compile_show(parse_show(source))
+    root = tmp_path_factory.getbasetemp().parent    # shared by the workers of this run, and by them only
     done = root / f"{name}.pickle"
     with open(root / f"{name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if done.exists():
             return pickle.loads(done.read_bytes())
         show = compile_show(parse_show(source))
-        part = done.with_suffix(".part")
-        part.write_bytes(pickle.dumps(show))
-        part.rename(done)
+        write_atomic(done, pickle.dumps(show))
         return show
 
 
