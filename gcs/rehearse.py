@@ -288,14 +288,7 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
         origin = max(gs.registry.commands)
         # The lead to t1 counts from the origin's acknowledgements, not from the command's sending: a loaded
         # host that takes seconds to answer does not eat into it (the takeoff's round trip is the same).
-        await _wait(signals, lambda: len(gs.registry.commands[origin].acks) == n, 60.0 * max(1.0, n / 16),
-                    "origin sync acknowledgements", procs, missing=lambda: "none from drone(s) " + ", ".join(
-                        str(k) for k in range(1, n + 1) if k not in gs.registry.commands[origin].acks),
-                    repeat=lambda: gs.repeat_unanswered(origin))
-        refused = {k: why for k, (r, why) in gs.registry.commands[origin].acks.items() if r != "accepted"}
-        if refused:
-            raise RehearsalError(f"origin sync refused by drone(s) "
-                                 f"{', '.join(f'{k} ({w})' for k, w in refused.items())}")
+        await _acknowledged(signals, gs, n, origin, "origin sync", 60.0 * max(1.0, n / 16), procs)
         if cfg.start_utc is None:
             t1 = math.ceil((clock.utc() + cfg.start_in_s) / 0.02) * 0.02
         else:
@@ -309,14 +302,7 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
         print(f"rehearsal: {n} drones, take-off at simulated UTC {t1:.3f}, path at {t2:.3f} "
               f"(speed {cfg.speed:g}x)", flush=True)
         take = max(gs.registry.commands)
-        # A command or its answer lost on both radios is sent again (same sequence number: obeyed once).
-        await _wait(signals, lambda: len(gs.registry.commands[take].acks) == n, 30.0, "takeoff acknowledgements",
-                    procs, missing=lambda: "none from drone(s) " + ", ".join(
-                        str(k) for k in range(1, n + 1) if k not in gs.registry.commands[take].acks),
-                    repeat=lambda: (gs.repeat_unanswered(origin), gs.repeat_unanswered(take)))
-        refused = {k: why for k, (r, why) in gs.registry.commands[take].acks.items() if r != "accepted"}
-        if refused:
-            raise RehearsalError(f"takeoff refused by drone(s) {', '.join(f'{k} ({w})' for k, w in refused.items())}")
+        await _acknowledged(signals, gs, n, take, "takeoff", 30.0, procs, also=(origin,))
         await _wait(signals, lambda: clock.utc() > t1 + 1.0, (t1 - clock.utc() + 5) / cfg.speed + 10, "take-off",
                     procs)
         # Done when every drone, on its own clock past the take-off, reports its motors stopped (a drone
@@ -463,6 +449,22 @@ async def _land_all(gs: GroundStation, clock, cfg: RehearsalConfig, procs, signa
                     LAND_TIMEOUT_S / cfg.speed + 10, "every drone to land", procs)
     except (_Interrupted, RehearsalError) as exc:
         print(f"rehearsal: stopping without waiting for the landing ({exc})", flush=True)
+
+
+async def _acknowledged(signals: _Signals, gs: GroundStation, n: int, seq: int, what: str, wall_timeout: float,
+                       procs, also: tuple[int, ...] = ()) -> None:
+    """Wait for drones 1..n to answer command `seq`; any refusal is a RehearsalError naming drones and reasons.
+
+    A command or its answer lost on both radios is sent again (same sequence number: obeyed once), and so
+    are the earlier commands `also` while some drone has not answered them.
+    """
+    acks = lambda: gs.registry.commands[seq].acks                           # noqa: E731
+    await _wait(signals, lambda: len(acks()) == n, wall_timeout, f"{what} acknowledgements", procs,
+                missing=lambda: "none from drone(s) " + ", ".join(str(k) for k in range(1, n + 1) if k not in acks()),
+                repeat=lambda: [gs.repeat_unanswered(s) for s in (*also, seq)])
+    refused = {k: why for k, (r, why) in acks().items() if r != "accepted"}
+    if refused:
+        raise RehearsalError(f"{what} refused by drone(s) {', '.join(f'{k} ({w})' for k, w in refused.items())}")
 
 
 async def _wait(signals: _Signals, cond, wall_timeout: float, what: str, procs, missing=None, repeat=None,
