@@ -423,7 +423,6 @@ def test_each_cause_alone_in_a_healthy_fleet(matrix_show, drone):
     assert flags[0] & dl.NS_LL_FAILSAFE and not flags[1] & dl.NS_LL_FAILSAFE
 
 
-
 @pytest.mark.parametrize("drone", [2, 10, 15])
 def test_a_one_drone_fleet_catches_its_own_fault(matrix_show, drone):
     # The checks run only when some drone of the fleet has an alarm: a drone alone whose only alarm is
@@ -607,6 +606,7 @@ def test_tight_show_in_4_mps_wind_keeps_three_quarters_of_the_separation(walls_t
     # The check, on a show at exactly min_separation: routes flown on the emulated twin keep more
     # than 3/4 of it; faulted drones end on their pads (return home) or on the ground (safety landing).
     n = walls_tight.n_drones
+    off_pad: dict[int, float] = {}     # drone -> how far from its pad it may land, m
     if scenario.startswith("fleet"):
         faults = [f"{d}:link_loss@25" for d in range(1, n + 1)]
         home = set(range(1, n + 1))
@@ -624,8 +624,6 @@ def test_tight_show_in_4_mps_wind_keeps_three_quarters_of_the_separation(walls_t
         faults = ["5:link_loss@16", "3:battery_critical@99", "9:battery_critical@99", "15:battery_critical@99",
                   "21:battery_critical@99"]
         home, down = {5}, {3, 9, 15, 21}
-    if not scenario.startswith("rtk"):
-        off_pad = {}
     rep = run_batch(walls_tight, list(range(1, n + 1)),
                     FleetConfig(wind_mps=4.0, seed=7, faults=tuple(parse_fault(f) for f in faults)))
     assert rep["min_separation_flown_m"] > 0.75 * walls_tight.min_separation_m, rep["min_separation_pair"]
