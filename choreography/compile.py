@@ -729,24 +729,15 @@ def _via_transition(ctx: _Context, f: Formation, what: str, start: np.ndarray, s
         spare = win - t_min
         if spare <= 1e-3:
             return None
-        tried: set[bytes] = set()
-        for order in TRANSITION_ORDERS:
-            ranks = departure_groups(order_keys(start, goals, order))
-            g = int(ranks.max()) + 1
-            if g < 2 or ranks.tobytes() in tried:
-                continue
-            tried.add(ranks.tobytes())
-            for frac in _STAGGER_FRACTIONS:
-                delay = frac * spare / (g - 1)
-                delays = ranks * delay
-                duration = win - float(delays.max())
-                if duration not in plans:
-                    plans[duration] = plan(goals, duration)
-                p = plans[duration]
-                pieces = delayed_pieces(p.breaks - t0, p.coeffs, t0, t0 + win, delays)
-                check = _check_pieces(ctx, *pieces)
-                if not check.violations:
-                    return pieces, check, p, order, g, delay
+        for order, g, delay, delays in _stagger_candidates(start, goals, spare):
+            duration = win - float(delays.max())
+            if duration not in plans:
+                plans[duration] = plan(goals, duration)
+            p = plans[duration]
+            pieces = delayed_pieces(p.breaks - t0, p.coeffs, t0, t0 + win, delays)
+            check = _check_pieces(ctx, *pieces)
+            if not check.violations:
+                return pieces, check, p, order, g, delay
         return None
 
     with ctx.times.stage("staggering"):
@@ -880,6 +871,32 @@ def _auto_stagger(ctx: _Context, what: str, start: np.ndarray, goals: np.ndarray
     if spare <= 1e-3:
         return False
     pairs = leg_pairs_within(start, delta, _NEAR_FACTOR * src.safety.min_separation)
+    for order, g, delay, delays in _stagger_candidates(start, goals, spare):
+        with ctx.times.stage("trajectories"):
+            prog = plan_progress(delta, src.vehicle, total - float(delays.max()), what=what)
+        if _sampled_conflict(ctx, start, delta, prog, t0, t0 + total, delays, pairs):
+            continue   # a sampled instant already too close: no proof needed to reject it
+        check = _check_staggered(ctx, start, delta, prog, t0, t0 + total, delays, pairs)
+        if not check.violations:
+            _add_staggered(ctx, f"{what} (staggered)", start, delta, prog, t0, t0 + total, delays, check)
+            ctx.notes.append(
+                f"{what}: staggered departures ({order}, {g} group(s) {delay:.2f} s apart) clear the conflict "
+                f"of drones {conflict.a + 1} and {conflict.b + 1} ({conflict.distance_m:.2f} m at "
+                f"t={conflict.t_s:.2f} s) without a detour")
+            return True
+    return False
+
+
+def _stagger_candidates(start: np.ndarray, goals: np.ndarray, spare: float
+                        ) -> Iterator[tuple[str, int, float, np.ndarray]]:
+    """The staggered departures to try, in order, to clear a conflict with `spare` seconds to spend.
+
+    Each distinct departure grouping of `TRANSITION_ORDERS` (two or more groups), at each of
+    `_STAGGER_FRACTIONS` of the spare time spread over its groups.
+
+    Yields:
+        (order, groups, delay between groups s, delays (N,) s).
+    """
     tried: set[bytes] = set()
     for order in TRANSITION_ORDERS:
         ranks = departure_groups(order_keys(start, goals, order))
@@ -889,20 +906,7 @@ def _auto_stagger(ctx: _Context, what: str, start: np.ndarray, goals: np.ndarray
         tried.add(ranks.tobytes())
         for frac in _STAGGER_FRACTIONS:
             delay = frac * spare / (g - 1)
-            delays = ranks * delay
-            with ctx.times.stage("trajectories"):
-                prog = plan_progress(delta, src.vehicle, total - float(delays.max()), what=what)
-            if _sampled_conflict(ctx, start, delta, prog, t0, t0 + total, delays, pairs):
-                continue   # a sampled instant already too close: no proof needed to reject it
-            check = _check_staggered(ctx, start, delta, prog, t0, t0 + total, delays, pairs)
-            if not check.violations:
-                _add_staggered(ctx, f"{what} (staggered)", start, delta, prog, t0, t0 + total, delays, check)
-                ctx.notes.append(
-                    f"{what}: staggered departures ({order}, {g} group(s) {delay:.2f} s apart) clear the conflict "
-                    f"of drones {conflict.a + 1} and {conflict.b + 1} ({conflict.distance_m:.2f} m at "
-                    f"t={conflict.t_s:.2f} s) without a detour")
-                return True
-    return False
+            yield order, g, delay, ranks * delay
 
 
 def _layered_detour(ctx: _Context, what: str, start: np.ndarray, goals: np.ndarray, t0: float,
