@@ -116,7 +116,7 @@ def test_the_default_fences_pass_the_margin_check_and_a_fast_breach_gives_both_f
     assert comp._margin_failures(parse_show(path)) != []
 
 
-BAD_STATIC = """\
+CROWDED_AND_FAST = """\
 [[formation]]
 name = "dense"
 at = 20
@@ -128,7 +128,10 @@ at = 40
 hold = 2
 shape = { kind = "grid", rows = 2, cols = 2, spacing = 4.0, center = [0, 0, 15] }
 motion = { kind = "fountain", height = 8, cycles = 2 }
+"""
+"""A crowded circle, then a fountain too fast for the vehicle limits: two static errors."""
 
+BAD_STATIC = CROWDED_AND_FAST + """
 [[formation]]
 name = "low"
 at = 60
@@ -221,19 +224,7 @@ def test_a_landing_conflict_names_the_keys_that_set_the_landing(write_show, monk
     assert "[landing].at only sets when it starts" in msg and "formation[2] 'line'" in msg and "takeoff.home" in msg
 
 
-ONE_ROUND = """\
-[[formation]]
-name = "dense"
-at = 20
-shape = { kind = "circle", radius = 0.5, center = [0, 0, 15] }
-
-[[formation]]
-name = "fountain"
-at = 40
-hold = 2
-shape = { kind = "grid", rows = 2, cols = 2, spacing = 4.0, center = [0, 0, 15] }
-motion = { kind = "fountain", height = 8, cycles = 2 }
-
+ONE_ROUND = CROWDED_AND_FAST + """
 [[formation]]
 name = "typo"
 at = 60
