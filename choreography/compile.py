@@ -62,8 +62,8 @@ from .splines import SplineError
 from .timing import PathsTooShort
 from .trajectories import Progress, TransitionTooShort, line_pieces, plan_progress
 from .transitions import (departure_delays, departure_groups, drone_list, hermite5, junction_velocities,
-                          keep_assignment, layer_overshoot, leg_pairs_within, order_keys, quintic_limit_use,
-                          staggered_pieces)
+                          keep_assignment, layer_overshoot, leg_pairs_within, limit_use, order_keys,
+                          quintic_limit_use, staggered_pieces)
 from .waypoints import chord_velocity, delayed_pieces, plan_via, with_end_velocities
 from .validation import limit_excesses, measure_dynamics
 
@@ -1151,18 +1151,9 @@ def _via_leg(ctx: _Context, ph: _Phase, base: tuple[np.ndarray, np.ndarray], v0:
     breaks, coeffs = with_end_velocities(base[0], base[1], v0, v1, ph.via_span)
     u = np.linspace(0.0, 1.0, 33)
     t = (breaks[:-1, None] + np.diff(breaks)[:, None] * u[None]).ravel()
-    lim = src.vehicle
-    v, acc, jerk = (_eval_pieces(breaks, coeffs, t, d) for d in (1, 2, 3))
-    use = max(np.hypot(v[..., 0], v[..., 1]).max() / lim.max_speed_xy,
-              max(float(v[..., 2].max()), 0.0) / lim.max_speed_up,
-              max(float((-v[..., 2]).max()), 0.0) / lim.max_speed_down,
-              np.linalg.norm(acc, axis=-1).max() / lim.max_accel, np.linalg.norm(jerk, axis=-1).max() / lim.max_jerk)
-    if use > _FLY_USE:
+    if limit_use(*(_eval_pieces(breaks, coeffs, t, d) for d in (1, 2, 3)), src.vehicle) > _FLY_USE:
         return None
-    pts = _eval_pieces(breaks, coeffs, t).reshape(-1, 3)
-    half = np.asarray(src.geofence.performance) / 2.0
-    if (np.any(np.abs(pts[:, :2]) > half[:2] - 1e-3) or pts[:, 2].max() > src.geofence.performance[2] - 1e-3
-            or pts[:, 2].min() < src.safety.min_altitude + 1e-3):
+    if not _well_inside(src, _eval_pieces(breaks, coeffs, t).reshape(-1, 3)):
         return None
     check = _check_pieces(ctx, breaks, coeffs)
     if check.violations:
@@ -1180,16 +1171,20 @@ def _quintic_leg(ctx: _Context, ph: _Phase, v0: np.ndarray, v1: np.ndarray
         return None
     breaks = np.array([ph.t0, ph.t1])
     coeffs = c[:, None]
-    pts = _eval_pieces(breaks, coeffs, np.linspace(ph.t0, ph.t1, 65)).reshape(-1, 3)
-    half = np.asarray(src.geofence.performance) / 2.0
-    if (np.any(np.abs(pts[:, :2]) > half[:2] - 1e-3) or pts[:, 2].max() > src.geofence.performance[2] - 1e-3
-            or pts[:, 2].min() < src.safety.min_altitude + 1e-3):
+    if not _well_inside(src, _eval_pieces(breaks, coeffs, np.linspace(ph.t0, ph.t1, 65)).reshape(-1, 3)):
         return None
     with ctx.times.stage("separation"):
         check = check_pieces(breaks, coeffs, src.safety.min_separation, dt=_CHECK_DT)
     if check.violations:
         return None
     return (breaks, coeffs), check
+
+
+def _well_inside(src: ShowSource, pts: np.ndarray) -> bool:
+    """Whether points (M, 3) keep 1 mm inside the performance zone and above `safety.min_altitude`."""
+    half = np.asarray(src.geofence.performance) / 2.0
+    return not (np.any(np.abs(pts[:, :2]) > half[:2] - 1e-3) or pts[:, 2].max() > src.geofence.performance[2] - 1e-3
+                or pts[:, 2].min() < src.safety.min_altitude + 1e-3)
 
 
 def _add_descent(ctx: _Context, hover: np.ndarray, up: np.ndarray, t0: float) -> float:

@@ -266,9 +266,20 @@ def quintic_limit_use(coeffs: np.ndarray, duration: float, limits, samples: int 
         max(v_xy / V_xy, v_up / V_up, v_down / V_down, |a| / A, |j| / J).
     """
     tau = np.linspace(0.0, duration, samples)
-    v = _horner(_derive(coeffs, 1), tau)
-    a = _horner(_derive(coeffs, 2), tau)
-    j = _horner(_derive(coeffs, 3), tau)
+    return limit_use(_horner(_derive(coeffs, 1), tau), _horner(_derive(coeffs, 2), tau),
+                     _horner(_derive(coeffs, 3), tau), limits)
+
+
+def limit_use(v: np.ndarray, a: np.ndarray, j: np.ndarray, limits) -> float:
+    """How far sampled velocities, accelerations and jerks use the vehicle limits (1 = at a limit).
+
+    Args:
+        v, a, j: (..., 3) samples, SI units.
+        limits: `source.VehicleLimits`.
+
+    Returns:
+        max(v_xy / V_xy, v_up / V_up, v_down / V_down, |a| / A, |j| / J).
+    """
     return float(max(
         np.hypot(v[..., 0], v[..., 1]).max() / limits.max_speed_xy,
         max(float(v[..., 2].max()), 0.0) / limits.max_speed_up,
