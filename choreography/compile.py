@@ -61,7 +61,7 @@ from .source import TRANSITION_ORDERS, Formation, ShowSource, Transition
 from .splines import SplineError
 from .timing import PathsTooShort
 from .trajectories import Progress, TransitionTooShort, line_pieces, plan_progress
-from .transitions import (departure_delays, departure_groups, drone_list, hermite5, junction_velocities,
+from .transitions import (departure_delays, departure_groups, drone_list, hermite5,
                           keep_assignment, layer_overshoot, leg_pairs_within, limit_use, order_keys,
                           quintic_limit_use, staggered_pieces)
 from .waypoints import chord_velocity, delayed_pieces, plan_via, with_end_velocities

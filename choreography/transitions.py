@@ -14,7 +14,7 @@ every result with `separation`.
 - *Kept mapping* (:func:`keep_assignment`): slot k of a formation goes to the
   drone on slot k of the previous one; drones without such a slot (spares,
   or slots beyond the previous formation's) are assigned optimally.
-- *Fly-through* (:func:`junction_velocities`, :func:`hermite5`): a formation
+- *Fly-through* (:func:`hermite5`): a formation
   with `hold = 0` is passed at speed. Each leg into and out of it becomes one
   quintic per drone matching position, velocity and acceleration at both
   ends (the quintic Hermite interpolant; acceleration zero at every keyframe,
@@ -221,21 +221,6 @@ def hermite5(p0: np.ndarray, v0: np.ndarray, p1: np.ndarray, v1: np.ndarray, dur
     out = np.zeros((POLY_ORDER,) + p0.shape)
     out[-6:] = [c5, c4, c3, np.zeros_like(p0), v0, p0]
     return out
-
-
-def junction_velocities(before: np.ndarray, t_before: float, after: np.ndarray, t_after: float) -> np.ndarray:
-    """Each drone's velocity as it passes a keyframe: the mean of its chord velocities either side.
-
-    Args:
-        before: (N, 3) float64, displacement of the leg into the keyframe, m.
-        t_before: that leg's duration, s.
-        after: (N, 3) float64, displacement of the leg out of it, m.
-        t_after: its duration, s.
-
-    Returns:
-        (N, 3) float64, m/s.
-    """
-    return 0.5 * (before / t_before + after / t_after)
 
 
 def _derive(c: np.ndarray, k: int) -> np.ndarray:
