@@ -16,6 +16,7 @@ from choreography.source import VehicleLimits, parse_show
 from choreography.timing import PathsTooShort
 from choreography.trajectories import TransitionTooShort
 from choreography.waypoints import plan_via, via_waypoints
+from tests.choreography.test_transitions import _dense_min_distance
 
 LIM = VehicleLimits(6.0, 2.5, 2.0, 3.0, 10.0, 1500.0)
 
@@ -89,13 +90,6 @@ def test_path_style_must_be_known(write_show):
                                           'style = "curvy" }')
     with pytest.raises(ShowSourceError, match=r"formation\[2\]\.motion\.style: expected one of 'smooth', 'segments'"):
         parse_show(write_show(text))
-
-
-def _dense_min_distance(show, t0: float, t1: float, step: float = 0.005) -> float:
-    t = np.arange(t0, t1, step)
-    p = np.stack([tr.evaluate(t) for tr in show.trajectories], axis=1)
-    i, j = np.triu_indices(show.n_drones, 1)
-    return float(np.linalg.norm(p[:, i] - p[:, j], axis=-1).min())
 
 
 def _slot_of(show, t: float, slots: np.ndarray) -> np.ndarray:
