@@ -42,7 +42,7 @@ import re
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Callable, Iterator
+from typing import Callable, Iterable, Iterator
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -544,12 +544,7 @@ def _transition(ctx: _Context, what: str, start: np.ndarray, slots: np.ndarray, 
     def solve() -> np.ndarray:
         if not free:
             return np.arange(n)
-        with ctx.times.stage("assignment"):
-            if keep:
-                return keep_assignment(start, cand, k, previous if previous is not None else np.arange(n))
-            if len(cand) == n:
-                return assign_slots(start, cand, penalty if penalty.any() else None)
-            return assign_with_parking(start, cand, k, penalty)
+        return _assign(ctx, start, cand, k, keep, previous if previous is not None else np.arange(n), penalty)
 
     cols = solve()
     optimal = cols.copy()
@@ -582,10 +577,7 @@ def _transition(ctx: _Context, what: str, start: np.ndarray, slots: np.ndarray, 
             first_violation = check.violations[0]
         if not reassign:
             break
-        scale = float(np.max(np.sum(delta ** 2, axis=1))) + 1.0
-        for v in check.violations:
-            penalty[v.a, cols[v.a]] += scale
-            penalty[v.b, cols[v.b]] += scale
+        _penalise(penalty, cols, check.violations, delta)
         cols = solve()
     v = first_violation
     assert v is not None
@@ -611,6 +603,29 @@ def _transition(ctx: _Context, what: str, start: np.ndarray, slots: np.ndarray, 
         f"{src.path}: {what}: drones {v.a + 1} and {v.b + 1} come within {v.distance_m:.2f} m at "
         f"t={v.t_s:.2f} s (safety.min_separation = {min_sep:g} m), and neither re-assignment, staggered "
         f"departures nor a layer detour clears it{fix}")
+
+
+def _assign(ctx: _Context, start: np.ndarray, cand: np.ndarray, k: int, keep: bool, previous: np.ndarray,
+            penalty: np.ndarray) -> np.ndarray:
+    """Each drone's column of `cand` (the k slots, then park slots).
+
+    The previous mapping kept (`transitions.keep_assignment`) when `keep`; else optimal on squared
+    distances plus `penalty` (N, len(cand)), spare drones parked when `cand` has more columns than drones.
+    """
+    with ctx.times.stage("assignment"):
+        if keep:
+            return keep_assignment(start, cand, k, previous)
+        if len(cand) == ctx.n:
+            return assign_slots(start, cand, penalty if penalty.any() else None)
+        return assign_with_parking(start, cand, k, penalty)
+
+
+def _penalise(penalty: np.ndarray, cols: np.ndarray, violations: Iterable[Approach], delta: np.ndarray) -> None:
+    """Make each conflicting drone's present choice dearer than any squared leg, for the next assignment."""
+    scale = float(np.max(np.sum(delta ** 2, axis=1))) + 1.0
+    for v in violations:
+        penalty[v.a, cols[v.a]] += scale
+        penalty[v.b, cols[v.b]] += scale
 
 
 def _via_transition(ctx: _Context, f: Formation, what: str, start: np.ndarray, slots: np.ndarray, park: np.ndarray,
@@ -643,12 +658,7 @@ def _via_transition(ctx: _Context, f: Formation, what: str, start: np.ndarray, s
     span = window / (len(f.via) + 1)           # the mean leg: where a fly-through join is blended in
 
     def solve() -> np.ndarray:
-        with ctx.times.stage("assignment"):
-            if keep:
-                return keep_assignment(start, cand, k, previous)
-            if len(cand) == n:
-                return assign_slots(start, cand, penalty if penalty.any() else None)
-            return assign_with_parking(start, cand, k, penalty)
+        return _assign(ctx, start, cand, k, keep, previous, penalty)
 
     def plan(goals: np.ndarray, duration: float | None):
         with ctx.times.stage("trajectories"):
@@ -714,10 +724,7 @@ def _via_transition(ctx: _Context, f: Formation, what: str, start: np.ndarray, s
             first = check.violations[0]
         if keep:
             break
-        scale = float(np.max(np.sum((goals - start) ** 2, axis=1))) + 1.0
-        for v in check.violations:
-            penalty[v.a, cols[v.a]] += scale
-            penalty[v.b, cols[v.b]] += scale
+        _penalise(penalty, cols, check.violations, goals - start)
         cols = solve()
     assert first is not None and t_min is not None
     # Timing next: staggered departures on the first (optimal or kept) assignment.
