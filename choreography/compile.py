@@ -679,32 +679,18 @@ def _via_transition(ctx: _Context, f: Formation, what: str, start: np.ndarray, s
     cols = solve()
     goals = cand[cols]
     if spec.style == "staggered":
-        delays = departure_delays(start, goals, spec.order, spec.delay_per_drone_s)
-        spread = float(delays.max())
-        groups = int(round(spread / spec.delay_per_drone_s)) + 1
+        tkey = f"{f.key}.transition"
+        delays, spread, groups = _designed_delays(start, goals, spec)
         t_min = plan(goals, None).min_duration_s
         if t_min + spread > window + 1e-9:
-            exc = TransitionTooShort(f"{what} through {key}: {groups} staggered departures "
-                                     f"{spec.delay_per_drone_s:g} s apart ({spread:.2f} s) and a {t_min:.2f} s "
-                                     "flight", t_min + spread)
-            if groups > 1 and window > t_min:
-                most = math.floor((window - t_min) / (groups - 1) * 1000) / 1000
-                exc.hint = f", or set {f.key}.transition.delay_per_drone <= {most:g}"  # type: ignore[attr-defined]
-            raise exc
+            raise _designed_too_short(f"{what} through {key}", tkey, spec, groups, spread, t_min, window)
         p = plan(goals, window - spread)
         pieces = delayed_pieces(p.breaks - t0, p.coeffs, t0, t0 + window, delays)
         check = _check_pieces(ctx, *pieces)
         if check.violations:
-            v = check.violations[0]
-            tkey = f"{f.key}.transition"
-            raise SeparationError(
-                f"{src.location(tkey)}: {tkey}: {name}: staggered {spec.order}, {spec.delay_per_drone_s:g} s per "
-                f"drone: drones {v.a + 1} and {v.b + 1} come within {v.distance_m:.2f} m at t={v.t_s:.2f} s "
-                f"(safety.min_separation = {min_sep:g} m); try another order, a different delay_per_drone, or "
-                "style = \"straight\" (the compiler then clears conflicts itself)")
+            raise _designed_conflict(src, tkey, name, spec, check.violations[0])
         add(f"{name} (staggered)", pieces, check, p.proven, False)
-        ctx.notes.append(f"{name}: staggered {spec.order}, {groups} departure group(s) "
-                         f"{spec.delay_per_drone_s:g} s apart")
+        ctx.notes.append(_designed_note(name, spec, groups))
         return goals, cols >= k, cols
 
     optimal = cols.copy()
@@ -840,31 +826,49 @@ def _designed_stagger(ctx: _Context, what: str, start: np.ndarray, goals: np.nda
     if not np.any(delta):
         _add_hold(ctx, f"{what} (no motion)", t0, t0 + window, start)
         return
-    delays = departure_delays(start, goals, spec.order, spec.delay_per_drone_s)
-    spread = float(delays.max())
-    groups = int(round(spread / spec.delay_per_drone_s)) + 1
+    delays, spread, groups = _designed_delays(start, goals, spec)
     with ctx.times.stage("trajectories"):
         t_min = plan_progress(delta, src.vehicle, what=what).duration_s
     if t_min + spread > window + 1e-9:
-        exc = TransitionTooShort(f"{what}: {groups} staggered departures {spec.delay_per_drone_s:g} s apart "
-                                 f"({spread:.2f} s) and a {t_min:.2f} s flight", t_min + spread)
-        if groups > 1 and window > t_min:
-            most = math.floor((window - t_min) / (groups - 1) * 1000) / 1000
-            exc.hint = f", or set {key}.delay_per_drone <= {most:g}"  # type: ignore[attr-defined]
-        raise exc
+        raise _designed_too_short(what, key, spec, groups, spread, t_min, window)
     with ctx.times.stage("trajectories"):
         prog = plan_progress(delta, src.vehicle, window - spread, what=what)
     check = _check_staggered(ctx, start, delta, prog, t0, t0 + window, delays)
     if check.violations:
-        v = check.violations[0]
-        raise SeparationError(
-            f"{src.location(key)}: {key}: {what}: staggered {spec.order}, {spec.delay_per_drone_s:g} s per "
-            f"drone: drones {v.a + 1} and {v.b + 1} come within {v.distance_m:.2f} m at t={v.t_s:.2f} s "
-            f"(safety.min_separation = {src.safety.min_separation:g} m); try another order, a different "
-            "delay_per_drone, or style = \"straight\" (the compiler then clears conflicts itself)")
+        raise _designed_conflict(src, key, what, spec, check.violations[0])
     _add_staggered(ctx, what, start, delta, prog, t0, t0 + window, delays, check)
-    ctx.notes.append(f"{what}: staggered {spec.order}, {groups} departure group(s) "
-                     f"{spec.delay_per_drone_s:g} s apart")
+    ctx.notes.append(_designed_note(what, spec, groups))
+
+
+def _designed_delays(start: np.ndarray, goals: np.ndarray, spec: Transition) -> tuple[np.ndarray, float, int]:
+    """A designed stagger's departure delays (N,) s (`transitions.departure_delays`), their spread s, its groups."""
+    delays = departure_delays(start, goals, spec.order, spec.delay_per_drone_s)
+    spread = float(delays.max())
+    return delays, spread, int(round(spread / spec.delay_per_drone_s)) + 1
+
+
+def _designed_too_short(label: str, tkey: str, spec: Transition, groups: int, spread: float, t_min: float,
+                        window: float) -> TransitionTooShort:
+    """A designed stagger that does not fit its window; the hint names the largest `delay_per_drone` that does."""
+    exc = TransitionTooShort(f"{label}: {groups} staggered departures {spec.delay_per_drone_s:g} s apart "
+                             f"({spread:.2f} s) and a {t_min:.2f} s flight", t_min + spread)
+    if groups > 1 and window > t_min:
+        most = math.floor((window - t_min) / (groups - 1) * 1000) / 1000
+        exc.hint = f", or set {tkey}.delay_per_drone <= {most:g}"  # type: ignore[attr-defined]
+    return exc
+
+
+def _designed_conflict(src: ShowSource, tkey: str, label: str, spec: Transition, v: Approach) -> SeparationError:
+    """A designed stagger that comes too close, located at its `transition` key, with the fixes."""
+    return SeparationError(
+        f"{src.location(tkey)}: {tkey}: {label}: staggered {spec.order}, {spec.delay_per_drone_s:g} s per "
+        f"drone: drones {v.a + 1} and {v.b + 1} come within {v.distance_m:.2f} m at t={v.t_s:.2f} s "
+        f"(safety.min_separation = {src.safety.min_separation:g} m); try another order, a different "
+        "delay_per_drone, or style = \"straight\" (the compiler then clears conflicts itself)")
+
+
+def _designed_note(label: str, spec: Transition, groups: int) -> str:
+    return f"{label}: staggered {spec.order}, {groups} departure group(s) {spec.delay_per_drone_s:g} s apart"
 
 
 def _auto_stagger(ctx: _Context, what: str, start: np.ndarray, goals: np.ndarray, t0: float,
