@@ -15,6 +15,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from .separation import SEPARATION_TOLERANCE_M
 from .source import Shape
 
 _CORNER_COST = 1.1
@@ -358,8 +359,6 @@ def spacing_advice(shape: Shape, min_separation: float, key: str = "") -> str:
         >= 4.7 m (scaled together), or formation[2].shape.count <= 40"; empty when the slots are
         already apart.
     """
-    from .separation import SEPARATION_TOLERANCE_M
-
     floor = min_separation - SEPARATION_TOLERANCE_M
     d = closest_pair(shape_points(shape))[2]
     if not (math.isfinite(d) and d < floor):

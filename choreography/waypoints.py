@@ -33,6 +33,7 @@ import numpy as np
 
 from .source import VehicleLimits
 from .timing import time_paths
+from .transitions import hermite5
 
 
 @dataclass(frozen=True)
@@ -165,8 +166,6 @@ def with_end_velocities(breaks: np.ndarray, coeffs: np.ndarray, v0: np.ndarray, 
     Returns:
         (breaks, coeffs) with the breaks t0 + span and t1 - span added.
     """
-    from .transitions import hermite5
-
     breaks = np.asarray(breaks, dtype=float)
     t0, t1 = float(breaks[0]), float(breaks[-1])
     span = min(float(span), (t1 - t0) / 2.0)
