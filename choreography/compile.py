@@ -1108,6 +1108,18 @@ def _fly_through(ctx: _Context, arrivals: list[int | None]) -> None:
     start_v: dict[int, np.ndarray] = {}
     # A via phase is re-flown from its own pieces (with end velocities blended in); a straight one as a quintic.
     via_base = {i: ph.pieces for i, ph in enumerate(ctx.phases) if ph.via_span > 0}
+
+    def chord(idx: int, ph: _Phase, at_end: bool) -> np.ndarray:
+        """Phase `idx`'s chord velocities at the junction: a straight leg's, or its via path's over the join span."""
+        if idx in via_base:
+            return chord_velocity(*via_base[idx], ph.via_span, at_end=at_end)
+        return ph.delta / (ph.t1 - ph.t0)
+
+    def leg(idx: int, ph: _Phase, v0: np.ndarray, v1: np.ndarray):
+        if idx in via_base:
+            return _via_leg(ctx, ph, via_base[idx], v0, v1)
+        return _quintic_leg(ctx, ph, v0, v1)
+
     for k in range(len(forms) - 1):
         f = forms[k]
         if f.hold_s > 0 or f.motion is not None:
@@ -1120,19 +1132,9 @@ def _fly_through(ctx: _Context, arrivals: list[int | None]) -> None:
                              "still drones)")
             continue
         p, q = ctx.phases[a], ctx.phases[b]
-        chord_in = (chord_velocity(*via_base[a], p.via_span, at_end=True) if a in via_base
-                    else p.delta / (p.t1 - p.t0))
-        chord_out = (chord_velocity(*via_base[b], q.via_span, at_end=False) if b in via_base
-                     else q.delta / (q.t1 - q.t0))
-        base = 0.5 * (chord_in + chord_out)
+        base = 0.5 * (chord(a, p, True) + chord(b, q, False))
         v_in = start_v.get(a, np.zeros_like(base))
         zero = np.zeros_like(base)
-
-        def leg(idx: int, ph: _Phase, v0: np.ndarray, v1: np.ndarray):
-            if idx in via_base:
-                return _via_leg(ctx, ph, via_base[idx], v0, v1)
-            return _quintic_leg(ctx, ph, v0, v1)
-
         for scale in _FLY_SCALES:
             v = scale * base
             leg_p = leg(a, p, v_in, v)
