@@ -155,8 +155,10 @@ def staggered_pieces(start: np.ndarray, delta: np.ndarray, progress: Progress, t
     a2 = 3 * c[0] * d + c[1]
     a1 = (3 * c[0] * d + 2 * c[1]) * d + c[2]
     a0 = ((c[0] * d + c[1]) * d + c[2]) * d + c[3]
-    before = u < -5e-10
-    after = u > dur - 5e-10
+    # Breaks closer than 1e-9 s were merged above: a drone whose own break fell within that of the
+    # interval's start is on that side of it (5e-10 here once left a drone on its last piece, extrapolated).
+    before = u < -1e-9
+    after = u > dur - 1e-9
     for arr in (a3, a2, a1):
         arr[before | after] = 0.0
     a0 = np.where(before, 0.0, np.where(after, 1.0, a0))

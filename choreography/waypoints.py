@@ -140,8 +140,10 @@ def delayed_pieces(breaks: np.ndarray, coeffs: np.ndarray, t0: float, t1: float,
     shifted = taylor_shift(c, (u - breaks[j])[..., None])
     first = c_all[-1, 0]                                                                # (N, 3) positions
     last = _position(breaks, c_all, dur)
-    before = u < -5e-10
-    after = u > dur - 5e-10
+    # Breaks closer than 1e-9 s were merged above: a drone whose own break fell within that of the
+    # interval's start is on that side of it (5e-10 here once left a drone on its last piece, extrapolated).
+    before = u < -1e-9
+    after = u > dur - 1e-9
     shifted[:, before | after] = 0.0
     shifted[-1][before] = np.broadcast_to(first, u.shape + (3,))[before]
     shifted[-1][after] = np.broadcast_to(last, u.shape + (3,))[after]

@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from choreography.compile import compile_show
@@ -352,6 +352,7 @@ def test_hermite5_meets_both_end_states(p0, v0, p1, v1, dur):
 
 @settings(max_examples=30, deadline=None)
 @given(st.integers(2, 12), st.floats(0.0, 3.0), st.integers(0, 2 ** 31 - 1))
+@example(2, 5e-10, 0)         # a delay below the 1e-9 s that merges breaks: the drone's end was extrapolated
 def test_staggered_pieces_are_the_staggered_motion(n, delay, seed):
     rng = np.random.default_rng(seed)
     start = rng.uniform(-10, 10, (n, 3))
