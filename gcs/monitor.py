@@ -28,11 +28,11 @@ _LANDING = mode_table((_M["land"], _M["landed"]))
 _GROUND = mode_table((_M["standby"], _M["landed"]))
 _FLAG_KINDS = set(FLAG_NAMES.values())
 _VALUED = {"off_plan", "silent", "clock", "off_pad"}
+"""Conditions whose cause carries the drone's own measured value."""
 CLOSEST_EVERY_S = 0.5
 """The fleet's closest pair (the plot's, drawn once a second) is looked for this often beyond
 `alarms.BRUTE_FORCE_MAX` airborne drones (the k-d tree's nearest-neighbour query costs twice its
 search for the pairs too close, which runs at every update)."""
-"""Conditions whose cause carries the drone's own measured value."""
 
 
 @dataclass(frozen=True, eq=False)
