@@ -239,3 +239,21 @@ def test_an_unchanged_fleet_keeps_its_classification_and_a_change_is_classified_
     del rig.fleet.override[3]
     rig.step(15)
     assert rig.alarms() == []
+
+
+def test_between_looks_at_the_closest_pair_a_pair_coming_too_close_is_found_at_once(show, monkeypatch):
+    import gcs.monitor as monitor
+
+    monkeypatch.setattr(monitor, "BRUTE_FORCE_MAX", 4)          # the shortcut of a large fleet, on 16 drones
+    rig = Rig(show)
+    looked = rig.step()
+    held = rig.step()
+    assert looked.closest is not None and held.closest is None  # between looks, a fleet holding: no search
+    k4 = int(np.nonzero(held.drone == 4)[0][0])
+    k9 = int(np.nonzero(held.drone == 9)[0][0])
+    st = held.show_time_s
+    plan4 = rig.monitor.plan.positions(np.array([float(st[k4])]), np.array([4]))[0]
+    plan9 = rig.monitor.plan.positions(np.array([float(st[k9])]), np.array([9]))[0]
+    rig.fleet.override[9] = Override(offset_m=tuple(plan4 + np.array([1.03, 0.0, 0.0]) - plan9))
+    rig.step()                                                  # still between looks
+    assert [a.key for a in rig.monitor.alarms.active() if a.key[0] == "separation"] == [("separation", 4, 9)]
