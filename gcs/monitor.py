@@ -93,8 +93,10 @@ class FleetMonitor:
         self._sep_active: set[tuple[int, int]] = set()
         self._closest_at = -1e18
         self._sep_ref: tuple | None = None
-        """(airborne indices, their positions, closest pair distance m) when the closest pair was last found."""
+        """(the update's drones, airborne indices into them, their positions, closest pair distance m) when
+        the closest pair was last found."""
         self._modes_key: tuple | None = None
+        """(`registry.mode_changes`, the update's drones) `_modes` was worked out for."""
         self._modes: tuple = ()
         """(flying the plan, not on the ground, landed or None, landing or None) per drone, by mode."""
         self._sep_worst: dict[tuple[int, int], float] = {}
@@ -163,12 +165,13 @@ class FleetMonitor:
         a = reg.arrays()
         drone, mode, p = a["drone"], a["mode"], a["p"]
         # What the modes say, worked out again only when a drone changed mode (or a new one was heard).
-        if self._modes_key != (reg.mode_changes, id(drone)):
+        key = self._modes_key
+        if key is None or key[0] != reg.mode_changes or key[1] is not drone:
             m8 = mode & 0xFF
             landed, landing = mode == _M["landed"], _LANDING[m8]
             self._modes = (_PLAN[m8], ~_GROUND[m8], landed if landed.any() else None,
                            landing if landing.any() else None)
-            self._modes_key = (reg.mode_changes, id(drone))
+            self._modes_key = (reg.mode_changes, drone)
         plan_mode, flying_mode, landed, landing = self._modes
         bits = np.zeros(len(drone), dtype=np.int64)
         deviation = np.full(len(drone), np.nan)
@@ -211,13 +214,13 @@ class FleetMonitor:
             want = now - self._closest_at >= CLOSEST_EVERY_S
             ref = self._sep_ref
             if (not want and not self._sep_active and len(ia) > BRUTE_FORCE_MAX and ref is not None
-                    and np.array_equal(ref[0], ia) and separated_since(ref[1], ref[2], q, need)):
+                    and ref[0] is drone and np.array_equal(ref[1], ia) and separated_since(ref[2], ref[3], q, need)):
                 pairs, nearest = [], None
             else:
                 pairs, nearest = nearest_and_close_pairs(q, need, nearest=want)
             if want:
                 self._closest_at = now
-                self._sep_ref = (ia, q, nearest[2]) if nearest is not None else None
+                self._sep_ref = (drone, ia, q, nearest[2]) if nearest is not None else None
             for i, j, dist in pairs:
                 pair = (int(drone[ia[i]]), int(drone[ia[j]]))
                 if dist < need - cfg.separation_allowance_m or pair in self._sep_active:
