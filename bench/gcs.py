@@ -139,8 +139,9 @@ class UpdateClock:
         self._t += dt
 
 
-def _utc(gs) -> float:
-    return gs.clock.utc()
+def _before_16(app) -> bool:
+    """Whether an app module is the dashboard before issue 16 (its schedule a `Schedule` of its own)."""
+    return hasattr(app, "Schedule")
 
 
 def _show_time(gs) -> float:
@@ -149,12 +150,12 @@ def _show_time(gs) -> float:
         sched = gs.registry.schedule
     else:                                                   # the dashboard before issue 16
         sched = (gs.schedule.t1, gs.schedule.t2) if gs.schedule.t1 is not None else None
-    return float(gs.show.segments.show_time(_utc(gs), *sched)) if sched else 40.0
+    return float(gs.show.segments.show_time(gs.clock.utc(), *sched)) if sched else 40.0
 
 
 def _schedule(gs, mod=None) -> None:
     """A take-off accepted 40 s (and the path's start 38 s) ago: the fleet is flying its show."""
-    t1 = _utc(gs) - 40.0
+    t1 = gs.clock.utc() - 40.0
     t2 = t1 + gs.show.segments.takeoff_end_s + 2.0
     if mod is None:
         gs.registry.schedule = (t1, t2)
@@ -241,7 +242,7 @@ def update_cost(n: int, show, others) -> None:
         gs.close()
         old = ""
         for label, mod in others:
-            og = await started(mod.GroundStation, mod if hasattr(mod, "Schedule") else None)
+            og = await started(mod.GroundStation, mod if _before_16(mod) else None)
             then, then_redraw, then_cpu, then_med = _timed(og, n, rng)
             og.close()
             old += (f"; {label}: {then_cpu:.1f} ms CPU (median {then_med:.1f}; wall {then:.1f} ms, "
@@ -330,7 +331,7 @@ def page(show, variants) -> None:
 
     Args:
         show: the compiled show.
-        variants: (label, app module or None for today's, whether it is the dashboard before issue 16).
+        variants: (label, app module or None for today's).
     """
     import threading
 
@@ -341,7 +342,8 @@ def page(show, variants) -> None:
     plan = FleetPlan(show)
     args = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
             "--disable-sync", "--no-first-run", "--disable-quic"]
-    for label, app, old in variants:
+    for label, app in variants:
+        old = _before_16(app)
         mod = app if old else None
         port = _port()
         state: dict = {}
@@ -445,18 +447,15 @@ def main() -> int:
             print(f"--show {item}: expected N=FILE (a compiled .nshow of N drones)", file=sys.stderr)
             return 2
         given[int(n)] = Path(path)
-    before = load_baseline(args.baseline)
-    if before is None:
-        print(f"baseline {args.baseline} not available from git: today's figures only")
-    others = [(f"before issue 16 ({args.baseline})", before)] if before is not None else []
-    revs = [args.baseline] if before is not None else []
-    if args.previous:
-        prev = load_baseline(args.previous)
-        if prev is None:
-            print(f"revision {args.previous} not available from git")
-        else:
-            others.insert(0, (f"previous ({args.previous})", prev))
-            revs.insert(0, args.previous)
+    others = []                                        # (label, app module, revision) compared with today's
+    for name, rev, missing in (("previous", args.previous, "revision {} not available from git"),
+                               ("before issue 16", args.baseline,
+                                "baseline {} not available from git: today's figures only")):
+        mod = load_baseline(rev) if rev else None
+        if mod is not None:
+            others.append((f"{name} ({rev})", mod, rev))
+        elif rev:
+            print(missing.format(rev))
     with tempfile.TemporaryDirectory() as tmp:
         for n in (int(x) for x in args.sizes.split(",")):
             if n in given:
@@ -468,13 +467,12 @@ def main() -> int:
             else:
                 show = _compiled(n, Path(tmp), args.cache)
             if not args.page_only:
-                update_cost(n, show, others)
+                update_cost(n, show, [(label, mod) for label, mod, _ in others])
             if n == 32 and not args.page_only:
                 latency(show)
             if n == 1000 and not args.no_page:
-                page(show, [("today", None, False)] + [(label.split(" (")[0] + f" ({rev})", mod, rev == args.baseline)
-                                                      for (label, mod), rev in zip(others, revs)
-                                                      if rev != args.baseline or args.page_baseline])
+                page(show, [("today", None)] + [(label, mod) for label, mod, rev in others
+                                                if rev != args.baseline or args.page_baseline])
     return 0
 
 
