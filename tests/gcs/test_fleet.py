@@ -184,6 +184,16 @@ def test_registry_keeps_the_shortest_round_trip_and_flags_a_clock_surely_off():
     assert not keys[1] & CLOCK_OFF and keys[2] & CLOCK_OFF and not keys[3] & CLOCK_OFF
 
 
+def test_a_clock_found_off_after_the_fleet_was_classified_is_flagged_at_the_next_update():
+    reg = FleetRegistry(ManualClock(), HASH, 4)
+    reg.on_status(1, status())
+    t = 1_800_000_000.0
+    reg.on_timesync(1, t, t + 0.0005, t + 0.001)                # on time
+    assert not _keys(reg)[1] & CLOCK_OFF
+    reg.on_timesync(1, t, t + 0.0001 + 2 * HealthConfig().clock_limit_s, t + 0.0002)   # a better exchange: off
+    assert _keys(reg)[1] & CLOCK_OFF
+
+
 def test_show_hash_and_firmware_warnings():
     reg = FleetRegistry(ManualClock(), HASH, 4)
     reg.on_status(1, status())
