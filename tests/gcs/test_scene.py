@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from gcs.fleet import GREEN, RED
 from gcs.plan import FleetPlan
-from gcs.scene import PICK_RADIUS_M, FleetScene, ray_pick
+from gcs.scene import PICK_RADIUS_M, PICK_SLACK_CM, FleetScene, ray_pick
 
 
 class Handle:
@@ -106,6 +106,22 @@ def test_the_selected_drone_s_ring_and_label_move_as_one_frame(singapore16):
     log.clear()
     view.select(None)
     assert ("pick", "visible") in log and view.h_pick.visible is False
+
+
+def test_the_selection_s_ring_stays_put_for_a_few_centimetres_of_drift(singapore16):
+    view, log = scene(singapore16)
+    p = singapore16.home + np.array([0.0, 0.0, 10.0])
+    lights, colour = np.full((16, 3), 200, np.uint8), np.full(16, GREEN)
+    view.select(4)
+    view.draw(snap(p, colour), lights)
+    log.clear()
+    q = p.copy()
+    q[3] += (0.0, PICK_SLACK_CM / 100.0 - 0.02, 0.0)              # hovering noise: the fleet moves, the ring not
+    view.draw(snap(q, colour), lights)
+    assert ("lights", "points") in log and ("pick", "position") not in log
+    q[3] += (0.0, 0.05, 0.0)                                       # beyond the slack: it follows
+    view.draw(snap(q, colour), lights)
+    assert ("pick", "position") in log and np.allclose(view.h_pick.position, q[3], atol=0.006)
 
 
 def test_a_click_selects_the_drone_its_ray_passes_nearest(singapore16):
