@@ -39,3 +39,18 @@ def test_the_whole_fleet_at_the_end_and_before_the_start(plan):
         got = plan.positions(np.full(show.n_drones, t))
         want = [tr.evaluate(np.array([np.clip(t, tr.breaks[0], tr.breaks[-1])]))[0] for tr in show.trajectories]
         assert np.allclose(got, want, atol=1e-9)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.floats(-20.0, 400.0), st.integers(1, 16)), min_size=1, max_size=16),
+       st.tuples(st.integers(0, 255), st.integers(0, 255), st.integers(0, 255)))
+def test_lights_with_a_dark_colour_put_it_where_the_lights_are_off(plan, asks, dark):
+    t = np.array([a[0] for a in asks])
+    drones = np.array([a[1] for a in asks])
+    plain = plan.lights(t, drones)
+    want = plain.copy()
+    want[plain.astype(int).sum(axis=1) < 40] = dark                 # off (or nearly), before and after the show too
+    got = plan.lights(t, drones, dark=dark)
+    assert got.dtype == np.uint8 and (got == want).all()
+    got[:] = 7                                                       # a new array: the plan's table is untouched
+    assert (plan.lights(t, drones, dark=dark) == want).all()
