@@ -228,6 +228,35 @@ def test_health_is_classified_once_per_distinct_state():
     assert health[99].word == "RTK" and health[0].word == "show"
 
 
+@settings(max_examples=20, deadline=None)
+@given(st.lists(st.integers(1, 100), min_size=1, max_size=100, unique=True), st.integers(0, 2**31))
+def test_the_fleet_arrays_hold_each_drone_s_last_status_however_many_came_in_at_once(again, seed):
+    # 100 statuses then a few: a batch written a column at a time and one written as rows give the same table.
+    rng = np.random.default_rng(seed)
+    reg = FleetRegistry(ManualClock(), HASH, 100)
+
+    def heard(n):
+        x, y, z, err = (int(v) for v in rng.integers(-10**6, 10**6, 4))
+        return d.MAVLink_ns_fleet_status_message(int(rng.integers(0, 10**9)), x, y, z, 0, int(rng.integers(1, 9)),
+                                                 int(rng.integers(0, 2**16)), 0, int(rng.integers(20000, 26000)),
+                                                 abs(err), int(rng.integers(0, 12)), 18, 6, 0, list(HASH))
+
+    last = {n: heard(n) for n in range(1, 101)}
+    for n, m in last.items():
+        reg.on_status(n, m)
+    for batch in (None, again):
+        if batch is not None:
+            for n in batch:
+                last[n] = heard(n)
+                reg.on_status(n, last[n])
+        a = reg.arrays()
+        want = np.array([[m.mode, m.ll_flags, m.x_mm, m.y_mm, m.z_mm, m.battery_mv, m.utc_ms, m.tracking_error_mm,
+                          m.firmware_commit] for m in last.values()])
+        got = np.column_stack([a["mode"], a["flags"], np.round(a["p"] * 1000), np.round(a["battery_v"] * 1000),
+                               np.round(a["utc_s"] * 1000), np.round(a["error_m"] * 1000), a["fw"]])
+        assert (a["drone"] == np.arange(1, 101)).all() and (got == want).all()
+
+
 def test_plans_are_relayed_to_the_drones_near_the_sender_only():
     reg = FleetRegistry(ManualClock(), HASH, 4)
     for n, x_mm in ((1, 0), (2, 30_000), (3, 65_000)):
