@@ -240,8 +240,11 @@ def nearest_and_close_pairs(p: np.ndarray, r_m: float,
     if len(pairs) == 0:
         return [], closest
     dist = np.linalg.norm(p[pairs[:, 0]] - p[pairs[:, 1]], axis=1)
-    order = np.argsort(dist)
-    out = [(int(pairs[k, 0]), int(pairs[k, 1]), float(dist[k])) for k in order]
+    close = np.nonzero(dist < r_m)[0]                     # query_pairs keeps a pair exactly r_m apart too
+    if len(close) == 0:
+        return [], closest
+    close = close[np.argsort(dist[close], kind="stable")]
+    out = [(int(pairs[k, 0]), int(pairs[k, 1]), float(dist[k])) for k in close]
     return out, out[0] if closest is None else closest
 
 

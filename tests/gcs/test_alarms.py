@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
@@ -169,6 +169,7 @@ def test_the_list_version_moves_only_when_the_list_does():
 
 @settings(max_examples=100, deadline=None)
 @given(arrays(np.float64, st.tuples(st.integers(2, 40), st.just(3)), elements=st.floats(-10, 10)), st.floats(0.1, 5.0))
+@example(np.array([[0.0, 1.0, 1.0], [1.0, 1.0, 1.0]]), 1.0)           # a pair exactly r apart: not closer than r
 def test_without_the_nearest_query_the_tree_gives_the_same_pairs_and_their_closest(p, r):
     import gcs.alarms as alarms
 
