@@ -51,6 +51,16 @@ def _dense_min_distance(show, t0: float, t1: float, step: float = 0.005) -> floa
     return float(np.linalg.norm(p[:, i] - p[:, j], axis=-1).min())
 
 
+def _assert_c2_at_every_break(show) -> None:
+    """Position, velocity and acceleration agree on both sides of every inner break of every drone."""
+    for tr in show.trajectories:
+        inner = tr.breaks[1:-1]
+        pp = tr.ppoly()
+        for k in range(3):
+            d = pp.derivative(k) if k else pp
+            assert np.allclose(d(inner - 1e-9), d(inner + 1e-9), atol=1e-6 * 10 ** k), k
+
+
 def _slot_of(show, t: float, slots: np.ndarray) -> np.ndarray:
     pos = show.positions_at(t)
     return np.argmin(np.linalg.norm(pos[:, None] - slots[None], axis=-1), axis=1)
@@ -133,12 +143,7 @@ def test_hold_zero_flies_through_c2_within_the_limits(write_show):
     assert np.allclose(np.sort(pos[:, 0]), slots[:, 0], atol=1e-9) and np.allclose(pos[:, 1:], [0, 16], atol=1e-9)
     speed = np.array([np.linalg.norm(tr.evaluate(35.0, 1)) for tr in show.trajectories])
     assert speed.min() > 0.5                                    # no stop at the keyframe
-    for tr in show.trajectories:                                # C2 at every break, the keyframe included
-        inner = tr.breaks[1:-1]
-        pp = tr.ppoly()
-        for k in range(3):
-            d = pp.derivative(k) if k else pp
-            assert np.allclose(d(inner - 1e-9), d(inner + 1e-9), atol=1e-6 * 10 ** k), k
+    _assert_c2_at_every_break(show)                             # the keyframe included
     t = np.arange(25.0, 45.0, 0.01)
     v = np.stack([tr.evaluate(t, 1) for tr in show.trajectories])
     a = np.stack([tr.evaluate(t, 2) for tr in show.trajectories])

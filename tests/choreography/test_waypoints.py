@@ -16,7 +16,7 @@ from choreography.source import VehicleLimits, parse_show
 from choreography.timing import PathsTooShort
 from choreography.trajectories import TransitionTooShort
 from choreography.waypoints import plan_via, via_waypoints
-from tests.choreography.test_transitions import _dense_min_distance
+from tests.choreography.test_transitions import _assert_c2_at_every_break, _dense_min_distance
 
 LIM = VehicleLimits(6.0, 2.5, 2.0, 3.0, 10.0, 1500.0)
 
@@ -222,12 +222,7 @@ def test_hold_zero_before_or_after_a_via_transition_flies_through_c2(write_show,
     assert speed.min() > 0.3                                    # no stop at the keyframe
     acc = np.array([np.linalg.norm(tr.evaluate(key_t, 2)) for tr in show.trajectories])
     assert acc.max() < 1e-6
-    for tr in show.trajectories:                                # C2 at every break, the keyframe included
-        inner = tr.breaks[1:-1]
-        pp = tr.ppoly()
-        for k in range(3):
-            d = pp.derivative(k) if k else pp
-            assert np.allclose(d(inner - 1e-9), d(inner + 1e-9), atol=1e-6 * 10 ** k), k
+    _assert_c2_at_every_break(show)                             # the keyframe included
     # The formation is still reached exactly at its time, and the via point is still flown through.
     f = parse_show(write_show(text, name="again.toml")).formations[0 if name == "square" else 1]
     from choreography.formations import shape_points
