@@ -33,7 +33,7 @@ accurate autopilot has room.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -133,6 +133,9 @@ class Departure:
     """Show time (s) -> every drone's (p, v, a, jerk) on its show path, each (N, 3)."""
     shows: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] | None = None
     """Show times (T,) -> the same at each, each (T, N, 3) (vectorised; default: `show` in a loop)."""
+    _glide_memo: dict = field(default_factory=dict, repr=False, compare=False)
+    """Glide duration -> the show's own values over it (`_glide_show`): the join's searches try the same
+    durations again and again with other offsets."""
 
     def at(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Every drone's (p, v, a, jerk) at several show times, each (T, N, 3).
@@ -285,22 +288,51 @@ def _glide_ok(dep: Departure, offsets: np.ndarray, duration_s: float, limits: Ve
 def _glides_ok(dep: Departure, offsets: np.ndarray, durations_s: np.ndarray, limits: VehicleLimits,
                margin: float) -> np.ndarray:
     """`_glide_ok` for several durations at once: (M,) -> (M,) bool (one evaluation of the show)."""
-    u = np.linspace(0.0, 1.0, 41)
+    u = _U
     T = np.asarray(durations_s, dtype=float)[:, None]                    # (M, 1)
     h1 = (30 * u ** 2 - 60 * u ** 3 + 30 * u ** 4) / T                   # (M, S)
     h2 = (60 * u - 180 * u ** 2 + 120 * u ** 3) / T ** 2
     h3 = (60 - 360 * u + 360 * u ** 2) / T ** 3
-    m, n_s = h1.shape
-    _p, v_s, a_s, j_s = (x.reshape(m, n_s, *x.shape[1:]) for x in dep.at((dep.t_s + u * T).ravel()))  # (M, S, N, 3)
+    v_s, a_s, j_s, own = _glide_show(dep, T[:, 0])                       # (M, S, N, 3), own values (M, S, N)
     v = v_s + h1[..., None, None] * offsets
     a = a_s + h2[..., None, None] * offsets
     j = j_s + h3[..., None, None] * offsets
 
-    return (_within(np.hypot(v[..., 0], v[..., 1]), np.hypot(v_s[..., 0], v_s[..., 1]), limits.max_speed_xy, margin)
-            & _within(v[..., 2], v_s[..., 2], limits.max_speed_up, margin)
-            & _within(-v[..., 2], -v_s[..., 2], limits.max_speed_down, margin)
-            & _within(np.linalg.norm(a, axis=-1), np.linalg.norm(a_s, axis=-1), limits.max_accel, margin)
-            & _within(np.linalg.norm(j, axis=-1), np.linalg.norm(j_s, axis=-1), limits.max_jerk, margin))
+    return (_within(np.hypot(v[..., 0], v[..., 1]), own[0], limits.max_speed_xy, margin)
+            & _within(v[..., 2], own[1], limits.max_speed_up, margin)
+            & _within(-v[..., 2], own[2], limits.max_speed_down, margin)
+            & _within(np.linalg.norm(a, axis=-1), own[3], limits.max_accel, margin)
+            & _within(np.linalg.norm(j, axis=-1), own[4], limits.max_jerk, margin))
+
+
+_GLIDE_MEMO = 48
+"""Most glide durations a departure keeps the show's values of (each (S, N, 3) x 3)."""
+
+
+def _glide_show(dep: Departure, durations_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The show's velocity, acceleration and jerk at the glide's samples `dep.t_s + _U T` for each duration T,
+    each (M, S, N, 3), and its own limit values there (xy speed, climb, sink, |a|, |j|: (5, M, S, N)).
+
+    Each duration's values are computed once per departure (the show is evaluated at each time on its own,
+    so they are the same to the last bit as evaluated together with other durations).
+    """
+    memo = dep._glide_memo
+    keys = [float(T) for T in durations_s]
+    missing = sorted({T for T in keys if T not in memo})
+    if missing and len(memo) + len(missing) > _GLIDE_MEMO:
+        memo.clear()
+        missing = sorted(set(keys))
+    if missing:
+        m, n_s = len(missing), len(_U)
+        times = (dep.t_s + _U[None, :] * np.asarray(missing)[:, None]).ravel()
+        _p, v_s, a_s, j_s = (x.reshape(m, n_s, *x.shape[1:]) for x in dep.at(times))   # (m, S, N, 3)
+        own = np.stack([np.hypot(v_s[..., 0], v_s[..., 1]), v_s[..., 2], -v_s[..., 2],
+                        np.linalg.norm(a_s, axis=-1), np.linalg.norm(j_s, axis=-1)])
+        for k, T in enumerate(missing):
+            memo[T] = (v_s[k], a_s[k], j_s[k], own[:, k])
+    got = [memo[T] for T in keys]
+    return (np.stack([g[0] for g in got]), np.stack([g[1] for g in got]), np.stack([g[2] for g in got]),
+            np.stack([g[3] for g in got], axis=1))
 
 
 def _brake_ok(p0, v0, a0, w0, duration_s: float, limits: VehicleLimits, margin: float) -> bool:
@@ -461,7 +493,7 @@ def return_shape(dep: Departure, pads: np.ndarray, opt: RouteOptions, *, extra_s
     lim = opt.limits
     stepped: dict[str, np.ndarray] = {}
 
-    def offsets_for(x: np.ndarray) -> np.ndarray:
+    def offsets(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         u, kind = step_out_directions(x, pads)
         if away:
             u = -u
@@ -476,9 +508,17 @@ def return_shape(dep: Departure, pads: np.ndarray, opt: RouteOptions, *, extra_s
             dist = dist + extra_step * opt.step_out_m
             if kind == "flat":                                  # a flat formation steps out towards the pads
                 u = _towards_pads(x, pads, u, extra_step > 0)
-        off = _inside_zone(x, u, dist, opt)
-        stepped["need"] = np.full(n, opt.rtk_step_m if kind in ("plane", "volume") else 0.0)
-        return off
+        return _inside_zone(x, u, dist, opt), np.full(n, opt.rtk_step_m if kind in ("plane", "volume") else 0.0)
+
+    memo: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+
+    def offsets_for(x: np.ndarray) -> np.ndarray:
+        # The join asks again for rest points it asked for already (its rounds repeat until they agree).
+        key = np.ascontiguousarray(x).tobytes()
+        if key not in memo:
+            memo[key] = offsets(x)
+        off, stepped["need"] = memo[key]
+        return off.copy()
 
     join = plan_join(dep, offsets_for, lim)
     if opt.rtk_step_m > 0:
@@ -543,7 +583,16 @@ def landing_shape(dep: Departure, pads: np.ndarray, opt: RouteOptions, *,
             base = base + extra_step * opt.step_out_m
         return _ground_slots(x, u, base, opt)
 
-    join = plan_join(dep, offsets_for, lim)
+    memo: dict[bytes, np.ndarray] = {}
+
+    def offsets_memo(x: np.ndarray) -> np.ndarray:
+        # The join asks again for rest points it asked for already (its rounds repeat until they agree).
+        key = np.ascontiguousarray(x).tobytes()
+        if key not in memo:
+            memo[key] = offsets_for(x)
+        return memo[key].copy()
+
+    join = plan_join(dep, offsets_memo, lim)
     w0 = join.rest
     ground = w0.copy()
     ground[:, 2] = 0.0
@@ -819,6 +868,9 @@ def _ground_slots(x: np.ndarray, u: np.ndarray, base: np.ndarray, opt: RouteOpti
     candidate must be inside the zone and far enough from every slot taken. Among those, one whose
     column down is clear of the formation and whose step does not pass through it wins, the nearest
     first; failing that, the nearest (the proof decides).
+
+    What does not depend on the slots taken (the near candidates, whether they are inside the zone,
+    their columns and steps) is worked out for every drone at once before the drones are placed.
     """
     n = len(x)
     sep = opt.separation_m
@@ -828,31 +880,24 @@ def _ground_slots(x: np.ndarray, u: np.ndarray, base: np.ndarray, opt: RouteOpti
     compass = np.array([[math.cos(a), math.sin(a)] for a in np.arange(8) * math.pi / 4])
     tree_x = cKDTree(x[:, :2]) if n > 256 else None
     tree_3 = cKDTree(x) if n > 256 else None
+    level_sets = (np.arange(0, 6), np.arange(6, _SLOT_LEVELS))        # near candidates first
+    near = _slot_candidates(x, u, base, level_sets[0], gap, compass, half)
+    near_good = _slots_good(x, near[0], near[2], near[4], clear) if tree_x is None else None
     taken = np.zeros((n, 2))
     n_taken = 0
     tree_taken: cKDTree | None = None
     n_tree = 0
     out = np.zeros((n, 3))
     for v in np.lexsort((np.arange(n), x[:, 2])):
-        own = bool(np.any(u[v, :2]))
         chosen = None
         fallback = None
-        for levels in (np.arange(0, 6), np.arange(6, _SLOT_LEVELS)):   # near candidates first
-            if own:
-                d_own = np.concatenate([base[v] + levels * gap, base[v] + levels * gap])
-                u_own = np.concatenate([np.tile(u[v, :2], (len(levels), 1)),
-                                        np.tile(-u[v, :2], (len(levels), 1))])
-            elif levels[0] == 0:
-                d_own, u_own = np.array([base[v]]), np.zeros((1, 2))
+        for li, levels in enumerate(level_sets):
+            if li == 0:
+                g, dirs, dist, cost, ok = (a[v] for a in near)
+                ok = ok.copy()
             else:
-                d_own, u_own = np.zeros(0), np.zeros((0, 2))
-            d_cmp = np.repeat(max(base[v], gap) + levels * gap, 8)
-            u_cmp = np.tile(compass, (len(levels), 1))
-            dist = np.concatenate([d_own, d_cmp])
-            dirs = np.concatenate([u_own, u_cmp])
-            cost = dist + np.concatenate([np.zeros(len(d_own)), np.full(len(d_cmp), 0.5 * gap)])
-            g = x[v, :2] + dirs * dist[:, None]
-            ok = np.all(np.abs(g) <= half, axis=1)
+                g, dirs, dist, cost, ok = (a[0] for a in _slot_candidates(x[v:v + 1], u[v:v + 1], base[v:v + 1],
+                                                                     levels, gap, compass, half))
             if n_taken:
                 # Slots taken: a tree over most of them, rebuilt now and then, and the latest by hand.
                 if n_taken - n_tree > 64:
@@ -870,7 +915,11 @@ def _ground_slots(x: np.ndarray, u: np.ndarray, base: np.ndarray, opt: RouteOpti
             cand = cand[np.argsort(cost[cand], kind="stable")]
             if fallback is None:
                 fallback = (g[cand[0]], dirs[cand[0]] * dist[cand[0]])
-            good = _column_clear(x, v, g[cand], clear, tree_x) & ~_crosses_many(x, v, g[cand], dist[cand], clear, tree_3)
+            if li == 0 and near_good is not None:
+                good = near_good[v, cand]
+            else:
+                good = _column_clear(x, v, g[cand], clear, tree_x) & ~_crosses_many(x, v, g[cand], dist[cand], clear,
+                                                                                    tree_3)
             if good.any():
                 c = cand[np.argmax(good)]
                 chosen = (g[c], dirs[c] * dist[c])
@@ -882,6 +931,68 @@ def _ground_slots(x: np.ndarray, u: np.ndarray, base: np.ndarray, opt: RouteOpti
         out[v, :2] = chosen[1]
         taken[n_taken] = chosen[0]
         n_taken += 1
+    return out
+
+
+def _slot_candidates(x: np.ndarray, u: np.ndarray, base: np.ndarray, levels: np.ndarray, gap: float,
+                     compass: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Every drone's ground-slot candidates at some levels (`_ground_slots`), padded to one width.
+
+    Columns: the step-out direction at each level, then back (or, without a step-out direction, where
+    the drone is, at level 0 only), then the eight compass directions at each level.
+
+    Returns:
+        (points (N, M, 2), unit directions (N, M, 2), step lengths (N, M), costs (N, M), candidate and
+        inside the zone (N, M) bool).
+    """
+    n, n_l = len(x), len(levels)
+    own = np.any(u[:, :2] != 0, axis=1)
+    d_own = base[:, None] + levels[None, :] * gap                               # (N, L)
+    d_own = np.concatenate([d_own, d_own], axis=1)
+    u_own = np.concatenate([np.repeat(u[:, None, :2], n_l, axis=1), np.repeat(-u[:, None, :2], n_l, axis=1)],
+                           axis=1)                                              # (N, 2L, 2)
+    valid_own = np.repeat(own[:, None], 2 * n_l, axis=1)
+    if levels[0] == 0:                                                          # no direction: where it is
+        valid_own[~own, 0] = True
+        u_own[~own, 0] = 0.0
+    d_cmp = np.repeat(np.maximum(base, gap)[:, None] + levels[None, :] * gap, 8, axis=1)     # (N, 8L)
+    u_cmp = np.broadcast_to(np.tile(compass, (n_l, 1)), (n, 8 * n_l, 2))
+    dist = np.concatenate([d_own, d_cmp], axis=1)
+    dirs = np.concatenate([u_own, u_cmp], axis=1)
+    cost = dist + np.concatenate([np.zeros(2 * n_l), np.full(8 * n_l, 0.5 * gap)])[None, :]
+    g = x[:, None, :2] + dirs * dist[..., None]
+    ok = np.concatenate([valid_own, np.ones((n, 8 * n_l), dtype=bool)], axis=1) & np.all(np.abs(g) <= half, axis=-1)
+    return g, dirs, dist, cost, ok
+
+
+def _slots_good(x: np.ndarray, g: np.ndarray, dist: np.ndarray, ok: np.ndarray, clear: float) -> np.ndarray:
+    """(N, M) `_column_clear` and not `_crosses_many` for every drone v's candidates g[v] (N, M, 2) at once
+    (all pairs; False where not `ok`), in chunks of drones."""
+    n, m = dist.shape
+    out = np.zeros((n, m), dtype=bool)
+    chunk = max(1, 200_000 // max(1, m * n))
+    for r0 in range(0, n, chunk):
+        vs = np.arange(r0, min(n, r0 + chunk))
+        gv = g[vs]                                                              # (V, M, 2)
+        # The column down from v's height at g: nobody else within `clear` horizontally below v + clear.
+        h = np.linalg.norm(x[None, None, :, :2] - gv[:, :, None], axis=-1)     # (V, M, N)
+        hit = (h < clear) & (x[None, None, :, 2] < x[vs, 2][:, None, None] + clear)
+        hit[np.arange(len(vs)), :, vs] = False
+        col = ~hit.any(axis=-1)
+        # The horizontal step from x[v] to g: nobody else within `clear` of it (closer than at the start).
+        a = x[vs]                                                               # (V, 3)
+        d = np.concatenate([gv - a[:, None, :2], np.zeros(gv.shape[:2] + (1,))], axis=-1)       # (V, M, 3)
+        dd = np.einsum("vmx,vmx->vm", d, d)
+        rel = x[None] - a[:, None]                                              # (V, N, 3)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            s = np.clip(np.einsum("vmx,vnx->vmn", d, rel) / dd[..., None], 0.0, 1.0)
+        s = np.where(dd[..., None] > 0, s, 0.0)
+        gap = np.linalg.norm(rel[:, None] - s[..., None] * d[:, :, None], axis=-1)             # (V, M, N)
+        start = np.linalg.norm(rel, axis=-1)                                   # (V, N)
+        gap[np.arange(len(vs)), :, vs] = np.inf
+        start[np.arange(len(vs)), vs] = np.inf
+        cross = ((gap < clear) & (gap < start[:, None] - 1e-9)).any(axis=-1) & (dist[vs] > 0)
+        out[vs] = col & ~cross & ok[vs]
     return out
 
 

@@ -359,27 +359,27 @@ def cut_pieces(breaks: np.ndarray, coeffs: np.ndarray, t0: float, t1: float) -> 
     Returns:
         (breaks (K+1,) from t0 to t1, coeffs (POLY_ORDER, K, ...)).
     """
-    from math import comb
-
     inner = breaks[(breaks > t0 + 1e-12) & (breaks < t1 - 1e-12)]
     b = np.concatenate([[t0], inner, [t1]])
-    out = []
-    for k in range(len(b) - 1):
-        mid = 0.5 * (b[k] + b[k + 1])
-        p = int(np.clip(np.searchsorted(breaks, mid, side="right") - 1, 0, len(breaks) - 2))
-        shift = float(np.clip(b[k], breaks[p], breaks[p + 1]) - breaks[p])
-        if b[k] < breaks[0] or b[k] > breaks[-1]:               # outside: the end value, held
-            held = np.zeros_like(coeffs[:, 0])
-            held[-1] = eval_pieces(breaks, coeffs, b[k], 0)
-            out.append(held)
-            continue
-        asc = coeffs[::-1, p]
-        new = np.zeros_like(asc)
-        for m in range(asc.shape[0]):
-            for j in range(m + 1):
-                new[j] += asc[m] * comb(m, j) * shift ** (m - j)
-        out.append(new[::-1])
-    return b, np.stack(out, axis=1)
+    starts = b[:-1]
+    mid = 0.5 * (starts + b[1:])
+    p = np.clip(np.searchsorted(breaks, mid, side="right") - 1, 0, len(breaks) - 2)
+    shift = np.clip(starts, breaks[p], breaks[p + 1]) - breaks[p]                # (K,)
+    # The Taylor shift of every piece at once: new_j = sum_m asc_m C(m, j) shift^(m - j), summed over m in
+    # the same order as one piece at a time (so the result is the same to the last bit).
+    asc = coeffs[::-1][:, p]                                                      # (C, K, ...)
+    n_c = asc.shape[0]
+    lead = (slice(None),) + (None,) * (asc.ndim - 2)
+    new = np.zeros_like(asc)
+    for m in range(n_c):
+        for j in range(m + 1):
+            new[j] += asc[m] * math.comb(m, j) * (shift ** (m - j))[lead]
+    out = new[::-1]
+    outside = (starts < breaks[0]) | (starts > breaks[-1])
+    for k in np.nonzero(outside)[0]:                            # outside: the end value, held
+        out[:, k] = 0.0
+        out[-1, k] = eval_pieces(breaks, coeffs, float(starts[k]), 0)
+    return b, np.ascontiguousarray(out)
 
 
 def eval_pieces(breaks: np.ndarray, coeffs: np.ndarray, t: float, derivative: int = 0) -> np.ndarray:
