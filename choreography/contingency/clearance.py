@@ -239,9 +239,10 @@ def _shift_matrices(tau0: np.ndarray, h: np.ndarray, n_coef: int) -> np.ndarray:
     j = m[:, None]
     binom = _binomials(n_coef)                                  # (C, C): binom[m, j]
     e = (m[None, :] - j)                                        # m - j
+    # Each power once per step, then gathered (the same powers, to the last bit, as one per entry).
     with np.errstate(invalid="ignore"):
-        pow_t = np.where(e >= 0, tau0[:, None, None] ** np.maximum(e, 0), 0.0)
-    pow_h = h[:, None, None] ** j[None]
+        pow_t = (tau0[:, None] ** m[None, :])[:, np.maximum(e, 0)]          # (K, C, C): tau0^(m - j)
+    pow_h = (h[:, None] ** m[None, :])[:, :, None]                        # (K, C, 1): h^j
     return np.where(e >= 0, binom.T[None] * pow_t * pow_h, 0.0)
 
 

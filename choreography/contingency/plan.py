@@ -394,12 +394,13 @@ def _hold_ends(nominal: Nominal, shape: RouteShape, depart_s: float, leg_name: s
     end = float(nominal.show.segments.end_s)
     steps = np.nonzero((g.t[1:] > t0) & (g.t[:-1] < end))[0]
     out = set()
+    blo, bhi = lo[steps], hi[steps]                              # (S, N, 3)
+    airborne = bhi[..., 2] > GROUND_Z_M
     for i in np.nonzero(drones)[0]:
         pts = _polyline_points(shape.waypoints[i, k:], 0.5)
         half = 0.25                                             # the points are at most 0.5 m apart
         plo, phi = pts.min(axis=0) - separation_m - half, pts.max(axis=0) + separation_m + half
-        blo, bhi = lo[steps], hi[steps]                          # (S, N, 3)
-        near = np.all((bhi >= plo) & (blo <= phi), axis=-1) & (bhi[..., 2] > GROUND_Z_M)
+        near = np.all((bhi >= plo) & (blo <= phi), axis=-1) & airborne
         near[:, i] = False
         blocked = np.zeros(len(steps), dtype=bool)
         ss, jj = np.nonzero(near)
