@@ -753,10 +753,16 @@ def _box_candidates_dense(c_a, w_a, c_b, w_b, air_a, air_b, radius, grow, self_c
         allowed = np.triu(allowed, 1)
     elif exclude_same:
         np.fill_diagonal(allowed, False)
+    # One axis at a time on (K, N) planes (the squared gap summed in the same order as over the last axis).
+    ca, wa, cb, wb = (np.moveaxis(x, -1, 0) for x in (c_a, w_a, c_b, w_b))     # (3, K, N)
     for k0 in range(0, n_k, chunk):
         sl = slice(k0, min(n_k, k0 + chunk))
-        gap = np.maximum(0.0, np.abs(c_a[sl, :, None] - c_b[sl, None, :]) - w_a[sl, :, None] - w_b[sl, None, :])
-        near = np.einsum("kabx,kabx->kab", gap, gap) < (radius + grow[sl, :, None]) ** 2
+        d2 = None
+        for x in range(3):
+            gap = np.maximum(0.0, np.abs(ca[x, sl, :, None] - cb[x, sl, None, :]) - wa[x, sl, :, None]
+                             - wb[x, sl, None, :])
+            d2 = gap * gap if d2 is None else d2 + gap * gap
+        near = d2 < (radius + grow[sl, :, None]) ** 2
         near &= air_a[sl, :, None] & air_b[sl, None, :] & allowed[None]
         k, i, j = np.nonzero(near)
         ks.append(k + k0)
