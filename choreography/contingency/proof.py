@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -38,6 +39,8 @@ MAX_STEP_S = 1.0
 WIDTH_CAP_M = 2.0
 """Steps are halved until no path's box over a step is more than twice this wide, m (large fleets)."""
 DENSE_FLEET = 64
+_MEMO_BYTES = 192e6
+"""Most bytes of route and show pieces a `Nominal` keeps for reuse."""
 """Up to this many drones the proofs test all pairs per step (no step narrowing)."""
 _DYN_TOL = 1e-6
 
@@ -99,6 +102,45 @@ class Nominal:
             self.breaks = np.unique(np.concatenate([t.breaks for t in trs]))
         self._global: PathSet | None = None
         self._speeds: np.ndarray | None = None
+        self._memo: OrderedDict = OrderedDict()
+        self._memo_bytes = 0
+        self._shapes: dict[int, RouteShape] = {}
+
+    def _remember(self, key, make):
+        """A bounded memo of the fleet's pieces (least recently used out first, at most `_MEMO_BYTES`)."""
+        if key in self._memo:
+            self._memo.move_to_end(key)
+            return self._memo[key][0]
+        value = make()
+        for arr in value:
+            arr.setflags(write=False)
+        size = sum(arr.nbytes for arr in value)
+        self._memo[key] = (value, size)
+        self._memo_bytes += size
+        while self._memo_bytes > _MEMO_BYTES and len(self._memo) > 1:
+            _, (_, old) = self._memo.popitem(last=False)
+            self._memo_bytes -= old
+        return value
+
+    def route_pieces(self, shape: RouteShape, depart_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """`showfile.plan.shape_pieces` of every drone (shared breaks only), computed once per shape and
+        departure: a departure's proof and every fleet proof that picks it fly the same pieces.
+
+        Returns:
+            (breaks (K+1,) s, coeffs (C, K, N, 3)), read-only.
+        """
+        # The shape is kept with its key (an id is unique only while the object lives).
+        self._shapes[id(shape)] = shape
+        return self._remember(("route", id(shape), float(depart_s)),
+                              lambda: shape_pieces(shape, depart_s, self.breaks, self.coeffs))
+
+    def show_cut(self, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
+        """`showfile.plan.cut_pieces` of every drone's show over [t0, t1] (shared breaks only), memoised.
+
+        Returns:
+            (breaks (K+1,) s, coeffs (C, K, N, 3)), read-only.
+        """
+        return self._remember(("cut", float(t0), float(t1)), lambda: cut_pieces(self.breaks, self.coeffs, t0, t1))
 
     def states(self, times: np.ndarray, derivatives: int = 3) -> tuple[np.ndarray, ...]:
         """(p, v, a) (or as many derivatives as asked), each (T, N, 3), of every drone at several show times.
@@ -234,7 +276,7 @@ def route_set(nominal: Nominal, shape: RouteShape, depart_s: float) -> tuple[np.
         (breaks (K+1,) s, coeffs (C, K, N, 3)).
     """
     if nominal.shared:
-        return shape_pieces(shape, depart_s, nominal.breaks, nominal.coeffs)
+        return nominal.route_pieces(shape, depart_s)
     # Drones with breaks of their own: each drone's glide copies its own pieces; put them on one grid.
     parts = [shape_pieces(dataclasses.replace(shape, waypoints=shape.waypoints[i:i + 1],
                                               offsets=shape.offsets[i:i + 1]),
@@ -333,14 +375,16 @@ def composite_pieces(nominal: Nominal, drones: np.ndarray, t0: float, depart_s: 
     Returns:
         (breaks (K+1,) s, coeffs (C, K, M, 3)).
     """
-    sub = dataclasses.replace(shape, waypoints=shape.waypoints[drones], offsets=shape.offsets[drones])
     if nominal.shared:
-        show_c = nominal.coeffs[:, :, drones]
-        rb, rc = shape_pieces(sub, depart_s, nominal.breaks, show_c)
+        # Every drone's pieces (memoised: the rounds of a window and its neighbours pick the same
+        # departures), then these drones' (the pieces are computed drone by drone, so the same).
+        rb, rc = nominal.route_pieces(shape, depart_s)
+        rc = rc[:, :, drones]
         if depart_s <= t0 + 1e-9:
             return rb, rc
-        nb, nc = cut_pieces(nominal.breaks, show_c, t0, depart_s)
-        return np.concatenate([nb[:-1], rb]), np.concatenate([nc, rc], axis=1)
+        nb, nc = nominal.show_cut(t0, depart_s)
+        return np.concatenate([nb[:-1], rb]), np.concatenate([nc[:, :, drones], rc], axis=1)
+    sub = dataclasses.replace(shape, waypoints=shape.waypoints[drones], offsets=shape.offsets[drones])
     parts = []
     for row, i in enumerate(drones):
         tr = nominal.show.trajectories[i]

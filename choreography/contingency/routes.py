@@ -288,51 +288,55 @@ def _glide_ok(dep: Departure, offsets: np.ndarray, duration_s: float, limits: Ve
 def _glides_ok(dep: Departure, offsets: np.ndarray, durations_s: np.ndarray, limits: VehicleLimits,
                margin: float) -> np.ndarray:
     """`_glide_ok` for several durations at once: (M,) -> (M,) bool (one evaluation of the show)."""
-    u = _U
-    T = np.asarray(durations_s, dtype=float)[:, None]                    # (M, 1)
-    h1 = (30 * u ** 2 - 60 * u ** 3 + 30 * u ** 4) / T                   # (M, S)
-    h2 = (60 * u - 180 * u ** 2 + 120 * u ** 3) / T ** 2
-    h3 = (60 - 360 * u + 360 * u ** 2) / T ** 3
-    v_s, a_s, j_s, own = _glide_show(dep, T[:, 0])                       # (M, S, N, 3), own values (M, S, N)
-    v = v_s + h1[..., None, None] * offsets
+    v_s, a_s, j_s, h1, h2, h3, bound = _glide_show(dep, np.asarray(durations_s, dtype=float), limits, margin)
+    v = v_s + h1[..., None, None] * offsets                               # (M, S, N, 3)
     a = a_s + h2[..., None, None] * offsets
     j = j_s + h3[..., None, None] * offsets
-
-    return (_within(np.hypot(v[..., 0], v[..., 1]), own[0], limits.max_speed_xy, margin)
-            & _within(v[..., 2], own[1], limits.max_speed_up, margin)
-            & _within(-v[..., 2], own[2], limits.max_speed_down, margin)
-            & _within(np.linalg.norm(a, axis=-1), own[3], limits.max_accel, margin)
-            & _within(np.linalg.norm(j, axis=-1), own[4], limits.max_jerk, margin))
+    return ((np.hypot(v[..., 0], v[..., 1]) <= bound[0]).all(axis=(1, 2))
+            & (v[..., 2] <= bound[1]).all(axis=(1, 2))
+            & (-v[..., 2] <= bound[2]).all(axis=(1, 2))
+            & (np.linalg.norm(a, axis=-1) <= bound[3]).all(axis=(1, 2))
+            & (np.linalg.norm(j, axis=-1) <= bound[4]).all(axis=(1, 2)))
 
 
 _GLIDE_MEMO = 48
 """Most glide durations a departure keeps the show's values of (each (S, N, 3) x 3)."""
 
 
-def _glide_show(dep: Departure, durations_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The show's velocity, acceleration and jerk at the glide's samples `dep.t_s + _U T` for each duration T,
-    each (M, S, N, 3), and its own limit values there (xy speed, climb, sink, |a|, |j|: (5, M, S, N)).
+def _glide_show(dep: Departure, durations_s: np.ndarray, limits: VehicleLimits, margin: float) -> tuple[np.ndarray, ...]:
+    """What `_glides_ok` needs of the show for each glide duration T, each stacked over the durations:
+    the show's velocity, acceleration and jerk at the glide's samples `dep.t_s + _U T` ((M, S, N, 3) each),
+    the ramp's first three derivatives there ((M, S) each) and the bound each value may reach (`_within`
+    of the show's own xy speed, climb, sink, |a| and |j|: (5, M, S, N)).
 
     Each duration's values are computed once per departure (the show is evaluated at each time on its own,
     so they are the same to the last bit as evaluated together with other durations).
     """
     memo = dep._glide_memo
-    keys = [float(T) for T in durations_s]
-    missing = sorted({T for T in keys if T not in memo})
+    lim = (limits.max_speed_xy, limits.max_speed_up, limits.max_speed_down, limits.max_accel, limits.max_jerk)
+    keys = [(float(T), float(margin), lim) for T in durations_s]
+    missing = sorted({k for k in keys if k not in memo})
     if missing and len(memo) + len(missing) > _GLIDE_MEMO:
         memo.clear()
         missing = sorted(set(keys))
     if missing:
         m, n_s = len(missing), len(_U)
-        times = (dep.t_s + _U[None, :] * np.asarray(missing)[:, None]).ravel()
+        T = np.array([k[0] for k in missing])[:, None]                    # (m, 1)
+        u = _U
+        h1 = (30 * u ** 2 - 60 * u ** 3 + 30 * u ** 4) / T                   # (m, S)
+        h2 = (60 * u - 180 * u ** 2 + 120 * u ** 3) / T ** 2
+        h3 = (60 - 360 * u + 360 * u ** 2) / T ** 3
+        times = (dep.t_s + u * T).ravel()
         _p, v_s, a_s, j_s = (x.reshape(m, n_s, *x.shape[1:]) for x in dep.at(times))   # (m, S, N, 3)
-        own = np.stack([np.hypot(v_s[..., 0], v_s[..., 1]), v_s[..., 2], -v_s[..., 2],
-                        np.linalg.norm(a_s, axis=-1), np.linalg.norm(j_s, axis=-1)])
-        for k, T in enumerate(missing):
-            memo[T] = (v_s[k], a_s[k], j_s[k], own[:, k])
-    got = [memo[T] for T in keys]
-    return (np.stack([g[0] for g in got]), np.stack([g[1] for g in got]), np.stack([g[2] for g in got]),
-            np.stack([g[3] for g in got], axis=1))
+        own = (np.hypot(v_s[..., 0], v_s[..., 1]), v_s[..., 2], -v_s[..., 2], np.linalg.norm(a_s, axis=-1),
+               np.linalg.norm(j_s, axis=-1))
+        bound = np.stack([np.minimum(np.maximum(margin * limit, o + 1e-9), limit * (1 + 1e-9))
+                          for o, limit in zip(own, lim)])                # (5, m, S, N) as `_within` has it
+        for k, key in enumerate(missing):
+            memo[key] = (v_s[k], a_s[k], j_s[k], h1[k], h2[k], h3[k], bound[:, k])
+    got = [memo[k] for k in keys]
+    out = tuple(np.stack([g[q] for g in got]) for q in range(6))
+    return out + (np.stack([g[6] for g in got], axis=1),)
 
 
 def _brake_ok(p0, v0, a0, w0, duration_s: float, limits: VehicleLimits, margin: float) -> bool:
