@@ -396,11 +396,14 @@ def _hold_ends(nominal: Nominal, shape: RouteShape, depart_s: float, leg_name: s
     out = set()
     blo, bhi = lo[steps], hi[steps]                              # (S, N, 3)
     airborne = bhi[..., 2] > GROUND_Z_M
+    lo_axes, hi_axes = np.moveaxis(blo, -1, 0).copy(), np.moveaxis(bhi, -1, 0).copy()     # (3, S, N) each
     for i in np.nonzero(drones)[0]:
         pts = _polyline_points(shape.waypoints[i, k:], 0.5)
         half = 0.25                                             # the points are at most 0.5 m apart
         plo, phi = pts.min(axis=0) - separation_m - half, pts.max(axis=0) + separation_m + half
-        near = np.all((bhi >= plo) & (blo <= phi), axis=-1) & airborne
+        near = airborne.copy()                                  # boxes overlapping the route's, axis by axis
+        for x in range(3):
+            near &= (hi_axes[x] >= plo[x]) & (lo_axes[x] <= phi[x])
         near[:, i] = False
         blocked = np.zeros(len(steps), dtype=bool)
         ss, jj = np.nonzero(near)

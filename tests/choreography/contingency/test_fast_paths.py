@@ -264,3 +264,52 @@ def test_glide_checks_with_the_departures_memo_match_fresh_ones(seed):
         durations = np.round(rng.uniform(0.25, 8.0, int(rng.integers(1, 12))) * 4) / 4
         got = routes._glides_ok(dep, off, durations, LIM, 0.97)
         assert np.array_equal(got, _reference_glides_ok(fresh, off, durations, LIM, 0.97))
+
+
+_SMALL: list = []
+
+
+def _small_show():
+    """A small compiled show with its plan (compiled once for the module)."""
+    if not _SMALL:
+        import tempfile
+        from pathlib import Path
+
+        from choreography.compile import compile_show
+        from choreography.source import parse_show
+        from tests.conftest import SIMPLE_FORMATIONS, show_text
+
+        path = Path(tempfile.mkdtemp()) / "s.toml"
+        path.write_text(show_text(SIMPLE_FORMATIONS))
+        _SMALL.append(compile_show(parse_show(path)))
+    return _SMALL[0]
+
+
+@given(st.integers(0, 10_000))
+@settings(max_examples=25, deadline=None)
+def test_memoised_fleet_pieces_match_the_pieces_of_each_group(seed):
+    # prove_fleet's groups take their pieces from every drone's, computed once per departure (and show
+    # span) on the Nominal: the same as computing the group's own.
+    import dataclasses
+
+    from choreography.contingency.proof import Nominal, composite_pieces
+    from choreography.showfile.plan import shape_pieces
+
+    show = _small_show()
+    plan = show.contingency
+    rng = np.random.default_rng(seed)
+    nominal = Nominal(show)
+    n = show.n_drones
+    for _ in range(4):                                               # the memo is filled and then reused
+        dep = plan.departures[int(rng.integers(0, len(plan.departures)))]
+        shape = plan.shapes[dep.shape]
+        drones = np.sort(rng.choice(n, int(rng.integers(1, n + 1)), replace=False))
+        t0 = float(dep.depart_s - rng.choice([0.0, rng.uniform(0.0, 20.0)]))
+        got_b, got_c = composite_pieces(nominal, drones, t0, dep.depart_s, shape)
+        sub = dataclasses.replace(shape, waypoints=shape.waypoints[drones], offsets=shape.offsets[drones])
+        show_c = nominal.coeffs[:, :, drones]
+        rb, rc = shape_pieces(sub, dep.depart_s, nominal.breaks, show_c)
+        if dep.depart_s > t0 + 1e-9:
+            nb, nc = cut_pieces(nominal.breaks, show_c, t0, dep.depart_s)
+            rb, rc = np.concatenate([nb[:-1], rb]), np.concatenate([nc, rc], axis=1)
+        assert np.array_equal(got_b, rb) and np.array_equal(got_c, rc)
