@@ -730,14 +730,17 @@ def _assign_layers_once(w0: np.ndarray, x: np.ndarray, pads: np.ndarray, opt: Ro
         lo_z, hi_z = feasible[v]
         used = {level[u] for u in adj[v] if level[u] >= 0}
         blocked = _blocked_by_fixed(v, w0, pads, over, out, layers, clear)
-        free = [k for k in range(max(floor, 0), n_layers) if k not in used and k not in blocked]
-        if not free:
+        free = np.arange(max(floor, 0), n_layers)
+        if used or blocked:
+            free = free[~np.isin(free, list(used | blocked))]
+        if not len(free):
             raise ShapeError(f"drone {v + 1} finds no free altitude layer (of {n_layers}, {step:.2f} m apart)", v)
         target = w0[v, 2] + bias[v] * step
         # A layer the drone's vertical line reaches clear of the formation first; then the nearest to
-        # its altitude (or, packing, the lowest).
-        level[v] = min(free, key=lambda k: (not lo_z <= layers[k] <= hi_z, bool(crowded[v, k]),
-                                            k if lowest else abs(layers[k] - target), k))
+        # its altitude (or, packing, the lowest); then the lowest index (keys from last to first).
+        lz = layers[free]
+        level[v] = free[np.lexsort((free, free if lowest else np.abs(lz - target), crowded[v, free],
+                                    ~((lo_z <= lz) & (lz <= hi_z))))[0]]
     out[moving] = layers[level[moving]]
     return out
 

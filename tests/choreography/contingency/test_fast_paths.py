@@ -313,3 +313,89 @@ def test_memoised_fleet_pieces_match_the_pieces_of_each_group(seed):
             nb, nc = cut_pieces(nominal.breaks, show_c, t0, dep.depart_s)
             rb, rc = np.concatenate([nb[:-1], rb]), np.concatenate([nc, rc], axis=1)
         assert np.array_equal(got_b, rb) and np.array_equal(got_c, rc)
+
+
+def _reference_assign_layers_once(w0, x, pads, opt, bias, step_m, side, floor_m, *, lowest, clear):
+    """`routes._assign_layers_once` choosing each drone's layer as the minimum of a key per free layer."""
+    n = len(w0)
+    sep = opt.separation_m
+    step = step_m if step_m is not None else opt.layer_factor * sep
+    z_lo = opt.min_altitude_m + sep if floor_m is None else max(opt.min_altitude_m + sep, floor_m)
+    z_hi = opt.zone_m[2] - 0.5 * sep
+    if z_hi < z_lo:
+        raise ShapeError(f"no room for altitude layers between {z_lo:.1f} m and {z_hi:.1f} m", 0)
+    layers = z_lo + step * np.arange(int((z_hi - z_lo) // step) + 1)
+    n_layers = len(layers)
+    over = np.hypot(*(w0[:, :2] - pads[:, :2]).T) < 0.05
+    out = np.where(over, w0[:, 2], np.nan)
+    moving = np.nonzero(~over)[0]
+    if not len(moving):
+        return out
+    feasible = routes._vertical_intervals(w0, x, clear)
+    feasible[side < 0, 1] = np.minimum(feasible[side < 0, 1], w0[side < 0, 2])
+    feasible[side > 0, 0] = np.maximum(feasible[side > 0, 0], w0[side > 0, 2])
+    # Conflicts of the horizontal legs (synchronised lines, flat): drones that may not share a layer.
+    flat0 = w0.copy()
+    flat0[:, 2] = 0.0
+    flatd = np.column_stack([pads[:, :2] - w0[:, :2], np.zeros(n)])
+    flatd[over] = 0.0
+    edges = routes._line_conflicts(flat0, flatd, clear)
+    adj: list[set[int]] = [set() for _ in range(n)]
+    for a, b in edges:
+        adj[a].add(b)
+        adj[b].add(a)
+    # Columns: drones within `clear` horizontally keep their vertical order.
+    tree = cKDTree(w0[:, :2])
+    below: list[list[int]] = [[] for _ in range(n)]
+    for a, b in tree.query_pairs(clear, output_type="ndarray"):
+        lo, hi = (a, b) if w0[a, 2] <= w0[b, 2] else (b, a)
+        below[hi].append(lo)
+    crowded = routes._static_layer_blocks(w0, pads, x, layers, clear, over)          # (N, L) soft
+    level = np.full(n, -1)
+    bias = np.zeros(n, dtype=int) if bias is None else bias
+    for v in moving[np.lexsort((moving, w0[moving, 2]))]:
+        floor = max((level[u] + 1 for u in below[v] if level[u] >= 0), default=0)
+        # An over-pad drone below in the same column holds its altitude: stay above it.
+        for u in below[v]:
+            if over[u]:
+                floor = max(floor, int(np.searchsorted(layers, out[u] + step - 1e-9)))
+        lo_z, hi_z = feasible[v]
+        used = {level[u] for u in adj[v] if level[u] >= 0}
+        blocked = routes._blocked_by_fixed(v, w0, pads, over, out, layers, clear)
+        free = [k for k in range(max(floor, 0), n_layers) if k not in used and k not in blocked]
+        if not free:
+            raise ShapeError(f"drone {v + 1} finds no free altitude layer (of {n_layers}, {step:.2f} m apart)", v)
+        target = w0[v, 2] + bias[v] * step
+        # A layer the drone's vertical line reaches clear of the formation first; then the nearest to
+        # its altitude (or, packing, the lowest).
+        level[v] = min(free, key=lambda k: (not lo_z <= layers[k] <= hi_z, bool(crowded[v, k]),
+                                            k if lowest else abs(layers[k] - target), k))
+    out[moving] = layers[level[moving]]
+    return out
+
+
+@given(st.integers(0, 10_000), st.booleans())
+@settings(max_examples=40, deadline=None)
+def test_layer_choice_matches_the_layer_by_layer_minimum(seed, lowest):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 30))
+    opt = RouteOptions(float(rng.uniform(1.0, 3.0)), 2.0, (80.0, 80.0, float(rng.uniform(25, 60))), LIM)
+    x = np.column_stack([rng.uniform(-8, 8, n), rng.uniform(-3, 3, n), rng.uniform(5, 20, n)])
+    w0 = x + np.array([0.0, -float(rng.uniform(0, 6)), 0.0])
+    pads = np.column_stack([rng.uniform(-10, 10, n), rng.uniform(-30, -20, n), np.zeros(n)])
+    over = rng.random(n) < 0.15                                      # some already over their pads
+    w0[over, :2] = pads[over, :2]
+    bias = rng.integers(-2, 3, n) * (rng.random() < 0.5)
+    side = rng.choice([-1.0, 0.0, 1.0], n) * (rng.random() < 0.3)
+    step = None if rng.random() < 0.5 else 1.05 * opt.separation_m
+    floor = None if rng.random() < 0.7 else float(rng.uniform(5, 15))
+    clear = opt.clear_m if rng.random() < 0.5 else 1.05 * opt.separation_m
+    out = []
+    for f in (routes._assign_layers_once, _reference_assign_layers_once):
+        try:
+            out.append(f(w0, x, pads, opt, bias, step, side, floor, lowest=lowest, clear=clear))
+        except ShapeError as exc:
+            out.append(str(exc))
+    got, ref = out
+    assert type(got) is type(ref)
+    assert got == ref if isinstance(ref, str) else np.array_equal(got, ref, equal_nan=True)
