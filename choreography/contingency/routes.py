@@ -300,7 +300,9 @@ def _glides_ok(dep: Departure, offsets: np.ndarray, durations_s: np.ndarray, lim
 
 
 _GLIDE_MEMO = 48
-"""Most glide durations a departure keeps the show's values of (each (S, N, 3) x 3)."""
+"""Most glide durations a departure keeps the show's values of (each (S, N, 3) x 3 and (5, S, N))..."""
+_GLIDE_MEMO_BYTES = 64e6
+"""... and at most about this many bytes of them (but always 16 durations: a search asks for 11 at once)."""
 
 
 def _glide_show(dep: Departure, durations_s: np.ndarray, limits: VehicleLimits, margin: float) -> tuple[np.ndarray, ...]:
@@ -316,7 +318,8 @@ def _glide_show(dep: Departure, durations_s: np.ndarray, limits: VehicleLimits, 
     lim = (limits.max_speed_xy, limits.max_speed_up, limits.max_speed_down, limits.max_accel, limits.max_jerk)
     keys = [(float(T), float(margin), lim) for T in durations_s]
     missing = sorted({k for k in keys if k not in memo})
-    if missing and len(memo) + len(missing) > _GLIDE_MEMO:
+    most = max(16, min(_GLIDE_MEMO, int(_GLIDE_MEMO_BYTES // (len(_U) * len(dep.p) * 14 * 8 + 1))))
+    if missing and len(memo) + len(missing) > most:
         memo.clear()
         missing = sorted(set(keys))
     if missing:

@@ -259,9 +259,9 @@ def test_glide_checks_with_the_departures_memo_match_fresh_ones(seed):
     p, v, a, _ = (x[0] for x in states([t_s]))
     dep = Departure(t_s, p, v, a, lambda t: tuple(x[0] for x in states([t])), states)
     fresh = Departure(t_s, p, v, a, lambda t: tuple(x[0] for x in states([t])), states)
-    for _ in range(6):                                               # the memo fills up and is reused
+    for _ in range(12):                                              # the memo fills up, is reused, is cleared
         off = rng.normal(size=(n, 3)) * rng.uniform(0.1, 4.0)
-        durations = np.round(rng.uniform(0.25, 8.0, int(rng.integers(1, 12))) * 4) / 4
+        durations = np.round(rng.uniform(0.25, 20.0, int(rng.integers(1, 12))) * 4) / 4
         got = routes._glides_ok(dep, off, durations, LIM, 0.97)
         assert np.array_equal(got, _reference_glides_ok(fresh, off, durations, LIM, 0.97))
 
