@@ -77,7 +77,8 @@ class WindowProof:
 
 
 class Nominal:
-    """The show's trajectories as one fleet: vectorised state and re-expansion on proof grids.
+    """The show's trajectories as one fleet: vectorised state and re-expansion on proof grids, and the
+    route and show pieces the proofs ask for again and again, each computed once (bounded memo).
 
     Args:
         show: the compiled show.
