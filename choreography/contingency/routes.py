@@ -411,17 +411,19 @@ def plan_join(dep: Departure, offsets_for: Callable[[np.ndarray], np.ndarray], l
 def _moving_join(dep: Departure, offsets_for, limits: VehicleLimits, margin: float, g: float) -> Join:
     """Glide then brake when the show moves during the glide: the offsets depend on where the drones
     stop, which depends on the glide's length (a few rounds until it repeats)."""
+    settled = False
     for _ in range(4):
         p, v, a, _j = dep.show(dep.t_s + g)
         off = offsets_for(stop_points(p, v, a, brake_duration(v, limits)))
         g_new = (_search(lambda ts: _glides_ok(dep, off, ts, limits, margin), 0.5, longest_s=_GLIDE_MAX_S)
                  if np.any(off) else 0.0)
         if abs(g_new - g) < 1e-9:
+            settled = True                                      # g is what the search found for these offsets
             break
         g = g_new
     p, v, a, _j = dep.show(dep.t_s + g)
     off = offsets_for(stop_points(p, v, a, brake_duration(v, limits)))
-    if np.any(off) and not _glide_ok(dep, off, g, limits, margin):
+    if np.any(off) and not settled and not _glide_ok(dep, off, g, limits, margin):
         g = _search(lambda ts: _glides_ok(dep, off, ts, limits, margin), g, longest_s=_GLIDE_MAX_S)
     return _brake_after(dep, off, g, limits, margin)
 
