@@ -305,7 +305,8 @@ _GLIDE_MEMO_BYTES = 64e6
 """... and at most about this many bytes of them (but always 16 durations: a search asks for 11 at once)."""
 
 
-def _glide_show(dep: Departure, durations_s: np.ndarray, limits: VehicleLimits, margin: float) -> tuple[np.ndarray, ...]:
+def _glide_show(dep: Departure, durations_s: np.ndarray, limits: VehicleLimits,
+                margin: float) -> tuple[np.ndarray, ...]:
     """What `_glides_ok` needs of the show for each glide duration T, each stacked over the durations:
     the show's velocity, acceleration and jerk at the glide's samples `dep.t_s + _U T` ((M, S, N, 3) each),
     the ramp's first three derivatives there ((M, S) each) and the bound each value may reach (`_within`
