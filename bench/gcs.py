@@ -5,7 +5,7 @@
                         [--show N=FILE]
 
 1. Server-side cost of one full dashboard update (N statuses taken in, then
-   the redraw: health, alarms, board payload, commands, the selected drone,
+   the redraw: the statuses taken in, health, alarms, board payload, commands, the selected drone,
    the batched fleet scene) with N drones, in this thread's CPU time (and
    wall time, mostly waiting on a loaded machine): the mean of 50 updates, so
    that what is refreshed at 1-2 Hz counts where it falls. Side by side with
@@ -51,6 +51,7 @@ from gcs.app import GroundStation  # noqa: E402
 from link import _dialect as d  # noqa: E402
 from link.clock import SystemClock  # noqa: E402
 from link.keys import MasterKey  # noqa: E402
+from link.mavlink import MavCodec  # noqa: E402
 from link.udp import DroneEndpoint  # noqa: E402
 
 def _load_make_show():
@@ -77,6 +78,15 @@ def _status(n: int, t: float, p, show_hash=(0,) * 8, flags: int = 0) -> object:
     return d.MAVLink_ns_fleet_status_message(int(t * 1000), int(p[0] * 1000), int(p[1] * 1000), int(p[2] * 1000),
                                              0, 0xABCDEF01, d.NS_LL_ARMED | d.NS_LL_PREFLIGHT_OK | flags, 0, 24000,
                                              30, d.NS_MODE_PATH, 18, 6, 0, list(show_hash))
+
+
+_CODEC = MavCodec(1)
+
+
+def _received(msgs: list) -> list:
+    """The messages as the link hands them to the station: packed into their MAVLink 2 frames and parsed
+    back (the drones' and the link's work, done before the clock starts)."""
+    return _CODEC.parse(b"".join(_CODEC.pack(m) for m in msgs)).messages
 
 
 def _hash(show) -> list[int]:
@@ -165,7 +175,8 @@ def _schedule(gs, mod=None) -> None:
 
 def _timed(gs, n: int, rng, repeats: int = 50, flags: int = 0) -> tuple[float, float, float, float]:
     """(mean ms of ingest + redraw, mean ms of the redraw alone, mean ms of this thread's CPU for both, median
-    ms of that CPU) over `repeats` updates.
+    ms of that CPU) over `repeats` updates. The redraw takes in the statuses handed over before it where
+    the station batches them (today's: `take_statuses`); the wall time "taking in" is the hand-over.
 
     The mean is the headline: what is refreshed at 1-2 Hz (the selected drone's numbers, plots, radios)
     costs on one update in five or ten, and a median would leave it out.
@@ -173,13 +184,16 @@ def _timed(gs, n: int, rng, repeats: int = 50, flags: int = 0) -> tuple[float, f
     full, redraw, cpu = [], [], []
     h = _hash(gs.show)
     for r in range(repeats):
-        # The statuses are built first: making pymavlink messages is the drones' work, not the station's.
+        # The statuses are built first, as the link hands them over: making and parsing pymavlink messages
+        # is the drones' and the link's work, not the station's. The station's share starts at the
+        # hand-over (`_on_message`, once per status, as the link calls it).
         pos = _flying(gs.show, rng, _show_time(gs))
         gs.clock.step()
-        msgs = [_status(k, gs.clock.utc(), pos[k - 1], h, flags) for k in range(1, n + 1)]
+        msgs = _received([_status(k, gs.clock.utc(), pos[k - 1], h, flags) for k in range(1, n + 1)])
+        take = gs._on_message
         c0, t0 = time.thread_time(), time.perf_counter()
         for k, m in enumerate(msgs, 1):
-            gs.registry.on_status(k, m)
+            take(k, m, 0)
         t1 = time.perf_counter()
         gs.redraw()
         t2, c2 = time.perf_counter(), time.thread_time()
@@ -249,7 +263,7 @@ def update_cost(n: int, show, others) -> None:
                     f"{then_redraw:.1f} ms redraw), {then_cpu / ours_cpu:.1f}x ours")
         # The headline figure is this thread's CPU time: on a loaded machine the wall time is mostly waiting.
         print(f"{n} drones: one full dashboard update {ours_cpu:.1f} ms (CPU, mean of 50; median {ours_med:.1f}; "
-              f"wall {ours:.1f} ms, {ours_redraw:.1f} ms redraw, {ours - ours_redraw:.1f} ms taking in {n} statuses)"
+              f"wall {ours:.1f} ms, {ours_redraw:.1f} ms redraw, {ours - ours_redraw:.1f} ms handing over {n} statuses)"
               f"{old}; every drone in alarm {alarm_cpu:.1f} ms CPU (wall {alarm:.1f} ms); fleet scene alone "
               f"{batched * 1e3:.2f} ms as one batched node vs {naive * 1e3:.1f} ms as {n} nodes "
               f"({naive / batched:.0f}x); load average {os.getloadavg()[0]:.1f}", flush=True)

@@ -96,9 +96,25 @@ class GroundStation:
         self.network_addrs: list[list[tuple[str, int]]] = []
         """Per network, the bound (host, port) per radio."""
         self._redraws = 0
+        self._status_from: list[int] = []
+        self._statuses: list = []
+        """The statuses the link handed over since the last update (drone numbers, messages), oldest first."""
+        self._new_queued = False
+        """Whether one of them is from a drone the registry has not heard yet (then whatever asks which
+        drones are heard takes them first: the registry knows every drone heard; the last statuses of
+        the others wait at most one update)."""
         self._sent: dict[int, object] = {}
         """Sequence number -> the command's messages for one drone (drone -> list), to repeat them."""
         self.audio: AudioPanel | None = None
+
+    def take_statuses(self) -> None:
+        """Hand the registry the statuses received since the last call, as one batch
+        (`FleetRegistry.on_statuses`: a fleet's statuses cost a few numpy calls, not one Python call
+        each); run at every update, and before an acknowledgement (which may depend on them)."""
+        if self._statuses:
+            drones, msgs = self._status_from, self._statuses
+            self._status_from, self._statuses, self._new_queued = [], [], False
+            self.registry.on_statuses(drones, msgs)
 
     @property
     def schedule(self) -> tuple[float, float] | None:
@@ -110,12 +126,23 @@ class GroundStation:
     def _on_message(self, sender: int, msg, link: int) -> None:
         kind = msg.get_type()
         if kind == "NS_FLEET_STATUS":
-            self.registry.on_status(sender, msg)
+            # Kept for the next update, which takes them all at once (`take_statuses`).
+            self._status_from.append(sender)
+            self._statuses.append(msg)
+            if sender not in self.registry.drones:
+                self._new_queued = True
+            if len(self._statuses) > 4 * self.show.n_drones:         # no update for a while: do not hoard
+                self.take_statuses()
         elif kind == "NS_COMMAND_ACK":
+            self.take_statuses()                                  # what the drone said before it answered
             self.registry.on_ack(sender, msg)
         elif kind == "TIMESYNC" and msg.tc1 != 0:                 # a drone's reply to our request
+            if self._new_queued:
+                self.take_statuses()                              # the registry knows every drone heard
             self.registry.on_timesync(sender, msg.ts1 / 1e9, msg.tc1 / 1e9, self.clock.utc())
         elif kind == "NS_PLAN" and msg.drone == self.endpoint.system_id(sender):   # its own prediction only
+            if self._new_queued:
+                self.take_statuses()
             # The NMPC's information exchange: forwarded to the drones that could meet it, each under its key.
             # Its `drone` field is a system id, which names the drone only on its own network: it is relayed
             # to the neighbours on that network (the others still have its compiled path).
@@ -134,6 +161,7 @@ class GroundStation:
             command: an NS_CMD_* code or its name (`land`, `return_home`, `hold`, ...).
             drones: the drones (default every drone heard).
         """
+        self.take_statuses()                                      # every drone heard so far
         name = COMMAND_NAMES.get(command, str(command)) if isinstance(command, int) else command
         code = getattr(d, f"NS_CMD_{name.upper()}")
         targets = tuple(n for n in (drones or sorted(self.registry.drones)) if self.endpoint.address(n) is not None)
@@ -148,6 +176,7 @@ class GroundStation:
 
         The station's clock adopts (t1, t2) only when a drone accepts it.
         """
+        self.take_statuses()                                      # every drone heard so far
         targets = tuple(sorted(self.registry.drones))
         pending = self.registry.new_command("takeoff", targets, schedule=(t1, t2),
                                             effect_after=self.clock.now() + (t1 - self.clock.utc()))
@@ -164,6 +193,7 @@ class GroundStation:
 
     def send_origin_sync(self) -> None:
         """Broadcast the leader's position and heading: the show origin (paper 6.1.1)."""
+        self.take_statuses()                                      # every drone heard so far
         targets = tuple(sorted(self.registry.drones))
         pending = self.registry.new_command("origin_sync", targets)
         o = self.show.origin
@@ -254,6 +284,7 @@ class GroundStation:
                     for n in sorted(self.registry.drones):
                         self.endpoint.send(n, [beat, d.MAVLink_timesync_message(0, int(self.clock.utc() * 1e9))])
                     next_beat = self.clock.now() + 1.0
+                self.take_statuses()
                 self.registry.tick(sum(s.rejected_total for s in self.endpoint.receiver.stats))
                 self.repeat_due()
                 self.redraw()
@@ -311,7 +342,9 @@ class GroundStation:
         self._route_key: tuple[int, int] | None = None
 
     def redraw(self) -> None:
-        """One update: the monitor, every panel, the toasts and the event log (the monitor headless too)."""
+        """One update: the statuses received since the last, the monitor, every panel, the toasts and the
+        event log (the monitor headless too)."""
+        self.take_statuses()
         snap = self.monitor.update(self.endpoint.receiver.stats)
         self._log_alarms(snap)
         if self.server is None:

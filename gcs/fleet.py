@@ -25,9 +25,10 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass, field
-from operator import attrgetter
+from operator import attrgetter, itemgetter
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 
 from link import _dialect as d
 from link.clock import Clock
@@ -327,12 +328,69 @@ _FW_COLUMN = 8
 """The firmware's columns (commit, dirty) of the status table, written only when they change."""
 _FIELD_GETTERS = tuple(attrgetter(name) for name in _FIELD_NAMES[:_FW_COLUMN])
 _STATUS_FIELDS = attrgetter(*_FIELD_NAMES[:_FW_COLUMN])
+BATCH_AT_LEAST = 128
+"""`FleetRegistry.on_statuses` takes smaller batches one status at a time."""
 _ROWS_AT_ONCE = 64
 """Up to this many statuses are converted as rows in one call (fewer numpy calls); beyond, a column at a
 time (numpy's conversion of many small tuples costs more than one pass per field)."""
 _GEOFENCE_BITS = d.NS_LL_GEOFENCE_SOFT | d.NS_LL_GEOFENCE_HARD
 _STATUS_OF = attrgetter("status")
 _HEARD_OF = attrgetter("last_heard")
+_FRAME_OF = attrgetter("_msgbuf")
+
+
+def _wire_dtype(cls) -> np.dtype:
+    """A message's payload as numpy reads it: its fields in wire order (pymavlink's `native_format`)."""
+    np_type = {"Q": "<u8", "q": "<i8", "I": "<u4", "i": "<i4", "H": "<u2", "h": "<i2", "B": "u1", "b": "i1",
+               "f": "<f4", "d": "<f8"}
+    fields = [(name, np_type[c], (n,)) if n > 1 else (name, np_type[c])
+              for name, c, n in zip(cls.ordered_fieldnames, cls.native_format.decode()[1:], cls.lengths)]
+    dtype = np.dtype(fields)
+    assert dtype.itemsize == cls.unpacker.size, "the dialect's NS_FLEET_STATUS layout is not the one read here"
+    return dtype
+
+
+STATUS_WIRE = _wire_dtype(d.MAVLink_ns_fleet_status_message)
+"""NS_FLEET_STATUS's payload: one record of this structured dtype per message."""
+_MAV2_HEADER = 10
+_MAV2_STX = 0xFD
+_KEEP = (np.arange(STATUS_WIRE.itemsize)[None, :] < np.arange(STATUS_WIRE.itemsize + 1)[:, None]).astype(np.uint8)
+"""Row p: 1 for the first p bytes of a record, 0 after."""
+
+
+def status_records(msgs) -> np.ndarray | None:
+    """The fields of NS_FLEET_STATUS messages as the link parsed them, decoded all at once from their
+    MAVLink 2 frames (`_msgbuf`, the bytes pymavlink parsed them from, CRC checked) with numpy.
+
+    A frame's payload loses its trailing zero bytes on the wire (MAVLink 2); they are put back here.
+    This replaces one attribute read per field and message (eight passes over a batch) by one pass
+    that collects the frames.
+
+    Args:
+        msgs: NS_FLEET_STATUS messages.
+
+    Returns:
+        (M,) records of `STATUS_WIRE`, or None when some message carries no whole MAVLink 2 frame (one
+        built in this process and never packed, or changed after).
+    """
+    m = len(msgs)
+    frames = list(map(_FRAME_OF, msgs))
+    lens = np.fromiter(map(len, frames), dtype=np.int64, count=m)
+    if m == 0 or lens.min() < _MAV2_HEADER + 2:
+        return None
+    size = STATUS_WIRE.itemsize
+    data = np.frombuffer(b"".join(frames) + bytes(size), dtype=np.uint8)
+    starts = np.cumsum(lens) - lens
+    plen = data[starts + 1].astype(np.int64)
+    signed = (data[starts + 2] & 1).astype(np.int64)
+    if ((data[starts] != _MAV2_STX).any() or (lens != _MAV2_HEADER + plen + 2 + 13 * signed).any()
+            or (plen > size).any()):
+        return None
+    # Each payload's bytes, as many as a record takes from where it starts, then what lies past its own
+    # length (the next frame's header) zeroed: the trailing zeros MAVLink 2 strips.
+    payload = sliding_window_view(data, size)[starts + _MAV2_HEADER]
+    payload *= _KEEP[plen]
+    return payload.view(STATUS_WIRE).reshape(m)
 
 
 class FleetRegistry:
@@ -374,6 +432,15 @@ class FleetRegistry:
         a status in stores the message and compares a few fields; nothing is converted per status)."""
         self._heard_at = np.zeros(expected)
         self._first_at = np.zeros(expected)
+        self._hash_table = np.zeros((expected, 8), dtype=np.uint8)
+        """The show hash of each drone's last status (`_fw_changed` writes it when it changes)."""
+        self._view_at: list[DroneView | None] = [None] * expected
+        """Each drone's view (index drone - 1), None before it is heard."""
+        self._known = np.zeros(expected + 1, dtype=bool)
+        """Index drone: heard (index 0 and numbers beyond the show stay False)."""
+        self._awaits = np.zeros(expected, dtype=bool)
+        self._awaiting: set[int] = set()
+        """Drones with an accepted command whose effect is awaited (`DroneView.awaiting` not empty)."""
         self._clock_off = np.zeros(expected, dtype=bool)
         """The drone's clock surely beyond `clock_limit_s` (from its best time-sync exchange)."""
         self._show_bad = np.zeros(expected, dtype=bool)
@@ -417,6 +484,8 @@ class FleetRegistry:
             if not 1 <= drone <= self.expected:
                 return                                   # not a drone of this show
             view = self.drones[drone] = DroneView(drone, now, now, msg)
+            self._view_at[drone - 1] = view
+            self._known[drone] = True
             self._fw_changed(drone, msg)
             self._first_at[drone - 1] = now
             self._nums = np.array(sorted(self.drones), dtype=int)
@@ -443,11 +512,99 @@ class FleetRegistry:
         if view.awaiting:
             self._check_effects(view, msg, now)
 
+    def on_statuses(self, drones, msgs) -> None:
+        """Take a batch of NS_FLEET_STATUS messages as the link parsed them, as `on_status` would one by one
+        in turn, at the cost of a few numpy calls and one assignment per drone.
+
+        The last status of each drone already heard is taken at once: its fields decoded from the frames
+        (`status_records`) and compared with the table's (the previous status) for what needs words (a
+        mode change, a geofence breached, a new firmware or show, a drone heard again, an awaited
+        effect). Earlier statuses of a drone in the same batch, a drone heard for the first time, or
+        messages without their frame (built in this process) go through `on_status`, and so does a
+        batch of fewer than BATCH_AT_LEAST (the numpy calls' own cost is then more than the Python calls').
+
+        Args:
+            drones: drone number of each message.
+            msgs: the messages, oldest first.
+        """
+        m = len(msgs)
+        if m == 0:
+            return
+        if m < BATCH_AT_LEAST:
+            for n, msg in zip(drones, msgs):
+                self.on_status(n, msg)
+            return
+        nums = np.fromiter(drones, dtype=np.int64, count=m)
+        # Each drone's last status in the batch (a drone may have sent two between updates): the earlier
+        # ones first, one by one.
+        idx = np.sort(m - 1 - np.unique(nums[::-1], return_index=True)[1])
+        if len(idx) < m:
+            earlier = np.ones(m, dtype=bool)
+            earlier[idx] = False
+            for i in np.nonzero(earlier)[0].tolist():
+                self.on_status(int(nums[i]), msgs[i])
+        # A drone heard for the first time (or a number not of this show) one by one too.
+        known = self._known[np.where((nums[idx] >= 1) & (nums[idx] <= self.expected), nums[idx], 0)]
+        if not known.all():
+            for i in idx[~known].tolist():
+                self.on_status(int(nums[i]), msgs[i])
+            idx = idx[known]
+        if len(idx) < m:
+            nums = nums[idx]
+            msgs = [msgs[i] for i in idx.tolist()]
+        if len(msgs) == 0:
+            return
+        rec = status_records(msgs)
+        if rec is None:
+            for n, msg in zip(nums.tolist(), msgs):
+                self.on_status(n, msg)
+            return
+        self._write_pending()
+        now = self.clock.now()
+        rows = nums - 1
+        old = self._table[rows]
+        mode, flags = rec["mode"].astype(np.int64), rec["ll_flags"].astype(np.int64)
+        views = self._views_of(rows)
+        # A new firmware or show (the same test as `on_status`'s).
+        fw_new = ((rec["firmware_commit"] != old[:, _FW_COLUMN]) | (rec["firmware_dirty"] != old[:, _FW_COLUMN + 1])
+                  | (rec["show_hash"] != self._hash_table[rows]).any(axis=1))
+        for i in np.nonzero(fw_new)[0].tolist():
+            self._fw_changed(int(nums[i]), msgs[i])
+        if self._lost:
+            for n in sorted(self._lost.intersection(nums.tolist())):
+                self._lost.discard(n)
+                self._event(n, "link", f"drone {n} heard again")
+        for i in np.nonzero(mode != old[:, 0])[0].tolist():
+            self._mode_changed(views[i], msgs[i])
+        breached = flags & ~old[:, 1] & _GEOFENCE_BITS
+        for i in np.nonzero(breached)[0].tolist():
+            for bit in (d.NS_LL_GEOFENCE_SOFT, d.NS_LL_GEOFENCE_HARD):
+                if breached[i] & bit:
+                    n = int(nums[i])
+                    self._event(n, "geofence", f"drone {n}: {FLAG_NAMES[bit].replace('_', ' ')} breached")
+        for view, msg, f in zip(views, msgs, flags.tolist()):
+            view.last_heard, view.status, view.flags = now, msg, f
+            view.history.append(msg)
+        cols = self._table
+        for j, name in enumerate(_FIELD_NAMES[:_FW_COLUMN]):
+            cols[rows, j] = rec[name]
+        self._heard_at[rows] = now
+        if self._awaiting:
+            for i in np.nonzero(self._awaits[rows])[0].tolist():
+                self._check_effects(views[i], msgs[i], now)
+
+    def _views_of(self, rows: np.ndarray) -> list:
+        """The views of the drones at these rows (drone - 1), all heard."""
+        if len(rows) == 1:
+            return [self._view_at[int(rows[0])]]
+        return list(itemgetter(*rows.tolist())(self._view_at))
+
     def _fw_changed(self, drone: int, msg) -> None:
         """A drone's firmware or loaded show is new (or it is new): the fleet's firmware and the show check
         are worked out again at the next update."""
         self._fw_or_show_changed = True
         self._table[drone - 1, _FW_COLUMN:] = (msg.firmware_commit, msg.firmware_dirty)
+        self._hash_table[drone - 1] = list(msg.show_hash)
 
     def _set_ordered(self, view: DroneView, modes: frozenset) -> None:
         view.ordered = modes
@@ -482,6 +639,9 @@ class FleetRegistry:
             else:
                 keep.append(seq)
         view.awaiting = keep
+        self._awaits[view.drone - 1] = bool(keep)
+        if not keep:
+            self._awaiting.discard(view.drone)
 
     def near(self, sender: int, point: tuple[float, float, float], radius_m: float = PLAN_RELAY_M) -> list[int]:
         """The drones an NS_PLAN from `sender` starting at `point` is relayed to.
@@ -538,6 +698,8 @@ class FleetRegistry:
                 pending.executed[drone] = now              # already showing: e.g. the pre-flight passed
             else:
                 view.awaiting.append(pending.seq)
+                self._awaits[drone - 1] = True
+                self._awaiting.add(drone)
 
     def new_command(self, command: str, drones: tuple[int, ...], schedule: tuple[float, float] | None = None,
                     effect_after: float | None = None) -> PendingCommand:
@@ -619,7 +781,16 @@ class FleetRegistry:
             `drone` (M,) int; `mode`, `flags` (M,) int64; `p` (M, 3) m; `battery_v`, `utc_s`, `error_m`,
             `age_s` (time since heard) (M,) float64; `fw` (M,) int64; `dirty` (M,) bool.
         """
+        self._write_pending()
         nums = self._nums
+        flat = self._table[nums - 1]
+        now = self.clock.now()
+        return {"drone": nums, "mode": flat[:, 0], "flags": flat[:, 1], "p": flat[:, 2:5] / 1000.0,
+                "battery_v": flat[:, 5] / 1000.0, "utc_s": flat[:, 6] / 1000.0, "error_m": flat[:, 7] / 1000.0,
+                "age_s": now - self._heard_at[nums - 1], "fw": flat[:, 8], "dirty": flat[:, 9] > 0}
+
+    def _write_pending(self) -> None:
+        """Write the statuses `on_status` took since the last call into the table."""
         if self._pending:
             m = len(self._pending)
             rows = np.fromiter(self._pending.keys(), dtype=np.intp, count=m)
@@ -632,11 +803,6 @@ class FleetRegistry:
                 for j, get in enumerate(_FIELD_GETTERS):         # a column of every status at once
                     self._table[rows, j] = np.fromiter(map(get, msgs), dtype=np.int64, count=m)
             self._pending.clear()
-        flat = self._table[nums - 1]
-        now = self.clock.now()
-        return {"drone": nums, "mode": flat[:, 0], "flags": flat[:, 1], "p": flat[:, 2:5] / 1000.0,
-                "battery_v": flat[:, 5] / 1000.0, "utc_s": flat[:, 6] / 1000.0, "error_m": flat[:, 7] / 1000.0,
-                "age_s": now - self._heard_at[nums - 1], "fw": flat[:, 8], "dirty": flat[:, 9] > 0}
 
     def _static_bits(self) -> np.ndarray:
         """(expected,) int64 per drone: the ground-side bits that change only when a status brings a new

@@ -20,6 +20,7 @@ import numpy as np
 
 from choreography.showfile import Show
 
+from ._viser import put, put_position
 from .fleet import GREY, RED
 from .monitor import Snapshot
 from .plan import FleetPlan
@@ -232,17 +233,21 @@ class FleetScene:
         if points is None or len(points) < 2:
             self.h_route.visible = False
             return
-        self.h_route.points = np.asarray(points, np.float32)
+        put(self.h_route, "points", np.array(points, np.float32))
         self.h_route.visible = True
 
     def _set(self, handle, name: str, value, key=None) -> bool:
         """Assign a property only when it differs from what this view last sent (`key`, default the value,
-        stands for it): viser casts and compares every assignment, which costs more than the message."""
+        stands for it), through `_viser.put`: viser's own cast and comparison of every assignment costs
+        more than the message, and this view already knows what changed."""
         key = value if key is None else key
         slot = (id(handle), name)
         if self._sent.get(slot, _UNSET) == key:
             return False
-        setattr(handle, name, value)
+        if name == "position":
+            put_position(handle, value)
+        else:
+            put(handle, name, value)
         self._sent[slot] = key
         return True
 

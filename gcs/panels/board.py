@@ -19,6 +19,7 @@ from importlib import resources
 
 import numpy as np
 
+from .._viser import put
 from ..alarms import AlarmBook
 from ..monitor import Snapshot
 from ..plan import show_phase
@@ -202,14 +203,14 @@ class BoardPanel:
             self._drawn_from, self._numbers_at = (snap.states, snap.state_index, snap.drone), snap.utc_s
         if alarms.version != self._alarm_version:
             self._alarm_version = alarms.version
-            self.h_alarms.content = ("<script type='application/json' id='ns-alarm-data'>"
-                                     f"{_json(alarms_payload(alarms))}</script>")
+            put(self.h_alarms, "content", "<script type='application/json' id='ns-alarm-data'>"
+                                          f"{_json(alarms_payload(alarms))}</script>")
         clock = clock_payload(show, snap.utc_s, schedule)
         clock["fleet"] = self._counts
         text = _json({"clock": clock, "sel": selected, "fv": self._fleet_version, "av": self._alarm_version})
         if text != self._last:
             self._last = text
-            self.h_data.content = f"<script type='application/json' id='ns-data'>{text}</script>"
+            put(self.h_data, "content", f"<script type='application/json' id='ns-data'>{text}</script>")
 
     def _draw_fleet(self, show, snap: Snapshot) -> None:
         columns = fleet_columns(show, snap)
@@ -218,7 +219,7 @@ class BoardPanel:
             self._last_fleet = key
             self._fleet_version += 1
             fleet = _json(fleet_payload(show, snap, columns))
-            self.h_fleet.content = f"<script type='application/json' id='ns-fleet-data'>{fleet}</script>"
+            put(self.h_fleet, "content", f"<script type='application/json' id='ns-fleet-data'>{fleet}</script>")
             self._counts = fleet_counts(show, snap)             # the drones heard and their colours moved
 
 

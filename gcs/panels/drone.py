@@ -12,6 +12,7 @@ import html
 
 import numpy as np
 
+from .._viser import put
 from ..fleet import COLOURS, FleetRegistry, decode_flags
 from ..monitor import Snapshot
 
@@ -73,7 +74,7 @@ class DronePanel:
             self._details_key, self._details_at = key, snap.utc_s
             content = self._details(reg, snap, n)
             if content != self.h_details.content:
-                self.h_details.content = content
+                put(self.h_details, "content", content)
         if snap.closest is not None:
             self._sep_hist.append((snap.utc_s, snap.closest[0]))
             del self._sep_hist[:-300]
@@ -88,10 +89,11 @@ class DronePanel:
             ref = np.hstack([traj.evaluate(st), traj.evaluate(st, derivative=1)])
             t = h[:, 0] - h[-1, 0]
             for k, plot in enumerate(self.h_plots):
-                plot.data = (t, ref[:, k], h[:, 1 + k])
+                put(plot, "data", (t, np.ascontiguousarray(ref[:, k]), np.ascontiguousarray(h[:, 1 + k])))
         if len(self._sep_hist) >= 2:
             a = np.array(self._sep_hist)
-            self.h_sep.data = (a[:, 0] - a[-1, 0], a[:, 1], np.full(len(a), self.show.min_separation_m))
+            put(self.h_sep, "data", (a[:, 0] - a[-1, 0], np.ascontiguousarray(a[:, 1]),
+                                     np.full(len(a), self.show.min_separation_m)))
 
     def _details(self, reg: FleetRegistry, snap: Snapshot, n: int | None) -> str:
         if n is None:

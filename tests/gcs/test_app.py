@@ -104,3 +104,26 @@ def test_abort_route_runs_from_the_drone_to_the_ground(singapore16, kind):
     # Once the landing has started there is no route: the show's own landing is the way down.
     assert abort_route(show, 7, show.segments.landing_start_s + 1.0, kind) is None
     assert abort_route(show, 17, 60.0, kind) is None
+
+
+def test_the_statuses_the_link_hands_over_are_taken_at_the_next_update_and_before_an_answer(singapore16):
+    from tests.gcs.test_fleet import _wire
+
+    gs = GroundStation(singapore16, MasterKey(1, bytes(32)), ManualClock(), [("127.0.0.1", 0)], gui=False)
+    gs.endpoint.send = lambda n, msgs: 1
+    for n in (1, 2, 3):
+        gs._on_message(n, _wire([status(mode=d.NS_MODE_HOLD)])[0], 0)
+    assert not gs.registry.drones                       # held for the update: one batch
+    gs.redraw()
+    assert sorted(gs.registry.drones) == [1, 2, 3] and gs.monitor.last.mode.tolist() == [d.NS_MODE_HOLD] * 3
+    gs.send_command("land", (1, 2, 3))
+    land = max(gs.registry.commands)
+    # Drone 2 lands and then says it accepted: the status it sent first is taken before its answer.
+    gs._on_message(2, _wire([status(mode=d.NS_MODE_LAND)])[0], 0)
+    gs._on_message(2, d.MAVLink_ns_command_ack_message(land, d.NS_CMD_LAND, d.NS_RESULT_ACCEPTED, b""), 0)
+    assert 2 in gs.registry.commands[land].executed
+    # A drone heard for the first time is known before its plan is relayed or its clock measured.
+    gs._on_message(4, _wire([status()])[0], 0)
+    gs._on_message(4, d.MAVLink_timesync_message(int(1e9), int(1e9)), 0)
+    assert 4 in gs.registry.drones and gs.registry.drones[4].sync
+

@@ -290,3 +290,97 @@ def test_the_ground_station_relays_a_drones_own_plan_and_nothing_else(tmp_path):
     sent.clear()
     gs._on_message(3, plan, 1)                             # drone 3 sending drone 2's plan: dropped
     assert sent == []
+
+
+def _wire(msgs):
+    """The messages as the link hands them over: packed into MAVLink 2 frames and parsed back."""
+    from link.mavlink import MavCodec
+
+    codec = MavCodec(1)
+    return codec.parse(b"".join(codec.pack(m) for m in msgs)).messages
+
+
+_FIELDS = st.fixed_dictionaries({
+    "utc_ms": st.integers(0, 2**64 - 1), "x_mm": st.integers(-2**31, 2**31 - 1), "y_mm": st.integers(-2**31, 2**31 - 1),
+    "z_mm": st.integers(-2**31, 2**31 - 1), "utc_offset_us": st.integers(-2**31, 2**31 - 1),
+    "firmware_commit": st.integers(0, 2**32 - 1), "ll_flags": st.integers(0, 2**16 - 1),
+    "heading_cdeg": st.integers(0, 2**16 - 1), "battery_mv": st.integers(0, 2**16 - 1),
+    "tracking_error_mm": st.integers(0, 2**16 - 1), "mode": st.integers(0, 255), "satellites": st.integers(0, 255),
+    "fix_type": st.integers(0, 255), "firmware_dirty": st.integers(0, 255),
+    "show_hash": st.lists(st.integers(0, 255), min_size=8, max_size=8),
+    "vx_cms": st.integers(-2**15, 2**15 - 1), "vy_cms": st.integers(-2**15, 2**15 - 1),
+    "vz_cms": st.integers(-2**15, 2**15 - 1)})
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.one_of(_FIELDS, st.just(None)), min_size=1, max_size=40))
+def test_status_records_read_every_field_of_every_frame_as_pymavlink_does(fields):
+    from gcs.fleet import status_records
+
+    # None: a status of zeros but its first field, which MAVLink 2 trims to one byte of payload.
+    msgs = [d.MAVLink_ns_fleet_status_message(**f) if f else status(mode=0, flags=0, fw=0, show=bytes(8), utc_ms=7)
+            for f in fields]
+    for m in msgs:
+        if not fields[0]:
+            m.x_mm = m.y_mm = m.z_mm = m.battery_mv = m.tracking_error_mm = m.satellites = m.fix_type = 0
+    got = _wire(msgs)
+    rec = status_records(got)
+    assert rec is not None and len(rec) == len(got)
+    for r, m in zip(rec, got):
+        for name in m.fieldnames:
+            want = getattr(m, name)
+            assert (list(r[name]) if name == "show_hash" else int(r[name])) == want, name
+    assert status_records([status()]) is None                  # built here, never framed: nothing to read
+
+
+def _registry_state(reg):
+    a = reg.arrays()
+    return ({n: (v.mode, v.flags, v.last_heard, v.status.utc_ms, len(v.history), [m.utc_ms for m in v.history],
+                 sorted(v.awaiting), v.ordered) for n, v in reg.drones.items()},
+            sorted((e.drone or 0, e.kind, e.text) for e in reg.events), sorted(reg._lost),
+            {k: a[k].tolist() for k in a}, reg._static_bits().tolist(), reg.mode_changes)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**31), st.integers(0, 3))
+def test_a_batch_of_statuses_leaves_the_registry_as_the_same_statuses_one_at_a_time(seed, repeats):
+    from gcs.fleet import BATCH_AT_LEAST
+
+    rng = np.random.default_rng(seed)
+    n = 160
+    clocks = [ManualClock(), ManualClock()]
+    one, batch = (FleetRegistry(c, HASH, n) for c in clocks)
+    modes = [d.NS_MODE_STANDBY, d.NS_MODE_PATH, d.NS_MODE_LAND, d.NS_MODE_RETURN_HOME, d.NS_MODE_SAFETY_LANDING]
+    flag_bits = [FLYING, FLYING | d.NS_LL_GEOFENCE_SOFT, FLYING | d.NS_LL_GEOFENCE_HARD, FLYING | d.NS_LL_RTK_LOST]
+
+    def statuses(k):
+        # Some drones twice (two statuses between updates), some not of the show, some new.
+        who = rng.choice(np.arange(-2, n + 4), size=k).tolist()
+        msgs = _wire([status(mode=int(rng.choice(modes)), flags=int(rng.choice(flag_bits)),
+                             fw=int(rng.choice([0xABCDEF01, 0xABCDEF01, 0x1234])), dirty=int(rng.random() < 0.1),
+                             show=HASH if rng.random() < 0.9 else bytes(8), v_cms=tuple(rng.integers(-3, 3, 3).tolist()),
+                             utc_ms=int(rng.integers(0, 10**9))) for _ in who])
+        return who, msgs
+
+    for step in range(2 + repeats):
+        who, msgs = statuses(int(rng.integers(BATCH_AT_LEAST, 3 * BATCH_AT_LEAST)))
+        if step == 1:
+            # A command accepted by some: its effect awaited in their next statuses; some drones lost.
+            for reg in (one, batch):
+                cmd = reg.new_command("land", tuple(range(1, 40)))
+                for k in range(1, 40, 2):
+                    reg.on_ack(k, d.MAVLink_ns_command_ack_message(cmd.seq, d.NS_CMD_LAND, d.NS_RESULT_ACCEPTED, b""))
+            for c in clocks:
+                c.advance(HealthConfig().lost_after_s + 0.5)
+            for reg in (one, batch):
+                reg.tick(0)
+        for k, m in zip(who, msgs):
+            one.on_status(k, m)
+        batch.on_statuses(who, msgs)
+        assert _registry_state(batch) == _registry_state(one)
+        for c in clocks:
+            c.advance(0.1)
+    for reg in (one, batch):
+        reg.tick(0)
+    assert _registry_state(batch) == _registry_state(one)
+    assert [c.executed for c in batch.commands.values()] == [c.executed for c in one.commands.values()]

@@ -158,3 +158,32 @@ def test_ray_pick_takes_a_point_on_the_ray_and_nothing_far_from_it(points, which
     w = np.cross(u, e) / np.linalg.norm(np.cross(u, e))             # square to the ray
     far = p + 1e4 * w
     assert ray_pick(far, origin, p[k] - origin) is None
+
+
+def test_put_stores_and_queues_what_the_assignment_would_without_casting_again():
+    import viser
+
+    from gcs._viser import put, put_position
+    from tests.browser.conftest import free_port
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        queued = []
+        cloud = server.scene.add_point_cloud("c", np.zeros((4, 3), np.float32), (1, 2, 3), point_size=1.0)
+        html = server.gui.add_html("")
+        frame = server.scene.add_frame("f", show_axes=False)
+        for h in (cloud, html, frame):
+            object.__setattr__(h, "_queue_update", lambda name, value, h=h: queued.append((h, name, value)))
+        p = np.arange(12, dtype=np.float32).reshape(4, 3)
+        put(cloud, "points", p)
+        assert cloud.points.dtype == np.float16 and np.array_equal(cloud.points, p)     # the cloud's own precision
+        assert [(h, name) for h, name, _ in queued] == [(cloud, "points")] and np.array_equal(queued[0][2], p)
+        cloud.points = p                                      # the ordinary assignment sees it stored: no message
+        put(html, "content", "<p>x</p>")
+        assert html.content == "<p>x</p>" and queued[-1][1:] == ("content", "<p>x</p>") and len(queued) == 2
+        put(frame, "visible", False)                          # a Python property: the ordinary assignment
+        assert frame.visible is False and len(queued) == 2
+        put_position(frame, (1.0, 2.0, 3.0))
+        assert np.allclose(frame.position, (1.0, 2.0, 3.0))
+    finally:
+        server.stop()
