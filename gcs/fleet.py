@@ -307,6 +307,11 @@ class DroneView:
 
     def samples(self) -> np.ndarray:
         """(T, 7) float64: drone UTC s, x, y, z m, vx, vy, vz m/s (its estimates) of the kept statuses."""
+        rec = status_records(list(self.history)) if len(self.history) >= 2 else None
+        if rec is not None:                            # as the link parsed them: read from their frames at once
+            return np.column_stack([rec["utc_ms"] / 1000.0, rec["x_mm"] / 1000.0, rec["y_mm"] / 1000.0,
+                                    rec["z_mm"] / 1000.0, rec["vx_cms"] / 100.0, rec["vy_cms"] / 100.0,
+                                    rec["vz_cms"] / 100.0])
         return np.array([(m.utc_ms / 1000.0, m.x_mm / 1000.0, m.y_mm / 1000.0, m.z_mm / 1000.0,
                           m.vx_cms / 100.0, m.vy_cms / 100.0, m.vz_cms / 100.0) for m in self.history]).reshape(-1, 7)
 

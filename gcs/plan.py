@@ -52,8 +52,11 @@ class FleetPlan:
             self._first[i], self._last[i] = tr.breaks[0], tr.breaks[-1]
         self._rows = np.arange(n)
         self._pieces = np.array([len(tr.breaks) - 1 for tr in show.trajectories])
-        self._piece = np.zeros(n, dtype=int)
-        """Per drone, the piece the last evaluation found (a cache: the next one usually falls in it)."""
+        self._lo = np.full(n, np.inf)
+        self._hi = np.full(n, -np.inf)
+        self._cur = np.zeros((n, order, 3))
+        """Per drone, the piece the last evaluation found: its start and end break, its coefficients (a cache:
+        the next evaluation usually falls in it; none found yet: an empty interval)."""
         # Lights sampled at LIGHT_RATE_HZ for the 3-D view (a linear fade looks the same at 10 Hz).
         t = np.arange(0.0, show.duration_s + 1.0 / LIGHT_RATE_HZ, 1.0 / LIGHT_RATE_HZ)
         self._lights = np.stack([lt.evaluate(t) for lt in show.lights], axis=0).clip(0, 255).astype(np.uint8)
@@ -70,23 +73,24 @@ class FleetPlan:
         Returns:
             (M, 3) float64, m, show frame.
         """
-        rows = self._rows if drones is None else np.asarray(drones, dtype=int) - 1
+        every = drones is None or (len(drones) == len(self._rows) and drones[0] == 1 and drones[-1] == len(self._rows)
+                                   and (np.diff(drones) == 1).all())
+        rows = self._rows if every else np.asarray(drones, dtype=int) - 1
         t = np.clip(np.asarray(t_show, dtype=float), self._first[rows], self._last[rows])
         # The piece holding t: the last break at or before it (the final break closes the last piece).
-        # Show time moves on slowly between updates: the piece found last time usually still holds it.
-        b = self._breaks
-        k = self._piece[rows]
-        moved = ~((b[rows, k] <= t) & (t < b[rows, k + 1]))
+        # Show time moves on slowly between updates: the piece found last time usually still holds it,
+        # and its start, end and coefficients are kept per drone (no gather for the whole fleet).
+        lo, hi = (self._lo, self._hi) if every else (self._lo[rows], self._hi[rows])
+        moved = ~((lo <= t) & (t < hi))
         if moved.any():
-            k[moved] = (b[rows[moved]] <= t[moved, None]).sum(axis=1) - 1
-            k = np.clip(k, 0, self._pieces[rows] - 1)
-            self._piece[rows] = k
-        dt = t - b[rows, k]
-        c = self._coeffs[rows, k]                                         # (M, order, 3), highest power first
-        out = c[:, 0].copy()
-        for j in range(1, c.shape[1]):
-            out = out * dt[:, None] + c[:, j]
-        return out
+            b = self._breaks
+            r = rows[moved]
+            k = np.clip((b[r] <= t[moved, None]).sum(axis=1) - 1, 0, self._pieces[r] - 1)
+            self._lo[r], self._hi[r], self._cur[r] = b[r, k], b[r, k + 1], self._coeffs[r, k]
+            lo, hi = (self._lo, self._hi) if every else (self._lo[rows], self._hi[rows])
+        c = self._cur if every else self._cur[rows]                       # (M, order, 3), highest power first
+        # sum_j c_j dt^(order-1-j): the powers at once (a Vandermonde row per drone), one contraction.
+        return np.einsum("mo,mok->mk", np.vander(t - lo, c.shape[1]), c)
 
     def lights(self, t_show: np.ndarray, drones: np.ndarray, dark: tuple[int, int, int] | None = None) -> np.ndarray:
         """Show colours of some drones, each at its own show time (off before and after the show).
