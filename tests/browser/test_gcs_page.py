@@ -1,4 +1,5 @@
-"""The ground station in headless Chromium: tiles, alarms, tiered commands, selection, a dead station;
+"""The ground station in headless Chromium: tiles, alarms, tiered commands, selection (from a tile and by a
+click on a drone in the 3-D view), a dead station;
 no dashboard for a hostile page or a visit without the token.
 
 Live tests fly `onboard.live.LiveDrone`s over the real encrypted link; the board tests feed a
@@ -171,6 +172,80 @@ def test_fleet_wide_commands_name_the_drones_and_cancel_sends_nothing(browser, t
         page.get_by_role("button", name="arm", exact=True).click()         # routine: one confirmation
         page.get_by_role("dialog").get_by_role("button", name="send", exact=True).click()
         wait(lambda: any(c.command == "arm" for c in gs.registry.commands.values()), "the command")
+        page.close()
+
+
+def _screen(camera, canvas: dict, p: np.ndarray) -> np.ndarray:
+    """Page coordinates (px) of world points as this client's camera draws them (viser's camera pose is
+    OpenCV's: P_world = R p_camera + t, x right, y down, z forward; `fov` vertical)."""
+    from viser import transforms as tf
+
+    r = tf.SO3(np.asarray(camera.wxyz)).as_matrix()
+    c = (np.asarray(p, float) - np.asarray(camera.position)) @ r           # rows: R^T (P - t)
+    f = (canvas["height"] / 2) / np.tan(camera.fov / 2)
+    return np.column_stack([canvas["x"] + canvas["width"] / 2 + f * c[:, 0] / c[:, 2],
+                            canvas["y"] + canvas["height"] / 2 + f * c[:, 1] / c[:, 2]])
+
+
+def test_a_click_on_a_drone_in_the_3d_view_selects_it(browser, tmp_path, show16):
+    port = free_port()
+    now = time.time()
+    clock = ScaledClock(1.0, now, now)
+    state: dict = {}
+
+    async def ground(stop):
+        gs = GroundStation(show16, MasterKey(1, bytes(32)), clock, [("127.0.0.1", 0)], http_port=port)
+        await gs.start()
+        t1 = clock.utc() - 60.0                          # a minute into the show: the fleet in the air
+        gs.registry.schedule = (t1, t1 + show16.segments.takeoff_end_s + 2.0)
+        fleet = ScriptedFleet(gs)
+        state["gs"] = gs
+        while not stop.is_set():
+            fleet.step()
+            gs.redraw()
+            await asyncio.sleep(0.1)
+        gs.close()
+
+    with serving(ground):
+        wait(lambda: "gs" in state, "the ground station")
+        gs = state["gs"]
+        page = browser.new_page(viewport={"width": 1280, "height": 800})
+        page.goto(gs.url)
+        wait(lambda: any(c.camera._state.update_timestamp for c in gs.server.get_clients().values()),
+             "the page's camera", timeout=60.0)
+        canvas = page.evaluate("""() => { const c = Array.from(document.querySelectorAll('canvas'))
+            .sort((a, b) => b.clientWidth * b.clientHeight - a.clientWidth * a.clientHeight)[0];
+            const r = c.getBoundingClientRect(); return {x: r.x, y: r.y, width: r.width, height: r.height}; }""")
+        camera = next(iter(gs.server.get_clients().values())).camera
+        assert camera.aspect == pytest.approx(canvas["width"] / canvas["height"], rel=0.02)
+        picked = []
+        for tries in range(3):
+            drawn = np.asarray(gs.scene._drawn, float)
+            order = gs.scene._order.tolist()
+            xy = _screen(camera, canvas, drawn)
+            # The drone drawn farthest, on screen, from every other one and well inside the view.
+            inside = ((xy[:, 0] > canvas["x"] + 60) & (xy[:, 0] < canvas["x"] + canvas["width"] - 60)
+                      & (xy[:, 1] > canvas["y"] + 160) & (xy[:, 1] < canvas["y"] + canvas["height"] - 60))
+            gap = np.linalg.norm(xy[:, None] - xy[None], axis=2) + np.eye(len(xy)) * 1e9
+            k = int(np.argmax(np.where(inside, gap.min(axis=1), -1.0)))
+            n = order[k]
+            if n == gs.selected():
+                continue
+            page.mouse.click(float(xy[k, 0]), float(xy[k, 1]))
+            wait(lambda: gs.selected() == n, f"drone {n} selected by its click in the 3-D view", timeout=20.0)
+            page.get_by_text(f"drone {n}", exact=True).first.wait_for(timeout=10000)   # its details and label
+            picked.append(n)
+            break
+        assert picked
+        # A click far from every drone selects nothing else.
+        xy = _screen(camera, canvas, np.asarray(gs.scene._drawn, float))
+        spots = [(canvas["x"] + fx * canvas["width"], canvas["y"] + fy * canvas["height"])
+                 for fx, fy in ((0.1, 0.9), (0.9, 0.9), (0.5, 0.9), (0.1, 0.5), (0.9, 0.5))]
+        spot = max(spots, key=lambda q: np.linalg.norm(xy - q, axis=1).min())
+        assert np.linalg.norm(xy - spot, axis=1).min() > 80
+        page.mouse.click(*spot)
+        page.wait_for_timeout(1500)
+        assert gs.selected() == picked[0]
         page.close()
 
 
