@@ -43,6 +43,7 @@ from .fleet import COLOURS, COMMAND_NAMES, RED, Event, FleetRegistry, HealthConf
 from .monitor import FleetMonitor, Snapshot
 
 _TOAST_COLOUR = {RED: "red"}
+_STATUS_ID = d.MAVLINK_MSG_ID_NS_FLEET_STATUS
 RED_TOAST_S = 30.0
 YELLOW_TOAST_S = 12.0
 """How long toasts stay (the alarm list keeps every alarm; a toast only draws the eye to it)."""
@@ -100,6 +101,8 @@ class GroundStation:
         self._statuses: list = []
         """The statuses the link handed over since the last update (drone numbers, messages), oldest first."""
         self._new_queued = False
+        self._heard = self.registry.drones
+        self._hoard = 4 * show.n_drones
         """Whether one of them is from a drone the registry has not heard yet (then whatever asks which
         drones are heard takes them first: the registry knows every drone heard; the last statuses of
         the others wait at most one update)."""
@@ -124,16 +127,18 @@ class GroundStation:
     # ------------------------------------------------------------------ link side (asyncio thread)
 
     def _on_message(self, sender: int, msg, link: int) -> None:
-        kind = msg.get_type()
-        if kind == "NS_FLEET_STATUS":
-            # Kept for the next update, which takes them all at once (`take_statuses`).
+        if msg.id == _STATUS_ID:
+            # Kept for the next update, which takes them all at once (`take_statuses`): this runs for
+            # every drone at 10 Hz.
             self._status_from.append(sender)
             self._statuses.append(msg)
-            if sender not in self.registry.drones:
+            if sender not in self._heard:
                 self._new_queued = True
-            if len(self._statuses) > 4 * self.show.n_drones:         # no update for a while: do not hoard
+            if len(self._statuses) > self._hoard:                     # no update for a while: do not hoard
                 self.take_statuses()
-        elif kind == "NS_COMMAND_ACK":
+            return
+        kind = msg.get_type()
+        if kind == "NS_COMMAND_ACK":
             self.take_statuses()                                  # what the drone said before it answered
             self.registry.on_ack(sender, msg)
         elif kind == "TIMESYNC" and msg.tc1 != 0:                 # a drone's reply to our request

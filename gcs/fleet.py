@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from operator import attrgetter, itemgetter
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
+from numpy.lib.stride_tricks import as_strided
 
 from link import _dialect as d
 from link.clock import Clock
@@ -359,6 +359,7 @@ STATUS_WIRE = _wire_dtype(d.MAVLink_ns_fleet_status_message)
 """NS_FLEET_STATUS's payload: one record of this structured dtype per message."""
 _MAV2_HEADER = 10
 _MAV2_STX = 0xFD
+_HEAD_BYTES = np.arange(3)
 _KEEP = (np.arange(STATUS_WIRE.itemsize)[None, :] < np.arange(STATUS_WIRE.itemsize + 1)[:, None]).astype(np.uint8)
 """Row p: 1 for the first p bytes of a record, 0 after."""
 
@@ -386,14 +387,15 @@ def status_records(msgs) -> np.ndarray | None:
     size = STATUS_WIRE.itemsize
     data = np.frombuffer(b"".join(frames) + bytes(size), dtype=np.uint8)
     starts = np.cumsum(lens) - lens
-    plen = data[starts + 1].astype(np.int64)
-    signed = (data[starts + 2] & 1).astype(np.int64)
-    if ((data[starts] != _MAV2_STX).any() or (lens != _MAV2_HEADER + plen + 2 + 13 * signed).any()
-            or (plen > size).any()):
+    head = data[starts[:, None] + _HEAD_BYTES]                 # (M, 3): STX, payload length, incompat flags
+    plen = head[:, 1].astype(np.int64)
+    # A MAVLink 2 frame each, whole (13 signature bytes when signed), its payload no longer than a record.
+    if ((head[:, 0] != _MAV2_STX) | (lens != _MAV2_HEADER + plen + 2 + 13 * (head[:, 2] & 1))
+            | (plen > size)).any():
         return None
     # Each payload's bytes, as many as a record takes from where it starts, then what lies past its own
     # length (the next frame's header) zeroed: the trailing zeros MAVLink 2 strips.
-    payload = sliding_window_view(data, size)[starts + _MAV2_HEADER]
+    payload = as_strided(data, (len(data) - size + 1, size), (1, 1), writeable=False)[starts + _MAV2_HEADER]
     payload *= _KEEP[plen]
     return payload.view(STATUS_WIRE).reshape(m)
 
@@ -590,10 +592,12 @@ class FleetRegistry:
         for view, msg, f in zip(views, msgs, flags.tolist()):
             view.last_heard, view.status, view.flags = now, msg, f
             view.history.append(msg)
+        # The common batch: every drone once, in order (a slice, not a gather, per column).
+        at = slice(0, len(rows)) if rows[0] == 0 and rows[-1] == len(rows) - 1 and (np.diff(rows) > 0).all() else rows
         cols = self._table
         for j, name in enumerate(_FIELD_NAMES[:_FW_COLUMN]):
-            cols[rows, j] = rec[name]
-        self._heard_at[rows] = now
+            cols[at, j] = rec[name]
+        self._heard_at[at] = now
         if self._awaiting:
             for i in np.nonzero(self._awaits[rows])[0].tolist():
                 self._check_effects(views[i], msgs[i], now)

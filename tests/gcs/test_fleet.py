@@ -353,9 +353,10 @@ def test_a_batch_of_statuses_leaves_the_registry_as_the_same_statuses_one_at_a_t
     modes = [d.NS_MODE_STANDBY, d.NS_MODE_PATH, d.NS_MODE_LAND, d.NS_MODE_RETURN_HOME, d.NS_MODE_SAFETY_LANDING]
     flag_bits = [FLYING, FLYING | d.NS_LL_GEOFENCE_SOFT, FLYING | d.NS_LL_GEOFENCE_HARD, FLYING | d.NS_LL_RTK_LOST]
 
-    def statuses(k):
-        # Some drones twice (two statuses between updates), some not of the show, some new.
-        who = rng.choice(np.arange(-2, n + 4), size=k).tolist()
+    def statuses(k, every=False):
+        # Some drones twice (two statuses between updates), some not of the show, some new; or the whole
+        # fleet once, in order (the usual batch).
+        who = list(range(1, n + 1)) if every else rng.choice(np.arange(-2, n + 4), size=k).tolist()
         msgs = _wire([status(mode=int(rng.choice(modes)), flags=int(rng.choice(flag_bits)),
                              fw=int(rng.choice([0xABCDEF01, 0xABCDEF01, 0x1234])), dirty=int(rng.random() < 0.1),
                              show=HASH if rng.random() < 0.9 else bytes(8), v_cms=tuple(rng.integers(-3, 3, 3).tolist()),
@@ -363,7 +364,7 @@ def test_a_batch_of_statuses_leaves_the_registry_as_the_same_statuses_one_at_a_t
         return who, msgs
 
     for step in range(2 + repeats):
-        who, msgs = statuses(int(rng.integers(BATCH_AT_LEAST, 3 * BATCH_AT_LEAST)))
+        who, msgs = statuses(int(rng.integers(BATCH_AT_LEAST, 3 * BATCH_AT_LEAST)), every=step in (1, 2))
         if step == 1:
             # A command accepted by some: its effect awaited in their next statuses; some drones lost.
             for reg in (one, batch):
