@@ -10,7 +10,7 @@
    wall time, mostly waiting on a loaded machine): the mean of 50 updates, so
    that what is refreshed at 1-2 Hz counts where it falls. Side by side with
    the dashboard as it was at git revisions --previous (default: before the
-   update was vectorised and throttled) and --baseline (default: before
+   statuses were batched) and --baseline (default: before
    issue 16), each loaded from git into this process; and the fleet scene as
    one batched node against the naive one node per drone. No browser is
    connected: this is the server's share. --show N=FILE flies a compiled
@@ -96,8 +96,9 @@ def _hash(show) -> list[int]:
 
 BASELINE = "a156263"
 """The main revision before issue 16 (the dashboard the issue measured)."""
-PREVIOUS = "6c0feb4"
-"""The main revision before the update was vectorised, batched and throttled (2.4 ms at 32 drones)."""
+PREVIOUS = "db84010"
+"""The main revision before the statuses were taken in one batch per update and viser's per-write cast
+was skipped (the last round's dashboard: 2.0 ms at 32 drones, 8.8 ms at 1000)."""
 
 
 def load_baseline(rev: str):
