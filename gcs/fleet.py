@@ -456,6 +456,8 @@ class FleetRegistry:
         self._ordered: set[int] = set()
         """Drones with an operator's order (`DroneView.ordered` not empty)."""
         self._nums: np.ndarray = np.zeros(0, dtype=int)
+        self._first_rows = True
+        """`_nums` is 1..M."""
         self.mode_changes = 0
         """Counts the mode changes heard (what a command's line shows may have moved)."""
 
@@ -496,6 +498,7 @@ class FleetRegistry:
             self._fw_changed(drone, msg)
             self._first_at[drone - 1] = now
             self._nums = np.array(sorted(self.drones), dtype=int)
+            self._first_rows = bool(self._nums[-1] == len(self._nums))
             self._event(drone, "link", f"drone {drone} heard")
         else:
             prev = view.status
@@ -792,11 +795,13 @@ class FleetRegistry:
         """
         self._write_pending()
         nums = self._nums
-        flat = self._table[nums - 1]
+        # Drones 1..M heard (the usual case): the table's first rows, a slice rather than a gather.
+        at = slice(0, len(nums)) if self._first_rows else nums - 1
+        flat = self._table[at].copy()
         now = self.clock.now()
         return {"drone": nums, "mode": flat[:, 0], "flags": flat[:, 1], "p": flat[:, 2:5] / 1000.0,
                 "battery_v": flat[:, 5] / 1000.0, "utc_s": flat[:, 6] / 1000.0, "error_m": flat[:, 7] / 1000.0,
-                "age_s": now - self._heard_at[nums - 1], "fw": flat[:, 8], "dirty": flat[:, 9] > 0}
+                "age_s": now - self._heard_at[at], "fw": flat[:, 8], "dirty": flat[:, 9] > 0}
 
     def _write_pending(self) -> None:
         """Write the statuses `on_status` took since the last call into the table."""

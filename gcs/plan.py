@@ -76,7 +76,8 @@ class FleetPlan:
         every = drones is None or (len(drones) == len(self._rows) and drones[0] == 1 and drones[-1] == len(self._rows)
                                    and (np.diff(drones) == 1).all())
         rows = self._rows if every else np.asarray(drones, dtype=int) - 1
-        t = np.clip(np.asarray(t_show, dtype=float), self._first[rows], self._last[rows])
+        first, last = (self._first, self._last) if every else (self._first[rows], self._last[rows])
+        t = np.minimum(np.maximum(np.asarray(t_show, dtype=float), first), last)
         # The piece holding t: the last break at or before it (the final break closes the last piece).
         # Show time moves on slowly between updates: the piece found last time usually still holds it,
         # and its start, end and coefficients are kept per drone (no gather for the whole fleet).
@@ -89,8 +90,13 @@ class FleetPlan:
             self._lo[r], self._hi[r], self._cur[r] = b[r, k], b[r, k + 1], self._coeffs[r, k]
             lo, hi = (self._lo, self._hi) if every else (self._lo[rows], self._hi[rows])
         c = self._cur if every else self._cur[rows]                       # (M, order, 3), highest power first
-        # sum_j c_j dt^(order-1-j): the powers at once (a Vandermonde row per drone), one contraction.
-        return np.einsum("mo,mok->mk", np.vander(t - lo, c.shape[1]), c)
+        # sum_j c_j dt^(order-1-j): the powers at once (a Vandermonde row per drone), one product.
+        order = c.shape[1]
+        v = np.empty((len(t), order))
+        v[:, order - 1] = 1.0
+        np.multiply.accumulate(np.broadcast_to((t - lo)[:, None], (len(t), order - 1)), axis=1,
+                               out=v[:, order - 2::-1])
+        return np.matmul(v[:, None, :], c)[:, 0]
 
     def lights(self, t_show: np.ndarray, drones: np.ndarray, dark: tuple[int, int, int] | None = None) -> np.ndarray:
         """Show colours of some drones, each at its own show time (off before and after the show).
