@@ -234,6 +234,7 @@ def update_cost(n: int, show, others) -> None:
             return gs
 
         gs = await started(GroundStation)
+        _timed(gs, n, rng, repeats=10)                  # warm (each variant alike): first calls, caches
         ours, ours_redraw, ours_cpu, ours_med = _timed(gs, n, rng)
         alarm, _, alarm_cpu, _ = _timed(gs, n, rng, flags=d.NS_LL_RTK_LOST)     # every drone warns: N alarms
         _timed(gs, n, rng, repeats=3)                                          # and the alarms clear
@@ -258,6 +259,7 @@ def update_cost(n: int, show, others) -> None:
         old = ""
         for label, mod in others:
             og = await started(mod.GroundStation, mod if _before_16(mod) else None)
+            _timed(og, n, rng, repeats=10)
             then, then_redraw, then_cpu, then_med = _timed(og, n, rng)
             og.close()
             old += (f"; {label}: {then_cpu:.1f} ms CPU (median {then_med:.1f}; wall {then:.1f} ms, "

@@ -419,8 +419,10 @@ class GroundStation:
         if text != self.h_links.content:
             self.h_links.content = text
         ev = self.registry.events[-15:]
-        self.h_events.content = "**Events**\n\n" + "\n".join(
+        text = "**Events**\n\n" + "\n".join(
             f"- {time.strftime('%H:%M:%S', time.gmtime(e.utc_s))} {html.escape(e.text)}" for e in reversed(ev))
+        if text != self.h_events.content:                 # a markdown write re-renders it: only when it moved
+            self.h_events.content = text
 
     def _log_alarms(self, snap: Snapshot) -> None:
         for a in snap.raised:
