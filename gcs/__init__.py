@@ -6,7 +6,8 @@ them (`orders`: tiers, repeats to the drones that did not answer, accepted / rej
 the health monitor (`monitor`: each drone against its plan, separation from the telemetry, radios,
 silence) and the alarm list (`alarms`), the fleet's plan evaluated at once (`plan`), the viser
 dashboard over the encrypted link (`app`, its panels in `panels`: the board drawn in the page by
-`dashboard.js`, the selected drone, the commands; the 3-D view in `scene`), who may use the
+`dashboard.js`, the selected drone, the commands; the 3-D view in `scene`; property writes to viser
+without its per-write cast in `_viser`), who may use the
 dashboard (`access`: the per-run token and the Origin check every HTTP request and WebSocket
 handshake must pass, and `may_command`, asked on every command), the headless `nightshow command`
 (`command`: one command to some drones from a terminal, repeated until each answers), the no-fleet
