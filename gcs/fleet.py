@@ -377,7 +377,8 @@ def status_records(msgs) -> np.ndarray | None:
 
     Returns:
         (M,) records of `STATUS_WIRE`, or None when some message carries no whole MAVLink 2 frame (one
-        built in this process and never packed, or changed after).
+        built in this process and never packed). A message changed after it was framed is read as it was
+        framed: the link hands over the messages it parsed and nothing changes them.
     """
     m = len(msgs)
     frames = list(map(_FRAME_OF, msgs))
