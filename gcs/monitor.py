@@ -265,7 +265,7 @@ class FleetMonitor:
                 found[("drone", n, r.kind)] = Condition(r.severity, n, cause, r.text)
         raised = self.alarms.update(found)
         span = cfg.battery_full_v - cfg.battery_empty_v
-        battery = np.clip((a["battery_v"] - cfg.battery_empty_v) / span, 0.0, 1.0)
+        battery = np.minimum(np.maximum((a["battery_v"] - cfg.battery_empty_v) / span, 0.0), 1.0)
         self.last = Snapshot(utc, drone, p, mode, colour, health, battery, a["battery_v"], a["error_m"], deviation,
                              a["age_s"], st, radios, closest, raised, states, index)
         return self.last

@@ -111,9 +111,9 @@ class FleetPlan:
             (M, 3) uint8 (a new array).
         """
         table = self._lights if dark is None else self._dark_table(dark)
-        k = np.round(np.asarray(t_show, dtype=float) * LIGHT_RATE_HZ).astype(int)
+        k = np.rint(np.asarray(t_show, dtype=float) * LIGHT_RATE_HZ).astype(int)     # ufuncs: no wrapper cost
         inside = (k >= 0) & (k < table.shape[1])
-        out = table[np.asarray(drones, dtype=int) - 1, np.clip(k, 0, table.shape[1] - 1)]
+        out = table[np.asarray(drones, dtype=int) - 1, np.minimum(np.maximum(k, 0), table.shape[1] - 1)]
         if not inside.all():
             out[~inside] = 0 if dark is None else dark
         return out

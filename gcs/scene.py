@@ -265,7 +265,7 @@ class FleetScene:
         if n == 0:
             return
         self._order = snap.drone
-        cm = np.round(snap.p * 100.0).astype(np.int32)
+        cm = np.rint(snap.p * 100.0).astype(np.int32)
         pos_key = (n, cm.tobytes())
         grey = snap.colour == GREY
         if grey.any():
