@@ -1236,17 +1236,28 @@ def _add_descent(ctx: _Context, hover: np.ndarray, up: np.ndarray, t0: float) ->
 
 
 def _eval_pieces(breaks: np.ndarray, coeffs: np.ndarray, t: np.ndarray, derivative: int = 0) -> np.ndarray:
-    """Every drone's position (or a derivative) at times t from shared pieces: (T, N, 3)."""
+    """Every drone's position (or a derivative) at times t from shared pieces: (T, N, 3).
+
+    The times falling in one piece are evaluated together as one product of their powers of the local time
+    with that piece's coefficients (the d-th derivative of tau^p is p!/(p - d)! tau^(p - d)), so no (C, T, N, 3)
+    gather of coefficients is made.
+    """
+    t = np.asarray(t, dtype=float)
+    order, n_pieces, n, _ = coeffs.shape
     k = np.clip(np.searchsorted(breaks, t, side="right") - 1, 0, len(breaks) - 2)
-    tau = (t - breaks[k])[:, None, None]
-    c = coeffs[:, k]                                   # (C, T, N, 3), highest power first
-    for _ in range(derivative):                        # differentiate the coefficients
-        powers = np.arange(c.shape[0] - 1, 0, -1).reshape((-1,) + (1,) * (c.ndim - 1))
-        c = c[:-1] * powers
-    out = c[0]
-    for m in range(1, c.shape[0]):
-        out = out * tau + c[m]
-    return out
+    power = np.arange(order - 1, -1, -1)[: order - derivative]          # of each coefficient left
+    falling = np.ones(len(power))
+    for q in range(derivative):
+        falling = falling * (power - q)
+    basis = falling * (t - breaks[k])[:, None] ** (power - derivative)  # (T, C - d)
+    flat = coeffs[: order - derivative].reshape(order - derivative, n_pieces, n * 3)
+    out = np.empty((len(t), n * 3))
+    by_piece = np.argsort(k, kind="stable")
+    cuts = np.flatnonzero(np.diff(k[by_piece])) + 1
+    for rows in np.split(by_piece, cuts):
+        if len(rows):
+            out[rows] = np.einsum("tc,cx->tx", basis[rows], flat[:, k[rows[0]]])
+    return out.reshape(len(t), n, 3)
 
 
 def _assemble(phases: list[_Phase]) -> tuple[np.ndarray, np.ndarray]:

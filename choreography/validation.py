@@ -39,9 +39,22 @@ class Dynamics:
     """(N,) peak acceleration of each drone, m/s^2."""
 
 
+def _falling(p: np.ndarray, d: int) -> np.ndarray:
+    """p (p - 1) ... (p - d + 1): the factor d derivatives put on tau^p (0 where d > p)."""
+    out = np.ones(len(p))
+    for q in range(d):
+        out = out * (p - q)
+    return out
+
+
 def measure_dynamics(breaks: np.ndarray, coeffs: np.ndarray, airborne: tuple[float, float],
-                     samples_per_piece: int = 9, block: int = 64) -> Dynamics:
+                     samples_per_piece: int = 9, block: int = 1 << 18) -> Dynamics:
     """Peak speeds, acceleration, jerk, altitude and bounds of a fleet.
+
+    The samples of piece k are at tau = u h_k for fractions u in [0, 1] shared by every piece, so with
+    each coefficient of power p scaled by h_k^(p - d), the d-th derivative at all of them is one matrix
+    product: sum_p p!/(p - d)! u^(p - d) (c_p h_k^(p - d)) (an `einsum`, which stays on one core where a
+    BLAS product may spin up threads that cost more CPU time than they save on a shared machine).
 
     Args:
         breaks: (K+1,) float64 shared breaks, s.
@@ -49,57 +62,72 @@ def measure_dynamics(breaks: np.ndarray, coeffs: np.ndarray, airborne: tuple[flo
         airborne: (t0, t1) window, s, in which the minimum altitude is taken
             (between take-off and landing).
         samples_per_piece: evaluation points per piece, endpoints included.
-        block: drones per vectorised block.
+        block: values per vectorised block (pieces are taken in runs of about block / (samples x N x 3)).
 
     Returns:
-        The peaks.
+        The peaks; where one is reached more than once, at the earliest piece, then sample, then the
+        lowest drone.
     """
     order, n_pieces, n, _ = coeffs.shape
     h = np.diff(breaks)
     u = np.linspace(0.0, 1.0, samples_per_piece)
-    tau = u[:, None] * h[None, :]                      # (m, K)
-    times = breaks[None, :-1] + tau                    # (m, K)
-    powers = tau[..., None] ** np.arange(order)        # (m, K, C): tau^p
-    rev = coeffs[::-1]                                 # rev[p] multiplies tau^p
-    derivs = [rev]
-    for _ in range(3):
-        prev = derivs[-1]
-        d = np.zeros_like(prev)
-        d[:-1] = prev[1:] * np.arange(1, order)[:, None, None, None]
-        derivs.append(d)
-    in_air = (times >= airborne[0] - 1e-9) & (times <= airborne[1] + 1e-9)
-
-    best = {k: (-np.inf, (0, 0.0)) for k in ("xy", "up", "down", "acc", "jerk")}
-    min_alt = (np.inf, (0, 0.0))
+    times = breaks[:-1, None] + h[:, None] * u[None, :]                # (K, m)
+    power = np.arange(order - 1, -1, -1)                               # of each coefficient
+    in_air = ((times >= airborne[0] - 1e-9) & (times <= airborne[1] + 1e-9)).T[..., None]     # (m, K, 1)
+    # Component-major, so that each axis of a block is one contiguous (m, kb, N) array.
+    flat = np.ascontiguousarray(coeffs.transpose(0, 3, 1, 2))          # (C, 3, K, N)
+    keys = ("xy", "up", "down", "acc", "jerk", "alt")
+    best = {k: (-np.inf, (0, 0, 0)) for k in keys}
     lo = np.full(3, np.inf)
     hi = np.full(3, -np.inf)
     per_xy = np.zeros(n)
     per_acc = np.zeros(n)
-    for b0 in range(0, n, block):
-        b1 = min(n, b0 + block)
-        p, v, a, j = (np.einsum("mkc,ckbx->mkbx", powers, d[:, :, b0:b1, :]) for d in derivs)
-        sxy = np.hypot(v[..., 0], v[..., 1])
-        acc = np.linalg.norm(a, axis=-1)
-        jer = np.linalg.norm(j, axis=-1)
-        for key, arr in (("xy", sxy), ("up", v[..., 2]), ("down", -v[..., 2]), ("acc", acc), ("jerk", jer)):
-            idx = np.unravel_index(int(np.argmax(arr)), arr.shape)
-            if arr[idx] > best[key][0]:
-                best[key] = (float(arr[idx]), (b0 + int(idx[2]), float(times[idx[0], idx[1]])))
-        z = np.where(in_air[..., None], p[..., 2], np.inf)
-        idx = np.unravel_index(int(np.argmin(z)), z.shape)
-        if z[idx] < min_alt[0]:
-            min_alt = (float(z[idx]), (b0 + int(idx[2]), float(times[idx[0], idx[1]])))
-        lo = np.minimum(lo, p.reshape(-1, 3).min(axis=0))
-        hi = np.maximum(hi, p.reshape(-1, 3).max(axis=0))
-        per_xy[b0:b1] = sxy.max(axis=(0, 1))
-        per_acc[b0:b1] = acc.max(axis=(0, 1))
+    step = max(1, block // (samples_per_piece * n * 3))
+    for k0 in range(0, n_pieces, step):
+        k1 = min(n_pieces, k0 + step)
+        c = flat[:, :, k0:k1]                                          # (C, 3, kb, N)
+
+        def at(d: int) -> np.ndarray:                                  # (m, 3, kb, N): the d-th derivative
+            p = power[: order - d]
+            basis = _falling(p, d) * u[:, None] ** (p - d)             # (m, C - d)
+            scaled = c[: order - d] * (h[None, k0:k1] ** (p[:, None] - d))[:, None, :, None]
+            return np.einsum("mc,cx->mx", basis, scaled.reshape(order - d, -1)).reshape(-1, 3, k1 - k0, n)
+
+        pos = at(0)
+        lo = np.minimum(lo, pos.min(axis=(0, 2, 3)))
+        hi = np.maximum(hi, pos.max(axis=(0, 2, 3)))
+        low = np.where(in_air[:, k0:k1], -pos[:, 2], -np.inf)         # the lowest altitude as a peak of -z
+        v = at(1)
+        sxy = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1])
+        per_xy = np.maximum(per_xy, sxy.max(axis=(0, 1)))
+        a = at(2)
+        acc = np.sqrt(a[:, 0] * a[:, 0] + a[:, 1] * a[:, 1] + a[:, 2] * a[:, 2])
+        per_acc = np.maximum(per_acc, acc.max(axis=(0, 1)))
+        j = at(3)
+        jer = np.sqrt(j[:, 0] * j[:, 0] + j[:, 1] * j[:, 1] + j[:, 2] * j[:, 2])
+        for key, arr in zip(keys, (sxy, v[:, 2], -v[:, 2], acc, jer, low)):
+            top = arr.max()
+            if top < best[key][0]:
+                continue
+            m_i, k_i, b_i = np.nonzero(arr == top)
+            first = np.lexsort((b_i, m_i, k_i))[0]
+            where = (k0 + int(k_i[first]), int(m_i[first]), int(b_i[first]))
+            if top > best[key][0] or where < best[key][1]:
+                best[key] = (float(top), where)
+
+    def peak(key: str) -> tuple[float, tuple[int, float]]:
+        value, (k, m, b) = best[key]
+        return value, ((b, float(times[k, m])) if np.isfinite(value) else (0, 0.0))
+
+    (xy, w_xy), (up, w_up), (down, w_down) = peak("xy"), peak("up"), peak("down")
+    (acc_top, w_acc), (jerk_top, w_jerk), (alt, w_alt) = peak("acc"), peak("jerk"), peak("alt")
     return Dynamics(
-        speed_xy=max(best["xy"][0], 0.0), where_speed_xy=best["xy"][1],
-        speed_up=max(best["up"][0], 0.0), where_speed_up=best["up"][1],
-        speed_down=max(best["down"][0], 0.0), where_speed_down=best["down"][1],
-        accel=best["acc"][0], where_accel=best["acc"][1],
-        jerk=best["jerk"][0], where_jerk=best["jerk"][1],
-        min_altitude=min_alt[0], where_min_altitude=min_alt[1],
+        speed_xy=max(xy, 0.0), where_speed_xy=w_xy,
+        speed_up=max(up, 0.0), where_speed_up=w_up,
+        speed_down=max(down, 0.0), where_speed_down=w_down,
+        accel=acc_top, where_accel=w_acc,
+        jerk=jerk_top, where_jerk=w_jerk,
+        min_altitude=-alt, where_min_altitude=w_alt,
         bounds_min=tuple(float(x) for x in lo), bounds_max=tuple(float(x) for x in hi),
         per_drone_speed_xy=per_xy, per_drone_accel=per_acc,
     )
