@@ -362,9 +362,8 @@ def check_pieces(breaks: np.ndarray, coeffs: np.ndarray, min_separation: float, 
     ds = np.concatenate(near_d)
     uniq, which = np.unique(pairs_all, axis=0, return_inverse=True)
     which = which.ravel()
-    # Each pair's closest frame seeds its record.
-    order = np.lexsort((ds, which))
-    first = order[np.r_[True, which[order][1:] != which[order][:-1]]]
+    # Each pair's closest frame seeds its record (every pair has one, so they come in pair order).
+    first = _first_per_pair(np.arange(len(ds)), ds, which)
     best_m = ds[first]
     best_t = times[ks[first]]
     sel = np.concatenate(need)
@@ -449,25 +448,24 @@ def bisect_pairs(distance: Callable[[np.ndarray, np.ndarray, np.ndarray], np.nda
     hi = np.asarray(hi, dtype=float)
     while pair.size:
         mid = 0.5 * (lo + hi)
-        d = distance(mid, a[pair], b[pair])
+        width = hi - lo
+        pa, pb = a[pair], b[pair]
+        d = distance(mid, pa, pb)
         # Each pair's closest at this level (smallest distance, then first listed) improves its record.
-        order = np.lexsort((d, pair))
-        first = order[np.r_[True, pair[order][1:] != pair[order][:-1]]]
-        better = d[first] < best[pair[first]]
-        best[pair[first[better]]] = d[first[better]]
-        best_t[pair[first[better]]] = mid[first[better]]
-        bound = d - speed(mid, lo, hi, a[pair], b[pair]) * (hi - lo) / 2.0
-        pb = best[pair]
-        still = (bound < min_sep) & ((pb >= min_sep) | (bound < pb - tol_m))
-        fine = still & (hi - lo <= resolution)
-        if fine.any():
-            k = np.flatnonzero(fine)
-            k = k[np.lexsort((d[k], pair[k]))]
-            k = k[np.r_[True, pair[k][1:] != pair[k][:-1]]]
+        k = _first_per_pair(np.flatnonzero(d < best[pair]), d, pair)
+        best[pair[k]] = d[k]
+        best_t[pair[k]] = mid[k]
+        bound = d - speed(mid, lo, hi, pa, pb) * width / 2.0
+        # Per pair, what an interval's bound must reach to close: min_sep, or once the pair is below it, its
+        # closest minus tol_m (below min_sep too).
+        still = bound < np.where(best >= min_sep, min_sep, best - tol_m)[pair]
+        coarse = width > resolution
+        split = np.flatnonzero(still & coarse)          # one index for the five gathers (a mask costs each)
+        if not coarse.all():
+            k = _first_per_pair(np.flatnonzero(still & ~coarse), d, pair)
             take = d[k] < open_m[pair[k]]
             open_m[pair[k[take]]] = d[k[take]]
             open_t[pair[k[take]]] = mid[k[take]]
-        split = still & ~fine
         pair, lo, hi, mid = pair[split], lo[split], hi[split], mid[split]
         pair = np.concatenate([pair, pair])
         lo, hi = np.concatenate([lo, mid]), np.concatenate([mid, hi])
@@ -475,6 +473,14 @@ def bisect_pairs(distance: Callable[[np.ndarray, np.ndarray, np.ndarray], np.nda
     violated = below | np.isfinite(open_m)
     return PairBisection(np.asarray(a), np.asarray(b), best, best_t, violated,
                          np.where(below, best, open_m), np.where(below, best_t, open_t))
+
+
+def _first_per_pair(k: np.ndarray, d: np.ndarray, pair: np.ndarray) -> np.ndarray:
+    """Of the intervals `k`, each pair's closest (smallest `d`, then first listed), ordered by pair."""
+    if not k.size:
+        return k
+    k = k[np.lexsort((d[k], pair[k]))]
+    return k[np.r_[True, pair[k][1:] != pair[k][:-1]]]
 
 
 def _top(iis, jjs, dds, sss, keep, time_at) -> tuple[Approach, ...]:
