@@ -51,7 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .separation import CLOSEST_TIE_M, SEPARATION_TOLERANCE_M, tie_first
+from .separation import CLOSEST_TIE_M, SEPARATION_TOLERANCE_M, bisect_pairs, tie_first
 from .showfile.model import Show, Trajectory
 
 GEOFENCE_RATE_HZ = 10.0
@@ -351,20 +351,28 @@ def _threshold(min_sep: float, best: float, tol: float) -> float:
 def _refine(ta: Trajectory, tb: Trajectory, lo: np.ndarray, hi: np.ndarray, v_rel: np.ndarray,
             min_sep: float, best: float = math.inf, tol: float = 1e-3,
             resolution: float = 1e-5) -> tuple[float, float]:
-    """Smallest distance of a pair over intervals [lo, hi] (arrays) where it is below `best` - `tol` and
-    `min_sep`: breadth-first branch and bound on the pair's own polynomials, with `v_rel` bounding the
-    pair's relative speed on each interval (`_threshold`). (inf, lo[0]) when no point can be that close."""
-    found = (math.inf, float(lo[0]))
-    while lo.size:
-        mid = 0.5 * (lo + hi)
-        d = np.linalg.norm(ta.evaluate(mid) - tb.evaluate(mid), axis=-1)
-        i = int(np.argmin(d))
-        if d[i] < found[0]:
-            found = (float(d[i]), float(mid[i]))
-        keep = (d - v_rel * (hi - lo) / 2 < _threshold(min_sep, min(best, found[0]), tol)) & (hi - lo > resolution)
-        lo, hi, v_rel, mid = lo[keep], hi[keep], v_rel[keep], mid[keep]
-        lo, hi, v_rel = np.concatenate([lo, mid]), np.concatenate([mid, hi]), np.concatenate([v_rel, v_rel])
-    return found
+    """Smallest distance of a pair over disjoint intervals [lo, hi] (arrays) where it is below `best` - `tol`
+    and `min_sep`: `separation.bisect_pairs` on the pair's own polynomials, with `v_rel` bounding the pair's
+    relative speed on each starting interval and on every part of it (`_threshold`). (inf, lo[0]) when no
+    point can be that close."""
+    lo = np.asarray(lo, dtype=float)
+    hi = np.asarray(hi, dtype=float)
+    v_rel = np.asarray(v_rel, dtype=float)
+    by_start = np.argsort(lo, kind="stable")
+    starts, speeds = lo[by_start], v_rel[by_start]
+
+    def distance(t: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(ta.evaluate(t) - tb.evaluate(t), axis=-1)
+
+    def speed(t: np.ndarray, lo_: np.ndarray, hi_: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        # An interval's middle lies inside the one starting interval it was cut from.
+        return speeds[np.searchsorted(starts, t, side="right") - 1]
+
+    one = np.zeros(1, dtype=int)
+    res = bisect_pairs(distance, speed, one, one, np.zeros(len(lo), dtype=int), lo, hi, min_sep,
+                       closest_m=np.array([math.inf]), closest_t=lo[:1].copy(), resolution=resolution, tol_m=tol,
+                       floor_m=best)
+    return float(res.closest_m[0]), float(res.closest_t[0])
 
 
 def _dynamics(show: Show, samples_per_piece: int = 9) -> DroneDynamics:

@@ -413,7 +413,7 @@ def bisect_pairs(distance: Callable[[np.ndarray, np.ndarray, np.ndarray], np.nda
                  speed: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray],
                  a: np.ndarray, b: np.ndarray, pair: np.ndarray, lo: np.ndarray, hi: np.ndarray, min_sep: float, *,
                  closest_m: np.ndarray | None = None, closest_t: np.ndarray | None = None,
-                 resolution: float = 1e-4, tol_m: float = 1e-3) -> PairBisection:
+                 resolution: float = 1e-4, tol_m: float = 1e-3, floor_m: float = math.inf) -> PairBisection:
     """Branch and bound on pairs over time intervals, breadth first: every open interval of one level at once.
 
     Each interval [lo, hi] of pair p = (a[p], b[p]) is evaluated at its middle, at distance d; over the
@@ -421,7 +421,9 @@ def bisect_pairs(distance: Callable[[np.ndarray, np.ndarray, np.ndarray], np.nda
     speed there. An interval is closed when that bound reaches `min_sep` (proven clear) or, once the pair has
     come closer than `min_sep` (a violation, recorded), when it cannot beat the pair's closest distance by more
     than `tol_m`, so a violation is reported near its minimum. Otherwise it is halved; an interval still open
-    at width `resolution` makes its pair a violation (conservative).
+    at width `resolution` makes its pair a violation (conservative). With `floor_m`, a closest distance
+    known elsewhere (another pair's), an interval also closes once it cannot beat that by more than `tol_m`
+    (the pair's record is kept apart: it is only what this pair reaches).
 
     Args:
         distance: (times (M,), a (M,), b (M,)) -> (M,) distances of those pairs at those times, m.
@@ -434,6 +436,7 @@ def bisect_pairs(distance: Callable[[np.ndarray, np.ndarray, np.ndarray], np.nda
         closest_m, closest_t: (P,) the pairs' closest distances known before (e.g. on samples), m and s.
         resolution: finest interval width, s.
         tol_m: how close to its minimum a violation is reported, m.
+        floor_m: a closest distance found elsewhere, m, counted with each pair's own in the closing rule.
 
     Returns:
         Per pair: the closest distance found and the violation, if any.
@@ -456,9 +459,10 @@ def bisect_pairs(distance: Callable[[np.ndarray, np.ndarray, np.ndarray], np.nda
         best[pair[k]] = d[k]
         best_t[pair[k]] = mid[k]
         bound = d - speed(mid, lo, hi, pa, pb) * width / 2.0
-        # Per pair, what an interval's bound must reach to close: min_sep, or once the pair is below it, its
-        # closest minus tol_m (below min_sep too).
-        still = bound < np.where(best >= min_sep, min_sep, best - tol_m)[pair]
+        # Per pair, what an interval's bound must reach to close: min_sep, or once the pair (or floor_m) is
+        # below it, that closest minus tol_m (below min_sep too).
+        beat = np.minimum(best, floor_m)
+        still = bound < np.where(beat >= min_sep, min_sep, beat - tol_m)[pair]
         coarse = width > resolution
         split = np.flatnonzero(still & coarse)          # one index for the five gathers (a mask costs each)
         if not coarse.all():
