@@ -637,8 +637,9 @@ def _via_transition(ctx: _Context, f: Formation, what: str, start: np.ndarray, s
     designed `style = "staggered"` is flown as written; otherwise a conflict
     is cleared by re-assignment with the conflicting choices penalised, then
     by staggered departures in each order (every drone flies its own timed
-    path, later). Each plan's separation is proven with the bounded check
-    (the speed bound from the pieces' Bernstein coefficients). Layer detours
+    path, later). Each plan's separation is proven with the bounded check on
+    its pieces (`separation.check_pieces`: each pair's relative speed bounded
+    from its velocities and the coefficients' acceleration bounds). Layer detours
     are not tried: a via transition keeps its path through the via points.
 
     Returns the goals, the parked mask and the column of `slots` + `park` each drone took.

@@ -25,8 +25,6 @@ every result with `separation`.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
@@ -274,32 +272,6 @@ def limit_use(v: np.ndarray, a: np.ndarray, j: np.ndarray, limits) -> float:
         np.linalg.norm(a, axis=-1).max() / limits.max_accel,
         np.linalg.norm(j, axis=-1).max() / limits.max_jerk,
     ))
-
-
-def speed_bound(coeffs: np.ndarray, duration: float) -> float:
-    """A proven upper bound on every drone's 3-D speed over one polynomial leg, m/s.
-
-    The velocity of each axis, written in the Bernstein basis of u = t /
-    duration on [0, 1], lies within its coefficients' range (convex hull
-    property); the 3-D speed is at most the norm of the per-axis bounds.
-
-    Args:
-        coeffs: (C, N, 3) position coefficients, highest power first, local time from 0.
-        duration: s.
-
-    Returns:
-        Bound, m/s.
-    """
-    v = _derive(coeffs, 1)[::-1]                       # ascending powers of t: (m+1, N, 3)
-    m = v.shape[0] - 1
-    scale = duration ** np.arange(m + 1)
-    a = v * scale.reshape((-1, 1, 1))                  # ascending powers of u
-    bern = np.zeros_like(a)
-    for k in range(m + 1):
-        for i in range(k + 1):
-            bern[k] += math.comb(k, i) / math.comb(m, i) * a[i]
-    per_axis = np.abs(bern).max(axis=0)                # (N, 3)
-    return float(np.linalg.norm(per_axis, axis=1).max(initial=0.0))
 
 
 def leg_pairs_within(start: np.ndarray, delta: np.ndarray, distance: float, block: int = 256) -> np.ndarray:

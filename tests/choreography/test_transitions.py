@@ -16,7 +16,7 @@ from choreography.errors import SeparationError, ShowSourceError
 from choreography.separation import check_lines
 from choreography.source import VehicleLimits, parse_show
 from choreography.trajectories import TransitionTooShort, plan_progress
-from choreography.transitions import (departure_groups, hermite5, keep_assignment, speed_bound, staggered_pieces,
+from choreography.transitions import (departure_groups, hermite5, keep_assignment, staggered_pieces,
                                       staggered_positions)
 from tests.conftest import ROOT, show_text
 
@@ -350,9 +350,6 @@ def test_hermite5_meets_both_end_states(p0, v0, p1, v1, dur):
         assert pp.derivative()(dur) == pytest.approx(v1[0, ax], abs=1e-7)
         assert pp.derivative(2)(0.0) == pytest.approx(0.0, abs=1e-9)
         assert pp.derivative(2)(dur) == pytest.approx(0.0, abs=1e-6)
-    t = np.linspace(0.0, dur, 2001)
-    v = np.stack([PPoly(c[:, :, ax], [0.0, dur]).derivative()(t) for ax in range(3)], axis=1)
-    assert np.linalg.norm(v, axis=1).max() <= speed_bound(c, dur) + 1e-9
 
 
 @settings(max_examples=30, deadline=None)
