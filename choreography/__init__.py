@@ -32,6 +32,7 @@ _EXPORTS = {
     "assign_slots": "assignment", "assign_with_parking": "assignment", "capt_condition": "assignment",
     "plan_progress": "trajectories", "plan_point_to_point": "trajectories", "TransitionTooShort": "trajectories",
     "check_lines": "separation", "check_static": "separation", "check_sampled": "separation",
+    "check_pieces": "separation", "check_staggered_lines": "separation",
     "measure_dynamics": "validation",
     "compile_show": "compile",
     "Show": "showfile", "read_show": "showfile", "write_show": "showfile",

@@ -254,3 +254,13 @@ def test_sampled_check_catches_a_pass_half_way_between_samples(gap):
     res = check_sampled(at, 0.0, 10.0, max_speed=1.0, min_separation=1.0, dt=2.0)
     assert res.violations and res.violations[0].distance_m == pytest.approx(gap, abs=2e-3)
     assert res.violations[0].t_s == pytest.approx(5.0, abs=2e-3)
+
+
+def test_the_package_exports_every_separation_check():
+    import choreography
+    import choreography.separation as separation
+
+    checks = {name for name in dir(separation) if name.startswith("check_")}
+    assert {"check_lines", "check_static", "check_sampled", "check_pieces", "check_staggered_lines"} <= checks
+    assert checks <= set(choreography.__all__)
+    assert all(getattr(choreography, name) is getattr(separation, name) for name in checks)
