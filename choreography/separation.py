@@ -594,6 +594,11 @@ def staggered_samples_conflict(start: np.ndarray, delta: np.ndarray, progress_at
     da = start[i] - start[j]
     di, dj = delta[i], delta[j]
     limit = min_separation * min_separation
+    # Departures come in a few groups: the progress is evaluated once per distinct delay and time, and
+    # each pair's drones pick theirs (the same values as evaluated per pair).
+    uniq, group = np.unique(delays, return_inverse=True)
+    by_group = len(uniq) < len(pairs)
+    gi, gj = group.ravel()[i], group.ravel()[j]
     stride = 1
     while stride < min(first_stride, len(times)):
         stride *= 2
@@ -605,8 +610,12 @@ def staggered_samples_conflict(start: np.ndarray, delta: np.ndarray, progress_at
     for idx in order:
         for c0 in range(0, len(idx), rows):
             t = times[idx[c0:c0 + rows]]
-            si = progress_at(t[:, None] - t0 - delays[i][None])                 # (T', P)
-            sj = progress_at(t[:, None] - t0 - delays[j][None])
+            if by_group:
+                sg = progress_at(t[:, None] - t0 - uniq[None])                    # (T', G)
+                si, sj = sg[:, gi], sg[:, gj]                                     # (T', P)
+            else:
+                si = progress_at(t[:, None] - t0 - delays[i][None])
+                sj = progress_at(t[:, None] - t0 - delays[j][None])
             rel = da[None] + di[None] * si[..., None] - dj[None] * sj[..., None]
             if np.einsum("tpk,tpk->tp", rel, rel).min() < limit:
                 return True
