@@ -404,9 +404,10 @@ def energy_ratio(vel: np.ndarray, acc: np.ndarray, max_speed_xy: float, max_spee
     Returns:
         (...) dimensionless.
     """
-    return (1.0 + 0.15 * (np.hypot(vel[..., 0], vel[..., 1]) / max_speed_xy) ** 2
-            + 0.25 * np.maximum(vel[..., 2], 0.0) / max_speed_up
-            + 0.1 * np.linalg.norm(acc, axis=-1) / max_accel)
+    vx, vy, vz = vel[..., 0], vel[..., 1], vel[..., 2]
+    return (1.0 + (0.15 / (max_speed_xy * max_speed_xy)) * (vx * vx + vy * vy)
+            + (0.25 / max_speed_up) * np.maximum(vz, 0.0)
+            + (0.1 / max_accel) * np.sqrt(np.einsum("...k,...k->...", acc, acc)))
 
 
 def _endurance(show: Show, times, pos, vel, dt) -> tuple[np.ndarray, np.ndarray]:
