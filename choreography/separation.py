@@ -134,21 +134,35 @@ def check_lines(start: np.ndarray, delta: np.ndarray, min_separation: float,
     best_s: list[np.ndarray] = []
     bad: list[tuple[np.ndarray, ...]] = []
     limit = min_separation - SEPARATION_TOLERANCE_M
+    # Axis-major copies, so that each axis's differences are taken between contiguous rows.
+    start_t = np.ascontiguousarray(np.asarray(start, dtype=float).T)
+    delta_t = np.ascontiguousarray(np.asarray(delta, dtype=float).T)
+    below = np.tril(np.ones((block, block), dtype=bool), -1)
     for r0 in range(0, n - 1, block):
         r1 = min(r0 + block, n - 1)
         # Rows r0..r1-1 against the columns after r0, dense (the gathers of index pairs cost more than the
-        # few lower-triangle entries computed and masked out).
-        da = [start[r0:r1, k, None] - start[None, r0 + 1:, k] for k in range(3)]
-        dd = [delta[r0:r1, k, None] - delta[None, r0 + 1:, k] for k in range(3)]
-        dd2 = dd[0] * dd[0] + dd[1] * dd[1] + dd[2] * dd[2]
-        dot = da[0] * dd[0] + da[1] * dd[1] + da[2] * dd[2]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            sb = np.clip(np.where(dd2 > 0, -dot / dd2, 0.0), 0.0, 1.0)
-        rx, ry, rz = (da[k] + sb * dd[k] for k in range(3))
-        d2 = rx * rx + ry * ry + rz * rz
+        # few lower-triangle entries computed and masked out). In place where a temporary can be reused.
+        da = [start_t[k, r0:r1, None] - start_t[k, None, r0 + 1:] for k in range(3)]
+        dd = [delta_t[k, r0:r1, None] - delta_t[k, None, r0 + 1:] for k in range(3)]
+        dd2 = dd[0] * dd[0]
+        dd2 += dd[1] * dd[1]
+        dd2 += dd[2] * dd[2]
+        dot = da[0] * dd[0]
+        dot += da[1] * dd[1]
+        dot += da[2] * dd[2]
+        sb = np.divide(dot, dd2, out=np.zeros_like(dot), where=dd2 > 0)
+        np.negative(sb, out=sb)
+        np.clip(sb, 0.0, 1.0, out=sb)
+        d2 = None
+        for k in range(3):                                   # |da + s dd|^2, axis by axis
+            r = dd[k]
+            r *= sb
+            r += da[k]
+            r *= r
+            d2 = r if d2 is None else np.add(d2, r, out=d2)
         # Column r0 + 1 + c is a pair of row r0 + a only for c >= a: only the leading square has others.
         lead = d2[:, :r1 - r0]
-        lead[np.tril_indices(r1 - r0, -1)] = np.inf
+        lead[below[:r1 - r0, :r1 - r0]] = np.inf
         d2 = d2.ravel()
         sb = sb.ravel()
         m = np.flatnonzero(d2 < (limit * limit if limit > 0 else -1.0))
