@@ -134,21 +134,35 @@ def check_lines(start: np.ndarray, delta: np.ndarray, min_separation: float,
     best_s: list[np.ndarray] = []
     bad: list[tuple[np.ndarray, ...]] = []
     limit = min_separation - SEPARATION_TOLERANCE_M
+    # Axis-major copies, so that each axis's differences are taken between contiguous rows.
+    start_t = np.ascontiguousarray(np.asarray(start, dtype=float).T)
+    delta_t = np.ascontiguousarray(np.asarray(delta, dtype=float).T)
+    below = np.tril(np.ones((block, block), dtype=bool), -1)
     for r0 in range(0, n - 1, block):
         r1 = min(r0 + block, n - 1)
         # Rows r0..r1-1 against the columns after r0, dense (the gathers of index pairs cost more than the
-        # few lower-triangle entries computed and masked out).
-        da = [start[r0:r1, k, None] - start[None, r0 + 1:, k] for k in range(3)]
-        dd = [delta[r0:r1, k, None] - delta[None, r0 + 1:, k] for k in range(3)]
-        dd2 = dd[0] * dd[0] + dd[1] * dd[1] + dd[2] * dd[2]
-        dot = da[0] * dd[0] + da[1] * dd[1] + da[2] * dd[2]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            sb = np.clip(np.where(dd2 > 0, -dot / dd2, 0.0), 0.0, 1.0)
-        rx, ry, rz = (da[k] + sb * dd[k] for k in range(3))
-        d2 = rx * rx + ry * ry + rz * rz
+        # few lower-triangle entries computed and masked out). In place where a temporary can be reused.
+        da = [start_t[k, r0:r1, None] - start_t[k, None, r0 + 1:] for k in range(3)]
+        dd = [delta_t[k, r0:r1, None] - delta_t[k, None, r0 + 1:] for k in range(3)]
+        dd2 = dd[0] * dd[0]
+        dd2 += dd[1] * dd[1]
+        dd2 += dd[2] * dd[2]
+        dot = da[0] * dd[0]
+        dot += da[1] * dd[1]
+        dot += da[2] * dd[2]
+        sb = np.divide(dot, dd2, out=np.zeros_like(dot), where=dd2 > 0)
+        np.negative(sb, out=sb)
+        np.clip(sb, 0.0, 1.0, out=sb)
+        d2 = None
+        for k in range(3):                                   # |da + s dd|^2, axis by axis
+            r = dd[k]
+            r *= sb
+            r += da[k]
+            r *= r
+            d2 = r if d2 is None else np.add(d2, r, out=d2)
         # Column r0 + 1 + c is a pair of row r0 + a only for c >= a: only the leading square has others.
         lead = d2[:, :r1 - r0]
-        lead[np.tril_indices(r1 - r0, -1)] = np.inf
+        lead[below[:r1 - r0, :r1 - r0]] = np.inf
         d2 = d2.ravel()
         sb = sb.ravel()
         m = np.flatnonzero(d2 < (limit * limit if limit > 0 else -1.0))
@@ -362,9 +376,8 @@ def check_pieces(breaks: np.ndarray, coeffs: np.ndarray, min_separation: float, 
     ds = np.concatenate(near_d)
     uniq, which = np.unique(pairs_all, axis=0, return_inverse=True)
     which = which.ravel()
-    # Each pair's closest frame seeds its record.
-    order = np.lexsort((ds, which))
-    first = order[np.r_[True, which[order][1:] != which[order][:-1]]]
+    # Each pair's closest frame seeds its record (every pair has one, so they come in pair order).
+    first = _first_per_pair(np.arange(len(ds)), ds, which)
     best_m = ds[first]
     best_t = times[ks[first]]
     sel = np.concatenate(need)
@@ -414,7 +427,7 @@ def bisect_pairs(distance: Callable[[np.ndarray, np.ndarray, np.ndarray], np.nda
                  speed: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray],
                  a: np.ndarray, b: np.ndarray, pair: np.ndarray, lo: np.ndarray, hi: np.ndarray, min_sep: float, *,
                  closest_m: np.ndarray | None = None, closest_t: np.ndarray | None = None,
-                 resolution: float = 1e-4, tol_m: float = 1e-3) -> PairBisection:
+                 resolution: float = 1e-4, tol_m: float = 1e-3, floor_m: float = math.inf) -> PairBisection:
     """Branch and bound on pairs over time intervals, breadth first: every open interval of one level at once.
 
     Each interval [lo, hi] of pair p = (a[p], b[p]) is evaluated at its middle, at distance d; over the
@@ -422,7 +435,9 @@ def bisect_pairs(distance: Callable[[np.ndarray, np.ndarray, np.ndarray], np.nda
     speed there. An interval is closed when that bound reaches `min_sep` (proven clear) or, once the pair has
     come closer than `min_sep` (a violation, recorded), when it cannot beat the pair's closest distance by more
     than `tol_m`, so a violation is reported near its minimum. Otherwise it is halved; an interval still open
-    at width `resolution` makes its pair a violation (conservative).
+    at width `resolution` makes its pair a violation (conservative). With `floor_m`, a closest distance
+    known elsewhere (another pair's), an interval also closes once it cannot beat that by more than `tol_m`
+    (the pair's record is kept apart: it is only what this pair reaches).
 
     Args:
         distance: (times (M,), a (M,), b (M,)) -> (M,) distances of those pairs at those times, m.
@@ -435,6 +450,7 @@ def bisect_pairs(distance: Callable[[np.ndarray, np.ndarray, np.ndarray], np.nda
         closest_m, closest_t: (P,) the pairs' closest distances known before (e.g. on samples), m and s.
         resolution: finest interval width, s.
         tol_m: how close to its minimum a violation is reported, m.
+        floor_m: a closest distance found elsewhere, m, counted with each pair's own in the closing rule.
 
     Returns:
         Per pair: the closest distance found and the violation, if any.
@@ -449,25 +465,25 @@ def bisect_pairs(distance: Callable[[np.ndarray, np.ndarray, np.ndarray], np.nda
     hi = np.asarray(hi, dtype=float)
     while pair.size:
         mid = 0.5 * (lo + hi)
-        d = distance(mid, a[pair], b[pair])
+        width = hi - lo
+        pa, pb = a[pair], b[pair]
+        d = distance(mid, pa, pb)
         # Each pair's closest at this level (smallest distance, then first listed) improves its record.
-        order = np.lexsort((d, pair))
-        first = order[np.r_[True, pair[order][1:] != pair[order][:-1]]]
-        better = d[first] < best[pair[first]]
-        best[pair[first[better]]] = d[first[better]]
-        best_t[pair[first[better]]] = mid[first[better]]
-        bound = d - speed(mid, lo, hi, a[pair], b[pair]) * (hi - lo) / 2.0
-        pb = best[pair]
-        still = (bound < min_sep) & ((pb >= min_sep) | (bound < pb - tol_m))
-        fine = still & (hi - lo <= resolution)
-        if fine.any():
-            k = np.flatnonzero(fine)
-            k = k[np.lexsort((d[k], pair[k]))]
-            k = k[np.r_[True, pair[k][1:] != pair[k][:-1]]]
+        k = _first_per_pair(np.flatnonzero(d < best[pair]), d, pair)
+        best[pair[k]] = d[k]
+        best_t[pair[k]] = mid[k]
+        bound = d - speed(mid, lo, hi, pa, pb) * width / 2.0
+        # Per pair, what an interval's bound must reach to close: min_sep, or once the pair (or floor_m) is
+        # below it, that closest minus tol_m (below min_sep too).
+        beat = np.minimum(best, floor_m)
+        still = bound < np.where(beat >= min_sep, min_sep, beat - tol_m)[pair]
+        coarse = width > resolution
+        split = np.flatnonzero(still & coarse)          # one index for the five gathers (a mask costs each)
+        if not coarse.all():
+            k = _first_per_pair(np.flatnonzero(still & ~coarse), d, pair)
             take = d[k] < open_m[pair[k]]
             open_m[pair[k[take]]] = d[k[take]]
             open_t[pair[k[take]]] = mid[k[take]]
-        split = still & ~fine
         pair, lo, hi, mid = pair[split], lo[split], hi[split], mid[split]
         pair = np.concatenate([pair, pair])
         lo, hi = np.concatenate([lo, mid]), np.concatenate([mid, hi])
@@ -475,6 +491,14 @@ def bisect_pairs(distance: Callable[[np.ndarray, np.ndarray, np.ndarray], np.nda
     violated = below | np.isfinite(open_m)
     return PairBisection(np.asarray(a), np.asarray(b), best, best_t, violated,
                          np.where(below, best, open_m), np.where(below, best_t, open_t))
+
+
+def _first_per_pair(k: np.ndarray, d: np.ndarray, pair: np.ndarray) -> np.ndarray:
+    """Of the intervals `k`, each pair's closest (smallest `d`, then first listed), ordered by pair."""
+    if not k.size:
+        return k
+    k = k[np.lexsort((d[k], pair[k]))]
+    return k[np.r_[True, pair[k][1:] != pair[k][:-1]]]
 
 
 def _top(iis, jjs, dds, sss, keep, time_at) -> tuple[Approach, ...]:
@@ -584,6 +608,11 @@ def staggered_samples_conflict(start: np.ndarray, delta: np.ndarray, progress_at
     da = start[i] - start[j]
     di, dj = delta[i], delta[j]
     limit = min_separation * min_separation
+    # Departures come in a few groups: the progress is evaluated once per distinct delay and time, and
+    # each pair's drones pick theirs (the same values as evaluated per pair).
+    uniq, group = np.unique(delays, return_inverse=True)
+    by_group = len(uniq) < len(pairs)
+    gi, gj = group.ravel()[i], group.ravel()[j]
     stride = 1
     while stride < min(first_stride, len(times)):
         stride *= 2
@@ -595,8 +624,12 @@ def staggered_samples_conflict(start: np.ndarray, delta: np.ndarray, progress_at
     for idx in order:
         for c0 in range(0, len(idx), rows):
             t = times[idx[c0:c0 + rows]]
-            si = progress_at(t[:, None] - t0 - delays[i][None])                 # (T', P)
-            sj = progress_at(t[:, None] - t0 - delays[j][None])
+            if by_group:
+                sg = progress_at(t[:, None] - t0 - uniq[None])                    # (T', G)
+                si, sj = sg[:, gi], sg[:, gj]                                     # (T', P)
+            else:
+                si = progress_at(t[:, None] - t0 - delays[i][None])
+                sj = progress_at(t[:, None] - t0 - delays[j][None])
             rel = da[None] + di[None] * si[..., None] - dj[None] * sj[..., None]
             if np.einsum("tpk,tpk->tp", rel, rel).min() < limit:
                 return True
