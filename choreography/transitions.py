@@ -120,6 +120,28 @@ def staggered_positions(start: np.ndarray, delta: np.ndarray, progress: Progress
     return start + delta * s[:, None]
 
 
+BREAK_MERGE_S = 1e-9
+"""Candidate breaks of a re-cut transition less than this after the last break kept are merged into it, s."""
+PAST_BREAK_S = 1.5 * BREAK_MERGE_S
+"""How far into an interval a drone's own break merged into the interval's start surely lies behind, s."""
+
+
+def merged_breaks(cand: np.ndarray) -> np.ndarray:
+    """Sorted candidate breaks without those within BREAK_MERGE_S after the last one kept.
+
+    Each dropped break is then at most BREAK_MERGE_S after the kept break that stands for it (merging each
+    into its predecessor instead lets a run of close breaks drift further than that).
+    """
+    keep = np.r_[True, np.diff(cand) > BREAK_MERGE_S]
+    if keep[1:].all() or len(cand) < 3:
+        return cand[keep]
+    out = [float(cand[0])]
+    for c in cand[1:]:
+        if c - out[-1] > BREAK_MERGE_S:
+            out.append(float(c))
+    return np.array(out)
+
+
 def staggered_pieces(start: np.ndarray, delta: np.ndarray, progress: Progress, t0: float, t1: float,
                      delays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The staggered transition as exact pieces on one set of show-time breaks.
@@ -137,26 +159,25 @@ def staggered_pieces(start: np.ndarray, delta: np.ndarray, progress: Progress, t
     n = len(start)
     dur = progress.duration_s
     cand = np.concatenate([t0 + d + progress.breaks for d in np.unique(delays)] + [[t0, t1]])
-    cand = np.sort(cand[(cand >= t0) & (cand <= t1)])
-    keep = np.r_[True, np.diff(cand) > 1e-9]
-    breaks = cand[keep]
+    breaks = merged_breaks(np.sort(cand[(cand >= t0) & (cand <= t1)]))
     breaks[-1] = t1
     if breaks[0] != t0:  # pragma: no cover - t0 is always a candidate
         breaks = np.r_[t0, breaks]
     k = len(breaks) - 1
     u = breaks[:-1, None] - t0 - delays[None, :]                      # (P, N) local progress time
-    # Every interval starts on one of each drone's own breaks (up to rounding): nudge into the piece it opens.
-    j = np.clip(np.searchsorted(progress.breaks, u + 1e-9, side="right") - 1, 0, progress.coeffs.shape[1] - 1)
+    # Every interval starts on one of each drone's own breaks, or up to BREAK_MERGE_S before it: nudge past
+    # it into the piece it opens.
+    j = np.clip(np.searchsorted(progress.breaks, u + PAST_BREAK_S, side="right") - 1, 0, progress.coeffs.shape[1] - 1)
     c = progress.coeffs[:, j]                                        # (4, P, N)
     d = u - progress.breaks[j]
     a3 = c[0]
     a2 = 3 * c[0] * d + c[1]
     a1 = (3 * c[0] * d + 2 * c[1]) * d + c[2]
     a0 = ((c[0] * d + c[1]) * d + c[2]) * d + c[3]
-    # Breaks closer than 1e-9 s were merged above: a drone whose own break fell within that of the
-    # interval's start is on that side of it (5e-10 here once left a drone on its last piece, extrapolated).
-    before = u < -1e-9
-    after = u > dur - 1e-9
+    # A drone whose start or end was merged into the interval's start is on that side of it (a stricter cut
+    # here, or merging each break into the one before it, once left a drone on a piece it had left).
+    before = u < -PAST_BREAK_S
+    after = u > dur - PAST_BREAK_S
     for arr in (a3, a2, a1):
         arr[before | after] = 0.0
     a0 = np.where(before, 0.0, np.where(after, 1.0, a0))

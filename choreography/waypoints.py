@@ -33,7 +33,7 @@ import numpy as np
 
 from .source import VehicleLimits
 from .timing import time_paths
-from .transitions import hermite5
+from .transitions import PAST_BREAK_S, hermite5, merged_breaks
 
 
 @dataclass(frozen=True)
@@ -130,20 +130,18 @@ def delayed_pieces(breaks: np.ndarray, coeffs: np.ndarray, t0: float, t1: float,
     n = c_all.shape[2]
     dur = float(breaks[-1])
     cand = np.concatenate([t0 + d + breaks for d in np.unique(delays)] + [[t0, t1]])
-    cand = np.sort(cand[(cand >= t0 - 1e-12) & (cand <= t1 + 1e-12)])
-    out_breaks = cand[np.r_[True, np.diff(cand) > 1e-9]]
+    out_breaks = merged_breaks(np.sort(cand[(cand >= t0 - 1e-12) & (cand <= t1 + 1e-12)]))
     out_breaks[0], out_breaks[-1] = t0, t1
     u = out_breaks[:-1, None] - t0 - np.asarray(delays, dtype=float)[None, :]        # (P, N) local time
-    j = np.clip(np.searchsorted(breaks, u + 1e-9, side="right") - 1, 0, len(breaks) - 2)
+    j = np.clip(np.searchsorted(breaks, u + PAST_BREAK_S, side="right") - 1, 0, len(breaks) - 2)
     drone = np.broadcast_to(np.arange(n), u.shape)
     c = c_all[:, j, drone, :]                                                           # (C, P, N, 3)
     shifted = taylor_shift(c, (u - breaks[j])[..., None])
     first = c_all[-1, 0]                                                                # (N, 3) positions
     last = _position(breaks, c_all, dur)
-    # Breaks closer than 1e-9 s were merged above: a drone whose own break fell within that of the
-    # interval's start is on that side of it (5e-10 here once left a drone on its last piece, extrapolated).
-    before = u < -1e-9
-    after = u > dur - 1e-9
+    # As in transitions.staggered_pieces: a break merged into the interval's start lies behind PAST_BREAK_S.
+    before = u < -PAST_BREAK_S
+    after = u > dur - PAST_BREAK_S
     shifted[:, before | after] = 0.0
     shifted[-1][before] = np.broadcast_to(first, u.shape + (3,))[before]
     shifted[-1][after] = np.broadcast_to(last, u.shape + (3,))[after]

@@ -355,6 +355,7 @@ def test_hermite5_meets_both_end_states(p0, v0, p1, v1, dur):
 @settings(max_examples=30, deadline=None)
 @given(st.integers(2, 12), st.floats(0.0, 3.0), st.integers(0, 2 ** 31 - 1))
 @example(2, 5e-10, 0)         # a delay below the 1e-9 s that merges breaks: the drone's end was extrapolated
+@example(3, 5e-10, 1)         # delays 0, 5e-10, 1e-9: a run of breaks each within 1e-9 of the one before
 def test_staggered_pieces_are_the_staggered_motion(n, delay, seed):
     rng = np.random.default_rng(seed)
     start = rng.uniform(-10, 10, (n, 3))
@@ -433,3 +434,16 @@ def test_staggered_proof_agrees_with_dense_sampling(n, seed, delay):
         assert dense >= 1.5 - 1e-9                      # proven clear is clear
     if dense < 1.5 - 1e-3:
         assert check.violations                         # a real conflict is found
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.floats(0.0, 1e-8) | st.floats(0.0, 10.0), min_size=1, max_size=30))
+def test_merged_breaks_stand_for_every_candidate_within_the_merge_tolerance(values):
+    from choreography.transitions import BREAK_MERGE_S, merged_breaks
+
+    cand = np.sort(np.array(values))
+    kept = merged_breaks(cand)
+    assert kept[0] == cand[0] and np.all(np.diff(kept) > BREAK_MERGE_S)
+    # Each candidate is at most the tolerance after the last kept break at or before it.
+    owner = kept[np.searchsorted(kept, cand, side="right") - 1]
+    assert np.all(cand - owner <= BREAK_MERGE_S)

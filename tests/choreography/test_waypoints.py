@@ -264,7 +264,7 @@ def test_delayed_pieces_fly_each_drones_path_later_and_wait_at_both_ends(seed, k
 
     rng = np.random.default_rng(seed)
     local, coeffs = _random_pieces(rng, k, n, 0.0)
-    delays = rng.choice([0.0, 5e-10, 0.7, 1.9, 2.5], n)       # 5e-10: a break merged with another's
+    delays = rng.choice([0.0, 5e-10, 1e-9, 0.7, 1.9, 2.5], n)  # 5e-10, 1e-9: breaks merged with another's
     t0, t1 = 10.0, 10.0 + local[-1] + delays.max() + 1.0
     breaks, shifted = delayed_pieces(local, coeffs, t0, t1, delays)
     assert breaks[0] == t0 and breaks[-1] == t1
