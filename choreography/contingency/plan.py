@@ -451,20 +451,24 @@ def _window(nominal: Nominal, kind: str, index: int, opened: float, closes: floa
         i = missing[0]
         return f"{kind} window {index + 1} (abort instants {opened:.1f}-{closes:.1f} s): drone {i + 1}: " \
                + _why(i, at, k0, instants, reach, kind)
-    slot = [0] * n
     proof = None
-    tried: list[np.ndarray] = []
-    for _ in range(_FLEET_ROUNDS + 1):
-        picks = np.array([choices[i][slot[i]].index for i in range(n)])
-        got = _fleet(nominal, kind, index, opened, closes, picks, choices, departures, shapes, options)
-        if not isinstance(got, WindowProof):
-            return got
-        proof = got
-        tried.append(picks)
-        if not proof.failures:
-            return PlanWindow(opened, closes, picks), proof
-        if not _delay_pairs(proof.failures, picks, choices, slot, departures):
-            break
+    proven: dict[bytes, WindowProof] = {}                   # the fleet proofs of the picks tried
+    # Rounds that first put a same-instant pair on one shape; when those do not settle, rounds that only
+    # delay (the one that left first waits), which clear some fleets the shape sharing does not.
+    for same_shape in (True, False):
+        slot = [0] * n
+        for _ in range(_FLEET_ROUNDS + 1):
+            picks = np.array([choices[i][slot[i]].index for i in range(n)])
+            proof = proven.get(picks.tobytes())
+            if proof is None:
+                got = _fleet(nominal, kind, index, opened, closes, picks, choices, departures, shapes, options)
+                if not isinstance(got, WindowProof):
+                    return got
+                proof = proven[picks.tobytes()] = got
+            if not proof.failures:
+                return PlanWindow(opened, closes, picks), proof
+            if not _delay_pairs(proof.failures, picks, choices, slot, departures, same_shape):
+                break
     # Mixed picks would not do: the whole fleet waits for the first instant every drone can leave from.
     for k in range(k0, len(instants)):
         if instants[k] > reach + 1e-9:
@@ -473,7 +477,7 @@ def _window(nominal: Nominal, kind: str, index: int, opened: float, closes: floa
         if whole is None:
             continue
         picks = np.full(n, whole.index)
-        if any(np.array_equal(picks, t) for t in tried):
+        if picks.tobytes() in proven:
             continue
         got = _fleet(nominal, kind, index, opened, closes, picks, choices, departures, shapes, options)
         if isinstance(got, WindowProof) and not got.failures:
@@ -497,7 +501,7 @@ def _fleet(nominal: Nominal, kind: str, index: int, opened: float, closes: float
 
 
 def _delay_pairs(failures: list[Failure], picks: np.ndarray, choices, slot: list[int],
-                 departures: list[RouteDeparture]) -> bool:
+                 departures: list[RouteDeparture], same_shape: bool = True) -> bool:
     """Send a drone of each too-close pair to another option; whether any moved.
 
     A drone on its route that meets one still flying the show leaves no earlier than that one (the show
@@ -506,7 +510,8 @@ def _delay_pairs(failures: list[Failure], picks: np.ndarray, choices, slot: list
     instant's first one: their glides and legs are timed differently, so the pair keeps no proven spacing)
     share a shape where one of them can fly the other's, the one on the pick fewer drones fly moving over;
     failing that, that one waits. Drones on one shape move rigidly out of the formation, so the fleet is
-    best kept on as few shapes as possible.
+    best kept on as few shapes as possible. Without `same_shape`, only the rule of different instants applies
+    (the one that left first, or the lower-numbered one, waits).
     """
     moved = False
     picks = picks.astype(int)                                   # a copy: the caller keeps the round's picks
@@ -521,7 +526,7 @@ def _delay_pairs(failures: list[Failure], picks: np.ndarray, choices, slot: list
         on_route = {a: f.t_s >= da, b: f.t_s >= db}
         if on_route[a] != on_route[b]:
             mover, floor = (a, db) if on_route[a] else (b, da)
-        elif abs(da - db) <= 1e-9 and pa != pb:
+        elif same_shape and abs(da - db) <= 1e-9 and pa != pb:
             # The drone on the less shared pick first (then the higher-numbered one).
             order = sorted((a, b), key=lambda i: (share[int(picks[i])], -i))
             switched = False

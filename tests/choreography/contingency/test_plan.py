@@ -245,3 +245,37 @@ def test_two_drones_leaving_together_on_different_shapes_are_put_on_one():
     slot = [0, 0, 0, 0]
     assert _delay_pairs(meet, picks, [[opt[0], opt[2]]] * 3 + [[opt[1], opt[2]]], slot, deps2)
     assert slot == [1, 0, 0, 0]
+
+
+def test_a_window_whose_shape_sharing_rounds_do_not_settle_tries_delays_alone(monkeypatch):
+    # Two drones leave at 10 s on different shapes (departures 0 and 1) and meet; a later instant (15 s,
+    # departure 2) works for both. Here the fleet proves only with drone 1 waiting while drone 2 keeps its
+    # own shape (picks [2, 1]): the shape-sharing rounds never try that, the rounds that only delay do.
+    # (The 100-drone bench show lost its plan this way when shape sharing came in.)
+    from types import SimpleNamespace
+
+    from choreography.contingency import plan as plan_mod
+    from choreography.contingency.plan import _Option, _window
+    from choreography.contingency.proof import Failure, WindowProof
+    from choreography.showfile import RouteDeparture
+
+    deps = [RouteDeparture("return", 10.0, 0), RouteDeparture("return", 10.0, 1), RouteDeparture("return", 15.0, 2)]
+    ok = {0: [True, True], 1: [False, True], 2: [True, True]}
+    opt = [_Option(k, SimpleNamespace(ok=np.array(ok[k]))) for k in range(3)]
+    at = [[opt[1], opt[0]], [opt[2]]]                       # drone 1: [0, 2]; drone 2: [1, 0, 2]
+    proven = []
+
+    def fleet(nominal, kind, index, opened, closes, picks, choices, departures, shapes, options):
+        proven.append(picks.tolist())
+        if picks.tolist() == [2, 1]:
+            return WindowProof(index)
+        return WindowProof(index, failures=[Failure("fleet return", 0, 1, 12.0, 0.2, "to layer")])
+
+    monkeypatch.setattr(plan_mod, "_fleet", fleet)
+    nominal = SimpleNamespace(show=SimpleNamespace(trajectories=[None, None]))
+    got = _window(nominal, "return", 0, 10.0, 12.0, [10.0, 15.0], at, 0, deps, [],
+                  PlanOptions(separation_m=1.5))
+    assert not isinstance(got, str), got
+    assert got[0].picks.tolist() == [2, 1]
+    assert proven[0] == [0, 1] and proven[1] == [0, 0]      # the shape-sharing round came first
+    assert len(proven) == len({tuple(p) for p in proven})   # no set of picks proven twice
