@@ -110,11 +110,57 @@ def integrate(x: np.ndarray, u: np.ndarray, dt: float, steps: int, params: Vehic
         State after steps * dt, like x.
     """
     if len(x) != 1:
-        for _ in range(steps):
-            x = rk4_step(0.0, x, u, dt, params, alpha, wind)
-        return x
+        return _integrate_fleet(x, u, dt, steps, params, alpha, wind)
     return np.array([_integrate_one(x[0].tolist(), u[0].tolist(), dt, steps, params, float(alpha[0]),
                                     wind[0].tolist())])
+
+
+def _integrate_fleet(x: np.ndarray, u: np.ndarray, dt: float, steps: int, params: VehicleParams,
+                     alpha: np.ndarray, wind: np.ndarray) -> np.ndarray:
+    # `rk4_step` of `dynamics`, `steps` times, in fewer and cheaper array operations: the state is held
+    # transposed, (cols, N), so that every state's row is contiguous; what the period holds constant (the
+    # attitude commands K u, the thrust without a motor state) is computed once; the stages write into
+    # preallocated rows. The arithmetic is `dynamics`' and `rk4_step`'s own, term by term and in the same
+    # order, so the result is the same to the last bit (tests/onboard/test_integrate.py).
+    n, cols = x.shape
+    motor = cols == 9
+    drag = np.ascontiguousarray(np.broadcast_to(np.asarray(params.drag_per_s, dtype=float), (n, 3)).T)
+    tau = np.ascontiguousarray(np.broadcast_to(np.asarray(params.attitude_tau_s, dtype=float), (n, 2)).T)
+    gain = np.ascontiguousarray(np.broadcast_to(np.asarray(params.attitude_gain, dtype=float), (n, 2)).T)
+    att_cmd = gain * u[:, 1:3].T                                     # K_phi phi_ref, K_theta theta_ref
+    t_cmd = np.ascontiguousarray(u[:, 0])
+    thrust_const = None if motor else alpha * t_cmd
+    air = np.ascontiguousarray(wind.T)
+    tm = params.motor_tau_s
+    h2, h6 = dt / 2, dt / 6
+    ks = [np.empty((cols, n)) for _ in range(4)]
+    sin_att, cos_att, tc = np.empty((2, n)), np.empty((2, n)), np.empty(n)
+
+    def rates(y: np.ndarray, k: np.ndarray) -> np.ndarray:
+        np.sin(y[6:8], out=sin_att)
+        np.cos(y[6:8], out=cos_att)
+        thrust = alpha * y[8] if motor else thrust_const
+        np.multiply(thrust, cos_att[0], out=tc)
+        np.multiply(tc, sin_att[1], out=k[3])
+        np.multiply(thrust, sin_att[0], out=k[4])
+        np.negative(k[4], out=k[4])                                  # -(T sin phi) = (-T) sin phi exactly
+        np.multiply(tc, cos_att[1], out=k[5])
+        k[5] -= G
+        k[3:6] -= drag * (y[3:6] - air)
+        k[0:3] = y[3:6]
+        np.divide(att_cmd - y[6:8], tau, out=k[6:8])
+        if motor:
+            np.divide(t_cmd - y[8], tm, out=k[8])
+        return k
+
+    y = x.T.copy()
+    for _ in range(steps):
+        k1 = rates(y, ks[0])
+        k2 = rates(y + h2 * k1, ks[1])
+        k3 = rates(y + h2 * k2, ks[2])
+        k4 = rates(y + dt * k3, ks[3])
+        y = y + h6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return y.T.copy()
 
 
 def _row(values, n_cols: int) -> list[float]:
