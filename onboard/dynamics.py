@@ -115,42 +115,50 @@ def integrate(x: np.ndarray, u: np.ndarray, dt: float, steps: int, params: Vehic
                                     wind[0].tolist())])
 
 
+def _rows(values, n: int) -> np.ndarray:
+    """Per-drone parameters as rows: (N, k) arrays transposed to contiguous (k, N), a (k,) tuple as (k, 1)."""
+    a = np.asarray(values, dtype=float)
+    return a.T.copy() if a.ndim == 2 else a[:, None]
+
+
 def _integrate_fleet(x: np.ndarray, u: np.ndarray, dt: float, steps: int, params: VehicleParams,
                      alpha: np.ndarray, wind: np.ndarray) -> np.ndarray:
     # `rk4_step` of `dynamics`, `steps` times, in fewer and cheaper array operations: the state is held
     # transposed, (cols, N), so that every state's row is contiguous; what the period holds constant (the
-    # attitude commands K u, the thrust without a motor state) is computed once; the stages write into
-    # preallocated rows. The arithmetic is `dynamics`' and `rk4_step`'s own, term by term and in the same
-    # order, so the result is the same to the last bit (tests/onboard/test_integrate.py).
+    # attitude and motor commands, the thrust without a motor state) is computed once; the stages write
+    # into preallocated rows, the attitude and motor lags as one block. The arithmetic is `dynamics`' and
+    # `rk4_step`'s own, term by term and in the same order, so the result is the same to the last bit
+    # (tests/onboard/test_integrate.py).
     n, cols = x.shape
     motor = cols == 9
-    drag = np.ascontiguousarray(np.broadcast_to(np.asarray(params.drag_per_s, dtype=float), (n, 3)).T)
-    tau = np.ascontiguousarray(np.broadcast_to(np.asarray(params.attitude_tau_s, dtype=float), (n, 2)).T)
-    gain = np.ascontiguousarray(np.broadcast_to(np.asarray(params.attitude_gain, dtype=float), (n, 2)).T)
-    att_cmd = gain * u[:, 1:3].T                                     # K_phi phi_ref, K_theta theta_ref
-    t_cmd = np.ascontiguousarray(u[:, 0])
-    thrust_const = None if motor else alpha * t_cmd
-    air = np.ascontiguousarray(wind.T)
-    tm = params.motor_tau_s
+    drag = _rows(params.drag_per_s, n)
+    lags = 3 if motor else 2                                         # rows 6.. : phi, theta (, motor thrust)
+    cmd, tau = np.empty((lags, n)), np.empty((lags, n))
+    np.multiply(_rows(params.attitude_gain, n), u[:, 1:3].T, out=cmd[0:2])   # K_phi phi_ref, K_theta theta_ref
+    tau[0:2] = _rows(params.attitude_tau_s, n)
+    if motor:
+        cmd[2], tau[2] = u[:, 0], params.motor_tau_s
+    thrust_const = None if motor else alpha * u[:, 0]
+    air = wind.T.copy()
     h2, h6 = dt / 2, dt / 6
     ks = [np.empty((cols, n)) for _ in range(4)]
-    sin_att, cos_att, tc = np.empty((2, n)), np.empty((2, n)), np.empty(n)
+    # Rows [cos phi, sin phi, cos phi, sin theta, -1, cos theta]: thrust times rows 0:3 and then times rows
+    # 3:6 is [T cos phi sin theta, -(T sin phi), T cos phi cos theta], `dynamics`' products in its order.
+    trig = np.empty((6, n))
+    trig[4] = -1.0
+    cos_rows, sin_rows = trig[0:6:5], trig[1:4:2]                    # [cos phi, cos theta], [sin phi, sin theta]
 
     def rates(y: np.ndarray, k: np.ndarray) -> np.ndarray:
-        np.sin(y[6:8], out=sin_att)
-        np.cos(y[6:8], out=cos_att)
-        thrust = alpha * y[8] if motor else thrust_const
-        np.multiply(thrust, cos_att[0], out=tc)
-        np.multiply(tc, sin_att[1], out=k[3])
-        np.multiply(thrust, sin_att[0], out=k[4])
-        np.negative(k[4], out=k[4])                                  # -(T sin phi) = (-T) sin phi exactly
-        np.multiply(tc, cos_att[1], out=k[5])
-        k[5] -= G
-        k[3:6] -= drag * (y[3:6] - air)
+        np.cos(y[6:8], out=cos_rows)
+        np.sin(y[6:8], out=sin_rows)
+        trig[2] = trig[0]
+        acc = k[3:6]
+        np.multiply(alpha * y[8] if motor else thrust_const, trig[0:3], out=acc)
+        acc *= trig[3:6]
+        acc[2] -= G
+        acc -= drag * (y[3:6] - air)
         k[0:3] = y[3:6]
-        np.divide(att_cmd - y[6:8], tau, out=k[6:8])
-        if motor:
-            np.divide(t_cmd - y[8], tm, out=k[8])
+        np.divide(cmd - y[6:], tau, out=k[6:])
         return k
 
     y = x.T.copy()

@@ -39,6 +39,11 @@ class FleetReference:
             self._breaks = b0.tolist()
             self._one = np.ascontiguousarray(self.coeffs[:, :, 0, :].transpose(1, 0, 2)) if len(trs) == 1 else None
             """One drone: (K, C, 9), each interval's rows contiguous."""
+            self._lo = self._hi = np.full(len(trs), np.nan)      # no interval cached yet: every test fails
+            """(N,) the cached intervals' start and end (inf for the last: its end is the clamp's)."""
+            self._cc = None
+            """(C, N, 9) the cached intervals' coefficients, one gather of `coeffs`."""
+            self._cols = np.arange(len(trs))
         else:
             self._one = None
             self.pps = [t.ppoly() for t in trs]
@@ -61,14 +66,25 @@ class FleetReference:
             return tuple(np.array(x) for x in zip(*out))
         if self._one is not None:
             return self._evaluate_one(float(t[0]))
-        tt = np.minimum(np.maximum(t, self.breaks[0]), self.breaks[-1])
-        k = np.minimum(np.maximum(np.searchsorted(self.breaks, tt, side="right") - 1, 0), len(self.breaks) - 2)
-        tau = (tt - self.breaks[k])[:, None]
-        cc = self.coeffs[:, k, np.arange(len(tt)), :]   # (C, N, 9)
-        val = cc[0]
-        for m in range(1, cc.shape[0]):
-            val = val * tau + cc[m]
-        inside = ((t >= self.breaks[0]) & (t <= self.breaks[-1]))[:, None]
+        b0, b1 = self._breaks[0], self._breaks[-1]
+        tt = np.minimum(np.maximum(t, b0), b1)
+        # Each drone's interval (breaks[k] <= tt < breaks[k + 1], the last one closed) stays the same for
+        # seconds: keep the last lookup and its gathered coefficients while every time is still inside.
+        if not ((tt >= self._lo) & (tt < self._hi)).all():
+            k = np.minimum(np.maximum(np.searchsorted(self.breaks, tt, side="right") - 1, 0), len(self.breaks) - 2)
+            self._lo = self.breaks[k]
+            self._hi = np.where(k == len(self.breaks) - 2, np.inf, self.breaks[k + 1])
+            self._cc = self.coeffs[:, k, self._cols, :]   # (C, N, 9)
+        cc = self._cc
+        tau = (tt - self._lo)[:, None]
+        val = cc[0] * tau                                 # Horner, in place: ((c0 tau + c1) tau + c2) ...
+        for m in range(1, cc.shape[0] - 1):
+            val += cc[m]
+            val *= tau
+        val += cc[-1]
+        if ((t >= b0) & (t <= b1)).all():
+            return val[:, 0:3], val[:, 3:6], val[:, 6:9]
+        inside = ((t >= b0) & (t <= b1))[:, None]
         return val[:, 0:3], np.where(inside, val[:, 3:6], 0.0), np.where(inside, val[:, 6:9], 0.0)
 
 
