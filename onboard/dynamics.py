@@ -282,4 +282,12 @@ def world_to_body(phi: np.ndarray, theta: np.ndarray, f_world: np.ndarray) -> np
         fx, fy, fz = f_world[0].tolist()
         return np.array([[ct * fx - st * fz, st * sp * fx + cp * fy + ct * sp * fz,
                           st * cp * fx - sp * fy + ct * cp * fz]])
-    return np.einsum("nji,nj->ni", rotation(phi, theta), f_world)
+    # R^T f written out: the sums `einsum("nji,nj->ni", rotation(phi, theta), f)` makes, in its order
+    # (R's zero entry left out, which changes at most the sign of a zero).
+    cp, sp, ct, st = np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta)
+    fx, fy, fz = f_world[:, 0], f_world[:, 1], f_world[:, 2]
+    out = np.empty(np.shape(f_world))
+    np.subtract(ct * fx, st * fz, out=out[:, 0])
+    np.add(st * sp * fx + cp * fy, ct * sp * fz, out=out[:, 1])
+    np.add(st * cp * fx - sp * fy, ct * cp * fz, out=out[:, 2])
+    return out

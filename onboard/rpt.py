@@ -21,6 +21,8 @@ import numpy as np
 
 from .params import G, ControlParams, VehicleParams
 
+_G_UP = np.array([0.0, 0.0, G])
+
 
 def rpt_gains(params: ControlParams) -> tuple[float, float, float]:
     """(k_p, k_d, k_i) from omega_n, zeta, epsilon and the integral ratio."""
@@ -80,15 +82,17 @@ def invert(u_v: np.ndarray, vehicle: VehicleParams) -> np.ndarray:
         norm = math.sqrt(fx * fx + fy * fy + fz * fz)
         phi = math.asin(min(max(-fy / max(norm, 1e-9), -1.0), 1.0))
         return np.array([[min(norm, vehicle.max_thrust_g * G), phi / k_phi, math.atan2(fx, fz) / k_theta]])
-    f = u_v + np.array([0.0, 0.0, G])
-    f[:, 2] = np.maximum(f[:, 2], 0.2 * G)
+    f = u_v + _G_UP
+    np.maximum(f[:, 2], 0.2 * G, out=f[:, 2])
     horiz = np.hypot(f[:, 0], f[:, 1])
     limit = f[:, 2] * math.tan(tilt_max)
     scale = np.where(horiz > limit, limit / np.maximum(horiz, 1e-12), 1.0)
     f[:, 0] *= scale
     f[:, 1] *= scale
     norm = np.sqrt(f[:, 0] ** 2 + f[:, 1] ** 2 + f[:, 2] ** 2)
-    thrust = np.minimum(norm, vehicle.max_thrust_g * G)
+    out = np.empty((len(f), 3))
+    np.minimum(norm, vehicle.max_thrust_g * G, out=out[:, 0])
     phi = np.arcsin(np.minimum(np.maximum(-f[:, 1] / np.maximum(norm, 1e-9), -1.0), 1.0))
-    theta = np.arctan2(f[:, 0], f[:, 2])
-    return np.column_stack([thrust, phi / k_phi, theta / k_theta])
+    np.divide(phi, k_phi, out=out[:, 1])
+    np.divide(np.arctan2(f[:, 0], f[:, 2]), k_theta, out=out[:, 2])
+    return out

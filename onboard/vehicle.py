@@ -106,6 +106,16 @@ _FLAG_WEIGHTS = 2.0 ** np.arange(16)
 """Bit values of the status word's 16 flags (a float matmul with booleans is exact here)."""
 
 
+def _any(mask: np.ndarray) -> bool:
+    """`mask.any()` at a third of its cost for the fleet's small arrays (one count, no reduction set-up)."""
+    return np.count_nonzero(mask) != 0
+
+
+def _all(mask: np.ndarray) -> bool:
+    """`mask.all()`, the same way."""
+    return np.count_nonzero(mask) == np.size(mask)
+
+
 def _table(*names: str) -> np.ndarray:
     """Boolean lookup by mode index (`_table(...)[mode]`): much cheaper than np.isin per step."""
     t = np.zeros(len(MODES), dtype=bool)
@@ -378,9 +388,9 @@ class Fleet:
 
     def schedule(self, t1_utc: float, t2_utc: float) -> str | None:
         """Accept takeoff(h, t1, n, t2) times; returns why not, or None when accepted."""
-        if not (self.mode == M["standby"]).all():
+        if not _all(self.mode == M["standby"]):
             return "not in standby"
-        if not self.preflight_ok.all():
+        if not _all(self.preflight_ok):
             return "pre-flight checks have not passed"
         mismatch = next((why for why in self.origin_error if why), None)
         if mismatch:
@@ -421,7 +431,7 @@ class Fleet:
         A drone already on its way down (a route it left the show on, or a descent) keeps it.
         """
         flying = mask & _T_FLYING[self.mode] & ~self.landed_final
-        if not flying.any():
+        if not _any(flying):
             return "not flying"
         self.rank[flying] = np.maximum(self.rank[flying], 1)     # leave the compiled path for good
         self._take_route(flying & ~self._departed() & (self.mode != M["safety_descending"]), "landing")
@@ -439,12 +449,12 @@ class Fleet:
         """
         p, v = self.kf_x[:, 0:3], self.kf_x[:, 3:6]
         ok = mask & _T_COMPILED_FLIGHT[self.mode] & (self.rank == 0) & ~self.landed_final & (p[:, 2] > 1.0)
-        if not ok.any():
-            if (mask & (self.rank > 0)).any():
+        if not _any(ok):
+            if _any(mask & (self.rank > 0)):
                 return "precaution active"
-            if (mask & (self.mode == M["position_hold"])).any():
+            if _any(mask & (self.mode == M["position_hold"])):
                 return "already holding"
-            return "too low to hold" if (mask & _T_COMPILED_FLIGHT[self.mode]).any() else "not flying the show"
+            return "too low to hold" if _any(mask & _T_COMPILED_FLIGHT[self.mode]) else "not flying the show"
         speed = np.linalg.norm(v, axis=1)
         stop = p + v * (speed / (2.0 * self.show.limits.max_accel_mps2))[:, None]
         # The quintic's peak speed is the drone's speed: about the braking time at the show's acceleration.
@@ -456,7 +466,7 @@ class Fleet:
 
     def _set_mode(self, mask: np.ndarray, mode: str, cause: str) -> bool:
         """Put drones in mask into `mode` (an event for each that changes); whether any was in mask."""
-        if not mask.any():
+        if not _any(mask):
             return False
         t_show = round(self.show_time_of(self.t), 3) + 0.0
         for k in np.nonzero(mask)[0]:
@@ -467,10 +477,10 @@ class Fleet:
 
     def _precaution(self, mask: np.ndarray, kind: str, cause: str) -> None:
         """Take precaution `kind` on drones in mask where it outranks the current one."""
-        if not mask.any():
+        if not _any(mask):
             return
         mask = mask & (self.rank < RANK[kind]) & ~self.landed_final & _T_AIRBORNE[self.mode]
-        if not mask.any():
+        if not _any(mask):
             return
         self.rank[mask] = RANK[kind]
         if kind == "return_home":
@@ -501,7 +511,7 @@ class Fleet:
 
     def _take_route(self, mask: np.ndarray, kind: str) -> None:
         """Load the plan's `kind` route for the drones in mask, aborting at their route clock (or show time)."""
-        if not mask.any():
+        if not _any(mask):
             return
         plan = self.show.contingency
         if plan is None:
@@ -611,7 +621,7 @@ class Fleet:
                 break
             self._next_fault += 1
             hit = self.ids == f.drone
-            if not hit.any():
+            if not _any(hit):
                 continue
             k = int(np.argmax(hit))
             # Each fault changes the hardware or the world; the autopilot notices it only through its data.
@@ -673,7 +683,6 @@ class Fleet:
         n = self.n
         self._apply_faults()
         utc = self.utc()
-        airborne = _T_AIRBORNE[self.mode] & ~self.landed_final
         grounded = (self.mode == M["standby"]) | self.landed_final
         """The drone's own knowledge that it is parked: motors off on its pad, before or after the flight."""
 
@@ -707,11 +716,11 @@ class Fleet:
         # parked, RTK at 10 Hz (gated, latency-compensated), else the backup GPS, else the barometer.
         kx, kp = kf_predict(self.kf_x, self.kf_p, reading, rotation(att[:, 0], att[:, 1]), self.dt_ctrl, self.kf_q)
         zupt = grounded & self.kf_valid
-        if zupt.any():
+        if _any(zupt):
             kx, kp = kf_update(kx, kp, np.zeros((n, 3)), np.arange(3, 6), np.full(3, ZUPT_STD_MPS ** 2), zupt)
         rtk = sen.rtk()
         now = self.t
-        if rtk.has.any():
+        if _any(rtk.has):
             fixed = rtk.has & (rtk.fix_type == FIX_RTK)
             new = fixed & ~self.kf_valid
             then = self._kf_hist[0] if len(self._kf_hist) >= self._kf_lag and self._kf_lag else kx
@@ -728,7 +737,7 @@ class Fleet:
             # towards `rtk_reject_limit`). The steps' noise: both fixes' noise, the latency jitter along the
             # velocity (rank one), the estimate's own motion error over the interval.
             seq = cand & self.fix_prev_ok
-            if seq.any():
+            if _any(seq):
                 v = kx[seq, 3:6]
                 cov = np.zeros((len(v), 3, 3))
                 cov[:] = np.diag(2.0 * self.kf_r[0:3] + JUMP_FLOOR_M ** 2)
@@ -746,7 +755,7 @@ class Fleet:
             seen = fixed & self.kf_valid
             self.fix_prev_y[seen], self.fix_prev_x[seen] = rtk.p[seen], kx[seen, 0:3]
             self.fix_prev_ok |= seen
-            if new.any():                                      # eq. 10: x(-1) from the first fix
+            if _any(new):                                      # eq. 10: x(-1) from the first fix
                 x0, p0 = kf_init(rtk.p[new], rtk.v[new], self.dt_ctrl, self.kf_p0)
                 kx[new], kp[new] = x0, p0
                 for h in self._kf_hist:
@@ -759,12 +768,12 @@ class Fleet:
             # A parked drone whose filter keeps rejecting fixes (it landed with its estimate off, and the
             # zero-velocity updates keep the covariance small) starts again from the next fix (eq. 10).
             reset = grounded & (self.gps_mon.rejected >= cfg.control.rtk_reject_limit)
-            if reset.any():
+            if _any(reset):
                 self.kf_valid[reset] = False
                 self.fix_prev_ok[reset] = False
                 self.gps_mon.rejected[reset] = 0
         backup = sen.backup()
-        backup_now = bool(backup.has.any())                    # a backup fix comes at 5 Hz, not every step
+        backup_now = _any(backup.has)                          # a backup fix comes at 5 Hz, not every step
         if backup_now:
             self.gps_mon.backup_fix(now, backup.has, backup.fix_type)
         self.rtk_ok = self.gps_mon.rtk_ok(now, cfg.control.rtk_max_age_s, cfg.control.rtk_reject_limit)
@@ -775,19 +784,19 @@ class Fleet:
             # Only against an estimate an RTK fix has just corrected (not one coasting while a loss is confirmed).
             fresh = (now - self.gps_mon.rtk_at <= 1.5 / s.rtk_hz) & (self.gps_mon.rejected == 0)
             learn = backup.has & self.rtk_ok & fresh & self.kf_valid
-            if learn.any():
+            if _any(learn):
                 self.backup_offset, self.backup_cal_n = calibrate_backup(self.backup_offset, self.backup_cal_n,
                                                                          backup.p, kx[:, 0:3], learn)
                 self.backup_cal_at[learn] = now
             use_backup = backup.has & ~self.rtk_ok & self.kf_valid
-            if use_backup.any():
+            if _any(use_backup):
                 var = calibrated_backup_var(s, self.backup_cal_n, now - self.backup_cal_at)
                 cal = var < s.backup_pos_noise ** 2
                 y = backup.p - np.where(cal[:, None], self.backup_offset, 0.0)
                 kx, kp = kf_update(kx, kp, y, np.arange(3), np.repeat(var[:, None], 3, axis=1), use_backup)
         if self._step % 5 == 0:
             baro = ~self.rtk_ok & ~self.backup_ok & self.kf_valid
-            if baro.any():
+            if _any(baro):
                 yz = sen.barometer(self.x[:, 2])[:, None]
                 kx, kp = kf_update(kx, kp, yz, np.array([2]), np.array([s.baro_noise ** 2]), baro)
         self.kf_x, self.kf_p = kx, kp
@@ -846,7 +855,7 @@ class Fleet:
     def _mission_standby(self, utc: np.ndarray) -> None:
         # S0 -> S1 at t1, once the pre-flight checks passed.
         standby = self.mode == M["standby"]
-        if not self.preflight_ok.all() and len(self.accel_hist) >= HORIZON_SAMPLES:
+        if not _all(self.preflight_ok) and len(self.accel_hist) >= HORIZON_SAMPLES:
             acc = np.stack(self.accel_hist, axis=0)
             mag = np.stack(self.mag_hist, axis=0)
             gm = self.gps_mon
@@ -854,7 +863,7 @@ class Fleet:
                 # The receiver's own EPH / EPV, and a lock only once the filter runs on an RTK fix.
                 locked = bool(self.kf_valid[k] and self.rtk_ok[k])
                 ok, reason = preflight_check(acc[:, k], mag[:, k], locked, float(gm.eph[k]), float(gm.epv[k]))
-                if ok and (self.imu_mon.failed[:, k]).any():
+                if ok and _any(self.imu_mon.failed[:, k]):
                     ok, reason = False, f"imu {1 + int(np.argmax(self.imu_mon.failed[:, k]))} failed"
                 self.preflight_ok[k] = ok
                 self.preflight_why[k] = reason
@@ -865,7 +874,7 @@ class Fleet:
                 self.events[k].append({"t": round(self.show_time_of(self.t), 3), "mode": "standby",
                                        "cause": f"pre-flight check failed: {self.preflight_why[k]}"})
         go = standby & (utc >= self.t1) & self.preflight_ok
-        if go.any():
+        if _any(go):
             self.start_est[go] = self.kf_x[go, 0:3]           # the offset adjustment starts from the estimate
             self._set_mode(go, "takeoff", f"takeoff({self.show.takeoff_altitude_m:g}, t1, 1, t2)")
             self.on_ground[go] = False
@@ -875,7 +884,7 @@ class Fleet:
         self._set_mode(home & (st >= self.seg.landing_start_s), "land", "over the pad")
         # A return home on a route: its final descent is the landing.
         routed = (self.mode == M["return_home"]) & (self.route_kind >= 0)
-        if routed.any():
+        if _any(routed):
             down = routed & (self.route_clock() >= self.route_land)
             for k in np.nonzero(down)[0]:
                 self.events[k].append({"t": round(self.show_time_of(self.t), 3), "mode": "land",
@@ -894,12 +903,12 @@ class Fleet:
         gcs_silent, rc_silent, hl_silent, ll_silent = silent(self.beats, now, self._timeouts)
         # The high-level's input stuck: zero variance over STUCK_SAMPLES readings of a running filter.
         hl_in = self.kf_x[:, 0:3]
-        if self.hl_input_stuck.any():                    # a stuck input repeats its last value
+        if _any(self.hl_input_stuck):                    # a stuck input repeats its last value
             held = self.hl_input_stuck & ~np.isnan(self.hl_last[:, 0])
             hl_in = np.where(held[:, None], self.hl_last, hl_in)
         self.hl_repeats = count_repeats(self.hl_repeats, self.hl_last, hl_in)
         self.hl_last = hl_in.copy()
-        if not self.kf_valid.all():                      # no estimate, no input: nothing repeats
+        if not _all(self.kf_valid):                      # no estimate, no input: nothing repeats
             self.hl_repeats[~self.kf_valid] = 0
             self.hl_last = np.where(self.kf_valid[:, None], hl_in, np.nan)
         hl_stuck = self.hl_repeats >= STUCK_SAMPLES - 1
@@ -912,7 +921,7 @@ class Fleet:
         no_imu = self.imu_mon.both_failed
         no_gps = ~self.rtk_ok & ~self.backup_ok
         alarm = no_imu | gcs_silent | rc_silent | ~self.highlevel_ok | ll_silent | ~self.rtk_ok | over_tilt | low_v
-        if (flying & alarm).any():                              # the common case: nothing to do
+        if _any(flying & alarm):                              # the common case: nothing to do
             react = self._react
             react(flying & ll_silent, "terminated", "low-level autopilot locked up (watchdog)", "lowlevel")
             react(flying & no_imu, "terminated", "both IMUs failed", "imu")
@@ -945,17 +954,17 @@ class Fleet:
         Paper 7.2.2: termination is triggered when "several conditions happen together". A cause counts
         from the first step it is seen; causes of one root (`CAUSE_GROUPS`) count once.
         """
-        if not mask.any():
+        if not _any(mask):
             return
         g = _G[group]
         new = mask & ~np.isfinite(self.cause_t[:, g])
-        if new.any():
+        if _any(new):
             self.cause_t[new, g] = self.t
         self._precaution(mask, kind, cause)
-        if new.any():
+        if _any(new):
             others = np.delete(self.cause_t, g, axis=1)
             together = new & (np.isfinite(others) & (self.t - others <= self.cfg.control.escalation_window_s)).any(axis=1)
-            if together.any():
+            if _any(together):
                 w = self.cfg.control.escalation_window_s
                 self._precaution(together, "terminated", f"several faults together: {cause} within {w:g} s of another")
 
@@ -971,15 +980,15 @@ class Fleet:
         hold = M["hold"] in present
         ref_t = np.where(mode == M["hold"], self.seg.takeoff_end_s, st) if hold else st
         routed = self.route_kind >= 0
-        any_route = bool(routed.any())
+        any_route = _any(routed)
         if any_route:
             clock = self.route_clock(t)
             ref_t = np.where(routed, clock, ref_t)       # before its departure a routed drone flies the show
         p_ref, v_ref, a_ref = self.ref.evaluate(ref_t)
         # Take-off: blend the drone's actual start into its pad position (offset adjustment, 6.1.1).
-        to = mode == M["takeoff"]
+        to = mode == M["takeoff"] if M["takeoff"] in present or any_route else None
         blend = to | (routed & (ref_t < self.seg.takeoff_end_s)) if any_route else to
-        if blend.any():
+        if blend is not None and _any(blend):
             s = np.clip((utc - self.t1) / max(self.seg.takeoff_end_s, 1e-6), 0.0, 1.0)
             if any_route:
                 s = np.where(routed, np.clip(ref_t / max(self.seg.takeoff_end_s, 1e-6), 0.0, 1.0), s)
@@ -1001,12 +1010,13 @@ class Fleet:
                 v_ref[late] = 0.0
                 v_ref[late, 2] = -rate
                 a_ref[late] = 0.0
-        legs = _T_LEGS[mode] & ~routed & ~(_T_HOMEWARD[mode] & (self.rank == 0))
-        if not present.isdisjoint(_LEG_MODES) and legs.any():
+        legs = (_T_LEGS[mode] & ~routed & ~(_T_HOMEWARD[mode] & (self.rank == 0))
+                if not present.isdisjoint(_LEG_MODES) else None)
+        if legs is not None and _any(legs):
             lp, lv, la = self._leg_ref(t)
             # A descent leg that ended in the air goes on down the same way.
             late = legs & _T_LANDING[mode] & (t > self.leg_t0 + self.leg_T)
-            if late.any():
+            if _any(late):
                 rate = cfg.control.landing_speed_mps / 2
                 lp[late, 2] = self.leg_p1[late, 2] - rate * (t - self.leg_t0 - self.leg_T)[late]
                 lv[late, 2] = -rate
@@ -1017,7 +1027,7 @@ class Fleet:
             # After the compiled landing ends (at the estimated ground) the drone goes on down at half the
             # landing speed, so a land detector sees it push against the ground if the estimate was high.
             over = (mode == M["land"]) & (self.rank == 0) & (st > self.seg.end_s)
-            if over.any():
+            if _any(over):
                 rate = cfg.control.landing_speed_mps / 2
                 p_ref = p_ref.copy()
                 v_ref = v_ref.copy()
@@ -1029,7 +1039,7 @@ class Fleet:
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """A stuck drone's reference at true time t: where it stopped, at rest (the others as given)."""
         stuck = self.stuck_until > t
-        if not stuck.any():
+        if not _any(stuck):
             return p_ref, v_ref, a_ref
         m = stuck[:, None]
         return np.where(m, self.stuck_at, p_ref), np.where(m, 0.0, v_ref), np.where(m, 0.0, a_ref)
@@ -1038,7 +1048,6 @@ class Fleet:
         cfg = self.cfg
         mode = self.mode
         present = set(mode.tolist())
-        to = mode == M["takeoff"]
         p_ref, v_ref, a_ref = self._reference(self.t, utc, st, present)
         p_est, v_est = self.kf_x[:, 0:3], self.kf_x[:, 3:6]
         if M["path"] in present:
@@ -1060,7 +1069,7 @@ class Fleet:
         if self.avoidance is not None:
             p_ref, v_ref, a_ref = self._avoid(utc, st, present, p_ref, v_ref, a_ref)
             engaged = self.avoidance.engaged
-            if engaged.any():
+            if _any(engaged):
                 self.track_err = np.where(engaged, np.linalg.norm(p_est - p_ref, axis=1), self.track_err)
         u_v, self.integral = rpt_control(p_ref, v_ref, a_ref, p_est, v_est, self.integral, self.dt_ctrl,
                                          cfg.control)
@@ -1071,7 +1080,7 @@ class Fleet:
             u_v[sd, 0:2] = np.clip(-_BRAKE_GAIN * v_est[sd, 0:2], -cfg.vehicle.max_thrust_g * G * 0.3,
                                    cfg.vehicle.max_thrust_g * G * 0.3)
         u = invert(u_v, cfg.vehicle)
-        if not self.ll_running.all():                      # a locked-up low level holds its last outputs
+        if not _all(self.ll_running):                      # a locked-up low level holds its last outputs
             u[~self.ll_running] = self.u_frozen[~self.ll_running]
         off = _T_MOTORS_OFF[mode] | self.landed_final
         u[off] = 0.0
@@ -1115,15 +1124,15 @@ class Fleet:
         free = ~parked
         steps = int(round(self.dt_ctrl / self.dt_phys))
         v_before = self.x[:, 3:6].copy()
-        if free.any():
+        if _any(free):
             xn = integrate(self.x, self.u, self.dt_phys, steps, self.airframe, self.alpha, wind)
-            if free.all():
+            if _all(free):
                 self.x = xn
             else:
                 self.x[free] = xn[free]
         self.soc, self.voltage = step_battery(self.soc, self.u[:, 0], self.dt_ctrl, self.cfg.battery)
         contact = free & (self.x[:, 2] <= 0.0)
-        if contact.any():
+        if _any(contact):
             self.x[contact, 2] = 0.0
             self.x[contact, 3:5] = 0.0
             self.x[contact, 5] = np.maximum(self.x[contact, 5], 0.0)
@@ -1136,11 +1145,11 @@ class Fleet:
         # The land detector (onboard): in a landing mode, the estimate still (|v| < LAND_SPEED_MPS) while
         # the controller asks for well under hover thrust, for LAND_DETECT_S: the drone is down; motors off.
         cand = _T_LANDING[self.mode] & ~self.landed_final
-        if cand.any():
+        if _any(cand):
             cand &= (np.linalg.norm(self.kf_x[:, 3:6], axis=1) < LAND_SPEED_MPS) & (self.u[:, 0] < LAND_THRUST_G * G)
             self.land_since = np.where(cand, np.minimum(self.land_since, self.t), np.inf)
             done = cand & (self.t - self.land_since >= LAND_DETECT_S)
-            if done.any():
+            if _any(done):
                 self.landed_final[done] = True
                 self._set_mode(done & (self.mode == M["land"]), "landed", "touched down")
                 self.u[done] = 0.0
