@@ -62,7 +62,10 @@ def count_repeats(count: np.ndarray, last: np.ndarray, reading: np.ndarray) -> n
     Returns:
         (..., N) int: count + 1 where the reading repeats the last one, else 0.
     """
-    return np.where(np.all(reading == last, axis=-1), count + 1, 0)
+    same = reading == last
+    if not np.count_nonzero(same):                # a live sensor: no value repeats, every count starts again
+        return np.zeros(np.shape(count), dtype=np.result_type(count, 1))
+    return np.where(np.all(same, axis=-1), count + 1, 0)
 
 
 class ImuMonitor:
@@ -99,17 +102,21 @@ class ImuMonitor:
         self.repeats = count_repeats(self.repeats, self.last, readings)
         self.last = readings
         changed = False
-        stuck = (self.repeats >= STUCK_SAMPLES - 1) & ~self.failed
-        if stuck.any():
+        stuck = (self.repeats >= STUCK_SAMPLES - 1) & ~self.failed if np.count_nonzero(self.repeats) else None
+        if stuck is not None and np.count_nonzero(stuck):
             self.failed |= stuck
             self.why[stuck] = f"no reading: zero variance over {STUCK_SAMPLES} samples"
             changed = True
-        both = ~(self.failed[0] | self.failed[1])
         diff = readings[0] - readings[1]
         apart = np.einsum("ij,ij->i", diff, diff) > DISAGREE_MPS2 ** 2
-        self.disagree = np.where(both & apart, self.disagree + 1, 0)
-        decide = self.disagree >= DISAGREE_SAMPLES
-        if decide.any():
+        if not np.count_nonzero(apart):          # the common case: the two agree, every count starts again
+            self.disagree = np.zeros(len(apart), dtype=self.disagree.dtype)
+            decide = None
+        else:
+            both = ~(self.failed[0] | self.failed[1])
+            self.disagree = np.where(both & apart, self.disagree + 1, 0)
+            decide = self.disagree >= DISAGREE_SAMPLES
+        if decide is not None and np.count_nonzero(decide):
             off = np.linalg.norm(readings - predicted[None], axis=2)          # (2, N)
             worse = np.where(off[0] >= off[1], 0, 1)
             for i in (0, 1):
@@ -120,7 +127,7 @@ class ImuMonitor:
             changed = True
         if changed:
             self.active = np.where(self.failed[0] & ~self.failed[1], 1, np.where(self.failed[1], 0, self.active))
-        if not self.active.any():
+        if not np.count_nonzero(self.active):
             return readings[0]
         return readings[self.active, self._rows]
 
