@@ -123,12 +123,12 @@ def _rows(values, n: int) -> np.ndarray:
 
 def _integrate_fleet(x: np.ndarray, u: np.ndarray, dt: float, steps: int, params: VehicleParams,
                      alpha: np.ndarray, wind: np.ndarray) -> np.ndarray:
-    # `rk4_step` of `dynamics`, `steps` times, in fewer and cheaper array operations: the state is held
+    # `rk4_step` of `dynamics`, `steps` times, in fewer and cheaper array operations. The state is held
     # transposed, (cols, N), so that every state's row is contiguous; what the period holds constant (the
-    # attitude and motor commands, the thrust without a motor state) is computed once; the stages write
-    # into preallocated rows, the attitude and motor lags as one block. The arithmetic is `dynamics`' and
-    # `rk4_step`'s own, term by term and in the same order, so the result is the same to the last bit
-    # (tests/onboard/test_integrate.py).
+    # attitude and motor commands, the thrust without a motor state) is computed once; every stage reads
+    # and writes preallocated arrays through views made once, and the scalars are 0-d arrays (a Python
+    # float costs a conversion per operation). The arithmetic is `dynamics`' and `rk4_step`'s own, term by
+    # term and in the same order, so the result is the same to the last bit (tests/onboard/test_integrate.py).
     n, cols = x.shape
     motor = cols == 9
     drag = _rows(params.drag_per_s, n)
@@ -138,36 +138,53 @@ def _integrate_fleet(x: np.ndarray, u: np.ndarray, dt: float, steps: int, params
     tau[0:2] = _rows(params.attitude_tau_s, n)
     if motor:
         cmd[2], tau[2] = u[:, 0], params.motor_tau_s
-    thrust_const = None if motor else alpha * u[:, 0]
     air = wind.T.copy()
-    h2, h6 = dt / 2, dt / 6
-    ks = [np.empty((cols, n)) for _ in range(4)]
+    g, two, h2, hdt, h6 = (np.array(c) for c in (G, 2.0, dt / 2, dt, dt / 6))
     # Rows [cos phi, sin phi, cos phi, sin theta, -1, cos theta]: thrust times rows 0:3 and then times rows
     # 3:6 is [T cos phi sin theta, -(T sin phi), T cos phi cos theta], `dynamics`' products in its order.
     trig = np.empty((6, n))
     trig[4] = -1.0
     cos_rows, sin_rows = trig[0:6:5], trig[1:4:2]                    # [cos phi, cos theta], [sin phi, sin theta]
-
-    def rates(y: np.ndarray, k: np.ndarray) -> np.ndarray:
-        np.cos(y[6:8], out=cos_rows)
-        np.sin(y[6:8], out=sin_rows)
-        trig[2] = trig[0]
-        acc = k[3:6]
-        np.multiply(alpha * y[8] if motor else thrust_const, trig[0:3], out=acc)
-        acc *= trig[3:6]
-        acc[2] -= G
-        acc -= drag * (y[3:6] - air)
-        k[0:3] = y[3:6]
-        np.divide(cmd - y[6:], tau, out=k[6:])
-        return k
-
+    cos_phi, cos_phi2, thrust_dir, thrust_tilt = trig[0], trig[2], trig[0:3], trig[3:6]
+    thrust = np.empty(n) if motor else alpha * u[:, 0]
+    drag_v, lag_d = np.empty((3, n)), np.empty((lags, n))
     y = x.T.copy()
+    ys = [y] + [np.empty((cols, n)) for _ in range(3)]              # the state and the stages' inputs
+    ks = [np.empty((cols, n)) for _ in range(4)]
+    stages = [(yi[3:6], yi[6:8], yi[6:], yi[8] if motor else None, ki[0:3], ki[3:6], ki[5], ki[6:])
+              for yi, ki in zip(ys, ks)]
+    step_k, total = np.empty((cols, n)), np.empty((cols, n))
+
+    def rates(i: int) -> None:
+        v, att, lag, f, k_p, k_v, k_vz, k_lag = stages[i]
+        np.cos(att, out=cos_rows)
+        np.sin(att, out=sin_rows)
+        np.copyto(cos_phi2, cos_phi)
+        if motor:
+            np.multiply(alpha, f, out=thrust)
+        np.multiply(thrust, thrust_dir, out=k_v)
+        np.multiply(k_v, thrust_tilt, out=k_v)
+        np.subtract(k_vz, g, out=k_vz)
+        np.subtract(v, air, out=drag_v)
+        np.multiply(drag, drag_v, out=drag_v)
+        np.subtract(k_v, drag_v, out=k_v)
+        np.copyto(k_p, v)
+        np.subtract(cmd, lag, out=lag_d)
+        np.divide(lag_d, tau, out=k_lag)
+
+    k1, k2, k3, k4 = ks
     for _ in range(steps):
-        k1 = rates(y, ks[0])
-        k2 = rates(y + h2 * k1, ks[1])
-        k3 = rates(y + h2 * k2, ks[2])
-        k4 = rates(y + dt * k3, ks[3])
-        y = y + h6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        rates(0)
+        np.add(y, np.multiply(h2, k1, out=step_k), out=ys[1])
+        rates(1)
+        np.add(y, np.multiply(h2, k2, out=step_k), out=ys[2])
+        rates(2)
+        np.add(y, np.multiply(hdt, k3, out=step_k), out=ys[3])
+        rates(3)
+        np.add(k1, np.multiply(two, k2, out=step_k), out=total)      # k1 + 2 k2 + 2 k3 + k4, left to right
+        np.add(total, np.multiply(two, k3, out=step_k), out=total)
+        np.add(total, k4, out=total)
+        np.add(y, np.multiply(h6, total, out=total), out=y)
     return y.T.copy()
 
 
