@@ -21,6 +21,9 @@ TRACKING_ALLOWANCE_M = 1.0
 """How far below `safety.min_separation` a flown pair may come before the run fails, m: the paper's largest
 position error in flight (section 8: "less than 1 m"). Below half the minimum a run fails whatever this is."""
 
+BRUTE_FORCE_MAX = 48
+"""Up to this many airborne drones the closest pair comes from all pairs' distances (cheaper than a k-d tree)."""
+
 
 def closest_airborne_pair(positions: np.ndarray, airborne: np.ndarray) -> tuple[float, int, int] | None:
     """The closest pair among the airborne drones at one instant.
@@ -35,7 +38,19 @@ def closest_airborne_pair(positions: np.ndarray, airborne: np.ndarray) -> tuple[
     rows = np.nonzero(airborne)[0]
     if len(rows) < 2:
         return None
-    dist, idx = cKDTree(positions[rows]).query(positions[rows], k=2)
+    p = positions[rows]
+    if len(rows) <= BRUTE_FORCE_MAX:
+        # Every pair's squared distance, summed over x, y, z in that order as the tree does: the same
+        # distances to the bit (tests/onboard/test_flown.py), without building a tree for a few drones.
+        d = p[:, None, :] - p[None, :, :]
+        d *= d
+        d2 = d[:, :, 0] + d[:, :, 1] + d[:, :, 2]
+        np.fill_diagonal(d2, np.inf)
+        nearest = d2.argmin(axis=1)
+        j = int(np.argmin(d2[np.arange(len(rows)), nearest]))
+        a, b = int(rows[j]), int(rows[nearest[j]])
+        return float(np.sqrt(d2[j, nearest[j]])), min(a, b), max(a, b)
+    dist, idx = cKDTree(p).query(p, k=2)
     j = int(np.argmin(dist[:, 1]))
     a, b = int(rows[j]), int(rows[idx[j, 1]])
     return float(dist[j, 1]), min(a, b), max(a, b)

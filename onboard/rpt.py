@@ -86,10 +86,12 @@ def invert(u_v: np.ndarray, vehicle: VehicleParams) -> np.ndarray:
     np.maximum(f[:, 2], 0.2 * G, out=f[:, 2])
     horiz = np.hypot(f[:, 0], f[:, 1])
     limit = f[:, 2] * math.tan(tilt_max)
-    scale = np.where(horiz > limit, limit / np.maximum(horiz, 1e-12), 1.0)
-    f[:, 0] *= scale
-    f[:, 1] *= scale
-    norm = np.sqrt(f[:, 0] ** 2 + f[:, 1] ** 2 + f[:, 2] ** 2)
+    over = horiz > limit
+    if np.count_nonzero(over):                    # tilt saturated somewhere (elsewhere the scale is 1)
+        scale = np.where(over, limit / np.maximum(horiz, 1e-12), 1.0)
+        f[:, 0:2] *= scale[:, None]
+    sq = f * f                                    # x ** 2 is x * x
+    norm = np.sqrt(sq[:, 0] + sq[:, 1] + sq[:, 2])
     out = np.empty((len(f), 3))
     np.minimum(norm, vehicle.max_thrust_g * G, out=out[:, 0])
     phi = np.arcsin(np.minimum(np.maximum(-f[:, 1] / np.maximum(norm, 1e-9), -1.0), 1.0))
