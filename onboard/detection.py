@@ -95,7 +95,8 @@ class ImuMonitor:
 
         Args:
             readings: (2, N, 3) both IMUs, m/s^2 (kept as the next step's `last`: not to be changed after).
-            predicted: (N, 3) specific force the commanded thrust predicts, body frame, m/s^2.
+            predicted: (N, 3) specific force the commanded thrust predicts, body frame, m/s^2, or a function
+                returning it (called only when a disagreement is to be decided).
         """
         if self._one is not None:
             return self._update_one(readings, predicted)
@@ -117,6 +118,8 @@ class ImuMonitor:
             self.disagree = np.where(both & apart, self.disagree + 1, 0)
             decide = self.disagree >= DISAGREE_SAMPLES
         if decide is not None and np.count_nonzero(decide):
+            if callable(predicted):
+                predicted = predicted()
             off = np.linalg.norm(readings - predicted[None], axis=2)          # (2, N)
             worse = np.where(off[0] >= off[1], 0, 1)
             for i in (0, 1):
@@ -131,7 +134,7 @@ class ImuMonitor:
             return readings[0]
         return readings[self.active, self._rows]
 
-    def _update_one(self, readings: np.ndarray, predicted: np.ndarray) -> np.ndarray:
+    def _update_one(self, readings: np.ndarray, predicted) -> np.ndarray:
         # `update` for one drone (a live process): the same counts and decisions on Python floats.
         (a,), (b,) = readings.tolist()
         last_a, last_b, rep_a, rep_b, dis = self._one
@@ -150,7 +153,7 @@ class ImuMonitor:
             d2 = (a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (a[2] - b[2]) ** 2
             dis = dis + 1 if d2 > DISAGREE_MPS2 ** 2 else 0
             if dis >= DISAGREE_SAMPLES:
-                f = predicted[0].tolist()
+                f = (predicted() if callable(predicted) else predicted)[0].tolist()
                 off_a = math.dist(a, f)
                 worse = 0 if off_a >= math.dist(b, f) else 1
                 failed[worse, 0] = True

@@ -50,6 +50,7 @@ import functools
 
 import numpy as np
 
+from ._masks import all_, any_
 from .params import G
 
 Q_DIAG = np.array([0.1] * 3 + [1.0] * 3 + [0.01] * 3)
@@ -208,12 +209,12 @@ def kf_update_gated(x: np.ndarray, p: np.ndarray, y: np.ndarray, rows: np.ndarra
     Returns:
         (x, P, taken): taken (N,) bool is mask and inside the gate.
     """
-    if not mask.any():
+    if not any_(mask):
         return x, p, mask.copy()
     # C selects states: P C^T is P's columns `rows`, C P C^T their rows too, K C is K in those columns.
     rows = np.asarray(rows)
     m = len(rows)
-    every = bool(mask.all())
+    every = bool(all_(mask))
     xs, ps = (x, p) if every else (x[mask], p[mask])
     r_full = np.asarray(r_diag, dtype=float)
     r_rows = np.broadcast_to(r_full if every or r_full.ndim == 1 else r_full[mask], (len(xs), m))
@@ -228,8 +229,8 @@ def kf_update_gated(x: np.ndarray, p: np.ndarray, y: np.ndarray, rows: np.ndarra
         nis = np.einsum("ni,nij,nj->n", innov, s_inv, innov)
         ok = nis <= gate
         taken[mask] = ok
-        if not ok.all():
-            if not ok.any():
+        if not all_(ok):
+            if not any_(ok):
                 return x, p, taken
             xs, ps, ph, innov, s_inv, r_rows = xs[ok], ps[ok], ph[ok], innov[ok], s_inv[ok], r_rows[ok]
     k = ph @ s_inv                                                 # (n, 9, m)
@@ -238,7 +239,7 @@ def kf_update_gated(x: np.ndarray, p: np.ndarray, y: np.ndarray, rows: np.ndarra
     ikc[:, :, rows] -= k
     # Joseph form: keeps P symmetric and positive definite in floating point.
     ps = ikc @ ps @ np.swapaxes(ikc, 1, 2) + (k * r_rows[:, None, :]) @ np.swapaxes(k, 1, 2)
-    if taken.all():
+    if all_(taken):
         return xs, ps, taken
     x, p = x.copy(), p.copy()
     x[taken], p[taken] = xs, ps

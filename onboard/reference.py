@@ -8,6 +8,8 @@ import numpy as np
 
 from choreography.showfile import Show, shared_breaks
 
+from ._masks import all_
+
 
 class FleetReference:
     """Evaluate several drones' trajectories at per-drone times, vectorised when breaks are shared.
@@ -70,7 +72,7 @@ class FleetReference:
         tt = np.minimum(np.maximum(t, b0), b1)
         # Each drone's interval (breaks[k] <= tt < breaks[k + 1], the last one closed) stays the same for
         # seconds: keep the last lookup and its gathered coefficients while every time is still inside.
-        if not ((tt >= self._lo) & (tt < self._hi)).all():
+        if not all_((tt >= self._lo) & (tt < self._hi)):
             k = np.minimum(np.maximum(np.searchsorted(self.breaks, tt, side="right") - 1, 0), len(self.breaks) - 2)
             self._lo = self.breaks[k]
             self._hi = np.where(k == len(self.breaks) - 2, np.inf, self.breaks[k + 1])
@@ -82,7 +84,7 @@ class FleetReference:
             val += cc[m]
             val *= tau
         val += cc[-1]
-        if ((t >= b0) & (t <= b1)).all():
+        if all_((t >= b0) & (t <= b1)):
             return val[:, 0:3], val[:, 3:6], val[:, 6:9]
         inside = ((t >= b0) & (t <= b1))[:, None]
         return val[:, 0:3], np.where(inside, val[:, 3:6], 0.0), np.where(inside, val[:, 6:9], 0.0)

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._masks import all_, any_
 from .params import SensorParams
 
 FIX_NONE, FIX_3D, FIX_RTK = 0, 3, 6
@@ -221,7 +222,7 @@ class SensorSuite:
         z = self._imu_z.next()
         self.imu_bias += (p.accel_bias_walk * math.sqrt(self.dt)) * z[0:2]
         out = f_body[None] - self.imu_bias - p.accel_noise * z[2:4]
-        if self.imu_state.any():
+        if any_(self.imu_state):
             st = self.imu_state[:, :, None]
             out = np.where(st == IMU_SILENT, 0.0, out)
             out = np.where(st == IMU_STUCK, self.imu_last, out)
@@ -274,14 +275,14 @@ class SensorSuite:
         has = self.rtk_powered & (u[1] > p.rtk_dropout)
         # Multipath: jumps start at random, last an exponential time, and the receiver does not flag them.
         start = (u[2] < p.rtk_multipath_rate_hz / p.rtk_hz) & (self.t >= self.multipath_until)
-        if start.any():
+        if any_(start):
             k = np.nonzero(start)[0]
             self.multipath[k] = r.normal(0, p.rtk_multipath_m, (len(k), 3)) * [1, 1, 0.5]
             self.multipath_until[k] = self.t + r.exponential(p.rtk_multipath_s, len(k))
         self.standalone_bias += 0.02 * z[0]
-        if fixed.all():
+        if all_(fixed):
             pos = p_true + z[1] * self._rtk_scale
-            if (self.t < self.multipath_until).any():
+            if any_(self.t < self.multipath_until):
                 pos += np.where((self.t < self.multipath_until)[:, None], self.multipath, 0.0)
             vel = v_true + p.rtk_vel_noise * z[3]
         else:

@@ -51,6 +51,7 @@ import numpy as np
 
 from choreography.showfile import POLY_ORDER, Show, route_trajectory
 
+from ._masks import all_ as _all, any_ as _any
 from .battery import step_battery
 from .detection import STUCK_SAMPLES, GpsMonitor, ImuMonitor, count_repeats, silent
 from .dynamics import integrate, rotation, world_to_body
@@ -104,16 +105,6 @@ _BRAKE_GAIN = 1.0
 """1/s: the horizontal velocity damping of a safety descent (no GPS: the IMU's velocity estimate)."""
 _FLAG_WEIGHTS = 2.0 ** np.arange(16)
 """Bit values of the status word's 16 flags (a float matmul with booleans is exact here)."""
-
-
-def _any(mask: np.ndarray) -> bool:
-    """`mask.any()` at a third of its cost for the fleet's small arrays (one count, no reduction set-up)."""
-    return np.count_nonzero(mask) != 0
-
-
-def _all(mask: np.ndarray) -> bool:
-    """`mask.all()`, the same way."""
-    return np.count_nonzero(mask) == np.size(mask)
 
 
 def _table(*names: str) -> np.ndarray:
@@ -693,13 +684,20 @@ class Fleet:
         f_true = self.f_body
         sen = self.sensors
         readings = sen.imu(f_true)
-        # The reference for arbitrating a disagreement: what the commanded thrust gives (g at rest).
-        predicted = np.zeros((n, 3))
-        predicted[:, 2] = np.where(grounded, G, self.u[:, 0] * cfg.vehicle.thrust_efficiency)
-        was_active = self.imu_mon.active.copy()
+        u_thrust = self.u[:, 0]
+
+        def predicted() -> np.ndarray:
+            # The reference for arbitrating a disagreement: what the commanded thrust gives (g at rest).
+            f = np.zeros((n, 3))
+            f[:, 2] = np.where(grounded, G, u_thrust * cfg.vehicle.thrust_efficiency)
+            return f
+
+        # A fleet's monitor replaces its `active` array when a drone changes IMU (one drone's changes it in place).
+        was_active = self.imu_mon.active
+        was = was_active.copy() if n == 1 else was_active
         reading = self.imu_mon.update(readings, predicted)
-        swapped = self.imu_mon.active != was_active
-        for k in np.nonzero(swapped)[0]:
+        swapped = (self.imu_mon.active != was) if n == 1 or self.imu_mon.active is not was_active else ()
+        for k in np.nonzero(swapped)[0] if len(swapped) else ():
             self.events[k].append({"t": round(self.show_time_of(self.t), 3), "mode": MODES[self.mode[k]],
                                    "cause": f"primary IMU failed ({self.imu_mon.why[0][k]}): secondary IMU took over"})
         att = sen.attitude(self.x[:, 6:8])
@@ -900,7 +898,8 @@ class Fleet:
         # Heartbeats: the GCS (batch runs; live drones note it per datagram), the RC receiver's frames, the
         # two autopilot layers' 50 Hz heartbeats to each other, and the high-level's view of its input.
         np.copyto(self.beats, now, where=self.beating)
-        gcs_silent, rc_silent, hl_silent, ll_silent = silent(self.beats, now, self._timeouts)
+        beats_silent = silent(self.beats, now, self._timeouts)
+        gcs_silent, rc_silent, hl_silent, ll_silent = beats_silent
         # The high-level's input stuck: zero variance over STUCK_SAMPLES readings of a running filter.
         hl_in = self.kf_x[:, 0:3]
         if _any(self.hl_input_stuck):                    # a stuck input repeats its last value
@@ -919,9 +918,10 @@ class Fleet:
         self.v_below_since = np.where(self.v_meas < self._v_limits, np.minimum(self.v_below_since, now), np.inf)
         low_v, crit_v = now - self.v_below_since >= cfg.battery_confirm_s
         no_imu = self.imu_mon.both_failed
-        no_gps = ~self.rtk_ok & ~self.backup_ok
-        alarm = no_imu | gcs_silent | rc_silent | ~self.highlevel_ok | ll_silent | ~self.rtk_ok | over_tilt | low_v
-        if _any(flying & alarm):                              # the common case: nothing to do
+        # Any cause on a flying drone (a silent watchdog, or the rest: ~highlevel_ok is hl_silent | hl_stuck)?
+        alarm = no_imu | hl_stuck | ~self.rtk_ok | over_tilt | low_v
+        if _any(beats_silent & flying) or _any(flying & alarm):          # the common case: nothing to do
+            no_gps = ~self.rtk_ok & ~self.backup_ok
             react = self._react
             react(flying & ll_silent, "terminated", "low-level autopilot locked up (watchdog)", "lowlevel")
             react(flying & no_imu, "terminated", "both IMUs failed", "imu")
