@@ -110,7 +110,7 @@ def integrate(x: np.ndarray, u: np.ndarray, dt: float, steps: int, params: Vehic
         State after steps * dt, like x.
     """
     if len(x) != 1:
-        return _integrate_fleet(x, u, dt, steps, params, alpha, wind)
+        return FleetIntegrator(params, *x.shape)(x, u, dt, steps, alpha, wind)
     return np.array([_integrate_one(x[0].tolist(), u[0].tolist(), dt, steps, params, float(alpha[0]),
                                     wind[0].tolist())])
 
@@ -121,71 +121,101 @@ def _rows(values, n: int) -> np.ndarray:
     return a.T.copy() if a.ndim == 2 else a[:, None]
 
 
-def _integrate_fleet(x: np.ndarray, u: np.ndarray, dt: float, steps: int, params: VehicleParams,
-                     alpha: np.ndarray, wind: np.ndarray) -> np.ndarray:
-    # `rk4_step` of `dynamics`, `steps` times, in fewer and cheaper array operations. The state is held
-    # transposed, (cols, N), so that every state's row is contiguous; what the period holds constant (the
-    # attitude and motor commands, the thrust without a motor state) is computed once; every stage reads
-    # and writes preallocated arrays through views made once, and the scalars are 0-d arrays (a Python
-    # float costs a conversion per operation). The arithmetic is `dynamics`' and `rk4_step`'s own, term by
-    # term and in the same order, so the result is the same to the last bit (tests/onboard/test_integrate.py).
-    n, cols = x.shape
-    motor = cols == 9
-    drag = _rows(params.drag_per_s, n)
-    lags = 3 if motor else 2                                         # rows 6.. : phi, theta (, motor thrust)
-    cmd, tau = np.empty((lags, n)), np.empty((lags, n))
-    np.multiply(_rows(params.attitude_gain, n), u[:, 1:3].T, out=cmd[0:2])   # K_phi phi_ref, K_theta theta_ref
-    tau[0:2] = _rows(params.attitude_tau_s, n)
-    if motor:
-        cmd[2], tau[2] = u[:, 0], params.motor_tau_s
-    air = wind.T.copy()
-    g, two, h2, hdt, h6 = (np.array(c) for c in (G, 2.0, dt / 2, dt, dt / 6))
-    # Rows [cos phi, sin phi, cos phi, sin theta, -1, cos theta]: thrust times rows 0:3 and then times rows
-    # 3:6 is [T cos phi sin theta, -(T sin phi), T cos phi cos theta], `dynamics`' products in its order.
-    trig = np.empty((6, n))
-    trig[4] = -1.0
-    cos_rows, sin_rows = trig[0:6:5], trig[1:4:2]                    # [cos phi, cos theta], [sin phi, sin theta]
-    cos_phi, cos_phi2, thrust_dir, thrust_tilt = trig[0], trig[2], trig[0:3], trig[3:6]
-    thrust = np.empty(n) if motor else alpha * u[:, 0]
-    drag_v, lag_d = np.empty((3, n)), np.empty((lags, n))
-    y = x.T.copy()
-    ys = [y] + [np.empty((cols, n)) for _ in range(3)]              # the state and the stages' inputs
-    ks = [np.empty((cols, n)) for _ in range(4)]
-    stages = [(yi[3:6], yi[6:8], yi[6:], yi[8] if motor else None, ki[0:3], ki[3:6], ki[5], ki[6:])
-              for yi, ki in zip(ys, ks)]
-    step_k, total = np.empty((cols, n)), np.empty((cols, n))
+class FleetIntegrator:
+    """`integrate` for a fleet (N > 1) with its work arrays made once: a fleet advances through it every period.
 
-    def rates(i: int) -> None:
-        v, att, lag, f, k_p, k_v, k_vz, k_lag = stages[i]
-        np.cos(att, out=cos_rows)
-        np.sin(att, out=sin_rows)
-        np.copyto(cos_phi2, cos_phi)
-        if motor:
-            np.multiply(alpha, f, out=thrust)
-        np.multiply(thrust, thrust_dir, out=k_v)
-        np.multiply(k_v, thrust_tilt, out=k_v)
-        np.subtract(k_vz, g, out=k_vz)
-        np.subtract(v, air, out=drag_v)
-        np.multiply(drag, drag_v, out=drag_v)
-        np.subtract(k_v, drag_v, out=k_v)
-        np.copyto(k_p, v)
-        np.subtract(cmd, lag, out=lag_d)
-        np.divide(lag_d, tau, out=k_lag)
+    `rk4_step` of `dynamics` in fewer and cheaper array operations. The state is held transposed,
+    (cols, N), so that every state's row is contiguous; what a period holds constant (the attitude and
+    motor commands, the thrust without a motor state) is computed once per call; every stage reads and
+    writes preallocated arrays through views made here, and the scalars are 0-d arrays (a Python float
+    costs a conversion per operation). The arithmetic is `dynamics`' and `rk4_step`'s own, term by term
+    and in the same order, so the result is the same to the last bit (tests/onboard/test_integrate.py).
 
-    k1, k2, k3, k4 = ks
-    for _ in range(steps):
-        rates(0)
-        np.add(y, np.multiply(h2, k1, out=step_k), out=ys[1])
-        rates(1)
-        np.add(y, np.multiply(h2, k2, out=step_k), out=ys[2])
-        rates(2)
-        np.add(y, np.multiply(hdt, k3, out=step_k), out=ys[3])
-        rates(3)
-        np.add(k1, np.multiply(two, k2, out=step_k), out=total)      # k1 + 2 k2 + 2 k3 + k4, left to right
-        np.add(total, np.multiply(two, k3, out=step_k), out=total)
-        np.add(total, k4, out=total)
-        np.add(y, np.multiply(h6, total, out=total), out=y)
-    return y.T.copy()
+    Args:
+        params: vehicle parameters (`VehicleParams`, or a `params.Airframe` of per-drone arrays).
+        n: drones (rows of the state).
+        cols: 8, or 9 with the motors' thrust.
+    """
+
+    def __init__(self, params: VehicleParams, n: int, cols: int):
+        self.n, self.cols, self.motor = n, cols, cols == 9
+        self.drag = _rows(params.drag_per_s, n)
+        lags = 3 if self.motor else 2                                # rows 6.. : phi, theta (, motor thrust)
+        self.gain = _rows(params.attitude_gain, n)
+        self.cmd, self.tau = np.empty((lags, n)), np.empty((lags, n))
+        self.tau[0:2] = _rows(params.attitude_tau_s, n)
+        if self.motor:
+            self.tau[2] = params.motor_tau_s
+        self.g, self.two = np.array(G), np.array(2.0)
+        self._dt = None
+        # Rows [cos phi, sin phi, cos phi, sin theta, -1, cos theta]: thrust times rows 0:3 and then times
+        # rows 3:6 is [T cos phi sin theta, -(T sin phi), T cos phi cos theta], `dynamics`' products in order.
+        self.trig = trig = np.empty((6, n))
+        trig[4] = -1.0
+        self.cos_rows, self.sin_rows = trig[0:6:5], trig[1:4:2]       # [cos phi, cos theta], [sin phi, sin theta]
+        self.thrust = np.empty(n)
+        self.drag_v, self.lag_d = np.empty((3, n)), np.empty((lags, n))
+        self.air = np.empty((3, n))
+        self.ys = [np.empty((cols, n)) for _ in range(4)]            # the state and the stages' inputs
+        self.ks = [np.empty((cols, n)) for _ in range(4)]
+        self.stages = [(yi[3:6], yi[6:8], yi[6:], yi[8] if self.motor else None, ki[0:3], ki[3:6], ki[5], ki[6:])
+                       for yi, ki in zip(self.ys, self.ks)]
+        self.step_k, self.total = np.empty((cols, n)), np.empty((cols, n))
+
+    def __call__(self, x: np.ndarray, u: np.ndarray, dt: float, steps: int, alpha: np.ndarray,
+                 wind: np.ndarray) -> np.ndarray:
+        """`integrate(x, u, dt, steps, params, alpha, wind)` with this integrator's parameters: the new state."""
+        if x.shape != (self.n, self.cols):
+            raise ValueError(f"state of shape {x.shape}: this integrator is for {(self.n, self.cols)}")
+        if dt != self._dt:
+            self._dt = dt
+            self.h2, self.hdt, self.h6 = np.array(dt / 2), np.array(dt), np.array(dt / 6)
+        np.multiply(self.gain, u[:, 1:3].T, out=self.cmd[0:2])     # K_phi phi_ref, K_theta theta_ref
+        if self.motor:
+            self.cmd[2] = u[:, 0]
+            thrust = self.thrust
+        else:
+            thrust = alpha * u[:, 0]
+        self.air[:] = wind.T
+        trig, cos_rows, sin_rows, drag, air = self.trig, self.cos_rows, self.sin_rows, self.drag, self.air
+        cos_phi, cos_phi2, thrust_dir, thrust_tilt = trig[0], trig[2], trig[0:3], trig[3:6]
+        cmd, tau, drag_v, lag_d, g, motor = self.cmd, self.tau, self.drag_v, self.lag_d, self.g, self.motor
+        stages = self.stages
+
+        def rates(i: int) -> None:
+            v, att, lag, f, k_p, k_v, k_vz, k_lag = stages[i]
+            np.cos(att, out=cos_rows)
+            np.sin(att, out=sin_rows)
+            np.copyto(cos_phi2, cos_phi)
+            if motor:
+                np.multiply(alpha, f, out=thrust)
+            np.multiply(thrust, thrust_dir, out=k_v)
+            np.multiply(k_v, thrust_tilt, out=k_v)
+            np.subtract(k_vz, g, out=k_vz)
+            np.subtract(v, air, out=drag_v)
+            np.multiply(drag, drag_v, out=drag_v)
+            np.subtract(k_v, drag_v, out=k_v)
+            np.copyto(k_p, v)
+            np.subtract(cmd, lag, out=lag_d)
+            np.divide(lag_d, tau, out=k_lag)
+
+        y, ys, step_k, total, two, h2, hdt, h6 = self.ys[0], self.ys, self.step_k, self.total, self.two, \
+            self.h2, self.hdt, self.h6
+        k1, k2, k3, k4 = self.ks
+        y[:] = x.T
+        for _ in range(steps):
+            rates(0)
+            np.add(y, np.multiply(h2, k1, out=step_k), out=ys[1])
+            rates(1)
+            np.add(y, np.multiply(h2, k2, out=step_k), out=ys[2])
+            rates(2)
+            np.add(y, np.multiply(hdt, k3, out=step_k), out=ys[3])
+            rates(3)
+            np.add(k1, np.multiply(two, k2, out=step_k), out=total)  # k1 + 2 k2 + 2 k3 + k4, left to right
+            np.add(total, np.multiply(two, k3, out=step_k), out=total)
+            np.add(total, k4, out=total)
+            np.add(y, np.multiply(h6, total, out=total), out=y)
+        return y.T.copy()
 
 
 def _row(values, n_cols: int) -> list[float]:

@@ -54,7 +54,7 @@ from choreography.showfile import POLY_ORDER, Show, route_trajectory
 from ._masks import all_ as _all, any_ as _any
 from .battery import step_battery
 from .detection import STUCK_SAMPLES, GpsMonitor, ImuMonitor, count_repeats, silent
-from .dynamics import integrate, rotation, world_to_body
+from .dynamics import FleetIntegrator, integrate, rotation, world_to_body
 from .ekf import (CHI2_GATE, ZUPT_STD_MPS, filter_noise, fix_steps, kf_init, kf_predict, kf_update,
                   kf_update_gated, nis)
 from .faults import Fault
@@ -197,6 +197,8 @@ class Fleet:
         self.x[:, 0:3] = self.start
         self.on_ground = np.ones(n, dtype=bool)
         self.airframe = draw_airframes(n, config.vehicle, config.airframe, rng)
+        self._integrator = FleetIntegrator(self.airframe, n, 9) if n > 1 else None
+        """`dynamics.integrate` for this fleet's airframes with its work arrays kept (one drone: the float path)."""
         self.alpha = config.vehicle.thrust_efficiency * self.airframe.mass_ratio
         """(N,) thrust efficiency as flown: the nominal one over the drone's mass difference (and any fault)."""
         self.soc = np.full(n, 1.0)
@@ -1125,7 +1127,8 @@ class Fleet:
         steps = int(round(self.dt_ctrl / self.dt_phys))
         v_before = self.x[:, 3:6].copy()
         if _any(free):
-            xn = integrate(self.x, self.u, self.dt_phys, steps, self.airframe, self.alpha, wind)
+            xn = (self._integrator(self.x, self.u, self.dt_phys, steps, self.alpha, wind) if self._integrator
+                  else integrate(self.x, self.u, self.dt_phys, steps, self.airframe, self.alpha, wind))
             if _all(free):
                 self.x = xn
             else:

@@ -12,13 +12,14 @@ import math
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial import cKDTree
 
 from choreography.showfile import Trajectory
 from onboard.detection import count_repeats
-from onboard.dynamics import dynamics, integrate, rk4_step, rotation, world_to_body
+from onboard.dynamics import FleetIntegrator, dynamics, integrate, rk4_step, rotation, world_to_body
 from onboard.flown import BRUTE_FORCE_MAX, closest_airborne_pair
 from onboard.params import G, AirframeSpread, VehicleParams, draw_airframes
 from onboard.reference import FleetReference
@@ -49,6 +50,23 @@ def test_fleet_integrate_is_rk4_of_dynamics_bit_for_bit(seed, n, cols, spread, s
     assert got.shape == x.shape and got.flags.c_contiguous
     assert np.array_equal(got, want)
     assert np.array_equal(x, _state(np.random.default_rng(seed), n, cols)[0])      # the input is left alone
+
+
+@given(st.integers(0, 2 ** 32 - 1), st.integers(2, 20), st.sampled_from([8, 9]))
+@settings(max_examples=30, deadline=None)
+def test_a_kept_integrator_carries_nothing_from_one_period_to_the_next(seed, n, cols):
+    rng = np.random.default_rng(seed)
+    params = draw_airframes(n, VP, AirframeSpread(), rng)
+    keep = FleetIntegrator(params, n, cols)
+    for dt in (0.005, 0.005, 0.01):                       # the same step twice, then another
+        x, u = _state(rng, n, cols)
+        alpha, wind = rng.uniform(0.7, 1.1, n), rng.normal(0, 4, (n, 3))
+        want = rk4_step(0.0, rk4_step(0.0, x, u, dt, params, alpha, wind), u, dt, params, alpha, wind)
+        got = keep(x, u, dt, 2, alpha, wind)
+        assert np.array_equal(got, want)
+        got[:] = np.nan                                   # the caller's copy: not the integrator's arrays
+    with pytest.raises(ValueError, match="integrator is for"):
+        keep(np.zeros((n + 1, cols)), np.zeros((n + 1, 3)), 0.005, 1, np.ones(n + 1), np.zeros((n + 1, 3)))
 
 
 def test_fleet_integrate_moves_the_fleet_like_the_model():
