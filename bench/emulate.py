@@ -2,6 +2,8 @@
 """Emulator benchmark: batch speed for 16 and 100 drones, and the CPU of one live drone process.
 
     python bench/emulate.py [--seconds 60] [--live-seconds 8]
+    python bench/emulate.py --trace FILE.npz
+
 
 Batch: `shows/singapore16.toml` (16 drones) and `shows/grid100.toml` (100
 drones), compiled here, flown for `--seconds` of simulated time in 4 m/s wind
@@ -11,6 +13,13 @@ second (targets 20x and 5x) and per CPU second of the process (steadier on a bus
 against a naive per-drone loop (the same code with one drone at a time) run
 in this process. Live: one `nightshow emulate --live` process at real time
 against a ground endpoint here, its CPU share from the kernel's accounting.
+
+`--trace FILE.npz`: a speed-up must not change what the fleet flies. This
+flies a short seeded 16-drone run (take-off, 30 s of the path, faults that
+send drones home, down and onto the backup GPS) and writes every drone's true
+state at 10 Hz to FILE, or, when FILE exists (written before the change),
+prints the largest difference against it and exits 1 if the runs differ in
+shape, events or more than 1e-9 m.
 """
 
 from __future__ import annotations
@@ -23,6 +32,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -54,6 +65,43 @@ def batch(show, seconds: float, drones: list[int]) -> tuple[float, float]:
         fleet.step()
     sim = steps * fleet.dt_ctrl
     return sim / (time.perf_counter() - t0), sim / (time.process_time() - c0)
+
+
+TRACE_FAULTS = ("3:rtk_loss@20", "5:gust@22", "7:imu1_fail@21", "9:link_loss@18", "11:battery_low@25", "2:stuck@24",
+                "13:rtk_jump@23", "4:gps_loss@26")
+"""Faults of the trace run (show times, s): each precaution's route and the backup paths get flown."""
+
+
+def trace(show, path: Path) -> int:
+    """Fly the trace run and write it to `path`, or compare it with `path` (module docstring)."""
+    from onboard.faults import parse_fault
+
+    t1 = 1.8e9
+    t2 = t1 + show.segments.takeoff_end_s
+    config = FleetConfig(wind_mps=4.0, seed=2, faults=tuple(parse_fault(f) for f in TRACE_FAULTS))
+    fleet = Fleet(show, list(range(1, show.n_drones + 1)), config, t1, t2)
+    states, steps = [], 0
+    while fleet.t < t2 + 30.0:
+        if steps % 5 == 0:
+            states.append(fleet.x.copy())
+        fleet.step()
+        steps += 1
+    got = {"x": np.array(states), "kf_x": fleet.kf_x, "events": np.array(repr(fleet.events))}
+    if not path.exists():
+        tmp = path.with_name(path.name + ".tmp.npz")
+        np.savez(tmp, **got)
+        tmp.replace(path)
+        print(f"trace: {got['x'].shape[0]} samples of {show.n_drones} drones written to {path}")
+        return 0
+    with np.load(path) as ref:
+        if ref["x"].shape != got["x"].shape:
+            print(f"trace: {got['x'].shape} samples here, {ref['x'].shape} in {path}")
+            return 1
+        diff = float(np.abs(ref["x"] - got["x"]).max())
+        same_events = str(ref["events"]) == str(got["events"])
+    print(f"trace: largest difference of the true states against {path}: {diff:.3g} "
+          f"(events {'the same' if same_events else 'DIFFERENT'})")
+    return 0 if diff <= 1e-9 and same_events else 1
 
 
 def live_cpu(nshow: Path, seconds: float) -> tuple[float, int]:
@@ -95,7 +143,11 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--live-seconds", type=float, default=8.0)
+    parser.add_argument("--trace", type=Path, metavar="FILE.npz",
+                        help="write a seeded 16-drone run's true states, or compare with them (no timing)")
     args = parser.parse_args()
+    if args.trace is not None:
+        return trace(compile_show(parse_show(ROOT / "shows" / "singapore16.toml")), args.trace)
     for name in ("singapore16", "grid100"):
         show = compile_show(parse_show(ROOT / "shows" / f"{name}.toml"))
         drones = list(range(1, show.n_drones + 1))

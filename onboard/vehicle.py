@@ -915,7 +915,8 @@ class Fleet:
         hl_stuck = self.hl_repeats >= STUCK_SAMPLES - 1
         self.rc_ok = ~rc_silent
         self.highlevel_ok = ~(hl_silent | hl_stuck)
-        over_tilt = np.abs(self.att_est).max(axis=1) > math.radians(cfg.attitude_limit_deg)
+        tilt = np.abs(self.att_est)
+        over_tilt = np.maximum(tilt[:, 0], tilt[:, 1]) > math.radians(cfg.attitude_limit_deg)   # max(axis=1)
         # Battery: the measured voltage below a threshold (low, critical) for battery_confirm_s.
         self.v_below_since = np.where(self.v_meas < self._v_limits, np.minimum(self.v_below_since, now), np.inf)
         low_v, crit_v = now - self.v_below_since >= cfg.battery_confirm_s
