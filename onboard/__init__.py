@@ -1,6 +1,7 @@
 """onboard: the emulated autopilot of every drone (paper sections 2, 3, 6, 7; NMPC paper section 5).
 
-Owns the quadrotor model with its motor lag and RK4 integration (`dynamics`),
+Owns the quadrotor model with its motor lag and RK4 integration (`dynamics`,
+with the fleet's integrator that keeps its work arrays),
 low-altitude Dryden turbulence (`turbulence`), the battery (`battery`), sensor,
 airframe and vehicle parameters with their sources (`params`), the sensors'
 readings with their error sources (`sensors`), fault detection from the drone's
@@ -14,7 +15,8 @@ fleet of autopilots with its mission state machine and safety matrix
 status with the estimated velocity, TIMESYNC answers, NS_PLAN predictions,
 the audit of every command it obeys), the NMPC paper's distributed NMPC, its
 study and the fleet's online avoidance (`nmpc`), and the `emulate`,
-`montecarlo` and `study nmpc` commands. It reads shows through
+`montecarlo` and `study nmpc` commands; `_masks` holds the cheap mask tests
+its per-step code uses. It reads shows through
 `choreography.showfile` and talks through `link`; it never imports the
 compiler.
 
