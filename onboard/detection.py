@@ -62,7 +62,10 @@ def count_repeats(count: np.ndarray, last: np.ndarray, reading: np.ndarray) -> n
     Returns:
         (..., N) int: count + 1 where the reading repeats the last one, else 0.
     """
-    return np.where(np.all(reading == last, axis=-1), count + 1, 0)
+    same = reading == last
+    if not np.count_nonzero(same):                # a live sensor: no value repeats, every count starts again
+        return np.zeros(np.shape(count), dtype=np.result_type(count, 1))
+    return np.where(np.all(same, axis=-1), count + 1, 0)
 
 
 class ImuMonitor:
@@ -92,24 +95,31 @@ class ImuMonitor:
 
         Args:
             readings: (2, N, 3) both IMUs, m/s^2 (kept as the next step's `last`: not to be changed after).
-            predicted: (N, 3) specific force the commanded thrust predicts, body frame, m/s^2.
+            predicted: (N, 3) specific force the commanded thrust predicts, body frame, m/s^2, or a function
+                returning it (called only when a disagreement is to be decided).
         """
         if self._one is not None:
             return self._update_one(readings, predicted)
         self.repeats = count_repeats(self.repeats, self.last, readings)
         self.last = readings
         changed = False
-        stuck = (self.repeats >= STUCK_SAMPLES - 1) & ~self.failed
-        if stuck.any():
+        stuck = (self.repeats >= STUCK_SAMPLES - 1) & ~self.failed if np.count_nonzero(self.repeats) else None
+        if stuck is not None and np.count_nonzero(stuck):
             self.failed |= stuck
             self.why[stuck] = f"no reading: zero variance over {STUCK_SAMPLES} samples"
             changed = True
-        both = ~(self.failed[0] | self.failed[1])
         diff = readings[0] - readings[1]
         apart = np.einsum("ij,ij->i", diff, diff) > DISAGREE_MPS2 ** 2
-        self.disagree = np.where(both & apart, self.disagree + 1, 0)
-        decide = self.disagree >= DISAGREE_SAMPLES
-        if decide.any():
+        if not np.count_nonzero(apart):          # the common case: the two agree, every count starts again
+            self.disagree = np.zeros(len(apart), dtype=self.disagree.dtype)
+            decide = None
+        else:
+            both = ~(self.failed[0] | self.failed[1])
+            self.disagree = np.where(both & apart, self.disagree + 1, 0)
+            decide = self.disagree >= DISAGREE_SAMPLES
+        if decide is not None and np.count_nonzero(decide):
+            if callable(predicted):
+                predicted = predicted()
             off = np.linalg.norm(readings - predicted[None], axis=2)          # (2, N)
             worse = np.where(off[0] >= off[1], 0, 1)
             for i in (0, 1):
@@ -120,11 +130,11 @@ class ImuMonitor:
             changed = True
         if changed:
             self.active = np.where(self.failed[0] & ~self.failed[1], 1, np.where(self.failed[1], 0, self.active))
-        if not self.active.any():
+        if not np.count_nonzero(self.active):
             return readings[0]
         return readings[self.active, self._rows]
 
-    def _update_one(self, readings: np.ndarray, predicted: np.ndarray) -> np.ndarray:
+    def _update_one(self, readings: np.ndarray, predicted) -> np.ndarray:
         # `update` for one drone (a live process): the same counts and decisions on Python floats.
         (a,), (b,) = readings.tolist()
         last_a, last_b, rep_a, rep_b, dis = self._one
@@ -143,7 +153,7 @@ class ImuMonitor:
             d2 = (a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (a[2] - b[2]) ** 2
             dis = dis + 1 if d2 > DISAGREE_MPS2 ** 2 else 0
             if dis >= DISAGREE_SAMPLES:
-                f = predicted[0].tolist()
+                f = (predicted() if callable(predicted) else predicted)[0].tolist()
                 off_a = math.dist(a, f)
                 worse = 0 if off_a >= math.dist(b, f) else 1
                 failed[worse, 0] = True
