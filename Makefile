@@ -31,11 +31,12 @@ demo: $(VENV)/.installed
 	$(NS) report build/singapore16.nshow -o build/singapore16-report.html
 	$(NS) rehearse build/singapore16.nshow --start-in 30s --speed $(SPEED) --report build/rehearsal.json
 
-# One pytest worker per core; the real-time tests share one of them (tests/conftest.py). `make test JOBS=0`
-# runs everything in one process.
+# One pytest worker per core; the real-time tests share one of them, and the groups go out in the order
+# tests/conftest.py sorts them, longest first (--no-loadscope-reorder: xdist would sort them by test count).
+# `make test JOBS=0` runs everything in one process.
 JOBS ?= auto
 test: $(VENV)/.installed-test $(CHROMIUM)
-	$(PY) -m pytest -q -n $(JOBS) --dist loadgroup
+	$(PY) -m pytest -q -n $(JOBS) --dist loadgroup --no-loadscope-reorder
 
 bench: $(VENV)/.installed
 	$(PY) bench/compile.py

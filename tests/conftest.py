@@ -57,13 +57,50 @@ REAL_TIME_MODULES = (
     "tests/onboard/nmpc/test_study.py",
 )
 
+# The order work goes out to the workers (`make test` passes --no-loadscope-reorder, so xdist hands out
+# the groups in collection order): the real-time group first, as it is the longest, then the modules
+# whose tests emulate whole shows, so that no long test is the last one left running on one worker
+# while the other waits.
+FIRST = (
+    REAL_TIME_MODULES,
+    ("tests/onboard/test_fleet.py",),
+    ("tests/onboard/nmpc/", "tests/onboard/test_live.py", "tests/choreography/test_compile.py"),
+)
+
+
+def _path(item) -> str:
+    return Path(str(item.fspath)).resolve().relative_to(ROOT).as_posix()
+
+
+def _group(item, path: str) -> str | None:
+    """The pytest-xdist group of `item`: None runs it on whichever worker is free.
+
+    A module that sets `WORKER_FIXTURES` (names of its module fixtures too costly to build twice) spreads
+    over the workers: a test that uses one of them runs on the worker of that fixture's group (the first
+    such name it uses decides), any other test wherever there is room; its cheap or run-wide cached
+    fixtures (`_compiled_once`) are built on each worker that needs them. Every other module is a group of
+    its own, so that its module fixtures (most compile a show) are built on one worker only."""
+    if path.startswith(REAL_TIME_MODULES):
+        return "real_time"
+    shared = getattr(item.module, "WORKER_FIXTURES", None)
+    if shared is None:
+        return path
+    need = [name for name in shared if name in item.fixturenames]
+    return f"{path}::{need[0]}" if need else None
+
+
+def _rank(path: str) -> int:
+    return next((k for k, prefixes in enumerate(FIRST) if path.startswith(prefixes)), len(FIRST))
+
 
 def pytest_collection_modifyitems(config, items):
-    # Every other module is a group of its own, so that its module fixtures (most compile a show) are built
-    # on one worker only.
+    paths = {id(item): _path(item) for item in items}
     for item in items:
-        path = Path(str(item.fspath)).resolve().relative_to(ROOT).as_posix()
-        item.add_marker(pytest.mark.xdist_group("real_time" if path.startswith(REAL_TIME_MODULES) else path))
+        group = _group(item, paths[id(item)])
+        if group is not None:
+            item.add_marker(pytest.mark.xdist_group(group))
+    # A stable sort by module rank: each module's tests stay together and in their order.
+    items.sort(key=lambda item: _rank(paths[id(item)]))
 
 
 def _compiled_once(tmp_path_factory, name: str, source: Path):
@@ -103,6 +140,14 @@ def singapore16(tmp_path_factory):
 def walls_tight(tmp_path_factory):
     """`tests/data/walls_tight.toml` compiled once: 24 drones at exactly min_separation in walls and a ring."""
     return _compiled_once(tmp_path_factory, "walls_tight", ROOT / "tests" / "data" / "walls_tight.toml")
+
+
+@pytest.fixture(scope="session")
+def simple4(tmp_path_factory):
+    """`SIMPLE_FORMATIONS` on the base show compiled once for the whole run: 4 drones, over about 65 s."""
+    path = tmp_path_factory.mktemp("simple4") / "simple4.toml"
+    path.write_text(show_text(SIMPLE_FORMATIONS))
+    return _compiled_once(tmp_path_factory, "simple4", path)
 
 
 @pytest.fixture(scope="session")

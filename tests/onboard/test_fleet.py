@@ -11,12 +11,14 @@ import sys
 import numpy as np
 import pytest
 
-from choreography.compile import compile_show
-from choreography.source import parse_show
 from onboard.batch import run_batch
 from onboard.faults import parse_fault
 from onboard.vehicle import MODES, M, Fleet, FleetConfig
-from tests.conftest import ROOT
+from tests.conftest import ROOT, _compiled_once
+
+# The two whole-fleet runs each built once, on one worker, with the tests that read them; every other test
+# here goes to whichever worker is free (tests/conftest.py).
+WORKER_FIXTURES = ("faulty", "healthy")
 
 # The safety matrix, one drone per row of a short 16-drone show, each fault at show time 14 + 1.5 * drone
 # (in 2 m/s wind):
@@ -78,7 +80,7 @@ def matrix_show(tmp_path_factory):
 
     path = tmp_path_factory.mktemp("matrix") / "matrix.toml"
     path.write_text(show_text(MATRIX_SHOW, drones=16, rows=4, cols=4))
-    return compile_show(parse_show(path))
+    return _compiled_once(tmp_path_factory, "matrix16", path)
 
 
 @pytest.fixture(scope="module")
@@ -225,14 +227,14 @@ def test_preflight_waits_for_the_receivers_own_eph(show):
     assert any("pre-flight check failed: gps" in e["cause"] for e in f.events[0])
 
 
-def test_emulate_command_writes_the_report(tmp_path, show):
+def test_emulate_command_writes_the_report(tmp_path, simple4):
     from choreography.showfile import write_show
 
     nshow = tmp_path / "s.nshow"
-    write_show(show, nshow)
+    write_show(simple4, nshow)                   # a short show: the command, not the show, is tested
     out = tmp_path / "emu.json"
     res = subprocess.run([sys.executable, "-m", "choreography.cli", "emulate", str(nshow), "--batch", "--drones",
-                          "1-3", "--wind", "3", "--seed", "2", "--fault", "2:rc_loss@60", "--report", str(out)],
+                          "1-3", "--wind", "3", "--seed", "2", "--fault", "2:rc_loss@25", "--report", str(out)],
                          capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert res.returncode == 0, res.stderr
     report = json.loads(out.read_text())
@@ -383,11 +385,11 @@ def test_separation_failure_limits():
     assert separation_failure(1.5, None, (0, 0), 0.0) is None
 
 
-def test_an_unsafe_run_exits_1_naming_the_pair(tmp_path, show):
+def test_an_unsafe_run_exits_1_naming_the_pair(tmp_path, simple4):
     from choreography.showfile import write_show
 
     nshow = tmp_path / "tight.nshow"
-    write_show(dataclasses.replace(show, min_separation_m=8.0), nshow)   # the show asks for more than it flies
+    write_show(dataclasses.replace(simple4, min_separation_m=8.0), nshow)   # asks for more than its 3 m pads give
     res = subprocess.run([sys.executable, "-m", "choreography.cli", "emulate", str(nshow), "--batch", "--drones",
                           "1-4", "--seed", "1"], capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert res.returncode == 1, res.stdout + res.stderr
