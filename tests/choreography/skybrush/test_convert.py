@@ -22,9 +22,12 @@ from tests.conftest import ROOT
 
 
 @pytest.fixture(scope="module")
-def s16(tmp_path_factory):
+def s16(tmp_path_factory, singapore16):
+    """The bundled show's `.nshow` (the run-wide compile, as `nightshow compile` writes it)."""
+    from choreography.showfile import write_show
+
     out = tmp_path_factory.mktemp("s16") / "s16.nshow"
-    assert main(["compile", str(ROOT / "shows" / "singapore16.toml"), "-o", str(out)]) == 0
+    write_show(singapore16, out)
     return out
 
 
