@@ -82,10 +82,10 @@ def _group(item, path: str) -> str | None:
     its own, so that its module fixtures (most compile a show) are built on one worker only."""
     if path.startswith(REAL_TIME_MODULES):
         return "real_time"
-    shared = getattr(item.module, "WORKER_FIXTURES", None)
+    shared = getattr(getattr(item, "module", None), "WORKER_FIXTURES", None)
     if shared is None:
         return path
-    need = [name for name in shared if name in item.fixturenames]
+    need = [name for name in shared if name in getattr(item, "fixturenames", ())]
     return f"{path}::{need[0]}" if need else None
 
 
