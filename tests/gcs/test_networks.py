@@ -54,7 +54,8 @@ def test_commands_fan_out_to_every_network_and_per_drone_to_its_own(singapore16)
         await _until(lambda: all(gs.endpoint.session_of(n) is not None for n in drones))
         for n, ep in drones.items():
             ep.send([status(n)])
-        await _until(lambda: len(gs.registry.drones) == 16)
+        # The station takes the statuses it heard at its next update (`run` does at 10 Hz; not running here).
+        await _until(lambda: gs.take_statuses() or len(gs.registry.drones) == 16)
         assert sorted(gs.registry.drones) == list(range(1, 17))            # show numbers, both networks
         gs.send_command("land")                                              # every drone heard
         await _until(lambda: all(any(m.get_type() == "NS_FLEET_COMMAND" for m in heard[n]) for n in drones))
