@@ -187,6 +187,13 @@ def _screen(camera, canvas: dict, p: np.ndarray) -> np.ndarray:
                             canvas["y"] + canvas["height"] / 2 + f * c[:, 1] / c[:, 2]])
 
 
+def _on_canvas(page, xy: np.ndarray) -> list[bool]:
+    """Whether a click at each page point (px) lands on the 3-D view's canvas (not on a panel over it)."""
+    return page.evaluate("""(pts) => pts.map(([x, y]) => {
+        const e = document.elementFromPoint(x, y); return e !== null && e.tagName === 'CANVAS'; })""",
+                         [[float(x), float(y)] for x, y in xy])
+
+
 def test_a_click_on_a_drone_in_the_3d_view_selects_it(browser, tmp_path, show16):
     port = free_port()
     now = time.time()
@@ -213,19 +220,33 @@ def test_a_click_on_a_drone_in_the_3d_view_selects_it(browser, tmp_path, show16)
         page.goto(gs.url)
         wait(lambda: any(c.camera._state.update_timestamp for c in gs.server.get_clients().values()),
              "the page's camera", timeout=60.0)
-        canvas = page.evaluate("""() => { const c = Array.from(document.querySelectorAll('canvas'))
-            .sort((a, b) => b.clientWidth * b.clientHeight - a.clientWidth * a.clientHeight)[0];
-            const r = c.getBoundingClientRect(); return {x: r.x, y: r.y, width: r.width, height: r.height}; }""")
         camera = next(iter(gs.server.get_clients().values())).camera
-        assert camera.aspect == pytest.approx(canvas["width"] / canvas["height"], rel=0.02)
+        # The canvas is first laid out across the whole window, then beside the panels: project with the
+        # camera the page reports once it is the settled canvas's.
+        settled: dict = {}
+
+        def laid_out() -> bool:
+            canvas = page.evaluate("""() => { const c = Array.from(document.querySelectorAll('canvas'))
+                .sort((a, b) => b.clientWidth * b.clientHeight - a.clientWidth * a.clientHeight)[0];
+                const r = c.getBoundingClientRect();
+                return {x: r.x, y: r.y, width: r.width, height: r.height, window: window.innerWidth}; }""")
+            same = settled.get("canvas") == canvas
+            settled["canvas"] = canvas
+            return (same and canvas["x"] + canvas["width"] <= canvas["window"] + 1
+                    and camera.aspect == pytest.approx(canvas["width"] / canvas["height"], rel=0.02))
+
+        wait(laid_out, "the 3-D view laid out beside the panels, its camera reported", timeout=60.0)
+        canvas = settled["canvas"]
         picked = []
         for tries in range(3):
             drawn = np.asarray(gs.scene._drawn, float)
             order = gs.scene._order.tolist()
             xy = _screen(camera, canvas, drawn)
-            # The drone drawn farthest, on screen, from every other one and well inside the view.
+            # The drone drawn farthest, on screen, from every other one and well inside the view: on the
+            # canvas, not under a panel over it.
             inside = ((xy[:, 0] > canvas["x"] + 60) & (xy[:, 0] < canvas["x"] + canvas["width"] - 60)
                       & (xy[:, 1] > canvas["y"] + 160) & (xy[:, 1] < canvas["y"] + canvas["height"] - 60))
+            inside &= np.array(_on_canvas(page, xy))
             gap = np.linalg.norm(xy[:, None] - xy[None], axis=2) + np.eye(len(xy)) * 1e9
             k = int(np.argmax(np.where(inside, gap.min(axis=1), -1.0)))
             n = order[k]
@@ -241,6 +262,7 @@ def test_a_click_on_a_drone_in_the_3d_view_selects_it(browser, tmp_path, show16)
         xy = _screen(camera, canvas, np.asarray(gs.scene._drawn, float))
         spots = [(canvas["x"] + fx * canvas["width"], canvas["y"] + fy * canvas["height"])
                  for fx, fy in ((0.1, 0.9), (0.9, 0.9), (0.5, 0.9), (0.1, 0.5), (0.9, 0.5))]
+        spots = [q for q, hit in zip(spots, _on_canvas(page, np.array(spots))) if hit]
         spot = max(spots, key=lambda q: np.linalg.norm(xy - q, axis=1).min())
         assert np.linalg.norm(xy - spot, axis=1).min() > 80
         page.mouse.click(*spot)
