@@ -281,7 +281,8 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
     status = 0
     try:
         await _wait(signals, lambda: len(gs.registry.drones) == n, 120.0 * max(1.0, n / 16), "every drone heard",
-                    procs)
+                    procs, missing=lambda: "none from drone(s) " + ", ".join(
+                        str(k) for k in range(1, n + 1) if k not in gs.registry.drones))
         await _wait(signals, lambda: all(v.flags & d.NS_LL_PREFLIGHT_OK for v in gs.registry.drones.values()),
                     60.0, "the pre-flight checks", procs)
         gs.send_origin_sync()
