@@ -105,14 +105,12 @@ def test_nothing_without_the_token_gets_through(path, host, upgrade, origin, coo
 
 
 @pytest.fixture(scope="module")
-def dashboard(tmp_path_factory):
-    from choreography.compile import compile_show
-    from choreography.source import parse_show
+def dashboard(tmp_path_factory, singapore16):
     from gcs.app import GroundStation
     from link.clock import SystemClock
     from link.keys import MasterKey
 
-    show = compile_show(parse_show(ROOT / "shows" / "singapore16.toml"))
+    show = singapore16
     port = free_port()
     state = {}
 

@@ -6,21 +6,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from choreography.compile import compile_show
 from choreography.showfile import route_trajectory
-from choreography.source import parse_show
 from gcs.app import GroundStation, abort_route
 from gcs.orders import COMMAND_TIMEOUT_S, REPEAT_AFTER_S, REPEATS
 from gcs.panels.commands import CommandsPanel
 from link import _dialect as d
 from link.clock import ManualClock
 from link.keys import MasterKey
-from tests.conftest import ROOT
 from tests.gcs.test_fleet import status
 
 
-def test_repeat_unanswered_resends_the_same_command_to_the_silent_drones_only():
-    show = compile_show(parse_show(ROOT / "shows" / "singapore16.toml"))
+def test_repeat_unanswered_resends_the_same_command_to_the_silent_drones_only(singapore16):
+    show = singapore16
     gs = GroundStation(show, MasterKey(1, bytes(32)), ManualClock(), [("127.0.0.1", 0)], gui=False)
     sent: list[tuple[int, list]] = []
     gs.endpoint.send = lambda n, msgs: sent.append((n, msgs)) or 1
@@ -45,9 +42,9 @@ def test_repeat_unanswered_resends_the_same_command_to_the_silent_drones_only():
     assert len(gs._sent) <= len(gs.registry.commands)
 
 
-def test_a_dashboard_command_a_drone_dropped_is_repeated_and_its_line_says_retried_and_never_answered():
+def test_a_dashboard_command_a_drone_dropped_is_repeated_and_its_line_says_retried_and_never_answered(singapore16):
     """Drone 2 drops the first copy of every command and answers the repeat; drone 3 never answers."""
-    show = compile_show(parse_show(ROOT / "shows" / "singapore16.toml"))
+    show = singapore16
     clock = ManualClock()
     gs = GroundStation(show, MasterKey(1, bytes(32)), clock, [("127.0.0.1", 0)], gui=False)
     for n in (1, 2, 3):

@@ -7,20 +7,17 @@ import types
 import numpy as np
 import pytest
 
-from choreography.compile import compile_show
-from choreography.source import parse_show
 from gcs.fleet import BLUE, GREEN, GREY, RED, YELLOW, FleetRegistry, HealthConfig
 from gcs.monitor import FleetMonitor
 from link import _dialect as d
 from link.clock import ManualClock
 from link.udp import LinkStats
 from tests.browser.scripted import Override, ScriptedFleet
-from tests.conftest import ROOT
 
 
 @pytest.fixture(scope="module")
-def show():
-    return compile_show(parse_show(ROOT / "shows" / "singapore16.toml"))
+def show(singapore16):
+    return singapore16
 
 
 class Rig:

@@ -8,15 +8,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from choreography.compile import compile_show
-from choreography.source import parse_show
 from gcs.plan import FleetPlan
-from tests.conftest import ROOT
 
 
 @pytest.fixture(scope="module")
-def plan():
-    return FleetPlan(compile_show(parse_show(ROOT / "shows" / "singapore16.toml")))
+def plan(singapore16):
+    return FleetPlan(singapore16)
 
 
 @settings(max_examples=60, deadline=None)
