@@ -451,25 +451,36 @@ def _window(nominal: Nominal, kind: str, index: int, opened: float, closes: floa
         i = missing[0]
         return f"{kind} window {index + 1} (abort instants {opened:.1f}-{closes:.1f} s): drone {i + 1}: " \
                + _why(i, at, k0, instants, reach, kind)
-    proof = None
     proven: dict[bytes, WindowProof] = {}                   # the fleet proofs of the picks tried
-    # Rounds that first put a same-instant pair on one shape; when those do not settle, rounds that only
-    # delay (the one that left first waits), which clear some fleets the shape sharing does not.
-    for same_shape in (True, False):
+    last: list = [None, None]                               # the last picks proven and their proof
+
+    def fleet(picks: np.ndarray) -> WindowProof | str:
+        got = proven.get(picks.tobytes())
+        if got is None:
+            got = _fleet(nominal, kind, index, opened, closes, picks, choices, departures, shapes, options)
+            if isinstance(got, WindowProof):
+                proven[picks.tobytes()] = got
+        if isinstance(got, WindowProof):
+            last[:] = [picks, got]
+        return got
+
+    def rounds(same_shape: bool) -> tuple[PlanWindow, WindowProof] | str | None:
         slot = [0] * n
         for _ in range(_FLEET_ROUNDS + 1):
             picks = np.array([choices[i][slot[i]].index for i in range(n)])
-            proof = proven.get(picks.tobytes())
-            if proof is None:
-                got = _fleet(nominal, kind, index, opened, closes, picks, choices, departures, shapes, options)
-                if not isinstance(got, WindowProof):
-                    return got
-                proof = proven[picks.tobytes()] = got
-            if not proof.failures:
-                return PlanWindow(opened, closes, picks), proof
-            if not _delay_pairs(proof.failures, picks, choices, slot, departures, same_shape):
+            got = fleet(picks)
+            if not isinstance(got, WindowProof):
+                return got
+            if not got.failures:
+                return PlanWindow(opened, closes, picks), got
+            if not _delay_pairs(got.failures, picks, choices, slot, departures, same_shape):
                 break
-    # Mixed picks would not do: the whole fleet waits for the first instant every drone can leave from.
+        return None
+
+    # Rounds that put a same-instant pair on one shape (or delay one of them) ...
+    if (done := rounds(True)) is not None:
+        return done
+    # ... else the whole fleet waits for the first instant every drone can leave from ...
     for k in range(k0, len(instants)):
         if instants[k] > reach + 1e-9:
             break
@@ -479,11 +490,14 @@ def _window(nominal: Nominal, kind: str, index: int, opened: float, closes: floa
         picks = np.full(n, whole.index)
         if picks.tobytes() in proven:
             continue
-        got = _fleet(nominal, kind, index, opened, closes, picks, choices, departures, shapes, options)
+        got = fleet(picks)
         if isinstance(got, WindowProof) and not got.failures:
             return PlanWindow(opened, closes, picks), got
-        if isinstance(got, WindowProof):
-            proof = got
+    # ... else rounds that only delay (the one that left first waits), which clear some fleets the shape
+    # sharing does not.
+    if (done := rounds(False)) is not None:
+        return done
+    picks, proof = last
     f = proof.failures[0]
     return failure_message(f, index, PlanWindow(opened, closes, picks)) + \
         "; no departure in reach clears the pair"
