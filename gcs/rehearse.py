@@ -212,6 +212,7 @@ def rehearse(source: str, config: RehearsalConfig, report_path: str | None = Non
 
 def _tiles(gs: GroundStation) -> dict[str, list]:
     """Each drone's dashboard tile now: {"3": [colour, [reason, ...]]}, a measured clock offset in numbers."""
+    gs.take_statuses()                          # the statuses heard since the station's last update as well
     snap = gs.monitor.update(gs.endpoint.receiver.stats)
     out = {}
     for k, n in enumerate(snap.drone.tolist()):
