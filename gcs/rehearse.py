@@ -281,7 +281,10 @@ async def _run(show, nshow: Path, tmp: Path, cfg: RehearsalConfig, report_path: 
     gs_task = asyncio.create_task(gs.run(stop))
     status = 0
     try:
-        await _wait(signals, lambda: len(gs.registry.drones) == n, 120.0 * max(1.0, n / 16), "every drone heard",
+        # A drone process that dies is reported at once (below); this bound only ends a hung start-up, so
+        # it allows for a loaded machine starting n Python processes at once (one 16-drone run beside the
+        # test suite and a compile took over 120 s).
+        await _wait(signals, lambda: len(gs.registry.drones) == n, 300.0 * max(1.0, n / 16), "every drone heard",
                     procs, missing=lambda: "none from drone(s) " + ", ".join(
                         str(k) for k in range(1, n + 1) if k not in gs.registry.drones))
         await _wait(signals, lambda: all(v.flags & d.NS_LL_PREFLIGHT_OK for v in gs.registry.drones.values()),
