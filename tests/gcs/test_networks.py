@@ -137,8 +137,11 @@ def test_a_16_drone_show_on_two_networks_of_8_is_rehearsed_end_to_end(tmp_path):
 
     source = tmp_path / "two.toml"
     source.write_text(show_text(REHEARSED, drones=16, rows=4, cols=4))
-    # Radio 2 dead all along, on both networks: each network's air relays its own radios.
-    res, rep = _rehearse(source, tmp_path, "--link-fault", "radio_down:radio=2")
+    # Radio 2 dead all along, on both networks: each network's air relays its own radios. At 2x, not the
+    # other rehearsals' 4x: 16 drone processes at 4x need about 3 cores, more than a 2-core machine running
+    # the rest of the suite beside them has (at 4x the emulation once stalled 68 s behind the clock and a
+    # drone could not complete the show).
+    res, rep = _rehearse(source, tmp_path, "--link-fault", "radio_down:radio=2", "--speed", "2")
     assert res.returncode == 0, res.stdout + res.stderr
     assert rep["networks"] == ["1-8", "9-16"]
     assert len(rep["air_by_network"]) == 2
